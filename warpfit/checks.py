@@ -1,0 +1,90 @@
+"""Argument validation shared by every launcher and loader (kornia-style: one module, clear messages).
+
+Each check raises a :class:`~warpfit.errors.WarpfitError` subclass whose message names the argument, what
+was expected and what came, e.g. ``argument 'masks' expects shape (K, H, W) but got (3, 4)``.
+Never use ``assert`` for user input: it disappears under ``python -O``.
+"""
+
+from __future__ import annotations
+
+import re
+from typing import Sequence
+
+import numpy as np
+
+from .errors import CalibrationError, InputError, ShapeError
+
+CAMERA_NAME_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+
+
+def _fmt_shape(shape) -> str:
+    return "(" + ", ".join(str(s) for s in shape) + ")"
+
+
+def check_ndim(name: str, arr, ndims: Sequence[int], layout: str = "") -> None:
+    """``arr.ndim`` must be one of ``ndims``; ``layout`` (e.g. ``"(K, H, W)"``) goes into the message."""
+    if arr.ndim not in ndims:
+        want = layout or " or ".join(f"{n}-D" for n in ndims)
+        raise ShapeError(f"argument '{name}' expects shape {want} but got {_fmt_shape(arr.shape)}")
+
+
+def check_shape(name: str, arr, shape: Sequence[int | None]) -> None:
+    """``arr.shape`` must match ``shape``, where ``None`` is any size."""
+    arr_shape = tuple(arr.shape)
+    if len(arr_shape) != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr_shape)):
+        want = _fmt_shape("?" if s is None else s for s in shape)
+        raise ShapeError(f"argument '{name}' expects shape {want} but got {_fmt_shape(arr_shape)}")
+
+
+def check_finite(name: str, arr) -> None:
+    """Every value of ``arr`` must be finite (no NaN, no inf)."""
+    a = np.asarray(arr)
+    if a.dtype.kind in "fc" and not np.all(np.isfinite(a)):
+        bad = int(np.size(a) - np.count_nonzero(np.isfinite(a)))
+        raise ShapeError(f"argument '{name}' must be finite but has {bad} NaN/inf value(s)")
+
+
+def as_float_array(name: str, value, shape: Sequence[int | None] | None = None, dtype=np.float64) -> np.ndarray:
+    """Convert ``value`` to a finite float NumPy array (optionally of ``shape``) or raise a ShapeError."""
+    try:
+        arr = np.asarray(value, dtype=dtype)
+    except (TypeError, ValueError) as exc:
+        raise ShapeError(f"argument '{name}' expects numbers but got {type(value).__name__}: {exc}") from None
+    if shape is not None:
+        check_shape(name, arr, shape)
+    check_finite(name, arr)
+    return arr
+
+
+def check_camera_name(name, where: str = "cameras") -> str:
+    """Camera names become folder names: only ``[A-Za-z0-9_-]{1,64}`` is accepted."""
+    if not isinstance(name, str) or not CAMERA_NAME_RE.match(name):
+        raise CalibrationError(
+            f"{where}: camera name {name!r} is not allowed (use 1-64 of A-Z a-z 0-9 _ -; names become folder names)"
+        )
+    return name
+
+
+def check_rotation(R: np.ndarray, where: str, tol: float = 1e-4) -> None:
+    """``R`` must be orthonormal with determinant +1 to ``tol``."""
+    det = float(np.linalg.det(R))
+    ortho = float(np.abs(R @ R.T - np.eye(3)).max())
+    if ortho > tol or abs(det - 1.0) > tol:
+        raise CalibrationError(f"{where}: R is not a rotation (det = {det:.4g}, |R R^T - I| = {ortho:.2g})")
+
+
+def check_mask_batch(name: str, masks, allow_2d: bool = True):
+    """A mask batch is (K, H, W) (or (H, W) when ``allow_2d``); returns it as a NumPy array view."""
+    a = np.asarray(masks)
+    check_ndim(name, a, (2, 3) if allow_2d else (3,), "(H, W) or (K, H, W)" if allow_2d else "(K, H, W)")
+    if a.size == 0:
+        raise ShapeError(f"argument '{name}' must not be empty but got shape {_fmt_shape(a.shape)}")
+    return a
+
+
+def check_positive_int(name: str, value, maximum: int | None = None) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value <= 0:
+        raise InputError(f"argument '{name}' expects a positive integer but got {value!r}")
+    if maximum is not None and value > maximum:
+        raise InputError(f"argument '{name}' expects at most {maximum} but got {value}")
+    return int(value)

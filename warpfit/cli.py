@@ -1,0 +1,58 @@
+"""The ``warpfit`` command line: argparse subcommands, one line per error, exit 2 on bad input.
+
+Each subcommand lives in ``warpfit/commands/<name>.py`` and provides ``add_parser(subparsers)`` (argparse
+only, no heavy imports) and ``run(args) -> int``. Warp is imported only inside ``run``, so ``--help`` is
+instant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from . import __version__
+from .errors import WarpfitError
+
+# order shown in --help: the pipeline's order
+COMMANDS = ["demo", "model", "synth", "masks", "check", "hull", "fit"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="warpfit",
+        description="Fit an open PCA body model to calibrated multi-view silhouettes (Warp kernels, CPU or CUDA).",
+    )
+    parser.add_argument("--version", action="version", version=f"warpfit {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        try:
+            module = importlib.import_module(f"warpfit.commands.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"warpfit.commands.{name}":
+                continue  # a command not built yet in this checkout
+            raise
+        p = module.add_parser(sub)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args._run(args) or 0)
+    except WarpfitError as exc:
+        msg = " ".join(str(exc).split())  # one line, always
+        print(f"warpfit: error: {msg}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("warpfit: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
