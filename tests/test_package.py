@@ -1,0 +1,121 @@
+"""Packaging and layout rules that keep the codebase honest (each of these has failed once on purpose)."""
+
+import ast
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _readme_test_command() -> str:
+    text = (ROOT / "README.md").read_text()
+    m = re.search(r"```(?:sh|bash)?\n(pip install -e \"\.\[test\]\"[^\n]*)\n```", text)
+    assert m, "README.md must show the test set-up command in its own code block"
+    return m.group(1)
+
+
+def test_ci_runs_the_readme_test_command():
+    cmd = _readme_test_command()
+    assert cmd in (ROOT / ".ci" / "run").read_text()
+
+
+def test_help_is_instant_and_does_not_import_warp():
+    code = "import sys, warpfit.cli as c; c.build_parser(); print('warp' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+def test_importing_warpfit_does_not_import_warp():
+    code = "import sys, warpfit, warpfit.ops; print('warp' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+def test_every_cli_command_module_exists():
+    from warpfit import cli
+
+    for name in cli.COMMANDS:
+        assert (ROOT / "warpfit" / "commands" / f"{name}.py").exists(), name
+
+
+def _is_kernel_decorator(dec) -> bool:
+    node = dec.func if isinstance(dec, ast.Call) else dec
+    return isinstance(node, ast.Attribute) and node.attr in ("kernel", "func", "struct", "func_native", "func_grad")
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "kernels").glob("*.py")), ids=lambda p: p.name)
+def test_kernels_modules_hold_device_code_only(path):
+    """kernels/ holds @wp.kernel, @wp.func, @wp.struct only: no launches or host logic at import."""
+    tree = ast.parse(path.read_text())
+    for node in tree.body:
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            continue
+        if isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant):  # docstring
+            continue
+        if isinstance(node, ast.Expr) and isinstance(node.value, ast.Call):
+            f = node.value.func
+            assert isinstance(f, ast.Attribute) and f.attr == "set_module_options", (
+                f"{path.name}:{node.lineno}: only wp.set_module_options(...) may be called at module level"
+            )
+            continue
+        if isinstance(node, (ast.FunctionDef, ast.ClassDef)):
+            assert node.decorator_list and all(_is_kernel_decorator(d) for d in node.decorator_list), (
+                f"{path.name}:{node.lineno}: '{node.name}' must be a @wp.kernel, @wp.func or @wp.struct"
+            )
+            continue
+        if isinstance(node, (ast.Assign, ast.AnnAssign)):  # module constants: wp.constant(...) or literals
+            value = node.value
+            ok = isinstance(value, ast.Constant) or (
+                isinstance(value, ast.Call) and isinstance(value.func, ast.Attribute) and value.func.attr == "constant"
+            )
+            assert ok, f"{path.name}:{node.lineno}: module-level assignments must be constants"
+            continue
+        pytest.fail(f"{path.name}:{node.lineno}: unexpected top-level statement {type(node).__name__}")
+
+
+def test_only_ops_launches_kernels():
+    """Pipeline code calls the launchers in warpfit/ops, never wp.launch directly."""
+    offenders = []
+    for path in (ROOT / "warpfit").rglob("*.py"):
+        if "ops" in path.relative_to(ROOT / "warpfit").parts:
+            continue
+        if re.search(r"\bwp\.launch\(|\bwarp\.launch\(", path.read_text()):
+            offenders.append(str(path.relative_to(ROOT)))
+    assert not offenders, offenders
+
+
+def test_no_assert_on_user_input_in_package():
+    """`assert` disappears under python -O: the package must not use it."""
+    offenders = []
+    for base in ("warpfit", "kernels"):
+        for path in (ROOT / base).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.Assert):
+                    offenders.append(f"{path.relative_to(ROOT)}:{node.lineno}")
+    assert not offenders, offenders
+
+
+def test_pyproject_lists_every_package():
+    tomllib = pytest.importorskip("tomllib")
+
+    cfg = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    listed = set(cfg["tool"]["setuptools"]["packages"])
+    found = {"warpfit.kernels"}
+    for init in (ROOT / "warpfit").rglob("__init__.py"):
+        found.add(".".join(init.parent.relative_to(ROOT).parts))
+    assert found == listed, f"listed {sorted(listed)} vs found {sorted(found)}"
+    assert cfg["tool"]["setuptools"]["package-dir"]["warpfit.kernels"] == "kernels"
+
+
+def test_warpfit_error_is_the_root_of_every_error():
+    import warpfit.errors as e
+
+    for name in dir(e):
+        obj = getattr(e, name)
+        if isinstance(obj, type) and issubclass(obj, Exception) and obj.__module__ == e.__name__:
+            assert issubclass(obj, e.WarpfitError), name
