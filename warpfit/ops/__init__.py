@@ -13,11 +13,20 @@ _EXPORTS = {
     # name: submodule
     "blend_shapes": "skin",
     "skin": "skin",
+    "regress_points": "skin",
+    "forward_kinematics": "skin",
     "project_points": "raster",
     "rasterize_masks": "raster",
     "distance_transform": "distance",
     "silhouette_cost": "distance",
     "carve": "carve",
+    "project_vertices": "silhouette",
+    "classify_faces": "silhouette",
+    "select_outline_edges": "silhouette",
+    "bin_outline_edges": "silhouette",
+    "match_contour_points": "silhouette",
+    "accumulate_model_to_image": "silhouette",
+    "accumulate_image_to_model": "silhouette",
 }
 
 

@@ -1,0 +1,155 @@
+"""Mesh silhouettes into 8 x 1004 x 1004 masks: Warp vs per-triangle cv2.fillConvexPoly, one run.
+
+Mesh: the body model (``warpfit.model.BodyModel``, ~27k triangles, A-pose when available) or, without it, a
+body-like union of subdivided icospheres. Eight cameras on a ring at 3 m, slight lens distortion.
+Warp's timed region is ``RasterPlan.run`` on vertices already on the device (projection + clear + raster;
+a CUDA graph replay on CUDA); the ``+ids`` row adds the nearest-triangle id buffer. OpenCV gets the vertices
+projected by ``cv2.projectPoints`` and fills each triangle with ``fillConvexPoly`` (sub-pixel shift 8; one
+call per triangle, since one ``fillPoly`` over many triangles fills by parity). Pixel agreement vs OpenCV
+goes into the notes (OpenCV's fill includes every pixel an edge touches, ours the pixel centres inside).
+
+``python bench/bench_raster.py --device cuda --json out.json``
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import numpy as np
+
+if __package__ in (None, ""):  # run as a script: make ``bench`` importable
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from bench import _common  # noqa: E402
+
+SIZE = 1004
+K = 8
+
+
+def _icosphere(sub):
+    t = (1.0 + 5 ** 0.5) / 2.0
+    v = [[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t], [0, -1, -t], [0, 1, -t],
+         [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]]
+    f = [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4], [11, 10, 2],
+         [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5], [2, 4, 11],
+         [6, 2, 10], [8, 6, 7], [9, 8, 1]]
+    verts = [np.asarray(x, float) / np.linalg.norm(x) for x in v]
+    for _ in range(sub):
+        cache, new = {}, []
+
+        def mid(i, j):
+            key = (min(i, j), max(i, j))
+            if key not in cache:
+                m = verts[i] + verts[j]
+                verts.append(m / np.linalg.norm(m))
+                cache[key] = len(verts) - 1
+            return cache[key]
+
+        for a, b, c in f:
+            ab, bc, ca = mid(a, b), mid(b, c), mid(c, a)
+            new += [[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]
+        f = new
+    return np.asarray(verts), np.asarray(f, np.int32)
+
+
+def body_mesh():
+    """(vertices (V, 3) metres, faces (F, 3) int32, description)."""
+    try:
+        from warpfit.model import BodyModel
+
+        m = BodyModel.load()
+        pose = None
+        try:
+            from warpfit.model import pose_preset
+
+            pose = pose_preset("apose")
+        except Exception:
+            pass
+        out = m.forward(pose=pose)
+        return np.asarray(out.vertices), np.asarray(m.faces, np.int32), f"BodyModel {m.num_vertices} verts"
+    except Exception:
+        sv, sf = _icosphere(4)  # 5120 triangles each
+        parts = [((0, 0, 1.62), (0.10, 0.11, 0.12)), ((0, 0, 1.2), (0.18, 0.12, 0.30)),
+                 ((-0.1, 0, 0.45), (0.07, 0.07, 0.45)), ((0.1, 0, 0.45), (0.07, 0.07, 0.45)),
+                 ((-0.3, 0, 1.15), (0.05, 0.05, 0.3)), ((0.3, 0, 1.15), (0.05, 0.05, 0.3))]
+        vs, fs = [], []
+        for c, r in parts:
+            fs.append(sf + sum(len(v) for v in vs))
+            vs.append(sv * r + c)
+        return np.concatenate(vs), np.concatenate(fs).astype(np.int32), "ellipsoid union (no body model)"
+
+
+def ring_cameras(size=SIZE, k=K):
+    from warpfit.cameras import look_at
+
+    return [look_at(f"cam{i}", [3.0 * np.cos(2 * np.pi * i / k), 3.0 * np.sin(2 * np.pi * i / k), 1.2],
+                    [0.0, 0.0, 0.9], width=size, height=size, focal=1.05 * size,
+                    dist=[-0.03, 0.01, 0.0, 0.0, 0.0]) for i in range(k)]
+
+
+def opencv_masks(vertices, faces, cams, shift=8):
+    import cv2
+
+    out = np.zeros((len(cams), cams[0].height, cams[0].width), np.uint8)
+    s = float(1 << shift)
+    for k, c in enumerate(cams):
+        rvec = cv2.Rodrigues(np.ascontiguousarray(c.R))[0]
+        uv, _ = cv2.projectPoints(vertices, rvec, c.t, c.K, c.dist)
+        tri = np.round(uv[:, 0] * s).astype(np.int32)[faces]
+        m = out[k]
+        for pts in tri:
+            cv2.fillConvexPoly(m, pts, 1, cv2.LINE_8, shift)
+    return out
+
+
+def run(device: str, quick: bool) -> list[dict]:
+    import warp as wp
+
+    from warpfit.ops.raster import RasterPlan
+    from warpfit.runtime import resolve_device, warp
+
+    warp()
+    dev = resolve_device(device)
+    size = 256 if quick else SIZE
+    repeats = 3 if quick else (50 if dev.is_cuda else 5)
+    verts, faces, what = body_mesh()
+    cams = ring_cameras(size)
+    name = f"raster {len(faces)} tris {K}x{size}x{size}"
+    rows = []
+    vw = wp.array(verts.astype(np.float32), dtype=wp.vec3, device=dev)
+    ref = None
+    try:
+        import cv2
+
+        ref = opencv_masks(verts, faces, cams)
+        med, iqr, n, _ = _common.time_fn(lambda: opencv_masks(verts, faces, cams), repeats=max(3, min(repeats, 5)))
+        rows.append(_common.row(name, "opencv", med, iqr, n,
+                                f"cv2 {cv2.__version__} projectPoints + fillConvexPoly per triangle; {what}",
+                                device="host"))
+    except ImportError as exc:
+        print(f"bench_raster: OpenCV skipped ({exc})", file=sys.stderr)
+    for with_ids in (False, True):
+        plan = RasterPlan(cams, faces, len(verts), return_triangle_ids=with_ids, device=dev)
+        out = plan.run(vw)
+        masks = (out[0] if with_ids else out).numpy()
+        note = f"{what}; fill {masks.mean():.3f}"
+        if ref is not None:
+            note += f"; {100 * (masks == ref).mean():.3f}% pixels equal to OpenCV"
+        if dev.is_cuda:
+            med, iqr, samples = _common.time_cuda_graph(lambda: plan.run(vw), device=dev.alias, repeats=repeats)
+            n, how = len(samples), "CUDA graph replay"
+        else:
+            med, iqr, n, _ = _common.time_fn(lambda: plan.run(vw), device=dev.alias, repeats=repeats)
+            how = "single-threaded Warp CPU"
+        rows.append(_common.row(name, "warp+ids" if with_ids else "warp", med, iqr, n, f"{how}; {note}",
+                                device=dev.alias))
+    return rows
+
+
+def main(argv=None) -> int:
+    return _common.standalone(run, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,384 @@
+"""Smooth silhouette objective: projection, outline selection, contour correspondences and the two terms.
+
+The exact Eq. 5 cost of the paper is piecewise constant in the model parameters (binary rasterization), so the
+fit minimises a smooth contour form of it (``warpfit.objective`` has the definition). Per camera ``k``:
+
+* ``project_vertices``                    (differentiable)  vertices -> pixels ``uv[k * V + v]``
+* ``classify_faces``                      (forward only)    front / back / invalid per face and camera
+* ``select_outline_edges``                (forward only)    mesh edges on the model's outer outline, compacted
+* ``match_contour_points``                (forward only)    observed contour point -> nearest outline edge
+* ``accumulate_model_to_image``           (differentiable)  sum over outline samples of len * rho(D_obs(m))
+* ``accumulate_image_to_model``           (differentiable)  sum over contour points of rho(dist(p, segment))
+
+Pixel centres at integer coordinates (FORMATS.md); image arrays are indexed ``[k, row (v), column (u)]``.
+Forward-only kernels are marked ``enable_backward=False``; they are never recorded on a tape.
+"""
+
+import warp as wp
+
+from warpfit.kernels.geometry import CameraArg, project_point
+
+ROBUST_L2 = wp.constant(0)
+ROBUST_HUBER = wp.constant(1)
+ROBUST_GEMAN_MCCLURE = wp.constant(2)
+
+
+@wp.func
+def robust_rho(d2: float, kind: int, scale: float):
+    """rho of a squared distance ``d2`` (pixels^2): d^2 (L2), Huber (d^2 within ``scale``, then linear) or
+    Geman-McClure s^2 d^2 / (d^2 + s^2). All three equal d^2 near zero."""
+    if kind == ROBUST_HUBER:
+        if d2 > scale * scale:
+            return 2.0 * scale * wp.sqrt(d2) - scale * scale
+        return d2
+    if kind == ROBUST_GEMAN_MCCLURE:
+        s2 = scale * scale
+        return s2 * d2 / (d2 + s2)
+    return d2
+
+
+@wp.func
+def sample_bilinear(img: wp.array3d(dtype=float), k: int, p: wp.vec2):
+    """Bilinear sample of ``img[k]`` at pixel ``p = (u, v)`` (clamped to the border pixels)."""
+    h = img.shape[1]
+    w = img.shape[2]
+    u = wp.clamp(p[0], 0.0, float(w - 1))
+    v = wp.clamp(p[1], 0.0, float(h - 1))
+    x0 = wp.max(wp.min(int(wp.floor(u)), w - 2), 0)
+    y0 = wp.max(wp.min(int(wp.floor(v)), h - 2), 0)
+    x1 = wp.min(x0 + 1, w - 1)
+    y1 = wp.min(y0 + 1, h - 1)
+    fx = u - float(x0)
+    fy = v - float(y0)
+    top = img[k, y0, x0] * (1.0 - fx) + img[k, y0, x1] * fx
+    bot = img[k, y1, x0] * (1.0 - fx) + img[k, y1, x1] * fx
+    return top * (1.0 - fy) + bot * fy
+
+
+@wp.func
+def in_image(img: wp.array3d(dtype=float), p: wp.vec2):
+    """``p`` lies on the image (pixel centres 0..W-1, so the image spans -0.5 .. W - 0.5)."""
+    return p[0] >= -0.5 and p[1] >= -0.5 and p[0] <= float(img.shape[2]) - 0.5 and p[1] <= float(img.shape[1]) - 0.5
+
+
+@wp.func
+def point_segment_distance_sq(p: wp.vec2, a: wp.vec2, b: wp.vec2):
+    """Squared distance from ``p`` to the segment ``a b`` (pixels^2); smooth in a, b away from the ends."""
+    ab = b - a
+    l2 = wp.dot(ab, ab)
+    t = float(0.0)
+    if l2 > 1.0e-12:
+        t = wp.clamp(wp.dot(p - a, ab) / l2, 0.0, 1.0)
+    d = p - (a + t * ab)
+    return wp.dot(d, d)
+
+
+@wp.kernel
+def project_vertices(
+    vertices: wp.array(dtype=wp.vec3),
+    cameras: wp.array(dtype=CameraArg),
+    uv: wp.array(dtype=wp.vec2),
+    depth: wp.array(dtype=float),
+):
+    """uv[k * V + v], depth[k * V + v] (camera z, metres; <= near means not projected). dim = K * V."""
+    tid = wp.tid()
+    nv = vertices.shape[0]
+    k = tid // nv
+    v = tid - k * nv
+    p = project_point(cameras[k], vertices[v])
+    uv[tid] = wp.vec2(p[0], p[1])
+    depth[tid] = p[2]
+
+
+@wp.kernel(enable_backward=False)
+def classify_faces(
+    faces: wp.array2d(dtype=wp.int32),
+    uv: wp.array(dtype=wp.vec2),
+    depth: wp.array(dtype=float),
+    cameras: wp.array(dtype=CameraArg),
+    num_vertices: int,
+    facing: wp.array(dtype=wp.int8),
+):
+    """facing[k * F + f] = sign of the projected triangle's signed area (+1 / -1), 0 when a corner is not in
+    front of the camera. dim = K * F."""
+    tid = wp.tid()
+    nf = faces.shape[0]
+    k = tid // nf
+    f = tid - k * nf
+    base = k * num_vertices
+    i0 = base + faces[f, 0]
+    i1 = base + faces[f, 1]
+    i2 = base + faces[f, 2]
+    near = cameras[k].near
+    if depth[i0] <= near or depth[i1] <= near or depth[i2] <= near:
+        facing[tid] = wp.int8(0)
+        return
+    a = uv[i0]
+    b = uv[i1]
+    c = uv[i2]
+    area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+    if area >= 0.0:
+        facing[tid] = wp.int8(1)
+    else:
+        facing[tid] = wp.int8(-1)
+
+
+@wp.func
+def is_background(mask: wp.array3d(dtype=wp.uint8), k: int, p: wp.vec2):
+    x = int(wp.floor(p[0] + 0.5))
+    y = int(wp.floor(p[1] + 0.5))
+    if x < 0 or y < 0 or x >= mask.shape[2] or y >= mask.shape[1]:
+        return True
+    return mask[k, y, x] == wp.uint8(0)
+
+
+@wp.kernel(enable_backward=False)
+def select_outline_edges(
+    edges: wp.array2d(dtype=wp.int32),
+    edge_faces: wp.array2d(dtype=wp.int32),
+    facing: wp.array(dtype=wp.int8),
+    uv: wp.array(dtype=wp.vec2),
+    model_mask: wp.array3d(dtype=wp.uint8),
+    num_vertices: int,
+    offset: float,
+    counts: wp.array(dtype=wp.int32),
+    outline: wp.array2d(dtype=wp.int32),
+):
+    """Compact the outer-outline edges of each camera into ``outline[k, :counts[k]]``. dim = K * E.
+
+    An edge is on the outline when its two faces face opposite ways in camera k (or it is a mesh border edge
+    with a visible face) and a point ``offset`` pixels beside its projected midpoint, along the 2D normal on
+    either side, is background in the model mask (outline edges hidden inside the silhouette are dropped).
+    ``counts`` must be zeroed before the launch.
+    """
+    tid = wp.tid()
+    ne = edges.shape[0]
+    nf = facing.shape[0] // model_mask.shape[0]
+    k = tid // ne
+    e = tid - k * ne
+    f0 = edge_faces[e, 0]
+    f1 = edge_faces[e, 1]
+    s0 = int(facing[k * nf + f0])
+    if s0 == 0:
+        return
+    if f1 >= 0:
+        s1 = int(facing[k * nf + f1])
+        if s1 == 0 or s1 == s0:
+            return
+    a = uv[k * num_vertices + edges[e, 0]]
+    b = uv[k * num_vertices + edges[e, 1]]
+    ab = b - a
+    ln = wp.length(ab)
+    if ln < 1.0e-9:
+        return
+    n = wp.vec2(-ab[1], ab[0]) / ln
+    m = 0.5 * (a + b)
+    if is_background(model_mask, k, m + offset * n) or is_background(model_mask, k, m - offset * n):
+        slot = wp.atomic_add(counts, k, 1)
+        if slot < outline.shape[1]:
+            outline[k, slot] = e
+
+
+@wp.func
+def cell_of(p: wp.vec2, cell: float, gh: int, gw: int):
+    cx = wp.clamp(int(wp.floor((p[0] + 0.5) / cell)), 0, gw - 1)
+    cy = wp.clamp(int(wp.floor((p[1] + 0.5) / cell)), 0, gh - 1)
+    return wp.vec2i(cx, cy)
+
+
+@wp.kernel(enable_backward=False)
+def count_outline_cells(
+    edges: wp.array2d(dtype=wp.int32),
+    outline: wp.array2d(dtype=wp.int32),
+    counts: wp.array(dtype=wp.int32),
+    uv: wp.array(dtype=wp.vec2),
+    num_vertices: int,
+    cell: float,
+    cell_counts: wp.array3d(dtype=wp.int32),
+    half_length: wp.array(dtype=float),
+):
+    """Bin each outline edge by its projected midpoint into a grid of ``cell``-pixel cells (counting pass),
+    and keep the longest half-length per camera (bounds the search radius). Zero both outputs first.
+    dim = K * E_cap."""
+    tid = wp.tid()
+    cap = outline.shape[1]
+    k = tid // cap
+    j = tid - k * cap
+    if j >= wp.min(counts[k], cap):
+        return
+    e = outline[k, j]
+    a = uv[k * num_vertices + edges[e, 0]]
+    b = uv[k * num_vertices + edges[e, 1]]
+    c = cell_of(0.5 * (a + b), cell, cell_counts.shape[1], cell_counts.shape[2])
+    wp.atomic_add(cell_counts, k, c[1], c[0], 1)
+    wp.atomic_max(half_length, k, 0.5 * wp.length(b - a))
+
+
+@wp.kernel(enable_backward=False)
+def fill_outline_cells(
+    edges: wp.array2d(dtype=wp.int32),
+    outline: wp.array2d(dtype=wp.int32),
+    counts: wp.array(dtype=wp.int32),
+    uv: wp.array(dtype=wp.vec2),
+    num_vertices: int,
+    cell: float,
+    cell_start: wp.array3d(dtype=wp.int32),
+    cell_fill: wp.array3d(dtype=wp.int32),
+    binned: wp.array(dtype=wp.int32),
+):
+    """Scatter outline edge ids into their cells: ``binned[cell_start[k, y, x] + slot]`` (``cell_start`` is
+    the exclusive prefix sum of the counting pass over the flattened (K, GH, GW) grid; zero ``cell_fill``
+    first). dim = K * E_cap."""
+    tid = wp.tid()
+    cap = outline.shape[1]
+    k = tid // cap
+    j = tid - k * cap
+    if j >= wp.min(counts[k], cap):
+        return
+    e = outline[k, j]
+    a = uv[k * num_vertices + edges[e, 0]]
+    b = uv[k * num_vertices + edges[e, 1]]
+    c = cell_of(0.5 * (a + b), cell, cell_start.shape[1], cell_start.shape[2])
+    slot = wp.atomic_add(cell_fill, k, c[1], c[0], 1)
+    binned[cell_start[k, c[1], c[0]] + slot] = e
+
+
+@wp.kernel(enable_backward=False)
+def match_contour_points(
+    points: wp.array2d(dtype=wp.vec2),
+    point_counts: wp.array(dtype=wp.int32),
+    edges: wp.array2d(dtype=wp.int32),
+    uv: wp.array(dtype=wp.vec2),
+    num_vertices: int,
+    cell: float,
+    cell_start: wp.array3d(dtype=wp.int32),
+    cell_fill: wp.array3d(dtype=wp.int32),
+    binned: wp.array(dtype=wp.int32),
+    half_length: wp.array(dtype=float),
+    match: wp.array2d(dtype=wp.int32),
+):
+    """match[k, i] = the outline edge (mesh edge id) nearest to observed contour point i of camera k, or -1.
+
+    Exact nearest segment by a ring search over the binned outline: rings of cells around the point's cell
+    are visited outward until no unvisited cell can hold a closer segment (a segment within distance d has
+    its midpoint within d + half_length[k]). dim = K * P."""
+    tid = wp.tid()
+    np_ = points.shape[1]
+    k = tid // np_
+    i = tid - k * np_
+    if i >= point_counts[k]:
+        return
+    gh = cell_start.shape[1]
+    gw = cell_start.shape[2]
+    p = points[k, i]
+    c = cell_of(p, cell, gh, gw)
+    # cells outside the grid are clamped into it, so distances below are measured from the clamped point
+    best = float(1.0e30)
+    best_e = int(-1)
+    base = k * num_vertices
+    hl = half_length[k]
+    rmax = wp.max(gh, gw)
+    r = int(0)
+    while r <= rmax:
+        y0 = c[1] - r
+        y1 = c[1] + r
+        x0 = c[0] - r
+        x1 = c[0] + r
+        for y in range(wp.max(y0, 0), wp.min(y1, gh - 1) + 1):
+            step = int(1)
+            if y != y0 and y != y1:
+                step = x1 - x0  # inner rows: only the two ends belong to the ring
+            if step < 1:
+                step = 1
+            x = x0
+            while x <= x1:
+                if x >= 0 and x < gw:
+                    s0 = cell_start[k, y, x]
+                    n = cell_fill[k, y, x]
+                    for q in range(n):
+                        e = binned[s0 + q]
+                        d2 = point_segment_distance_sq(p, uv[base + edges[e, 0]], uv[base + edges[e, 1]])
+                        if d2 < best:
+                            best = d2
+                            best_e = e
+                x += step
+        # every unvisited cell lies at least r * cell from the point (it is inside its own cell)
+        if best_e >= 0:
+            reach = float(r) * cell - hl
+            if reach > 0.0 and reach * reach >= best:
+                break
+        r += 1
+    match[k, i] = best_e
+
+
+@wp.kernel
+def accumulate_model_to_image(
+    edges: wp.array2d(dtype=wp.int32),
+    outline: wp.array2d(dtype=wp.int32),
+    counts: wp.array(dtype=wp.int32),
+    uv: wp.array(dtype=wp.vec2),
+    dist: wp.array3d(dtype=float),
+    weights: wp.array(dtype=float),
+    num_vertices: int,
+    samples: int,
+    robust: int,
+    robust_scale: float,
+    per_camera: wp.array(dtype=wp.float64),
+    total: wp.array(dtype=wp.float64),
+):
+    """Model outline -> observed signed distance map. Each outline edge is integrated with the midpoint rule
+    over ``samples`` points; one thread per point adds ``weights[k] * len / samples * rho(dist[k](m)^2)``.
+    dim = K * E_cap * samples."""
+    tid = wp.tid()
+    cap = outline.shape[1]
+    per_k = cap * samples
+    k = tid // per_k
+    r = tid - k * per_k
+    j = r // samples
+    s = r - j * samples
+    if j >= wp.min(counts[k], cap):
+        return
+    e = outline[k, j]
+    a = uv[k * num_vertices + edges[e, 0]]
+    b = uv[k * num_vertices + edges[e, 1]]
+    ln = wp.length(b - a)
+    t = (float(s) + 0.5) / float(samples)
+    m = a + t * (b - a)
+    if not in_image(dist, m):
+        return  # Eq. 5 only counts pixels on the image
+    d = sample_bilinear(dist, k, m)
+    val = weights[k] * ln / float(samples) * robust_rho(d * d, robust, robust_scale)
+    wp.atomic_add(per_camera, k, wp.float64(val))
+    wp.atomic_add(total, 0, wp.float64(val))
+
+
+@wp.kernel
+def accumulate_image_to_model(
+    points: wp.array2d(dtype=wp.vec2),
+    point_counts: wp.array(dtype=wp.int32),
+    match: wp.array2d(dtype=wp.int32),
+    edges: wp.array2d(dtype=wp.int32),
+    uv: wp.array(dtype=wp.vec2),
+    weights: wp.array(dtype=float),
+    num_vertices: int,
+    robust: int,
+    robust_scale: float,
+    per_camera: wp.array(dtype=wp.float64),
+    total: wp.array(dtype=wp.float64),
+):
+    """Observed contour -> model outline: per contour point (1 pixel of contour each),
+    ``weights[k] * rho(dist(p, matched segment)^2)``. dim = K * P."""
+    tid = wp.tid()
+    np_ = points.shape[1]
+    k = tid // np_
+    i = tid - k * np_
+    if i >= point_counts[k]:
+        return
+    e = match[k, i]
+    if e < 0:
+        return
+    base = k * num_vertices
+    d2 = point_segment_distance_sq(points[k, i], uv[base + edges[e, 0]], uv[base + edges[e, 1]])
+    val = weights[k] * robust_rho(d2, robust, robust_scale)
+    wp.atomic_add(per_camera, k, wp.float64(val))
+    wp.atomic_add(total, 0, wp.float64(val))

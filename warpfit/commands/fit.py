@@ -1,0 +1,64 @@
+"""``warpfit fit CAPTURE --out OUT``: fit the body model to every selected frame; write meshes, joints,
+parameters, overlays, summary.json and report.html (FORMATS.md)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser("fit", help="fit the body model to the silhouettes (OUT/<frame>/..., report.html)",
+                       description="Fit the PCA body model to the calibrated silhouettes of each selected frame: "
+                                   "visual hull -> hull skeleton -> pose init -> shape fit -> pose + shape "
+                                   "refinement. Later frames track from the previous one with one shape for the "
+                                   "sequence (--independent fits each frame on its own).")
+    p.add_argument("capture", help="capture folder (cameras.json or intri/extri.yml, masks/)")
+    p.add_argument("--out", required=True, help="output folder (must not lie inside the capture's masks/)")
+    p.add_argument("--frames", default=None, help="frames: '3', '0:10', '0,2,5' (default: all)")
+    p.add_argument("--cameras", default=None, help="comma-separated camera names to use (default: all)")
+    p.add_argument("--device", default=None, help="cpu, cuda, cuda:1 (default: CUDA when present)")
+    p.add_argument("--resume", action="store_true", help="skip frames whose output folder is complete")
+    p.add_argument("--independent", action="store_true",
+                   help="fit every frame on its own (shape and pose), as the paper does, instead of tracking")
+    p.add_argument("--hull-resolution", type=int, default=None, help="voxels along the hull box's longest side")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def print_table(results, file=None) -> None:
+    """A short per-frame table: IoU, Eq. 5 after the last stage, time (and ground-truth error if known)."""
+    import sys
+
+    file = file or sys.stdout
+    gt = any(r.metrics.get("ground_truth") for r in results)
+    head = f"{'frame':>6} {'mean IoU':>8} {'min IoU':>7} {'Eq.5':>9} {'time s':>7}"
+    if gt:
+        head += f" {'surf mm':>7} {'p95 mm':>7} {'joint mm':>8}"
+    print(head, file=file)
+    for r in results:
+        m = r.metrics
+        obj = m.get("objective") or {}
+        last = obj[list(obj)[-1]]["eq5"] if obj else float("nan")
+        t = m.get("total_s")
+        line = (f"{r.frame:>6d} {m['mean_iou']:>8.4f} {min(m['iou'].values()):>7.4f} {last:>9.4g} "
+                f"{(t if t is not None else float('nan')):>7.2f}" + (" (resumed)" if m.get("resumed") else ""))
+        g = m.get("ground_truth")
+        if gt and g:
+            line += (f" {g.get('surface_mean_mm', float('nan')):>7.2f} {g.get('surface_p95_mm', float('nan')):>7.2f}"
+                     f" {g.get('joint_mean_mm', float('nan')):>8.1f}")
+        print(line, file=file)
+
+
+def run(args) -> int:
+    import os
+
+    from ..fit import fit
+
+    options = {}
+    if args.hull_resolution is not None:
+        options["hull_resolution"] = args.hull_resolution
+    results = fit(args.capture, args.frames, cameras=args.cameras, device=args.device, out=args.out,
+                  resume=args.resume, independent=args.independent, progress=not args.no_progress, **options)
+    print_table(results)
+    print(f"report: {os.path.join(os.path.abspath(args.out), 'report.html')}")
+    return 0

@@ -1,0 +1,43 @@
+"""``warpfit hull CAPTURE --out OUT``: carve and mesh the visual hull of each frame."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser("hull", help="carve the visual hull of each frame (OUT/<frame>/visual_hull.ply)",
+                       description="Carve the visual hull of each selected frame from the masks and write "
+                                   "OUT/<frame>/visual_hull.ply (binary PLY, metres, world frame).")
+    p.add_argument("capture", help="capture folder (cameras.json or intri/extri.yml, masks/)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--frames", default=None, help="frames: '3', '0:10', '0,2,5' (default: all)")
+    p.add_argument("--resolution", type=int, default=256, help="voxels along the hull box's longest axis")
+    p.add_argument("--tolerance", type=int, default=0, help="keep voxels missed by at most this many cameras")
+    p.add_argument("--smooth", type=int, default=0, help="Taubin smoothing iterations of the mesh")
+    p.add_argument("--device", default=None, help="cpu, cuda, cuda:1 (default: CUDA when present)")
+    return p
+
+
+def run(args) -> int:
+    import os
+    import time
+
+    from ..capture import Capture
+    from ..frames import parse_frames
+    from ..hull import carve_hull, hull_mesh, write_mesh_ply
+
+    cap = Capture.open(args.capture)
+    frames = parse_frames(args.frames, cap.frames)
+    for frame in frames:
+        t0 = time.perf_counter()
+        grid = carve_hull(cap, frame, resolution=args.resolution, tolerance=args.tolerance, device=args.device)
+        mesh = hull_mesh(grid, smooth=args.smooth, device=args.device)
+        folder = os.path.join(args.out, f"{frame:06d}")
+        write_mesh_ply(os.path.join(folder, "visual_hull.ply"), mesh)
+        # HOOK (skeleton helper): extract hull_skeleton.json from `grid` here, e.g.
+        #   from ..skeleton import hull_skeleton; write_json(os.path.join(folder, "hull_skeleton.json"), ...)
+        print(f"frame {frame:06d}: {grid.dims[0]}x{grid.dims[1]}x{grid.dims[2]} voxels of {grid.voxel_size * 1000:.1f} mm, "
+              f"volume {grid.volume * 1000:.1f} L, {len(mesh.faces)} faces, {time.perf_counter() - t0:.2f} s"
+              + (f" (skipped empty masks: {', '.join(grid.skipped)})" if grid.skipped else ""))
+    return 0

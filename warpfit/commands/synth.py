@@ -1,0 +1,50 @@
+"""``warpfit synth OUT``: write a synthetic capture folder with ground truth (FORMATS.md)."""
+
+from __future__ import annotations
+
+import argparse
+
+POSE_KINDS = "apose, arms_down, arm_raised, elbows_bent, stride, crouch"  # = warpfit.poses.POSE_KINDS
+
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser("synth", help="write a synthetic capture (random body, camera ring, masks, ground truth)",
+                       description="Draw a random body of the model in a random pose, place N cameras on a ring "
+                                   "around it (radius 3.5-4.5 m, height 1-2.5 m, the person filling 60-80 %% of "
+                                   "the image height), rasterize its silhouettes and write a capture folder: "
+                                   "cameras.json, intri.yml + extri.yml, masks/<cam>/<frame>.png and "
+                                   "gt/<frame>/body.ply, joints.json, params.json. The same seed gives the same "
+                                   "files.")
+    p.add_argument("out", metavar="OUT", help="output folder (absent or empty, unless --overwrite)")
+    p.add_argument("--cameras", type=int, default=8, metavar="N", help="number of cameras, 1-64 (default 8)")
+    p.add_argument("--size", type=int, default=1004, metavar="PX",
+                   help="image width = height in pixels, 32-4096 (default 1004, as MPI08)")
+    p.add_argument("--frames", type=int, default=None, metavar="N",
+                   help="number of frames (default 1; 25 with --motion walk)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--noise", default="none", metavar="none|realistic",
+                   help="'realistic' imitates background subtraction: 1-2 px erosion/dilation, ragged "
+                        "outlines, holes, a floor shadow, a false-positive blob in one camera (default none)")
+    p.add_argument("--motion", default="static", metavar="static|walk",
+                   help="'walk': a walking sequence at 1.2 m/s, 25 fps (default static: one pose)")
+    p.add_argument("--pose", default=None, metavar="KIND", help=f"pose kind ({POSE_KINDS}; default random)")
+    p.add_argument("--distortion", action="store_true", help="small lens distortion (k1 +-0.02) on some cameras")
+    p.add_argument("--device", default=None, help="where masks are rasterized: cpu, cuda (default: CUDA when present)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace masks/, gt/ and the calibration files of an existing OUT")
+    return p
+
+
+def run(args) -> int:
+    import time
+
+    from ..synth import synthesize
+
+    frames = args.frames if args.frames is not None else (25 if args.motion == "walk" else 1)
+    t0 = time.perf_counter()
+    root = synthesize(args.out, cameras=args.cameras, size=args.size, frames=frames, seed=args.seed,
+                      noise=args.noise, motion=args.motion, pose=args.pose, distortion=args.distortion,
+                      device=args.device, overwrite=args.overwrite, progress=True)
+    print(f"synth: wrote {root} ({args.cameras} cameras, {args.size}x{args.size}, {frames} frame(s), "
+          f"noise {args.noise}, motion {args.motion}, seed {args.seed}) in {time.perf_counter() - t0:.1f} s")
+    return 0

@@ -1,0 +1,326 @@
+"""The smooth silhouette objective the fitter minimises, its adjoint (``wp.Tape``) and the exact Eq. 5 report.
+
+The paper's cost (Eq. 4-5) on binary silhouettes, per camera k with observed mask S and model mask S_m,
+
+    E = sum_k d(S_m, S) + d(S, S_m),      d(S, T) = sum_ij S_ij D_ij(T) / (sum_ij S_ij)^1.5,
+
+is piecewise constant in the model parameters. For a small misalignment it equals a contour integral: the
+pixels of S_m outside S form a band along the model outline whose depth is D(S) there, so
+``sum S_m D(S) ~= int_{outline of S_m} D_S^2 / 2 ds`` (likewise the other way round). The fitter minimises
+that smooth form (``E_smooth``):
+
+    E_smooth = sum_k w_k [ sum_{e in outline_k} sum_{s=1..n} len_e / n * rho(Dsigned_k(m_es)^2)     (model -> image)
+                         + sum_{p in contour_k} rho(dist(p, seg_{c(p)})^2) ],                        (image -> model)
+    w_k = 1 / (2 A_k^1.5),  A_k = observed area of camera k in pixels,
+
+* outline_k: mesh edges whose two faces face opposite ways in camera k and which lie on the outer boundary of
+  the current model mask (a pixel 1.5 px beside the projected edge midpoint is background); chosen each
+  evaluation (forward only, not differentiated);
+* m_es: midpoint-rule samples along the projected edge; Dsigned_k: the observed mask's signed distance to its
+  boundary (pixels, + outside, - inside, bilinearly sampled), so outline parts inside S are pushed out too;
+  samples outside the image are skipped (a person cut by the image border is not penalised there);
+* contour_k: points on the observed boundary (midpoints between 4-neighbour inside/outside pixel pairs,
+  1 px of contour each); c(p): the nearest projected outline edge, found each evaluation (forward only);
+* rho: ``"l2"`` (d^2), ``"huber"`` or ``"gm"`` (Geman-McClure) with ``robust_scale`` pixels.
+
+Both terms have units px^3, like Eq. 4's numerator, and w_k makes them scale free as in Eq. 5, so values at
+different pyramid levels compare. w_k uses the *observed* area (a constant): the smooth form has no incentive
+to grow or shrink the model through the denominator. The gradient (w.r.t. vertices, and through the body
+model w.r.t. shape/pose) is the exact derivative of E_smooth for the frozen selection.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .checks import check_mask_batch
+from .errors import ShapeError
+from .runtime import resolve_device, warp
+
+__all__ = ["Objective", "mesh_edges", "signed_distance", "contour_points", "mask_iou"]
+
+
+def mesh_edges(faces) -> tuple[np.ndarray, np.ndarray]:
+    """Unique edges of a triangle mesh and their adjacent faces.
+
+    faces: (F, 3) int. Returns (edges (E, 2) int32 with edges[:, 0] < edges[:, 1], edge_faces (E, 2) int32:
+    the first two faces holding the edge; -1 in column 1 for a border edge).
+    """
+    f = np.asarray(faces, dtype=np.int64)
+    if f.ndim != 2 or f.shape[1] != 3:
+        raise ShapeError(f"argument 'faces' expects shape (F, 3) but got {f.shape}")
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]], axis=0)
+    fid = np.tile(np.arange(len(f)), 3)
+    e.sort(axis=1)
+    key = e[:, 0] * (int(f.max(initial=0)) + 1) + e[:, 1]
+    order = np.argsort(key, kind="stable")
+    key, e, fid = key[order], e[order], fid[order]
+    first = np.ones(len(key), bool)
+    first[1:] = key[1:] != key[:-1]
+    starts = np.flatnonzero(first)
+    edges = e[starts].astype(np.int32)
+    ef = np.full((len(starts), 2), -1, np.int32)
+    ef[:, 0] = fid[starts]
+    nxt = starts + 1
+    has2 = nxt < len(key)
+    has2[has2] = ~first[nxt[has2]]
+    ef[has2, 1] = fid[nxt[has2]]
+    return edges, ef
+
+
+def signed_distance(mask) -> np.ndarray:
+    """Signed distance to a mask's boundary, (H, W) mask -> (H, W) float32 pixels: + outside, - inside.
+
+    The boundary lies half a pixel from the pixel centres next to it: outside, ``D = edt(outside) - 0.5``;
+    inside, ``D = -(edt(inside) - 0.5)``. An empty mask gives a large constant (the camera then has weight 0);
+    a full one gives -(distance to the image border + 0.5).
+    """
+    from scipy import ndimage
+
+    m = np.asarray(mask) != 0
+    h, w = m.shape
+    big = float(h + w)
+    if not m.any():
+        return np.full((h, w), big, np.float32)
+    out = ndimage.distance_transform_edt(~m) - 0.5
+    if m.all():
+        yy, xx = np.mgrid[0:h, 0:w]
+        inside = np.minimum(np.minimum(yy + 1, h - yy), np.minimum(xx + 1, w - xx)) - 0.5
+    else:
+        inside = ndimage.distance_transform_edt(m) - 0.5
+    return np.where(m, -inside, out).astype(np.float32)
+
+
+def contour_points(mask) -> np.ndarray:
+    """Observed contour samples: midpoints between 4-neighbour inside/outside pixel pairs.
+
+    mask: (H, W). Returns (P, 2) float32 pixel coordinates (u, v). Pairs across the image border are not
+    contour (the person may continue outside the image).
+    """
+    m = np.asarray(mask) != 0
+    pts = []
+    dx = m[:, 1:] != m[:, :-1]
+    y, x = np.nonzero(dx)
+    pts.append(np.stack([x + 0.5, y.astype(np.float64)], axis=1))
+    dy = m[1:, :] != m[:-1, :]
+    y, x = np.nonzero(dy)
+    pts.append(np.stack([x.astype(np.float64), y + 0.5], axis=1))
+    return np.concatenate(pts, axis=0).astype(np.float32)
+
+
+def mask_iou(a, b) -> np.ndarray:
+    """Per-camera IoU of two (K, H, W) mask batches (1.0 where both are empty)."""
+    a = np.asarray(a) != 0
+    b = np.asarray(b) != 0
+    inter = (a & b).reshape(len(a), -1).sum(1)
+    union = (a | b).reshape(len(a), -1).sum(1)
+    return np.where(union > 0, inter / np.maximum(union, 1), 1.0)
+
+
+class Objective:
+    """The smooth silhouette objective for fixed cameras, observed masks and mesh topology.
+
+    cameras: K :class:`~warpfit.cameras.Camera` (already scaled to the masks' resolution);
+    masks: (K, H, W) observed silhouettes, nonzero = person, H/W = the cameras' largest height/width;
+    faces: (F, 3) int; num_vertices: V; robust: ``"l2" | "huber" | "gm"``; robust_scale: pixels at this
+    resolution; samples: midpoint-rule points per outline edge; outline_offset: pixels (outline test);
+    grid_cell: pixels per bin of the outline grid used by the nearest-edge search (speed only).
+
+    Everything is allocated here once; an evaluation only launches (graph-capturable on CUDA):
+
+    >>> obj = Objective(cameras, masks, faces, V, device="cpu")
+    >>> e, grad = obj.value_and_grad(vertices)        # NumPy (V, 3) metres -> (float, (V, 3))
+
+    or, inside a larger tape (the body model upstream):
+
+    >>> tape = wp.Tape()
+    >>> with tape: verts = ...                        # (V,) vec3, requires_grad
+    >>> obj.evaluate(verts, tape)                     # selection (not recorded) + terms (recorded)
+    >>> tape.backward(obj.total)                      # obj.total: (1,) float64
+    """
+
+    def __init__(self, cameras, masks, faces, num_vertices: int, *, device=None, robust: str = "l2",
+                 robust_scale: float = 3.0, samples: int = 2, outline_offset: float = 1.5,
+                 outline_capacity: int | None = None, grid_cell: float = 4.0):
+        wp = warp()
+        from .cameras import camera_args
+        from .ops import silhouette as ops
+        from .ops.raster import RasterPlan
+
+        if robust not in ops.ROBUST:
+            raise ShapeError(f"argument 'robust' expects one of {sorted(ops.ROBUST)} but got {robust!r}")
+        self.device = resolve_device(device)
+        self.cameras = list(cameras)
+        m = check_mask_batch("masks", masks, allow_2d=False)
+        K, H, W = m.shape
+        if K != len(self.cameras):
+            raise ShapeError(f"argument 'masks' expects {len(self.cameras)} cameras (one per camera) but got {K}")
+        want = (max(c.height for c in self.cameras), max(c.width for c in self.cameras))
+        if (H, W) != want:
+            raise ShapeError(f"argument 'masks' expects (K, H, W) = ({K}, {want[0]}, {want[1]}) for these cameras "
+                             f"but got {m.shape}")
+        self.K, self.H, self.W = K, H, W
+        self.observed = (m != 0).astype(np.uint8)
+        self.num_vertices = int(num_vertices)
+        f = np.ascontiguousarray(np.asarray(faces), dtype=np.int32)
+        self.faces_np = f
+        self.edges_np, self.edge_faces_np = mesh_edges(f)
+        self.robust, self.robust_scale = robust, float(robust_scale)
+        self.samples, self.outline_offset = int(samples), float(outline_offset)
+
+        dev = self.device
+        self.area = self.observed.reshape(K, -1).sum(1).astype(np.float64)
+        self.weights_np = np.where(self.area > 0, 0.5 / np.maximum(self.area, 1.0) ** 1.5, 0.0).astype(np.float32)
+        dist = np.stack([signed_distance(mk) for mk in self.observed])
+        pts = [contour_points(mk) for mk in self.observed]
+        P = max(1, max(len(p) for p in pts))
+        pts_pad = np.zeros((K, P, 2), np.float32)
+        for k, p in enumerate(pts):
+            pts_pad[k, : len(p)] = p
+        self.point_counts_np = np.array([len(p) for p in pts], np.int32)
+
+        self.cams = camera_args(self.cameras, dev)
+        self.faces = wp.array(f, dtype=wp.int32, device=dev)
+        self.edges = wp.array(self.edges_np, dtype=wp.int32, device=dev)
+        self.edge_faces = wp.array(self.edge_faces_np, dtype=wp.int32, device=dev)
+        self.dist = wp.array(dist, dtype=wp.float32, device=dev)
+        self.observed_wp = wp.array(self.observed, dtype=wp.uint8, device=dev)
+        self.points = wp.array(pts_pad, dtype=wp.vec2, device=dev)
+        self.point_counts = wp.array(self.point_counts_np, dtype=wp.int32, device=dev)
+        self.weights = wp.array(self.weights_np, dtype=wp.float32, device=dev)
+        # outline edges per camera are a few thousand; kernels run over the capacity, so keep it tight and
+        # grow it when an evaluation overflows (grow_if_needed)
+        cap = int(outline_capacity or min(len(self.edges_np), 4096))
+        n = K * self.num_vertices
+        self.uv = wp.zeros(n, dtype=wp.vec2, device=dev, requires_grad=True)
+        self.depth = wp.zeros(n, dtype=wp.float32, device=dev)
+        self.facing = wp.zeros(K * len(f), dtype=wp.int8, device=dev)
+        self.counts = wp.zeros(K, dtype=wp.int32, device=dev)
+        self.outline = wp.zeros((K, cap), dtype=wp.int32, device=dev)
+        self.match = wp.zeros((K, P), dtype=wp.int32, device=dev)
+        self.per_camera_m2i = wp.zeros(K, dtype=wp.float64, device=dev, requires_grad=True)
+        self.per_camera_i2m = wp.zeros(K, dtype=wp.float64, device=dev, requires_grad=True)
+        self.total = wp.zeros(1, dtype=wp.float64, device=dev, requires_grad=True)
+        self._sel_uv = wp.zeros(n, dtype=wp.vec2, device=dev)
+        self._sel_depth = wp.zeros(n, dtype=wp.float32, device=dev)
+        self.grid = ops.OutlineGrid(K, H, W, cap, cell=grid_cell, device=dev)
+        self.raster = RasterPlan(self.cameras, f, self.num_vertices, device=dev)
+        self._ops = ops
+
+    # --- one evaluation -----------------------------------------------------------------------------------
+    def select(self, vertices):
+        """Forward-only part: project, classify faces, render the model mask, pick outline edges, match the
+        observed contour. vertices: (V,) wp.array(vec3) on this device. Not recorded on any tape."""
+        ops = self._ops
+        ops.project_vertices(vertices, self.cams, uv=self._sel_uv, depth=self._sel_depth, record_tape=False)
+        ops.classify_faces(self.faces, self._sel_uv, self._sel_depth, self.cams, out=self.facing)
+        model_mask = self.raster.run(vertices)
+        ops.select_outline_edges(self.edges, self.edge_faces, self.facing, self._sel_uv, model_mask,
+                                 offset=self.outline_offset, counts=self.counts, outline=self.outline)
+        ops.bin_outline_edges(self.edges, self.outline, self.counts, self._sel_uv, self.grid)
+        ops.match_contour_points(self.points, self.point_counts, self.edges, self._sel_uv, self.grid,
+                                 match=self.match)
+
+    def record(self, vertices):
+        """Differentiable part (record it on a tape): zero the accumulators, project, add both terms into
+        ``self.total`` (1,) float64 and ``self.per_camera_m2i`` / ``self.per_camera_i2m`` (K,) float64."""
+        ops = self._ops
+        for a in (self.total, self.per_camera_m2i, self.per_camera_i2m):
+            a.zero_()
+        ops.project_vertices(vertices, self.cams, uv=self.uv, depth=self.depth)
+        ops.accumulate_model_to_image(self.edges, self.outline, self.counts, self.uv, self.dist, self.weights,
+                                      samples=self.samples, robust=self.robust, robust_scale=self.robust_scale,
+                                      per_camera=self.per_camera_m2i, total=self.total)
+        ops.accumulate_image_to_model(self.points, self.point_counts, self.match, self.edges, self.uv,
+                                      self.weights, robust=self.robust, robust_scale=self.robust_scale,
+                                      per_camera=self.per_camera_i2m, total=self.total)
+
+    def grow_if_needed(self) -> bool:
+        """After an evaluation: when a camera had more outline edges than the capacity (some were dropped),
+        enlarge the buffers and return True (the caller re-evaluates). Reads ``counts`` (a device sync)."""
+        wp = warp()
+        need = int(self.counts.numpy().max(initial=0))
+        cap = self.outline.shape[1]
+        if need <= cap:
+            return False
+        cap = min(len(self.edges_np), max(need + need // 4, 2 * cap))
+        self.outline = wp.zeros((self.K, cap), dtype=wp.int32, device=self.device)
+        self.grid = self._ops.OutlineGrid(self.K, self.H, self.W, cap, cell=self.grid.cell, device=self.device)
+        return True
+
+    def zero_grad(self):
+        """Zero the gradient buffers this objective owns (call before each backward pass)."""
+        for a in (self.uv, self.total, self.per_camera_m2i, self.per_camera_i2m):
+            a.grad.zero_()
+
+    def evaluate(self, vertices, tape=None):
+        """Select (not recorded), then record the terms on ``tape`` (a ``wp.Tape``; None: no tape).
+        Does not synchronise; read ``self.total`` for the value."""
+        self.select(vertices)
+        if tape is None:
+            self.record(vertices)
+        else:
+            with tape:
+                self.record(vertices)
+
+    def value_and_grad(self, vertices, *, frozen: bool = False):
+        """vertices: (V, 3) NumPy metres -> (E_smooth float, dE/dvertices (V, 3) float64 NumPy).
+
+        frozen: keep the outline / correspondences of the previous call (for finite differences)."""
+        wp = warp()
+        v = wp.array(np.asarray(vertices, np.float32).reshape(-1, 3), dtype=wp.vec3, device=self.device,
+                     requires_grad=True)
+        if not frozen:
+            self.select(v)
+            if self.grow_if_needed():
+                self.select(v)
+        tape = wp.Tape()
+        with tape:
+            self.record(v)
+        self.zero_grad()
+        tape.backward(self.total)
+        return float(self.total.numpy()[0]), v.grad.numpy().astype(np.float64)
+
+    def value(self, vertices, *, frozen: bool = False) -> float:
+        """E_smooth at (V, 3) NumPy vertices (no gradient)."""
+        wp = warp()
+        v = wp.array(np.asarray(vertices, np.float32).reshape(-1, 3), dtype=wp.vec3, device=self.device)
+        if not frozen:
+            self.select(v)
+            if self.grow_if_needed():
+                self.select(v)
+        self.record(v)
+        return float(self.total.numpy()[0])
+
+    def selection(self) -> dict:
+        """The current selection as NumPy: outline edge ids per camera, contour points and their matches."""
+        counts = np.minimum(self.counts.numpy(), self.outline.shape[1])
+        outline = self.outline.numpy()
+        match = self.match.numpy()
+        pts = self.points.numpy()
+        return {
+            "outline": [np.sort(outline[k, : counts[k]]) for k in range(self.K)],
+            "points": [pts[k, : self.point_counts_np[k]] for k in range(self.K)],
+            "match": [match[k, : self.point_counts_np[k]] for k in range(self.K)],
+        }
+
+    def terms(self) -> dict:
+        """Per-camera terms of the last evaluation: {"model_to_image": (K,), "image_to_model": (K,)}."""
+        return {"model_to_image": self.per_camera_m2i.numpy().copy(), "image_to_model": self.per_camera_i2m.numpy().copy()}
+
+    # --- exact report -------------------------------------------------------------------------------------
+    def exact(self, vertices) -> dict:
+        """The paper's Eq. 5 on rasterized masks and per-camera IoU at (V, 3) NumPy or (V,) Warp vertices.
+
+        Returns {"eq5": float, "eq5_per_camera": (K,), "iou": (K,), "model_masks": (K, H, W) uint8}."""
+        wp = warp()
+        from .ops import silhouette_cost
+
+        v = vertices
+        if not isinstance(v, wp.array):
+            v = wp.array(np.asarray(v, np.float32).reshape(-1, 3), dtype=wp.vec3, device=self.device)
+        mm = self.raster.run(v)
+        total, per = silhouette_cost(mm, self.observed_wp)
+        masks = mm.numpy().copy()
+        return {"eq5": float(total), "eq5_per_camera": np.asarray(per), "iou": mask_iou(masks, self.observed),
+                "model_masks": masks}

@@ -1,0 +1,320 @@
+"""Exact Euclidean distance transforms of mask batches and the paper's silhouette cost (Eq. 4-5).
+
+Public API:
+
+- :func:`distance_transform` -- one call, allocates its result (NumPy in -> NumPy out, Warp in -> Warp out).
+- :class:`DistanceTransform` -- a plan with preallocated buffers for a fixed shape; ``run()`` only launches
+  (no allocation, no host sync), so the fitter can call it every iteration or capture it in a CUDA graph.
+- :func:`silhouette_cost` -- ``E = sum_k d(S_m^k, S^k) + d(S^k, S_m^k)``.
+
+Conventions: distances in pixels (voxels), pixel centres at integer coordinates, unit spacing on every axis.
+``D(T)`` is 0 on the set elements of ``T`` and the Euclidean distance to the nearest set element elsewhere;
+``inside=True`` gives the distance to the nearest *unset* element instead (0 on unset elements), i.e.
+``scipy.ndimage.distance_transform_edt(mask != 0)``. A mask with no site (no set element, or with
+``inside=True`` no unset element) gives ``+inf`` everywhere and feature indices ``-1``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..checks import _fmt_shape, check_ndim
+from ..errors import ShapeError
+from ..runtime import resolve_device, warp
+
+__all__ = ["DistanceTransform", "distance_transform", "silhouette_cost"]
+
+_MAX_SIDE = 4096  # keeps squared distances (<= 3 * 4096^2) and breakpoint numerators inside int32
+_MAX_ELEMENTS = 2**31 - 1  # feature indices are flat int32
+
+
+def _is_warp_array(x) -> bool:
+    if type(x).__module__.startswith("numpy"):
+        return False
+    try:
+        wp = warp()
+    except Exception:
+        return False
+    return isinstance(x, wp.array)
+
+
+def _check_spatial(name: str, shape, ndim: int):
+    if ndim not in (2, 3):
+        raise ShapeError(f"argument 'ndim' expects 2 or 3 but got {ndim!r}")
+    layout = "(H, W) or (K, H, W)" if ndim == 2 else "(D, H, W) or (B, D, H, W)"
+
+    class _S:  # check_ndim wants .ndim / .shape
+        pass
+
+    s = _S()
+    s.ndim, s.shape = len(shape), tuple(shape)
+    check_ndim(name, s, (ndim, ndim + 1), layout)
+    if any(int(d) <= 0 for d in shape):
+        raise ShapeError(f"argument '{name}' expects non-empty {layout} but got {_fmt_shape(shape)}")
+    spatial = tuple(int(d) for d in shape[-ndim:])
+    if max(spatial) > _MAX_SIDE:
+        raise ShapeError(
+            f"argument '{name}' expects spatial sides <= {_MAX_SIDE} but got {_fmt_shape(shape)}"
+        )
+    if int(np.prod(shape, dtype=np.int64)) > _MAX_ELEMENTS:
+        raise ShapeError(f"argument '{name}' expects fewer than 2^31 elements but got {_fmt_shape(shape)}")
+    return spatial
+
+
+def _line_set(kernels, full_shape, axis: int):
+    """Lines along ``axis`` of a contiguous buffer of ``full_shape``; returns (LineSet, number of lines)."""
+    stride = int(np.prod(full_shape[axis + 1 :], dtype=np.int64))
+    length = int(full_shape[axis])
+    ls = kernels.LineSet()
+    ls.length = length
+    ls.stride = stride
+    ls.inner_count = stride
+    ls.outer_stride = length * stride
+    total = int(np.prod(full_shape, dtype=np.int64))
+    return ls, total // length
+
+
+class DistanceTransform:
+    """A distance-transform plan for masks of one fixed ``shape`` on one device.
+
+    shape: (H, W) or (K, H, W) for ``ndim=2``; (D, H, W) or (B, D, H, W) for ``ndim=3``.
+    After construction ``run(masks)`` launches 2 (2D) or 3 (3D) kernels, plus one when ``return_indices``,
+    into preallocated buffers and returns them:
+
+    - ``distance``: Warp float32 array of ``shape``, pixels; ``+inf`` where the image has no site.
+    - ``indices`` (only with ``return_indices``): Warp int32 array ``shape + (ndim,)``, the (row, col) --
+      (z, y, x) in 3D -- of a nearest site inside the same image/volume, ``-1`` where there is none.
+      For a (B, D, H, W) batch it is (B * D, H, W, 3) (Warp arrays have at most 4 dimensions).
+
+    ``run`` allocates nothing and never synchronises, so it can be recorded with ``wp.ScopedCapture``
+    (call it once before capturing, so each mask dtype's kernel overload is compiled). The returned arrays
+    are the plan's own buffers: the next ``run`` overwrites them.
+    """
+
+    def __init__(self, shape, *, ndim: int = 2, inside: bool = False, return_indices: bool = False, device=None,
+                 method: str = "auto", band: int = 32):
+        wp = warp()
+        from ..kernels import distance as kernels
+
+        self._k = kernels
+        self.shape = tuple(int(d) for d in shape)
+        self.ndim = int(ndim)
+        self.spatial = _check_spatial("shape", self.shape, self.ndim)
+        self.inside = bool(inside)
+        self.return_indices = bool(return_indices)
+        self.device = resolve_device(device)
+        if method not in ("auto", "lines", "bands"):
+            raise ShapeError(f"argument 'method' expects 'auto', 'lines' or 'bands' but got {method!r}")
+        # one thread per line suits a single-threaded CPU; a GPU needs the banded kernels' parallelism
+        self.method = ("bands" if self.device.is_cuda else "lines") if method == "auto" else method
+        self.band = int(band)
+        if self.band < 1:
+            raise ShapeError(f"argument 'band' expects a positive integer but got {band!r}")
+        full = self.shape if len(self.shape) == self.ndim + 1 else (1,) + self.shape
+        self._full = full
+        n = int(np.prod(full, dtype=np.int64))
+        self.size = n
+        dev = self.device
+        # the last axis is done first (1D), then parabola passes over the other spatial axes, innermost first
+        axes = list(range(len(full) - 1, len(full) - 1 - self.ndim, -1))
+        self._passes = [_line_set(kernels, full, a) for a in axes]
+        self._sq = [wp.empty(n, dtype=wp.int32, device=dev) for _ in range(2 if self.ndim == 3 else 1)]
+        self._v = wp.empty(n, dtype=wp.int32, device=dev)
+        self._zn = wp.empty(n, dtype=wp.int32, device=dev)
+        self._zd = wp.empty(n, dtype=wp.int32, device=dev)
+        self._dist = wp.empty(n, dtype=wp.float32, device=dev)
+        self.distance = self._dist.reshape(self.shape)
+        if self.return_indices:
+            self._feat = [wp.empty(n, dtype=wp.int32, device=dev) for _ in range(2)]
+            self._coords = wp.empty((n, self.ndim), dtype=wp.int32, device=dev)
+            ishape = self.shape + (self.ndim,)
+            if len(ishape) > 4:  # Warp arrays have at most 4 dims: (B, D, H, W, 3) -> (B * D, H, W, 3)
+                ishape = (self.shape[0] * self.shape[1],) + self.shape[2:] + (self.ndim,)
+            self.indices = self._coords.reshape(ishape)
+        else:
+            dummy = wp.empty(1, dtype=wp.int32, device=dev)
+            self._feat = [dummy, dummy]
+            self._coords = None
+            self.indices = None
+        if self.method == "bands":
+            # per pass: chunk/band summaries (first/last site per chunk; argmin per band start)
+            ls0, lines0 = self._passes[0]
+            self._nchunks = -(-ls0.length // self.band)
+            self._first = wp.empty(lines0 * self._nchunks, dtype=wp.int32, device=dev)
+            self._last = wp.empty(lines0 * self._nchunks, dtype=wp.int32, device=dev)
+            self._nbands = [-(-ls.length // self.band) for ls, _ in self._passes]
+            self._karg = wp.empty(max(lines * (nb + 1) for (_, lines), nb in zip(self._passes, self._nbands)),
+                                  dtype=wp.int32, device=dev)
+        self._dummy_f = wp.empty(1, dtype=wp.float32, device=dev)
+        self._dummy_i = wp.empty(1, dtype=wp.int32, device=dev)
+
+    def _check_masks(self, masks):
+        wp = warp()
+        if not isinstance(masks, wp.array):
+            raise ShapeError(f"argument 'masks' expects a warp.array but got {type(masks).__name__}")
+        if tuple(masks.shape) != self.shape:
+            raise ShapeError(
+                f"argument 'masks' expects shape {_fmt_shape(self.shape)} but got {_fmt_shape(masks.shape)}"
+            )
+        if masks.device != self.device:
+            raise ShapeError(f"argument 'masks' expects device {self.device} but got {masks.device}")
+        if not masks.is_contiguous:
+            raise ShapeError("argument 'masks' expects a contiguous warp.array")
+        if hasattr(masks.dtype, "_shape_"):  # vector/matrix dtypes
+            raise ShapeError(f"argument 'masks' expects a scalar dtype but got {masks.dtype.__name__}")
+
+    def run(self, masks):
+        """masks: warp.array of ``shape`` on the plan's device, any scalar dtype, nonzero = set.
+        Returns ``distance`` or ``(distance, indices)`` (the plan's buffers)."""
+        wp = warp()
+        self._check_masks(masks)
+        k = self._k
+        flat = masks.flatten()
+        wf = 1 if self.return_indices else 0
+        dev = self.device
+        inside = 1 if self.inside else 0
+        bands = self.method == "bands"
+        ls, lines = self._passes[0]
+        if bands:
+            nc, band = self._nchunks, self.band
+            wp.launch(k.edt_chunk_sites, dim=lines * nc, device=dev,
+                      inputs=[flat, ls, inside, band, nc, self._first, self._last])
+            wp.launch(k.edt_chunk_fill, dim=lines * nc, device=dev,
+                      inputs=[flat, ls, inside, band, nc, self._first, self._last, self._sq[0], self._feat[0], wf])
+        else:
+            wp.launch(k.edt_first_pass, dim=lines, device=dev,
+                      inputs=[flat, ls, inside, self._sq[0], self._feat[0], wf])
+        src = 0
+        for j, (ls, lines) in enumerate(self._passes[1:], start=1):
+            final = 1 if j == len(self._passes) - 1 else 0
+            dst = 1 - src
+            outs = [self._dummy_i if final else self._sq[dst], self._feat[dst], self._dist if final else self._dummy_f]
+            if bands:
+                nb = self._nbands[j]
+                wp.launch(k.edt_band_argmin, dim=lines * (nb + 1), device=dev,
+                          inputs=[self._sq[src], ls, lines, self.band, nb, self._karg])
+                wp.launch(k.edt_band_fill, dim=lines * nb, device=dev,
+                          inputs=[self._sq[src], self._feat[src], ls, lines, self.band, nb, self._karg,
+                                  self._v, self._zn, self._zd, wf, final, *outs])
+            else:
+                wp.launch(k.edt_parabola_pass, dim=lines, device=dev,
+                          inputs=[self._sq[src], self._feat[src], ls, self._v, self._zn, self._zd, wf, final, *outs])
+            src = dst
+        if not self.return_indices:
+            return self.distance
+        sp = (0,) * (3 - self.ndim) + self.spatial
+        wp.launch(k.edt_feature_coords, dim=self.size, device=dev,
+                  inputs=[self._feat[src], int(np.prod(self.spatial)), self.ndim, wp.vec3i(*sp), self._coords])
+        return self.distance, self.indices
+
+
+def _host_masks(name: str, masks) -> np.ndarray:
+    a = np.asarray(masks)
+    if a.dtype == object or a.dtype.kind not in "biuf":
+        raise ShapeError(f"argument '{name}' expects a numeric or bool array but got dtype {a.dtype}")
+    return np.ascontiguousarray(a != 0).view(np.uint8)
+
+
+def distance_transform(masks, *, ndim: int = 2, inside: bool = False, return_indices: bool = False, device=None):
+    """Exact Euclidean distance transform of a mask batch.
+
+    masks: ndim=2: (H, W) or (K, H, W); ndim=3: (D, H, W) or (B, D, H, W). Any dtype, nonzero = set
+        (bool, uint8 0/1, uint8 0/255, ...). Sides up to 4096.
+    inside: False -> distance to the nearest set element (0 on the mask); True -> distance to the nearest
+        unset element (0 off the mask).
+    return_indices: also return, per element, the coordinates of a nearest site in its own image:
+        int32 ``masks.shape + (ndim,)``, (row, col) in 2D, (z, y, x) in 3D; ``-1`` where there is no site.
+    device: where to compute; NumPy input defaults to Warp's preferred device, a Warp array stays on its own.
+
+    Returns float32 distances of ``masks.shape`` in pixels (``+inf`` in an image without any site), or
+    ``(distances, indices)``. NumPy in -> NumPy out; Warp array in -> Warp arrays out (no host copy).
+    """
+    wp = warp()
+    if _is_warp_array(masks):
+        dev = masks.device if device is None else resolve_device(device)
+        if dev != masks.device:
+            raise ShapeError(f"argument 'masks' is on {masks.device} but device={dev} was requested")
+        _check_spatial("masks", masks.shape, ndim)
+        if not masks.is_contiguous:
+            masks = masks.contiguous()
+        plan = DistanceTransform(masks.shape, ndim=ndim, inside=inside, return_indices=return_indices, device=dev)
+        return plan.run(masks)
+    a = _host_masks("masks", masks)
+    _check_spatial("masks", a.shape, ndim)
+    dev = resolve_device(device)
+    plan = DistanceTransform(a.shape, ndim=ndim, inside=inside, return_indices=return_indices, device=dev)
+    out = plan.run(wp.array(a, dtype=wp.uint8, device=dev))
+    if return_indices:
+        return out[0].numpy(), out[1].numpy().reshape(a.shape + (ndim,))
+    return out.numpy()
+
+
+def _cost_terms(sums: np.ndarray, delta: float):
+    """sums: (K, 4) float64 [sum S_m D(S), sum S D(S_m), |S_m|, |S|] -> per-camera E_k (K,) float64."""
+    per = np.zeros(len(sums), dtype=np.float64)
+    for k, (a, b, nm, no) in enumerate(sums):
+        t1 = a / nm**delta if nm > 0 else 0.0  # empty source: the sum is empty -> 0
+        t2 = b / no**delta if no > 0 else 0.0
+        per[k] = t1 + t2  # a non-empty source over an empty target carries +inf
+    return per
+
+
+def silhouette_cost(model_masks, observed_masks, delta: float = 1.5, *, device=None):
+    """The paper's silhouette cost, Eq. 4-5, with exact distance transforms.
+
+    model_masks, observed_masks: (K, H, W) or (H, W), any dtype, nonzero = set; NumPy or Warp arrays
+        (both on one device). d(S, T) = sum_ij S_ij D_ij(T) / (sum_ij S_ij)^delta, D(T) the distance to T's
+        nearest pixel (pixels); E = sum_k d(S_m^k, S^k) + d(S^k, S_m^k).
+    Empty masks: a term with an empty source S is 0 (empty sum); a non-empty S against an empty target T is
+        +inf. So a camera where both masks are empty costs 0, and one where exactly one is empty costs +inf.
+
+    Returns (total: float, per_camera: (K,) float64 ndarray).
+    """
+    wp = warp()
+    try:
+        delta = float(delta)
+    except (TypeError, ValueError):
+        raise ShapeError(f"argument 'delta' expects a number but got {delta!r}") from None
+    if not math.isfinite(delta):
+        raise ShapeError(f"argument 'delta' expects a finite number but got {delta}")
+    arrays = []
+    for name, m in (("model_masks", model_masks), ("observed_masks", observed_masks)):
+        if _is_warp_array(m):
+            if not m.is_contiguous:
+                m = m.contiguous()
+            arrays.append(m)
+        else:
+            arrays.append(_host_masks(name, m))
+    mm, om = arrays
+    for name, m in (("model_masks", mm), ("observed_masks", om)):
+        _check_spatial(name, m.shape, 2)
+    if tuple(mm.shape) != tuple(om.shape):
+        raise ShapeError(
+            f"argument 'observed_masks' expects the shape of 'model_masks' {_fmt_shape(mm.shape)} "
+            f"but got {_fmt_shape(om.shape)}"
+        )
+    devs = [a.device for a in arrays if isinstance(a, wp.array)]
+    if len(devs) == 2 and devs[0] != devs[1]:
+        raise ShapeError(f"arguments 'model_masks' and 'observed_masks' are on different devices: {devs}")
+    dev = resolve_device(device if device is not None else (devs[0] if devs else None))
+    mm = mm if isinstance(mm, wp.array) else wp.array(mm, dtype=wp.uint8, device=dev)
+    om = om if isinstance(om, wp.array) else wp.array(om, dtype=wp.uint8, device=dev)
+    if mm.device != dev or om.device != dev:
+        raise ShapeError(f"masks are on {mm.device} but device={dev} was requested")
+    shape = tuple(mm.shape)
+    plan_m = DistanceTransform(shape, device=dev)
+    plan_o = DistanceTransform(shape, device=dev)
+    d_model = plan_m.run(mm)
+    d_obs = plan_o.run(om)
+    h, w = shape[-2:]
+    k = 1 if len(shape) == 2 else shape[0]
+    sums = wp.empty((k * h, 4), dtype=wp.float64, device=dev)
+    from ..kernels import distance as kernels
+
+    wp.launch(kernels.silhouette_row_sums, dim=k * h, device=dev,
+              inputs=[mm.flatten(), om.flatten(), d_model.flatten(), d_obs.flatten(), w, sums])
+    per_row = sums.numpy().reshape(k, h, 4)
+    per = _cost_terms(per_row.sum(axis=1), delta)
+    return float(per.sum()), per

@@ -1,0 +1,263 @@
+"""Launchers of the smooth silhouette objective's kernels (``warpfit.kernels.silhouette``).
+
+Each launcher validates, allocates what was not given (``out=``-style arguments let
+:class:`warpfit.objective.Objective` preallocate everything once and replay without allocations, e.g. under a
+CUDA graph), launches on the arrays' device and returns its outputs. Inputs are Warp arrays (the objective's
+hot loop never leaves the device). ``record_tape=False`` keeps forward-only selection launches off a tape.
+"""
+
+from __future__ import annotations
+
+from ..errors import ShapeError
+from ..runtime import warp
+
+
+def _shape(a) -> str:
+    return "(" + ", ".join(str(s) for s in a.shape) + ")"
+
+
+def _check(name, arr, dtype, ndim, shape=None):
+    """``arr`` must be a ``wp.array`` of ``dtype`` with ``ndim`` dims (and ``shape``, ``None`` = any)."""
+    wp = warp()
+    if not isinstance(arr, wp.array):
+        raise ShapeError(f"argument '{name}' expects a wp.array but got {type(arr).__name__}")
+    if arr.dtype != dtype or arr.ndim != ndim:
+        raise ShapeError(
+            f"argument '{name}' expects a {ndim}-D wp.array of {wp.types.type_repr(dtype)} but got a "
+            f"{arr.ndim}-D array of {wp.types.type_repr(arr.dtype)}"
+        )
+    if shape is not None and any(s is not None and s != a for s, a in zip(shape, arr.shape)):
+        want = "(" + ", ".join("?" if s is None else str(s) for s in shape) + ")"
+        raise ShapeError(f"argument '{name}' expects shape {want} but got {_shape(arr)}")
+
+
+def _out(name, arr, dtype, shape, device, requires_grad=False, zero=False):
+    wp = warp()
+    if arr is None:
+        return wp.zeros(shape, dtype=dtype, device=device, requires_grad=requires_grad)
+    _check(name, arr, dtype, len(shape), shape)
+    if zero:
+        arr.zero_()
+    return arr
+
+
+def _cameras(cameras):
+    from ..kernels.geometry import CameraArg
+
+    _check("cameras", cameras, CameraArg, 1)
+    return cameras.shape[0]
+
+
+def project_vertices(vertices, cameras, *, uv=None, depth=None, record_tape=True):
+    """Project every vertex into every camera (differentiable w.r.t. ``vertices``).
+
+    vertices: wp.array (V,) vec3, metres; cameras: wp.array (K,) CameraArg (``warpfit.cameras.camera_args``).
+    Returns (uv (K*V,) vec2 pixels, depth (K*V,) float camera z in metres; depth <= near: not projected).
+    """
+    wp = warp()
+    from ..kernels import silhouette as ks
+
+    _check("vertices", vertices, wp.vec3, 1)
+    k = _cameras(cameras)
+    n = k * vertices.shape[0]
+    dev = vertices.device
+    uv = _out("uv", uv, wp.vec2, (n,), dev, requires_grad=vertices.requires_grad)
+    depth = _out("depth", depth, wp.float32, (n,), dev)
+    wp.launch(ks.project_vertices, dim=n, inputs=[vertices, cameras], outputs=[uv, depth], device=dev,
+              record_tape=record_tape)
+    return uv, depth
+
+
+def classify_faces(faces, uv, depth, cameras, *, out=None):
+    """Facing of each face in each camera: +1 / -1 (sign of projected area), 0 when behind the near plane.
+
+    faces: wp.array2d (F, 3) int32; uv, depth: from :func:`project_vertices`. Returns (K*F,) int8. Forward only.
+    """
+    wp = warp()
+    from ..kernels import silhouette as ks
+
+    _check("faces", faces, wp.int32, 2, (None, 3))
+    k = _cameras(cameras)
+    _check("uv", uv, wp.vec2, 1)
+    _check("depth", depth, wp.float32, 1, (uv.shape[0],))
+    if uv.shape[0] % k:
+        raise ShapeError(f"argument 'uv' expects K*V = {k}*V entries but got {uv.shape[0]}")
+    n = k * faces.shape[0]
+    out = _out("out", out, wp.int8, (n,), uv.device)
+    wp.launch(ks.classify_faces, dim=n, inputs=[faces, uv, depth, cameras, uv.shape[0] // k], outputs=[out],
+              device=uv.device, record_tape=False)
+    return out
+
+
+def select_outline_edges(edges, edge_faces, facing, uv, model_mask, *, offset=1.5, counts=None, outline=None):
+    """Outer-outline edges per camera, compacted: ``outline[k, :counts[k]]`` are mesh edge ids.
+
+    edges, edge_faces: wp.array2d (E, 2) int32 (``warpfit.objective.mesh_edges``; edge_faces[:, 1] = -1 on a
+    mesh border); facing: (K*F,) int8 from :func:`classify_faces`; uv: (K*V,) vec2; model_mask: wp.array3d
+    (K, H, W) uint8, the current model's silhouettes; offset: pixels beside the edge that must be background.
+    outline: (K, cap) int32 (default cap = E); entries beyond cap are dropped (counts still counts them).
+    Returns (counts (K,) int32, outline). Forward only.
+    """
+    wp = warp()
+    from ..kernels import silhouette as ks
+
+    _check("edges", edges, wp.int32, 2, (None, 2))
+    _check("edge_faces", edge_faces, wp.int32, 2, (edges.shape[0], 2))
+    _check("model_mask", model_mask, wp.uint8, 3)
+    _check("facing", facing, wp.int8, 1)
+    _check("uv", uv, wp.vec2, 1)
+    k = model_mask.shape[0]
+    if uv.shape[0] % k or facing.shape[0] % k:
+        raise ShapeError(f"arguments 'uv' / 'facing' must hold K = {k} cameras but got {uv.shape[0]} / {facing.shape[0]}")
+    dev = uv.device
+    counts = _out("counts", counts, wp.int32, (k,), dev, zero=True)
+    outline = _out("outline", outline, wp.int32, (k, outline.shape[1] if outline is not None else edges.shape[0]), dev)
+    wp.launch(ks.select_outline_edges, dim=k * edges.shape[0],
+              inputs=[edges, edge_faces, facing, uv, model_mask, uv.shape[0] // k, float(offset)],
+              outputs=[counts, outline], device=dev, record_tape=False)
+    return counts, outline
+
+
+class OutlineGrid:
+    """Buffers of the outline's spatial bins for K cameras of H x W pixels (``cell`` pixels per bin).
+
+    cell_counts / cell_start / cell_fill: (K, GH, GW) int32 (views of flat arrays), binned: (K * cap,) int32
+    edge ids, half_length: (K,) float32 pixels. Made once by the objective, refilled by
+    :func:`bin_outline_edges` each evaluation.
+    """
+
+    def __init__(self, K, H, W, cap, cell=4.0, device=None):
+        wp = warp()
+        self.cell = float(cell)
+        if not self.cell > 0:
+            raise ShapeError(f"argument 'cell' expects a positive number of pixels but got {cell}")
+        self.shape = (int(K), max(1, -(-int(H) // int(self.cell))), max(1, -(-int(W) // int(self.cell))))
+        n = self.shape[0] * self.shape[1] * self.shape[2]
+        self.flat_counts = wp.zeros(n, dtype=wp.int32, device=device)
+        self.flat_start = wp.zeros(n, dtype=wp.int32, device=device)
+        self.flat_fill = wp.zeros(n, dtype=wp.int32, device=device)
+        self.cell_counts = self.flat_counts.reshape(self.shape)
+        self.cell_start = self.flat_start.reshape(self.shape)
+        self.cell_fill = self.flat_fill.reshape(self.shape)
+        self.binned = wp.zeros(max(1, int(K) * int(cap)), dtype=wp.int32, device=device)
+        self.half_length = wp.zeros(int(K), dtype=wp.float32, device=device)
+
+
+def bin_outline_edges(edges, outline, counts, uv, grid: OutlineGrid):
+    """Bin the compacted outline edges of each camera by projected midpoint into ``grid`` (counting pass,
+    exclusive scan, scatter). Returns ``grid``. Forward only."""
+    wp = warp()
+    from ..kernels import silhouette as ks
+
+    _check("edges", edges, wp.int32, 2, (None, 2))
+    _check("outline", outline, wp.int32, 2)
+    k, cap = outline.shape
+    _check("counts", counts, wp.int32, 1, (k,))
+    _check("uv", uv, wp.vec2, 1)
+    if not isinstance(grid, OutlineGrid) or grid.shape[0] != k or grid.binned.shape[0] < k * cap:
+        raise ShapeError(f"argument 'grid' expects an OutlineGrid for {k} cameras and {cap} edges each")
+    dev = uv.device
+    nv = uv.shape[0] // k
+    grid.flat_counts.zero_()
+    grid.flat_fill.zero_()
+    grid.half_length.zero_()
+    wp.launch(ks.count_outline_cells, dim=k * cap, inputs=[edges, outline, counts, uv, nv, grid.cell],
+              outputs=[grid.cell_counts, grid.half_length], device=dev, record_tape=False)
+    wp.utils.array_scan(grid.flat_counts, grid.flat_start, inclusive=False)
+    wp.launch(ks.fill_outline_cells, dim=k * cap,
+              inputs=[edges, outline, counts, uv, nv, grid.cell, grid.cell_start],
+              outputs=[grid.cell_fill, grid.binned], device=dev, record_tape=False)
+    return grid
+
+
+def match_contour_points(points, point_counts, edges, uv, grid: OutlineGrid, *, match=None):
+    """Nearest projected outline edge of each observed contour point (exact, ring search over ``grid``).
+
+    points: wp.array2d (K, P) vec2 pixels, valid for i < point_counts[k]; grid: filled by
+    :func:`bin_outline_edges`. Returns match (K, P) int32 mesh edge ids (-1: no outline). Forward only.
+    """
+    wp = warp()
+    from ..kernels import silhouette as ks
+
+    _check("points", points, wp.vec2, 2)
+    k, p = points.shape
+    _check("point_counts", point_counts, wp.int32, 1, (k,))
+    _check("edges", edges, wp.int32, 2, (None, 2))
+    _check("uv", uv, wp.vec2, 1)
+    if not isinstance(grid, OutlineGrid) or grid.shape[0] != k:
+        raise ShapeError(f"argument 'grid' expects an OutlineGrid for {k} cameras")
+    match = _out("match", match, wp.int32, (k, p), uv.device)
+    match.fill_(-1)
+    wp.launch(ks.match_contour_points, dim=k * p,
+              inputs=[points, point_counts, edges, uv, uv.shape[0] // k, grid.cell, grid.cell_start,
+                      grid.cell_fill, grid.binned, grid.half_length],
+              outputs=[match], device=uv.device, record_tape=False)
+    return match
+
+
+ROBUST = {"l2": 0, "huber": 1, "gm": 2}
+
+
+def _robust(robust):
+    if robust not in ROBUST:
+        raise ShapeError(f"argument 'robust' expects one of {sorted(ROBUST)} but got {robust!r}")
+    return ROBUST[robust]
+
+
+def accumulate_model_to_image(edges, outline, counts, uv, dist, weights, *, samples=2, robust="l2",
+                              robust_scale=1.0, per_camera=None, total=None):
+    """Add the model-to-image term: sum over outline samples m of ``weights[k] * len/samples * rho(dist[k](m)^2)``.
+
+    dist: wp.array3d (K, H, W) float, the observed signed distance map (pixels); weights: (K,) float per-camera
+    normalisation; per_camera: (K,) float64, total: (1,) float64 (accumulated into; not zeroed here).
+    Differentiable w.r.t. ``uv``. Returns (per_camera, total).
+    """
+    wp = warp()
+    from ..kernels import silhouette as ks
+
+    _check("edges", edges, wp.int32, 2, (None, 2))
+    _check("outline", outline, wp.int32, 2)
+    k, cap = outline.shape
+    _check("counts", counts, wp.int32, 1, (k,))
+    _check("uv", uv, wp.vec2, 1)
+    _check("dist", dist, wp.float32, 3, (k, None, None))
+    _check("weights", weights, wp.float32, 1, (k,))
+    if samples < 1:
+        raise ShapeError(f"argument 'samples' expects a positive integer but got {samples}")
+    if dist.shape[1] < 2 or dist.shape[2] < 2:
+        raise ShapeError(f"argument 'dist' expects images of at least 2 x 2 pixels but got {_shape(dist)}")
+    dev = uv.device
+    per_camera = _out("per_camera", per_camera, wp.float64, (k,), dev, requires_grad=True)
+    total = _out("total", total, wp.float64, (1,), dev, requires_grad=True)
+    wp.launch(ks.accumulate_model_to_image, dim=k * cap * int(samples),
+              inputs=[edges, outline, counts, uv, dist, weights, uv.shape[0] // k, int(samples), _robust(robust),
+                      float(robust_scale)],
+              outputs=[per_camera, total], device=dev)
+    return per_camera, total
+
+
+def accumulate_image_to_model(points, point_counts, match, edges, uv, weights, *, robust="l2", robust_scale=1.0,
+                              per_camera=None, total=None):
+    """Add the image-to-model term: sum over contour points of ``weights[k] * rho(dist(p, matched edge)^2)``.
+
+    points (K, P) vec2, point_counts (K,), match (K, P) from :func:`match_contour_points`. Differentiable w.r.t.
+    ``uv``. Returns (per_camera (K,) float64, total (1,) float64), accumulated into.
+    """
+    wp = warp()
+    from ..kernels import silhouette as ks
+
+    _check("points", points, wp.vec2, 2)
+    k, p = points.shape
+    _check("point_counts", point_counts, wp.int32, 1, (k,))
+    _check("match", match, wp.int32, 2, (k, p))
+    _check("edges", edges, wp.int32, 2, (None, 2))
+    _check("uv", uv, wp.vec2, 1)
+    _check("weights", weights, wp.float32, 1, (k,))
+    dev = uv.device
+    per_camera = _out("per_camera", per_camera, wp.float64, (k,), dev, requires_grad=True)
+    total = _out("total", total, wp.float64, (1,), dev, requires_grad=True)
+    wp.launch(ks.accumulate_image_to_model, dim=k * p,
+              inputs=[points, point_counts, match, edges, uv, weights, uv.shape[0] // k, _robust(robust),
+                      float(robust_scale)],
+              outputs=[per_camera, total], device=dev)
+    return per_camera, total

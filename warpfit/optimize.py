@@ -1,0 +1,324 @@
+"""Fitting the body model to silhouettes: L-BFGS-B (SciPy) on the smooth objective, coarse to fine.
+
+:func:`fit_frame` runs stages over an image pyramid. A stage frees some parameter blocks:
+
+* ``"shape"``       the 20 shape coefficients (sigma units, bounded to +-``shape_bound``), pose held (paper, Sec. 5)
+* ``"pose"``        joint rotations, root rotation and translation, shape held (sequence tracking)
+* ``"pose_shape"``  everything together (refinement)
+
+Default schedule: every stage at the coarsest level, then only the last stage at each finer level (most
+iterations run at the cheapest level). The cost minimised is
+
+    f = E_smooth (warpfit.objective) + shape_prior * |shape|^2 + pose_prior * |pose - pose_init|^2
+
+with box bounds: shape within +-shape_bound sigma; each joint's axis-angle within +-pose_bound radians of its
+initial value (a simple stand-in for joint limits; the root rotation gets +-root_bound); translation within
++-translation_bound metres. Gradients come from Warp adjoints through the body model (``wp.Tape``); SciPy
+only does the quasi-Newton step. After each stage the exact Eq. 5 on rasterized masks and per-camera IoU are
+recorded next to the smooth value.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .checks import check_mask_batch
+from .errors import InputError, ShapeError
+
+__all__ = ["fit_frame", "FitResult", "StageRecord", "downsample_masks", "ModelObjective", "STAGES"]
+
+STAGES = {"shape": ("shape",), "pose": ("pose", "translation"), "pose_shape": ("shape", "pose", "translation")}
+_OPTIMIZE_ALIASES = {"shape": ("shape",), "pose": ("pose",), "both": ("pose_shape",), "pose_shape": ("pose_shape",)}
+DEFAULT_MAX_ITER = {4: 60, 2: 25, 1: 12}
+# variable scaling for L-BFGS-B: one unit of x is about this much of each block
+_SCALE = {"shape": 1.0, "pose": 0.1, "translation": 0.05}
+
+
+def downsample_masks(masks, factor: int) -> np.ndarray:
+    """Block-average ``factor`` x ``factor`` pixels, person where the average > 0.5.
+
+    masks: (K, H, W) 0/1 -> (K, ceil(H/f), ceil(W/f)) uint8 (the grid of ``Camera.scaled(factor)``; pixels
+    beyond the image count as background)."""
+    m = (np.asarray(masks) != 0).astype(np.float32)
+    if factor == 1:
+        return m.astype(np.uint8)
+    K, H, W = m.shape
+    h, w = -(-H // factor), -(-W // factor)
+    pad = np.zeros((K, h * factor, w * factor), np.float32)
+    pad[:, :H, :W] = m
+    avg = pad.reshape(K, h, factor, w, factor).mean(axis=(2, 4))
+    return (avg > 0.5).astype(np.uint8)
+
+
+@dataclass
+class StageRecord:
+    """One stage at one pyramid level. smooth_*: E_smooth (no priors) at start/end; eq5_*: exact Eq. 5 on
+    rasterized masks at that level; iou: (K,) at the end; seconds: wall time including the reports."""
+
+    stage: str
+    level: int
+    iterations: int
+    evaluations: int
+    smooth_start: float
+    smooth_end: float
+    eq5_start: float
+    eq5_end: float
+    iou: np.ndarray
+    seconds: float
+    message: str = ""
+
+    def as_dict(self) -> dict:
+        d = dict(self.__dict__)
+        d["iou"] = [float(x) for x in self.iou]
+        return d
+
+
+@dataclass
+class FitResult:
+    """shape (S,) sigma, pose (J, 3) axis-angle radians, translation (3,) metres; vertices (V, 3) of the fit;
+    objective: E_smooth at the last level; eq5 / iou: exact Eq. 5 and per-camera IoU at the last level;
+    history: one :class:`StageRecord` per stage and level."""
+
+    shape: np.ndarray
+    pose: np.ndarray
+    translation: np.ndarray
+    vertices: np.ndarray
+    objective: float
+    eq5: float
+    iou: np.ndarray
+    history: list = field(default_factory=list)
+    seconds: float = 0.0
+
+
+class ModelObjective:
+    """E_smooth of the body model's parameters at one pyramid level, with Warp adjoints.
+
+    model: :class:`~warpfit.model.BodyModel`; cameras/masks at this level (see :class:`~warpfit.objective.Objective`).
+    ``value_and_grad(shape (S,), pose (J, 3), translation (3,)) -> (E, (dshape (S,), dpose (J, 3), dtrans (3,)))``.
+    """
+
+    def __init__(self, model, cameras, masks, *, device=None, **objective_options):
+        from .objective import Objective
+        from .runtime import resolve_device, warp
+
+        wp = warp()
+        self.model = model
+        self.device = resolve_device(device)
+        self.objective = Objective(cameras, masks, model.faces, model.num_vertices, device=self.device,
+                                   **objective_options)
+        dev = self.device
+        self.shape = wp.zeros(model.num_shape, dtype=wp.float32, device=dev, requires_grad=True)
+        self.pose = wp.zeros(model.num_joints, dtype=wp.vec3, device=dev, requires_grad=True)
+        self.translation = wp.zeros(1, dtype=wp.vec3, device=dev, requires_grad=True)
+        self.evaluations = 0
+
+    def _set(self, shape, pose, translation):
+        self.shape.assign(np.asarray(shape, np.float32))
+        self.pose.assign(np.asarray(pose, np.float32).reshape(-1, 3))
+        self.translation.assign(np.asarray(translation, np.float32).reshape(1, 3))
+
+    def vertices(self, shape, pose, translation):
+        """(V,) wp.array vec3 of the posed model (not recorded)."""
+        self._set(shape, pose, translation)
+        verts, _, _ = self.model.forward_warp(self.shape, self.pose, self.translation, device=self.device)
+        return verts
+
+    def value_and_grad(self, shape, pose, translation, *, frozen: bool = False):
+        """E_smooth and its gradient; ``frozen`` keeps the previous evaluation's selection (for checks)."""
+        from .runtime import warp
+
+        wp = warp()
+        self._set(shape, pose, translation)
+        for a in (self.shape, self.pose, self.translation):
+            a.grad.zero_()
+        self.objective.zero_grad()
+        tape = wp.Tape()
+        with tape:
+            verts, _, _ = self.model.forward_warp(self.shape, self.pose, self.translation, device=self.device)
+        if not frozen:
+            self.objective.select(verts)
+            if self.objective.grow_if_needed():
+                self.objective.select(verts)
+        with tape:
+            self.objective.record(verts)
+        tape.backward(self.objective.total)
+        self.evaluations += 1
+        e = float(self.objective.total.numpy()[0])
+        g = (self.shape.grad.numpy().astype(np.float64), self.pose.grad.numpy().astype(np.float64),
+             self.translation.grad.numpy().astype(np.float64).reshape(3))
+        tape.reset()
+        return e, g
+
+    def exact(self, shape, pose, translation) -> dict:
+        """Exact Eq. 5 and IoU at this level (see :meth:`Objective.exact`)."""
+        return self.objective.exact(self.vertices(shape, pose, translation))
+
+
+def _schedule(stages, pyramid):
+    levels = list(pyramid)
+    out = [(s, levels[0]) for s in stages]
+    out += [(stages[-1], lv) for lv in levels[1:]]
+    return out
+
+
+def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, translation=None, stages=None,
+              optimize=None, pyramid=(4, 2, 1), schedule=None, device=None, max_iter=None,
+              shape_prior: float = 1e-5, pose_prior: float = 1e-4, shape_bound: float = 3.0,
+              pose_bound: float = 0.8, root_bound: float = np.pi, translation_bound: float = 0.5,
+              robust: str = "l2", robust_scale: float = 3.0, samples: int = 2, restarts: int = 3, callback=None,
+              report_start: bool = True) -> FitResult:
+    """Fit shape and/or pose of ``model`` to K observed silhouettes.
+
+    model: BodyModel; cameras: K Camera (full resolution); masks: (K, H, W) uint8 0/1 observed silhouettes;
+    init: (shape (S,), pose (J, 3), translation (3,)), or give ``shape=``, ``pose=``, ``translation=``
+    (missing ones: mean shape, rest pose, zero translation).
+    stages: sequence of ``"shape" | "pose" | "pose_shape"`` (default ``("shape", "pose_shape")``);
+    optimize: alias for stages: ``"shape" | "pose" | "both"``. pyramid: downsampling factors, coarse to fine.
+    schedule: explicit [(stage, factor), ...] overriding stages x pyramid. max_iter: L-BFGS-B iterations per
+    stage, an int or {factor: n} (default {4: 60, 2: 25, 1: 12}). robust/robust_scale (pixels of the full-size
+    image; divided by the factor at each level): see :class:`~warpfit.objective.Objective`.
+    callback(record: StageRecord) after every stage. Returns :class:`FitResult`.
+    """
+    t_all = time.perf_counter()
+    cameras = list(cameras)
+    m = check_mask_batch("masks", masks, allow_2d=False)
+    if m.shape[0] != len(cameras):
+        raise ShapeError(f"argument 'masks' expects one mask per camera ({len(cameras)}) but got {m.shape[0]}")
+    if init is not None:
+        try:
+            shape, pose, translation = init
+        except (TypeError, ValueError):
+            raise InputError("argument 'init' expects (shape, pose, translation)") from None
+    a = model._check_shape(shape).copy()
+    p = model._check_pose(pose).copy()
+    t = model._check_translation(translation).copy()
+    if stages is None:
+        stages = _OPTIMIZE_ALIASES.get(optimize) if optimize is not None else ("shape", "pose_shape")
+        if stages is None:
+            raise InputError(f"argument 'optimize' expects 'shape', 'pose' or 'both' but got {optimize!r}")
+    stages = tuple(stages)
+    for s in stages:
+        if s not in STAGES:
+            raise InputError(f"argument 'stages' expects names from {sorted(STAGES)} but got {s!r}")
+    plan = list(schedule) if schedule is not None else _schedule(stages, pyramid)
+    for s, lv in plan:
+        if s not in STAGES or int(lv) < 1:
+            raise InputError(f"argument 'schedule' holds an invalid entry ({s!r}, {lv!r})")
+    if isinstance(max_iter, dict) or max_iter is None:
+        iters = dict(DEFAULT_MAX_ITER)
+        iters.update(max_iter or {})
+    else:
+        iters = None
+    pose0 = p.copy()
+
+    objectives: dict = {}
+    history = []
+    result_obj = None
+    for stage, level in plan:
+        level = int(level)
+        if level not in objectives:
+            cams_l = [c.scaled(level) for c in cameras]
+            objectives[level] = ModelObjective(model, cams_l, downsample_masks(m, level), device=device,
+                                               robust=robust, robust_scale=robust_scale / level, samples=samples)
+        mo = objectives[level]
+        n_iter = iters.get(level, max(iters.values())) if iters is not None else int(max_iter)
+        t0 = time.perf_counter()
+        start = mo.exact(a, p, t) if report_start else None
+        a, p, t, info = _run_stage(mo, stage, a, p, t, pose0, n_iter, shape_prior=shape_prior,
+                                   pose_prior=pose_prior, shape_bound=shape_bound, pose_bound=pose_bound,
+                                   root_bound=root_bound, translation_bound=translation_bound, restarts=restarts)
+        end = mo.exact(a, p, t)
+        rec = StageRecord(stage=stage, level=level, iterations=info["nit"], evaluations=info["nfev"],
+                          smooth_start=info["f0"], smooth_end=info["f"],
+                          eq5_start=float(start["eq5"]) if start else float("nan"), eq5_end=float(end["eq5"]),
+                          iou=np.asarray(end["iou"]), seconds=time.perf_counter() - t0, message=info["message"])
+        history.append(rec)
+        result_obj = (mo, end)
+        if callback is not None:
+            callback(rec)
+    mo, end = result_obj
+    verts = mo.vertices(a, p, t).numpy().astype(np.float64)
+    smooth = float(mo.value_and_grad(a, p, t)[0])
+    return FitResult(shape=a, pose=p, translation=t, vertices=verts, objective=smooth, eq5=float(end["eq5"]),
+                     iou=np.asarray(end["iou"]), history=history, seconds=time.perf_counter() - t_all)
+
+
+def _run_stage(mo: ModelObjective, stage, a, p, t, pose0, max_iter, *, shape_prior, pose_prior, shape_bound,
+               pose_bound, root_bound, translation_bound, restarts=3):
+    """One L-BFGS-B run over the blocks of ``stage``; returns the new (shape, pose, translation, info)."""
+    from scipy.optimize import minimize
+
+    blocks = STAGES[stage]
+    S, J = a.size, p.shape[0]
+    sizes = {"shape": S, "pose": 3 * J, "translation": 3}
+    x0, bounds = [], []
+    for b in blocks:
+        sc = _SCALE[b]
+        if b == "shape":
+            x0.append(a / sc)
+            bounds += [(-shape_bound / sc, shape_bound / sc)] * S
+        elif b == "pose":
+            x0.append(p.ravel() / sc)
+            lim = np.full((J, 3), pose_bound)
+            lim[0] = root_bound
+            lo, hi = (pose0 - lim).ravel() / sc, (pose0 + lim).ravel() / sc
+            bounds += list(zip(lo, hi))
+        else:
+            x0.append(t / sc)
+            bounds += list(zip((t - translation_bound) / sc, (t + translation_bound) / sc))
+    x0 = np.concatenate(x0)
+    state = {"f0": None, "last": None}
+
+    def unpack(x):
+        aa, pp, tt = a, p, t
+        i = 0
+        for b in blocks:
+            seg = x[i: i + sizes[b]] * _SCALE[b]
+            i += sizes[b]
+            if b == "shape":
+                aa = seg
+            elif b == "pose":
+                pp = seg.reshape(J, 3)
+            else:
+                tt = seg
+        return aa, pp, tt
+
+    def fun(x):
+        aa, pp, tt = unpack(x)
+        e, (ga, gp, gt) = mo.value_and_grad(aa, pp, tt)
+        if state["f0"] is None:
+            state["f0"] = e
+        state["last"] = e
+        f = e + shape_prior * float(aa @ aa)
+        ga = ga + 2.0 * shape_prior * aa
+        dp = pp - pose0
+        f += pose_prior * float((dp * dp).sum())
+        gp = gp + 2.0 * pose_prior * dp
+        grads = {"shape": ga, "pose": gp.ravel(), "translation": gt}
+        g = np.concatenate([grads[b] * _SCALE[b] for b in blocks])
+        return f, g
+
+    # E_smooth is O(1e-3): compare changes relative to it (ftol), never stop on an absolute gradient. The
+    # selection (outline, correspondences) changes between evaluations, so L-BFGS-B's curvature pairs go stale
+    # and it stops early; restart it (fresh memory) while a restart still lowers f noticeably.
+    x, nit, nfev, f_best, msg = x0, 0, 0, None, ""
+    for _ in range(1 + max(0, int(restarts))):
+        res = minimize(fun, x, jac=True, method="L-BFGS-B", bounds=bounds,
+                       options={"maxiter": max(1, int(max_iter) - nit), "ftol": 1e-7, "gtol": 1e-12, "maxls": 20})
+        nit += int(res.nit)
+        nfev += int(res.nfev)
+        msg = str(res.message)
+        improved = f_best is None or res.fun < f_best - 1e-3 * abs(f_best)
+        if f_best is None or res.fun < f_best:
+            x, f_best = res.x, float(res.fun)
+        if nit >= max_iter or not improved:
+            break
+    res.x = x
+    aa, pp, tt = unpack(res.x)
+    # the last evaluation is not always at res.x (line search): report E_smooth at the result
+    e_end, _ = mo.value_and_grad(aa, pp, tt)
+    info = {"nit": nit, "nfev": nfev, "f0": float(state["f0"]), "f": float(e_end), "message": msg}
+    return np.array(aa, np.float64), np.array(pp, np.float64), np.array(tt, np.float64), info

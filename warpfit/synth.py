@@ -1,0 +1,503 @@
+"""Synthetic multi-view captures with ground truth (the test bed of every later stage).
+
+A random body of the model (shape ~ N(0, 1) per component, clipped to +-2.5 sigma) in a random pose of
+:data:`warpfit.poses.POSE_KINDS` (or a walking sequence), turned by a random yaw about world z and placed
+within +-0.3 m of the origin with its lowest vertex on the floor (z = 0); N cameras on a ring (radius
+3.5-4.5 m, height 1.0-2.5 m, evenly spread azimuths with jitter) look at it, each with a focal length that
+makes the person fill 60-80 % of the image height (the MPI08 rig: square images). Masks come from
+:func:`warpfit.ops.rasterize_masks`; ``noise="realistic"`` imitates background subtraction.
+
+In memory: :func:`make_capture` -> :class:`SynthCapture`. On disk: :func:`synthesize` writes the capture
+folder of FORMATS.md (``cameras.json``, ``intri.yml`` + ``extri.yml``, ``masks/<cam>/<frame>.png``,
+``gt/<frame>/body.ply | joints.json | params.json``), one frame at a time, every file atomically.
+
+Randomness: one ``np.random.SeedSequence(seed)`` spawns independent streams for the body, the pose, the
+cameras and the noise, so ``noise="realistic"`` sees exactly the body and cameras of ``noise="none"``.
+No global random state is used.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .checks import check_positive_int
+from .errors import InputError
+from .poses import GAIT_CYCLE_S, POSE_KINDS, build_pose, gait_angles, make_pose, rest_joints_of, rot_z, with_yaw
+
+SYNTH_VERSION = 1  # bump when the same seed would give a different capture
+
+NOISE_KINDS = ("none", "realistic")
+MOTIONS = ("static", "walk")
+MIN_SIZE, MAX_SIZE = 32, 4096  # pixels (the rasterizer's limit)
+MAX_CAMERAS = 64
+
+SHAPE_CLIP = 2.5  # sigma
+OFFSET_M = 0.3  # body placed within +-0.3 m of the origin (x, y)
+RING_RADIUS_M = (3.5, 4.5)
+RING_HEIGHT_M = (1.0, 2.5)
+AZIMUTH_JITTER = 0.2  # fraction of the even spacing
+FILL = (0.62, 0.78)  # drawn fraction of the image height the person spans (60-80 % with a margin)
+MAX_WIDTH_FILL = 0.9  # the person never spans more than this fraction of the image width
+DISTORTION_K1 = 0.02  # |k1| of the cameras that get lens distortion
+
+FPS = 25.0
+WALK_SPEED_M_S = 1.2  # 4.8 cm per frame at 25 fps
+REFERENCE_SIZE = 1004  # noise amounts below are in pixels at this image size; they scale with the size
+
+
+@dataclass
+class GroundTruth:
+    """The true body of one frame.
+
+    vertices: (V, 3) float64 world, metres; faces: (F, 3) int32; joints: the 16 canonical joints
+    ``{name: (3,) metres}``; params: the JSON-ready dict written to ``gt/<frame>/params.json``
+    (shape, pose, translation, pose_name, seed, model provenance, ...).
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    joints: dict
+    params: dict
+
+
+@dataclass
+class SynthCapture:
+    """A synthetic capture in memory.
+
+    cameras: K :class:`~warpfit.cameras.Camera` sorted by name; frames: [0, ..., N-1]; masks[frame]: (K, H, W)
+    uint8 0/1 as written to disk (noisy when ``noise="realistic"``); clean_masks[frame]: the exact
+    rasterization; gt[frame]: :class:`GroundTruth`; up: (3,) world up; info: the noise draws
+    (``false_positive_camera`` etc.) and the generator settings.
+    """
+
+    cameras: list
+    frames: list
+    masks: list
+    clean_masks: list
+    gt: list
+    up: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
+    seed: int = 0
+    noise: str = "none"
+    motion: str = "static"
+    info: dict = field(default_factory=dict)
+
+    def write(self, out, *, overwrite: bool = False, progress: bool = False) -> Path:
+        """Write this capture as a capture folder (FORMATS.md) under ``out``; returns its Path."""
+        root = _prepare_folder(out, overwrite)
+        bar = _bar(len(self.frames) * len(self.cameras), progress)
+        for k in self.frames:
+            _write_frame(root, self.cameras, k, self.masks[k], self.gt[k], bar)
+        bar.close()
+        _write_calibration(root, self.cameras, self.up)
+        return root
+
+
+# --- the plan: body, poses, cameras (everything but the pixels) -------------------------------------------
+@dataclass
+class _Plan:
+    model: object
+    seed: int
+    shape: np.ndarray
+    cameras: list
+    frames: list  # per frame: dict(pose, translation, vertices, joints, pose_name, extra)
+    noise: str
+    motion: str
+    noise_rng: np.random.Generator
+    fp_camera: int | None
+    info: dict
+
+
+def _check_args(cameras, size, frames, noise, motion, pose):
+    cameras = check_positive_int("cameras", cameras, MAX_CAMERAS)
+    frames = check_positive_int("frames", frames)
+    if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or not MIN_SIZE <= size <= MAX_SIZE:
+        raise InputError(f"argument 'size' expects an integer number of pixels in [{MIN_SIZE}, {MAX_SIZE}] "
+                         f"but got {size!r}")
+    if noise not in NOISE_KINDS:
+        raise InputError(f"argument 'noise' expects one of {', '.join(NOISE_KINDS)} but got {noise!r}")
+    if motion not in MOTIONS:
+        raise InputError(f"argument 'motion' expects one of {', '.join(MOTIONS)} but got {motion!r}")
+    if pose is not None and pose not in POSE_KINDS:
+        raise InputError(f"argument 'pose' expects one of {', '.join(POSE_KINDS)} (or None: random) but got {pose!r}")
+    if pose is not None and motion == "walk":
+        raise InputError("argument 'pose' cannot be combined with motion='walk' (the gait sets the pose)")
+    return cameras, int(size), frames
+
+
+def _model_record(model) -> dict:
+    """Which model made the ground truth: its provenance, file name and content hash (no absolute path)."""
+    import hashlib
+    import os
+
+    rec = {"num_shape": int(model.num_shape), "num_joints": int(model.num_joints),
+           "joint_names": list(model.joint_names), "provenance": getattr(model, "provenance", None)}
+    path = getattr(model, "path", None)
+    if path and os.path.isfile(path):
+        h = hashlib.sha256()
+        with open(path, "rb") as f:
+            for chunk in iter(lambda: f.read(1 << 20), b""):
+                h.update(chunk)
+        rec["file"] = os.path.basename(path)
+        rec["sha256"] = h.hexdigest()
+    return rec
+
+
+def _posed(model, shape, pose, offset_xy):
+    """Pose the body, then translate it: pelvis above ``offset_xy``, lowest vertex on z = 0."""
+    out = model.forward(shape=shape, pose=pose)
+    pelvis = out.canonical_joints["pelvis"]
+    translation = np.array([offset_xy[0] - pelvis[0], offset_xy[1] - pelvis[1], -out.vertices[:, 2].min()])
+    final = model.forward(shape=shape, pose=pose, translation=translation)
+    return translation, final
+
+
+def _plan_frames(model, shape, motion, pose_kind, frames, rng):
+    """Per-frame poses and placements (see :func:`make_capture`)."""
+    yaw = float(rng.uniform(-np.pi, np.pi))
+    offset = rng.uniform(-OFFSET_M, OFFSET_M, 2)
+    out = []
+    if motion == "static":
+        kind = pose_kind if pose_kind is not None else POSE_KINDS[int(rng.integers(len(POSE_KINDS)))]
+        pose, angles = make_pose(model, kind, rng, shape)
+        pose = with_yaw(pose, yaw)
+        translation, body = _posed(model, shape, pose, offset)
+        for _ in range(frames):
+            out.append({"pose": pose, "translation": translation, "body": body, "pose_name": kind,
+                        "extra": {"yaw_rad": yaw, "angles_deg": angles}})
+        return out
+    # walk: a gait cycle along the facing direction, centred on the drawn offset
+    rest = rest_joints_of(model, shape)
+    facing = rot_z(yaw) @ np.array([0.0, -1.0, 0.0])
+    step = WALK_SPEED_M_S / FPS
+    phase0 = float(rng.uniform(0.0, 1.0))
+    amplitude = float(rng.uniform(0.85, 1.1))
+    for k in range(frames):
+        phase = (phase0 + k / (FPS * GAIT_CYCLE_S)) % 1.0
+        angles = gait_angles(phase, amplitude=amplitude)
+        pose = with_yaw(build_pose(model, rest, angles), yaw)
+        where = offset + (k - (frames - 1) / 2.0) * step * facing[:2]
+        translation, body = _posed(model, shape, pose, where)
+        out.append({"pose": pose, "translation": translation, "body": body, "pose_name": "walk",
+                    "extra": {"yaw_rad": yaw, "gait_phase": phase, "gait_amplitude": amplitude,
+                              "speed_m_s": WALK_SPEED_M_S, "fps": FPS}})
+    return out
+
+
+def place_cameras(points, count: int, size: int, rng: np.random.Generator, *, distortion: bool = False):
+    """``count`` square cameras of ``size`` pixels on a ring around ``points`` ((N, 3) metres, world z up).
+
+    Ring centred on the world z axis: radius 3.5-4.5 m, height 1.0-2.5 m, azimuths evenly spread from a random
+    start with +-20 % jitter of the spacing; each looks at the centre of the points' bounding box, its focal
+    length makes the points span a drawn 62-78 % of the image height (at most 90 % of the width), and its
+    principal point centres them. distortion: k1 = +-0.02 on a random half of the cameras (else zeros).
+    Returns the cameras named ``cam00``, ``cam01``, ... .
+    """
+    from .cameras import Camera, look_at
+
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    target = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
+    spacing = 2.0 * np.pi / count
+    start = rng.uniform(0.0, 2.0 * np.pi)
+    width = max(2, len(str(count - 1)))
+    cams = []
+    for k in range(count):
+        az = start + k * spacing + rng.uniform(-AZIMUTH_JITTER, AZIMUTH_JITTER) * spacing
+        radius = rng.uniform(*RING_RADIUS_M)
+        eye = np.array([radius * np.cos(az), radius * np.sin(az), rng.uniform(*RING_HEIGHT_M)])
+        fill = rng.uniform(*FILL)
+        k1 = rng.uniform(-DISTORTION_K1, DISTORTION_K1) if (distortion and rng.random() < 0.5) else 0.0
+        dist = np.array([k1, 0.0, 0.0, 0.0, 0.0])
+        name = f"cam{k:0{width}d}"
+        # pixels scale linearly with the focal length (distortion acts before K), so one probe suffices
+        probe = look_at(name, eye, target, width=size, height=size, focal=1000.0, dist=dist)
+        uv, _ = probe.project(pts)
+        ext = uv.max(axis=0) - uv.min(axis=0)
+        focal = 1000.0 * min(fill * size / ext[1], MAX_WIDTH_FILL * size / ext[0])
+        K = probe.K.copy()
+        K[0, 0] = K[1, 1] = focal
+        cam = Camera(name, size, size, K.copy(), probe.R, probe.t, dist)  # Camera freezes its arrays
+        uv, _ = cam.project(pts)
+        K[0, 2] += (size - 1) / 2.0 - 0.5 * (uv[:, 0].min() + uv[:, 0].max())
+        K[1, 2] += (size - 1) / 2.0 - 0.5 * (uv[:, 1].min() + uv[:, 1].max())
+        cams.append(Camera(name, size, size, K, probe.R, probe.t, dist))
+    return cams
+
+
+def _plan(seed, cameras, size, frames, noise, motion, pose, distortion, model) -> _Plan:
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InputError(f"argument 'seed' expects a non-negative integer but got {seed!r}")
+    cameras, size, frames = _check_args(cameras, size, frames, noise, motion, pose)
+    if model is None:
+        from .model import BodyModel
+
+        model = BodyModel.load()
+    body_rng, pose_rng, cam_rng, noise_rng = (np.random.default_rng(s)
+                                              for s in np.random.SeedSequence(int(seed)).spawn(4))
+    shape = np.clip(body_rng.standard_normal(model.num_shape), -SHAPE_CLIP, SHAPE_CLIP)
+    plan_frames = _plan_frames(model, shape, motion, pose, frames, pose_rng)
+    # every frame's body must fit every camera: frame the union of all frames (a walk spans ~4.8 cm a frame)
+    stride = max(1, len(plan_frames) // 50)
+    points = np.concatenate([f["body"].vertices for f in plan_frames[::stride]] + [plan_frames[-1]["body"].vertices])
+    cams = place_cameras(points, cameras, size, cam_rng, distortion=distortion)
+    fp_camera = int(noise_rng.integers(cameras)) if noise == "realistic" else None
+    info = {"synth_version": SYNTH_VERSION, "seed": int(seed), "cameras": cameras, "size": size, "frames": frames,
+            "noise": noise, "motion": motion, "distortion": bool(distortion),
+            "false_positive_camera": None if fp_camera is None else cams[fp_camera].name,
+            "model": _model_record(model)}
+    return _Plan(model, int(seed), shape, cams, plan_frames, noise, motion, noise_rng, fp_camera, info)
+
+
+def _render(plan: _Plan, k: int, device=None):
+    """(clean masks, observed masks, GroundTruth, noise record) of frame ``k``."""
+    from .ops import rasterize_masks
+
+    f = plan.frames[k]
+    body = f["body"]
+    faces = np.asarray(plan.model.faces, dtype=np.int32)
+    clean = np.asarray(rasterize_masks(body.vertices, faces, plan.cameras, device=device), dtype=np.uint8)
+    noise_rec = None
+    masks = clean
+    if plan.noise == "realistic":
+        feet = 0.5 * (body.canonical_joints["left_ankle"] + body.canonical_joints["right_ankle"])
+        masks, noise_rec = add_realistic_noise(clean, plan.cameras, plan.noise_rng, feet_xy=feet[:2],
+                                               fp_camera=plan.fp_camera)
+    joints = {n: np.asarray(p, dtype=np.float64) for n, p in body.canonical_joints.items()}
+    params = {
+        "frame": k,
+        "seed": plan.seed,
+        "synth_version": SYNTH_VERSION,
+        "pose_name": f["pose_name"],
+        "motion": plan.motion,
+        "shape": plan.shape.tolist(),
+        "pose": np.asarray(f["pose"]).tolist(),
+        "translation": np.asarray(f["translation"]).tolist(),
+        **_jsonable(f["extra"]),
+        "noise": {"kind": plan.noise, **(noise_rec or {})},
+        "model": plan.info["model"],
+    }
+    gt = GroundTruth(np.asarray(body.vertices, dtype=np.float64), faces, joints, params)
+    return clean, masks, gt
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple, np.ndarray)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+# --- noise: what background subtraction does to a silhouette ----------------------------------------------
+def _signed_distance(mask: np.ndarray) -> np.ndarray:
+    """(H, W) float32: > 0 inside (distance to the outline, pixels), < 0 outside; the outline is at 0."""
+    import cv2
+
+    inside = cv2.distanceTransform(mask, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    outside = cv2.distanceTransform((1 - mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return np.where(mask > 0, inside - 0.5, 0.5 - outside).astype(np.float32)
+
+
+def _floor_ellipse(centre_xy, a, b, angle, n=48):
+    t = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
+    c, s = np.cos(angle), np.sin(angle)
+    x, y = a * np.cos(t), b * np.sin(t)
+    return np.stack([centre_xy[0] + c * x - s * y, centre_xy[1] + s * x + c * y, np.zeros(n)], axis=1)
+
+
+def add_realistic_noise(masks, cameras, rng: np.random.Generator, *, feet_xy=None, fp_camera=None):
+    """Imitate background subtraction on clean masks (K, H, W) uint8 0/1; returns (noisy masks, record).
+
+    Per camera: a shadow on the floor (one flattened ellipse around ``feet_xy`` (2,) metres, the same 3D
+    blob projected into every camera), a false-positive blob (only camera index ``fp_camera``, 2-5 % of the
+    person's area, away from the person), then dilation or erosion by 1-2 px with a ragged outline (smooth
+    random noise of 0.5-1 px on the signed distance) and 2-6 small holes inside. Pixel amounts are at a 1004-pixel image
+    and scale with the image size. Deterministic for the state of ``rng``.
+    """
+    import cv2
+
+    masks = np.asarray(masks, dtype=np.uint8)
+    out = np.empty_like(masks)
+    record = {"cameras": {}}
+    shadow = None
+    if feet_xy is not None:
+        a, b = rng.uniform(0.12, 0.20), rng.uniform(0.05, 0.09)
+        centre = np.asarray(feet_xy, float) + rng.uniform(-0.04, 0.04, 2)
+        angle = rng.uniform(0.0, np.pi)
+        shadow = _floor_ellipse(centre, a, b, angle)
+        record["shadow"] = {"centre_xy": centre.tolist(), "axes_m": [float(a), float(b)], "angle_rad": float(angle)}
+    for i, cam in enumerate(cameras):
+        H, W = cam.height, cam.width
+        s = W / REFERENCE_SIZE
+        m = masks[i, :H, :W].copy()
+        rec = {}
+        if shadow is not None:
+            uv, _ = cam.project(shadow)
+            if np.all(np.isfinite(uv)):
+                cv2.fillPoly(m, [np.round(uv * 16).astype(np.int32)], 1, lineType=cv2.LINE_8, shift=4)
+        area = int(masks[i].sum())
+        if i == fp_camera and area:
+            rec["false_positive"] = _add_blob(m, masks[i, :H, :W], area, rng)
+        # dilation (+) or erosion (-) by 1-2 px, and a ragged outline
+        offset = float(rng.choice([-1.0, 1.0]) * rng.uniform(1.0, 2.0) * s)
+        sigma = rng.uniform(1.5, 3.0) * max(s, 0.3)
+        field = cv2.GaussianBlur(rng.standard_normal((H, W)).astype(np.float32), (0, 0), sigma)
+        field *= rng.uniform(0.5, 1.0) * s / max(float(field.std()), 1e-6)
+        m = ((_signed_distance(m) + offset + field) > 0).astype(np.uint8)
+        # small holes well inside the person
+        sd = _signed_distance(m)
+        holes = int(rng.integers(2, 7))
+        rec.update({"offset_px": offset, "ragged_px": float(field.std()), "holes": holes})
+        for _ in range(holes):
+            r = max(rng.uniform(1.5, 4.0) * s, 1.0)
+            ys, xs = np.nonzero(sd > r + 2.0)
+            if len(ys) == 0:
+                break
+            j = int(rng.integers(len(ys)))
+            cv2.ellipse(m, (int(xs[j]), int(ys[j])), (int(round(r)), max(1, int(round(r * rng.uniform(0.5, 1.0))))),
+                        float(rng.uniform(0, 180)), 0, 360, 0, -1)
+        out[i] = 0
+        out[i, :H, :W] = m
+        record["cameras"][cam.name] = rec
+    if fp_camera is not None:
+        record["false_positive_camera"] = cameras[fp_camera].name
+    return out, record
+
+
+def _add_blob(m, person, area, rng):
+    """Draw a false-positive ellipse (2-5 % of ``area`` pixels) into ``m``, away from the person's box
+    (by 20 % of its height where the image has room)."""
+    import cv2
+
+    H, W = m.shape
+    ys, xs = np.nonzero(person)
+    box = (xs.min(), ys.min(), xs.max(), ys.max())
+    blob_area = rng.uniform(0.02, 0.05) * area
+    ratio = rng.uniform(0.5, 1.0)
+    a = np.sqrt(blob_area / (np.pi * ratio))
+    b = a * ratio
+    angle = rng.uniform(0, 180)
+    margin = max(0.02 * W, 0.2 * (box[3] - box[1]))  # well clear of the person (and of its floor shadow)
+    for _ in range(200):
+        cx, cy = rng.uniform(a, W - a), rng.uniform(a, H - a)
+        if (cx + a + margin < box[0] or cx - a - margin > box[2] or cy + a + margin < box[1]
+                or cy - a - margin > box[3]):
+            break
+    cv2.ellipse(m, (int(round(cx)), int(round(cy))), (max(1, int(round(a))), max(1, int(round(b)))), angle,
+                0, 360, 1, -1)
+    return {"centre_px": [float(cx), float(cy)], "axes_px": [float(a), float(b)]}
+
+
+# --- the public API --------------------------------------------------------------------------------------
+def make_capture(seed: int = 0, cameras: int = 8, size: int = 1004, frames: int = 1, noise: str = "none",
+                 motion: str = "static", device=None, *, pose: str | None = None, distortion: bool = False,
+                 model=None, progress: bool = False) -> SynthCapture:
+    """A synthetic capture in memory (see the module docstring).
+
+    seed: non-negative int; cameras: 1-64; size: image width = height, 32-4096 pixels; frames: >= 1
+    (``static`` repeats one pose; ``walk`` advances a gait cycle and 4.8 cm along the facing direction per
+    frame); noise: ``none`` | ``realistic``; pose: one of :data:`~warpfit.poses.POSE_KINDS` or None
+    (random); distortion: k1 = +-0.02 on some cameras; model: a loaded BodyModel (default: the packaged one);
+    device: where the masks are rasterized (None = Warp's default).
+    """
+    plan = _plan(seed, cameras, size, frames, noise, motion, pose, distortion, model)
+    bar = _bar(len(plan.frames), progress)
+    clean, masks, gts = [], [], []
+    for k in range(len(plan.frames)):
+        c, m, g = _render(plan, k, device)
+        clean.append(c)
+        masks.append(m)
+        gts.append(g)
+        bar.update(1)
+    bar.close()
+    return SynthCapture(plan.cameras, list(range(len(plan.frames))), masks, clean, gts,
+                        seed=plan.seed, noise=noise, motion=motion, info=plan.info)
+
+
+# keep the name COMMON.md announced
+make_synthetic_capture = make_capture
+
+
+def synthesize(out, cameras: int = 8, size: int = 1004, frames: int = 1, seed: int = 0, noise: str = "none",
+               motion: str = "static", *, pose: str | None = None, distortion: bool = False, device=None,
+               model=None, overwrite: bool = False, progress: bool = False) -> Path:
+    """Write a synthetic capture folder (FORMATS.md, with ``gt/``) to ``out``; returns its Path.
+
+    Arguments as :func:`make_capture`. Frames are rendered and written one at a time (memory stays at one
+    frame); each frame's ``params.json`` is written last, and the calibration files after all frames.
+    ``out`` must be absent or empty unless ``overwrite`` (then its masks/, gt/ and calibration files are
+    replaced; nothing else there is touched).
+    """
+    plan = _plan(seed, cameras, size, frames, noise, motion, pose, distortion, model)
+    root = _prepare_folder(out, overwrite)
+    bar = _bar(len(plan.frames) * len(plan.cameras), progress)
+    for k in range(len(plan.frames)):
+        _, masks, gt = _render(plan, k, device)
+        _write_frame(root, plan.cameras, k, masks, gt, bar)
+    bar.close()
+    _write_calibration(root, plan.cameras, np.array([0.0, 0.0, 1.0]))
+    return root
+
+
+# --- writing ---------------------------------------------------------------------------------------------
+def _bar(total, progress):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc="synth", unit="view", file=sys.stderr, leave=False,
+                disable=not (progress and sys.stderr.isatty()))
+
+
+def _prepare_folder(out, overwrite: bool) -> Path:
+    import shutil
+
+    root = Path(out)
+    if root.exists() and not root.is_dir():
+        raise InputError(f"output '{root}' exists and is not a folder")
+    if root.is_dir() and any(root.iterdir()):
+        if not overwrite:
+            raise InputError(f"output folder '{root}' is not empty (choose a new folder or pass --overwrite)")
+        for sub in ("masks", "gt"):
+            if (root / sub).is_dir():
+                shutil.rmtree(root / sub)
+        for name in ("cameras.json", "intri.yml", "extri.yml"):
+            if (root / name).is_file():
+                (root / name).unlink()
+    root.mkdir(parents=True, exist_ok=True)
+    return root
+
+
+def _write_png(path: Path, mask01: np.ndarray) -> None:
+    import cv2
+
+    from .outputs import atomic_write
+
+    ok, buf = cv2.imencode(".png", (np.asarray(mask01) > 0).astype(np.uint8) * 255)
+    if not ok:
+        raise InputError(f"{path}: PNG encoding failed")
+    with atomic_write(path, "wb") as f:
+        f.write(buf.tobytes())
+
+
+def _write_frame(root: Path, cameras, k: int, masks, gt: GroundTruth, bar) -> None:
+    from .outputs import write_json, write_ply
+
+    name = f"{k:06d}"
+    for i, cam in enumerate(cameras):
+        _write_png(root / "masks" / cam.name / f"{name}.png", masks[i, :cam.height, :cam.width])
+        bar.update(1)
+    folder = root / "gt" / name
+    write_ply(folder / "body.ply", gt.vertices, gt.faces)
+    write_json(folder / "joints.json", {n: [float(x) for x in p] for n, p in gt.joints.items()})
+    write_json(folder / "params.json", gt.params)  # last: marks the frame complete
+
+
+def _write_calibration(root: Path, cameras, up) -> None:
+    from .cameras import save_cameras_json, save_easymocap
+
+    save_easymocap(root, cameras)
+    save_cameras_json(root / "cameras.json", cameras, up=up)
