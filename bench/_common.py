@@ -99,8 +99,9 @@ def metadata(device: str) -> dict:
     try:
         import warp as wp
 
-        wp.config.quiet = True
-        wp.init()
+        from warpfit.runtime import warp
+
+        warp()
         dev = wp.get_device(device)
         meta["warp"] = wp.__version__
         meta["device"] = dev.alias

@@ -120,8 +120,12 @@ def run(device: str, quick: bool) -> list[dict]:
 
     def timed(name, fn, repeats=20):
         if dev.is_cuda:
-            med, iqr, s = _common.time_cuda_graph(fn, device=str(dev), repeats=repeats)
-            return med, iqr, len(s), "CUDA graph replay"
+            try:
+                med, iqr, s = _common.time_cuda_graph(fn, device=str(dev), repeats=repeats)
+                return med, iqr, len(s), "CUDA graph replay"
+            except Exception as exc:  # e.g. an allocation the capture refuses: time the launches instead
+                med, iqr, n, _ = _common.time_fn(fn, device=str(dev), warmup=2, repeats=repeats)
+                return med, iqr, n, f"launches (graph capture failed: {type(exc).__name__})"
         med, iqr, n, _ = _common.time_fn(fn, device=str(dev), warmup=1, repeats=max(3, repeats // 5))
         return med, iqr, n, "launches"
 

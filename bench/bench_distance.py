@@ -103,10 +103,14 @@ def run(device: str, quick: bool) -> list[dict]:
                 return [cv2.distanceTransform(x, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) for x in inv]
 
             e = err(np.stack(cv_run()))
-            med, iqr, n, _ = _common.time_fn(cv_run, repeats=repeats)
-            rows.append(_common.row(name, "opencv", med, iqr, n,
-                                    f"cv2 {cv2.__version__} DIST_MASK_PRECISE, {cv2.getNumThreads()} threads; "
-                                    f"max err {e:.2e} px", device="host"))
+            threads = cv2.getNumThreads()
+            for nt in sorted({threads, 1}, reverse=True):
+                cv2.setNumThreads(nt)
+                med, iqr, n, _ = _common.time_fn(cv_run, repeats=repeats)
+                rows.append(_common.row(name, "opencv" if nt == threads else "opencv 1 thread", med, iqr, n,
+                                        f"cv2 {cv2.__version__} DIST_MASK_PRECISE, {nt} thread(s); "
+                                        f"max err {e:.2e} px", device="host"))
+            cv2.setNumThreads(threads)
         except ImportError as exc:
             print(f"bench_distance: OpenCV skipped ({exc})", file=sys.stderr)
 

@@ -6,7 +6,8 @@ Implementations in the same run:
 - ``warp``: ``BodyModel.forward_warp`` on Warp arrays already on the device (five launches, outputs
   allocated per call, as the fitter calls it); ``warp-graph`` (CUDA only): the same captured in a CUDA graph.
 - ``warp`` fwd+bwd: the same under ``wp.Tape`` plus ``tape.backward`` seeded with a random vertex gradient
-  (gradients w.r.t. shape, pose, translation), then ``tape.zero``.
+  (gradients w.r.t. shape, pose, translation), then ``tape.zero``; ``warp-autoadj``: the same with Warp's
+  automatic adjoints instead of the hand-written ones (``warpfit.ops.skin.CUSTOM_ADJOINTS = False``).
 - ``numpy-ref``: ``tests/ref_skin.lbs`` (smplx step order, float64, 4x4 transforms, dense weights).
 - ``numpy-model``: ``BodyModel.forward`` (float64 NumPy, sparse top-4 weights), looped over the batch.
 - ``numpy-fd`` (batch 1, not quick): the gradient without autodiff, by central differences of ``numpy-model``
@@ -105,21 +106,23 @@ def run(device: str, quick: bool) -> list[dict]:
             tape.zero()
             tape.reset()
 
-        med, iqr, n, _ = _common.time_fn(fwd_bwd, device=dev, warmup=3, repeats=repeats)
-        rows.append(_common.row(name, "warp", med, iqr, n, f"{nb}; grads w.r.t. shape, pose, translation"))
-        if dev.is_cuda:
-            def graph_body():
-                with tape:
-                    verts, _, _ = model.forward_warp(sh, po, tr, dev)
-                tape.backward(grads={verts: seed})
-                tape.zero()
-                tape.reset()
+        from warpfit.ops import skin as skin_ops
 
+        for custom, impl in ((True, "warp"), (False, "warp-autoadj")):
+            skin_ops.CUSTOM_ADJOINTS = custom
             try:
-                med, iqr, s = _common.time_cuda_graph(graph_body, device=dev, repeats=repeats)
-                rows.append(_common.row(name, "warp-graph", med, iqr, len(s), nb))
-            except Exception as exc:  # graph capture of a tape is best effort
-                rows.append(_common.row(name, "warp-graph", float("nan"), 0.0, 0, f"capture failed: {exc}"))
+                note = "hand-written adjoints" if custom else "Warp's automatic adjoints (atomics per vertex)"
+                med, iqr, n, _ = _common.time_fn(fwd_bwd, device=dev, warmup=3, repeats=repeats)
+                rows.append(_common.row(name, impl, med, iqr, n,
+                                        f"{nb}; grads w.r.t. shape, pose, translation; {note}"))
+                if dev.is_cuda:
+                    try:
+                        med, iqr, s_ = _common.time_cuda_graph(fwd_bwd, device=dev, repeats=repeats)
+                        rows.append(_common.row(name, impl + "-graph", med, iqr, len(s_), f"{nb}; {note}"))
+                    except Exception as exc:  # graph capture of a tape is best effort
+                        rows.append(_common.row(name, impl + "-graph", float("nan"), 0.0, 0, f"capture failed: {exc}"))
+            finally:
+                skin_ops.CUSTOM_ADJOINTS = True
         if B == 1 and not quick:
             c = seed.numpy().astype(np.float64)[0]
             eps = 1e-6

@@ -222,7 +222,8 @@ def carve_voxels(
     With ``factor > 0`` the voxel's coarse cell ``cells[iz // factor, iy // factor, ix // factor]`` decides
     EMPTY/FULL cells without testing; only BOUNDARY cells run the per-camera test. ``factor == 0``: dense.
     ``centre_only == 1`` replaces the footprint by the one pixel nearest the projected voxel centre (the
-    classic, not conservative, visual-hull test: a hull without the footprint's dilation; use with factor 0).
+    classic, not conservative, visual-hull test: a hull without the footprint's dilation). The coarse cells
+    stay valid: a voxel centre lies in its cell, so its pixel lies in the cell's padded footprint.
     """
     iz, iy, ix = wp.tid()
     if factor > 0:

@@ -474,3 +474,63 @@ def edt_band_fill(
             sq_out[i] = d
         if with_feat != 0:
             feat_out[i] = feat_in[src]
+
+
+@wp.kernel
+def edt_first_pass_sweep(
+    mask: wp.array(dtype=Any),
+    ls: LineSet,
+    inside: int,
+    below: wp.array(dtype=wp.int32),
+    sq_out: wp.array(dtype=wp.int32),
+    feat_out: wp.array(dtype=wp.int32),
+    with_feat: int,
+):
+    """1D pass along a strided axis for a CPU: one thread per outer block sweeps whole hyper-rows (all
+    ``stride`` lines at once, contiguous in memory) down and up, instead of walking each line with stride.
+    ``below`` is scratch: the nearest site position at or after q, carried from the hyper-row below."""
+    o = wp.tid()
+    n = ls.length
+    st = ls.stride
+    base = o * ls.outer_stride
+    zero = mask.dtype(0)
+    # downward: nearest site at or before q, kept in sq_out as a position (-1: none yet)
+    for q in range(n):
+        row = base + q * st
+        for x in range(st):
+            i = row + x
+            if is_site(mask[i], zero, inside):
+                sq_out[i] = q
+            elif q > 0:
+                sq_out[i] = sq_out[i - st]
+            else:
+                sq_out[i] = -1
+    # upward: nearest at or after q, then the nearer of the two
+    for r in range(n):
+        q = n - 1 - r
+        row = base + q * st
+        for x in range(st):
+            i = row + x
+            nx = int(-1)
+            if is_site(mask[i], zero, inside):
+                nx = q
+            elif q < n - 1:
+                nx = below[i + st]
+            below[i] = nx
+            pv = sq_out[i]
+            best = EDT_INF
+            src = int(-1)
+            if pv >= 0:
+                best = (q - pv) * (q - pv)
+                src = pv
+            if nx >= 0:
+                dn = (nx - q) * (nx - q)
+                if dn < best:
+                    best = dn
+                    src = nx
+            sq_out[i] = best
+            if with_feat != 0:
+                if src >= 0:
+                    feat_out[i] = base + src * st + x
+                else:
+                    feat_out[i] = -1

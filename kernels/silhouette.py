@@ -143,12 +143,14 @@ def select_outline_edges(
     offset: float,
     counts: wp.array(dtype=wp.int32),
     outline: wp.array2d(dtype=wp.int32),
+    edge_side: wp.array(dtype=wp.int8),
 ):
     """Compact the outer-outline edges of each camera into ``outline[k, :counts[k]]``. dim = K * E.
 
     An edge is on the outline when its two faces face opposite ways in camera k (or it is a mesh border edge
     with a visible face) and a point ``offset`` pixels beside its projected midpoint, along the 2D normal on
     either side, is background in the model mask (outline edges hidden inside the silhouette are dropped).
+    ``edge_side[k * E + e]`` records which side is outside the model (+1: along ``perp(b - a)``, -1: against).
     ``counts`` must be zeroed before the launch.
     """
     tid = wp.tid()
@@ -173,7 +175,12 @@ def select_outline_edges(
         return
     n = wp.vec2(-ab[1], ab[0]) / ln
     m = 0.5 * (a + b)
-    if is_background(model_mask, k, m + offset * n) or is_background(model_mask, k, m - offset * n):
+    out_plus = is_background(model_mask, k, m + offset * n)
+    if out_plus or is_background(model_mask, k, m - offset * n):
+        if out_plus:
+            edge_side[tid] = wp.int8(1)
+        else:
+            edge_side[tid] = wp.int8(-1)
         slot = wp.atomic_add(counts, k, 1)
         if slot < outline.shape[1]:
             outline[k, slot] = e
@@ -323,10 +330,12 @@ def accumulate_model_to_image(
     samples: int,
     robust: int,
     robust_scale: float,
+    one_sided: int,
     per_camera: wp.array(dtype=wp.float64),
     total: wp.array(dtype=wp.float64),
 ):
-    """Model outline -> observed signed distance map. Each outline edge is integrated with the midpoint rule
+    """Model outline -> observed signed distance map (``one_sided``: only outline outside the observed
+    silhouette costs, as in Eq. 4, d(S_m, S) = sum over S_m of D(S)). Each outline edge is integrated with the midpoint rule
     over ``samples`` points; one thread per point adds ``weights[k] * len / samples * rho(dist[k](m)^2)``.
     dim = K * E_cap * samples."""
     tid = wp.tid()
@@ -347,6 +356,8 @@ def accumulate_model_to_image(
     if not in_image(dist, m):
         return  # Eq. 5 only counts pixels on the image
     d = sample_bilinear(dist, k, m)
+    if one_sided != 0 and d <= 0.0:
+        return
     val = weights[k] * ln / float(samples) * robust_rho(d * d, robust, robust_scale)
     wp.atomic_add(per_camera, k, wp.float64(val))
     wp.atomic_add(total, 0, wp.float64(val))
@@ -358,16 +369,19 @@ def accumulate_image_to_model(
     point_counts: wp.array(dtype=wp.int32),
     match: wp.array2d(dtype=wp.int32),
     edges: wp.array2d(dtype=wp.int32),
+    edge_side: wp.array(dtype=wp.int8),
     uv: wp.array(dtype=wp.vec2),
     weights: wp.array(dtype=float),
     num_vertices: int,
     robust: int,
     robust_scale: float,
+    one_sided: int,
     per_camera: wp.array(dtype=wp.float64),
     total: wp.array(dtype=wp.float64),
 ):
     """Observed contour -> model outline: per contour point (1 pixel of contour each),
-    ``weights[k] * rho(dist(p, matched segment)^2)``. dim = K * P."""
+    ``weights[k] * rho(dist(p, matched segment)^2)``; with ``one_sided`` only points outside the model count
+    (Eq. 4's d(S, S_m) = sum over S of D(S_m)), judged by the matched edge's outward side. dim = K * P."""
     tid = wp.tid()
     np_ = points.shape[1]
     k = tid // np_
@@ -378,7 +392,15 @@ def accumulate_image_to_model(
     if e < 0:
         return
     base = k * num_vertices
-    d2 = point_segment_distance_sq(points[k, i], uv[base + edges[e, 0]], uv[base + edges[e, 1]])
+    a = uv[base + edges[e, 0]]
+    b = uv[base + edges[e, 1]]
+    p = points[k, i]
+    if one_sided != 0:
+        ab = b - a
+        side = float(edge_side[k * edges.shape[0] + e])
+        if side * (ab[0] * (p[1] - a[1]) - ab[1] * (p[0] - a[0])) <= 0.0:
+            return  # inside the model: d(S, S_m) only counts observed pixels outside it
+    d2 = point_segment_distance_sq(p, a, b)
     val = weights[k] * robust_rho(d2, robust, robust_scale)
     wp.atomic_add(per_camera, k, wp.float64(val))
     wp.atomic_add(total, 0, wp.float64(val))

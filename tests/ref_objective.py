@@ -55,9 +55,11 @@ def _background(mask, p):
     return mask[y, x] == 0
 
 
-def outline(edges, edge_faces, face_sign, uv, model_mask, offset=1.5):
-    """Sorted edge ids on the outer outline of one camera (see kernels/silhouette.py)."""
+def outline(edges, edge_faces, face_sign, uv, model_mask, offset=1.5, return_side=False):
+    """Sorted edge ids on the outer outline of one camera (see kernels/silhouette.py) [and their outward
+    side: +1 when the background is along perp(b - a) = (-dy, dx)]."""
     out = []
+    sides = []
     for e, ((i, j), (f0, f1)) in enumerate(zip(edges, edge_faces)):
         s0 = face_sign[f0]
         if s0 == 0:
@@ -71,8 +73,12 @@ def outline(edges, edge_faces, face_sign, uv, model_mask, offset=1.5):
             continue
         n = np.array([-ab[1], ab[0]]) / ln
         m = 0.5 * (a + b)
-        if _background(model_mask, m + offset * n) or _background(model_mask, m - offset * n):
+        plus = _background(model_mask, m + offset * n)
+        if plus or _background(model_mask, m - offset * n):
             out.append(e)
+            sides.append(1 if plus else -1)
+    if return_side:
+        return np.asarray(out, np.int64), np.asarray(sides, np.int64)
     return np.asarray(out, np.int64)
 
 
@@ -116,8 +122,10 @@ def rho(d2, kind="l2", s=1.0):
     return d2
 
 
-def objective(vertices, cameras, dist, weights, sel, edges, *, samples=2, robust="l2", scale=1.0):
-    """E_smooth in float64 for a frozen selection ``sel`` = {"outline": [ids], "points": [(P,2)], "match": [(P,)]}.
+def objective(vertices, cameras, dist, weights, sel, edges, *, samples=2, robust="l2", scale=1.0, one_sided=True):
+    """E_smooth in float64 for a frozen selection ``sel`` = {"outline": [ids], "side": [+-1 per id],
+    "points": [(P,2)], "match": [(P,)]}. one_sided: model outline samples count only outside the observed
+    silhouette (dist > 0), contour points only outside the model (by the matched edge's outward side).
 
     Returns (total, m2i (K,), i2m (K,))."""
     K = len(cameras)
@@ -134,11 +142,19 @@ def objective(vertices, cameras, dist, weights, sel, edges, *, samples=2, robust
                 if not (-0.5 <= m[0] <= w - 0.5 and -0.5 <= m[1] <= h - 0.5):
                     continue
                 d = bilinear(dist[k], m)
+                if one_sided and d <= 0:
+                    continue
                 m2i[k] += weights[k] * ln / samples * rho(d * d, robust, scale)
+        side = dict(zip(sel["outline"][k].tolist(), sel["side"][k].tolist()))
         for p, e in zip(sel["points"][k], sel["match"][k]):
             if e < 0:
                 continue
-            i2m[k] += weights[k] * rho(seg_dist2(p.astype(float), uv[edges[e, 0]], uv[edges[e, 1]]), robust, scale)
+            p = p.astype(float)
+            a, b = uv[edges[e, 0]], uv[edges[e, 1]]
+            ab = b - a
+            if one_sided and side[e] * (ab[0] * (p[1] - a[1]) - ab[1] * (p[0] - a[0])) <= 0:
+                continue
+            i2m[k] += weights[k] * rho(seg_dist2(p, a, b), robust, scale)
     return m2i.sum() + i2m.sum(), m2i, i2m
 
 

@@ -19,7 +19,7 @@ def read_cameras_json(path) -> dict:
     return out
 
 
-def render_silhouette(vertices, faces, cam: dict, supersample: int = 31) -> np.ndarray:
+def render_silhouette(vertices, faces, cam: dict, supersample: int = 61) -> np.ndarray:
     """(H, W) uint8 0/1 silhouette: cv2.projectPoints (with distortion) + cv2.fillConvexPoly per triangle.
 
     cv2 also fills the pixels its outline passes through (about half a pixel too generous), so triangles are

@@ -316,3 +316,13 @@ def test_masks_command(tmp_path, rng):
         assert (want & ~got).sum() < 0.02 * want.sum()
     assert not list((root / "masks").rglob(".*"))  # no temporary files left
     assert main(["masks", str(root)]) == 2  # masks/ exists now: refused without --out
+
+
+def test_images_beside_masks_are_optional(tmp_path):
+    make_capture(tmp_path / "cap", frames=(0, 1))
+    img = np.full((H, W, 3), 90, np.uint8)
+    write_png(tmp_path / "cap/images/cam1/000001.png", img)
+    cap = Capture.open(tmp_path / "cap")
+    assert cap.has_images
+    np.testing.assert_array_equal(cap.image(1, "cam1"), img)
+    assert cap.image(0, "cam1") is None and cap.image(1, "cam0") is None

@@ -47,10 +47,11 @@ def blob_masks(cams, rng):
 # --------------------------------------------------------------------------------------- integral images
 
 
-@pytest.mark.parametrize("shape", [(1, 1, 1), (2, 7, 5), (3, 33, 17)])
-def test_integral_images_match_numpy(device, rng, shape):
+@pytest.mark.parametrize("shape", [(1, 1, 1), (2, 7, 5), (3, 33, 17), (1, 3, 64), (2, 9, 97)])  # 32-px row segments
+@pytest.mark.parametrize("segment", [None, 1, 8, 32])
+def test_integral_images_match_numpy(device, rng, shape, segment):
     masks = (rng.random(shape) < 0.4).astype(np.uint8)
-    sat = integral_images(masks, device=device).numpy()
+    sat = integral_images(masks, device=device, segment=segment).numpy()
     for k in range(shape[0]):
         np.testing.assert_array_equal(sat[k], integral_image(masks[k]))
 
@@ -67,13 +68,18 @@ def test_integral_images_count_nonzero_not_value(device):
 
 @pytest.mark.parametrize("tolerance", [0, 1])
 @pytest.mark.parametrize("coarse_to_fine", [False, True])
-def test_carve_matches_bruteforce(device, rng, tolerance, coarse_to_fine):
+@pytest.mark.parametrize("conservative", [True, False])
+def test_carve_matches_bruteforce(device, rng, tolerance, coarse_to_fine, conservative):
     cams = jittered_ring()
     masks = blob_masks(cams, rng)
     bounds = np.array([[-0.71, -0.66, -0.63], [0.69, 0.73, 0.67]])
     g = carve(masks, cams, bounds=bounds, resolution=24, tolerance=tolerance, coarse_to_fine=coarse_to_fine,
-              device=device)
-    ref = carve_reference(masks, cams, g.origin, g.voxel_size, g.dims, tolerance=tolerance)
+              device=device, conservative=conservative)
+    padded = np.zeros((len(cams), max(c.height for c in cams), max(c.width for c in cams)), np.uint8)
+    for i, m in enumerate(masks):
+        padded[i, : m.shape[0], : m.shape[1]] = m
+    ref = carve_reference(padded, cams, g.origin, g.voxel_size, g.dims, tolerance=tolerance,
+                          centre_only=not conservative)
     assert g.occupancy.shape == (g.dims[2], g.dims[1], g.dims[0])
     assert 0 < ref.sum() < ref.size  # a meaningful case: some carved, some kept
     np.testing.assert_array_equal(g.occupancy, ref)
@@ -103,11 +109,12 @@ def test_centre_only_matches_bruteforce(device, rng):
     assert np.all(cons >= occ) and cons.sum() > occ.sum()
 
 
-def test_coarse_to_fine_equals_dense_auto_bounds(device):
+@pytest.mark.parametrize("conservative", [True, False])
+def test_coarse_to_fine_equals_dense_auto_bounds(device, conservative):
     cams = ring_cameras(8, size=96, height=0.4)
     masks = masks_of(cams, lambda c: sphere_mask(c, SPHERE_C, SPHERE_R) | box_mask(c, [0.2, -0.1, -0.6], [0.8, 0.1, -0.3]))
-    a = carve(masks, cams, resolution=48, device=device)
-    b = carve(masks, cams, resolution=48, coarse_to_fine=False, device=device)
+    a = carve(masks, cams, resolution=48, device=device, conservative=conservative)
+    b = carve(masks, cams, resolution=48, coarse_to_fine=False, device=device, conservative=conservative)
     np.testing.assert_allclose(a.origin, b.origin)
     np.testing.assert_array_equal(a.occupancy, b.occupancy)
     assert a.occupancy.sum() > 0
@@ -269,3 +276,38 @@ def test_splat_points_matches_projection(device, rng):
     ref[v[ok], u[ok]] = 1
     assert ok.sum() > 100
     np.testing.assert_array_equal(img, ref)
+
+
+# --------------------------------------------------------------------------------------- synthetic captures
+
+
+@pytest.fixture(scope="module")
+def synth_capture():
+    synth = pytest.importorskip("warpfit.synth")
+    return synth.make_capture(seed=1, cameras=8, size=200, frames=1, device="cpu")
+
+
+@pytest.mark.parametrize("conservative", [True, False])
+def test_synth_body_inside_hull(device, synth_capture, conservative):
+    """8 synthetic cameras at 200 px, 96 voxels on the long axis: >= 99% of the ground-truth surface vertices
+    lie in the hull within one voxel; the classic (centre) hull is <= 1.3x the body's volume (measured
+    1.10-1.16x; the conservative one is 1.6-1.8x at this low image resolution, 1.3-1.4x at 1004 px / 256^3)."""
+    from scipy import ndimage
+
+    from warpfit.hull import signed_volume
+
+    cap = synth_capture
+    gt = cap.gt[0]
+    g = carve(cap.masks[0], cap.cameras, resolution=96, device=device, conservative=conservative)
+    near = ndimage.binary_dilation(g.occupancy, np.ones((3, 3, 3), bool))
+    idx = np.round((gt.vertices - g.origin) / g.voxel_size).astype(int)
+    assert np.all(idx >= 0) and np.all(idx < np.array(g.dims))  # the automatic bounds hold the body
+    frac = near[idx[:, 2], idx[:, 1], idx[:, 0]].mean()
+    body = signed_volume(gt.vertices, gt.faces.astype(np.int64))
+    assert frac >= 0.99
+    assert g.volume >= body
+    if conservative:
+        assert g.occupancy[idx[:, 2], idx[:, 1], idx[:, 0]].mean() >= 0.99  # even without the one-voxel slack
+        assert g.volume <= 2.0 * body
+    else:
+        assert g.volume <= 1.3 * body

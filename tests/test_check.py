@@ -112,3 +112,14 @@ def test_cli_check_exit_codes(device, tmp_path, scene, capsys):
     r = json.loads(out.read_text())
     assert r["ok"] is False and r["cameras"]["cam03"]["ok"] is False and r["cameras"]["cam00"]["ok"] is True
     assert main(["check", bad, "--frame", "7", "--device", device]) == 2
+
+
+def test_synth_capture_rotated_camera(device):
+    synth = pytest.importorskip("warpfit.synth")
+    cap = synth.make_capture(seed=2, cameras=8, size=200, frames=1, device="cpu")
+    clean = check_cameras(cap.cameras, cap.masks[0], device=device)
+    assert clean["ok"], format_table(clean)
+    bad = list(cap.cameras)
+    bad[5] = rotated(bad[5], 5, "x")
+    r = check_cameras(bad, cap.masks[0], device=device)
+    assert [n for n, e in r["cameras"].items() if not e["ok"]] == ["cam05"], format_table(r)

@@ -287,3 +287,59 @@ def test_silhouette_cost_warp_arrays_and_2d(device, rng):
     total, per = silhouette_cost(wp.array(mm.astype(np.uint8), device=device),
                                  wp.array(om.astype(np.uint8) * 255, device=device))
     assert per.shape == (1,) and total == pytest.approx(want, rel=1e-5)
+
+
+@pytest.mark.parametrize("band", [1, 3, 32])
+def test_methods_agree(device, rng, band):
+    # the banded kernels (CUDA default) and the per-line kernels (CPU default) on the same random cases
+    wp = _wp()
+    for trial in range(12):
+        nd = 2 if trial % 3 else 3
+        shape = tuple(int(s) for s in rng.integers(1, 30, size=nd + int(rng.integers(0, 2))))
+        m = rng.random(shape) < rng.choice([0.002, 0.03, 0.3])
+        inside = bool(trial % 2)
+        want = edt_ref(m, ndim=nd, inside=inside)
+        for method in ("lines", "bands"):
+            plan = DistanceTransform(shape, ndim=nd, inside=inside, return_indices=True, method=method, band=band,
+                                     device=device)
+            d, idx = plan.run(wp.array(m.astype(np.uint8), device=device))
+            _close(d.numpy(), want)
+            _check_indices(m, d.numpy(), idx.numpy().reshape(shape + (nd,)), nd, inside=inside)
+
+
+def test_bands_long_lines(device, rng):
+    wp = _wp()
+    m = np.zeros((3, 300, 200), np.uint8)
+    m[0, rng.integers(0, 300, 4), rng.integers(0, 200, 4)] = 1
+    m[1, 150:160, 20:25] = 1
+    m[2] = rng.random((300, 200)) < 0.4
+    plan = DistanceTransform(m.shape, method="bands", device=device)
+    _close(plan.run(wp.array(m, device=device)).numpy(), edt_ref(m))
+    row = np.zeros((1, 4096), np.uint8)
+    row[0, 4000] = 1
+    plan = DistanceTransform(row.shape, method="bands", device=device)
+    _close(plan.run(wp.array(row, device=device)).numpy(), edt_ref(row))
+
+
+def test_silhouette_cost_plan_reuse_and_capture(device, rng):
+    from warpfit.ops import SilhouetteCost
+
+    wp = _wp()
+    om = np.stack([_ellipses(40, 36, rng) for _ in range(3)])
+    cost = SilhouetteCost(om, device=device)
+    masks = wp.zeros(om.shape, dtype=wp.uint8, device=device)
+    for _ in range(2):
+        mm = np.stack([_ellipses(40, 36, rng) for _ in range(3)])
+        masks.assign(mm.astype(np.uint8))
+        cost.run(masks)
+        total, per = cost.result()
+        want_total, want_per = silhouette_cost_ref(mm, om)
+        np.testing.assert_allclose(per, want_per, rtol=1e-5)
+    dev = wp.get_device(device)
+    if dev.is_cuda:
+        with wp.ScopedCapture(device=dev) as cap:
+            cost.run(masks)
+        mm = np.stack([_ellipses(40, 36, rng) for _ in range(3)])
+        masks.assign(mm.astype(np.uint8))
+        wp.capture_launch(cap.graph)
+        np.testing.assert_allclose(cost.result()[1], silhouette_cost_ref(mm, om)[1], rtol=1e-5)

@@ -360,3 +360,22 @@ def test_rebuild_small_model_matches_recipe(model, tmp_path):
     for k in range(3):
         c = small.components[k].reshape(-1)
         assert np.linalg.norm(Q @ c) > 0.9, f"component {k} outside the committed subspace"
+
+
+def test_macro_weights_are_partitions_of_unity():
+    """MakeHuman's hat weights: for any adult parameters, the universal targets' weights sum to one, and so do
+    the ethnic ones; 18-25 year olds get no 'old' weight, 90 would be all 'old'."""
+    from warpfit.model_build import _macro_terms, _sample_params
+
+    rng = np.random.default_rng(0)
+    p = _sample_params(rng, 200)
+    assert np.all((p["age_years"] >= 18) & (p["age_years"] <= 80))
+    assert np.all(p["old"][p["age_years"] <= 25] == 0) and np.all(p["old"] < 1)
+    assert np.all((p["stature"] >= 1.48) & (p["stature"] <= 2.0))
+    terms = _macro_terms(p)
+    uni = sum(w for rel, w, _ in terms if "/universal-" in rel)
+    eth = sum(w for rel, w, _ in terms if rel.split("/")[1].split("-")[0] in ("african", "asian", "caucasian"))
+    np.testing.assert_allclose(uni, 1.0, atol=1e-12)
+    np.testing.assert_allclose(eth, 1.0, atol=1e-12)
+    breast = sum(w for rel, w, _ in terms if rel.startswith("breast/"))
+    np.testing.assert_allclose(breast, 1.0 - p["gender"], atol=1e-12)  # breast macros are female-only

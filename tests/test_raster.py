@@ -305,3 +305,23 @@ def test_input_errors():
         rasterize_masks(np.zeros((3, 3)), np.array([[0, 1, 2]]), [], device="cpu")
     with pytest.raises(ShapeError, match="4096"):
         rasterize_masks(np.zeros((3, 3)), np.array([[0, 1, 2]]), [pixel_camera(5000, 8)], device="cpu")
+
+
+def test_plan_graph_capture(device, rng):
+    """On CUDA the plan's run (clear + project + raster + ids) replays from a captured graph."""
+    import warp as wp
+
+    if not wp.get_device(device).is_cuda:
+        pytest.skip("CUDA graphs need a CUDA device")
+    v, f = ref.icosphere(2, 0.4, (0, 0, 1))
+    cams = random_cameras(rng, 4, 96, 80)
+    plan = RasterPlan(cams, f, len(v), return_triangle_ids=True, device=device)
+    vw = wp.array(v.astype(np.float32), dtype=wp.vec3, device=device)
+    plan.run(vw)  # compile outside the capture
+    with wp.ScopedCapture(device=device) as cap:
+        plan.run(vw)
+    vw.assign((v + [0.2, 0.0, 0.1]).astype(np.float32))
+    wp.capture_launch(cap.graph)
+    want_m, want_ids = rasterize_masks(v + [0.2, 0.0, 0.1], f, cams, return_triangle_ids=True, device=device)
+    np.testing.assert_array_equal(plan.masks.numpy(), want_m)
+    np.testing.assert_array_equal(plan.ids.numpy(), want_ids)

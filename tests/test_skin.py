@@ -12,9 +12,10 @@ from warpfit.runtime import warp
 def _pipeline(m, betas, pose, trans, device, grad=False):
     """Kernels: (B, S), (B, J, 3), (B, 3) NumPy -> (verts, joints, canonical-ish) Warp arrays + inputs."""
     wp = warp()
-    sh = wp.array(betas.astype(np.float32), dtype=wp.float32, device=device, requires_grad=grad)
-    po = wp.array(pose.astype(np.float32), dtype=wp.vec3, device=device, requires_grad=grad)
-    tr = wp.array(trans.astype(np.float32), dtype=wp.vec3, device=device, requires_grad=grad)
+    g = (grad,) * 3 if isinstance(grad, bool) else grad
+    sh = wp.array(betas.astype(np.float32), dtype=wp.float32, device=device, requires_grad=g[0])
+    po = wp.array(pose.astype(np.float32), dtype=wp.vec3, device=device, requires_grad=g[1])
+    tr = wp.array(trans.astype(np.float32), dtype=wp.vec3, device=device, requires_grad=g[2])
     rest = ops.blend_shapes(m["mean"], m["components"], sh, device=device)
     J0 = ops.regress_points(rest, m["joint_indices"], m["joint_weights"], device=device)
     rot, pos = ops.forward_kinematics(po, J0, m["parents"], tr, device=device)
@@ -88,6 +89,8 @@ def _loss_and_grads(m, betas, pose, trans, cv, cj, device):
     tape = wp.Tape()
     with tape:
         verts, joints, inputs, _ = _pipeline(m, betas, pose, trans, device, grad=True)
+    # the hand-written adjoints are recorded as functions, Warp's automatic ones as kernel launches
+    assert any(callable(entry) for entry in tape.launches) == ops.CUSTOM_ADJOINTS
     verts.grad = wp.array(cv.astype(np.float32), dtype=wp.vec3, device=device)
     joints.grad = wp.array(cj.astype(np.float32), dtype=wp.vec3, device=device)
     tape.backward()
@@ -118,8 +121,15 @@ def _grad_ok(g, g_ref, rtol=2e-3):
     return bool(np.all(np.abs(g - g_ref) <= rtol * scale + rtol * np.abs(g_ref)))
 
 
+@pytest.fixture(params=[True, False], ids=["custom-adjoint", "warp-adjoint"])
+def adjoint_mode(request, monkeypatch):
+    """Both the hand-written adjoints (blend_shapes, skin) and Warp's automatic ones must be right."""
+    monkeypatch.setattr(ops, "CUSTOM_ADJOINTS", request.param)
+    return request.param
+
+
 @pytest.mark.parametrize("batch", [1, 2])
-def test_adjoints_match_central_differences(device, rng, batch):
+def test_adjoints_match_central_differences(device, rng, batch, adjoint_mode):
     m = ref.random_model(rng, n_vertices=24, n_hidden=6, n_joints=5, n_shape=3)
     S, J, V = m["components"].shape[0], len(m["parents"]), m["skin_indices"].shape[0]
     betas = rng.normal(size=(batch, S))
@@ -140,7 +150,7 @@ def test_adjoints_match_central_differences(device, rng, batch):
     assert not _grad_ok(g_trans + 0.05 * np.abs(want[2]).max(), want[2])  # small bias
 
 
-def test_adjoint_at_zero_pose(device, rng):
+def test_adjoint_at_zero_pose(device, rng, adjoint_mode):
     """The rest pose is where fitting starts: the Taylor branch of Rodrigues must give the right gradient."""
     m = ref.random_model(rng, n_vertices=16, n_hidden=4, n_joints=4, n_shape=2)
     S, J, V = m["components"].shape[0], len(m["parents"]), m["skin_indices"].shape[0]
@@ -179,7 +189,7 @@ def test_launcher_validation(device, rng):
         ops.skin(rest, J0, rot, pos, m["skin_indices"], np.ones((2, 4)), device=device)
 
 
-def test_real_model_directional_derivatives(device):
+def test_real_model_directional_derivatives(device, adjoint_mode):
     """The packaged model: tape directional derivatives vs float64 central differences of BodyModel.forward."""
     wp = warp()
     from warpfit.model import BodyModel
@@ -217,3 +227,21 @@ def test_real_model_directional_derivatives(device):
             an = float((g * d).sum())
             assert abs(an - fd) <= 2e-3 * abs(fd) + 1e-3, f"input {k}: tape {an} vs fd {fd}"
             assert abs(1.1 * an - fd) > 2e-3 * abs(fd) + 1e-3  # negative control: 10% off must fail
+
+
+def test_adjoint_pose_only(device, rng, adjoint_mode):
+    """Shape held fixed (no gradient buffers upstream of the skeleton): pose and translation grads still right."""
+    wp = warp()
+    m = ref.random_model(rng, n_vertices=16, n_hidden=4, n_joints=4, n_shape=2)
+    S, J, V = m["components"].shape[0], len(m["parents"]), m["skin_indices"].shape[0]
+    betas, pose, trans = rng.normal(size=(1, S)), rng.normal(size=(1, J, 3)), rng.normal(size=(1, 3))
+    cv = rng.normal(size=(1, V, 3))
+    tape = wp.Tape()
+    with tape:
+        verts, _, (sh, po, tr), rest = _pipeline(m, betas, pose, trans, device, grad=(False, True, True))
+    assert sh.grad is None and rest.grad is None
+    tape.backward(grads={verts: wp.array(cv.astype(np.float32), dtype=wp.vec3, device=device)})
+    want = _fd(m, betas, pose, trans, cv, np.zeros((1, J, 3)))
+    assert _grad_ok(po.grad.numpy().reshape(pose.shape), want[1])
+    assert _grad_ok(tr.grad.numpy().reshape(trans.shape), want[2])
+    assert not _grad_ok(po.grad.numpy().reshape(pose.shape)[:, ::-1], want[1])

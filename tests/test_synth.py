@@ -263,6 +263,30 @@ def test_walk_translates_and_changes_pose_with_the_same_shape(model):
     assert not np.array_equal(cap.masks[0], cap.masks[1])
 
 
+def test_long_walk_goes_round_a_circle_inside_the_ring(model):
+    from warpfit.poses import rot_z
+    from warpfit.synth import FPS, WALK_CIRCLE_RADIUS_M, WALK_SPEED_M_S, make_capture
+
+    cap = make_capture(seed=6, cameras=2, size=64, frames=44, motion="walk", device="cpu", model=model)
+    assert cap.gt[0].params["path"] == "circle"
+    pelvis = np.array([g.joints["pelvis"][:2] for g in cap.gt])
+    steps = np.diff(pelvis, axis=0)
+    np.testing.assert_allclose(np.linalg.norm(steps, axis=1), WALK_SPEED_M_S / FPS, rtol=1e-3)
+    for g, d in zip(cap.gt, steps):
+        facing = (rot_z(g.params["yaw_rad"]) @ [0.0, -1.0, 0.0])[:2]
+        assert facing @ d / np.linalg.norm(d) > 0.999
+    # a circle of the announced radius about the drawn offset
+    centre = np.array(cap.gt[0].params["path_centre_xy"])
+    assert np.all(np.abs(centre) <= 0.3)
+    np.testing.assert_allclose(np.linalg.norm(pelvis - centre, axis=1), WALK_CIRCLE_RADIUS_M, atol=1e-9)
+    for g in cap.gt:
+        assert abs(g.vertices[:, 2].min()) < 1e-9
+        for cam in cap.cameras:
+            assert cam.to_camera(g.vertices)[:, 2].min() > 1.0
+    for masks in cap.masks:
+        assert all(m.any() and not m[0].any() and not m[-1].any() for m in masks)
+
+
 @pytest.mark.parametrize("kind", ["apose", "arms_down", "arm_raised", "elbows_bent", "stride", "crouch"])
 def test_every_pose_kind_stands_on_the_floor(model, kind):
     from warpfit.poses import POSE_KINDS
@@ -350,3 +374,10 @@ def test_cli_bad_arguments_exit_2_with_one_line(tmp_path, capsys, argv):
     err = capsys.readouterr().err.strip()
     assert err.startswith("warpfit: error:") and "\n" not in err, err
     assert not (tmp_path / "x").exists()
+
+
+def test_cli_help_names_every_pose_kind():
+    from warpfit.commands import synth as cmd
+    from warpfit.poses import POSE_KINDS
+
+    assert [k.strip() for k in cmd.POSE_KINDS.split(",")] == list(POSE_KINDS)

@@ -186,10 +186,9 @@ def check_cameras(cameras, masks=None, resolution: int = RESOLUTION, max_size: i
         ious.update(loo_ious(flags_now, [j for j in rest if j != worst]))
     for j in usable:
         name = scams[j].name
-        report[name]["hull_iou"] = round(first[j] if j in bad else ious[j], 4)
+        report[name]["hull_iou"] = float(round(first[j], 4))
         if j not in bad and ious[j] != first[j]:
-            report[name]["hull_iou_without_flagged"] = round(ious[j], 4)
-            report[name]["hull_iou"] = round(first[j], 4)
+            report[name]["hull_iou_without_flagged"] = float(round(ious[j], 4))
         if j in bad:
             report[name]["problems"].append(POOR_FIT)
     rest = [ious[j] for j in usable if j not in bad]

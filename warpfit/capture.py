@@ -207,12 +207,20 @@ class Capture:
         names = [c.name for c in cams]
 
         masks_dir, images_dir, bg_dir = root / "masks", root / "images", root / "background"
-        images = cls._scan(images_dir, names, calibrated, "image", IMAGE_EXTS) if images_dir.is_dir() else {}
         backgrounds = {}
         if masks_dir.is_dir():
             source = "masks"
             files = cls._scan(masks_dir, names, calibrated, "mask", (".png",))
-        elif images and bg_dir.is_dir():
+            # colour frames are only for overlays here: take what is there, never refuse the capture for it
+            images = {}
+            for n in names:
+                if (images_dir / n).is_dir():
+                    try:
+                        images[n] = _frame_files(images_dir / n, IMAGE_EXTS, "image")
+                    except InputError:
+                        pass
+        elif images_dir.is_dir() and bg_dir.is_dir():
+            images = cls._scan(images_dir, names, calibrated, "image", IMAGE_EXTS)
             source = "background"
             files = images
             for n in names:
@@ -317,7 +325,7 @@ class Capture:
             return None
         frame = self._check_frame(frame)
         c = self.cameras[cam] if isinstance(cam, int) else self._camera(cam)
-        path = self._images[c.name].get(frame)
+        path = self._images.get(c.name, {}).get(frame)
         if path is None:
             return None
         img = read_image_file(path)

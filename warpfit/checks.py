@@ -88,3 +88,41 @@ def check_positive_int(name: str, value, maximum: int | None = None) -> int:
     if maximum is not None and value > maximum:
         raise InputError(f"argument '{name}' expects at most {maximum} but got {value}")
     return int(value)
+
+
+FULL_MASK_FRACTION = 0.98  # a silhouette covering this much of the image is a failed segmentation, not a person
+MIN_USABLE_CAMERAS = 3  # below this a visual hull and a silhouette fit are not constrained in depth
+
+
+def check_usable_masks(masks, names, where: str = "") -> tuple[list[int], list[str]]:
+    """Decide which cameras of one frame can be used.
+
+    masks: (K, H, W) uint8 0/1 silhouettes; names: K camera names; where: context for messages (e.g. the frame).
+    Returns (indices of usable cameras, warning strings). A camera whose mask is empty is dropped with a warning
+    (the person left its view or segmentation failed: carving with it would remove everything). A mask that is
+    (nearly) all foreground is refused: it carves nothing and would be fitted as a wall. Fewer than
+    ``MIN_USABLE_CAMERAS`` usable cameras is an error.
+    """
+    m = np.asarray(masks)
+    check_ndim("masks", m, (3,), "(K, H, W)")
+    if len(names) != m.shape[0]:
+        raise ShapeError(f"argument 'names' expects {m.shape[0]} names but got {len(names)}")
+    prefix = f"{where}: " if where else ""
+    keep, warnings = [], []
+    for k, name in enumerate(names):
+        frac = float(np.count_nonzero(m[k])) / max(1, m[k].size)
+        if frac == 0.0:
+            warnings.append(f"{prefix}camera '{name}' has an empty mask (no person pixel): camera dropped")
+            continue
+        if frac >= FULL_MASK_FRACTION:
+            raise InputError(
+                f"{prefix}mask of camera '{name}' is all foreground ({100 * frac:.0f}% of the image): "
+                "segmentation failed; fix or remove this camera's masks (or use --cameras to leave it out)"
+            )
+        keep.append(k)
+    if len(keep) < MIN_USABLE_CAMERAS:
+        raise InputError(
+            f"{prefix}only {len(keep)} usable camera(s) ({', '.join(names[k] for k in keep) or 'none'}); "
+            f"at least {MIN_USABLE_CAMERAS} are needed to carve a hull and fit a body"
+        )
+    return keep, warnings

@@ -26,6 +26,7 @@ import json
 import os
 import sys
 import time
+import types
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -248,15 +249,24 @@ def _mean_iou(iou: dict) -> float:
 # --- stages ------------------------------------------------------------------------------------------------
 
 def _stage_hull(masks, cameras, opts, device):
-    from .hull import hull_mesh
     from .ops import carve
 
     k = len(cameras)
     min_views = opts["hull_min_views"] if opts["hull_min_views"] is not None else (k - 1 if k >= 3 else k)
     grid = carve(masks, cameras, resolution=int(opts["hull_resolution"]), tolerance=int(opts["hull_tolerance"]),
                  min_views=int(min_views), device=device)
-    mesh = hull_mesh(grid, device=device)
-    return grid, np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
+    try:
+        import trimesh  # noqa: F401  (the GPU machine has none: then the raw marching-cubes mesh)
+
+        from .hull import hull_mesh
+
+        mesh = hull_mesh(grid, device=device)
+        v, f = mesh.vertices, mesh.faces
+    except ImportError:
+        from .hull import marching_cubes_grid
+
+        v, f = marching_cubes_grid(grid, device=device)
+    return grid, np.asarray(v, np.float64), np.asarray(f, np.int64)
 
 
 def _stage_skeleton(grid, up, device):
@@ -282,14 +292,19 @@ def _skeleton_joints(skel) -> dict:
 
 
 def _stage_ik(model, skel, masks, cameras, device, shape=None):
-    """Pose initialisation from the hull skeleton: (shape, pose, translation)."""
-    from .ik import init_pose
+    """Pose initialisation from the hull skeleton: IK of every candidate joint set the skeleton offers (its
+    labellings and their left/right mirrors), the one whose body explains the silhouettes best (exact Eq. 5,
+    :func:`warpfit.ik.choose_assignment`). Returns ((shape, pose, translation), info dict)."""
+    from .ik import choose_assignment
 
-    out = init_pose(model, skel, masks=masks, cameras=cameras, device=device, shape=shape)
-    params = getattr(out, "params", out)
-    if hasattr(out, "pose"):
-        params = (out.shape, out.pose, out.translation)
-    return tuple(np.asarray(x, np.float64).copy() for x in params[:3])
+    candidates = list(getattr(skel, "candidates", None) or [_skeleton_joints(skel)])
+    index, results, scores = choose_assignment(model, candidates, cameras, masks, shape=shape, device=device)
+    r = results[index]
+    params = tuple(np.asarray(x, np.float64).copy() for x in (r.shape, r.pose, r.translation))
+    info = {"candidate": int(index), "candidates": len(candidates), "scores": [float(x) for x in scores],
+            "skeleton_choice": int(getattr(skel, "chosen", 0)), "joint_error_m": float(r.joint_error_m),
+            "joints": {k: np.asarray(v, np.float64) for k, v in candidates[index].items() if k in r.joints}}
+    return params, info
 
 
 def _stage_optimize(model, masks, cameras, params, stages, extra: dict, device):
@@ -356,13 +371,25 @@ def evaluate_against(vertices, faces, joints, hull_v, hull_f, gt, samples: int =
 def _fit_frame(capture, frame, model, cameras, device, opts, state, bar):
     """Run the stages of one frame. state: None (full pipeline) or (shape, pose, translation) to track from.
 
-    Returns (FrameResult, observed masks (K, H, W), fitted masks (K, H, W), skeleton document, stage timer).
+    Returns (FrameResult, cameras used, observed masks (K', H, W), fitted masks (K', H, W), skeleton document,
+    stage timer); cameras with an empty mask this frame are left out (warpfit.checks.check_usable_masks).
     """
+    from .checks import check_usable_masks
     from .metrics import iou as mask_iou
     from .ops import rasterize_masks
 
     st = _Stages(bar, frame)
-    masks = st.run("masks", capture.masks, frame)
+
+    def load():
+        m = capture.masks(frame)
+        keep, warns = check_usable_masks(m, [c.name for c in cameras], where=f"frame {frame:06d}")
+        for w in warns:
+            warnings.warn(w, stacklevel=4)
+        if len(keep) < len(cameras):
+            return m[keep], [cameras[i] for i in keep], warns
+        return m, list(cameras), warns
+
+    masks, cameras, frame_warnings = st.run("masks", load)
     grid, hull_v, hull_f = st.run("hull", _stage_hull, masks, cameras, opts, device)
     up = getattr(capture, "up", None)
 
@@ -380,7 +407,7 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar):
     objective = {}
 
     if state is None:
-        p0 = st.run("ik", _stage_ik, model, skel, masks, cameras, device)
+        p0, ik_info = st.run("ik", _stage_ik, model, skel, masks, cameras, device)
         # one optimiser call: shape (pose held, the paper's Sec. 5) then pose + shape, coarse to fine; its
         # history splits the time and the objective values between the two pipeline stages
         if bar is not None:
@@ -396,6 +423,7 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar):
             objective["ik"] = {"smooth": float(hist[0].smooth_start), "eq5": float(hist[0].eq5_start),
                                "level": int(hist[0].level)}
         objective.update(obj)
+        objective.setdefault("ik", {})["assignment"] = {k: v for k, v in ik_info.items() if k != "joints"}
         extra = max(0.0, wall - sum(secs.values()))  # set-up outside the stages: count it to the shape fit
         st.times["shape"] = secs.get("shape", 0.0) + extra
         st.times["refine"] = secs.get("refine", 0.0)
@@ -411,7 +439,7 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar):
             if skel is not None and float(np.mean(res.iou)) < float(opts["reinit_iou"]):
                 # tracking lost (fast motion, a bad frame): start again from this frame's own skeleton with the
                 # sequence's shape, keep whichever explains the silhouettes better
-                p0 = _stage_ik(model, skel, masks, cameras, device, shape=state[0])
+                p0, ik_info = _stage_ik(model, skel, masks, cameras, device, shape=state[0])
                 p0 = (state[0], p0[1], p0[2])
                 res2 = _stage_optimize(model, masks, cameras, p0, ("pose",), opts["track_options"], device)
                 if res2.eq5 < res.eq5:
@@ -427,19 +455,40 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar):
     shape, pose, trans = params
     body = model.forward(shape=shape, pose=pose, translation=trans)
     fitted = rasterize_masks(body.vertices, model.faces, cameras, device=device)
+    if fitted.shape != masks.shape:  # cameras of different sizes: compare on the padded frame
+        pad = np.zeros(masks.shape, np.uint8)
+        pad[:, : fitted.shape[1], : fitted.shape[2]] = fitted[:, : masks.shape[1], : masks.shape[2]]
+        fitted = pad
     ious = mask_iou(fitted, masks)
+    hull_joints, doc = {}, {"error": "no skeleton (extraction failed on this frame)"}
+    if skel is not None:
+        hull_joints = _skeleton_joints(skel)
+        chosen = getattr(skel, "chosen", None)
+        if state is None:
+            pick = ik_info["candidate"]
+        else:  # tracking: the candidate labelled like the tracked body (left stays left through the sequence)
+            cands = list(getattr(skel, "candidates", None) or [hull_joints])
+            fitted_j = body.canonical_joints
+            pick = int(np.argmin([np.mean([np.linalg.norm(np.asarray(c[n]) - fitted_j[n]) for n in fitted_j if n in c])
+                                  for c in cands]))
+        if chosen is not None and getattr(skel, "candidates", None) and pick != chosen:
+            import dataclasses
+
+            cand = skel.candidates[pick]
+            skel = dataclasses.replace(skel, chosen=pick, chosen_by="silhouette" if state is None else "tracking",
+                                       points=cand, joints={n: cand[n] for n in skel.joints})
+            hull_joints = _skeleton_joints(skel)
+        doc = _skeleton_doc(skel)
     result = FrameResult(
         frame=int(frame), vertices=np.asarray(body.vertices, np.float64), faces=np.asarray(model.faces),
         joints={k: np.asarray(v, np.float64) for k, v in body.canonical_joints.items()},
         shape=shape, pose=pose, translation=trans,
         metrics={"objective": objective, "iou": {c.name: float(v) for c, v in zip(cameras, ious)},
                  "mean_iou": float(np.mean(ious)), "timings_s": st.times, "total_s": None,
-                 "tracking": tracking, "ground_truth": None, "resumed": False},
-        hull_vertices=hull_v, hull_faces=hull_f,
-        hull_skeleton={} if skel is None else _skeleton_joints(skel),
+                 "tracking": tracking, "ground_truth": None, "resumed": False, "warnings": frame_warnings},
+        hull_vertices=hull_v, hull_faces=hull_f, hull_skeleton=hull_joints,
     )
-    doc = {"error": "no skeleton (extraction failed on this frame)"} if skel is None else _skeleton_doc(skel)
-    return result, masks, fitted, doc, st
+    return result, cameras, masks, fitted, doc, st
 
 
 def _write_frame(out: Path, result: FrameResult, capture, cameras, masks, fitted, skeleton_doc, opts) -> None:
@@ -458,7 +507,7 @@ def _write_frame(out: Path, result: FrameResult, capture, cameras, masks, fitted
     write_json(d / "joints.json", _jsonable_joints(result.joints))
     if opts["overlays"]:
         for k, cam in enumerate(cameras):
-            img = capture.image(result.frame, k) if getattr(capture, "has_images", False) else None
+            img = capture.image(result.frame, cam.name) if getattr(capture, "has_images", False) else None
             if img is not None:
                 img = img[..., ::-1]  # BGR (OpenCV) -> RGB
             h, w = cam.height, cam.width
@@ -480,6 +529,7 @@ def params_record(result: FrameResult, meta: dict) -> dict:
         "total_s": result.metrics["total_s"],
         "tracking": result.metrics["tracking"],
         "ground_truth": result.metrics["ground_truth"],
+        "warnings": result.metrics.get("warnings", []),
         **meta,
     }
 
@@ -506,7 +556,8 @@ def _load_frame(out: Path, frame: int, model, meta: dict) -> FrameResult:
     except (OSError, ValueError, KeyError) as exc:
         raise InputError(f"{d}: cannot resume from this frame folder ({exc}); delete it or rerun without --resume") from None
     body = model.forward(shape=shape, pose=pose, translation=trans)
-    metrics = {k: p.get(k) for k in ("objective", "iou", "mean_iou", "timings_s", "total_s", "tracking", "ground_truth")}
+    metrics = {k: p.get(k) for k in ("objective", "iou", "mean_iou", "timings_s", "total_s", "tracking", "ground_truth",
+                                     "warnings")}
     metrics["resumed"] = True
     return FrameResult(
         frame=frame, vertices=np.asarray(body.vertices, np.float64), faces=np.asarray(model.faces),
@@ -568,8 +619,8 @@ def fit(capture_or_path, frames=None, *, cameras=None, device=None, out=None, re
                 if not independent:
                     state = (r.shape, r.pose, r.translation)
                 continue
-            r, masks, fitted, doc, st = _fit_frame(capture, f, model, cams, dev, opts,
-                                                  None if independent else state, bar)
+            r, used, masks, fitted, doc, st = _fit_frame(capture, f, model, cams, dev, opts,
+                                                        None if independent else state, bar)
             r.metrics["total_s"] = float(sum(st.times.values()))
             if opts["evaluate"]:
                 gt = _ground_truth(capture, f)
@@ -581,7 +632,7 @@ def fit(capture_or_path, frames=None, *, cameras=None, device=None, out=None, re
             if out_dir is not None:
                 from .outputs import write_json
 
-                st.run("outputs", _write_frame, out_dir, r, capture, cams, masks, fitted, doc, opts)
+                st.run("outputs", _write_frame, out_dir, r, capture, used, masks, fitted, doc, opts)
                 r.metrics["total_s"] = float(sum(st.times.values()))
                 write_json(out_dir / r.folder / "params.json", params_record(r, meta))  # last: frame complete
             elif bar is not None:
@@ -601,3 +652,14 @@ def fit(capture_or_path, frames=None, *, cameras=None, device=None, out=None, re
                                 sequence_shape=None if independent else (results[0].shape if results else None))
         write_report(out_dir, summary)
     return results
+
+
+class _CallableModule(types.ModuleType):
+    """``warpfit.fit`` is this module's name and the public function's: importing ``warpfit.fit`` (the
+    module) binds the module to the package attribute, so the module itself forwards calls to :func:`fit`."""
+
+    def __call__(self, *args, **kwargs):
+        return fit(*args, **kwargs)
+
+
+sys.modules[__name__].__class__ = _CallableModule

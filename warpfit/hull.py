@@ -104,9 +104,17 @@ def write_mesh_ply(path, mesh) -> None:
         raise
 
 
-def carve_hull(capture, frame: int, resolution: int = 256, tolerance: int = 0, device=None, bounds=None):
-    """Carve one frame of a :class:`~warpfit.capture.Capture`: returns the VoxelGrid."""
+def carve_hull(capture, frame: int, resolution: int = 256, tolerance: int = 0, device=None, bounds=None,
+               conservative: bool = False):
+    """Carve one frame of a :class:`~warpfit.capture.Capture` -> :class:`~warpfit.ops.carve.VoxelGrid`.
+
+    The default here is the classic visual hull (``conservative=False``: voxel centres tested), the tighter
+    one that the skeleton and fit stages want: on synthetic 8-camera captures (1004 px, 256^3) it holds every
+    ground-truth surface vertex within one voxel at 1.13-1.18x the body's volume, where the conservative
+    footprint test gives 1.3-1.4x (see ``warpfit.ops.carve.carve``).
+    """
     from .ops.carve import carve
 
     masks = capture.masks(frame)
-    return carve(masks, capture.cameras, bounds=bounds, resolution=resolution, tolerance=tolerance, device=device)
+    return carve(masks, capture.cameras, bounds=bounds, resolution=resolution, tolerance=tolerance, device=device,
+                 conservative=conservative)

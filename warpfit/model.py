@@ -14,26 +14,29 @@ joint cubes (so the FORMATS.md canonical joints coincide with skeleton joints), 
 finger joints. Finger weights go to the wrist, ``Root`` weights to the pelvis. 22 joints (SMPL-style names;
 a joint is named after the rest position it rotates about):
 
-====  ===============  ==================  ==========  ==================
-  j   name             game_engine bone    parent      MakeHuman cube
-====  ===============  ==================  ==========  ==================
-  0   pelvis           pelvis              --          joint-pelvis
-  1   spine1           spine_01            pelvis      joint-spine-4
-  2   spine2           spine_02            spine1      joint-spine-3
-  3   spine3           spine_03            spine2      joint-spine-2
-  4   neck             neck_01             spine3      joint-neck
-  5   head             head                neck        joint-head
-  6   left_collar      clavicle_l          spine3      joint-l-clavicle
-  7   left_shoulder    upperarm_l          left_collar joint-l-shoulder
-  8   left_elbow       lowerarm_l          l_shoulder  joint-l-elbow
-  9   left_wrist       hand_l              left_elbow  joint-l-hand
- 10-13 right_collar, right_shoulder, right_elbow, right_wrist (mirror of 6-9)
- 14   left_hip         thigh_l             pelvis      joint-l-upper-leg
- 15   left_knee        calf_l              left_hip    joint-l-knee
- 16   left_ankle       foot_l              left_knee   joint-l-ankle
- 17   left_foot        ball_l              left_ankle  joint-l-foot-1 (ball of the foot)
- 18-21 right_hip, right_knee, right_ankle, right_foot (mirror of 14-17)
-====  ===============  ==================  ==========  ==================
+    j  name            game_engine bone  parent          MakeHuman cube (rest position)
+    0  pelvis          pelvis            --              joint-pelvis
+    1  spine1          spine_01          pelvis          joint-spine-4
+    2  spine2          spine_02          spine1          joint-spine-3
+    3  spine3          spine_03          spine2          joint-spine-2
+    4  neck            neck_01           spine3          joint-neck
+    5  head            head              neck            joint-head
+    6  left_collar     clavicle_l        spine3          joint-l-clavicle
+    7  left_shoulder   upperarm_l        left_collar     joint-l-shoulder
+    8  left_elbow      lowerarm_l        left_shoulder   joint-l-elbow
+    9  left_wrist      hand_l            left_elbow      joint-l-hand
+   10  right_collar    clavicle_r        spine3          joint-r-clavicle
+   11  right_shoulder  upperarm_r        right_collar    joint-r-shoulder
+   12  right_elbow     lowerarm_r        right_shoulder  joint-r-elbow
+   13  right_wrist     hand_r            right_elbow     joint-r-hand
+   14  left_hip        thigh_l           pelvis          joint-l-upper-leg
+   15  left_knee       calf_l            left_hip        joint-l-knee
+   16  left_ankle      foot_l            left_knee       joint-l-ankle
+   17  left_foot       ball_l            left_ankle      joint-l-foot-1 (ball of the foot)
+   18  right_hip       thigh_r           pelvis          joint-r-upper-leg
+   19  right_knee      calf_r            right_hip       joint-r-knee
+   20  right_ankle     foot_r            right_knee      joint-r-ankle
+   21  right_foot      ball_r            right_ankle     joint-r-foot-1
 
 Rest joint positions are the means of their cube's 8 vertices on the shaped mesh (a fixed linear function of
 the blended vertex vector, whose hidden tail holds those cube vertices).
@@ -49,9 +52,10 @@ the world axes (x = the body's left, y = backwards, z = up), so a rotation vecto
 - shoulder abduction (left arm up, sideways): ``left_shoulder = [0, -a, 0]``; right: ``[0, +a, 0]``
 - turn the whole body to its left about z: ``pelvis = [0, 0, +a]``
 
-Named poses (:data:`POSES`, :meth:`BodyModel.pose_preset`): ``rest`` (zeros: MakeHuman's rest pose, arms about
-42 deg from vertical, elbows slightly bent), ``apose`` (upper arms and forearms straight, 35 deg below the
-horizontal), ``tpose`` (arms straight and horizontal). Presets are computed from the mean body's rest joints.
+Named poses (:data:`POSES`, :meth:`BodyModel.pose_preset`): ``rest`` (zeros: MakeHuman's rest pose, upper arms
+about 42 deg from vertical, elbows bent about 40 deg with the forearms forward), ``apose`` (upper arms and forearms
+straight, 35 deg below the horizontal), ``tpose`` (arms straight and horizontal). Presets are computed from the
+mean body's rest joints.
 
 Skinning: linear blend skinning, top 4 normalised weights per vertex, no pose correctives (smplx ``lbs.py``
 step order: blend shapes, joints from vertices, rigid transforms, skinning).
@@ -71,7 +75,7 @@ from .errors import ModelError, ShapeError
 DEFAULT_PATH = os.path.join(os.path.dirname(__file__), "data", "body_model.npz")
 
 POSES = {
-    "rest": "MakeHuman rest pose (all zeros): arms about 42 deg from vertical",
+    "rest": "MakeHuman rest pose (all zeros): arms about 42 deg from vertical, elbows bent about 40 deg",
     "apose": "arms straight, 35 deg below the horizontal",
     "tpose": "arms straight and horizontal",
 }

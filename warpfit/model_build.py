@@ -33,7 +33,6 @@ from __future__ import annotations
 import datetime as _dt
 import gzip
 import hashlib
-import io
 import json
 import os
 import re
@@ -305,7 +304,7 @@ def build_model(wheel: str | None = None, count: int = 1000, seed: int = 0, num_
     local_vals = np.clip(rng.normal(0.0, 0.3, (count, len(pairs))), -1.0, 1.0)
 
     # dense target matrix over the kept vertices (targets are sparse; ~700 of them fit in memory)
-    names, Wfix, Wh = [], [], []  # fixed weights; weights multiplied by h (max) or (1-h) (min)
+    # per target: [fixed weight, weight times (1 - h) (minheight), weight times h (maxheight)]
     uniq = {}
     for rel, wt, hk in terms:
         if not assets.has_target(rel):

@@ -141,7 +141,7 @@ class Objective:
 
     def __init__(self, cameras, masks, faces, num_vertices: int, *, device=None, robust: str = "l2",
                  robust_scale: float = 3.0, samples: int = 2, outline_offset: float = 1.5,
-                 outline_capacity: int | None = None, grid_cell: float = 4.0):
+                 outline_capacity: int | None = None, grid_cell: float = 4.0, one_sided: bool = True):
         wp = warp()
         from .cameras import camera_args
         from .ops import silhouette as ops
@@ -167,6 +167,7 @@ class Objective:
         self.edges_np, self.edge_faces_np = mesh_edges(f)
         self.robust, self.robust_scale = robust, float(robust_scale)
         self.samples, self.outline_offset = int(samples), float(outline_offset)
+        self.one_sided = bool(one_sided)
 
         dev = self.device
         self.area = self.observed.reshape(K, -1).sum(1).astype(np.float64)
@@ -195,6 +196,7 @@ class Objective:
         self.uv = wp.zeros(n, dtype=wp.vec2, device=dev, requires_grad=True)
         self.depth = wp.zeros(n, dtype=wp.float32, device=dev)
         self.facing = wp.zeros(K * len(f), dtype=wp.int8, device=dev)
+        self.edge_side = wp.zeros(K * len(self.edges_np), dtype=wp.int8, device=dev)
         self.counts = wp.zeros(K, dtype=wp.int32, device=dev)
         self.outline = wp.zeros((K, cap), dtype=wp.int32, device=dev)
         self.match = wp.zeros((K, P), dtype=wp.int32, device=dev)
@@ -216,7 +218,8 @@ class Objective:
         ops.classify_faces(self.faces, self._sel_uv, self._sel_depth, self.cams, out=self.facing)
         model_mask = self.raster.run(vertices)
         ops.select_outline_edges(self.edges, self.edge_faces, self.facing, self._sel_uv, model_mask,
-                                 offset=self.outline_offset, counts=self.counts, outline=self.outline)
+                                 offset=self.outline_offset, counts=self.counts, outline=self.outline,
+                                 edge_side=self.edge_side)
         ops.bin_outline_edges(self.edges, self.outline, self.counts, self._sel_uv, self.grid)
         ops.match_contour_points(self.points, self.point_counts, self.edges, self._sel_uv, self.grid,
                                  match=self.match)
@@ -230,10 +233,10 @@ class Objective:
         ops.project_vertices(vertices, self.cams, uv=self.uv, depth=self.depth)
         ops.accumulate_model_to_image(self.edges, self.outline, self.counts, self.uv, self.dist, self.weights,
                                       samples=self.samples, robust=self.robust, robust_scale=self.robust_scale,
-                                      per_camera=self.per_camera_m2i, total=self.total)
-        ops.accumulate_image_to_model(self.points, self.point_counts, self.match, self.edges, self.uv,
-                                      self.weights, robust=self.robust, robust_scale=self.robust_scale,
-                                      per_camera=self.per_camera_i2m, total=self.total)
+                                      one_sided=self.one_sided, per_camera=self.per_camera_m2i, total=self.total)
+        ops.accumulate_image_to_model(self.points, self.point_counts, self.match, self.edges, self.edge_side,
+                                      self.uv, self.weights, robust=self.robust, robust_scale=self.robust_scale,
+                                      one_sided=self.one_sided, per_camera=self.per_camera_i2m, total=self.total)
 
     def grow_if_needed(self) -> bool:
         """After an evaluation: when a camera had more outline edges than the capacity (some were dropped),
@@ -293,13 +296,17 @@ class Objective:
         return float(self.total.numpy()[0])
 
     def selection(self) -> dict:
-        """The current selection as NumPy: outline edge ids per camera, contour points and their matches."""
+        """The current selection as NumPy, per camera: "outline" (sorted edge ids), "side" (their outward side,
+        +-1), "points" (P_k, 2) observed contour points, "match" (P_k,) their nearest outline edge."""
         counts = np.minimum(self.counts.numpy(), self.outline.shape[1])
         outline = self.outline.numpy()
         match = self.match.numpy()
         pts = self.points.numpy()
+        side = self.edge_side.numpy().reshape(self.K, -1)
+        ids = [np.sort(outline[k, : counts[k]]) for k in range(self.K)]
         return {
-            "outline": [np.sort(outline[k, : counts[k]]) for k in range(self.K)],
+            "outline": ids,
+            "side": [side[k, ids[k]].astype(np.int64) for k in range(self.K)],
             "points": [pts[k, : self.point_counts_np[k]] for k in range(self.K)],
             "match": [match[k, : self.point_counts_np[k]] for k in range(self.K)],
         }

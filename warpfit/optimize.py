@@ -32,7 +32,7 @@ __all__ = ["fit_frame", "FitResult", "StageRecord", "downsample_masks", "ModelOb
 
 STAGES = {"shape": ("shape",), "pose": ("pose", "translation"), "pose_shape": ("shape", "pose", "translation")}
 _OPTIMIZE_ALIASES = {"shape": ("shape",), "pose": ("pose",), "both": ("pose_shape",), "pose_shape": ("pose_shape",)}
-DEFAULT_MAX_ITER = {4: 60, 2: 25, 1: 12}
+DEFAULT_MAX_ITER = {4: 80, 2: 30, 1: 20}
 # variable scaling for L-BFGS-B: one unit of x is about this much of each block
 _SCALE = {"shape": 1.0, "pose": 0.1, "translation": 0.05}
 
@@ -178,7 +178,7 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
     stages: sequence of ``"shape" | "pose" | "pose_shape"`` (default ``("shape", "pose_shape")``);
     optimize: alias for stages: ``"shape" | "pose" | "both"``. pyramid: downsampling factors, coarse to fine.
     schedule: explicit [(stage, factor), ...] overriding stages x pyramid. max_iter: L-BFGS-B iterations per
-    stage, an int or {factor: n} (default {4: 60, 2: 25, 1: 12}). robust/robust_scale (pixels of the full-size
+    stage, an int or {factor: n} (default {4: 80, 2: 30, 1: 20}). robust/robust_scale (pixels of the full-size
     image; divided by the factor at each level): see :class:`~warpfit.objective.Objective`.
     callback(record: StageRecord) after every stage. Returns :class:`FitResult`.
     """
@@ -213,6 +213,7 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
     else:
         iters = None
     pose0 = p.copy()
+    coarsest = max(int(lv) for _, lv in plan)
 
     objectives: dict = {}
     history = []
@@ -229,7 +230,8 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
         start = mo.exact(a, p, t) if report_start else None
         a, p, t, info = _run_stage(mo, stage, a, p, t, pose0, n_iter, shape_prior=shape_prior,
                                    pose_prior=pose_prior, shape_bound=shape_bound, pose_bound=pose_bound,
-                                   root_bound=root_bound, translation_bound=translation_bound, restarts=restarts)
+                                   root_bound=root_bound, translation_bound=translation_bound, restarts=restarts,
+                                   step=level / coarsest)
         end = mo.exact(a, p, t)
         rec = StageRecord(stage=stage, level=level, iterations=info["nit"], evaluations=info["nfev"],
                           smooth_start=info["f0"], smooth_end=info["f"],
@@ -247,16 +249,21 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
 
 
 def _run_stage(mo: ModelObjective, stage, a, p, t, pose0, max_iter, *, shape_prior, pose_prior, shape_bound,
-               pose_bound, root_bound, translation_bound, restarts=3):
-    """One L-BFGS-B run over the blocks of ``stage``; returns the new (shape, pose, translation, info)."""
+               pose_bound, root_bound, translation_bound, restarts=3, step=1.0):
+    """One L-BFGS-B run over the blocks of ``stage``; returns the new (shape, pose, translation, info).
+
+    step: size of one unit of the optimiser's variables relative to ``_SCALE`` (L-BFGS-B's first step after
+    each (re)start has unit length, so finer levels use smaller units and waste fewer line-search evaluations).
+    """
     from scipy.optimize import minimize
 
+    scale = {b: v * float(step) for b, v in _SCALE.items()}
     blocks = STAGES[stage]
     S, J = a.size, p.shape[0]
     sizes = {"shape": S, "pose": 3 * J, "translation": 3}
     x0, bounds = [], []
     for b in blocks:
-        sc = _SCALE[b]
+        sc = scale[b]
         if b == "shape":
             x0.append(a / sc)
             bounds += [(-shape_bound / sc, shape_bound / sc)] * S
@@ -276,7 +283,7 @@ def _run_stage(mo: ModelObjective, stage, a, p, t, pose0, max_iter, *, shape_pri
         aa, pp, tt = a, p, t
         i = 0
         for b in blocks:
-            seg = x[i: i + sizes[b]] * _SCALE[b]
+            seg = x[i: i + sizes[b]] * scale[b]
             i += sizes[b]
             if b == "shape":
                 aa = seg
@@ -298,7 +305,7 @@ def _run_stage(mo: ModelObjective, stage, a, p, t, pose0, max_iter, *, shape_pri
         f += pose_prior * float((dp * dp).sum())
         gp = gp + 2.0 * pose_prior * dp
         grads = {"shape": ga, "pose": gp.ravel(), "translation": gt}
-        g = np.concatenate([grads[b] * _SCALE[b] for b in blocks])
+        g = np.concatenate([grads[b] * scale[b] for b in blocks])
         return f, g
 
     # E_smooth is O(1e-3): compare changes relative to it (ftol), never stop on an absolute gradient. The

@@ -60,7 +60,7 @@ def rotvec_to_matrix(r) -> np.ndarray:
 
 
 def matrix_to_rotvec(R) -> np.ndarray:
-    """R: (3, 3) rotation -> (3,) axis-angle, radians (angle in [0, pi])."""
+    """R: (3, 3) or (N, 3, 3) rotations -> (3,) or (N, 3) axis-angle, radians (angle in [0, pi])."""
     from scipy.spatial.transform import Rotation
 
     return Rotation.from_matrix(np.asarray(R, dtype=np.float64)).as_rotvec()
@@ -265,16 +265,12 @@ def build_pose(model, rest_joints, angles: dict, *, rng: np.random.Generator | N
             local[j] = jit @ local.get(j, np.eye(3))
 
     G = [np.eye(3)] * J
-    pose = np.zeros((J, 3))
+    L = np.tile(np.eye(3), (J, 1, 1))
     for j in _topological(parents):
         Gp = G[parents[j]] if parents[j] >= 0 else np.eye(3)
-        if j in world:
-            L = Gp.T @ world[j]
-        else:
-            L = local.get(j, np.eye(3))
-        G[j] = Gp @ L
-        pose[j] = matrix_to_rotvec(L)
-    return pose
+        L[j] = Gp.T @ world[j] if j in world else local.get(j, np.eye(3))
+        G[j] = Gp @ L[j]
+    return matrix_to_rotvec(L)
 
 
 def with_yaw(pose, yaw: float) -> np.ndarray:

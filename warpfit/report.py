@@ -122,6 +122,7 @@ def frame_entry(result) -> dict:
         "resumed": bool(m.get("resumed", False)),
         "tracking": m.get("tracking"),
         "ground_truth": m.get("ground_truth"),
+        "warnings": list(m.get("warnings") or []),
         "shape": np.asarray(result.shape).tolist(),
         "translation": np.asarray(result.translation).tolist(),
     }
@@ -149,6 +150,7 @@ def build_summary(results, *, capture: str, out: str, device: str, cameras: list
         "cameras": list(cameras),
         "options": options,
         "shape": None if sequence_shape is None else np.asarray(sequence_shape).tolist(),
+        "warnings": [w for f in frames for w in f["warnings"]],
         "frames": frames,
         "totals": {
             "frames": len(frames),
@@ -212,6 +214,8 @@ def render_html(summary: dict, overlay_files: dict) -> str:
                  ["created (UTC)", e(summary["created_utc"])], ["commit", e(str(summary.get("commit")))],
                  ["versions", e(", ".join(f"{k} {v}" for k, v in summary["versions"].items()))],
              ])]
+    if summary.get("warnings"):
+        parts.append("<h2>Warnings</h2><ul>" + "".join(f"<li>{e(w)}</li>" for w in summary["warnings"]) + "</ul>")
     # metrics per frame
     obj_stages = []
     for f in frames:

@@ -13,7 +13,12 @@ def warp():
     import warp as wp
 
     if not _initialised:
-        wp.config.quiet = True
+        # Warp >= 1.10 logs through config.log_level (config.quiet is gone): keep warnings, drop the banner and
+        # per-module load lines that would interleave with progress bars
+        if hasattr(wp, "LOG_WARNING"):
+            wp.config.log_level = max(getattr(wp.config, "log_level", 0), wp.LOG_WARNING)
+        else:
+            wp.config.quiet = True
         wp.init()
         _initialised = True
     return wp

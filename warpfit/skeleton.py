@@ -293,6 +293,36 @@ def _label_costs(D: np.ndarray, heights: np.ndarray, branches: np.ndarray, templ
     return out
 
 
+def _label_costs_no_hands(D: np.ndarray, heights: np.ndarray, branches: np.ndarray, template: Template,
+                          vs: float, height_span: float):
+    """Labellings of extremities as (head, foot, foot) only, for hulls whose arms are fused with the torso:
+    the same distance-ratio cost over the three pairs, and the head must be the top of the hull.
+    Returns a list of (cost, log_scale, (h, None, None, f1, f2)) sorted by cost."""
+    tl = ("head_top", "left_toe", "right_toe")
+    T = np.array([template.tree_distance(tl[0], tl[1]), template.tree_distance(tl[0], tl[2]),
+                  template.tree_distance(tl[1], tl[2])])
+    stature = template.height / vs
+    out = []
+    for h in range(len(D)):
+        rest = [k for k in range(len(D)) if k != h]
+        for f1, f2 in itertools.combinations(rest, 2):
+            d = np.array([D[h, f1], D[h, f2], D[f1, f2]])
+            if np.any(d <= 0) or not np.all(np.isfinite(d)):
+                continue
+            res = np.log(d) - np.log(T / vs)
+            ls = float(res.mean())
+            cost = float(((res - ls) ** 2).sum()) * 25.0
+            cost += 20.0 * max(0.0, (heights.max() - heights[h]) / height_span) ** 2
+            cost += 2.0 * (min(heights[f1], heights[f2]) / height_span) ** 2
+            unused = np.delete(branches, [h, f1, f2])
+            # two arms may still stick out: forgive the two longest unused branches
+            unused = np.sort(unused)[:-2] if len(unused) > 2 else unused[:0]
+            cost += 7.0 * float(((unused / (0.3 * stature * math.exp(ls))) ** 2).sum())
+            out.append((cost, ls, (h, None, None, f1, f2)))
+    out.sort(key=lambda c: c[0])
+    return out
+
+
 def _at_arclength(poly: np.ndarray, target: np.ndarray) -> np.ndarray:
     """Points of the polyline (P, 3) at arclengths ``target`` (clipped to its ends)."""
     seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
@@ -324,15 +354,17 @@ def _place_chain(poly: np.ndarray, lengths: np.ndarray, scale: float, limb: bool
 
 
 def _embed(lab, graph, centres, template: Template, scale: float, vs: float):
-    """Initial positions (21, 3) voxel xyz of all template points for one labelling, or None."""
+    """Initial positions (21, 3) voxel xyz of all template points for one labelling (head, hand, hand,
+    foot, foot) of graph nodes, or None. A hand of None leaves that arm at the thorax (for
+    :func:`_virtual_arms`)."""
     from scipy.sparse.csgraph import dijkstra
 
     h, a1, a2, f1, f2 = lab
-    d, pred = dijkstra(graph, directed=False, indices=[h, a1, a2, f1, f2], return_predecessors=True)
-    if not np.all(np.isfinite(d[:, [h, a1, a2, f1, f2]])):
+    d, pred = dijkstra(graph, directed=False, indices=[h, f2], return_predecessors=True)
+    if not np.all(np.isfinite(d[:, [k for k in lab if k is not None]])):
         return None
     # pelvis junction: on the foot-foot path, the node closest to the head
-    legpath = _path(pred[3], f2)
+    legpath = _path(pred[1], f1)
     pj = legpath[int(np.argmin(d[0][legpath]))]
     dp, predp = dijkstra(graph, directed=False, indices=pj, return_predecessors=True)
     # trunk: pelvis junction -> head tip, joints at the template's fractions (robust to the scale estimate)
@@ -348,6 +380,10 @@ def _embed(lab, graph, centres, template: Template, scale: float, vs: float):
     paths = {"trunk": trunk}
     for chain, start_pred, tip in (("left_arm", predt, a1), ("right_arm", predt, a2),
                                    ("left_leg", predp, f1), ("right_leg", predp, f2)):
+        if tip is None:
+            for name in CHAINS[chain][1:]:
+                pos[name] = pos["thorax"].copy()
+            continue
         nodes = _path(start_pred, tip)
         paths[chain] = nodes
         poly = centres[nodes] if len(nodes) > 1 else centres[[nodes[0], nodes[0]]]
@@ -368,8 +404,9 @@ _MIDPOINTS = [(_IDX["left_shoulder"], _IDX["right_shoulder"], _IDX["thorax"]),
               (_IDX["left_hip"], _IDX["right_hip"], _IDX["pelvis"])]
 
 
-def _refine(x0, log_scale, template: Template, dist, vs, iters=60):
+def _refine(x0, log_scale, template: Template, dist, vs, iters=60, fixed_arms: bool = False):
     """Continuous refinement of all 21 points (voxel xyz) and one scale; returns (x (21, 3), scale, cost).
+    With ``fixed_arms`` the arms (shoulder to hand) keep their place and take no part in the terms.
 
     E = sum_bones ((|b| - s L_b) / sigma_b)^2                 template ratios under one scale s
       + sum_pairs ((|b_l| - |b_r|) / sigma)^2                 left/right symmetry
@@ -379,13 +416,19 @@ def _refine(x0, log_scale, template: Template, dist, vs, iters=60):
     """
     from scipy.optimize import minimize
 
-    L = np.array([template.bone_length(NAMES[c]) for _, c in _BONES]) / vs
-    pa = np.array([p for p, _ in _BONES])
-    ch = np.array([c for _, c in _BONES])
+    arm = set(_ARM["left"] + _ARM["right"]) if fixed_arms else set()
+    bones = [b for b in _BONES if b[1] not in arm]
+    L = np.array([template.bone_length(NAMES[c]) for _, c in bones]) / vs
+    pa = np.array([p for p, _ in bones])
+    ch = np.array([c for _, c in bones])
     sig_b = 0.08 * L + 0.02 / vs
-    pair_idx = np.array([[_BONES.index(next(b for b in _BONES if NAMES[b[1]] == l)),
-                          _BONES.index(next(b for b in _BONES if NAMES[b[1]] == r))] for l, r in _LIMB_PAIRS])
-    tips = np.array([_IDX[t] for t in TIPS])
+    pair_idx = np.array([[bones.index(next(b for b in bones if NAMES[b[1]] == l)),
+                          bones.index(next(b for b in bones if NAMES[b[1]] == r))]
+                         for l, r in _LIMB_PAIRS if _IDX[l] not in arm])
+    tips = np.array([_IDX[t] for t in TIPS if _IDX[t] not in arm])
+    centred = _CENTRED & ~np.isin(np.arange(len(NAMES)), list(arm))
+    midpoints = [m for m in _MIDPOINTS if m[0] not in arm]
+    frozen = np.isin(np.arange(len(NAMES)), list(arm))
     ts = np.linspace(0.15, 0.85, 4)
     s0 = math.exp(log_scale)
     w_c, w_in, w_tip = 0.5, 2.0, 1.0
@@ -411,9 +454,9 @@ def _refine(x0, log_scale, template: Template, dist, vs, iters=60):
         np.add.at(gx, ch, gb)
         np.add.at(gx, pa, -gb)
         # centredness
-        dv, gc = _sample(dist, x[_CENTRED], grad=True)
+        dv, gc = _sample(dist, x[centred], grad=True)
         e -= w_c * float(dv.sum())
-        gx[_CENTRED] -= w_c * gc
+        gx[centred] -= w_c * gc
         # bones inside: samples along each bone
         for t in ts:
             p = x[pa] + t * b
@@ -424,7 +467,7 @@ def _refine(x0, log_scale, template: Template, dist, vs, iters=60):
             np.add.at(gx, pa, (1 - t) * gp)
             np.add.at(gx, ch, t * gp)
         # the shoulders' (hips') midpoint near the thorax (pelvis)
-        for il, ir, ic in _MIDPOINTS:
+        for il, ir, ic in midpoints:
             rm = (0.5 * (x[il] + x[ir]) - x[ic]) / mid_sigma
             e += float((rm ** 2).sum())
             gm = 2 * rm / mid_sigma
@@ -439,11 +482,75 @@ def _refine(x0, log_scale, template: Template, dist, vs, iters=60):
         rsc = (s - s0) / (0.1 * s0)
         e += float(rsc ** 2)
         gs += 2 * rsc / (0.1 * s0)
+        gx[frozen] = 0.0
         return e, np.r_[gx.ravel(), gs]
 
     v0 = np.r_[x0.ravel(), s0]
-    res = minimize(fun, v0, jac=True, method="L-BFGS-B", options={"maxiter": iters})
+    res = minimize(fun, v0, jac=True, method="BFGS", options={"maxiter": iters, "gtol": 1e-3})
     return res.x[:-1].reshape(-1, 3), float(res.x[-1]), float(res.fun)
+
+
+def _seg_dist(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distances (N, S) from points p (N, 3) to segments a -> b (S, 3)."""
+    ab = b - a
+    t = np.clip(np.einsum("nsk,sk->ns", p[:, None, :] - a[None], ab) / np.maximum((ab * ab).sum(1), 1e-9), 0, 1)
+    return np.linalg.norm(p[:, None, :] - (a[None] + t[..., None] * ab[None]), axis=2)
+
+
+_ARM = {side: [_IDX[f"{side}_{n}"] for n in ("shoulder", "elbow", "wrist", "hand")] for side in ("left", "right")}
+
+
+def _arm_grid():
+    """Arm configurations searched by :func:`_virtual_arms`: (abduction, forward flexion, elbow flexion), deg."""
+    return [(a, f, e) for a in (4, 10, 18, 28, 40, 55) for f in (-30, -12, 0, 12, 30, 55)
+            for e in (0, 25, 50, 80, 105)]
+
+
+def _virtual_arms(x, template: Template, scale: float, dist, centres, radii, vs):
+    """Arms placed without extremities, for arms that touch the torso (the hull fuses them, so the graph has
+    no hand tips): each arm hangs from the template's shoulder in the body frame (spine, hip line) in the
+    configuration of :func:`_arm_grid` whose bones stay inside and best cover the hull. x: (21, 3) voxel xyz,
+    returns a copy with both arms replaced."""
+    x = x.copy()
+    P = lambda n: x[_IDX[n]]  # noqa: E731
+    u = P("thorax") - P("pelvis")
+    u /= np.linalg.norm(u) + 1e-9
+    lat = P("left_hip") - P("right_hip")
+    lat -= np.dot(lat, u) * u
+    lat /= np.linalg.norm(lat) + 1e-9
+    fwd = np.cross(lat, u)
+    R = np.stack([lat, -fwd, u], axis=1)  # template (left, back, up) -> world
+    lengths = np.array([template.bone_length(n) for n in ("left_elbow", "left_wrist", "left_hand")]) * scale / vs
+    bones_rest = [(p, c) for p, c in _BONES if c not in _ARM["left"] + _ARM["right"]]
+    d_rest = _seg_dist(centres, x[[p for p, _ in bones_rest]], x[[c for _, c in bones_rest]]).min(1)
+    margin = 0.03 / vs
+    norm = radii.sum() * (0.1 / vs) ** 2
+    ts = np.linspace(0.0, 1.0, 5)
+    for side, sg in (("left", 1.0), ("right", -1.0)):
+        off = template.point(f"{side}_shoulder") - template.point("thorax")
+        sh = P("thorax") + R @ off * scale
+        best = None
+        for a, f, e in _arm_grid():
+            a_, f_, e_ = np.deg2rad([a, f, e])
+            d1 = np.array([sg * np.sin(a_), -np.cos(a_) * np.sin(f_), -np.cos(a_) * np.cos(f_)])
+            fw = np.array([0.0, -1.0, 0.0]) - np.dot(d1, [0.0, -1.0, 0.0]) * d1
+            fw /= np.linalg.norm(fw) + 1e-9
+            d2 = np.cos(e_) * d1 + np.sin(e_) * fw
+            el = sh + R @ d1 * lengths[0]
+            wr = el + R @ d2 * lengths[1]
+            ha = wr + R @ d2 * lengths[2]
+            pts = np.array([sh, el, wr, ha])
+            samples = np.concatenate([pts[i] + ts[:, None] * (pts[i + 1] - pts[i]) for i in range(3)])
+            out = np.maximum(0.0, 1.0 - _sample(dist, samples))
+            d = np.minimum(d_rest, _seg_dist(centres, pts[:-1], pts[1:]).min(1))
+            cov = float((radii * np.maximum(0.0, d - radii - margin) ** 2).sum() / norm) * 10.0
+            cost = cov + 0.5 * float((out ** 2).sum())
+            if best is None or cost < best[0]:
+                best = (cost, pts)
+        x[_ARM[side]] = best[1]
+        arm = _ARM[side]
+        d_rest = np.minimum(d_rest, _seg_dist(centres, x[arm[:-1]], x[arm[1:]]).min(1))
+    return x
 
 
 def _coverage(x, centres, radii, vs, margin_m: float = 0.03) -> float:
@@ -501,6 +608,7 @@ def _orient(x: np.ndarray, up: np.ndarray) -> tuple[np.ndarray, float]:
 
 def extract_skeleton(grid, up=(0.0, 0.0, 1.0), template: Template | None = None, *, score_fn=None,
                      max_candidates: int = 3, max_extremities: int = 9, n_embed: int = 10, floor: float | None = 0.0,
+                     virtual_arms: bool = True,
                      device=None) -> SkeletonResult:
     """Embed the template skeleton into a voxel visual hull.
 
@@ -513,6 +621,8 @@ def extract_skeleton(grid, up=(0.0, 0.0, 1.0), template: Template | None = None,
     max_candidates: distinct labellings kept (each with its mirror, so up to 2 x this many candidates);
     n_embed: the best labellings (by graph distances) that are embedded, refined and ranked by how well their
     bones cover the hull; max_extremities: branch tips considered as head / hands / feet.
+    virtual_arms: also offer the best labelling with both arms found by a search of arm configurations
+    instead of hand tips (arms touching the torso; ``candidate_info[i]["arms"] == "searched_arms"``).
     floor: height (m, along ``up``) of the floor; voxels more than 2 voxels below it are dropped (silhouette
     cones reach below the floor where no camera looks from beneath); None keeps everything.
     Raises InputError when the hull is empty or has fewer than five extremities.
@@ -576,10 +686,28 @@ def extract_skeleton(grid, up=(0.0, 0.0, 1.0), template: Template | None = None,
         x, s, fcost = _refine(x0, ls, template, dist, vs)
         x, conf = _orient(x, up)
         cov = _coverage(x, centres, radii, vs)
-        embedded.append((cost + cov, cost, cov, fcost, s, x, conf, lab_nodes))
+        embedded.append((cost + cov, cost, cov, fcost, s, x, conf, lab_nodes, "extremities"))
     embedded.sort(key=lambda e: e[0])
+    embedded = embedded[:max_candidates]
+    if virtual_arms:
+        # arms touching the torso leave no hand tips: label head and feet only, search the arms
+        heads = _label_costs_no_hands(D, heights, np.array([b for _, b in exts]), template, vs, span)
+        for cost, ls, lab_e in heads[:1]:
+            lab_nodes = tuple(None if k is None else ext_nodes[k] for k in lab_e)
+            emb = _embed(lab_nodes, graph, centres, template, math.exp(ls), vs)
+            if emb is None:
+                continue
+            x0, _ = _orient(emb[0], up)
+            x, s, fcost = _refine(x0, ls, template, dist, vs, fixed_arms=True)
+            xv = _virtual_arms(x, template, s, dist, centres, radii, vs)
+            xv, s, fcost = _refine(xv, math.log(s), template, dist, vs)
+            xv, conf = _orient(xv, up)
+            cov = _coverage(xv, centres, radii, vs)
+            lab_nodes = (lab_nodes[0], None, None) + lab_nodes[3:]
+            embedded.append((cost + cov, cost, cov, fcost, s, xv, conf, lab_nodes, "searched_arms"))
+        embedded.sort(key=lambda e: e[0])
     cands, info = [], []
-    for total, cost, cov, fcost, s, x, conf, lab_nodes in embedded[:max_candidates]:
+    for total, cost, cov, fcost, s, x, conf, lab_nodes, arms in embedded:
         world = origin + x * vs
         base = len(cands)
         for k, pts in enumerate((world, _mirror_points(world))):
@@ -590,7 +718,9 @@ def extract_skeleton(grid, up=(0.0, 0.0, 1.0), template: Template | None = None,
                 "coverage_cost": float(cov),
                 "refine_cost": float(fcost),
                 "scale": float(s),
-                "tips": {t: [float(v) for v in origin + centres[lab_nodes[i]] * vs] for i, t in enumerate(_TIP_LABELS)},
+                "tips": {t: [float(v) for v in origin + centres[lab_nodes[i]] * vs]
+                         for i, t in enumerate(_TIP_LABELS) if lab_nodes[i] is not None},
+                "arms": arms,
                 "mirror_of": base + 1 - k,
                 "toe_forward": conf if k == 0 else -conf,
                 "score": None,

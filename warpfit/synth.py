@@ -46,6 +46,8 @@ DISTORTION_K1 = 0.02  # |k1| of the cameras that get lens distortion
 
 FPS = 25.0
 WALK_SPEED_M_S = 1.2  # 4.8 cm per frame at 25 fps
+WALK_STRAIGHT_MAX_M = 2.0  # longer walks go round a circle (42+ frames)
+WALK_CIRCLE_RADIUS_M = 1.0
 REFERENCE_SIZE = 1004  # noise amounts below are in pixels at this image size; they scale with the size
 
 
@@ -103,7 +105,7 @@ class _Plan:
     seed: int
     shape: np.ndarray
     cameras: list
-    frames: list  # per frame: dict(pose, translation, vertices, joints, pose_name, extra)
+    frames: list  # per frame: dict(pose, translation, pose_name, extra)
     noise: str
     motion: str
     noise_rng: np.random.Generator
@@ -147,16 +149,24 @@ def _model_record(model) -> dict:
 
 
 def _posed(model, shape, pose, offset_xy):
-    """Pose the body, then translate it: pelvis above ``offset_xy``, lowest vertex on z = 0."""
+    """The translation putting the posed body's pelvis above ``offset_xy`` and its lowest vertex on z = 0,
+    and the translated vertices (V, 3) (the ground truth itself is ``model.forward`` of the stored params)."""
     out = model.forward(shape=shape, pose=pose)
     pelvis = out.canonical_joints["pelvis"]
     translation = np.array([offset_xy[0] - pelvis[0], offset_xy[1] - pelvis[1], -out.vertices[:, 2].min()])
-    final = model.forward(shape=shape, pose=pose, translation=translation)
-    return translation, final
+    return translation, out.vertices + translation
+
+
+def _outline(vertices) -> np.ndarray:
+    """The convex hull's vertices of ``vertices`` (N, 3): every extreme of any perspective view is among them."""
+    from scipy.spatial import ConvexHull
+
+    return np.asarray(vertices)[ConvexHull(vertices).vertices]
 
 
 def _plan_frames(model, shape, motion, pose_kind, frames, rng):
-    """Per-frame poses and placements (see :func:`make_capture`)."""
+    """Per-frame poses and placements (see :func:`make_capture`), and the outline (n, 3) of all frames' bodies
+    together (the vertices of the convex hull of their union), which the cameras frame."""
     yaw = float(rng.uniform(-np.pi, np.pi))
     offset = rng.uniform(-OFFSET_M, OFFSET_M, 2)
     out = []
@@ -164,27 +174,39 @@ def _plan_frames(model, shape, motion, pose_kind, frames, rng):
         kind = pose_kind if pose_kind is not None else POSE_KINDS[int(rng.integers(len(POSE_KINDS)))]
         pose, angles = make_pose(model, kind, rng, shape)
         pose = with_yaw(pose, yaw)
-        translation, body = _posed(model, shape, pose, offset)
-        for _ in range(frames):
-            out.append({"pose": pose, "translation": translation, "body": body, "pose_name": kind,
+        translation, verts = _posed(model, shape, pose, offset)
+        for k in range(frames):
+            out.append({"pose": pose, "translation": translation, "pose_name": kind,
                         "extra": {"yaw_rad": yaw, "angles_deg": angles}})
-        return out
-    # walk: a gait cycle along the facing direction, centred on the drawn offset
+        return out, _outline(verts)
+    # walk: a gait cycle along the facing direction. A short walk (<= 2 m) is a straight line centred on the
+    # drawn offset; a longer one goes round a 1 m circle about it, so the person never leaves the ring.
     rest = rest_joints_of(model, shape)
-    facing = rot_z(yaw) @ np.array([0.0, -1.0, 0.0])
     step = WALK_SPEED_M_S / FPS
+    circle = step * (frames - 1) > WALK_STRAIGHT_MAX_M
+    theta0 = yaw - np.pi  # circle: start where the body's facing is the counter-clockwise tangent
     phase0 = float(rng.uniform(0.0, 1.0))
     amplitude = float(rng.uniform(0.85, 1.1))
+    outline = None
     for k in range(frames):
         phase = (phase0 + k / (FPS * GAIT_CYCLE_S)) % 1.0
         angles = gait_angles(phase, amplitude=amplitude)
-        pose = with_yaw(build_pose(model, rest, angles), yaw)
-        where = offset + (k - (frames - 1) / 2.0) * step * facing[:2]
-        translation, body = _posed(model, shape, pose, where)
-        out.append({"pose": pose, "translation": translation, "body": body, "pose_name": "walk",
-                    "extra": {"yaw_rad": yaw, "gait_phase": phase, "gait_amplitude": amplitude,
-                              "speed_m_s": WALK_SPEED_M_S, "fps": FPS}})
-    return out
+        if circle:
+            theta = theta0 + k * step / WALK_CIRCLE_RADIUS_M
+            heading = theta + np.pi
+            where = offset + WALK_CIRCLE_RADIUS_M * np.array([np.cos(theta), np.sin(theta)])
+        else:
+            heading = yaw
+            facing = rot_z(yaw) @ np.array([0.0, -1.0, 0.0])
+            where = offset + (k - (frames - 1) / 2.0) * step * facing[:2]
+        pose = with_yaw(build_pose(model, rest, angles), heading)
+        translation, verts = _posed(model, shape, pose, where)
+        outline = _outline(verts if outline is None else np.concatenate([outline, _outline(verts)]))
+        out.append({"pose": pose, "translation": translation, "pose_name": "walk",
+                    "extra": {"yaw_rad": float(heading), "gait_phase": phase, "gait_amplitude": amplitude,
+                              "speed_m_s": WALK_SPEED_M_S, "fps": FPS, "path": "circle" if circle else "straight",
+                              "path_centre_xy": offset.tolist()}})
+    return out, outline
 
 
 def place_cameras(points, count: int, size: int, rng: np.random.Generator, *, distortion: bool = False):
@@ -238,11 +260,8 @@ def _plan(seed, cameras, size, frames, noise, motion, pose, distortion, model) -
     body_rng, pose_rng, cam_rng, noise_rng = (np.random.default_rng(s)
                                               for s in np.random.SeedSequence(int(seed)).spawn(4))
     shape = np.clip(body_rng.standard_normal(model.num_shape), -SHAPE_CLIP, SHAPE_CLIP)
-    plan_frames = _plan_frames(model, shape, motion, pose, frames, pose_rng)
-    # every frame's body must fit every camera: frame the union of all frames (a walk spans ~4.8 cm a frame)
-    stride = max(1, len(plan_frames) // 50)
-    points = np.concatenate([f["body"].vertices for f in plan_frames[::stride]] + [plan_frames[-1]["body"].vertices])
-    cams = place_cameras(points, cameras, size, cam_rng, distortion=distortion)
+    plan_frames, outline = _plan_frames(model, shape, motion, pose, frames, pose_rng)
+    cams = place_cameras(outline, cameras, size, cam_rng, distortion=distortion)  # every frame fits every camera
     fp_camera = int(noise_rng.integers(cameras)) if noise == "realistic" else None
     info = {"synth_version": SYNTH_VERSION, "seed": int(seed), "cameras": cameras, "size": size, "frames": frames,
             "noise": noise, "motion": motion, "distortion": bool(distortion),
@@ -252,11 +271,11 @@ def _plan(seed, cameras, size, frames, noise, motion, pose, distortion, model) -
 
 
 def _render(plan: _Plan, k: int, device=None):
-    """(clean masks, observed masks, GroundTruth, noise record) of frame ``k``."""
+    """(clean masks, observed masks, GroundTruth) of frame ``k``."""
     from .ops import rasterize_masks
 
     f = plan.frames[k]
-    body = f["body"]
+    body = plan.model.forward(shape=plan.shape, pose=f["pose"], translation=f["translation"])
     faces = np.asarray(plan.model.faces, dtype=np.int32)
     clean = np.asarray(rasterize_masks(body.vertices, faces, plan.cameras, device=device), dtype=np.uint8)
     noise_rec = None
@@ -343,24 +362,32 @@ def add_realistic_noise(masks, cameras, rng: np.random.Generator, *, feet_xy=Non
         area = int(masks[i].sum())
         if i == fp_camera and area:
             rec["false_positive"] = _add_blob(m, masks[i, :H, :W], area, rng)
-        # dilation (+) or erosion (-) by 1-2 px, and a ragged outline
+        # dilation (+) or erosion (-) by 1-2 px, and a ragged outline; worked on the box around the
+        # foreground (plus a margin wider than any change), where all the changes happen
         offset = float(rng.choice([-1.0, 1.0]) * rng.uniform(1.0, 2.0) * s)
         sigma = rng.uniform(1.5, 3.0) * max(s, 0.3)
-        field = cv2.GaussianBlur(rng.standard_normal((H, W)).astype(np.float32), (0, 0), sigma)
-        field *= rng.uniform(0.5, 1.0) * s / max(float(field.std()), 1e-6)
-        m = ((_signed_distance(m) + offset + field) > 0).astype(np.uint8)
-        # small holes well inside the person
-        sd = _signed_distance(m)
-        holes = int(rng.integers(2, 7))
-        rec.update({"offset_px": offset, "ragged_px": float(field.std()), "holes": holes})
-        for _ in range(holes):
-            r = max(rng.uniform(1.5, 4.0) * s, 1.0)
-            ys, xs = np.nonzero(sd > r + 2.0)
-            if len(ys) == 0:
-                break
-            j = int(rng.integers(len(ys)))
-            cv2.ellipse(m, (int(xs[j]), int(ys[j])), (int(round(r)), max(1, int(round(r * rng.uniform(0.5, 1.0))))),
-                        float(rng.uniform(0, 180)), 0, 360, 0, -1)
+        amp = rng.uniform(0.5, 1.0) * s
+        ys, xs = np.nonzero(m)
+        if len(ys):
+            pad = int(np.ceil(abs(offset) + 5.0 * amp)) + 3
+            y0, x0 = max(ys.min() - pad, 0), max(xs.min() - pad, 0)
+            y1, x1 = min(ys.max() + pad + 1, H), min(xs.max() + pad + 1, W)
+            crop = m[y0:y1, x0:x1]
+            ragged = cv2.GaussianBlur(rng.standard_normal(crop.shape).astype(np.float32), (0, 0), sigma)
+            ragged *= amp / max(float(ragged.std()), 1e-6)
+            crop = ((_signed_distance(crop) + offset + ragged) > 0).astype(np.uint8)
+            # small holes well inside the person
+            sd = _signed_distance(crop)
+            holes = int(rng.integers(2, 7))
+            radii = np.maximum(rng.uniform(1.5, 4.0, holes) * s, 1.0)
+            cy, cx = np.nonzero(sd > radii.max() + 2.0)
+            for r in radii if len(cy) else ():
+                j = int(rng.integers(len(cy)))
+                axes = (int(round(r)), max(1, int(round(r * rng.uniform(0.5, 1.0)))))
+                cv2.ellipse(crop, (int(cx[j]), int(cy[j])), axes, float(rng.uniform(0, 180)), 0, 360, 0, -1)
+            m[:] = 0
+            m[y0:y1, x0:x1] = crop
+            rec.update({"offset_px": offset, "ragged_px": float(amp), "holes": holes})
         out[i] = 0
         out[i, :H, :W] = m
         record["cameras"][cam.name] = rec
@@ -401,8 +428,8 @@ def make_capture(seed: int = 0, cameras: int = 8, size: int = 1004, frames: int 
 
     seed: non-negative int; cameras: 1-64; size: image width = height, 32-4096 pixels; frames: >= 1
     (``static`` repeats one pose; ``walk`` advances a gait cycle and 4.8 cm along the facing direction per
-    frame); noise: ``none`` | ``realistic``; pose: one of :data:`~warpfit.poses.POSE_KINDS` or None
-    (random); distortion: k1 = +-0.02 on some cameras; model: a loaded BodyModel (default: the packaged one);
+    frame: a straight line up to 2 m, round a 1 m circle beyond, so the person stays inside the ring);
+    noise: ``none`` | ``realistic``; pose: one of :data:`~warpfit.poses.POSE_KINDS` or None (random); distortion: k1 = +-0.02 on some cameras; model: a loaded BodyModel (default: the packaged one);
     device: where the masks are rasterized (None = Warp's default).
     """
     plan = _plan(seed, cameras, size, frames, noise, motion, pose, distortion, model)
@@ -445,11 +472,21 @@ def synthesize(out, cameras: int = 8, size: int = 1004, frames: int = 1, seed: i
 
 
 # --- writing ---------------------------------------------------------------------------------------------
+class _NoBar:
+    def update(self, n=1):
+        pass
+
+    def close(self):
+        pass
+
+
 def _bar(total, progress):
+    """A tqdm bar on stderr when ``progress`` and stderr is a terminal (tqdm imported only then)."""
+    if not (progress and sys.stderr.isatty()):
+        return _NoBar()
     from tqdm import tqdm
 
-    return tqdm(total=total, desc="synth", unit="view", file=sys.stderr, leave=False,
-                disable=not (progress and sys.stderr.isatty()))
+    return tqdm(total=total, desc="synth", unit="view", file=sys.stderr, leave=False)
 
 
 def _prepare_folder(out, overwrite: bool) -> Path:

@@ -15,6 +15,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--resolution", type=int, default=256, help="voxels along the hull box's longest axis")
     p.add_argument("--tolerance", type=int, default=0, help="keep voxels missed by at most this many cameras")
     p.add_argument("--smooth", type=int, default=0, help="Taubin smoothing iterations of the mesh")
+    p.add_argument("--conservative", action="store_true",
+                   help="keep every voxel whose footprint touches a silhouette (contains all the masks show, "
+                        "~1 voxel fatter) instead of testing voxel centres")
     p.add_argument("--device", default=None, help="cpu, cuda, cuda:1 (default: CUDA when present)")
     return p
 
@@ -31,7 +34,8 @@ def run(args) -> int:
     frames = parse_frames(args.frames, cap.frames)
     for frame in frames:
         t0 = time.perf_counter()
-        grid = carve_hull(cap, frame, resolution=args.resolution, tolerance=args.tolerance, device=args.device)
+        grid = carve_hull(cap, frame, resolution=args.resolution, tolerance=args.tolerance, device=args.device,
+                          conservative=args.conservative)
         mesh = hull_mesh(grid, smooth=args.smooth, device=args.device)
         folder = os.path.join(args.out, f"{frame:06d}")
         write_mesh_ply(os.path.join(folder, "visual_hull.ply"), mesh)

@@ -85,8 +85,9 @@ def run(args) -> int:
             print(f"  joints: {', '.join(info['joint_names'])}")
             print(f"  canonical joints: {', '.join(info['canonical_joints'])}")
             prov = info["provenance"]
-            print(f"  built {prov.get('date')} from {prov.get('wheel')} (sha256 {str(prov.get('wheel_sha256'))[:12]}...),"
-                  f" {prov.get('count')} bodies, seed {prov.get('seed')}, recipe {prov.get('recipe_version')}")
+            sha = str(prov.get("wheel_sha256"))[:12]
+            print(f"  built {prov.get('date')} from {prov.get('wheel')} (sha256 {sha}...), {prov.get('count')} bodies,"
+                  f" seed {prov.get('seed')}, recipe {prov.get('recipe_version')}")
         return 0
     if cmd == "export":
         from ..outputs import write_ply
@@ -94,6 +95,7 @@ def run(args) -> int:
         shape = _shape_arg(args.shape, model.num_shape)
         out = model.forward(shape=shape, pose=model.pose_preset(args.pose))
         write_ply(args.out, out.vertices, model.faces)
-        print(f"model export: wrote {args.out} ({model.num_vertices} vertices, {len(model.faces)} faces, pose {args.pose})")
+        print(f"model export: wrote {args.out} ({model.num_vertices} vertices, {len(model.faces)} faces, "
+              f"pose {args.pose})")
         return 0
     return 2

@@ -19,6 +19,8 @@ _EXPORTS = {
     "rasterize_masks": "raster",
     "distance_transform": "distance",
     "silhouette_cost": "distance",
+    "DistanceTransform": "distance",
+    "SilhouetteCost": "distance",
     "carve": "carve",
     "project_vertices": "silhouette",
     "classify_faces": "silhouette",

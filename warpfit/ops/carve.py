@@ -6,6 +6,9 @@ empty / full / boundary (``classify_cells``) -> only the boundary cells carved v
 (``carve_voxels``). The result equals a dense carve at the fine resolution (coarse decisions are made on
 footprints padded by one pixel, so they are never less conservative than the fine test).
 
+Two voxel tests: the conservative footprint test (default of :func:`carve`: the hull contains everything the
+masks show) and the classic centre test (``conservative=False``, the default of ``warpfit hull``: tighter).
+
 Rules (details in the kernel module's docstring): a voxel survives when it is seen by at least
 ``min_views`` active cameras and at most ``tolerance`` of them find no silhouette pixel in its projected
 footprint. A camera that cannot see a voxel (behind it, or the footprint not wholly inside its image) never
@@ -163,31 +166,35 @@ def _as_mask_batch(masks, cameras, device):
     return arr
 
 
-def integral_images(masks, cameras=None, device=None):
+def integral_images(masks, cameras=None, device=None, segment: int | None = None):
     """Summed-area tables of a mask batch (kernels ``integral_rows``, ``integral_rows_offsets``,
     ``integral_cols``).
 
     masks: (K, H, W) uint8 (NumPy or Warp; nonzero = person) or a list of (H_k, W_k) arrays.
     Returns a ``wp.array3d(int32)`` (K, H + 1, W + 1) with ``sat[k, y, x]`` = number of person pixels in
-    rows < y, columns < x.
+    rows < y, columns < x. segment: pixels per row segment of the row pass (default 32 on CUDA, a whole
+    row on the CPU).
     """
     wp = warp()
     device = resolve_device(device)
     m = _as_mask_batch(masks, cameras, device)
     K, H, W = m.shape
     sat = wp.zeros((K, H + 1, W + 1), dtype=wp.int32, device=device)
-    nseg = -(-W // SAT_SEGMENT)
+    # CUDA: rows in 32-pixel segments (coalesced enough), then segment offsets; CPU: one segment per row
+    seg = segment if segment is not None else (SAT_SEGMENT if device.is_cuda else max(W, 1))
+    seg = check_positive_int("segment", seg)
+    nseg = -(-W // seg)
     seg_total = wp.empty((K, H, nseg), dtype=wp.int32, device=device)
     from ..kernels.carve import integral_cols, integral_rows, integral_rows_offsets
 
-    wp.launch(integral_rows, dim=(K, H, nseg), inputs=[m, SAT_SEGMENT, sat, seg_total], device=device)
-    wp.launch(integral_rows_offsets, dim=(K, H, W), inputs=[SAT_SEGMENT, seg_total, sat], device=device)
+    wp.launch(integral_rows, dim=(K, H, nseg), inputs=[m, seg, sat, seg_total], device=device)
+    if nseg > 1:
+        wp.launch(integral_rows_offsets, dim=(K, H, W), inputs=[seg, seg_total, sat], device=device)
     wp.launch(integral_cols, dim=(K, W + 1), inputs=[sat], device=device)
     return sat
 
 
 def _check_common(cam_args, active, sat, tolerance, min_views):
-    wp = warp()
     K = cam_args.shape[0]
     if active.shape[0] != K:
         raise ShapeError(f"argument 'active' expects shape ({K},) but got ({active.shape[0]},)")
@@ -196,7 +203,6 @@ def _check_common(cam_args, active, sat, tolerance, min_views):
     if not (isinstance(tolerance, (int, np.integer)) and tolerance >= 0):
         raise InputError(f"argument 'tolerance' expects an integer >= 0 but got {tolerance!r}")
     check_positive_int("min_views", min_views)
-    del wp
 
 
 def classify_cells(cam_args, active, sat, grid: VoxelGrid, factor: int = COARSE_FACTOR, tolerance: int = 0,
@@ -339,7 +345,8 @@ def auto_bounds(cam_args, active, sat, cameras, tolerance: int = 0, margin: floa
 
 
 def carve(masks, cameras, bounds=None, resolution: int = 128, tolerance: int = 0, coarse_to_fine: bool = True,
-          device=None, min_views: int = 1, exclude=(), keep_on_device: bool = False) -> VoxelGrid:
+          device=None, min_views: int = 1, exclude=(), keep_on_device: bool = False,
+          conservative: bool = True) -> VoxelGrid:
     """Carve the visual hull of K silhouettes.
 
     masks: (K, H, W) uint8 0/1 (NumPy or Warp; nonzero = person), or a list of K (H_k, W_k) arrays;
@@ -347,7 +354,11 @@ def carve(masks, cameras, bounds=None, resolution: int = 128, tolerance: int = 0
     None for automatic bounds; resolution: voxels along the longest axis of the box (dims are rounded up to
     multiples of 4); tolerance: keep voxels missed by at most this many cameras; coarse_to_fine: classify
     4^3-voxel cells first and carve only their boundary cells (same result as dense); min_views: a voxel
-    must be seen by this many active cameras; exclude: camera names to leave out.
+    must be seen by this many active cameras; exclude: camera names to leave out; conservative: True tests
+    each voxel's whole projected footprint (the hull contains everything the masks show, plus a shell of about
+    a voxel), False only the pixel under its centre (the classic visual hull: tighter, may lose up to half a
+    voxel at the surface and thin parts narrower than a voxel). Coarse-to-fine is exact for both tests: a
+    coarse cell is decided only when its padded footprint is all-empty or all-silhouette.
     Returns a :class:`VoxelGrid` (occupancy (nz, ny, nx) uint8 indexed [z, y, x]).
     """
     wp = warp()
@@ -374,9 +385,10 @@ def carve(masks, cameras, bounds=None, resolution: int = 128, tolerance: int = 0
     grid = VoxelGrid.from_bounds(b[0], b[1], resolution, multiple=COARSE_FACTOR)
     if coarse_to_fine:
         cells = classify_cells(cams, active, sat, grid, COARSE_FACTOR, tolerance, min_views)
-        occ = carve_voxels(cams, active, sat, grid, cells, COARSE_FACTOR, tolerance, min_views)
+        occ = carve_voxels(cams, active, sat, grid, cells, COARSE_FACTOR, tolerance, min_views,
+                           centre_only=not conservative)
     else:
-        occ = carve_voxels(cams, active, sat, grid, None, 0, tolerance, min_views)
+        occ = carve_voxels(cams, active, sat, grid, None, 0, tolerance, min_views, centre_only=not conservative)
     grid.occupancy = occ.numpy()
     grid.skipped = skipped
     grid.device_occupancy = occ if keep_on_device else None

@@ -12,6 +12,15 @@ Conventions: distances in pixels (voxels), pixel centres at integer coordinates,
 ``inside=True`` gives the distance to the nearest *unset* element instead (0 on unset elements), i.e.
 ``scipy.ndimage.distance_transform_edt(mask != 0)``. A mask with no site (no set element, or with
 ``inside=True`` no unset element) gives ``+inf`` everywhere and feature indices ``-1``.
+
+Algorithm (``warpfit.kernels.distance``): exact separable EDT, a 1D pass then one lower-envelope-of-parabolas
+pass (Felzenszwalb-Huttenlocher) per further axis, integer-exact (int32 squared distances, breakpoints compared
+by int64 cross-multiplication). ``method="lines"`` (CPU default) runs one thread per line, O(N). ``"bands"``
+(CUDA default) cuts lines into bands of ``band`` elements, one thread each: the 1D pass from per-chunk site
+summaries; the parabola pass finds the exact nearest site at each band start by an outward search (stops at
+the distance found), then runs FH per band over only the sites between its two boundary argmins (the argmin
+is monotone along a line). Both give the same distances; ties between equidistant sites may pick different
+feature indices.
 """
 
 from __future__ import annotations
@@ -24,7 +33,7 @@ from ..checks import _fmt_shape, check_ndim
 from ..errors import ShapeError
 from ..runtime import resolve_device, warp
 
-__all__ = ["DistanceTransform", "distance_transform", "silhouette_cost"]
+__all__ = ["DistanceTransform", "SilhouetteCost", "distance_transform", "silhouette_cost"]
 
 _MAX_SIDE = 4096  # keeps squared distances (<= 3 * 4096^2) and breakpoint numerators inside int32
 _MAX_ELEMENTS = 2**31 - 1  # feature indices are flat int32
@@ -117,8 +126,12 @@ class DistanceTransform:
         n = int(np.prod(full, dtype=np.int64))
         self.size = n
         dev = self.device
-        # the last axis is done first (1D), then parabola passes over the other spatial axes, innermost first
+        # bands (GPU): the 1D pass along the contiguous last axis, then the parabola passes along strided axes,
+        # where adjacent threads are adjacent lines (coalesced). lines (CPU): the reverse, so the parabola pass
+        # that ends the transform walks contiguous memory (about 2x faster single-threaded).
         axes = list(range(len(full) - 1, len(full) - 1 - self.ndim, -1))
+        if self.method == "lines":
+            axes = axes[::-1]
         self._passes = [_line_set(kernels, full, a) for a in axes]
         self._sq = [wp.empty(n, dtype=wp.int32, device=dev) for _ in range(2 if self.ndim == 3 else 1)]
         self._v = wp.empty(n, dtype=wp.int32, device=dev)
@@ -183,6 +196,9 @@ class DistanceTransform:
                       inputs=[flat, ls, inside, band, nc, self._first, self._last])
             wp.launch(k.edt_chunk_fill, dim=lines * nc, device=dev,
                       inputs=[flat, ls, inside, band, nc, self._first, self._last, self._sq[0], self._feat[0], wf])
+        elif ls.stride > 1:
+            wp.launch(k.edt_first_pass_sweep, dim=self.size // ls.outer_stride, device=dev,
+                      inputs=[flat, ls, inside, self._v, self._sq[0], self._feat[0], wf])
         else:
             wp.launch(k.edt_first_pass, dim=lines, device=dev,
                       inputs=[flat, ls, inside, self._sq[0], self._feat[0], wf])
@@ -261,6 +277,67 @@ def _cost_terms(sums: np.ndarray, delta: float):
     return per
 
 
+def _cost_masks(name: str, masks, device):
+    wp = warp()
+    if _is_warp_array(masks):
+        m = masks if masks.is_contiguous else masks.contiguous()
+    else:
+        m = _host_masks(name, masks)
+    _check_spatial(name, m.shape, 2)
+    if isinstance(m, wp.array):
+        if device is not None and m.device != device:
+            raise ShapeError(f"argument '{name}' is on {m.device} but device {device} was requested")
+        return m
+    return wp.array(m, dtype=wp.uint8, device=device)
+
+
+class SilhouetteCost:
+    """The paper's cost against fixed observed silhouettes, reusable every iteration (Eq. 4-5).
+
+    observed_masks: (K, H, W) or (H, W), any dtype, nonzero = set (NumPy or Warp). Its distance field is
+    computed once here. ``run(model_masks)`` (a Warp array of the same shape on ``device``) launches the
+    model's distance transform and the per-row reduction into preallocated buffers -- no allocation, no host
+    sync, so it can be graph-captured; ``result()`` then syncs and returns (total, per_camera (K,) float64).
+    """
+
+    def __init__(self, observed_masks, delta: float = 1.5, *, device=None):
+        wp = warp()
+        from ..kernels import distance as kernels
+
+        self._k = kernels
+        try:
+            self.delta = float(delta)
+        except (TypeError, ValueError):
+            raise ShapeError(f"argument 'delta' expects a number but got {delta!r}") from None
+        if not math.isfinite(self.delta):
+            raise ShapeError(f"argument 'delta' expects a finite number but got {delta}")
+        if device is None and _is_warp_array(observed_masks):
+            device = observed_masks.device
+        self.device = resolve_device(device)
+        self.observed = _cost_masks("observed_masks", observed_masks, self.device)
+        self.shape = tuple(self.observed.shape)
+        self._obs_dist = DistanceTransform(self.shape, device=self.device).run(self.observed)
+        self._plan = DistanceTransform(self.shape, device=self.device)
+        h, w = self.shape[-2:]
+        self._k_count = 1 if len(self.shape) == 2 else self.shape[0]
+        self.sums = wp.empty((self._k_count * h, 4), dtype=wp.float64, device=self.device)
+
+    def run(self, model_masks):
+        """model_masks: Warp array of the observed shape on this device; returns ``sums`` (K * H, 4) float64
+        per image row: [sum S_m D(S), sum S D(S_m), |S_m|, |S|]."""
+        wp = warp()
+        d_model = self._plan.run(model_masks)  # checks shape / device / dtype
+        wp.launch(self._k.silhouette_row_sums, dim=self.sums.shape[0], device=self.device,
+                  inputs=[model_masks.flatten(), self.observed.flatten(), d_model.flatten(),
+                          self._obs_dist.flatten(), self.shape[-1], self.sums])
+        return self.sums
+
+    def result(self):
+        """(total: float, per_camera: (K,) float64) of the last ``run`` (synchronises through the copy)."""
+        per = _cost_terms(self.sums.numpy().reshape(self._k_count, -1, 4).sum(axis=1), self.delta)
+        return float(per.sum()), per
+
+
 def silhouette_cost(model_masks, observed_masks, delta: float = 1.5, *, device=None):
     """The paper's silhouette cost, Eq. 4-5, with exact distance transforms.
 
@@ -269,52 +346,24 @@ def silhouette_cost(model_masks, observed_masks, delta: float = 1.5, *, device=N
         nearest pixel (pixels); E = sum_k d(S_m^k, S^k) + d(S^k, S_m^k).
     Empty masks: a term with an empty source S is 0 (empty sum); a non-empty S against an empty target T is
         +inf. So a camera where both masks are empty costs 0, and one where exactly one is empty costs +inf.
+    For repeated calls against the same observed masks use :class:`SilhouetteCost`.
 
     Returns (total: float, per_camera: (K,) float64 ndarray).
     """
     wp = warp()
-    try:
-        delta = float(delta)
-    except (TypeError, ValueError):
-        raise ShapeError(f"argument 'delta' expects a number but got {delta!r}") from None
-    if not math.isfinite(delta):
-        raise ShapeError(f"argument 'delta' expects a finite number but got {delta}")
-    arrays = []
-    for name, m in (("model_masks", model_masks), ("observed_masks", observed_masks)):
-        if _is_warp_array(m):
-            if not m.is_contiguous:
-                m = m.contiguous()
-            arrays.append(m)
-        else:
-            arrays.append(_host_masks(name, m))
-    mm, om = arrays
-    for name, m in (("model_masks", mm), ("observed_masks", om)):
-        _check_spatial(name, m.shape, 2)
+    if device is None:
+        for m in (model_masks, observed_masks):
+            if _is_warp_array(m):
+                device = m.device
+                break
+    dev = resolve_device(device)
+    mm = _cost_masks("model_masks", model_masks, dev)
+    om = _cost_masks("observed_masks", observed_masks, dev)
     if tuple(mm.shape) != tuple(om.shape):
         raise ShapeError(
             f"argument 'observed_masks' expects the shape of 'model_masks' {_fmt_shape(mm.shape)} "
             f"but got {_fmt_shape(om.shape)}"
         )
-    devs = [a.device for a in arrays if isinstance(a, wp.array)]
-    if len(devs) == 2 and devs[0] != devs[1]:
-        raise ShapeError(f"arguments 'model_masks' and 'observed_masks' are on different devices: {devs}")
-    dev = resolve_device(device if device is not None else (devs[0] if devs else None))
-    mm = mm if isinstance(mm, wp.array) else wp.array(mm, dtype=wp.uint8, device=dev)
-    om = om if isinstance(om, wp.array) else wp.array(om, dtype=wp.uint8, device=dev)
-    if mm.device != dev or om.device != dev:
-        raise ShapeError(f"masks are on {mm.device} but device={dev} was requested")
-    shape = tuple(mm.shape)
-    plan_m = DistanceTransform(shape, device=dev)
-    plan_o = DistanceTransform(shape, device=dev)
-    d_model = plan_m.run(mm)
-    d_obs = plan_o.run(om)
-    h, w = shape[-2:]
-    k = 1 if len(shape) == 2 else shape[0]
-    sums = wp.empty((k * h, 4), dtype=wp.float64, device=dev)
-    from ..kernels import distance as kernels
-
-    wp.launch(kernels.silhouette_row_sums, dim=k * h, device=dev,
-              inputs=[mm.flatten(), om.flatten(), d_model.flatten(), d_obs.flatten(), w, sums])
-    per_row = sums.numpy().reshape(k, h, 4)
-    per = _cost_terms(per_row.sum(axis=1), delta)
-    return float(per.sum()), per
+    cost = SilhouetteCost(om, delta, device=dev)
+    cost.run(mm)
+    return cost.result()

@@ -89,14 +89,16 @@ def classify_faces(faces, uv, depth, cameras, *, out=None):
     return out
 
 
-def select_outline_edges(edges, edge_faces, facing, uv, model_mask, *, offset=1.5, counts=None, outline=None):
+def select_outline_edges(edges, edge_faces, facing, uv, model_mask, *, offset=1.5, counts=None, outline=None,
+                         edge_side=None):
     """Outer-outline edges per camera, compacted: ``outline[k, :counts[k]]`` are mesh edge ids.
 
     edges, edge_faces: wp.array2d (E, 2) int32 (``warpfit.objective.mesh_edges``; edge_faces[:, 1] = -1 on a
     mesh border); facing: (K*F,) int8 from :func:`classify_faces`; uv: (K*V,) vec2; model_mask: wp.array3d
     (K, H, W) uint8, the current model's silhouettes; offset: pixels beside the edge that must be background.
     outline: (K, cap) int32 (default cap = E); entries beyond cap are dropped (counts still counts them).
-    Returns (counts (K,) int32, outline). Forward only.
+    edge_side: (K*E,) int8, written for outline edges: +1 when the model's outside is along perp(b - a)
+    (the 2D normal (-dy, dx)), -1 against. Returns (counts (K,) int32, outline, edge_side). Forward only.
     """
     wp = warp()
     from ..kernels import silhouette as ks
@@ -112,10 +114,11 @@ def select_outline_edges(edges, edge_faces, facing, uv, model_mask, *, offset=1.
     dev = uv.device
     counts = _out("counts", counts, wp.int32, (k,), dev, zero=True)
     outline = _out("outline", outline, wp.int32, (k, outline.shape[1] if outline is not None else edges.shape[0]), dev)
+    edge_side = _out("edge_side", edge_side, wp.int8, (k * edges.shape[0],), dev)
     wp.launch(ks.select_outline_edges, dim=k * edges.shape[0],
               inputs=[edges, edge_faces, facing, uv, model_mask, uv.shape[0] // k, float(offset)],
-              outputs=[counts, outline], device=dev, record_tape=False)
-    return counts, outline
+              outputs=[counts, outline, edge_side], device=dev, record_tape=False)
+    return counts, outline, edge_side
 
 
 class OutlineGrid:
@@ -205,8 +208,9 @@ def _robust(robust):
 
 
 def accumulate_model_to_image(edges, outline, counts, uv, dist, weights, *, samples=2, robust="l2",
-                              robust_scale=1.0, per_camera=None, total=None):
-    """Add the model-to-image term: sum over outline samples m of ``weights[k] * len/samples * rho(dist[k](m)^2)``.
+                              robust_scale=1.0, one_sided=True, per_camera=None, total=None):
+    """Add the model-to-image term: sum over outline samples m of ``weights[k] * len/samples * rho(dist[k](m)^2)``
+    (``one_sided``: only samples outside the observed silhouette, dist > 0).
 
     dist: wp.array3d (K, H, W) float, the observed signed distance map (pixels); weights: (K,) float per-camera
     normalisation; per_camera: (K,) float64, total: (1,) float64 (accumulated into; not zeroed here).
@@ -231,16 +235,18 @@ def accumulate_model_to_image(edges, outline, counts, uv, dist, weights, *, samp
     total = _out("total", total, wp.float64, (1,), dev, requires_grad=True)
     wp.launch(ks.accumulate_model_to_image, dim=k * cap * int(samples),
               inputs=[edges, outline, counts, uv, dist, weights, uv.shape[0] // k, int(samples), _robust(robust),
-                      float(robust_scale)],
+                      float(robust_scale), int(bool(one_sided))],
               outputs=[per_camera, total], device=dev)
     return per_camera, total
 
 
-def accumulate_image_to_model(points, point_counts, match, edges, uv, weights, *, robust="l2", robust_scale=1.0,
-                              per_camera=None, total=None):
-    """Add the image-to-model term: sum over contour points of ``weights[k] * rho(dist(p, matched edge)^2)``.
+def accumulate_image_to_model(points, point_counts, match, edges, edge_side, uv, weights, *, robust="l2",
+                              robust_scale=1.0, one_sided=True, per_camera=None, total=None):
+    """Add the image-to-model term: sum over contour points of ``weights[k] * rho(dist(p, matched edge)^2)``
+    (``one_sided``: only points outside the model, judged by the matched edge's ``edge_side``).
 
-    points (K, P) vec2, point_counts (K,), match (K, P) from :func:`match_contour_points`. Differentiable w.r.t.
+    points (K, P) vec2, point_counts (K,), match (K, P) from :func:`match_contour_points`; edge_side (K*E,)
+    int8 from :func:`select_outline_edges`. Differentiable w.r.t.
     ``uv``. Returns (per_camera (K,) float64, total (1,) float64), accumulated into.
     """
     wp = warp()
@@ -253,11 +259,12 @@ def accumulate_image_to_model(points, point_counts, match, edges, uv, weights, *
     _check("edges", edges, wp.int32, 2, (None, 2))
     _check("uv", uv, wp.vec2, 1)
     _check("weights", weights, wp.float32, 1, (k,))
+    _check("edge_side", edge_side, wp.int8, 1, (k * edges.shape[0],))
     dev = uv.device
     per_camera = _out("per_camera", per_camera, wp.float64, (k,), dev, requires_grad=True)
     total = _out("total", total, wp.float64, (1,), dev, requires_grad=True)
     wp.launch(ks.accumulate_image_to_model, dim=k * p,
-              inputs=[points, point_counts, match, edges, uv, weights, uv.shape[0] // k, _robust(robust),
-                      float(robust_scale)],
+              inputs=[points, point_counts, match, edges, edge_side, uv, weights, uv.shape[0] // k,
+                      _robust(robust), float(robust_scale), int(bool(one_sided))],
               outputs=[per_camera, total], device=dev)
     return per_camera, total

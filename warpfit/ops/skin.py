@@ -19,6 +19,17 @@ from ..errors import ShapeError
 from ..runtime import resolve_device, warp
 
 
+# Hand-written adjoints for blend_shapes and skin (see kernels/skin.py: one atomic add per lane, not per vertex).
+# False falls back to Warp's automatic adjoints (same results, slower on GPUs); the tests check both.
+CUSTOM_ADJOINTS = True
+LANES = 128  # threads sharing one (body, coefficient|joint) reduction
+
+
+def _active_tape():
+    wp = warp()
+    return wp._src.context.runtime.tape
+
+
 def _fmt(shape) -> str:
     return "(" + ", ".join(str(s) for s in shape) + ")"
 
@@ -81,7 +92,16 @@ def blend_shapes(mean, components, shape, device=None):
     shape = _array("shape", shape, wp.float32, 2, dev, (None, components.shape[0]))
     out = wp.empty((shape.shape[0], mean.shape[0]), dtype=wp.vec3, device=dev,
                    requires_grad=_grad(mean, components, shape))
-    wp.launch(k.blend_shapes_kernel, dim=out.shape, inputs=[mean, components, shape], outputs=[out], device=dev)
+    tape = _active_tape()
+    custom = CUSTOM_ADJOINTS and tape is not None and shape.requires_grad and not _grad(mean, components)
+    wp.launch(k.blend_shapes_kernel, dim=out.shape, inputs=[mean, components, shape], outputs=[out], device=dev,
+              record_tape=not custom)
+    if custom:
+        def backward():
+            wp.launch(k.blend_shapes_adjoint_kernel, dim=(shape.shape[0], shape.shape[1], LANES),
+                      inputs=[components, out.grad, LANES], outputs=[shape.grad], device=dev, record_tape=False)
+
+        tape.record_func(backward, [out, shape])
     return out
 
 
@@ -167,9 +187,54 @@ def skin(rest, rest_joints, rotations, positions, skin_indices, skin_weights, de
     skin_weights = _array("skin_weights", skin_weights, wp.float32, 2, dev, (V, 4))
     out = wp.empty((B, V), dtype=wp.vec3, device=dev,
                    requires_grad=_grad(rest, rest_joints, rotations, positions, skin_weights))
+    tape = _active_tape()
+    custom = CUSTOM_ADJOINTS and tape is not None and out.requires_grad and not skin_weights.requires_grad
     wp.launch(k.skin_kernel, dim=(B, V), inputs=[rest, rest_joints, rotations, positions, skin_indices, skin_weights],
-              outputs=[out], device=dev)
+              outputs=[out], device=dev, record_tape=not custom)
+    if custom:
+        offsets, ent_v, ent_w = _joint_csr(skin_indices, skin_weights, J)
+
+        def backward():
+            if rest.requires_grad:
+                wp.launch(k.skin_adjoint_vertices_kernel, dim=(B, V),
+                          inputs=[rotations, skin_indices, skin_weights, out.grad], outputs=[rest.grad],
+                          device=dev, record_tape=False)
+            if rotations.requires_grad or positions.requires_grad or rest_joints.requires_grad:
+                def grad_of(a):
+                    return a.grad if a.requires_grad else wp.zeros(a.shape, dtype=a.dtype, device=dev)
+
+                wp.launch(k.skin_adjoint_joints_kernel, dim=(B, J, LANES),
+                          inputs=[rest, rest_joints, rotations, offsets, ent_v, ent_w, out.grad, LANES],
+                          outputs=[grad_of(rotations), grad_of(positions), grad_of(rest_joints)],
+                          device=dev, record_tape=False)
+
+        tape.record_func(backward, [a for a in (out, rest, rest_joints, rotations, positions) if a.requires_grad])
     return out
+
+
+def _joint_csr(skin_indices, skin_weights, num_joints):
+    """Per-joint lists of (vertex, weight) for the joint-side adjoint, cached on the weights array itself
+    (so the cache lives exactly as long as the arrays; the model's device arrays are cached per device)."""
+    wp = warp()
+    hit = getattr(skin_weights, "_warpfit_csr", None)
+    if hit is not None and hit[0] is skin_indices and hit[1] == num_joints:
+        return hit[2]
+    idx = skin_indices.numpy().astype(np.int64)
+    w = skin_weights.numpy()
+    V = idx.shape[0]
+    verts = np.repeat(np.arange(V), idx.shape[1])
+    joints, ws = idx.reshape(-1), w.reshape(-1)
+    keep = ws != 0
+    verts, joints, ws = verts[keep], joints[keep], ws[keep]
+    order = np.argsort(joints, kind="stable")
+    offsets = np.zeros(num_joints + 1, np.int32)
+    np.cumsum(np.bincount(joints, minlength=num_joints), out=offsets[1:])
+    dev = skin_indices.device
+    hit = (wp.array(offsets, dtype=wp.int32, device=dev),
+           wp.array(verts[order].astype(np.int32), dtype=wp.int32, device=dev),
+           wp.array(ws[order].astype(np.float32), dtype=wp.float32, device=dev))
+    skin_weights._warpfit_csr = (skin_indices, num_joints, hit)
+    return hit
 
 
 class _CallableModule(type(np)):

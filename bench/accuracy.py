@@ -1,0 +1,174 @@
+"""Accuracy of ``warpfit.fit`` on fresh synthetic captures against their ground truth (issue 7's acceptance).
+
+Seeds 1001-1005 (never used for tuning), three conditions: 8 cameras clean, 8 cameras with realistic mask
+noise, 4 cameras clean; one frame each at 1004 x 1004. Per seed and condition: symmetric surface distance
+fitted vs ground truth (mean and 95th percentile, exact point-to-triangle over 20000 samples per surface),
+mean IoU of the fitted silhouettes with the *observed* masks, mean canonical joint error, time per frame
+(the pipeline's stages, without this evaluation), and the bare visual hull's surface distance for
+comparison. Then the mean per condition against the targets.
+
+``python bench/accuracy.py [--device cuda] [--seeds 1001-1005] [--conditions clean8,noisy8,clean4]
+[--size 1004] [--json OUT] [--quick]``  (quick: 2 seeds, 320 px)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+if __package__ in (None, ""):
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+CONDITIONS = {  # name: (cameras, noise)
+    "clean8": (8, "none"),
+    "noisy8": (8, "realistic"),
+    "clean4": (4, "none"),
+}
+# targets of issue 7 (mm, IoU, seconds)
+TARGETS = {
+    "clean8": {"surface_mean_mm": 4.0, "surface_p95_mm": 12.0, "mean_iou": 0.98},
+    "noisy8": {"surface_mean_mm": 7.0},
+    "clean4": {"surface_mean_mm": 8.0},
+}
+FRAME_SECONDS_TARGET = 60.0  # one 8 x 1004 frame on the 2-core CPU
+
+
+def evaluate(seed: int, condition: str, size: int, device=None, **options) -> dict:
+    """Fit one fresh synthetic frame and compare with its ground truth; returns one table row."""
+    import warpfit
+    from warpfit.synth import make_capture
+
+    cams, noise = CONDITIONS[condition]
+    cap = make_capture(seed=seed, cameras=cams, size=size, frames=1, noise=noise, device=device)
+    t0 = time.perf_counter()
+    try:
+        r = warpfit.fit(cap, device=device, progress=False, **options)[0]
+    except warpfit.WarpfitError as exc:
+        return {"seed": seed, "condition": condition, "error": " ".join(str(exc).split())}
+    wall = time.perf_counter() - t0
+    g = r.metrics["ground_truth"] or {}
+    clean_iou = None
+    if noise != "none":  # IoU against the clean silhouettes too: how well the body is found, not the noise
+        from warpfit.metrics import iou
+        from warpfit.ops import rasterize_masks
+
+        fitted = rasterize_masks(r.vertices, r.faces, cap.cameras, device=device)
+        clean_iou = float(np.mean(iou(fitted, cap.clean_masks[0])))
+    return {
+        "seed": seed, "condition": condition, "cameras": cams, "noise": noise, "size": size,
+        "pose": cap.gt[0].params.get("pose_name"),
+        "surface_mean_mm": g.get("surface_mean_mm"), "surface_p95_mm": g.get("surface_p95_mm"),
+        "mean_iou": r.metrics["mean_iou"], "min_iou": min(r.metrics["iou"].values()), "clean_iou": clean_iou,
+        "joint_mean_mm": g.get("joint_mean_mm"), "vertex_mean_mm": g.get("vertex_mean_mm"),
+        "hull_surface_mean_mm": g.get("hull_surface_mean_mm"), "hull_surface_p95_mm": g.get("hull_surface_p95_mm"),
+        "frame_s": r.metrics["total_s"], "wall_s": wall, "timings_s": r.metrics["timings_s"],
+    }
+
+
+def _f(v, fmt):
+    return "-" if v is None or (isinstance(v, float) and not np.isfinite(v)) else format(v, fmt)
+
+
+def print_rows(rows, file=sys.stdout) -> None:
+    head = (f"{'cond':<7} {'seed':>5} {'pose':<12} {'surf mm':>7} {'p95 mm':>7} {'IoU':>7} {'minIoU':>7} "
+            f"{'joint mm':>8} {'hull mm':>7} {'frame s':>7}")
+    print(head, file=file)
+    for r in rows:
+        if "error" in r:
+            print(f"{r['condition']:<7} {r['seed']:>5} FAILED: {r['error']}", file=file)
+            continue
+        print(f"{r['condition']:<7} {r['seed']:>5} {str(r['pose'])[:12]:<12} {_f(r['surface_mean_mm'], '7.2f')} "
+              f"{_f(r['surface_p95_mm'], '7.2f')} {_f(r['mean_iou'], '7.4f')} {_f(r['min_iou'], '7.4f')} "
+              f"{_f(r['joint_mean_mm'], '8.1f')} {_f(r['hull_surface_mean_mm'], '7.2f')} {_f(r['frame_s'], '7.1f')}",
+              file=file)
+
+
+def summarise(rows) -> dict:
+    """Mean per condition and pass/fail against TARGETS (a failed fit fails its condition)."""
+    out = {}
+    for cond in dict.fromkeys(r["condition"] for r in rows):
+        rs = [r for r in rows if r["condition"] == cond]
+        ok = [r for r in rs if "error" not in r]
+        s = {"runs": len(rs), "failed": len(rs) - len(ok)}
+        for k in ("surface_mean_mm", "surface_p95_mm", "mean_iou", "joint_mean_mm", "hull_surface_mean_mm", "frame_s"):
+            vals = [r[k] for r in ok if r.get(k) is not None]
+            s[k] = float(np.mean(vals)) if vals else None
+            s[k + "_worst"] = (float(np.min(vals)) if k == "mean_iou" else float(np.max(vals))) if vals else None
+        checks = {}
+        for k, target in TARGETS.get(cond, {}).items():
+            v = s.get(k)
+            checks[k] = bool(v is not None and (v >= target if k == "mean_iou" else v <= target) and not s["failed"])
+        if cond.endswith("8") and s.get("frame_s") is not None and ok and ok[0]["size"] >= 1004:
+            checks["frame_s"] = bool(s["frame_s"] <= FRAME_SECONDS_TARGET)
+        s["targets"] = TARGETS.get(cond, {})
+        s["pass"] = checks
+        out[cond] = s
+    return out
+
+
+def print_summary(summary, file=sys.stdout) -> None:
+    print(f"\n{'cond':<7} {'runs':>4} {'surf mm':>7} {'p95 mm':>7} {'IoU':>7} {'joint mm':>8} {'hull mm':>7} "
+          f"{'frame s':>7}  targets", file=file)
+    for cond, s in summary.items():
+        verdict = ", ".join(f"{k} {'PASS' if v else 'FAIL'}" for k, v in s["pass"].items())
+        print(f"{cond:<7} {s['runs']:>4} {_f(s['surface_mean_mm'], '7.2f')} {_f(s['surface_p95_mm'], '7.2f')} "
+              f"{_f(s['mean_iou'], '7.4f')} {_f(s['joint_mean_mm'], '8.1f')} {_f(s['hull_surface_mean_mm'], '7.2f')} "
+              f"{_f(s['frame_s'], '7.1f')}  {verdict}" + (f" ({s['failed']} failed)" if s["failed"] else ""),
+              file=file)
+
+
+def _seeds(spec: str) -> list[int]:
+    out = []
+    for part in spec.split(","):
+        if "-" in part:
+            a, b = part.split("-")
+            out += list(range(int(a), int(b) + 1))
+        elif part:
+            out.append(int(part))
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="bench/accuracy.py", description=__doc__.splitlines()[0])
+    p.add_argument("--device", default=None)
+    p.add_argument("--seeds", default="1001-1005")
+    p.add_argument("--conditions", default=",".join(CONDITIONS))
+    p.add_argument("--size", type=int, default=1004)
+    p.add_argument("--quick", action="store_true", help="2 seeds at 320 px (a smoke run; targets not meaningful)")
+    p.add_argument("--json", default=None)
+    a = p.parse_args(argv)
+    seeds = _seeds(a.seeds)
+    size = a.size
+    if a.quick:
+        seeds, size = seeds[:2], 320
+    conds = [c for c in a.conditions.split(",") if c]
+    for c in conds:
+        if c not in CONDITIONS:
+            p.error(f"unknown condition {c!r} (choose from {', '.join(CONDITIONS)})")
+    rows = []
+    for cond in conds:
+        for seed in seeds:
+            r = evaluate(seed, cond, size, a.device)
+            rows.append(r)
+            print_rows([r] if len(rows) > 1 else [r], file=sys.stderr)
+            sys.stderr.flush()
+    print_rows(rows)
+    summary = summarise(rows)
+    print_summary(summary)
+    if a.json:
+        from bench import _common
+
+        doc = {"metadata": _common.metadata(a.device or "cpu"), "rows": rows, "summary": summary}
+        with open(a.json + ".tmp", "w") as f:
+            json.dump(doc, f, indent=1, default=float)
+        os.replace(a.json + ".tmp", a.json)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

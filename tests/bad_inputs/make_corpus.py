@@ -1,0 +1,228 @@
+"""Regenerate the bad-input corpus: ``python tests/bad_inputs/make_corpus.py`` (writes tests/bad_inputs/cases/).
+
+Every case starts from one tiny clean synthetic capture (4 cameras, 64 x 64, one frame) and breaks one thing.
+``cases.json`` records, per case, the command to run, the exit status it must give and a regular expression the
+one-line error must match. The committed folders are the corpus; this script documents how each was made.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+CASES = HERE / "cases"
+SIZE, NCAM = 64, 4
+
+
+def _base(tmp: Path) -> Path:
+    from warpfit.synth import synthesize
+
+    base = tmp / "base"
+    if base.exists():
+        shutil.rmtree(base)
+    synthesize(base, cameras=NCAM, size=SIZE, frames=1, seed=7)
+    shutil.rmtree(base / "gt")  # ground truth is not input; keep the corpus small
+    return base
+
+
+def _cams(case: Path) -> dict:
+    return json.loads((case / "cameras.json").read_text())
+
+
+def _put(case: Path, doc: dict) -> None:
+    (case / "cameras.json").write_text(json.dumps(doc, indent=1))
+
+
+def _mask(case: Path, cam: str = "cam01") -> Path:
+    return case / "masks" / cam / "000000.png"
+
+
+def _rename_camera(case: Path, old: str, new: str, folder: bool = True) -> None:
+    doc = _cams(case)
+    doc["cameras"][new] = doc["cameras"].pop(old)
+    _put(case, doc)
+    if folder and "/" not in new:
+        (case / "masks" / old).rename(case / "masks" / new)
+
+
+def _edit(key):
+    def deco(fn):
+        def apply(case):
+            doc = _cams(case)
+            fn(doc["cameras"][key] if key else doc)
+            _put(case, doc)
+        return apply
+    return deco
+
+
+def _rerender_shifted(case: Path, base_gt_body) -> None:
+    """cam00 looks to the side so the person is cut by the image's left border (a legal, partial view)."""
+    from warpfit.cameras import Camera, load_cameras
+    from warpfit.ops import rasterize_masks
+
+    cams, _ = load_cameras(case)
+    c = cams[0]
+    K = c.K.copy()
+    K[0, 2] -= 0.35 * c.width
+    c2 = Camera(c.name, c.width, c.height, K, c.R, c.t, c.dist)
+    verts, faces = base_gt_body
+    m = rasterize_masks(verts, faces, [c2], device="cpu")[0]
+    doc = _cams(case)
+    doc["cameras"][c.name]["K"] = K.tolist()
+    _put(case, doc)
+    cv2.imwrite(str(_mask(case, c.name)), (m * 255).astype(np.uint8))
+
+
+def build(tmp: Path) -> dict:
+    from warpfit.synth import make_capture
+
+    base = _base(tmp)
+    gt = make_capture(seed=7, cameras=NCAM, size=SIZE, frames=1).gt[0]
+    cases: dict[str, dict] = {}
+
+    def case(name, expect, *, exit=2, command="fit", mutate=None, out=None):
+        d = CASES / name
+        if d.exists():
+            shutil.rmtree(d)
+        shutil.copytree(base, d)
+        if mutate:
+            mutate(d)
+        cases[name] = {"command": command, "exit": exit, "expect": expect, **({"out": out} if out else {})}
+
+    def rm(rel):
+        return lambda d: (shutil.rmtree(d / rel) if (d / rel).is_dir() else (d / rel).unlink())
+
+    def write(rel, data: bytes):
+        return lambda d: (d / rel).write_bytes(data)
+
+    def both(*fs):
+        return lambda d: [f(d) for f in fs]
+
+    def swap_to_yml(d):
+        (d / "cameras.json").unlink()
+
+    # --- calibration files ----------------------------------------------------------------------------------
+    case("no_calibration", r"no (calibration|cameras\.json)", mutate=both(rm("cameras.json"), rm("intri.yml"), rm("extri.yml")))
+    case("empty_cameras_json", r"cameras\.json.*(empty|invalid JSON|not valid JSON)", mutate=write("cameras.json", b""))
+    case("invalid_json", r"cameras\.json.*(invalid|not valid) JSON", mutate=write("cameras.json", b'{"cameras": {"cam00": '))
+    case("cameras_not_object", r"cameras\.json", mutate=write("cameras.json", b'{"cameras": [1, 2, 3]}'))
+    case("no_cameras_listed", r"cameras\.json.*(no camera|empty)", mutate=write("cameras.json", b'{"units": "m", "cameras": {}}'))
+    case("missing_K", r"cameras\.json.*cam00.*\bK\b", mutate=_edit("cam00")(lambda c: c.pop("K")))
+    case("missing_R", r"cameras\.json.*cam01.*\bR\b", mutate=_edit("cam01")(lambda c: c.pop("R")))
+    case("missing_t", r"cameras\.json.*cam02.*\bt\b", mutate=_edit("cam02")(lambda c: c.pop("t")))
+    case("K_wrong_shape", r"cameras\.json.*cam00.*K", mutate=_edit("cam00")(lambda c: c.__setitem__("K", [[1, 0], [0, 1]])))
+    case("R_reflection", r"cameras\.json.*cam03.*R is not a rotation \(det = -1",
+         mutate=_edit("cam03")(lambda c: c.__setitem__("R", (-np.asarray(c["R"])).tolist())))
+    case("R_scaled", r"cameras\.json.*cam01.*R is not a rotation",
+         mutate=_edit("cam01")(lambda c: c.__setitem__("R", (1.01 * np.asarray(c["R"])).tolist())))
+    case("zero_focal", r"cameras\.json.*cam00.*focal", mutate=_edit("cam00")(lambda c: c["K"][0].__setitem__(0, 0.0)))
+    case("negative_focal", r"cameras\.json.*cam02.*focal", mutate=_edit("cam02")(lambda c: c["K"][1].__setitem__(1, -500.0)))
+    case("nan_in_K", r"cameras\.json.*cam01.*(NaN|finite)", mutate=write_nan("cam01", "K"))
+    case("inf_in_t", r"cameras\.json.*cam02.*(inf|finite)", mutate=write_inf("cam02", "t"))
+    case("mm_labelled_m", r"cameras\.json.*(km|mm)", mutate=_edit(None)(lambda doc: [
+        c.__setitem__("t", (1000 * np.asarray(c["t"])).tolist()) for c in doc["cameras"].values()]))
+    case("bad_units", r"cameras\.json.*units", mutate=_edit(None)(lambda doc: doc.__setitem__("units", "cm")))
+    case("dist_wrong_length", r"cameras\.json.*cam00.*dist", mutate=_edit("cam00")(lambda c: c.__setitem__("dist", [0.1, 0.2])))
+    # --- EasyMocap yml --------------------------------------------------------------------------------------
+    case("intri_without_extri", r"extri\.yml", mutate=both(rm("cameras.json"), rm("extri.yml")))
+    case("yml_names_not_matching_masks", r"(cam9|masks)", mutate=both(swap_to_yml, lambda d: _sub_yml(d, "cam03", "cam9x")))
+    case("yml_unquoted_numeric_names", r"(quote|numeric)", mutate=both(swap_to_yml, _unquote_yml_names))
+    # --- masks ----------------------------------------------------------------------------------------------
+    case("mask_folder_without_camera", r"cam07", mutate=lambda d: shutil.copytree(d / "masks" / "cam00", d / "masks" / "cam07"))
+    case("camera_without_masks", r"cam02.*(no mask|masks)", mutate=rm("masks/cam02"))
+    case("no_masks_folder", r"no masks/ folder", mutate=rm("masks"))
+    case("frame_missing_in_one_camera", r"cam03.*000001|000001.*cam03",
+         mutate=lambda d: [shutil.copy(_mask(d, c), d / "masks" / c / "000001.png") for c in ("cam00", "cam01", "cam02")])
+    case("mis_sized_mask", r"cam01.*64x64|64x64.*cam01|expects 64x64",
+         mutate=lambda d: cv2.imwrite(str(_mask(d)), np.zeros((40, 64), np.uint8)))
+    case("truncated_png", r"000000\.png.*truncated", mutate=lambda d: _mask(d).write_bytes(_mask(d).read_bytes()[:60]))
+    case("jpeg_named_png", r"000000\.png.*not a PNG",
+         mutate=lambda d: _mask(d).write_bytes(cv2.imencode(".jpg", cv2.imread(str(_mask(d))))[1].tobytes()))
+    case("text_named_png", r"000000\.png.*not a PNG", mutate=lambda d: _mask(d).write_bytes(b"hello, I am not an image\n"))
+    case("badly_named_mask", r"frame_1\.png", mutate=lambda d: shutil.copy(_mask(d), d / "masks" / "cam01" / "frame_1.png"))
+    case("all_white_mask", r"cam01.*all foreground", mutate=lambda d: cv2.imwrite(str(_mask(d)), np.full((SIZE, SIZE), 255, np.uint8)))
+    case("too_few_usable_cameras", r"only 2 usable camera",
+         mutate=lambda d: [cv2.imwrite(str(_mask(d, c)), np.zeros((SIZE, SIZE), np.uint8)) for c in ("cam00", "cam01")])
+    # --- names and paths ------------------------------------------------------------------------------------
+    case("camera_name_dotdot", r"'\.\.'.*not allowed|not allowed.*\.\.", mutate=lambda d: _rename_camera(d, "cam00", "..", folder=False))
+    case("camera_name_slash", r"not allowed", mutate=lambda d: _rename_camera(d, "cam00", "a/b", folder=False))
+    case("camera_name_space", r"not allowed", mutate=lambda d: _rename_camera(d, "cam00", "cam 00"))
+    case("camera_name_unicode", r"not allowed", mutate=lambda d: _rename_camera(d, "cam00", "kamera\u00e9"))
+    case("out_inside_masks", r"inside.*masks", out="masks/out")
+    # --- accepted inputs (exit 0): the loaders must take these ------------------------------------------------
+    case("mask_16bit", "", exit=0, command="hull",
+         mutate=lambda d: cv2.imwrite(str(_mask(d)), cv2.imread(str(_mask(d)), 0).astype(np.uint16) * 257))
+    case("mask_rgba", "", exit=0, command="hull", mutate=lambda d: cv2.imwrite(
+        str(_mask(d)), cv2.cvtColor(cv2.imread(str(_mask(d)), 0), cv2.COLOR_GRAY2BGRA)))
+    case("mask_colour", "", exit=0, command="hull", mutate=lambda d: cv2.imwrite(
+        str(_mask(d)), cv2.cvtColor(cv2.imread(str(_mask(d)), 0), cv2.COLOR_GRAY2BGR)))
+    case("all_black_mask_one_camera", "", exit=0, command="hull",
+         mutate=lambda d: cv2.imwrite(str(_mask(d, "cam03")), np.zeros((SIZE, SIZE), np.uint8)))
+    case("person_cut_by_border", "", exit=0, command="hull", mutate=lambda d: _rerender_shifted(d, (gt.vertices, gt.faces)))
+    return cases
+
+
+def write_nan(cam, key):
+    def apply(d):
+        text = (d / "cameras.json").read_text()
+        doc = json.loads(text)
+        v = doc["cameras"][cam][key]
+        # JSON has no NaN: write Python's NaN token, which json.loads accepts and strict parsers refuse
+        doc["cameras"][cam][key] = "__NAN__"
+        (d / "cameras.json").write_text(json.dumps(doc).replace('"__NAN__"', json.dumps(_poison(v, "NaN"))
+                                                               .replace('"NaN"', "NaN")))
+    return apply
+
+
+def write_inf(cam, key):
+    def apply(d):
+        doc = json.loads((d / "cameras.json").read_text())
+        v = doc["cameras"][cam][key]
+        doc["cameras"][cam][key] = "__INF__"
+        (d / "cameras.json").write_text(json.dumps(doc).replace('"__INF__"', json.dumps(_poison(v, "Infinity"))
+                                                               .replace('"Infinity"', "Infinity")))
+    return apply
+
+
+def _poison(v, token):
+    """Replace the first number of a nested list by a token string."""
+    v = json.loads(json.dumps(v))
+    if isinstance(v[0], list):
+        v[0][0] = token
+    else:
+        v[0] = token
+    return v
+
+
+def _sub_yml(d: Path, old: str, new: str) -> None:
+    for f in ("intri.yml", "extri.yml"):
+        p = d / f
+        p.write_text(p.read_text().replace(old, new))
+
+
+def _unquote_yml_names(d: Path) -> None:
+    """Rename cameras to numeric names (folders too) and write the yml names list without quotes."""
+    import re
+
+    for i in range(NCAM):
+        (d / "masks" / f"cam{i:02d}").rename(d / "masks" / f"{i:02d}")
+        _sub_yml(d, f"cam{i:02d}", f"{i:02d}")
+    for f in ("intri.yml", "extri.yml"):
+        p = d / f
+        p.write_text(re.sub(r'"(\d\d)"', r"\1", p.read_text()))
+
+
+if __name__ == "__main__":
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        CASES.mkdir(exist_ok=True)
+        cases = build(Path(tmp))
+    (HERE / "cases.json").write_text(json.dumps(cases, indent=1, sort_keys=True) + "\n")
+    print(f"{len(cases)} cases written to {CASES}", file=sys.stderr)

@@ -1,0 +1,311 @@
+"""warpfit.fit: the pipeline's orchestration, its outputs (FORMATS.md), atomic writes, resume, the CLI.
+
+Most tests replace the two expensive stages (pose init, optimiser) by fast deterministic stand-ins computed
+from the synthetic ground truth, so they test what this module does (order of stages, state passed between
+frames, files, resume) in seconds. ``test_real_pipeline_tiny_capture`` runs every real stage.
+"""
+
+import json
+import os
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import warpfit
+import warpfit.fit as F
+from warpfit import outputs
+from warpfit.errors import InputError
+
+FAST = {"evaluate": False, "hull_resolution": 64}  # the stand-in tests need neither gt errors nor a fine hull
+CANONICAL = {"head", "neck", "thorax", "pelvis", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow",
+             "left_wrist", "right_wrist", "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle",
+             "right_ankle"}
+
+
+@pytest.fixture(scope="module")
+def synth_cap():
+    from warpfit.synth import make_capture
+
+    return make_capture(seed=11, cameras=4, size=160, frames=3, motion="walk", device="cpu")
+
+
+@pytest.fixture(scope="module")
+def cap_dir(synth_cap, tmp_path_factory):
+    return synth_cap.write(tmp_path_factory.mktemp("cap") / "capture")
+
+
+@pytest.fixture
+def standin(monkeypatch, synth_cap):
+    """Fast stand-ins for skeleton, IK and the optimiser (halfway from the start towards the ground truth)."""
+    calls = {"ik": [], "opt": []}
+    gts = [g.params for g in synth_cap.gt]
+
+    def frame_of(masks):  # which synthetic frame these observed masks are
+        for k, m in enumerate(synth_cap.masks):  # (a camera subset: every view one of this frame's)
+            if m.shape[1:] == masks.shape[1:] and all(any(np.array_equal(o, v) for v in m) for o in masks):
+                return k
+        raise AssertionError("unknown masks")
+
+    def ik(model, skel, masks, cameras, device, shape=None):
+        g = gts[frame_of(masks)]
+        calls["ik"].append(frame_of(masks))
+        params = (np.zeros(20) if shape is None else np.asarray(shape), np.asarray(g["pose"]) * 0.9,
+                  np.asarray(g["translation"]) + 0.01)
+        return params, {"candidate": 0, "candidates": 1, "scores": [0.1], "joints": dict(synth_cap.gt[0].joints)}
+
+    def opt(model, masks, cameras, params, stages, extra, device):
+        k = frame_of(masks)
+        g = gts[k]
+        calls["opt"].append((k, stages, tuple(np.asarray(x).copy() for x in params)))
+        a, p, t = (np.asarray(x, np.float64) for x in params)
+        if "shape" in stages or "pose_shape" in stages:
+            a = 0.5 * (a + np.asarray(g["shape"]))
+        p = 0.5 * (p + np.asarray(g["pose"]))
+        t = 0.5 * (t + np.asarray(g["translation"]))
+        rec = [types.SimpleNamespace(stage=s, level=1, smooth_start=2.0, smooth_end=1.0, eq5_start=0.2,
+                                     eq5_end=0.1, seconds=0.01) for s in stages]
+        return types.SimpleNamespace(shape=a, pose=p, translation=t, eq5=0.1, iou=np.full(len(cameras), 0.99),
+                                     history=rec)
+
+    def skeleton(grid, up, device):  # the skeleton stage runs for real in test_real_pipeline_tiny_capture
+        assert grid.occupancy.any()
+        return types.SimpleNamespace(joints=dict(synth_cap.gt[0].joints))
+
+    monkeypatch.setattr(F, "_stage_skeleton", skeleton)
+    monkeypatch.setattr(F, "_stage_ik", ik)
+    monkeypatch.setattr(F, "_stage_optimize", opt)
+    return calls
+
+
+def _no_temp_files(root: Path):
+    left = [p for p in Path(root).rglob("*") if p.name.startswith(".") or p.name.endswith(".tmp")]
+    assert left == [], f"temporary files left: {left}"
+
+
+def _read_png_size(path):
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    assert img is not None and img.dtype == np.uint8
+    return img
+
+
+def _params_core(path):
+    p = json.loads(Path(path).read_text())
+    return p["shape"], p["pose"], p["translation"], p["iou"]
+
+
+# --- outputs -------------------------------------------------------------------------------------------------
+
+def test_outputs_exist_and_follow_formats(standin, cap_dir, tmp_path):
+    from warpfit.model import BodyModel
+
+    out = tmp_path / "out"
+    res = warpfit.fit(cap_dir, "0:2", device="cpu", out=out, progress=False, hull_resolution=64, gt_samples=2000)
+    model = BodyModel.load()
+    assert [r.frame for r in res] == [0, 1]
+    names = [f"cam{k:02d}" for k in range(4)]
+    for r in res:
+        d = out / f"{r.frame:06d}"
+        v, f = outputs.read_ply(d / "body.ply")
+        assert v.shape == (model.num_vertices, 3) and len(f) == len(model.faces)
+        np.testing.assert_allclose(v, r.vertices, atol=1e-6)  # float32 on disk
+        joints = json.loads((d / "joints.json").read_text())
+        assert set(joints) == CANONICAL and all(len(x) == 3 for x in joints.values())
+        p = json.loads((d / "params.json").read_text())
+        assert len(p["shape"]) == 20 and np.shape(p["pose"]) == (model.num_joints, 3) and len(p["translation"]) == 3
+        assert set(p["iou"]) == set(names) and all(0 <= x <= 1 for x in p["iou"].values())
+        assert {"eq5", "smooth"} <= set(next(iter(p["objective"].values())))
+        assert p["frame"] == r.frame and p["mode"] == "tracking"
+        hv, hf = outputs.read_ply(d / "visual_hull.ply")
+        assert len(hv) > 100 and len(hf) > 100
+        skel = json.loads((d / "hull_skeleton.json").read_text())
+        assert CANONICAL <= set(skel)
+        for n in names:
+            img = _read_png_size(d / "overlay" / f"{n}.png")
+            assert img.shape == (160, 160, 3)
+        # the stand-in optimiser leaves the fit near the truth: the overlay shows mostly "both"
+        assert r.metrics["mean_iou"] > 0.7
+    summary = json.loads((out / "summary.json").read_text())
+    assert [f["frame"] for f in summary["frames"]] == [0, 1]
+    assert summary["device"] == "cpu" and len(summary["shape"]) == 20
+    assert {"warpfit", "warp", "numpy", "scipy", "opencv", "trimesh"} <= set(summary["versions"])
+    for f in summary["frames"]:
+        assert {"masks", "hull", "skeleton", "outputs"} <= set(f["timings_s"])
+    assert summary["frames"][0]["ground_truth"]["surface_mean_mm"] > 0  # the capture has gt/
+    html = (out / "report.html").read_text()
+    assert "000001/overlay/cam03.png" in html
+    _no_temp_files(out)
+
+
+def test_without_out_nothing_is_written(standin, synth_cap, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    res = warpfit.fit(synth_cap, [0], device="cpu", progress=False, hull_resolution=64, gt_samples=1000)
+    assert len(res) == 1 and list(tmp_path.iterdir()) == []
+    r = res[0]
+    assert r.vertices.shape[1] == 3 and set(r.joints) == CANONICAL and r.shape.shape == (20,)
+    assert r.metrics["ground_truth"] is not None  # in-memory ground truth is used too
+
+
+# --- sequences -----------------------------------------------------------------------------------------------
+
+def test_tracking_starts_from_previous_frame_with_one_shape(standin, synth_cap):
+    res = warpfit.fit(synth_cap, device="cpu", progress=False, **FAST)
+    assert standin["ik"] == [0]  # only the first frame is initialised from its skeleton
+    stages = [(k, s) for k, s, _ in standin["opt"]]
+    assert stages == [(0, ("shape", "pose_shape")), (1, ("pose",)), (2, ("pose",))]
+    for i in (1, 2):
+        k, _, start = standin["opt"][i]
+        np.testing.assert_array_equal(start[0], res[i - 1].shape)
+        np.testing.assert_array_equal(start[1], res[i - 1].pose)
+        np.testing.assert_array_equal(start[2], res[i - 1].translation)
+        np.testing.assert_array_equal(res[i].shape, res[0].shape)  # one shape for the sequence
+        assert res[i].metrics["tracking"] and "track" in res[i].metrics["timings_s"]
+    assert not res[0].metrics["tracking"]
+
+
+def test_independent_fits_each_frame_on_its_own(standin, synth_cap):
+    res = warpfit.fit(synth_cap, "0:2", device="cpu", progress=False, independent=True, **FAST)
+    assert standin["ik"] == [0, 1]
+    assert [s for _, s, _ in standin["opt"]] == [("shape", "pose_shape")] * 2
+    assert all("ik" in r.metrics["timings_s"] and not r.metrics["tracking"] for r in res)
+
+
+# --- atomic writes and resume --------------------------------------------------------------------------------
+
+def test_crash_mid_frame_then_resume_gives_identical_results(standin, cap_dir, tmp_path, monkeypatch):
+    ref = tmp_path / "ref"
+    warpfit.fit(cap_dir, device="cpu", out=ref, progress=False, **FAST)
+
+    out = tmp_path / "out"
+    real_png = outputs.write_png
+    count = {"n": 0}
+
+    def crashing_png(path, image):
+        count["n"] += 1
+        if count["n"] == 6:  # frame 1, second overlay: the process dies mid-frame
+            with outputs.atomic_write(path, "wb") as fh:
+                fh.write(b"\x89PNG half")
+                raise KeyboardInterrupt
+        real_png(path, image)
+
+    monkeypatch.setattr(outputs, "write_png", crashing_png)
+    with pytest.raises(KeyboardInterrupt):
+        warpfit.fit(cap_dir, device="cpu", out=out, progress=False, **FAST)
+    monkeypatch.setattr(outputs, "write_png", real_png)
+    _no_temp_files(out)
+    assert (out / "000000" / "params.json").is_file()
+    assert not (out / "000001" / "params.json").exists()  # incomplete: no marker
+    assert not (out / "000001" / "overlay" / "cam01.png").exists()  # nothing half-written under its name
+    assert not (out / "summary.json").exists()
+
+    standin["ik"].clear()
+    standin["opt"].clear()
+    res = warpfit.fit(cap_dir, device="cpu", out=out, resume=True, progress=False, **FAST)
+    assert standin["ik"] == []  # frame 0 was not fitted again
+    assert [k for k, _, _ in standin["opt"]] == [1, 2]
+    assert res[0].metrics["resumed"] and not res[1].metrics["resumed"]
+    for f in ("000000", "000001", "000002"):
+        assert _params_core(out / f / "params.json") == _params_core(ref / f / "params.json")
+        assert (out / f / "body.ply").read_bytes() == (ref / f / "body.ply").read_bytes()
+        assert (out / f / "joints.json").read_bytes() == (ref / f / "joints.json").read_bytes()
+    summary = json.loads((out / "summary.json").read_text())
+    assert [f["resumed"] for f in summary["frames"]] == [True, False, False]
+    _no_temp_files(out)
+
+    # everything complete now: a second resume fits nothing and returns the same numbers
+    standin["opt"].clear()
+    again = warpfit.fit(cap_dir, device="cpu", out=out, resume=True, progress=False, **FAST)
+    assert standin["opt"] == []
+    for a, b in zip(res, again):
+        np.testing.assert_array_equal(a.shape, b.shape)
+        np.testing.assert_array_equal(a.pose, b.pose)
+        np.testing.assert_allclose(a.vertices, b.vertices, rtol=0, atol=1e-12)
+
+
+def test_resume_refuses_folder_of_other_mode(standin, cap_dir, tmp_path):
+    out = tmp_path / "out"
+    warpfit.fit(cap_dir, "0", device="cpu", out=out, progress=False, **FAST)
+    with pytest.raises(InputError, match="mode"):
+        warpfit.fit(cap_dir, "0", device="cpu", out=out, progress=False, resume=True, independent=True, **FAST)
+
+
+# --- argument checks -----------------------------------------------------------------------------------------
+
+def test_out_inside_masks_is_refused(cap_dir):
+    for bad in (cap_dir / "masks", cap_dir / "masks" / "cam00" / "x"):
+        with pytest.raises(InputError, match="masks"):
+            warpfit.fit(cap_dir, "0", device="cpu", out=bad, progress=False)
+    assert sorted(p.name for p in (cap_dir / "masks").iterdir()) == ["cam00", "cam01", "cam02", "cam03"]
+
+
+def test_bad_arguments(cap_dir, tmp_path):
+    with pytest.raises(InputError, match="unknown option"):
+        warpfit.fit(cap_dir, "0", device="cpu", progress=False, hull_resolutoin=64)
+    with pytest.raises(InputError, match="resume"):
+        warpfit.fit(cap_dir, "0", device="cpu", progress=False, resume=True)
+    with pytest.raises(InputError, match="frame"):
+        warpfit.fit(cap_dir, "7", device="cpu", progress=False)
+    with pytest.raises(InputError, match="nocam"):
+        warpfit.fit(cap_dir, "0", cameras="cam00,nocam", device="cpu", progress=False)
+    with pytest.raises(InputError):
+        warpfit.fit(tmp_path / "nothing", device="cpu", progress=False)
+
+
+def test_camera_subset(standin, synth_cap, cap_dir):
+    for src in (synth_cap, cap_dir):
+        res = warpfit.fit(src, "0", cameras=["cam03", "cam01", "cam02"], device="cpu", progress=False, **FAST)
+        assert list(res[0].metrics["iou"]) == ["cam01", "cam02", "cam03"]
+
+
+# --- CLI -----------------------------------------------------------------------------------------------------
+
+def test_cli_fit_writes_report(standin, cap_dir, tmp_path, capsys, monkeypatch):
+    from warpfit.cli import main
+
+    monkeypatch.setitem(F.DEFAULT_OPTIONS, "evaluate", False)
+
+    out = tmp_path / "cli"
+    rc = main(["fit", str(cap_dir), "--out", str(out), "--frames", "0:2", "--device", "cpu", "--no-progress",
+               "--hull-resolution", "64"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "report:" in text and str(out / "report.html") in text
+    assert (out / "report.html").is_file() and (out / "000001" / "params.json").is_file()
+    rc = main(["fit", str(cap_dir), "--out", str(out), "--frames", "0:2", "--device", "cpu", "--no-progress",
+               "--resume"])
+    assert rc == 0 and "(resumed)" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv", [
+    ["fit", "{cap}", "--out", "{cap}/masks/out"],
+    ["fit", "{tmp}/missing", "--out", "{tmp}/o"],
+    ["fit", "{cap}", "--out", "{tmp}/o", "--frames", "x:y"],
+    ["fit", "{cap}", "--out", "{tmp}/o", "--cameras", "camXX"],
+    ["fit", "{cap}", "--out", "{tmp}/o", "--device", "tpu"],
+])
+def test_cli_bad_input_exits_2_with_one_line(cap_dir, tmp_path, capsys, argv):
+    from warpfit.cli import main
+
+    argv = [a.format(cap=cap_dir, tmp=tmp_path) for a in argv]
+    assert main(argv + ["--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("warpfit: error:") and "\n" not in err
+    assert not (cap_dir / "masks" / "out").exists()
+
+
+# --- the real pipeline ---------------------------------------------------------------------------------------
+
+def test_real_pipeline_tiny_capture(synth_cap, tmp_path):
+    """Every real stage (hull, skeleton, IK, shape fit, refinement) on 4 cameras x 160 px."""
+    res = warpfit.fit(synth_cap, "0", device="cpu", out=tmp_path / "real", progress=False)
+    r = res[0]
+    assert r.metrics["mean_iou"] > 0.9, r.metrics
+    assert set(r.metrics["objective"]) >= {"ik", "shape", "refine"}
+    # the optimiser lowered the paper's Eq. 5 from the initial pose
+    assert r.metrics["objective"]["refine"]["eq5"] < r.metrics["objective"]["ik"]["eq5"]
+    g = r.metrics["ground_truth"]
+    assert g["surface_mean_mm"] < 25.0  # 160 px images: about 1 cm per pixel
+    assert (tmp_path / "real" / "report.html").is_file()

@@ -1,0 +1,318 @@
+"""The smooth silhouette objective: kernels vs NumPy references, and adjoints vs float64 central differences."""
+
+import numpy as np
+import pytest
+
+import ref_objective as ref
+from warpfit.cameras import Camera, look_at
+from warpfit.errors import ShapeError
+from warpfit.objective import Objective, contour_points, mask_iou, mesh_edges, signed_distance
+
+
+def _wp():
+    import warpfit.runtime as rt
+
+    return rt.warp()
+
+
+def _ring(n, size=(64, 72), radius=3.0, focal=70.0, dist=None):
+    w, h = size
+    return [look_at(f"c{i}", [radius * np.cos(a), radius * np.sin(a), 1.2], [0, 0, 1.0], width=w, height=h,
+                    focal=focal, dist=dist)
+            for i, a in enumerate(np.linspace(0, 2 * np.pi, n, endpoint=False) + 0.4)]
+
+
+def _scene(device, n_cams=3, robust="l2", dist=None, **kw):
+    """An ellipsoid fitted against the silhouettes of a displaced, stretched copy."""
+    from warpfit.ops import rasterize_masks
+
+    V, F = ref.ellipsoid_mesh(n_lat=9, n_lon=14)
+    target = V * [1.2, 0.9, 1.05] + [0.04, -0.02, 0.0]
+    cams = _ring(n_cams, dist=dist)
+    obs = rasterize_masks(target, F, cams)
+    obj = Objective(cams, obs, F, len(V), device=device, robust=robust, **kw)
+    return V, F, cams, obs, obj
+
+
+# --- host helpers -----------------------------------------------------------------------------------------
+
+def test_mesh_edges_closed_and_open():
+    _, F = ref.ellipsoid_mesh(n_lat=5, n_lon=7)
+    edges, ef = mesh_edges(F)
+    assert len(edges) == 3 * len(F) // 2 and (ef >= 0).all()
+    for (i, j), (f0, f1) in zip(edges, ef):
+        assert i < j
+        for f in (f0, f1):
+            assert {i, j} <= set(F[f].tolist())
+    # two triangles sharing one edge: 5 edges, 4 on the border
+    edges, ef = mesh_edges(np.array([[0, 1, 2], [2, 1, 3]]))
+    assert len(edges) == 5 and (ef[:, 1] < 0).sum() == 4
+    shared = np.flatnonzero(ef[:, 1] >= 0)
+    assert edges[shared].tolist() == [[1, 2]]
+    with pytest.raises(ShapeError):
+        mesh_edges(np.zeros((3, 4), int))
+
+
+@pytest.mark.parametrize("case", ["random", "one_pixel", "full", "border", "odd"])
+def test_signed_distance_against_brute_force(case, rng):
+    shapes = {"random": (9, 11), "one_pixel": (5, 6), "full": (4, 5), "border": (6, 6), "odd": (7, 3)}
+    h, w = shapes[case]
+    m = np.zeros((h, w), np.uint8)
+    if case == "random":
+        m = (rng.random((h, w)) < 0.4).astype(np.uint8)
+    elif case == "one_pixel":
+        m[2, 3] = 1
+    elif case == "full":
+        m[:] = 1
+    elif case == "border":
+        m[:, :2] = 1
+    else:
+        m[2:5, 1] = 1
+    d = signed_distance(m)
+    yy, xx = np.mgrid[0:h, 0:w]
+    pix = np.stack([yy.ravel(), xx.ravel()], 1)
+    inside = pix[m.ravel() != 0]
+    outside = pix[m.ravel() == 0]
+    for (y, x), v in zip(pix, d.ravel()):
+        if m[y, x]:
+            if len(outside):
+                want = -(np.sqrt(((outside - [y, x]) ** 2).sum(1)).min() - 0.5)
+            else:  # full mask: distance to just beyond the image border
+                want = -(min(y + 1, h - y, x + 1, w - x) - 0.5)
+        else:
+            want = np.sqrt(((inside - [y, x]) ** 2).sum(1)).min() - 0.5
+        assert v == pytest.approx(want, abs=1e-5)
+
+
+def test_signed_distance_empty_mask_is_large():
+    d = signed_distance(np.zeros((4, 5)))
+    assert (d >= 9).all()
+
+
+def test_contour_points_against_brute_force(rng):
+    m = (rng.random((7, 9)) < 0.5).astype(np.uint8)
+    pts = {tuple(p) for p in contour_points(m).tolist()}
+    want = set()
+    for y in range(7):
+        for x in range(9):
+            if x + 1 < 9 and m[y, x] != m[y, x + 1]:
+                want.add((x + 0.5, float(y)))
+            if y + 1 < 7 and m[y, x] != m[y + 1, x]:
+                want.add((float(x), y + 0.5))
+    assert pts == want
+    assert len(contour_points(np.ones((3, 3)))) == 0  # image borders are not contour
+
+
+def test_mask_iou():
+    a = np.zeros((3, 4, 4), np.uint8)
+    b = a.copy()
+    a[0, :2] = 1
+    b[0, 1:3] = 1
+    a[1] = 1
+    b[1] = 1
+    np.testing.assert_allclose(mask_iou(a, b), [4 / 12, 1.0, 1.0])
+
+
+# --- kernels vs references --------------------------------------------------------------------------------
+
+def test_project_and_classify_against_reference(device, rng):
+    wp = _wp()
+    from warpfit.cameras import camera_args
+    from warpfit.ops import classify_faces, project_vertices
+
+    V, F = ref.ellipsoid_mesh(n_lat=6, n_lon=9)
+    cams = _ring(2, dist=[0.05, -0.01, 0.001, -0.002, 0.0])
+    # one camera sits inside the mesh's reach: put a vertex behind it
+    V = V.copy()
+    V[3] = cams[1].center + 0.5 * (cams[1].center - [0, 0, 1.0]) / np.linalg.norm(cams[1].center - [0, 0, 1.0])
+    v = wp.array(V.astype(np.float32), dtype=wp.vec3, device=device)
+    ca = camera_args(cams, device)
+    uv, depth = project_vertices(v, ca)
+    faces = wp.array(F, dtype=wp.int32, device=device)
+    facing = classify_faces(faces, uv, depth, ca).numpy().reshape(2, -1)
+    uv = uv.numpy().reshape(2, -1, 2)
+    depth = depth.numpy().reshape(2, -1)
+    for k, c in enumerate(cams):
+        ruv, z = ref.project(c, V)
+        ok = z > c.near
+        np.testing.assert_allclose(uv[k][ok], ruv[ok], atol=2e-3)
+        np.testing.assert_allclose(depth[k], z, atol=1e-5)
+        want = ref.facing(uv[k].astype(float), depth[k].astype(float), F, c.near)
+        np.testing.assert_array_equal(facing[k], want)
+    assert (facing[1] == 0).any() and (facing[0] != 0).all()
+
+
+def test_outline_selection_and_matching_against_reference(device):
+    V, F, cams, obs, obj = _scene(device, n_cams=3)
+    wp = _wp()
+    v = wp.array(V.astype(np.float32), dtype=wp.vec3, device=device)
+    obj.select(v)
+    sel = obj.selection()
+    uv = obj._sel_uv.numpy().reshape(len(cams), -1, 2).astype(float)
+    depth = obj._sel_depth.numpy().reshape(len(cams), -1).astype(float)
+    model = obj.raster.masks.numpy()
+    for k, c in enumerate(cams):
+        fs = ref.facing(uv[k], depth[k], F, c.near)
+        want, side = ref.outline(obj.edges_np, obj.edge_faces_np, fs, uv[k], model[k], return_side=True)
+        np.testing.assert_array_equal(sel["outline"][k], want)
+        np.testing.assert_array_equal(sel["side"][k], side)
+        assert len(want) > 10
+        # nearest edge: ties may pick either edge, so compare distances
+        got = sel["match"][k]
+        best = ref.match(sel["points"][k].astype(float), want, obj.edges_np, uv[k])
+        for p, e1, e2 in zip(sel["points"][k].astype(float), got, best):
+            d1 = ref.seg_dist2(p, uv[k][obj.edges_np[e1, 0]], uv[k][obj.edges_np[e1, 1]])
+            d2 = ref.seg_dist2(p, uv[k][obj.edges_np[e2, 0]], uv[k][obj.edges_np[e2, 1]])
+            assert d1 == pytest.approx(d2, rel=1e-4, abs=1e-4)
+
+
+def test_outline_excludes_edges_hidden_inside_the_silhouette(device):
+    """Two ellipsoids one behind the other: the far one's outline inside the near one's silhouette is dropped."""
+    from warpfit.ops import rasterize_masks
+
+    wp = _wp()
+    V1, F1 = ref.ellipsoid_mesh(center=(0, -0.5, 1.0), radii=(0.3, 0.3, 0.3), n_lat=8, n_lon=12)
+    V2, F2 = ref.ellipsoid_mesh(center=(0, 0.5, 1.0), radii=(0.15, 0.15, 0.15), n_lat=8, n_lon=12)
+    V = np.concatenate([V1, V2])
+    F = np.concatenate([F1, F2 + len(V1)]).astype(np.int32)
+    cam = look_at("c0", [0, -3.0, 1.0], [0, 0, 1.0], width=64, height=64, focal=60)
+    obs = rasterize_masks(V, F, [cam])
+    obj = Objective([cam], obs, F, len(V), device=device)
+    obj.select(wp.array(V.astype(np.float32), dtype=wp.vec3, device=device))
+    out = obj.selection()["outline"][0]
+    owners = obj.edges_np[out, 0] >= len(V1)
+    assert len(out) > 10 and not owners.any()
+
+
+@pytest.mark.parametrize("robust,one_sided", [("l2", True), ("l2", False), ("huber", True), ("gm", False)])
+def test_terms_against_reference(device, robust, one_sided):
+    V, F, cams, obs, obj = _scene(device, n_cams=3, robust=robust, robust_scale=1.5, samples=3, one_sided=one_sided)
+    e = obj.value(V)
+    sel = obj.selection()
+    total, m2i, i2m = ref.objective(V, cams, obj.dist.numpy().astype(float), obj.weights_np.astype(float), sel,
+                                    obj.edges_np, samples=3, robust=robust, scale=1.5, one_sided=one_sided)
+    terms = obj.terms()
+    np.testing.assert_allclose(terms["model_to_image"], m2i, rtol=2e-3, atol=1e-7)
+    np.testing.assert_allclose(terms["image_to_model"], i2m, rtol=2e-3, atol=1e-7)
+    assert e == pytest.approx(total, rel=2e-3)
+    assert (m2i > 0).all() and (i2m > 0).all()
+
+
+def test_bilinear_and_point_segment_references_agree_with_kernels(device, rng):
+    """A single outline edge and contour point, against hand-made distance maps (bilinear, off-image skip)."""
+    V, F, cams, obs, obj = _scene(device, n_cams=1)
+    wp = _wp()
+    d = rng.normal(size=obj.dist.shape).astype(np.float32)
+    obj.dist = wp.array(d, dtype=wp.float32, device=device)
+    e = obj.value(V)
+    total, _, _ = ref.objective(V, cams, d.astype(float), obj.weights_np.astype(float), obj.selection(),
+                                obj.edges_np)
+    assert e == pytest.approx(total, rel=1e-3)
+
+
+def test_value_is_small_at_the_truth_and_grows_with_misfit(device):
+    from warpfit.ops import rasterize_masks
+
+    V, F = ref.ellipsoid_mesh(n_lat=9, n_lon=14)
+    cams = _ring(3)
+    obj = Objective(cams, rasterize_masks(V, F, cams), F, len(V), device=device)
+    e0 = obj.value(V)
+    e1 = obj.value(V + [0.03, 0, 0])
+    e2 = obj.value(V + [0.06, 0, 0])
+    assert e0 < 0.3 * e1 < 0.3 * e2
+    assert obj.exact(V)["iou"].min() == 1.0 and obj.exact(V)["eq5"] == 0.0
+
+
+def test_objective_rejects_bad_input(device):
+    V, F = ref.ellipsoid_mesh(n_lat=4, n_lon=6)
+    cams = _ring(2)
+    with pytest.raises(ShapeError):
+        Objective(cams, np.zeros((3, 72, 64), np.uint8), F, len(V), device=device)
+    with pytest.raises(ShapeError):
+        Objective(cams, np.zeros((2, 70, 64), np.uint8), F, len(V), device=device)
+    with pytest.raises(ShapeError):
+        Objective(cams, np.zeros((2, 72, 64), np.uint8), F, len(V), device=device, robust="l1")
+
+
+def test_outline_capacity_grows(device):
+    V, F, cams, obs, obj = _scene(device, n_cams=2, outline_capacity=4)
+    e_small = obj.value(V)
+    assert obj.outline.shape[1] > 4
+    _, _, _, _, big = _scene(device, n_cams=2)
+    assert e_small == pytest.approx(big.value(V), rel=1e-5)
+
+
+# --- adjoints ---------------------------------------------------------------------------------------------
+
+def _grad_error(g, fd):
+    return float(np.linalg.norm(g - fd) / max(np.linalg.norm(fd), 1e-30))
+
+
+@pytest.mark.parametrize("robust,dist,one_sided", [("l2", None, True), ("l2", None, False),
+                                                   ("huber", [0.08, -0.02, 0.001, 0.002, 0.0], True)])
+def test_vertex_gradient_matches_float64_central_differences(device, robust, dist, one_sided):
+    V, F, cams, obs, obj = _scene(device, n_cams=2, robust=robust, robust_scale=1.0, dist=dist, one_sided=one_sided)
+    e, g = obj.value_and_grad(V)
+    sel = obj.selection()
+    args = (cams, obj.dist.numpy().astype(float), obj.weights_np.astype(float), sel, obj.edges_np)
+    kw = dict(robust=robust, scale=1.0, one_sided=one_sided)
+
+    def f(x):
+        return ref.objective(x, *args, **kw)[0]
+
+    used = np.unique(np.concatenate([obj.edges_np[o].ravel() for o in sel["outline"]]))
+    idx = (used[:, None] * 3 + np.arange(3)).ravel()
+    fd = ref.central_difference(f, V, h=1e-6, indices=idx)
+    assert np.abs(g).sum() > 0
+    err = _grad_error(g, fd)
+    assert err < 2e-3, err
+    # negative controls: the same check rejects a gradient off by a factor 2, and one with the image-to-model
+    # term's sign flipped (its share computed from the reference's own split)
+    assert _grad_error(2 * g, fd) > 0.5
+
+    def f_i2m(x):
+        return ref.objective(x, *args, **kw)[2].sum()
+
+    fd_i2m = ref.central_difference(f_i2m, V, h=1e-6, indices=idx)
+    assert _grad_error(g - 2 * fd_i2m, fd) > 0.1
+    # frozen evaluation reproduces the value (the selection is what central differences hold fixed)
+    assert obj.value(V, frozen=True) == pytest.approx(e, rel=1e-6)
+
+
+def test_gradient_through_the_body_model(device):
+    """End to end: d E_smooth / d (shape, pose, translation) through blend shapes, skinning and projection."""
+    from warpfit.model import BodyModel
+    from warpfit.ops import rasterize_masks
+    from warpfit.optimize import ModelObjective
+
+    model = BodyModel.load()
+    cams = [look_at(f"c{i}", [3.2 * np.cos(a), 3.2 * np.sin(a), 1.2], [0, 0, 0.9], width=56, height=72, focal=60)
+            for i, a in enumerate([0.3, 1.9])]
+    gt = np.zeros(model.num_shape)
+    gt[0] = 1.0
+    pose0 = model.pose_preset("apose")
+    obs = rasterize_masks(model.forward(gt, pose0).vertices, model.faces, cams)
+    mo = ModelObjective(model, cams, obs, device=device)
+    a = np.zeros(model.num_shape)
+    a[1] = 0.4
+    p = pose0 + 0.03
+    t = np.array([0.01, -0.01, 0.02])
+    e, (ga, gp, gt_) = mo.value_and_grad(a, p, t)
+    o = mo.objective
+    sel = o.selection()
+    args = (cams, o.dist.numpy().astype(float), o.weights_np.astype(float), sel, o.edges_np)
+
+    def f(x):
+        s, q, tr = x[:20], x[20:86].reshape(22, 3), x[86:]
+        return ref.objective(model.forward(s, q, tr).vertices, *args)[0]
+
+    x = np.concatenate([a, p.ravel(), t])
+    idx = list(range(0, 20, 4)) + [20, 22, 20 + 3 * 7 + 1, 20 + 3 * 15, 86, 87, 88]
+    fd = ref.central_difference(f, x, h=1e-5, indices=idx)
+    g = np.concatenate([ga, gp.ravel(), gt_])
+    err = _grad_error(g[idx], fd[idx])
+    assert err < 5e-3, err
+    assert _grad_error(-g[idx], fd[idx]) > 1.0  # negative control: a sign flip fails
+    bad = g[idx].copy()
+    bad[-3:] *= 2  # translation gradient doubled
+    assert _grad_error(bad, fd[idx]) > 0.05

@@ -1,0 +1,116 @@
+"""fit_frame: recovering a known shape and pose from rendered silhouettes; the pyramid's mask downsampling."""
+
+import numpy as np
+import pytest
+
+from warpfit.cameras import look_at
+from warpfit.errors import InputError, ShapeError
+from warpfit.optimize import downsample_masks, fit_frame
+
+
+@pytest.fixture(scope="module")
+def model():
+    from warpfit.model import BodyModel
+
+    return BodyModel.load()
+
+
+def _cameras(n, size):
+    return [look_at(f"c{i}", [3.5 * np.cos(a), 3.5 * np.sin(a), 1.3], [0, 0, 0.9], width=size, height=size,
+                    focal=1.1 * size)
+            for i, a in enumerate(np.linspace(0, 2 * np.pi, n, endpoint=False) + 0.3)]
+
+
+def _truth(model):
+    shape = np.zeros(model.num_shape)
+    shape[0], shape[1], shape[3] = 1.5, -1.5, 1.0
+    pose = model.pose_preset("apose")
+    pose[0] = [0.0, 0.0, 0.2]
+    return shape, pose, np.array([0.05, -0.03, 0.0])
+
+
+def _perturbed_pose(model, pose, trans):
+    p = pose.copy()
+    p[0] += [0.03, -0.02, 0.08]
+    p[model.joint_index("left_shoulder")] += [0.0, 0.1, 0.05]
+    return p, trans + [0.03, 0.02, 0.02]
+
+
+def _err_mm(a, b):
+    return 1e3 * float(np.linalg.norm(a - b, axis=1).mean())
+
+
+@pytest.mark.parametrize("factor", [1, 2, 3, 4])
+def test_downsample_masks_block_average(factor, rng):
+    m = (rng.random((2, 13, 10)) < 0.5).astype(np.uint8)
+    got = downsample_masks(m, factor)
+    h, w = -(-13 // factor), -(-10 // factor)
+    assert got.shape == (2, h, w)
+    for k in range(2):
+        for y in range(h):
+            for x in range(w):
+                block = np.zeros((factor, factor))
+                sub = m[k, y * factor:(y + 1) * factor, x * factor:(x + 1) * factor]
+                block[: sub.shape[0], : sub.shape[1]] = sub
+                assert got[k, y, x] == (block.mean() > 0.5)
+    # matches Camera.scaled's grid
+    cam = _cameras(1, 10)[0]
+    assert cam.scaled(factor).width == w
+
+
+def test_fit_recovers_shape_and_pose(model):
+    """Mean shape + perturbed pose -> the rendered truth: vertex and shape errors shrink, IoU >= 0.97."""
+    from warpfit.ops import rasterize_masks
+
+    cams = _cameras(6, 192)
+    shape, pose, trans = _truth(model)
+    truth = model.forward(shape, pose, trans).vertices
+    masks = rasterize_masks(truth, model.faces, cams)
+    p0, t0 = _perturbed_pose(model, pose, trans)
+    start = model.forward(None, p0, t0).vertices
+    records = []
+    res = fit_frame(model, cams, masks, (np.zeros(model.num_shape), p0, t0), pyramid=(2, 1),
+                    max_iter={2: 30, 1: 40}, device="cpu", callback=records.append)
+    assert [(r.stage, r.level) for r in records] == [("shape", 2), ("pose_shape", 2), ("pose_shape", 1)]
+    assert len(res.history) == 3
+    err0, err1 = _err_mm(start, truth), _err_mm(res.vertices, truth)
+    assert err1 < 0.1 * err0, (err0, err1)
+    assert np.linalg.norm(res.shape - shape) < 0.5 * np.linalg.norm(shape)
+    assert res.iou.mean() >= 0.97 and res.iou.min() >= 0.95, res.iou
+    # the exact Eq. 5 falls along with the smooth objective at every stage
+    for r in records:
+        assert r.smooth_end < r.smooth_start and r.eq5_end < r.eq5_start
+    np.testing.assert_allclose(res.vertices, model.forward(res.shape, res.pose, res.translation).vertices, atol=1e-4)
+
+
+def test_pose_only_tracking_keeps_shape(model):
+    """Sequence tracking: shape given and held, pose + translation fitted."""
+    from warpfit.ops import rasterize_masks
+
+    cams = _cameras(4, 128)
+    shape, pose, trans = _truth(model)
+    truth = model.forward(shape, pose, trans).vertices
+    masks = rasterize_masks(truth, model.faces, cams)
+    p0 = pose.copy()
+    p0[0] += [0.0, 0.0, 0.06]
+    t0 = trans + [0.03, -0.02, 0.0]
+    start = model.forward(shape, p0, t0).vertices
+    res = fit_frame(model, cams, masks, shape=shape, pose=p0, translation=t0, optimize="pose", pyramid=(1,),
+                    max_iter=30, device="cpu")
+    np.testing.assert_array_equal(res.shape, shape)
+    assert [r.stage for r in res.history] == ["pose"]
+    assert _err_mm(res.vertices, truth) < 0.25 * _err_mm(start, truth)
+    assert res.iou.mean() > 0.95
+
+
+def test_fit_frame_rejects_bad_arguments(model):
+    cams = _cameras(2, 32)
+    masks = np.zeros((2, 32, 32), np.uint8)
+    with pytest.raises(ShapeError):
+        fit_frame(model, cams, masks[:1], device="cpu")
+    with pytest.raises(InputError):
+        fit_frame(model, cams, masks, stages=("wiggle",), device="cpu")
+    with pytest.raises(InputError):
+        fit_frame(model, cams, masks, optimize="everything", device="cpu")
+    with pytest.raises(ShapeError):
+        fit_frame(model, cams, masks, shape=np.zeros(3), device="cpu")

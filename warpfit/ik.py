@@ -1,0 +1,323 @@
+"""Pose initialisation: retarget the body model's skeleton to joints extracted from the visual hull.
+
+:func:`init_pose` solves root rotation, translation, the local rotations of the joints that move canonical
+joints and the shape component that best explains stature, minimising the Euclidean distance of the 16
+canonical joints (``scipy.optimize.least_squares``), as Pishchulin et al. retarget their model (the paper's
+section 4). Priors keep the solution anatomical:
+
+- elbows and knees are hinges: one flexion angle about an axis fixed in the rest frame (elbow: the forearm
+  folds forward, knee: the shin folds backward), penalised when it goes past straight the wrong way;
+- the spine, neck and collar rotations and the twist of shoulders and hips carry a small prior towards rest;
+- the shape coefficient has a prior of one unit per sigma (a few cm of joint error).
+
+:func:`choose_assignment` decides among candidate joint sets (mirror left/right, other labellings) by the
+exact Eq. 5 silhouette cost of each candidate's IK result, rasterized into the cameras.
+
+Frames: world metres; the model's local rotation vectors are axis-angle in world-aligned axes at rest.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InputError, ShapeError
+
+# joints whose rotation moves at least one canonical joint (wrists, ankles, feet, head move only end points)
+_SOLVED_3DOF = ("pelvis", "spine1", "spine2", "spine3", "neck", "left_collar", "left_shoulder",
+                "right_collar", "right_shoulder", "left_hip", "right_hip")
+_HINGES = ("left_elbow", "right_elbow", "left_knee", "right_knee")
+# prior weight (metres per radian) on each 3-DOF joint's rotation; the root is free
+_PRIOR = {"pelvis": 0.0, "spine1": 0.04, "spine2": 0.04, "spine3": 0.04, "neck": 0.04,
+          "left_collar": 0.08, "right_collar": 0.08, "left_shoulder": 0.004, "right_shoulder": 0.004,
+          "left_hip": 0.004, "right_hip": 0.004}
+_TWIST_PRIOR = 0.02  # metres per radian of rotation about the limb's own axis (shoulders, hips)
+_HINGE_LIMIT = 0.5  # metres per radian of hinge angle past straight (the wrong way)
+_SHAPE_PRIOR = 0.01  # metres per sigma
+
+
+@dataclass
+class IKResult:
+    """What :func:`init_pose` found.
+
+    shape: (S,) sigma; pose: (J, 3) axis-angle radians (local, pose[0] the root); translation: (3,) metres;
+    joints: the model's canonical joints after IK, name -> (3,) metres; joint_error_m: mean Euclidean distance
+    to the target joints (m); per_joint_error_m: name -> m; hinge_angles: elbow/knee flexion (radians,
+    positive = the anatomical way); cost: final least-squares cost; nfev; seconds.
+    """
+
+    shape: np.ndarray
+    pose: np.ndarray
+    translation: np.ndarray
+    joints: dict
+    joint_error_m: float
+    per_joint_error_m: dict
+    hinge_angles: dict
+    cost: float
+    nfev: int
+    seconds: float
+    extra: dict = field(default_factory=dict)
+
+
+def _rodrigues(r: np.ndarray) -> np.ndarray:
+    """(N, 3) axis-angle -> (N, 3, 3) rotation matrices: I + a [r]x + c [r]x^2 with a = sin t / t,
+    c = (1 - cos t) / t^2 (series below 1e-4 rad, so finite differences stay smooth through zero)."""
+    t2 = np.einsum("ij,ij->i", r, r)
+    t = np.sqrt(t2)
+    small = t < 1e-4
+    ts = np.where(small, 1.0, t)
+    a = np.where(small, 1.0 - t2 / 6.0, np.sin(ts) / ts)
+    c = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(ts)) / np.where(small, 1.0, t2))
+    K = np.zeros((len(r), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -r[:, 2], r[:, 1], -r[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = r[:, 2], -r[:, 1], r[:, 0]
+    return np.eye(3)[None] + a[:, None, None] * K + c[:, None, None] * (K @ K)
+
+
+def _kabsch(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """Rotation R (3, 3) minimising |R (src - mean) - (dst - mean)|; src, dst (N, 3)."""
+    a = src - src.mean(0)
+    b = dst - dst.mean(0)
+    U, _, Vt = np.linalg.svd(a.T @ b)
+    d = np.sign(np.linalg.det(Vt.T @ U.T))
+    return Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+
+
+def _matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(R).as_rotvec()
+
+
+class _Skeleton:
+    """Forward kinematics of the model's joints (no skinning), with the IK parameterisation."""
+
+    def __init__(self, model, shape, fit_shape: bool):
+        self.model = model
+        self.names = list(model.joint_names)
+        self.idx = {n: i for i, n in enumerate(self.names)}
+        missing = [n for n in _SOLVED_3DOF + _HINGES if n not in self.idx]
+        if missing:
+            raise InputError(f"body model lacks joint(s) {', '.join(missing)} needed by warpfit.ik")
+        self.parents = np.asarray(model.parents, dtype=int)
+        S = int(model.num_shape)
+        self.base_shape = np.zeros(S) if shape is None else np.asarray(shape, dtype=np.float64).reshape(S)
+        self.J0_base = np.asarray(model.rest_joints(self.base_shape), dtype=np.float64)
+        # the shape component that changes stature most (head above ankles per sigma)
+        h, a = self.idx["head"], self.idx["left_ankle"]
+        dh = []
+        for k in range(S):
+            e = np.zeros(S)
+            e[k] = 1.0
+            Jk = model.rest_joints(self.base_shape + e)
+            dh.append((Jk[h, 2] - Jk[a, 2]) - (self.J0_base[h, 2] - self.J0_base[a, 2]))
+        self.height_component = int(np.argmax(np.abs(dh)))
+        e = np.zeros(S)
+        e[self.height_component] = 1.0
+        self.dJ = np.asarray(model.rest_joints(self.base_shape + e), dtype=np.float64) - self.J0_base
+        self.fit_shape = fit_shape
+        self.can_idx = np.asarray(model._can_idx)
+        self.can_w = np.asarray(model._can_w)
+        self.canonical_names = list(model.canonical_names)
+        # hinge axes in the rest frame: elbows fold the forearm forward (-y), knees the shin backward (+y)
+        self.hinge_axis = {}
+        for n in _HINGES:
+            j = self.idx[n]
+            bone = self.J0_base[j] - self.J0_base[self.parents[j]]
+            towards = np.array([0.0, -1.0, 0.0]) if "elbow" in n else np.array([0.0, 1.0, 0.0])
+            ax = np.cross(bone, towards)
+            self.hinge_axis[n] = ax / np.linalg.norm(ax)
+        self.limb_axis = {}
+        for n, child in (("left_shoulder", "left_elbow"), ("right_shoulder", "right_elbow"),
+                         ("left_hip", "left_knee"), ("right_hip", "right_knee")):
+            b = self.J0_base[self.idx[child]] - self.J0_base[self.idx[n]]
+            self.limb_axis[n] = b / np.linalg.norm(b)
+        self.order = list(_SOLVED_3DOF) + list(_HINGES)
+        self.n_params = 3 * len(_SOLVED_3DOF) + len(_HINGES) + 3 + (1 if fit_shape else 0)
+
+    def unpack(self, v):
+        """Parameters (P,) or (B, P) -> pose (.., J, 3), translation (.., 3), shape delta (..), hinges."""
+        v = np.asarray(v, dtype=np.float64)
+        batch = v.ndim == 2
+        V = v if batch else v[None]
+        B, J = len(V), len(self.names)
+        pose = np.zeros((B, J, 3))
+        k = 0
+        for n in _SOLVED_3DOF:
+            pose[:, self.idx[n]] = V[:, k:k + 3]
+            k += 3
+        hinge = {}
+        for n in _HINGES:
+            hinge[n] = V[:, k]
+            pose[:, self.idx[n]] = V[:, k, None] * self.hinge_axis[n]
+            k += 1
+        trans = V[:, k:k + 3]
+        k += 3
+        a = V[:, k] if self.fit_shape else np.zeros(B)
+        if batch:
+            return pose, trans, a, hinge
+        return pose[0], trans[0], float(a[0]), {n: float(h[0]) for n, h in hinge.items()}
+
+    def shape_of(self, a: float) -> np.ndarray:
+        s = self.base_shape.copy()
+        s[self.height_component] += a
+        return s
+
+    def fk(self, pose, trans, a):
+        """Posed joints (J, 3) and canonical joints (16, 3); batched: (B, J, 3), (B, 3), (B,) in."""
+        batch = np.ndim(pose) == 3
+        pose = np.asarray(pose).reshape(-1, len(self.names), 3)
+        B, J = pose.shape[:2]
+        trans = np.asarray(trans).reshape(B, 3)
+        a = np.asarray(a, dtype=np.float64).reshape(B)
+        J0 = self.J0_base[None] + a[:, None, None] * self.dJ[None]  # (B, J, 3)
+        R = _rodrigues(pose.reshape(-1, 3)).reshape(B, J, 3, 3)
+        Rg = np.empty_like(R)
+        P = np.empty_like(J0)
+        for j, par in enumerate(self.parents):
+            if par < 0:
+                Rg[:, j], P[:, j] = R[:, j], J0[:, j] + trans
+            else:
+                Rg[:, j] = Rg[:, par] @ R[:, j]
+                P[:, j] = P[:, par] + np.einsum("bij,bj->bi", Rg[:, par], J0[:, j] - J0[:, par])
+        can = np.einsum("ck,bcka->bca", self.can_w, P[:, self.can_idx])
+        return (P, can) if batch else (P[0], can[0])
+
+
+def init_pose(model, hull_joints: dict, shape=None, *, fit_shape: bool = True, weights: dict | None = None,
+              max_nfev: int = 200) -> IKResult:
+    """Retarget the body model to ``hull_joints`` (canonical name -> (3,) world metres; missing names are
+    ignored, at least 6 needed).
+
+    shape: (S,) sigma to start from (default the mean body); fit_shape: also solve the shape component most
+    correlated with stature (``IKResult.extra["height_component"]``); weights: optional name -> weight of
+    each joint's residual (default 1).
+    """
+    t0 = time.perf_counter()
+    from scipy.optimize import least_squares
+
+    if not isinstance(hull_joints, dict):
+        raise InputError(f"argument 'hull_joints' expects a dict name -> (3,) but got {type(hull_joints).__name__}")
+    sk = _Skeleton(model, shape, fit_shape)
+    names = [n for n in sk.canonical_names if n in hull_joints]
+    if len(names) < 6:
+        raise InputError(f"argument 'hull_joints' needs at least 6 canonical joints but has {len(names)}")
+    target = np.array([np.asarray(hull_joints[n], dtype=np.float64).reshape(3) for n in names])
+    if not np.all(np.isfinite(target)):
+        raise ShapeError("argument 'hull_joints' has NaN/inf coordinates")
+    rows = np.array([sk.canonical_names.index(n) for n in names])
+    w = np.array([1.0 if weights is None else float(weights.get(n, 1.0)) for n in names])
+
+    # initial root: Kabsch of the trunk joints of the rest skeleton onto the targets
+    _, can0 = sk.fk(np.zeros((len(sk.names), 3)), np.zeros(3), 0.0)
+    trunk = [i for i, n in enumerate(names) if n in ("pelvis", "thorax", "neck", "left_hip", "right_hip",
+                                                        "left_shoulder", "right_shoulder", "head")]
+    if len(trunk) < 3:
+        trunk = list(range(len(names)))
+    src, dst = can0[rows[trunk]], target[trunk]
+    R0 = _kabsch(src, dst)
+    v0 = np.zeros(sk.n_params)
+    v0[0:3] = _matrix_to_rotvec(R0)
+    pelvis0 = sk.J0_base[0]
+    k_trans = 3 * len(_SOLVED_3DOF) + len(_HINGES)
+    v0[k_trans:k_trans + 3] = dst.mean(0) - R0 @ (src.mean(0) - pelvis0) - pelvis0
+    # small bends so hinges start off their limit
+    for i, n in enumerate(_HINGES):
+        v0[3 * len(_SOLVED_3DOF) + i] = 0.2
+
+    prior_w = np.concatenate([[_PRIOR[n]] * 3 for n in _SOLVED_3DOF])
+    twist_slices = [(3 * _SOLVED_3DOF.index(n), sk.limb_axis[n]) for n in sk.limb_axis]
+
+    n3 = 3 * len(_SOLVED_3DOF)
+
+    def residuals_batch(V):
+        """(B, P) parameters -> (B, R) residuals (metres)."""
+        pose, trans, a, hinge = sk.unpack(V)
+        _, can = sk.fk(pose, trans, a)
+        r = [((can[:, rows] - target[None]) * w[None, :, None]).reshape(len(V), -1)]
+        r.append(prior_w[None] * V[:, :n3])
+        r.append(np.stack([_TWIST_PRIOR * (V[:, k:k + 3] @ ax) for k, ax in twist_slices], axis=1))
+        r.append(np.stack([_HINGE_LIMIT * np.minimum(0.0, hinge[n]) for n in _HINGES], axis=1))
+        if sk.fit_shape:
+            r.append(_SHAPE_PRIOR * a[:, None])
+        return np.concatenate(r, axis=1)
+
+    def residuals(v):
+        return residuals_batch(v[None])[0]
+
+    def jacobian(v):
+        # forward differences, all parameters in one batched evaluation
+        h = 1e-6
+        V = np.vstack([v[None], v[None] + h * np.eye(len(v))])
+        r = residuals_batch(V)
+        return ((r[1:] - r[0]) / h).T
+
+    res = least_squares(residuals, v0, jac=jacobian, method="lm", max_nfev=max_nfev, xtol=1e-10, ftol=1e-10)
+    pose, trans, a, hinge = sk.unpack(res.x)
+    _, can = sk.fk(pose, trans, a)
+    err = np.linalg.norm(can[rows] - target, axis=1)
+    joints = {n: can[i].copy() for i, n in enumerate(sk.canonical_names)}
+    return IKResult(
+        shape=sk.shape_of(a),
+        pose=pose,
+        translation=trans.copy(),
+        joints=joints,
+        joint_error_m=float(err.mean()),
+        per_joint_error_m={n: float(e) for n, e in zip(names, err)},
+        hinge_angles={n: float(hinge[n]) for n in _HINGES},
+        cost=float(res.cost),
+        nfev=int(res.nfev),
+        seconds=time.perf_counter() - t0,
+        extra={"height_component": sk.height_component, "shape_delta_sigma": float(a)},
+    )
+
+
+def silhouette_score(model, result: IKResult, cameras, masks, *, scale: int = 2, device=None) -> float:
+    """Exact Eq. 5 (``warpfit.ops.silhouette_cost``) of the IK result's mesh rasterized into ``cameras``
+    against the observed ``masks`` (K, H, W), both at 1/``scale`` resolution (block average)."""
+    from .ops import rasterize_masks, silhouette_cost
+    from .optimize import downsample_masks
+
+    out = model.forward(shape=result.shape, pose=result.pose, translation=result.translation)
+    obs = downsample_masks(masks, scale)
+    rendered = rasterize_masks(out.vertices, model.faces, list(cameras), scale=scale, device=device)
+    rendered = rendered[:, : obs.shape[1], : obs.shape[2]]
+    if rendered.shape != obs.shape:
+        pad = np.zeros(obs.shape, np.uint8)
+        pad[:, : rendered.shape[1], : rendered.shape[2]] = rendered
+        rendered = pad
+    total, _per = silhouette_cost(rendered, obs, device=device)
+    return float(total)
+
+
+def make_score_fn(model, cameras, masks, *, shape=None, scale: int = 2, device=None):
+    """A ``score_fn(joints) -> float`` for :func:`warpfit.skeleton.extract_skeleton`: IK of the candidate,
+    then its Eq. 5 silhouette cost (lower is better). The IK results are kept in ``score_fn.results``."""
+    results = []
+
+    def score_fn(joints):
+        r = init_pose(model, joints, shape=shape)
+        results.append(r)
+        return silhouette_score(model, r, cameras, masks, scale=scale, device=device)
+
+    score_fn.results = results
+    return score_fn
+
+
+def choose_assignment(model, candidates, cameras, masks, *, shape=None, scale: int = 2, device=None):
+    """Pick among candidate joint sets (e.g. a skeleton and its left/right mirror) by the silhouette cost.
+
+    candidates: list of dicts canonical name -> (3,) metres (``SkeletonResult.candidates`` works: extra keys
+    are ignored); cameras: K :class:`~warpfit.cameras.Camera`; masks: (K, H, W) observed 0/1.
+    Returns ``(index, ik_results (list[IKResult]), scores (list[float]))``; ``index`` is the lowest score.
+    """
+    if not candidates:
+        raise InputError("argument 'candidates' must not be empty")
+    results, scores = [], []
+    for c in candidates:
+        r = init_pose(model, c, shape=shape)
+        results.append(r)
+        scores.append(silhouette_score(model, r, cameras, masks, scale=scale, device=device))
+    return int(np.argmin(scores)), results, scores
