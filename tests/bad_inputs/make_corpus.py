@@ -123,8 +123,8 @@ def build(tmp: Path) -> dict:
          mutate=_edit("cam01")(lambda c: c.__setitem__("R", (1.01 * np.asarray(c["R"])).tolist())))
     case("zero_focal", r"cameras\.json.*cam00.*focal", mutate=_edit("cam00")(lambda c: c["K"][0].__setitem__(0, 0.0)))
     case("negative_focal", r"cameras\.json.*cam02.*focal", mutate=_edit("cam02")(lambda c: c["K"][1].__setitem__(1, -500.0)))
-    case("nan_in_K", r"cameras\.json.*cam01.*(NaN|finite)", mutate=write_nan("cam01", "K"))
-    case("inf_in_t", r"cameras\.json.*cam02.*(inf|finite)", mutate=write_inf("cam02", "t"))
+    case("nan_in_K", r"cameras\.json.*cam01.*(NaN|finite)", mutate=write_nonfinite("cam01", "K", "NaN"))
+    case("inf_in_t", r"cameras\.json.*cam02.*(inf|finite)", mutate=write_nonfinite("cam02", "t", "Infinity"))
     case("mm_labelled_m", r"cameras\.json.*(km|mm)", mutate=_edit(None)(lambda doc: [
         c.__setitem__("t", (1000 * np.asarray(c["t"])).tolist()) for c in doc["cameras"].values()]))
     case("bad_units", r"cameras\.json.*units", mutate=_edit(None)(lambda doc: doc.__setitem__("units", "cm")))
@@ -168,25 +168,14 @@ def build(tmp: Path) -> dict:
     return cases
 
 
-def write_nan(cam, key):
-    def apply(d):
-        text = (d / "cameras.json").read_text()
-        doc = json.loads(text)
-        v = doc["cameras"][cam][key]
-        # JSON has no NaN: write Python's NaN token, which json.loads accepts and strict parsers refuse
-        doc["cameras"][cam][key] = "__NAN__"
-        (d / "cameras.json").write_text(json.dumps(doc).replace('"__NAN__"', json.dumps(_poison(v, "NaN"))
-                                                               .replace('"NaN"', "NaN")))
-    return apply
-
-
-def write_inf(cam, key):
+def write_nonfinite(cam, key, token):
+    """Put a JSON-extension token (NaN, Infinity: Python's json reads them, strict parsers refuse) into a field."""
     def apply(d):
         doc = json.loads((d / "cameras.json").read_text())
         v = doc["cameras"][cam][key]
-        doc["cameras"][cam][key] = "__INF__"
-        (d / "cameras.json").write_text(json.dumps(doc).replace('"__INF__"', json.dumps(_poison(v, "Infinity"))
-                                                               .replace('"Infinity"', "Infinity")))
+        doc["cameras"][cam][key] = "__POISON__"
+        poisoned = json.dumps(_poison(v, token)).replace(f'"{token}"', token)
+        (d / "cameras.json").write_text(json.dumps(doc).replace('"__POISON__"', poisoned))
     return apply
 
 
