@@ -20,7 +20,7 @@ def main(argv=None) -> int:
     p.add_argument("--only", default=None, help="comma-separated subset of: " + ",".join(SCRIPTS))
     a = p.parse_args(argv)
     names = a.only.split(",") if a.only else SCRIPTS
-    rows, failed = [], []
+    rows, failed = [_common.copy_bandwidth(a.device)], []
     for name in names:
         try:
             mod = importlib.import_module(f"bench.bench_{name}")

@@ -153,3 +153,20 @@ def standalone(run, argv=None) -> int:
     if a.json:
         write_json(a.json, rows, a.device)
     return 0
+
+
+def copy_bandwidth(device: str, nbytes: int = 1 << 28) -> dict:
+    """Measured device copy bandwidth (bytes read + bytes written per second): the memory floor's denominator."""
+    import warp as wp
+
+    from warpfit.runtime import warp
+
+    warp()
+    dev = wp.get_device(device)
+    n = nbytes // 4 if dev.is_cuda else nbytes // 16
+    src = wp.zeros(n, dtype=wp.float32, device=dev)
+    dst = wp.empty(n, dtype=wp.float32, device=dev)
+    med, iqr, reps, _ = time_fn(lambda: wp.copy(dst, src), device=device, warmup=3, repeats=20)
+    moved = 2 * 4 * n
+    return row("memcpy", "warp.copy", med, iqr, reps, notes=f"{moved / (med * 1e-3) / 1e9:.0f} GB/s read+write",
+               bytes=moved, bandwidth_gbs=moved / (med * 1e-3) / 1e9)

@@ -36,7 +36,7 @@ def _fit(cap, device, frames=None):
 def frame_rows(device: str, quick: bool) -> list[dict]:
     from warpfit.synth import make_capture
 
-    cams, size, repeats = (4, 256, 1) if quick else (8, 1004, 3)
+    cams, size, repeats = (4, 256, 1) if quick else (8, 1004, 2)
     cap = make_capture(seed=SEED, cameras=cams, size=size, frames=1, device=device)
     _fit(cap, device)  # warm-up: kernel compilation, caches
     per_stage: dict[str, list[float]] = {}

@@ -85,7 +85,7 @@ def _err(a: dict, b: dict, names) -> np.ndarray:
     return np.array([np.linalg.norm(np.asarray(a[n]) - np.asarray(b[n])) for n in names])
 
 
-def measure_one(model, template, pose, seed, cameras, size, noise, resolution, score_scale):
+def measure_one(model, template, pose, seed, cameras, size, noise, resolution, score_scale, tolerance=None):
     from warpfit.ik import choose_assignment
     from warpfit.ops import carve
     from warpfit.skeleton import extract_skeleton
@@ -93,7 +93,9 @@ def measure_one(model, template, pose, seed, cameras, size, noise, resolution, s
     cams, masks, gt = capture(model, pose, seed, cameras, size, noise)
     names = list(model.canonical_names)
     t0 = time.perf_counter()
-    grid = carve(masks, cams, resolution=resolution)
+    # the pipeline's hull (warpfit.fit._stage_hull): seen by >= K-1 cameras; tolerance 1 on noisy masks
+    tol = (1 if noise == "realistic" else 0) if tolerance is None else tolerance
+    grid = carve(masks, cams, resolution=resolution, tolerance=tol, min_views=cameras - 1 if cameras >= 3 else cameras)
     t_carve = time.perf_counter() - t0
     t0 = time.perf_counter()
     sk = extract_skeleton(grid, template=template)
@@ -106,7 +108,7 @@ def measure_one(model, template, pose, seed, cameras, size, noise, resolution, s
     mirror = sk.candidate_info[chosen]["mirror_of"]
     ik_err = _err(iks[chosen].joints, gt, names)
     return {
-        "pose": pose, "seed": seed, "cameras": cameras, "noise": noise,
+        "pose": pose, "seed": seed, "cameras": cameras, "noise": noise, "tolerance": tol,
         "hull_err_mean_m": means[chosen], "hull_err_max_m": float(hull_err[chosen].max()),
         "ik_err_mean_m": float(ik_err.mean()), "ik_err_max_m": float(ik_err.max()),
         "lr_ok": bool(means[chosen] <= means[mirror]),
@@ -161,12 +163,13 @@ def print_table(title, summary):
 
 
 def run_condition(model, template, name, seeds, size, resolution, score_scale, poses=POSES, seed0=1000,
-                  verbose=False):
+                  verbose=False, tolerance=None):
     cameras, noise = CONDITIONS[name]
     rows = []
     for pose in poses:
         for k in range(seeds):
-            r = measure_one(model, template, pose, seed0 + k, cameras, size, noise, resolution, score_scale)
+            r = measure_one(model, template, pose, seed0 + k, cameras, size, noise, resolution, score_scale,
+                            tolerance)
             rows.append(r)
             if verbose:
                 print(f"  {name} {pose:12s} seed {seed0 + k}: hull {100 * r['hull_err_mean_m']:.1f} cm "
@@ -219,6 +222,8 @@ def main(argv=None) -> int:
     ap.add_argument("--score-scale", type=int, default=4, help="mask downsampling for the silhouette choice")
     ap.add_argument("--poses", default=",".join(POSES))
     ap.add_argument("--seed0", type=int, default=1000)
+    ap.add_argument("--tolerance", type=int, default=None,
+                    help="carve tolerance (default: 0 on clean masks, 1 on noisy ones)")
     ap.add_argument("--json", default=None, help="write rows and summaries here")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
@@ -233,11 +238,11 @@ def main(argv=None) -> int:
     report = {"meta": _meta(), "args": vars(args), "conditions": {}}
     for c in conds:
         rows = run_condition(model, tpl, c, args.seeds, args.size, args.resolution, args.score_scale, poses,
-                             args.seed0, args.verbose)
+                             args.seed0, args.verbose, args.tolerance)
         summ = summarise(rows)
         cams, noise = CONDITIONS[c]
-        print_table(f"condition {c}: {cams} cameras, noise {noise}, {args.size} px, hull {args.resolution}^3, "
-                    f"{len(rows)} captures", summ)
+        print_table(f"condition {c}: {cams} cameras, noise {noise}, {args.size} px, hull {args.resolution}^3 "
+                    f"(tolerance {rows[0]['tolerance']}), {len(rows)} captures", summ)
         report["conditions"][c] = {"summary": summ, "rows": rows}
     if args.json:
         with open(args.json, "w") as fh:

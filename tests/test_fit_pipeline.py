@@ -173,6 +173,19 @@ def test_independent_fits_each_frame_on_its_own(standin, synth_cap):
     assert all("ik" in r.metrics["timings_s"] and not r.metrics["tracking"] for r in res)
 
 
+def test_fit_iter_streams_and_reports_on_early_stop(standin, cap_dir, tmp_path):
+    out = tmp_path / "it"
+    it = F.fit_iter(cap_dir, device="cpu", out=out, progress=False, **FAST)
+    first = next(it)
+    assert first.frame == 0 and (out / "000000" / "params.json").is_file()
+    assert not (out / "000001").exists()  # nothing ahead of the consumer
+    assert not (out / "summary.json").exists()
+    it.close()  # the caller stops: the report covers the frame done
+    summary = json.loads((out / "summary.json").read_text())
+    assert [f["frame"] for f in summary["frames"]] == [0]
+    assert (out / "report.html").is_file()
+
+
 # --- atomic writes and resume --------------------------------------------------------------------------------
 
 def test_crash_mid_frame_then_resume_gives_identical_results(standin, cap_dir, tmp_path, monkeypatch):

@@ -75,7 +75,10 @@ def test_fit_recovers_shape_and_pose(model):
     assert len(res.history) == 3
     err0, err1 = _err_mm(start, truth), _err_mm(res.vertices, truth)
     assert err1 < 0.1 * err0, (err0, err1)
-    assert np.linalg.norm(res.shape - shape) < 0.5 * np.linalg.norm(shape)
+    # shape error as what it does to the body (rest vertices): weakly observed components barely count
+    rest = model.rest_vertices(shape)
+    s0, s1 = _err_mm(model.rest_vertices(None), rest), _err_mm(model.rest_vertices(res.shape), rest)
+    assert s1 < 0.4 * s0, (s0, s1)
     assert res.iou.mean() >= 0.97 and res.iou.min() >= 0.95, res.iou
     # the exact Eq. 5 falls along with the smooth objective at every stage
     for r in records:

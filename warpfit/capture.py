@@ -290,6 +290,11 @@ class Capture:
         frame = self._check_frame(frame)
         return [self._files[c.name][frame] for c in self.cameras]
 
+    def background_path(self, cam):
+        """Path of the empty-scene plate of camera ``cam`` (name or index), or None without background/."""
+        c = self.cameras[cam] if isinstance(cam, int) else self._camera(cam)
+        return self._backgrounds.get(c.name)
+
     def mask(self, frame, cam) -> np.ndarray:
         """(height, width) uint8 0/1 silhouette of camera ``cam`` (name or index) at ``frame``."""
         frame = self._check_frame(frame)

@@ -47,6 +47,7 @@ DEFAULT_OPTIONS = {
     # ghost volumes near a camera, outside the others' fields of view, are not kept
     "fit_options": None,  # extra keyword arguments of optimize.fit_frame for the shape + refine stages
     "track_options": None,  # ... for the pose-only tracking stage
+    "clean_masks": True,  # fill small holes, drop small blobs apart from the person (clean_masks())
     "reinit_iou": 0.93,  # tracked frame below this mean IoU: re-initialise from its own skeleton too
     "overlays": True,  # write overlay/<cam>.png
     "overlay_size": 1004,  # longest side of an overlay, pixels
@@ -248,6 +249,41 @@ def _mean_iou(iou: dict) -> float:
 
 # --- stages ------------------------------------------------------------------------------------------------
 
+def clean_masks(masks, *, max_hole: float = 0.005, min_blob: float = 0.05) -> np.ndarray:
+    """Segmentation clean-up before carving: holes and specks are what background subtraction adds.
+
+    masks: (K, H, W) 0/1 -> (K, H, W) uint8. Per view: background regions enclosed by the person smaller than
+    ``max_hole`` x the person's area are filled (a hole carves a tunnel through the hull; real gaps such as
+    between an arm and the torso are far larger); foreground pieces smaller than ``min_blob`` x the largest
+    piece are removed (a false-positive blob away from the person). 8-connected foreground.
+    """
+    from scipy import ndimage
+
+    m = np.asarray(masks) != 0
+    out = np.zeros(m.shape, np.uint8)
+    eight = np.ones((3, 3), bool)
+    for k in range(m.shape[0]):
+        fg = m[k]
+        area = int(fg.sum())
+        if area == 0:
+            continue
+        lab, n = ndimage.label(fg, structure=eight)
+        if n > 1:
+            sizes = np.bincount(lab.ravel())[1:]
+            keep = np.flatnonzero(sizes >= min_blob * sizes.max()) + 1
+            fg = np.isin(lab, keep)
+        bg, nb = ndimage.label(~fg)  # 4-connected background: a hole is a region not touching the border
+        if nb > 1:
+            sizes = np.bincount(bg.ravel())
+            border = np.unique(np.concatenate([bg[0], bg[-1], bg[:, 0], bg[:, -1]]))
+            small = sizes <= max_hole * area
+            small[0] = False
+            small[border] = False
+            fg = fg | small[bg]
+        out[k] = fg
+    return out
+
+
 def _stage_hull(masks, cameras, opts, device):
     from .ops import carve
 
@@ -382,6 +418,8 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar):
 
     def load():
         m = capture.masks(frame)
+        if opts["clean_masks"]:
+            m = clean_masks(m)
         keep, warns = check_usable_masks(m, [c.name for c in cameras], where=f"frame {frame:06d}")
         for w in warns:
             warnings.warn(w, stacklevel=4)
@@ -569,20 +607,14 @@ def _load_frame(out: Path, frame: int, model, meta: dict) -> FrameResult:
 
 # --- the public call ---------------------------------------------------------------------------------------
 
-def fit(capture_or_path, frames=None, *, cameras=None, device=None, out=None, resume: bool = False,
-        independent: bool = False, progress: bool = True, model=None, **options) -> list[FrameResult]:
-    """Fit the body model to the silhouettes of ``frames`` of a capture.
+def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=None, resume: bool = False,
+             independent: bool = False, progress: bool = True, model=None, **options):
+    """Like :func:`fit`, but a generator: yields each frame's :class:`FrameResult` as soon as it is done, so a
+    long sequence never holds every frame's meshes. Only the per-frame metrics are kept for summary.json and
+    report.html, written (with ``out``) when the iteration ends, or stops early (``break``/``close()``: the
+    report then covers the frames done). An exception leaves no summary (rerun with ``resume=True``).
 
-    capture_or_path: a capture folder (FORMATS.md) or an opened :class:`~warpfit.capture.Capture`;
-    frames: None (all), a spec like ``"0:10"`` / ``"0,5,9"``, an int, or a list of ints; cameras: subset of
-    camera names (list or ``"cam00,cam01"``); device: ``"cpu"``, ``"cuda"``, ... (None: Warp's default);
-    out: output folder (nothing is written without it); resume: skip frames whose folder in ``out`` is
-    complete (tracking continues from the last complete frame's params.json); independent: fit each frame
-    on its own (the paper) instead of tracking one shape through the sequence; progress: a tqdm bar on
-    stderr; model: a loaded :class:`~warpfit.model.BodyModel` (default: the bundled one);
-    options: see ``DEFAULT_OPTIONS``.
-
-    Returns one :class:`FrameResult` per frame, in frame order.
+    Arguments are checked (and the capture opened) at the first ``next()``.
     """
     from . import __version__
     from .model import BodyModel
@@ -600,58 +632,89 @@ def fit(capture_or_path, frames=None, *, cameras=None, device=None, out=None, re
     mode = "independent" if independent else "tracking"
     meta = {"mode": mode, "cameras": [c.name for c in cams], "device": device_name(dev), "warpfit": __version__}
 
-    todo = []
-    done = {}
-    for f in frame_list:
-        if resume and _frame_complete(out_dir / f"{f:06d}"):
-            done[f] = None
-        else:
-            todo.append(f)
+    done = {f for f in frame_list if resume and _frame_complete(out_dir / f"{f:06d}")}
+    todo = [f for f in frame_list if f not in done]
     n_stages = sum(len(FULL_STAGES) if (independent or i == 0) else len(TRACK_STAGES) for i, _ in enumerate(todo))
     bar = _progress_bar(n_stages, progress and bool(todo))
-    results: list[FrameResult] = []
+    light: list = []  # what the summary needs of each frame (no meshes)
+    first_shape = None
     state = None
+    finished = False
     try:
         for f in frame_list:
             if f in done:
                 r = _load_frame(out_dir, f, model, meta)
-                results.append(r)
-                if not independent:
-                    state = (r.shape, r.pose, r.translation)
-                continue
-            r, used, masks, fitted, doc, st = _fit_frame(capture, f, model, cams, dev, opts,
-                                                        None if independent else state, bar)
-            r.metrics["total_s"] = float(sum(st.times.values()))
-            if opts["evaluate"]:
-                gt = _ground_truth(capture, f)
-                if gt is not None:
-                    t0 = time.perf_counter()
-                    r.metrics["ground_truth"] = evaluate_against(r.vertices, r.faces, r.joints, r.hull_vertices,
-                                                                 r.hull_faces, gt, int(opts["gt_samples"]))
-                    r.metrics["evaluate_s"] = time.perf_counter() - t0
-            if out_dir is not None:
-                from .outputs import write_json
-
-                st.run("outputs", _write_frame, out_dir, r, capture, used, masks, fitted, doc, opts)
+            else:
+                r, used, masks, fitted, doc, st = _fit_frame(capture, f, model, cams, dev, opts,
+                                                            None if independent else state, bar)
                 r.metrics["total_s"] = float(sum(st.times.values()))
-                write_json(out_dir / r.folder / "params.json", params_record(r, meta))  # last: frame complete
-            elif bar is not None:
-                bar.update(1)
-            results.append(r)
+                if opts["evaluate"]:
+                    gt = _ground_truth(capture, f)
+                    if gt is not None:
+                        t0 = time.perf_counter()
+                        r.metrics["ground_truth"] = evaluate_against(r.vertices, r.faces, r.joints, r.hull_vertices,
+                                                                     r.hull_faces, gt, int(opts["gt_samples"]))
+                        r.metrics["evaluate_s"] = time.perf_counter() - t0
+                if out_dir is not None:
+                    from .outputs import write_json
+
+                    st.run("outputs", _write_frame, out_dir, r, capture, used, masks, fitted, doc, opts)
+                    r.metrics["total_s"] = float(sum(st.times.values()))
+                    write_json(out_dir / r.folder / "params.json", params_record(r, meta))  # last: frame complete
+                elif bar is not None:
+                    bar.update(1)
+                del masks, fitted
             if not independent:
                 state = (r.shape, r.pose, r.translation)
+            if first_shape is None:
+                first_shape = r.shape
+            light.append(_Light(r.frame, r.shape, r.translation, r.metrics))
+            try:
+                yield r
+            except GeneratorExit:  # the caller stopped early: still report what was done
+                finished = True
+                raise
+            del r
+        finished = True
     finally:
         if bar is not None:
             bar.close()
-    if out_dir is not None:
-        from .report import build_summary, write_report
+        if finished and out_dir is not None and light:
+            from .report import build_summary, write_report
 
-        summary = build_summary(results, capture=str(getattr(capture, "root", "")), out=str(out_dir),
-                                device=meta["device"], cameras=meta["cameras"], mode=mode,
-                                options={k: v for k, v in opts.items()},
-                                sequence_shape=None if independent else (results[0].shape if results else None))
-        write_report(out_dir, summary)
-    return results
+            summary = build_summary(light, capture=str(getattr(capture, "root", None) or "<memory>"),
+                                    out=str(out_dir), device=meta["device"], cameras=meta["cameras"], mode=mode,
+                                    options=dict(opts), sequence_shape=None if independent else first_shape)
+            write_report(out_dir, summary)
+
+
+@dataclass
+class _Light:
+    """A frame's result without its meshes (what summary.json needs)."""
+
+    frame: int
+    shape: np.ndarray
+    translation: np.ndarray
+    metrics: dict
+
+
+def fit(capture_or_path, frames=None, *, cameras=None, device=None, out=None, resume: bool = False,
+        independent: bool = False, progress: bool = True, model=None, **options) -> list[FrameResult]:
+    """Fit the body model to the silhouettes of ``frames`` of a capture.
+
+    capture_or_path: a capture folder (FORMATS.md), an opened :class:`~warpfit.capture.Capture`, or an
+    in-memory capture (:class:`warpfit.synth.SynthCapture`); frames: None (all), a spec like ``"0:10"`` /
+    ``"0,5,9"``, an int, or a list of ints; cameras: subset of camera names (list or ``"cam00,cam01"``);
+    device: ``"cpu"``, ``"cuda"``, ... (None: Warp's default); out: output folder (nothing is written without
+    it); resume: skip frames whose folder in ``out`` is complete (tracking continues from the last complete
+    frame's params.json); independent: fit each frame on its own (the paper) instead of tracking one shape
+    through the sequence; progress: a tqdm bar on stderr; model: a loaded :class:`~warpfit.model.BodyModel`
+    (default: the bundled one); options: see ``DEFAULT_OPTIONS``.
+
+    Returns one :class:`FrameResult` per frame, in frame order. :func:`fit_iter` yields them one by one.
+    """
+    return list(fit_iter(capture_or_path, frames, cameras=cameras, device=device, out=out, resume=resume,
+                         independent=independent, progress=progress, model=model, **options))
 
 
 class _CallableModule(types.ModuleType):

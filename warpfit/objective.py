@@ -4,24 +4,33 @@ The paper's cost (Eq. 4-5) on binary silhouettes, per camera k with observed mas
 
     E = sum_k d(S_m, S) + d(S, S_m),      d(S, T) = sum_ij S_ij D_ij(T) / (sum_ij S_ij)^1.5,
 
-is piecewise constant in the model parameters. For a small misalignment it equals a contour integral: the
+is piecewise constant in the model parameters. For a small misalignment each term is a contour integral: the
 pixels of S_m outside S form a band along the model outline whose depth is D(S) there, so
-``sum S_m D(S) ~= int_{outline of S_m} D_S^2 / 2 ds`` (likewise the other way round). The fitter minimises
-that smooth form (``E_smooth``):
+``sum S_m D(S) ~= int_{outline of S_m outside S} D_S^2 / 2 ds`` (likewise the other way round). The fitter
+minimises that smooth form (``E_smooth``):
 
-    E_smooth = sum_k w_k [ sum_{e in outline_k} sum_{s=1..n} len_e / n * rho(Dsigned_k(m_es)^2)     (model -> image)
-                         + sum_{p in contour_k} rho(dist(p, seg_{c(p)})^2) ],                        (image -> model)
+    E_smooth = sum_k w_k [ sum_{e in outline_k} sum_{s=1..n} len_e / n * rho(D+_k(m_es)^2)        (d(S_m, S))
+                         + sum_{p in contour_k, p outside the model} rho(dist(p, seg_{c(p)})^2) ], (d(S, S_m))
     w_k = 1 / (2 A_k^1.5),  A_k = observed area of camera k in pixels,
 
 * outline_k: mesh edges whose two faces face opposite ways in camera k and which lie on the outer boundary of
   the current model mask (a pixel 1.5 px beside the projected edge midpoint is background); chosen each
   evaluation (forward only, not differentiated);
-* m_es: midpoint-rule samples along the projected edge; Dsigned_k: the observed mask's signed distance to its
-  boundary (pixels, + outside, - inside, bilinearly sampled), so outline parts inside S are pushed out too;
-  samples outside the image are skipped (a person cut by the image border is not penalised there);
+* m_es: midpoint-rule samples along the projected edge; D_k: the observed mask's signed distance to its
+  boundary (pixels, + outside, - inside, bilinearly sampled); D+ = D where D > 0, else the sample is skipped
+  (``one_sided=True``, as Eq. 4 counts only model pixels outside S); with ``one_sided=False`` the signed D is
+  used, which also pushes outline parts inside S outwards. Samples outside the image are skipped (a person
+  cut by the image border is not penalised there);
 * contour_k: points on the observed boundary (midpoints between 4-neighbour inside/outside pixel pairs,
-  1 px of contour each); c(p): the nearest projected outline edge, found each evaluation (forward only);
+  1 px of contour each); c(p): the nearest projected outline edge (exact, grid-accelerated search), found
+  each evaluation (forward only); with ``one_sided`` only points on the outer side of their edge count;
 * rho: ``"l2"`` (d^2), ``"huber"`` or ``"gm"`` (Geman-McClure) with ``robust_scale`` pixels.
+
+Why one-sided by default: a mesh's contour generator zig-zags, so part of its edges lie up to a fraction of an
+edge inside the true outline; the signed form pulls those outwards and the whole model swells by a fraction of
+a pixel, while the two-sided image term pulls it in. Measured on the body model at 160 px (model offset along
+its normals by +-0.2 px): the two-sided E_smooth rises only 17% there and its minimum is off the truth; the
+one-sided one rises 70-80% and its minimum is at the truth.
 
 Both terms have units px^3, like Eq. 4's numerator, and w_k makes them scale free as in Eq. 5, so values at
 different pyramid levels compare. w_k uses the *observed* area (a constant): the smooth form has no incentive
@@ -124,6 +133,8 @@ class Objective:
     masks: (K, H, W) observed silhouettes, nonzero = person, H/W = the cameras' largest height/width;
     faces: (F, 3) int; num_vertices: V; robust: ``"l2" | "huber" | "gm"``; robust_scale: pixels at this
     resolution; samples: midpoint-rule points per outline edge; outline_offset: pixels (outline test);
+    one_sided: the Eq. 4 form (see the module docstring); outline_capacity: initial outline edges per camera
+    (grown when exceeded);
     grid_cell: pixels per bin of the outline grid used by the nearest-edge search (speed only).
 
     Everything is allocated here once; an evaluation only launches (graph-capturable on CUDA):

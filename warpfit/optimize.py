@@ -32,7 +32,8 @@ __all__ = ["fit_frame", "FitResult", "StageRecord", "downsample_masks", "ModelOb
 
 STAGES = {"shape": ("shape",), "pose": ("pose", "translation"), "pose_shape": ("shape", "pose", "translation")}
 _OPTIMIZE_ALIASES = {"shape": ("shape",), "pose": ("pose",), "both": ("pose_shape",), "pose_shape": ("pose_shape",)}
-DEFAULT_MAX_ITER = {4: 80, 2: 30, 1: 20}
+DEFAULT_MAX_ITER = {4: 150, 2: 60, 1: 30}
+SHAPE_STAGE_MAX_ITER = 50  # the shape-only stage (pose held, often still wrong) gains little beyond this
 # variable scaling for L-BFGS-B: one unit of x is about this much of each block
 _SCALE = {"shape": 1.0, "pose": 0.1, "translation": 0.05}
 
@@ -168,7 +169,8 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
               optimize=None, pyramid=(4, 2, 1), schedule=None, device=None, max_iter=None,
               shape_prior: float = 1e-5, pose_prior: float = 1e-4, shape_bound: float = 3.0,
               pose_bound: float = 0.8, root_bound: float = np.pi, translation_bound: float = 0.5,
-              robust: str = "l2", robust_scale: float = 3.0, samples: int = 2, restarts: int = 3, callback=None,
+              robust: str = "l2", robust_scale: float = 3.0, samples: int = 2, restarts: int = 3,
+              reselect_every: int = 0, callback=None,
               report_start: bool = True) -> FitResult:
     """Fit shape and/or pose of ``model`` to K observed silhouettes.
 
@@ -178,9 +180,12 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
     stages: sequence of ``"shape" | "pose" | "pose_shape"`` (default ``("shape", "pose_shape")``);
     optimize: alias for stages: ``"shape" | "pose" | "both"``. pyramid: downsampling factors, coarse to fine.
     schedule: explicit [(stage, factor), ...] overriding stages x pyramid. max_iter: L-BFGS-B iterations per
-    stage, an int or {factor: n} (default {4: 80, 2: 30, 1: 20}). robust/robust_scale (pixels of the full-size
+    stage, an int or {factor: n} (default {4: 150, 2: 60, 1: 30}; a shape-only stage gets at most 50 unless
+    max_iter is an int). robust/robust_scale (pixels of the full-size
     image; divided by the factor at each level): see :class:`~warpfit.objective.Objective`.
-    callback(record: StageRecord) after every stage. Returns :class:`FitResult`.
+    reselect_every: L-BFGS-B iterations between re-selections of the outline and correspondences (ICP-style;
+    0 = reselect at every evaluation, with ``restarts``). callback(record: StageRecord) after every stage.
+    Returns :class:`FitResult`.
     """
     t_all = time.perf_counter()
     cameras = list(cameras)
@@ -225,13 +230,18 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
             objectives[level] = ModelObjective(model, cams_l, downsample_masks(m, level), device=device,
                                                robust=robust, robust_scale=robust_scale / level, samples=samples)
         mo = objectives[level]
-        n_iter = iters.get(level, max(iters.values())) if iters is not None else int(max_iter)
+        if iters is None:
+            n_iter = int(max_iter)
+        else:
+            n_iter = iters.get(level, max(iters.values()))
+            if stage == "shape" and len(plan) > 1:
+                n_iter = min(n_iter, SHAPE_STAGE_MAX_ITER)
         t0 = time.perf_counter()
         start = mo.exact(a, p, t) if report_start else None
         a, p, t, info = _run_stage(mo, stage, a, p, t, pose0, n_iter, shape_prior=shape_prior,
                                    pose_prior=pose_prior, shape_bound=shape_bound, pose_bound=pose_bound,
                                    root_bound=root_bound, translation_bound=translation_bound, restarts=restarts,
-                                   step=level / coarsest)
+                                   step=level / coarsest, reselect_every=reselect_every)
         end = mo.exact(a, p, t)
         rec = StageRecord(stage=stage, level=level, iterations=info["nit"], evaluations=info["nfev"],
                           smooth_start=info["f0"], smooth_end=info["f"],
@@ -249,10 +259,11 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
 
 
 def _run_stage(mo: ModelObjective, stage, a, p, t, pose0, max_iter, *, shape_prior, pose_prior, shape_bound,
-               pose_bound, root_bound, translation_bound, restarts=3, step=1.0):
+               pose_bound, root_bound, translation_bound, restarts=3, step=1.0, reselect_every=10):
     """One L-BFGS-B run over the blocks of ``stage``; returns the new (shape, pose, translation, info).
 
-    step: size of one unit of the optimiser's variables relative to ``_SCALE`` (L-BFGS-B's first step after
+    reselect_every: L-BFGS-B iterations per selection (ICP-style alternation); 0: reselect at every
+    evaluation (with ``restarts`` restarts). step: size of one unit of the optimiser's variables relative to ``_SCALE`` (L-BFGS-B's first step after
     each (re)start has unit length, so finer levels use smaller units and waste fewer line-search evaluations).
     """
     from scipy.optimize import minimize
@@ -277,7 +288,7 @@ def _run_stage(mo: ModelObjective, stage, a, p, t, pose0, max_iter, *, shape_pri
             x0.append(t / sc)
             bounds += list(zip((t - translation_bound) / sc, (t + translation_bound) / sc))
     x0 = np.concatenate(x0)
-    state = {"f0": None, "last": None}
+    state = {"f0": None, "last": None, "frozen": False}
 
     def unpack(x):
         aa, pp, tt = a, p, t
@@ -295,7 +306,7 @@ def _run_stage(mo: ModelObjective, stage, a, p, t, pose0, max_iter, *, shape_pri
 
     def fun(x):
         aa, pp, tt = unpack(x)
-        e, (ga, gp, gt) = mo.value_and_grad(aa, pp, tt)
+        e, (ga, gp, gt) = mo.value_and_grad(aa, pp, tt, frozen=state["frozen"])
         if state["f0"] is None:
             state["f0"] = e
         state["last"] = e
@@ -308,21 +319,58 @@ def _run_stage(mo: ModelObjective, stage, a, p, t, pose0, max_iter, *, shape_pri
         g = np.concatenate([grads[b] * scale[b] for b in blocks])
         return f, g
 
-    # E_smooth is O(1e-3): compare changes relative to it (ftol), never stop on an absolute gradient. The
-    # selection (outline, correspondences) changes between evaluations, so L-BFGS-B's curvature pairs go stale
-    # and it stops early; restart it (fresh memory) while a restart still lowers f noticeably.
-    x, nit, nfev, f_best, msg = x0, 0, 0, None, ""
-    for _ in range(1 + max(0, int(restarts))):
-        res = minimize(fun, x, jac=True, method="L-BFGS-B", bounds=bounds,
-                       options={"maxiter": max(1, int(max_iter) - nit), "ftol": 1e-7, "gtol": 1e-12, "maxls": 20})
-        nit += int(res.nit)
-        nfev += int(res.nfev)
-        msg = str(res.message)
-        improved = f_best is None or res.fun < f_best - 1e-3 * abs(f_best)
-        if f_best is None or res.fun < f_best:
-            x, f_best = res.x, float(res.fun)
-        if nit >= max_iter or not improved:
-            break
+    # E_smooth is O(1e-3): compare changes relative to it (ftol), never stop on an absolute gradient.
+    opts = {"ftol": 1e-7, "gtol": 1e-12, "maxls": 20, "maxcor": 30}
+    x, nit, nfev, msg = x0, 0, 0, ""
+    if reselect_every:
+        # ICP-style alternation: select outline + correspondences at x, minimise the (smooth) objective with
+        # that selection frozen for min(reselect_every, max_iter / 3) iterations, reselect; stop when a round
+        # no longer lowers the freshly selected objective twice in a row (and keep the best point seen).
+        f_best, x_best, rounds, stale = None, x, 0, 0
+        while True:
+            state["frozen"] = False
+            f_now, _ = fun(x)
+            nfev += 1
+            if f_best is None or f_now < f_best - 1e-4 * abs(f_best):
+                stale = 0
+            else:
+                stale += 1  # a round that did not help once reselected
+            if f_best is None or f_now < f_best:
+                f_best, x_best = f_now, x
+            if stale >= 2 or nit >= max_iter:
+                break
+            x = x_best
+            state["frozen"] = True
+            # a stage has at least 3 rounds (a single long round on a stale selection drifts)
+            n_round = min(int(reselect_every), max(5, int(max_iter) // 3))
+            rounds += 1
+            res = minimize(fun, x, jac=True, method="L-BFGS-B", bounds=bounds,
+                           options=dict(opts, maxiter=max(1, min(n_round, int(max_iter) - nit))))
+            nit += int(res.nit)
+            nfev += int(res.nfev)
+            msg = str(res.message)
+            x = res.x
+        x = x_best
+        state["frozen"] = False
+    else:
+        # selection at every evaluation: L-BFGS-B's curvature pairs go stale as the selection changes and it
+        # stops early; restart it (fresh memory) while a restart still lowers f noticeably.
+        f_best = None
+        for _ in range(1 + max(0, int(restarts))):
+            res = minimize(fun, x, jac=True, method="L-BFGS-B", bounds=bounds,
+                           options=dict(opts, maxiter=max(1, int(max_iter) - nit)))
+            nit += int(res.nit)
+            nfev += int(res.nfev)
+            msg = str(res.message)
+            improved = f_best is None or res.fun < f_best - 1e-3 * abs(f_best)
+            if f_best is None or res.fun < f_best:
+                x, f_best = res.x, float(res.fun)
+            if nit >= max_iter or not improved:
+                break
+
+    class res:  # noqa: N801 - the chosen end point
+        pass
+
     res.x = x
     aa, pp, tt = unpack(res.x)
     # the last evaluation is not always at res.x (line search): report E_smooth at the result

@@ -1,24 +1,34 @@
 """Hull -> skeleton: embed a template human skeleton into a voxel visual hull (after Baran & Popovic 2007).
 
-Steps (shapes in the docstrings of each helper):
+Steps:
 
-1. inner distance field: 3D EDT of the occupancy (``warpfit.ops.distance_transform(..., ndim=3, inside=True)``);
+1. inner distance field: 3D EDT of the occupancy (``warpfit.ops.distance_transform(..., ndim=3, inside=True)``)
+   after dropping voxels below the floor and all but the largest blob;
 2. medial spheres: ridge voxels of the distance field, packed greedily by decreasing radius (a sphere's centre
-   may not lie inside an earlier sphere), so the volume is summarised by ~100-400 spheres;
+   may not lie inside an earlier sphere): a 128^3 hull becomes ~200-500 spheres;
 3. a graph over the sphere centres: an edge where two spheres touch and the segment between their centres
-   stays inside the volume, weighted by its length;
-4. extremities: the tips of the graph's longest branches (farthest-first from the torso, each new branch
-   measured from the tree found so far), up to ``max_extremities``;
+   stays inside the volume, weighted by its length (components joined by their closest centres);
+4. extremities: the tips of the graph's longest branches (farthest-first from the thickest sphere, each new
+   branch measured from the tree found so far), up to ``max_extremities``;
 5. discrete embedding: every labelling of five extremities as head, two hands, two feet is scored by how well
-   their pairwise graph distances match the template's tree distances under one scale (which penalises bone
-   ratios far from the template's and left/right asymmetry), plus a weak prior that feet are below the head;
-   the junctions (pelvis, thorax) are where the graph paths meet and the joints between are placed along the
-   paths in template proportions;
-6. continuous refinement (``scipy.optimize.minimize``, L-BFGS): joints stay centred (distance field gradient),
-   bones keep the template's ratios under one scale, left and right limbs the same length, bones inside;
-7. candidates: the best few labellings, each with its mirror (left <-> right: the hull cannot tell front from
-   back). A caller's ``score_fn(joints) -> float`` (e.g. the model silhouette cost after IK) picks among them;
-   without it the embedding cost and the toes' direction (feet point forward) decide.
+   their ten pairwise graph distances match the template's tree distances under one scale (which penalises
+   bone ratios far from the template's and left/right asymmetry), plus up priors (feet low, only hands above
+   the head) and a cost for long branches left unexplained. The pelvis is where the feet's path passes
+   closest to the head, the trunk joints lie at the template's fractions of the pelvis -> head path, arms
+   hang from the trunk node nearest the thorax (placed from the hand back in template lengths), legs at the
+   template's fractions of their paths;
+6. continuous refinement (``scipy.optimize.minimize``, BFGS with analytic gradient): joints centred (distance
+   field gradient), bones at the template's lengths under one scale, left and right limbs equal, bones
+   inside, the shoulders' and hips' midpoints at the thorax and pelvis, tips at their extremities. The best
+   labellings are then ranked by the embedding cost plus *coverage*: medial spheres no bone passes near;
+7. arms touching the torso are fused with it in a hull and leave no hand tips: one more candidate labels head
+   and feet only and searches both arms over a grid of (abduction, flexion, elbow) angles from the template's
+   shoulders for the configuration that stays inside and covers the hull best;
+8. candidates: those labellings, each with its mirror (left <-> right: the hull cannot tell front from back).
+   A caller's ``score_fn(joints) -> float`` (e.g. :func:`warpfit.ik.make_score_fn`: the model's silhouette
+   cost after IK) picks among them; without it the ranking decides and, within a mirror pair, the toes
+   (feet point forward). Finally the template's ``hull_bias`` (systematic offsets measured on synthetic
+   hulls, e.g. knees and ankles sit low in a hull's medial axis) is subtracted.
 
 Coordinates inside are voxel units in (x, y, z) order; results are world metres.
 """
@@ -32,7 +42,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import InputError, ShapeError
+from .errors import InputError, ShapeError, WarpfitError
 from .template import CANONICAL, CHAINS, NAMES, PARENT, TIPS, Template, default_template
 
 _IDX = {n: i for i, n in enumerate(NAMES)}
@@ -47,7 +57,8 @@ class SkeletonResult:
     points: all 21 template points (joints + tips) of the chosen candidate, name -> (3,) metres;
     candidates: list of dicts like ``points`` (every candidate considered; mirrors are adjacent:
         ``candidate_info[i]["mirror_of"]``);
-    candidate_info: per candidate ``{"embedding_cost", "score", "mirror_of", "labels", "toe_forward"}``;
+    candidate_info: per candidate ``{"embedding_cost", "label_cost", "coverage_cost", "refine_cost", "scale",
+        "tips", "arms" ("extremities" | "searched_arms"), "mirror_of", "toe_forward", "score"}``;
     chosen: index into ``candidates``; chosen_by: ``"score_fn"`` or ``"embedding"``;
     diagnostics: counts and timings (seconds).
     """
@@ -102,34 +113,33 @@ def inside_distance(occupancy: np.ndarray, device=None) -> np.ndarray:
     return ndimage.distance_transform_edt(occupancy).astype(np.float32)
 
 
+_CORNERS = np.array([[dx, dy, dz] for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)])
+
+
 def _sample(field: np.ndarray, pts: np.ndarray, grad: bool = False):
     """Trilinear samples of field[z, y, x] at pts (N, 3) voxel (x, y, z); outside the grid -> 0.
 
     With ``grad`` also returns the (N, 3) gradient d field / d (x, y, z) of the trilinear interpolant.
-    (Gathers 8 corners directly: ``ndimage.map_coordinates`` copies the whole field to float64 per call.)
+    (Gathers the 8 corners directly: ``ndimage.map_coordinates`` copies the whole field to float64 per call.)
     """
     nz, ny, nx = field.shape
     p = np.asarray(pts, dtype=np.float64)
     i0 = np.floor(p).astype(np.int64)
     f = p - i0
-    val = np.zeros(len(p))
-    g = np.zeros((len(p), 3)) if grad else None
-    for dx in (0, 1):
-        for dy in (0, 1):
-            for dz in (0, 1):
-                ix, iy, iz = i0[:, 0] + dx, i0[:, 1] + dy, i0[:, 2] + dz
-                ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny) & (iz >= 0) & (iz < nz)
-                v = np.zeros(len(p))
-                v[ok] = field[iz[ok], iy[ok], ix[ok]]
-                wx = f[:, 0] if dx else 1 - f[:, 0]
-                wy = f[:, 1] if dy else 1 - f[:, 1]
-                wz = f[:, 2] if dz else 1 - f[:, 2]
-                val += wx * wy * wz * v
-                if grad:
-                    g[:, 0] += (1 if dx else -1) * wy * wz * v
-                    g[:, 1] += (1 if dy else -1) * wx * wz * v
-                    g[:, 2] += (1 if dz else -1) * wx * wy * v
-    return (val, g) if grad else val
+    idx = i0[:, None, :] + _CORNERS[None]  # (N, 8, 3) x, y, z
+    ok = np.all((idx >= 0) & (idx < np.array([nx, ny, nz])), axis=2)
+    flat = np.where(ok, (idx[..., 2] * ny + idx[..., 1]) * nx + idx[..., 0], 0)
+    v = np.where(ok, field.ravel()[flat], 0.0)  # (N, 8)
+    w1 = np.where(_CORNERS[None], f[:, None, :], 1.0 - f[:, None, :])  # (N, 8, 3) per-axis weights
+    val = (v * w1.prod(axis=2)).sum(1)
+    if not grad:
+        return val
+    sgn = np.where(_CORNERS, 1.0, -1.0)  # d weight / d f per axis
+    g = np.empty((len(p), 3))
+    for k in range(3):
+        others = [j for j in range(3) if j != k]
+        g[:, k] = (v * sgn[None, :, k] * w1[:, :, others[0]] * w1[:, :, others[1]]).sum(1)
+    return val, g
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -233,9 +243,10 @@ def _path(pred: np.ndarray, target: int) -> list[int]:
     return out[::-1]
 
 
-def find_extremities(graph, root: int, min_branch: float, max_count: int):
+def find_extremities(graph, root: int, min_branch: float, max_count: int, radii=None):
     """Tips of the longest branches: farthest node from the root, then repeatedly the farthest node from the
-    tree of paths found so far. Returns a list of (node, branch_length) while branch_length >= min_branch."""
+    tree of paths found so far. A branch reaches its graph length plus the radius of its tip sphere (a head is
+    one big sphere on a short neck). Returns a list of (node, reach) while reach >= min_branch (voxels)."""
     from scipy.sparse.csgraph import dijkstra
 
     tree = [root]
@@ -243,6 +254,8 @@ def find_extremities(graph, root: int, min_branch: float, max_count: int):
     for _ in range(max_count):
         d, pred, _src = dijkstra(graph, directed=False, indices=tree, return_predecessors=True, min_only=True)
         d = np.where(np.isfinite(d), d, -1.0)
+        if radii is not None:
+            d = np.where(d > 0, d + radii, d)
         e = int(np.argmax(d))
         if d[e] < min_branch:
             break
@@ -258,39 +271,56 @@ _TIP_LABELS = ("head_top", "left_hand", "right_hand", "left_toe", "right_toe")
 
 
 def _label_costs(D: np.ndarray, heights: np.ndarray, branches: np.ndarray, template: Template, vs: float,
-                 height_span: float):
+                 height_span: float, only=None):
     """Score every labelling of extremities as (head, hand, hand, foot, foot), hands and feet unordered.
 
     D: (E, E) graph distances between extremities, voxels; heights: (E,) along up, voxels; branches: (E,)
-    branch lengths, voxels (a long branch left unlabelled is a limb left unexplained).
-    Returns a list of (cost, log_scale, (h, a1, a2, f1, f2)) sorted by cost.
+    branch lengths, voxels (a long branch left unlabelled is a limb left unexplained); only: score just this
+    labelling. Returns a list of (cost, log_scale, (h, a1, a2, f1, f2)) sorted by cost.
     """
     T = np.array([[template.tree_distance(a, b) if a != b else 0.0 for b in _TIP_LABELS] for a in _TIP_LABELS])
     iu = np.triu_indices(5, 1)
     logT = np.log(T[iu] / vs)
     E = len(D)
     stature = template.height / vs
-    out = []
-    for h in range(E):
-        rest = [k for k in range(E) if k != h]
-        for a1, a2 in itertools.combinations(rest, 2):
-            rest2 = [k for k in rest if k not in (a1, a2)]
-            for f1, f2 in itertools.combinations(rest2, 2):
-                lab = (h, a1, a2, f1, f2)
-                d = D[np.ix_(lab, lab)][iu]
-                if np.any(d <= 0) or not np.all(np.isfinite(d)):
-                    continue
-                res = np.log(d) - logT
-                ls = float(res.mean())
-                cost = float(((res - ls) ** 2).sum()) * 25.0  # ~1 per 20 % mismatch of one distance
-                # weak up prior: feet below the head, feet near the bottom of the hull
-                cost += 4.0 * max(0.0, (max(heights[f1], heights[f2]) - heights[h]) / height_span) ** 2
-                cost += 2.0 * (min(heights[f1], heights[f2]) / height_span) ** 2
-                unused = np.delete(branches, lab)
-                cost += 7.0 * float(((unused / (0.3 * stature * math.exp(ls))) ** 2).sum())
-                out.append((cost, ls, lab))
-    out.sort(key=lambda c: c[0])
-    return out
+
+    if only is not None:
+        labs = np.array([only], dtype=np.int64)
+    else:
+        labs = []
+        for h in range(E):
+            rest = [k for k in range(E) if k != h]
+            for a1, a2 in itertools.combinations(rest, 2):
+                rest2 = [k for k in rest if k not in (a1, a2)]
+                for f1, f2 in itertools.combinations(rest2, 2):
+                    labs.append((h, a1, a2, f1, f2))
+        labs = np.array(labs, dtype=np.int64).reshape(-1, 5)
+    if len(labs) == 0:
+        return []
+    d = D[labs[:, iu[0]], labs[:, iu[1]]]  # (L, 10)
+    valid = np.all(np.isfinite(d) & (d > 0), axis=1)
+    labs, d = labs[valid], d[valid]
+    res = np.log(d) - logT[None]
+    ls = res.mean(1)
+    cost = ((res - ls[:, None]) ** 2).sum(1) * 25.0  # ~1 per 20 % mismatch of one distance
+    h, a1, a2, f1, f2 = labs.T
+    # weak up prior: feet below the head, feet near the bottom of the hull
+    cost += 4.0 * np.maximum(0.0, (np.maximum(heights[f1], heights[f2]) - heights[h]) / height_span) ** 2
+    cost += 2.0 * (np.minimum(heights[f1], heights[f2]) / height_span) ** 2
+    # only hands rise above the head
+    rows = np.arange(len(labs))
+    others = np.ones((len(labs), E), bool)
+    for col in (h, a1, a2):
+        others[rows, col] = False
+    top = np.where(others, heights[None], -np.inf).max(1)
+    cost += 100.0 * np.maximum(0.0, (top - heights[h]) / height_span) ** 2
+    unused = np.ones((len(labs), E), bool)
+    for col in labs.T:
+        unused[rows, col] = False
+    sq = np.where(unused, branches[None] ** 2, 0.0).sum(1)
+    cost += 7.0 * sq / (0.3 * stature * np.exp(ls)) ** 2
+    order = np.argsort(cost, kind="stable")
+    return [(float(cost[i]), float(ls[i]), tuple(int(k) for k in labs[i])) for i in order]
 
 
 def _label_costs_no_hands(D: np.ndarray, heights: np.ndarray, branches: np.ndarray, template: Template,
@@ -312,7 +342,7 @@ def _label_costs_no_hands(D: np.ndarray, heights: np.ndarray, branches: np.ndarr
             res = np.log(d) - np.log(T / vs)
             ls = float(res.mean())
             cost = float(((res - ls) ** 2).sum()) * 25.0
-            cost += 20.0 * max(0.0, (heights.max() - heights[h]) / height_span) ** 2
+            cost += 200.0 * max(0.0, (heights.max() - heights[h]) / height_span) ** 2
             cost += 2.0 * (min(heights[f1], heights[f2]) / height_span) ** 2
             unused = np.delete(branches, [h, f1, f2])
             # two arms may still stick out: forgive the two longest unused branches
@@ -328,6 +358,12 @@ def _at_arclength(poly: np.ndarray, target: np.ndarray) -> np.ndarray:
     seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
     s = np.r_[0.0, np.cumsum(seg)]
     return np.stack([np.interp(target, s, poly[:, k]) for k in range(3)], axis=1)
+
+
+def _at_fractions(poly: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """Points (n, 3) along the polyline (P, 3) at the cumulative fractions of ``lengths`` (n - 1,)."""
+    seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
+    return _at_arclength(poly, np.r_[0.0, np.cumsum(lengths)] / max(float(lengths.sum()), 1e-12) * seg.sum())
 
 
 def _place_chain(poly: np.ndarray, lengths: np.ndarray, scale: float, limb: bool) -> np.ndarray:
@@ -370,10 +406,7 @@ def _embed(lab, graph, centres, template: Template, scale: float, vs: float):
     # trunk: pelvis junction -> head tip, joints at the template's fractions (robust to the scale estimate)
     trunk = _path(predp, h)
     poly = centres[trunk] if len(trunk) > 1 else centres[[trunk[0], trunk[0]]]
-    lengths = template.chain_lengths("trunk")
-    seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
-    pts = _at_arclength(poly, np.r_[0.0, np.cumsum(lengths)] / lengths.sum() * seg.sum())
-    pos = dict(zip(CHAINS["trunk"], pts))
+    pos = dict(zip(CHAINS["trunk"], _at_fractions(poly, template.chain_lengths("trunk"))))
     # arms hang from the trunk node nearest the thorax
     tj = trunk[int(np.argmin(np.linalg.norm(centres[trunk] - pos["thorax"], axis=1)))]
     _dt, predt = dijkstra(graph, directed=False, indices=tj, return_predecessors=True)
@@ -388,7 +421,12 @@ def _embed(lab, graph, centres, template: Template, scale: float, vs: float):
         paths[chain] = nodes
         poly = centres[nodes] if len(nodes) > 1 else centres[[nodes[0], nodes[0]]]
         poly = np.vstack([pos[CHAINS[chain][0]], poly])  # start at the placed junction joint
-        pts = _place_chain(poly, template.chain_lengths(chain) / vs, scale, limb=True)
+        if chain.endswith("leg"):
+            # legs: the template's fractions of the crotch -> toe path (the crotch junction lies near the
+            # hips, unlike the arms' junction, which the armpits pull far below the shoulders)
+            pts = _at_fractions(poly, template.chain_lengths(chain))
+        else:
+            pts = _place_chain(poly, template.chain_lengths(chain) / vs, scale, limb=True)
         for name, p in zip(CHAINS[chain][1:], pts[1:]):
             pos[name] = p
     return np.array([pos[n] for n in NAMES]), paths
@@ -454,16 +492,18 @@ def _refine(x0, log_scale, template: Template, dist, vs, iters=60, fixed_arms: b
         np.add.at(gx, ch, gb)
         np.add.at(gx, pa, -gb)
         # centredness
-        dv, gc = _sample(dist, x[centred], grad=True)
-        e -= w_c * float(dv.sum())
-        gx[centred] -= w_c * gc
-        # bones inside: samples along each bone
-        for t in ts:
-            p = x[pa] + t * b
-            dv, gd = _sample(dist, p, grad=True)
-            short = np.maximum(0.0, 1.5 - dv)
+        # one trilinear gather: the centred joints, then 4 samples along every bone
+        nc = int(centred.sum())
+        pts = np.concatenate([x[centred]] + [x[pa] + t * b for t in ts])
+        dv_all, gd_all = _sample(dist, pts, grad=True)
+        e -= w_c * float(dv_all[:nc].sum())
+        gx[centred] -= w_c * gd_all[:nc]
+        nb = len(pa)
+        for k, t in enumerate(ts):
+            sl = slice(nc + k * nb, nc + (k + 1) * nb)
+            short = np.maximum(0.0, 1.5 - dv_all[sl])
             e += w_in * float((short ** 2).sum())
-            gp = gd * (-2 * w_in * short)[:, None]
+            gp = gd_all[sl] * (-2 * w_in * short)[:, None]
             np.add.at(gx, pa, (1 - t) * gp)
             np.add.at(gx, ch, t * gp)
         # the shoulders' (hips') midpoint near the thorax (pelvis)
@@ -579,6 +619,23 @@ def _mirror_points(x: np.ndarray) -> np.ndarray:
     return out
 
 
+def _unbias(x: np.ndarray, vs: float, bias: dict | None) -> np.ndarray:
+    """Subtract the template's ``hull_bias`` (body frame of the labelled skeleton) from x (21, 3)."""
+    x = x.copy()
+    if not bias:
+        return x
+    u = x[_IDX["thorax"]] - x[_IDX["pelvis"]]
+    u /= np.linalg.norm(u) + 1e-9
+    lat = x[_IDX["left_hip"]] - x[_IDX["right_hip"]]
+    lat -= np.dot(lat, u) * u
+    lat /= np.linalg.norm(lat) + 1e-9
+    fwd = np.cross(lat, u)
+    for name, (b_lat, b_fwd, b_up) in bias.items():
+        for n, sg in ((name, 1.0), (name.replace("left_", "right_"), -1.0)) if name.startswith("left_") else ((name, 1.0),):
+            x[_IDX[n]] -= (sg * b_lat * lat + b_fwd * fwd + b_up * u) / vs
+    return x
+
+
 def _orient(x: np.ndarray, up: np.ndarray) -> tuple[np.ndarray, float]:
     """Pair arms with legs on the same side and label left by the toes' direction.
 
@@ -606,15 +663,33 @@ def _orient(x: np.ndarray, up: np.ndarray) -> tuple[np.ndarray, float]:
     return x, conf
 
 
+_MODEL_TEMPLATE = []
+
+
+def model_template() -> Template:
+    """The template of the packaged body model's mean body (cached), or the hard-coded default when the model
+    file cannot be loaded."""
+    if not _MODEL_TEMPLATE:
+        try:
+            from .model import BodyModel
+            from .template import template_from_model
+
+            _MODEL_TEMPLATE.append(template_from_model(BodyModel.load()))
+        except (ImportError, WarpfitError):  # no usable model file: the default proportions
+            _MODEL_TEMPLATE.append(default_template())
+    return _MODEL_TEMPLATE[0]
+
+
 def extract_skeleton(grid, up=(0.0, 0.0, 1.0), template: Template | None = None, *, score_fn=None,
-                     max_candidates: int = 3, max_extremities: int = 9, n_embed: int = 10, floor: float | None = 0.0,
+                     max_candidates: int = 3, max_extremities: int = 9, n_embed: int = 6, floor: float | None = 0.0,
                      virtual_arms: bool = True,
                      device=None) -> SkeletonResult:
     """Embed the template skeleton into a voxel visual hull.
 
     grid: VoxelGrid with ``occupancy`` (nz, ny, nx) (nonzero = inside, indexed [z, y, x]), ``origin`` (3,)
         world metres of voxel [0, 0, 0]'s centre and ``voxel_size`` (m).
-    up: (3,) world up direction. template: :class:`~warpfit.template.Template` (default: hard-coded).
+    up: (3,) world up direction. template: :class:`~warpfit.template.Template` (default: the packaged body
+        model's mean body, :func:`model_template`).
     score_fn: optional ``score_fn(joints: dict name -> (3,) m) -> float`` (lower is better), called on every
         candidate (canonical joints); the lowest wins. Without it the embedding cost wins (a candidate and its
         mirror tie there; the one whose toes point forward is listed first).
@@ -628,7 +703,7 @@ def extract_skeleton(grid, up=(0.0, 0.0, 1.0), template: Template | None = None,
     Raises InputError when the hull is empty or has fewer than five extremities.
     """
     t0 = time.perf_counter()
-    template = template or default_template()
+    template = template or model_template()
     occ, origin, vs = _grid_arrays(grid)
     up = np.asarray(up, dtype=np.float64).reshape(3)
     up = up / np.linalg.norm(up)
@@ -660,7 +735,12 @@ def extract_skeleton(grid, up=(0.0, 0.0, 1.0), template: Template | None = None,
     t_graph = time.perf_counter()
 
     root = int(np.argmax(radii))
-    exts = find_extremities(graph, root, min_branch=0.06 / vs, max_count=max_extremities)
+    exts = find_extremities(graph, root, min_branch=0.08 / vs, max_count=max_extremities, radii=radii)
+    # the top of the hull is the head (or a raised hand) in every standing pose: make sure it is a candidate
+    # even when a path of the graph runs through it (then its branch looks short)
+    top = int(np.argmax(centres @ up + radii))
+    if exts and min(np.linalg.norm(centres[[e for e, _ in exts]] - centres[top], axis=1)) > 0.1 / vs:
+        exts.append((top, float(radii[top])))
     if len(exts) < 5:
         raise InputError(
             f"visual hull: found {len(exts)} extremities (head, hands, feet need 5); "
@@ -703,12 +783,26 @@ def extract_skeleton(grid, up=(0.0, 0.0, 1.0), template: Template | None = None,
             xv, s, fcost = _refine(xv, math.log(s), template, dist, vs)
             xv, conf = _orient(xv, up)
             cov = _coverage(xv, centres, radii, vs)
+            # the same labelling cost as the extremity candidates, the hands snapped to graph nodes
+            hands = [int(np.argmin(np.linalg.norm(centres - xv[_IDX[t]], axis=1))) for t in ("left_hand", "right_hand")]
+            nodes = ext_nodes + hands
+            D2 = dijkstra(graph, directed=False, indices=nodes)[:, nodes]
+            h2 = np.r_[heights, centres[hands] @ up - zc.min() + radii[hands]]
+            b2 = np.r_[np.array([b for _, b in exts]), 0.0, 0.0]
+            # a hand snapped onto an extremity explains that branch
+            for k, hn in enumerate(hands):
+                if hn in ext_nodes:
+                    b2[ext_nodes.index(hn)] = 0.0
+            E = len(ext_nodes)
+            fair = _label_costs(D2, h2, b2, template, vs, span, only=(lab_e[0], E, E + 1, lab_e[3], lab_e[4]))
+            if fair:
+                cost = fair[0][0]
             lab_nodes = (lab_nodes[0], None, None) + lab_nodes[3:]
             embedded.append((cost + cov, cost, cov, fcost, s, xv, conf, lab_nodes, "searched_arms"))
         embedded.sort(key=lambda e: e[0])
     cands, info = [], []
     for total, cost, cov, fcost, s, x, conf, lab_nodes, arms in embedded:
-        world = origin + x * vs
+        world = origin + _unbias(x, vs, template.hull_bias) * vs
         base = len(cands)
         for k, pts in enumerate((world, _mirror_points(world))):
             cands.append({n: pts[i].copy() for i, n in enumerate(NAMES)})

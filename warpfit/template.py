@@ -59,6 +59,16 @@ _DEFAULT = {
 }
 
 
+# Mean offset (m) of the embedded joints from the true ones, in the body frame (lateral towards the joint's
+# own side, forward, up), where it is consistent (spread < 1.5 cm): medial axes of a visual hull sit low in
+# the feet and the knees follow. Measured on synthetic 128^3 hulls (8 cameras; seeds 2000-2001 of every pose,
+# not those of bench/measure_skeleton.py) and subtracted by warpfit.skeleton.
+HULL_BIAS = {
+    "left_knee": (0.008, -0.012, -0.048), "left_ankle": (0.004, 0.025, -0.031),
+    "left_hip": (-0.011, 0.020, 0.007), "pelvis": (0.0, 0.010, 0.0), "neck": (0.0, 0.014, 0.003),
+}
+
+
 def _mirror_name(name: str) -> str:
     if name.startswith("left_"):
         return "right_" + name[5:]
@@ -69,10 +79,14 @@ def _mirror_name(name: str) -> str:
 
 @dataclass(frozen=True)
 class Template:
-    """A template skeleton: ``positions`` (21, 3) metres in the order of :data:`NAMES` (rest pose)."""
+    """A template skeleton: ``positions`` (21, 3) metres in the order of :data:`NAMES` (rest pose).
+
+    hull_bias: optional systematic offsets of the embedding for bodies of this template (the model's template
+    carries :data:`HULL_BIAS`; the default, used on stick figures, none)."""
 
     positions: np.ndarray
     source: str = "default"
+    hull_bias: dict | None = None  # name -> (lat, fwd, up) m subtracted after embedding (see HULL_BIAS)
 
     def point(self, name: str) -> np.ndarray:
         return self.positions[NAMES.index(name)]
@@ -156,4 +170,5 @@ def template_from_joints(canonical: dict, vertices: np.ndarray | None = None, so
 def template_from_model(model) -> Template:
     """Template from the mean body model at rest: ``model.forward()`` canonical joints and vertices."""
     out = model.forward()
-    return template_from_joints(out.canonical_joints, out.vertices, source="model")
+    t = template_from_joints(out.canonical_joints, out.vertices, source="model")
+    return Template(t.positions, source="model", hull_bias=dict(HULL_BIAS))

@@ -24,6 +24,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 def run(args) -> int:
     import os
+    import sys
     import time
 
     from ..capture import Capture
@@ -39,8 +40,14 @@ def run(args) -> int:
         mesh = hull_mesh(grid, smooth=args.smooth, device=args.device)
         folder = os.path.join(args.out, f"{frame:06d}")
         write_mesh_ply(os.path.join(folder, "visual_hull.ply"), mesh)
-        # HOOK (skeleton helper): extract hull_skeleton.json from `grid` here, e.g.
-        #   from ..skeleton import hull_skeleton; write_json(os.path.join(folder, "hull_skeleton.json"), ...)
+        from ..errors import WarpfitError
+        from ..skeleton import extract_skeleton, write_hull_skeleton
+
+        try:  # a hull without a recognisable body keeps its mesh; the skeleton is skipped with a warning
+            skel = extract_skeleton(grid, up=(0.0, 0.0, 1.0) if cap.up is None else cap.up, device=args.device)
+            write_hull_skeleton(os.path.join(folder, "hull_skeleton.json"), skel)
+        except WarpfitError as exc:
+            print(f"warpfit: warning: frame {frame:06d}: no hull skeleton: {exc}", file=sys.stderr)
         print(f"frame {frame:06d}: {grid.dims[0]}x{grid.dims[1]}x{grid.dims[2]} voxels of {grid.voxel_size * 1000:.1f} mm, "
               f"volume {grid.volume * 1000:.1f} L, {len(mesh.faces)} faces, {time.perf_counter() - t0:.2f} s"
               + (f" (skipped empty masks: {', '.join(grid.skipped)})" if grid.skipped else ""))

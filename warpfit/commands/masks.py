@@ -57,7 +57,7 @@ def run(args) -> int:
                 skipped += 1
                 continue
             img = read_image_file(path)
-            plate = read_image_file(cap._backgrounds[cam.name])
+            plate = read_image_file(cap.background_path(cam.name))
             mask = background_subtract(img, plate, chroma_threshold=args.threshold)
             if mask.shape != (cam.height, cam.width):
                 raise InputError(f"{path}: camera '{cam.name}' expects {cam.width}x{cam.height} "

@@ -1,0 +1,146 @@
+"""Pose initialisation (warpfit.ik): IK recovers known poses of the body model from its own canonical joints,
+elbows and knees bend the anatomical way, the silhouette cost tells an assignment from its mirror."""
+
+import numpy as np
+import pytest
+
+from warpfit.errors import InputError, ShapeError
+from warpfit.ik import _HINGES, _SOLVED_3DOF, _Skeleton, choose_assignment, init_pose, make_score_fn
+
+
+@pytest.fixture(scope="module")
+def model():
+    from warpfit.model import BodyModel
+
+    return BodyModel.load()
+
+
+def _random_ik_pose(model, rng, bend=True):
+    """A pose in IK's own parameterisation (what it can represent exactly): root anywhere, spine a little,
+    shoulders/hips freely, hinge elbows/knees (anatomical side only when ``bend``)."""
+    sk = _Skeleton(model, None, False)
+    v = np.zeros(sk.n_params)
+    k = 0
+    for n in _SOLVED_3DOF:
+        scale = {"pelvis": 1.5, "left_shoulder": 0.7, "right_shoulder": 0.7, "left_hip": 0.4, "right_hip": 0.4}
+        v[k:k + 3] = rng.normal(0.0, scale.get(n, 0.08), 3)
+        k += 3
+    for n in _HINGES:
+        v[k] = rng.uniform(0.1, 1.6) if bend else 0.0
+        k += 1
+    v[k:k + 3] = rng.uniform(-0.5, 0.5, 3)
+    pose, trans, _a, hinge = sk.unpack(v)
+    return pose, trans, hinge
+
+
+def _joint_errors(a: dict, b: dict) -> np.ndarray:
+    return np.array([np.linalg.norm(a[n] - b[n]) for n in b])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_recovers_known_pose(model, seed):
+    rng = np.random.default_rng(seed)
+    shape = rng.normal(0.0, 0.7, model.num_shape)
+    pose, trans, hinge = _random_ik_pose(model, rng)
+    gt = model.forward(shape=shape, pose=pose, translation=trans).canonical_joints
+    r = init_pose(model, gt, shape=shape, fit_shape=False)
+    e = _joint_errors(r.joints, gt)
+    assert e.max() < 0.01, f"max joint error {e.max():.4f} m"
+    assert r.joint_error_m < 0.005
+    # the returned parameters reproduce the returned joints through the model itself
+    again = model.forward(shape=r.shape, pose=r.pose, translation=r.translation).canonical_joints
+    assert _joint_errors(again, r.joints).max() < 1e-6
+    for n in _HINGES:
+        assert abs(r.hinge_angles[n] - hinge[n]) < 0.15, n
+
+
+def test_height_component(model):
+    """From the mean body, IK finds the stature component of a taller body (and its joints)."""
+    rng = np.random.default_rng(5)
+    pose, trans, _ = _random_ik_pose(model, rng)
+    sk = _Skeleton(model, None, True)
+    shape = np.zeros(model.num_shape)
+    shape[sk.height_component] = 1.5
+    gt = model.forward(shape=shape, pose=pose, translation=trans).canonical_joints
+    r = init_pose(model, gt)
+    assert abs(r.extra["shape_delta_sigma"] - 1.5) < 0.25
+    assert r.joint_error_m < 0.01
+    r0 = init_pose(model, gt, fit_shape=False)  # negative control: no shape, clearly worse
+    assert r0.joint_error_m > 2 * r.joint_error_m
+
+
+def test_elbows_and_knees_bend_the_right_way(model):
+    """Bent elbows and knees from the synth pose builder (not IK's parameterisation), with 2 cm noise."""
+    from warpfit.poses import make_pose, with_yaw
+
+    rng = np.random.default_rng(3)
+    for kind in ("elbows_bent", "crouch"):
+        pose, angles = make_pose(model, kind, rng)
+        gt = model.forward(pose=with_yaw(pose, 2.0), translation=[0.1, -0.2, 0.0]).canonical_joints
+        noisy = {n: p + rng.normal(0.0, 0.02, 3) for n, p in gt.items()}
+        r = init_pose(model, noisy)
+        joints = ("left_elbow", "right_elbow") if kind == "elbows_bent" else ("left_knee", "right_knee")
+        for j in joints:
+            want = np.radians(angles[j])
+            assert r.hinge_angles[j] > 0.5 * want, (kind, j, r.hinge_angles[j], want)
+        assert r.joint_error_m < 0.03
+        # the forearm / shin really points the anatomical way: in front of (behind) the upper limb
+        out = model.forward(shape=r.shape, pose=r.pose, translation=r.translation)
+        fwd = (np.array([np.sin(2.0), -np.cos(2.0), 0.0]))  # the body's front after the 2 rad yaw
+        if kind == "elbows_bent":
+            assert (out.canonical_joints["left_wrist"] - out.canonical_joints["left_elbow"]) @ fwd > 0.1
+        else:
+            assert (out.canonical_joints["left_ankle"] - out.canonical_joints["left_knee"]) @ fwd < 0.0
+
+
+def test_straight_limbs_stay_straight(model):
+    rng = np.random.default_rng(9)
+    pose, trans, _ = _random_ik_pose(model, rng, bend=False)
+    gt = model.forward(pose=pose, translation=trans).canonical_joints
+    noisy = {n: p + rng.normal(0.0, 0.015, 3) for n, p in gt.items()}
+    r = init_pose(model, noisy)
+    assert min(r.hinge_angles.values()) > -0.15  # never folded the wrong way past straight
+
+
+def _mirror(joints):
+    out = {}
+    for n, p in joints.items():
+        m = n.replace("left_", "@").replace("right_", "left_").replace("@", "right_")
+        out[m] = p
+    return out
+
+
+def test_choose_assignment_tells_the_mirror(model):
+    """The mirrored assignment (left/right swapped) explains the silhouettes worse; the true one is chosen."""
+    from warpfit.cameras import look_at
+    from warpfit.ops import rasterize_masks
+    from warpfit.poses import make_pose, with_yaw
+
+    rng = np.random.default_rng(11)
+    pose, _ = make_pose(model, "stride", rng)
+    body = model.forward(pose=with_yaw(pose, 0.7), translation=[0.0, 0.0, 0.0])
+    cams = [look_at(f"c{i}", [3.5 * np.cos(a), 3.5 * np.sin(a), 1.4], [0, 0, 0.9], width=96, height=96, focal=110.0)
+            for i, a in enumerate(np.linspace(0, 2 * np.pi, 4, endpoint=False) + 0.3)]
+    masks = rasterize_masks(body.vertices, model.faces, cams)
+    true = body.canonical_joints
+    index, results, scores = choose_assignment(model, [_mirror(true), true], cams, masks, scale=1)
+    assert index == 1, scores
+    assert scores[0] > scores[1] + 0.02
+    assert results[1].joint_error_m < 0.02
+    # the score_fn hook gives the same numbers
+    sf = make_score_fn(model, cams, masks, scale=1)
+    assert abs(sf(true) - scores[1]) < 1e-6 and len(sf.results) == 1
+
+
+def test_bad_inputs(model):
+    with pytest.raises(InputError, match="at least 6"):
+        init_pose(model, {"head": np.zeros(3), "neck": np.ones(3)})
+    gt = model.forward().canonical_joints
+    bad = dict(gt)
+    bad["head"] = np.array([np.nan, 0.0, 0.0])
+    with pytest.raises(ShapeError, match="NaN"):
+        init_pose(model, bad)
+    with pytest.raises(InputError, match="dict"):
+        init_pose(model, [1, 2, 3])
+    with pytest.raises(InputError, match="empty"):
+        choose_assignment(model, [], [], np.zeros((1, 4, 4), np.uint8))

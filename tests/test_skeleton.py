@@ -1,0 +1,172 @@
+"""Hull skeleton (warpfit.skeleton): voxelised stick figures with known joints, a small synthetic capture,
+the candidate / mirror / score_fn contract, hull_skeleton.json and input errors. CPU, volumes <= 64^3."""
+
+import json
+
+import numpy as np
+import pytest
+
+from ref_skeleton import POSES, Grid, posed_points, rot, voxelise
+from warpfit.errors import InputError, ShapeError
+from warpfit.skeleton import (
+    extract_skeleton, inside_distance, medial_spheres, skeleton_to_json, write_hull_skeleton,
+)
+from warpfit.template import CANONICAL, NAMES, default_template
+
+TPL = default_template()
+
+
+def _err(points: dict, gt: dict, names=CANONICAL) -> np.ndarray:
+    return np.array([np.linalg.norm(np.asarray(points[n]) - gt[n]) for n in names])
+
+
+@pytest.fixture(scope="module")
+def figures():
+    """(pose, yaw) -> (grid, gt points, result), computed once for the module (~0.3 s each)."""
+    out = {}
+    for pose, yaw in [("apose", 0), ("tpose", 30), ("arms_down", -20), ("arm_raised", 60),
+                      ("elbows_bent", 110), ("walking", -75), ("crouch", 160)]:
+        gt = posed_points(pose, yaw_deg=yaw, offset=(0.2, -0.1, 0.0))
+        grid = voxelise(gt, 64)
+        out[pose] = (grid, gt, extract_skeleton(grid, template=TPL))
+    return out
+
+
+@pytest.mark.parametrize("pose", ["apose", "tpose", "arms_down", "arm_raised", "elbows_bent", "walking", "crouch"])
+def test_figure_joints_recovered(figures, pose):
+    """The first candidate (toes forward) lands on the figure's joints: 3 cm voxels, so a few cm."""
+    _grid, gt, res = figures[pose]
+    e = _err(res.joints, gt)
+    assert e.mean() < 0.05, f"{pose}: mean error {e.mean():.3f} m"
+    assert e.max() < 0.12, f"{pose}: max error {e.max():.3f} m at {CANONICAL[int(np.argmax(e))]}"
+    # its mirror is the wrong assignment (the figures' toes point forward): far worse
+    mirror = res.candidates[res.candidate_info[res.chosen]["mirror_of"]]
+    assert _err(mirror, gt).mean() > 2 * e.mean()
+
+
+def test_candidates_and_mirrors(figures):
+    _grid, gt, res = figures["walking"]
+    assert len(res.candidates) >= 2 and len(res.candidates) % 2 == 0
+    assert len(res.candidate_info) == len(res.candidates)
+    for i, info in enumerate(res.candidate_info):
+        j = info["mirror_of"]
+        assert res.candidate_info[j]["mirror_of"] == i and j != i
+        a, b = res.candidates[i], res.candidates[j]
+        assert set(a) == set(NAMES)
+        for n in NAMES:  # the same positions, left and right names exchanged
+            m = n.replace("left_", "@").replace("right_", "left_").replace("@", "right_")
+            np.testing.assert_allclose(a[n], b[m])
+    assert res.chosen_by == "embedding" and res.chosen == 0
+    assert set(res.joints) == set(CANONICAL)
+
+
+def test_score_fn_decides(figures):
+    """score_fn sees canonical joints of every candidate and the lowest score wins."""
+    grid, gt, _ = figures["tpose"]
+    seen = []
+
+    def prefer_mirror(joints):  # lower when the left wrist sits where the true right wrist is
+        seen.append(set(joints))
+        return float(np.linalg.norm(joints["left_wrist"] - gt["right_wrist"]))
+
+    res = extract_skeleton(grid, template=TPL, score_fn=prefer_mirror)
+    assert res.chosen_by == "score_fn"
+    assert all(s == set(CANONICAL) for s in seen) and len(seen) == len(res.candidates)
+    assert np.linalg.norm(res.joints["left_wrist"] - gt["right_wrist"]) < 0.06
+    scores = [c["score"] for c in res.candidate_info]
+    assert res.chosen == int(np.argmin(scores))
+    # and a score that favours the truth picks the true assignment
+    res2 = extract_skeleton(grid, template=TPL, score_fn=lambda j: float(_err(j, gt).mean()))
+    assert _err(res2.joints, gt).mean() < 0.05
+
+
+def test_other_up_direction():
+    """The same figure with y as up (no floor clipping) gives the same joints."""
+    gt = posed_points("elbows_bent", yaw_deg=20)
+    grid = voxelise(gt, 64)
+    # world (x, y, z) -> (x, -z, y): up becomes +y; occupancy [z, y, x] -> [z', y', x'] = [-y, z, x]
+    occ = np.ascontiguousarray(grid.occupancy.transpose(1, 0, 2)[::-1])
+    ny = grid.occupancy.shape[1]
+    o = grid.origin
+    origin = np.array([o[0], -(o[1] + (ny - 1) * grid.voxel_size), o[2]])
+    turned = Grid(occ, np.array([origin[0], o[2], origin[1]]), grid.voxel_size)
+    gt_t = {n: np.array([p[0], p[2], -p[1]]) for n, p in gt.items()}
+    res = extract_skeleton(turned, up=(0, 1, 0), template=TPL, floor=None)
+    e = _err(res.joints, gt_t)
+    assert e.mean() < 0.05, e
+
+
+def test_synthetic_capture_small():
+    """A real (model) body: 8 cameras of 256 px, 64^3 hull; some candidate within 9 cm on average."""
+    from warpfit.ops import carve
+    from warpfit.synth import make_capture
+
+    cap = make_capture(seed=3, cameras=8, size=256, pose="apose")
+    grid = carve(cap.masks[0], cap.cameras, resolution=64)
+    res = extract_skeleton(grid)
+    gt = cap.gt[0].joints
+    best = min(_err(c, gt).mean() for c in res.candidates)
+    assert best < 0.09, best
+
+
+def test_inside_distance_matches_scipy(rng):
+    from scipy import ndimage
+
+    occ = np.zeros((13, 11, 9), bool)
+    occ[2:-2, 2:-2, 2:-2] = rng.random((9, 7, 5)) < 0.8
+    d = inside_distance(occ)
+    np.testing.assert_allclose(d, ndimage.distance_transform_edt(occ), atol=1e-4)
+    assert np.all(d[~occ] == 0)
+
+
+def test_medial_spheres_of_a_ball():
+    z, y, x = np.mgrid[:31, :31, :31]
+    ball = (x - 15) ** 2 + (y - 15) ** 2 + (z - 15) ** 2 <= 10 ** 2
+    c, r = medial_spheres(inside_distance(ball))
+    np.testing.assert_allclose(c[0], [15, 15, 15])
+    assert abs(r[0] - 11) < 1.01  # EDT to the nearest empty voxel
+    assert np.all(r[1:] <= r[0])
+
+
+def test_hull_skeleton_json(tmp_path, figures):
+    _grid, _gt, res = figures["apose"]
+    path = tmp_path / "f" / "hull_skeleton.json"
+    path.parent.mkdir()
+    write_hull_skeleton(path, res)
+    doc = json.loads(path.read_text())
+    assert set(CANONICAL) <= set(doc)
+    for n in CANONICAL:
+        np.testing.assert_allclose(doc[n], res.joints[n])
+    meta = doc["_meta"]
+    assert meta["candidates_considered"] == len(res.candidates) and meta["chosen"] == res.chosen
+    assert skeleton_to_json(res)["_meta"]["chosen_by"] == "embedding"
+
+
+def test_bad_inputs():
+    with pytest.raises(InputError, match="occupancy"):
+        extract_skeleton(object())
+    with pytest.raises(ShapeError, match="occupancy"):
+        extract_skeleton(Grid(np.zeros((4, 4), np.uint8), np.zeros(3), 0.01))
+    with pytest.raises(InputError, match="empty"):
+        extract_skeleton(Grid(np.zeros((8, 8, 8), np.uint8), np.zeros(3), 0.01))
+    with pytest.raises(InputError, match="voxel_size"):
+        extract_skeleton(Grid(np.ones((8, 8, 8), np.uint8), np.zeros(3), -1.0))
+    # a lone box has no limbs: a clear error, not a made-up skeleton
+    box = np.zeros((20, 20, 20), np.uint8)
+    box[5:15, 5:15, 5:15] = 1
+    with pytest.raises(InputError, match="extremities"):
+        extract_skeleton(Grid(box, np.zeros(3), 0.05), floor=None)
+
+
+def test_figure_helper_is_posed():
+    """Guard the test helper itself: a pose moves the limbs it names and keeps bone lengths."""
+    a = posed_points("apose")
+    t = posed_points("tpose")
+    assert t["left_wrist"][2] > a["left_wrist"][2] + 0.2
+    for n in NAMES:
+        p = TPL.point(n)
+        assert np.isfinite(p).all()
+    L = lambda pts, a_, b_: np.linalg.norm(pts[a_] - pts[b_])  # noqa: E731
+    assert abs(L(a, "left_elbow", "left_wrist") - L(t, "left_elbow", "left_wrist")) < 1e-9
+    assert np.allclose(rot((0, 0, 1), 90) @ [1, 0, 0], [0, 1, 0])
+    assert set(POSES) >= {"apose", "tpose", "arms_down", "arm_raised", "elbows_bent", "walking", "crouch"}
