@@ -232,7 +232,7 @@ def run(device: str, quick: bool) -> list[dict]:
             with tape:
                 obj.record(verts)
             tape.backward(obj.total)
-            keep.append(verts)  # arrays made during capture must outlive the graph
+            keep.append((tape, verts))  # arrays made during capture (held by the tape) must outlive the graph
 
         try:
             mo._set(shape, pose, trans)

@@ -93,8 +93,9 @@ def measure_one(model, template, pose, seed, cameras, size, noise, resolution, s
     cams, masks, gt = capture(model, pose, seed, cameras, size, noise)
     names = list(model.canonical_names)
     t0 = time.perf_counter()
-    # the pipeline's hull (warpfit.fit._stage_hull): seen by >= K-1 cameras; tolerance 1 on noisy masks
-    tol = (1 if noise == "realistic" else 0) if tolerance is None else tolerance
+    # the pipeline's hull (warpfit.fit._stage_hull): seen by >= K-1 cameras, tolerance 0 (1 keeps every
+    # region only one camera carves: far fatter hulls and ghost limbs on noisy masks)
+    tol = 0 if tolerance is None else tolerance
     grid = carve(masks, cams, resolution=resolution, tolerance=tol, min_views=cameras - 1 if cameras >= 3 else cameras)
     t_carve = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -223,7 +224,7 @@ def main(argv=None) -> int:
     ap.add_argument("--poses", default=",".join(POSES))
     ap.add_argument("--seed0", type=int, default=1000)
     ap.add_argument("--tolerance", type=int, default=None,
-                    help="carve tolerance (default: 0 on clean masks, 1 on noisy ones)")
+                    help="carve tolerance (default 0, the pipeline's)")
     ap.add_argument("--json", default=None, help="write rows and summaries here")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)

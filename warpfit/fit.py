@@ -239,6 +239,28 @@ def check_out_folder(out, capture) -> Path:
     return out
 
 
+def sweep_temp_files(out: Path) -> int:
+    """Remove temporary files an interrupted run left in ``out`` (``.NAME.XXXX.tmp`` of
+    :func:`warpfit.outputs.atomic_write`) in OUT/, OUT/<frame>/ and OUT/<frame>/overlay/. Returns the count."""
+    import re
+
+    pattern = re.compile(r"^\..+\.tmp$")
+    removed = 0
+    if not out.is_dir():
+        return 0
+    folders = [out] + [d for d in out.iterdir() if d.is_dir() and re.fullmatch(r"\d{6}", d.name)]
+    folders += [d / "overlay" for d in folders[1:] if (d / "overlay").is_dir()]
+    for d in folders:
+        for f in d.iterdir():
+            if f.is_file() and pattern.match(f.name):
+                try:
+                    f.unlink()
+                    removed += 1
+                except OSError:
+                    pass
+    return removed
+
+
 def _jsonable_joints(joints: dict) -> dict:
     return {k: [float(x) for x in np.asarray(v, np.float64).reshape(3)] for k, v in joints.items()}
 
@@ -628,6 +650,8 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
     out_dir = None if out is None else check_out_folder(out, capture)
     dev = resolve_device(device)
     model = BodyModel.load() if model is None else model
+    if out_dir is not None:
+        sweep_temp_files(out_dir)  # a killed run's half-written files (never under a final name)
     cams = list(capture.cameras)
     mode = "independent" if independent else "tracking"
     meta = {"mode": mode, "cameras": [c.name for c in cams], "device": device_name(dev), "warpfit": __version__}

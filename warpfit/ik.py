@@ -7,7 +7,8 @@ section 4). Priors keep the solution anatomical:
 
 - elbows and knees are hinges: one flexion angle about an axis fixed in the rest frame (elbow: the forearm
   folds forward, knee: the shin folds backward), penalised when it goes past straight the wrong way;
-- the spine, neck and collar rotations and the twist of shoulders and hips carry a small prior towards rest;
+- the spine, neck and collar rotations and the twist of shoulders and hips carry a small prior towards rest,
+  and twist past ~45 degrees a steep one (a thigh turned round would let the knee fold forwards);
 - the shape coefficient has a prior of one unit per sigma (a few cm of joint error).
 
 :func:`choose_assignment` decides among candidate joint sets (mirror left/right, other labellings) by the
@@ -34,6 +35,7 @@ _PRIOR = {"pelvis": 0.0, "spine1": 0.04, "spine2": 0.04, "spine3": 0.04, "neck":
           "left_collar": 0.08, "right_collar": 0.08, "left_shoulder": 0.004, "right_shoulder": 0.004,
           "left_hip": 0.004, "right_hip": 0.004}
 _TWIST_PRIOR = 0.02  # metres per radian of rotation about the limb's own axis (shoulders, hips)
+_TWIST_LIMIT = (0.8, 0.5)  # past 0.8 rad of twist: 0.5 m per radian (a thigh turned round bends its knee back)
 _HINGE_LIMIT = 0.5  # metres per radian of hinge angle past straight (the wrong way)
 _SHAPE_PRIOR = 0.01  # metres per sigma
 
@@ -238,7 +240,9 @@ def init_pose(model, hull_joints: dict, shape=None, *, fit_shape: bool = True, w
         _, can = sk.fk(pose, trans, a)
         r = [((can[:, rows] - target[None]) * w[None, :, None]).reshape(len(V), -1)]
         r.append(prior_w[None] * V[:, :n3])
-        r.append(np.stack([_TWIST_PRIOR * (V[:, k:k + 3] @ ax) for k, ax in twist_slices], axis=1))
+        tw = np.stack([V[:, k:k + 3] @ ax for k, ax in twist_slices], axis=1)
+        r.append(_TWIST_PRIOR * tw)
+        r.append(_TWIST_LIMIT[1] * np.maximum(0.0, np.abs(tw) - _TWIST_LIMIT[0]))
         r.append(np.stack([_HINGE_LIMIT * np.minimum(0.0, hinge[n]) for n in _HINGES], axis=1))
         if sk.fit_shape:
             r.append(_SHAPE_PRIOR * a[:, None])
@@ -274,12 +278,22 @@ def init_pose(model, hull_joints: dict, shape=None, *, fit_shape: bool = True, w
     )
 
 
-def silhouette_score(model, result: IKResult, cameras, masks, *, scale: int = 2, device=None) -> float:
+def _auto_scale(masks, scale):
+    """Mask downsampling for the silhouette choice: ``scale`` itself, or (None) ~250 px on the short side."""
+    if scale is not None:
+        return int(scale)
+    h, w = np.asarray(masks).shape[-2:]
+    return max(1, int(min(h, w)) // 250)
+
+
+def silhouette_score(model, result: IKResult, cameras, masks, *, scale: int | None = None, device=None) -> float:
     """Exact Eq. 5 (``warpfit.ops.silhouette_cost``) of the IK result's mesh rasterized into ``cameras``
-    against the observed ``masks`` (K, H, W), both at 1/``scale`` resolution (block average)."""
+    against the observed ``masks`` (K, H, W), both at 1/``scale`` resolution (block average; None: about
+    250 pixels on the short side, 4 for 1004 x 1004 views)."""
     from .ops import rasterize_masks, silhouette_cost
     from .optimize import downsample_masks
 
+    scale = _auto_scale(masks, scale)
     out = model.forward(shape=result.shape, pose=result.pose, translation=result.translation)
     obs = downsample_masks(masks, scale)
     rendered = rasterize_masks(out.vertices, model.faces, list(cameras), scale=scale, device=device)
@@ -292,7 +306,7 @@ def silhouette_score(model, result: IKResult, cameras, masks, *, scale: int = 2,
     return float(total)
 
 
-def make_score_fn(model, cameras, masks, *, shape=None, scale: int = 2, device=None):
+def make_score_fn(model, cameras, masks, *, shape=None, scale: int | None = None, device=None):
     """A ``score_fn(joints) -> float`` for :func:`warpfit.skeleton.extract_skeleton`: IK of the candidate,
     then its Eq. 5 silhouette cost (lower is better). The IK results are kept in ``score_fn.results``."""
     results = []
@@ -306,11 +320,12 @@ def make_score_fn(model, cameras, masks, *, shape=None, scale: int = 2, device=N
     return score_fn
 
 
-def choose_assignment(model, candidates, cameras, masks, *, shape=None, scale: int = 2, device=None):
+def choose_assignment(model, candidates, cameras, masks, *, shape=None, scale: int | None = None, device=None):
     """Pick among candidate joint sets (e.g. a skeleton and its left/right mirror) by the silhouette cost.
 
     candidates: list of dicts canonical name -> (3,) metres (``SkeletonResult.candidates`` works: extra keys
-    are ignored); cameras: K :class:`~warpfit.cameras.Camera`; masks: (K, H, W) observed 0/1.
+    are ignored); cameras: K :class:`~warpfit.cameras.Camera`; masks: (K, H, W) observed 0/1; scale: as in
+    :func:`silhouette_score`.
     Returns ``(index, ik_results (list[IKResult]), scores (list[float]))``; ``index`` is the lowest score.
     """
     if not candidates:

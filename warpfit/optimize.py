@@ -81,7 +81,8 @@ class StageRecord:
 class FitResult:
     """shape (S,) sigma, pose (J, 3) axis-angle radians, translation (3,) metres; vertices (V, 3) of the fit;
     objective: E_smooth at the last level; eq5 / iou: exact Eq. 5 and per-camera IoU at the last level;
-    history: one :class:`StageRecord` per stage and level."""
+    history: one :class:`StageRecord` per stage and level; objectives: {factor: ModelObjective} (reusable for
+    the same cameras and masks)."""
 
     shape: np.ndarray
     pose: np.ndarray
@@ -92,6 +93,7 @@ class FitResult:
     iou: np.ndarray
     history: list = field(default_factory=list)
     seconds: float = 0.0
+    objectives: dict = field(default_factory=dict, repr=False)
 
 
 class ModelObjective:
@@ -169,9 +171,9 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
               optimize=None, pyramid=(4, 2, 1), schedule=None, device=None, max_iter=None,
               shape_prior: float = 1e-5, pose_prior: float = 1e-4, shape_bound: float = 3.0,
               pose_bound: float = 0.8, root_bound: float = np.pi, translation_bound: float = 0.5,
-              robust: str = "l2", robust_scale: float = 3.0, samples: int = 2, restarts: int = 3,
+              robust: str = "huber", robust_scale: float = 4.0, samples: int = 2, restarts: int = 3,
               reselect_every: int = 0, callback=None,
-              report_start: bool = True) -> FitResult:
+              report_start: bool = True, objectives: dict | None = None) -> FitResult:
     """Fit shape and/or pose of ``model`` to K observed silhouettes.
 
     model: BodyModel; cameras: K Camera (full resolution); masks: (K, H, W) uint8 0/1 observed silhouettes;
@@ -185,6 +187,8 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
     image; divided by the factor at each level): see :class:`~warpfit.objective.Objective`.
     reselect_every: L-BFGS-B iterations between re-selections of the outline and correspondences (ICP-style;
     0 = reselect at every evaluation, with ``restarts``). callback(record: StageRecord) after every stage.
+    objectives: a dict to reuse per-level :class:`ModelObjective` s between calls on the SAME cameras and
+    masks (e.g. a shape stage then a pose stage of one frame; pass ``res.objectives``); filled in place.
     Returns :class:`FitResult`.
     """
     t_all = time.perf_counter()
@@ -220,7 +224,7 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
     pose0 = p.copy()
     coarsest = max(int(lv) for _, lv in plan)
 
-    objectives: dict = {}
+    objectives = {} if objectives is None else objectives
     history = []
     result_obj = None
     for stage, level in plan:
@@ -255,7 +259,8 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
     verts = mo.vertices(a, p, t).numpy().astype(np.float64)
     smooth = float(mo.value_and_grad(a, p, t)[0])
     return FitResult(shape=a, pose=p, translation=t, vertices=verts, objective=smooth, eq5=float(end["eq5"]),
-                     iou=np.asarray(end["iou"]), history=history, seconds=time.perf_counter() - t_all)
+                     iou=np.asarray(end["iou"]), history=history, seconds=time.perf_counter() - t_all,
+                     objectives=objectives)
 
 
 def _run_stage(mo: ModelObjective, stage, a, p, t, pose0, max_iter, *, shape_prior, pose_prior, shape_bound,

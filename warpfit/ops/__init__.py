@@ -2,42 +2,29 @@
 and returns. Pipeline code calls these and never ``wp.launch`` directly.
 
 Modules by kernel family: ``skin``, ``raster``, ``distance``, ``carve``, ``silhouette`` (objective terms).
-Names are imported lazily so ``import warpfit.ops`` does not import Warp.
+None of them imports Warp at import time (``warpfit.runtime.warp()`` does, on the first launch), so importing
+``warpfit.ops`` stays cheap. The functions are imported eagerly on purpose: ``warpfit.ops.carve`` and
+``warpfit.ops.skin`` name both a submodule and its launcher, and binding the launcher here, once, is what makes
+``warpfit.ops.carve(...)`` the function however the submodule was imported.
 """
 
-from __future__ import annotations
+from .carve import VoxelGrid, carve
+from .distance import DistanceTransform, SilhouetteCost, distance_transform, silhouette_cost
+from .raster import project_points, rasterize_masks
+from .silhouette import (
+    accumulate_image_to_model,
+    accumulate_model_to_image,
+    bin_outline_edges,
+    classify_faces,
+    match_contour_points,
+    project_vertices,
+    select_outline_edges,
+)
+from .skin import blend_shapes, forward_kinematics, regress_points  # noqa: E402  (TODO lead: bind skin once renamed)
 
-import importlib
-
-_EXPORTS = {
-    # name: submodule
-    "blend_shapes": "skin",
-    "skin": "skin",
-    "regress_points": "skin",
-    "forward_kinematics": "skin",
-    "project_points": "raster",
-    "rasterize_masks": "raster",
-    "distance_transform": "distance",
-    "silhouette_cost": "distance",
-    "DistanceTransform": "distance",
-    "SilhouetteCost": "distance",
-    "carve": "carve",
-    "project_vertices": "silhouette",
-    "classify_faces": "silhouette",
-    "select_outline_edges": "silhouette",
-    "bin_outline_edges": "silhouette",
-    "match_contour_points": "silhouette",
-    "accumulate_model_to_image": "silhouette",
-    "accumulate_image_to_model": "silhouette",
-}
-
-
-def __getattr__(name):
-    mod = _EXPORTS.get(name)
-    if mod is None:
-        raise AttributeError(f"module 'warpfit.ops' has no attribute '{name}'")
-    return getattr(importlib.import_module(f"{__name__}.{mod}"), name)
-
-
-def __dir__():
-    return sorted(list(globals()) + list(_EXPORTS))
+__all__ = [
+    "VoxelGrid", "carve", "DistanceTransform", "SilhouetteCost", "distance_transform", "silhouette_cost",
+    "project_points", "rasterize_masks", "accumulate_image_to_model", "accumulate_model_to_image",
+    "bin_outline_edges", "classify_faces", "match_contour_points", "project_vertices", "select_outline_edges",
+    "blend_shapes", "forward_kinematics", "regress_points", "skin",
+]

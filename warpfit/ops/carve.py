@@ -393,15 +393,3 @@ def carve(masks, cameras, bounds=None, resolution: int = 128, tolerance: int = 0
     grid.skipped = skipped
     grid.device_occupancy = occ if keep_on_device else None
     return grid
-
-
-
-# ``warpfit.ops.carve`` is both this submodule and (lazily, via ops.__getattr__) the function above. Once the
-# submodule is imported, Python binds the attribute ``warpfit.ops.carve`` to the module, shadowing the lazy
-# function: make the module callable so ``warpfit.ops.carve(masks, cameras)`` works either way.
-class _CallableModule(__import__("types").ModuleType):
-    def __call__(self, *args, **kwargs):
-        return carve(*args, **kwargs)
-
-
-__import__("sys").modules[__name__].__class__ = _CallableModule
