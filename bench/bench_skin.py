@@ -106,7 +106,9 @@ def run(device: str, quick: bool) -> list[dict]:
             tape.zero()
             tape.reset()
 
-        from warpfit.ops import skin as skin_ops
+        import importlib
+
+        skin_ops = importlib.import_module("warpfit.ops.skin")  # the module, not the launcher
 
         for custom, impl in ((True, "warp"), (False, "warp-autoadj")):
             skin_ops.CUSTOM_ADJOINTS = custom

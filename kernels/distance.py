@@ -271,6 +271,77 @@ def edt_chunk_sites(
 
 
 @wp.kernel
+def edt_chunk_fill(
+    mask: wp.array(dtype=Any),
+    ls: LineSet,
+    inside: int,
+    chunk: int,
+    nchunks: int,
+    first: wp.array(dtype=wp.int32),
+    last: wp.array(dtype=wp.int32),
+    sq_out: wp.array(dtype=wp.int32),
+    feat_out: wp.array(dtype=wp.int32),
+    with_feat: int,
+):
+    """1D pass, banded: the nearest site left/right of the chunk comes from the chunk summaries."""
+    t = wp.tid()
+    line = t / nchunks
+    c = t % nchunks
+    base = line_base(ls, line)
+    st = ls.stride
+    zero = mask.dtype(0)
+    q0 = c * chunk
+    q1 = wp.min(q0 + chunk, ls.length)
+    row0 = line * nchunks
+    left = int(-1)
+    cc = c - 1
+    while cc >= 0:
+        l = last[row0 + cc]
+        if l >= 0:
+            left = l
+            break
+        cc -= 1
+    right = int(-1)
+    cc = c + 1
+    while cc < nchunks:
+        f = first[row0 + cc]
+        if f >= 0:
+            right = f
+            break
+        cc += 1
+    # backward: the next site at or after q, parked in sq_out as a position
+    nxt = right
+    for r in range(q1 - q0):
+        q = q1 - 1 - r
+        i = base + q * st
+        if is_site(mask[i], zero, inside):
+            nxt = q
+        sq_out[i] = nxt
+    prv = left
+    for q in range(q0, q1):
+        i = base + q * st
+        if is_site(mask[i], zero, inside):
+            prv = q
+        nx = sq_out[i]
+        best = EDT_INF
+        src = int(-1)
+        if prv >= 0:
+            best = (q - prv) * (q - prv)
+            src = prv
+        if nx >= 0:
+            dn = (nx - q) * (nx - q)
+            if dn < best:
+                best = dn
+                src = nx
+        sq_out[i] = best
+        if with_feat != 0:
+            if src >= 0:
+                feat_out[i] = base + src * st
+            else:
+                feat_out[i] = -1
+
+
+@wp.kernel
 def edt_band_argmin(
     sq_in: wp.array(dtype=wp.int32),
     ls: LineSet,
@@ -464,77 +535,3 @@ def edt_first_pass_sweep(
                 else:
                     feat_out[i] = -1
 
-
-@wp.kernel
-def edt_pixel_fill(
-    mask: wp.array(dtype=Any),
-    ls: LineSet,
-    inside: int,
-    chunk: int,
-    nchunks: int,
-    first: wp.array(dtype=wp.int32),
-    last: wp.array(dtype=wp.int32),
-    sq_out: wp.array(dtype=wp.int32),
-    feat_out: wp.array(dtype=wp.int32),
-    with_feat: int,
-):
-    """1D pass, one thread per element (coalesced along a contiguous axis): search the element's own chunk
-    both ways, then the chunk summaries of edt_chunk_sites."""
-    t = wp.tid()
-    n = ls.length
-    line = t / n
-    q = t % n
-    base = line_base(ls, line)
-    st = ls.stride
-    zero = mask.dtype(0)
-    c = q / chunk
-    row0 = line * nchunks
-    left = int(-1)
-    p = q
-    while p >= c * chunk:
-        if is_site(mask[base + p * st], zero, inside):
-            left = p
-            break
-        p -= 1
-    if left < 0:
-        cc = c - 1
-        while cc >= 0:
-            l = last[row0 + cc]
-            if l >= 0:
-                left = l
-                break
-            cc -= 1
-    right = int(-1)
-    if left != q:
-        p = q + 1
-        end = wp.min((c + 1) * chunk, n)
-        while p < end:
-            if is_site(mask[base + p * st], zero, inside):
-                right = p
-                break
-            p += 1
-        if right < 0:
-            cc = c + 1
-            while cc < nchunks:
-                f = first[row0 + cc]
-                if f >= 0:
-                    right = f
-                    break
-                cc += 1
-    best = EDT_INF
-    src = int(-1)
-    if left >= 0:
-        best = (q - left) * (q - left)
-        src = left
-    if right >= 0:
-        dn = (right - q) * (right - q)
-        if dn < best:
-            best = dn
-            src = right
-    i = base + q * st
-    sq_out[i] = best
-    if with_feat != 0:
-        if src >= 0:
-            feat_out[i] = base + src * st
-        else:
-            feat_out[i] = -1

@@ -5,10 +5,16 @@ fit minimises a smooth contour form of it (``warpfit.objective`` has the definit
 
 * ``project_vertices``                    (differentiable)  vertices -> pixels ``uv[k * V + v]``
 * ``classify_faces``                      (forward only)    front / back / invalid per face and camera
-* ``select_outline_edges``                (forward only)    mesh edges on the model's outer outline, compacted
+* ``select_outline_edges``                (forward only)    mesh edges on the model's outer outline, compacted,
+                                                            with the side the model's outside lies on
+* ``count_outline_cells``, ``fill_outline_cells`` (forward only) bin outline edges into a grid (counting sort)
 * ``match_contour_points``                (forward only)    observed contour point -> nearest outline edge
-* ``accumulate_model_to_image``           (differentiable)  sum over outline samples of len * rho(D_obs(m))
-* ``accumulate_image_to_model``           (differentiable)  sum over contour points of rho(dist(p, segment))
+                                                            (exact ring search over the grid)
+* ``accumulate_model_to_image``           (differentiable)  sum over outline samples of len * rho(D_obs(m)^2)
+* ``accumulate_image_to_model``           (differentiable)  sum over contour points of rho(dist(p, segment)^2)
+
+Sums go to float64 accumulators (atomics) so the value the optimiser sees does not depend on the order of
+thousands of float32 additions.
 
 Pixel centres at integer coordinates (FORMATS.md); image arrays are indexed ``[k, row (v), column (u)]``.
 Forward-only kernels are marked ``enable_backward=False``; they are never recorded on a tape.

@@ -15,6 +15,7 @@ import pytest
 
 import warpfit
 import warpfit.fit as F
+import warpfit.stages as S
 from warpfit import outputs
 from warpfit.errors import InputError
 
@@ -73,9 +74,9 @@ def standin(monkeypatch, synth_cap):
         assert grid.occupancy.any()
         return types.SimpleNamespace(joints=dict(synth_cap.gt[0].joints))
 
-    monkeypatch.setattr(F, "_stage_skeleton", skeleton)
-    monkeypatch.setattr(F, "_stage_ik", ik)
-    monkeypatch.setattr(F, "_stage_optimize", opt)
+    monkeypatch.setattr(S, "stage_skeleton", skeleton)
+    monkeypatch.setattr(S, "stage_ik", ik)
+    monkeypatch.setattr(S, "stage_optimize", opt)
     return calls
 
 
@@ -155,7 +156,7 @@ def test_tracking_starts_from_previous_frame_with_one_shape(standin, synth_cap):
     res = warpfit.fit(synth_cap, device="cpu", progress=False, **FAST)
     assert standin["ik"] == [0]  # only the first frame is initialised from its skeleton
     stages = [(k, s) for k, s, _ in standin["opt"]]
-    assert stages == [(0, ("shape", "pose_shape")), (1, ("pose",)), (2, ("pose",))]
+    assert stages == [(0, ("pose", "shape", "pose_shape")), (1, ("pose",)), (2, ("pose",))]
     for i in (1, 2):
         k, _, start = standin["opt"][i]
         np.testing.assert_array_equal(start[0], res[i - 1].shape)
@@ -169,7 +170,7 @@ def test_tracking_starts_from_previous_frame_with_one_shape(standin, synth_cap):
 def test_independent_fits_each_frame_on_its_own(standin, synth_cap):
     res = warpfit.fit(synth_cap, "0:2", device="cpu", progress=False, independent=True, **FAST)
     assert standin["ik"] == [0, 1]
-    assert [s for _, s, _ in standin["opt"]] == [("shape", "pose_shape")] * 2
+    assert [s for _, s, _ in standin["opt"]] == [("pose", "shape", "pose_shape")] * 2
     assert all("ik" in r.metrics["timings_s"] and not r.metrics["tracking"] for r in res)
 
 
@@ -328,9 +329,28 @@ def test_real_pipeline_tiny_capture(tmp_path):
     res = warpfit.fit(cap, device="cpu", out=tmp_path / "real", progress=False, gt_samples=4000)
     r = res[0]
     assert r.metrics["mean_iou"] > 0.8, r.metrics
-    assert set(r.metrics["objective"]) >= {"ik", "shape", "refine"}
+    assert set(r.metrics["objective"]) >= {"ik", "pose", "shape", "refine"}
     # the optimiser lowered the paper's Eq. 5 from the initial pose
     assert r.metrics["objective"]["refine"]["eq5"] < r.metrics["objective"]["ik"]["eq5"]
     g = r.metrics["ground_truth"]
     assert g["surface_mean_mm"] < 30.0  # 160 px images: about 1.5 cm per pixel
     assert (tmp_path / "real" / "report.html").is_file()
+
+
+def test_cli_demo_prints_errors_and_report(standin, tmp_path, capsys):
+    import warpfit.commands.demo as demo
+
+    if not hasattr(demo, "print_errors"):
+        pytest.skip("warpfit demo is still the model helper's first version")
+    from warpfit.cli import main
+
+    out = tmp_path / "demo"
+    rc = main(["demo", "--out", str(out), "--size", "160", "--cameras", "4", "--seed", "11", "--device", "cpu",
+               "--no-progress"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "surface distance mean" in text and "joints mean" in text and "IoU" in text
+    assert f"report: {out / 'fit' / 'report.html'}" in text
+    assert (out / "capture" / "cameras.json").is_file() and (out / "fit" / "000000" / "body.ply").is_file()
+    # a second run into the same folder works (the capture is regenerated)
+    assert main(["demo", "--out", str(out), "--size", "160", "--cameras", "4", "--device", "cpu", "--no-progress"]) == 0

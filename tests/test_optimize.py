@@ -86,8 +86,10 @@ def test_fit_recovers_shape_and_pose(model):
     np.testing.assert_allclose(res.vertices, model.forward(res.shape, res.pose, res.translation).vertices, atol=1e-4)
 
 
-def test_pose_only_tracking_keeps_shape(model):
-    """Sequence tracking: shape given and held, pose + translation fitted."""
+@pytest.mark.parametrize("reselect_every", [0, 10])
+def test_pose_only_tracking_keeps_shape(model, reselect_every):
+    """Sequence tracking: shape given and held, pose + translation fitted (selection at every evaluation, or
+    ICP-style rounds on a frozen selection)."""
     from warpfit.ops import rasterize_masks
 
     cams = _cameras(4, 128)
@@ -99,7 +101,7 @@ def test_pose_only_tracking_keeps_shape(model):
     t0 = trans + [0.03, -0.02, 0.0]
     start = model.forward(shape, p0, t0).vertices
     res = fit_frame(model, cams, masks, shape=shape, pose=p0, translation=t0, optimize="pose", pyramid=(1,),
-                    max_iter=30, device="cpu")
+                    max_iter=30, device="cpu", reselect_every=reselect_every)
     np.testing.assert_array_equal(res.shape, shape)
     assert [r.stage for r in res.history] == ["pose"]
     assert _err_mm(res.vertices, truth) < 0.25 * _err_mm(start, truth)
@@ -117,3 +119,24 @@ def test_fit_frame_rejects_bad_arguments(model):
         fit_frame(model, cams, masks, optimize="everything", device="cpu")
     with pytest.raises(ShapeError):
         fit_frame(model, cams, masks, shape=np.zeros(3), device="cpu")
+
+
+def test_graph_replay_matches_plain_launches(model, device):
+    """The captured evaluation (model + selection + terms + adjoints) replays to the plain launches' values."""
+    from warpfit.ops import rasterize_masks
+    from warpfit.optimize import ModelObjective
+
+    cams = _cameras(2, 64)
+    shape, pose, trans = _truth(model)
+    masks = rasterize_masks(model.forward(shape, pose, trans).vertices, model.faces, cams)
+    plain = ModelObjective(model, cams, masks, device=device, use_graph=False)
+    graph = ModelObjective(model, cams, masks, device=device, use_graph=True)
+    for k, a in enumerate([np.zeros(model.num_shape), 0.3 * shape, shape]):
+        e0, g0 = plain.value_and_grad(a, pose, trans)
+        e1, g1 = graph.value_and_grad(a, pose, trans)
+        if k == 0:
+            assert graph._graph is not None  # captured after the first (plain) evaluation
+        assert e1 == pytest.approx(e0, rel=1e-5)
+        for x, y in zip(g0, g1):
+            np.testing.assert_allclose(y, x, rtol=1e-4, atol=1e-7 * np.abs(x).max())
+    assert e0 < plain.value_and_grad(np.zeros(model.num_shape), pose, trans)[0]

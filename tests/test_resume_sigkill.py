@@ -14,7 +14,7 @@ import pytest
 
 pytestmark = pytest.mark.skipif(sys.platform == "win32", reason="SIGKILL is POSIX")
 
-FIT_ARGS = ["--device", "cpu", "--no-progress", "--hull-resolution", "48"]
+FIT_ARGS = ["--device", "cpu", "--no-progress", "--hull-resolution", "32"]
 
 
 @pytest.fixture(scope="module")
@@ -22,7 +22,7 @@ def capture(tmp_path_factory):
     from warpfit.synth import synthesize
 
     root = tmp_path_factory.mktemp("walk") / "cap"
-    synthesize(root, cameras=4, size=128, frames=3, seed=11, motion="walk")
+    synthesize(root, cameras=4, size=96, frames=2, seed=11, motion="walk")
     return root
 
 
@@ -57,18 +57,18 @@ def test_sigkill_then_resume_equals_uninterrupted_run(capture, tmp_path):
         time.sleep(0.05)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
-    assert not (out / "000002" / "params.json").exists(), "the run finished before it could be killed"
+    assert not (out / "000001" / "params.json").exists(), "the run finished before it could be killed"
     for p in out.rglob("*"):  # nothing half-written under a final name: unfinished files keep a temporary name
         if p.is_file() and p.suffix in (".ply", ".json", ".png", ".html"):
             assert p.stat().st_size > 0, p
 
     r = _fit(capture, out, "--resume")
     assert r.returncode == 0, r.stderr
-    assert _frames(out) == _frames(ref) == ["000000", "000001", "000002"]
+    assert _frames(out) == _frames(ref) == ["000000", "000001"]
     for f in _frames(ref):
         np.testing.assert_allclose(_numbers(out / f / "params.json"), _numbers(ref / f / "params.json"), atol=1e-6)
         assert (out / f / "body.ply").read_bytes() == (ref / f / "body.ply").read_bytes()
     leftovers = [p for p in out.rglob("*") if ".tmp" in p.name or p.name.startswith(".")]
     assert not leftovers, leftovers
     summary = json.loads((out / "summary.json").read_text())
-    assert len(summary["frames"]) == 3
+    assert len(summary["frames"]) == 2

@@ -80,6 +80,21 @@ def test_score_fn_decides(figures):
     assert _err(res2.joints, gt).mean() < 0.05
 
 
+def test_arms_touching_the_torso():
+    """Arms hanging against the torso fuse with it: no hand tips. The searched-arms candidate finds them
+    (and a score_fn can pick it); without that search no candidate is right (negative control)."""
+    gt = posed_points({"left_shoulder": rot((0, 1, 0), 38), "right_shoulder": rot((0, 1, 0), -38)}, yaw_deg=25)
+    grid = voxelise(gt, 64)
+    res = extract_skeleton(grid, template=TPL)
+    errs = [_err(c, gt).mean() for c in res.candidates]
+    searched = [i for i, ci in enumerate(res.candidate_info) if ci["arms"] == "searched_arms"]
+    assert searched and min(errs[i] for i in searched) < 0.05, errs
+    picked = extract_skeleton(grid, template=TPL, score_fn=lambda j: float(_err(j, gt).mean()))
+    assert picked.candidate_info[picked.chosen]["arms"] == "searched_arms"
+    without = extract_skeleton(grid, template=TPL, virtual_arms=False)
+    assert min(_err(c, gt).mean() for c in without.candidates) > 0.1
+
+
 def test_other_up_direction():
     """The same figure with y as up (no floor clipping) gives the same joints."""
     gt = posed_points("elbows_bent", yaw_deg=20)

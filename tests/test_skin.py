@@ -1,12 +1,15 @@
 """Body model kernels (warpfit.kernels.skin via warpfit.ops.skin) against the NumPy smplx-order reference."""
 
+import importlib
+
 import numpy as np
 import pytest
 
 import ref_skin as ref
 from warpfit.errors import ShapeError
-from warpfit.ops import skin as ops
 from warpfit.runtime import warp
+
+ops = importlib.import_module("warpfit.ops.skin")  # the module (warpfit.ops.skin may name the launcher)
 
 
 def _pipeline(m, betas, pose, trans, device, grad=False):

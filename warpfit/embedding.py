@@ -167,8 +167,8 @@ def embed(lab, graph, centres, template: Template, scale: float, vs: float):
     tj = trunk[int(np.argmin(np.linalg.norm(centres[trunk] - pos["thorax"], axis=1)))]
     _dt, predt = dijkstra(graph, directed=False, indices=tj, return_predecessors=True)
     paths = {"trunk": trunk}
-    for chain, start_pred, tip in (("left_arm", predt, a1), ("right_arm", predt, a2),
-                                   ("left_leg", predp, f1), ("right_leg", predp, f2)):
+    for chain, start_pred, tip in (("left_leg", predp, f1), ("right_leg", predp, f2),
+                                   ("left_arm", predt, a1), ("right_arm", predt, a2)):
         if tip is None:
             for name in CHAINS[chain][1:]:
                 pos[name] = pos["thorax"].copy()
@@ -185,6 +185,18 @@ def embed(lab, graph, centres, template: Template, scale: float, vs: float):
             pts = _place_chain(poly, template.chain_lengths(chain) / vs, scale, limb=True)
         for name, p in zip(CHAINS[chain][1:], pts[1:]):
             pos[name] = p
+    # shoulders: the template's, in the body frame (the arm paths meet the trunk at the armpits, and a raised
+    # or a hanging arm would drag a shoulder placed along its path up to the neck or down the side)
+    if a1 is not None and a2 is not None:
+        x = np.array([pos[n] for n in NAMES])
+        R = _body_frame(x)
+        side = R[:, 0]
+        if np.dot(pos["left_elbow"] - pos["thorax"], side) < np.dot(pos["right_elbow"] - pos["thorax"], side):
+            for n in ("elbow", "wrist", "hand"):  # arm a1 is the one on the legs' right: swap the arm labels
+                pos["left_" + n], pos["right_" + n] = pos["right_" + n], pos["left_" + n]
+        for s_ in ("left", "right"):
+            off = template.point(f"{s_}_shoulder") - template.point("thorax")
+            pos[f"{s_}_shoulder"] = pos["thorax"] + R @ off * scale / vs
     return np.array([pos[n] for n in NAMES]), paths
 
 
@@ -302,6 +314,18 @@ def _arm_grid():
             for e in (0, 25, 50, 80, 105)]
 
 
+def _body_frame(x: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation taking the template frame (left, back, up) to the body frame of points x (21, 3):
+    up along pelvis -> thorax, left along the hip line."""
+    u = x[IDX["thorax"]] - x[IDX["pelvis"]]
+    u = u / (np.linalg.norm(u) + 1e-9)
+    lat = x[IDX["left_hip"]] - x[IDX["right_hip"]]
+    lat = lat - np.dot(lat, u) * u
+    lat = lat / (np.linalg.norm(lat) + 1e-9)
+    fwd = np.cross(lat, u)
+    return np.stack([lat, -fwd, u], axis=1)
+
+
 def search_arms(x, template: Template, scale: float, dist, centres, radii, vs):
     """Arms placed without extremities, for arms that touch the torso (the hull fuses them, so the graph has
     no hand tips): each arm hangs from the template's shoulder in the body frame (spine, hip line) in the
@@ -309,43 +333,39 @@ def search_arms(x, template: Template, scale: float, dist, centres, radii, vs):
     returns a copy with both arms replaced."""
     x = x.copy()
     P = lambda n: x[IDX[n]]  # noqa: E731
-    u = P("thorax") - P("pelvis")
-    u /= np.linalg.norm(u) + 1e-9
-    lat = P("left_hip") - P("right_hip")
-    lat -= np.dot(lat, u) * u
-    lat /= np.linalg.norm(lat) + 1e-9
-    fwd = np.cross(lat, u)
-    R = np.stack([lat, -fwd, u], axis=1)  # template (left, back, up) -> world
+    R = _body_frame(x)  # template (left, back, up) -> world
     lengths = np.array([template.bone_length(n) for n in ("left_elbow", "left_wrist", "left_hand")]) * scale / vs
     bones_rest = [(p, c) for p, c in _BONES if c not in _ARM["left"] + _ARM["right"]]
-    d_rest = _seg_dist(centres, x[[p for p, _ in bones_rest]], x[[c for _, c in bones_rest]]).min(1)
+    d_body = _seg_dist(centres, x[[p for p, _ in bones_rest]], x[[c for _, c in bones_rest]]).min(1)
     margin = 0.03 / vs
     norm = radii.sum() * (0.1 / vs) ** 2
     ts = np.linspace(0.0, 1.0, 5)
-    for side, sg in (("left", 1.0), ("right", -1.0)):
-        off = template.point(f"{side}_shoulder") - template.point("thorax")
-        sh = P("thorax") + R @ off * scale
-        best = None
-        for a, f, e in _arm_grid():
-            a_, f_, e_ = np.deg2rad([a, f, e])
-            d1 = np.array([sg * np.sin(a_), -np.cos(a_) * np.sin(f_), -np.cos(a_) * np.cos(f_)])
-            fw = np.array([0.0, -1.0, 0.0]) - np.dot(d1, [0.0, -1.0, 0.0]) * d1
-            fw /= np.linalg.norm(fw) + 1e-9
-            d2 = np.cos(e_) * d1 + np.sin(e_) * fw
-            el = sh + R @ d1 * lengths[0]
-            wr = el + R @ d2 * lengths[1]
-            ha = wr + R @ d2 * lengths[2]
-            pts = np.array([sh, el, wr, ha])
-            samples = np.concatenate([pts[i] + ts[:, None] * (pts[i + 1] - pts[i]) for i in range(3)])
-            out = np.maximum(0.0, 1.0 - sample_field(dist, samples))
-            d = np.minimum(d_rest, _seg_dist(centres, pts[:-1], pts[1:]).min(1))
-            cov = float((radii * np.maximum(0.0, d - radii - margin) ** 2).sum() / norm) * 10.0
-            cost = cov + 0.5 * float((out ** 2).sum())
-            if best is None or cost < best[0]:
-                best = (cost, pts)
-        x[_ARM[side]] = best[1]
-        arm = _ARM[side]
-        d_rest = np.minimum(d_rest, _seg_dist(centres, x[arm[:-1]], x[arm[1:]]).min(1))
+    ang = np.deg2rad(np.array(_arm_grid(), dtype=np.float64))  # (C, 3)
+    a_, f_, e_ = ang.T
+    back = np.array([0.0, -1.0, 0.0])
+    d_arm = {}
+    # two rounds, each arm given the other: the first arm searched must not claim the other's volume
+    for side, sg in (("left", 1.0), ("right", -1.0), ("left", 1.0), ("right", -1.0)):
+        other = "right" if side == "left" else "left"
+        d_rest = np.minimum(d_body, d_arm[other]) if other in d_arm else d_body
+        sh = P("thorax") + R @ (template.point(f"{side}_shoulder") - template.point("thorax")) * scale / vs
+        d1 = np.stack([sg * np.sin(a_), -np.cos(a_) * np.sin(f_), -np.cos(a_) * np.cos(f_)], axis=1)  # (C, 3)
+        fw = back[None] - (d1 @ back)[:, None] * d1
+        fw /= np.linalg.norm(fw, axis=1, keepdims=True) + 1e-9
+        d2 = np.cos(e_)[:, None] * d1 + np.sin(e_)[:, None] * fw
+        el = sh + (d1 @ R.T) * lengths[0]
+        wr = el + (d2 @ R.T) * lengths[1]
+        ha = wr + (d2 @ R.T) * lengths[2]
+        pts = np.stack([np.broadcast_to(sh, el.shape), el, wr, ha], axis=1)  # (C, 4, 3)
+        C = len(pts)
+        samples = (pts[:, :-1, None, :] + ts[None, None, :, None] * (pts[:, 1:, None, :] - pts[:, :-1, None, :]))
+        out = np.maximum(0.0, 1.0 - sample_field(dist, samples.reshape(-1, 3))).reshape(C, -1)
+        seg = _seg_dist(centres, pts[:, :-1].reshape(-1, 3), pts[:, 1:].reshape(-1, 3)).reshape(len(centres), C, 3)
+        d = np.minimum(d_rest[:, None], seg.min(2))  # (M, C)
+        cov = (radii[:, None] * np.maximum(0.0, d - radii[:, None] - margin) ** 2).sum(0) / norm * 10.0
+        best = int(np.argmin(cov + 0.5 * (out ** 2).sum(1)))
+        x[_ARM[side]] = pts[best]
+        d_arm[side] = seg[:, best].min(1)
     return x
 
 

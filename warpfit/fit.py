@@ -2,10 +2,12 @@
 
 Stages of a frame (timed one by one, names as in ``metrics["timings_s"]``):
 
-``masks``     silhouettes of the frame (:meth:`Capture.masks`)
+``masks``     silhouettes of the frame (:meth:`Capture.masks`), cleaned (:func:`warpfit.stages.clean_masks`),
+              cameras with an empty mask dropped (:func:`warpfit.checks.check_usable_masks`)
 ``hull``      visual hull: :func:`warpfit.ops.carve` + :func:`warpfit.hull.hull_mesh`
 ``skeleton``  joints embedded in the hull (:func:`warpfit.skeleton.extract_skeleton`)
 ``ik``        pose initialisation of the body model from the hull joints, left/right chosen by silhouette cost
+``pose``      pose alone against the silhouettes, shape held (corrects the IK pose before the shape is fitted)
 ``shape``     shape fit with the pose held (the paper's Eq. 5 over the 20 PCA coefficients)
 ``refine``    pose and shape together (:func:`warpfit.optimize.fit_frame`)
 ``track``     (later frames of a sequence) pose only, from the previous frame, one shape for the sequence
@@ -13,8 +15,10 @@ Stages of a frame (timed one by one, names as in ``metrics["timings_s"]``):
 
 Sequences: frame 0 (the first one asked for) runs the whole pipeline; each later frame starts from the
 previous frame's pose and keeps its shape (tracking) unless ``independent=True``, which fits every frame on
-its own as the paper does. A tracked frame whose silhouettes come out poorly explained (mean IoU below
-``reinit_iou``) is re-initialised from its own hull skeleton and the better of the two kept.
+its own as the paper does. A tracked frame whose silhouettes come out poorly explained (mean IoU more than
+``reinit_drop`` below the first frame's) is re-initialised from its own hull skeleton and the better kept.
+The stage functions live in :mod:`warpfit.stages`; this module orders them, carries state between frames,
+writes the outputs and resumes.
 
 Outputs (FORMATS.md) are written only when ``out`` is given; each file atomically; ``params.json`` last, so
 a frame folder with a ``params.json`` is complete and ``resume=True`` skips it.
@@ -33,9 +37,14 @@ from pathlib import Path
 
 import numpy as np
 
+from . import stages
 from .errors import InputError, WarpfitError
 
-FULL_STAGES = ("masks", "hull", "skeleton", "ik", "shape", "refine", "outputs")
+FULL_STAGES = ("masks", "hull", "skeleton", "ik", "pose", "shape", "refine", "outputs")
+# optimiser stages of a first (or independent) frame -> pipeline stage names. The pose alone first: the IK
+# pose from the hull skeleton is some centimetres off, and a shape fitted to a wrong pose bends the body to
+# explain it (on seeds 1001/1004, 8 x 1004: surface error 9.6/12.6 mm -> 6.8/6.2 mm with this first step).
+FIRST_FRAME_FIT = {"pose": "pose", "shape": "shape", "pose_shape": "refine"}
 TRACK_STAGES = ("masks", "hull", "skeleton", "track", "outputs")
 FRAME_FILES = ("visual_hull.ply", "hull_skeleton.json", "body.ply", "joints.json", "params.json")
 
@@ -47,8 +56,8 @@ DEFAULT_OPTIONS = {
     # ghost volumes near a camera, outside the others' fields of view, are not kept
     "fit_options": None,  # extra keyword arguments of optimize.fit_frame for the shape + refine stages
     "track_options": None,  # ... for the pose-only tracking stage
-    "clean_masks": True,  # fill small holes, drop small blobs apart from the person (clean_masks())
-    "reinit_iou": 0.93,  # tracked frame below this mean IoU: re-initialise from its own skeleton too
+    "clean_masks": True,  # fill small holes, drop small blobs apart from the person (stages.clean_masks())
+    "reinit_drop": 0.03,  # tracked frame whose mean IoU falls this far below the first frame's: re-initialise
     "overlays": True,  # write overlay/<cam>.png
     "overlay_size": 1004,  # longest side of an overlay, pixels
     "evaluate": True,  # compare with the capture's gt/ when it has one (metrics["ground_truth"])
@@ -220,7 +229,7 @@ def _ground_truth(capture, frame):
     if hasattr(capture, "ground_truth"):
         return capture.ground_truth(frame)
     if getattr(capture, "root", None) is not None:
-        return _read_gt(capture.root, frame)
+        return stages.read_gt(capture.root, frame)
     return None
 
 
@@ -261,173 +270,11 @@ def sweep_temp_files(out: Path) -> int:
     return removed
 
 
-def _jsonable_joints(joints: dict) -> dict:
-    return {k: [float(x) for x in np.asarray(v, np.float64).reshape(3)] for k, v in joints.items()}
-
-
-def _mean_iou(iou: dict) -> float:
-    return float(np.mean(list(iou.values()))) if iou else 0.0
-
-
-# --- stages ------------------------------------------------------------------------------------------------
-
-def clean_masks(masks, *, max_hole: float = 0.005, min_blob: float = 0.05) -> np.ndarray:
-    """Segmentation clean-up before carving: holes and specks are what background subtraction adds.
-
-    masks: (K, H, W) 0/1 -> (K, H, W) uint8. Per view: background regions enclosed by the person smaller than
-    ``max_hole`` x the person's area are filled (a hole carves a tunnel through the hull; real gaps such as
-    between an arm and the torso are far larger); foreground pieces smaller than ``min_blob`` x the largest
-    piece are removed (a false-positive blob away from the person). 8-connected foreground.
-    """
-    from scipy import ndimage
-
-    m = np.asarray(masks) != 0
-    out = np.zeros(m.shape, np.uint8)
-    eight = np.ones((3, 3), bool)
-    for k in range(m.shape[0]):
-        fg = m[k]
-        area = int(fg.sum())
-        if area == 0:
-            continue
-        lab, n = ndimage.label(fg, structure=eight)
-        if n > 1:
-            sizes = np.bincount(lab.ravel())[1:]
-            keep = np.flatnonzero(sizes >= min_blob * sizes.max()) + 1
-            fg = np.isin(lab, keep)
-        bg, nb = ndimage.label(~fg)  # 4-connected background: a hole is a region not touching the border
-        if nb > 1:
-            sizes = np.bincount(bg.ravel())
-            border = np.unique(np.concatenate([bg[0], bg[-1], bg[:, 0], bg[:, -1]]))
-            small = sizes <= max_hole * area
-            small[0] = False
-            small[border] = False
-            fg = fg | small[bg]
-        out[k] = fg
-    return out
-
-
-def _stage_hull(masks, cameras, opts, device):
-    from .ops import carve
-
-    k = len(cameras)
-    min_views = opts["hull_min_views"] if opts["hull_min_views"] is not None else (k - 1 if k >= 3 else k)
-    grid = carve(masks, cameras, resolution=int(opts["hull_resolution"]), tolerance=int(opts["hull_tolerance"]),
-                 min_views=int(min_views), device=device)
-    try:
-        import trimesh  # noqa: F401  (the GPU machine has none: then the raw marching-cubes mesh)
-
-        from .hull import hull_mesh
-
-        mesh = hull_mesh(grid, device=device)
-        v, f = mesh.vertices, mesh.faces
-    except ImportError:
-        from .hull import marching_cubes_grid
-
-        v, f = marching_cubes_grid(grid, device=device)
-    return grid, np.asarray(v, np.float64), np.asarray(f, np.int64)
-
-
-def _stage_skeleton(grid, up, device):
-    from .skeleton import extract_skeleton
-
-    return extract_skeleton(grid, up=(0.0, 0.0, 1.0) if up is None else up, device=device)
-
-
-def _skeleton_doc(skel) -> dict:
-    """hull_skeleton.json content: canonical joints (+ "_meta" when the skeleton module provides it)."""
-    try:
-        from .skeleton import skeleton_to_json
-
-        return skeleton_to_json(skel)
-    except (ImportError, AttributeError, KeyError, TypeError):
-        return _jsonable_joints(_skeleton_joints(skel))
-
-
-def _skeleton_joints(skel) -> dict:
-    """name -> (3,) from what extract_skeleton returns (SkeletonResult.joints or a dict)."""
-    joints = getattr(skel, "joints", skel)
-    return {k: np.asarray(v, np.float64).reshape(3) for k, v in dict(joints).items() if not k.startswith("_")}
-
-
-def _stage_ik(model, skel, masks, cameras, device, shape=None):
-    """Pose initialisation from the hull skeleton: IK of every candidate joint set the skeleton offers (its
-    labellings and their left/right mirrors), the one whose body explains the silhouettes best (exact Eq. 5,
-    :func:`warpfit.ik.choose_assignment`). Returns ((shape, pose, translation), info dict)."""
-    from .ik import choose_assignment
-
-    candidates = list(getattr(skel, "candidates", None) or [_skeleton_joints(skel)])
-    index, results, scores = choose_assignment(model, candidates, cameras, masks, shape=shape, device=device)
-    r = results[index]
-    params = tuple(np.asarray(x, np.float64).copy() for x in (r.shape, r.pose, r.translation))
-    info = {"candidate": int(index), "candidates": len(candidates), "scores": [float(x) for x in scores],
-            "skeleton_choice": int(getattr(skel, "chosen", 0)), "joint_error_m": float(r.joint_error_m),
-            "joints": {k: np.asarray(v, np.float64) for k, v in candidates[index].items() if k in r.joints}}
-    return params, info
-
-
-def _stage_optimize(model, masks, cameras, params, stages, extra: dict, device):
-    """warpfit.optimize.fit_frame over ``stages`` from params = (shape, pose, translation) -> FitResult."""
-    from .optimize import fit_frame
-
-    kwargs = {"stages": stages, "device": device}
-    kwargs.update(extra)
-    return fit_frame(model, cameras, masks, init=tuple(params), **kwargs)
-
-
-def _split_history(res, names: dict) -> tuple[dict, dict]:
-    """Per pipeline stage (names: optimiser stage -> pipeline stage) from a FitResult's history:
-    ({stage: {"smooth", "eq5", "level"}} at its last level, {stage: seconds})."""
-    objective, seconds = {}, {}
-    for rec in getattr(res, "history", []):
-        name = names.get(rec.stage, rec.stage)
-        objective[name] = {"smooth": float(rec.smooth_end), "eq5": float(rec.eq5_end), "level": int(rec.level)}
-        seconds[name] = seconds.get(name, 0.0) + float(rec.seconds)
-    return objective, seconds
-
-
-def _params_of(res) -> tuple:
-    return (np.asarray(res.shape, np.float64).copy(), np.asarray(res.pose, np.float64).copy(),
-            np.asarray(res.translation, np.float64).copy())
-
-
-def _read_gt(root: Path, frame: int):
-    d = Path(root) / "gt" / f"{frame:06d}"
-    if not (d / "body.ply").is_file():
-        return None
-    from .outputs import read_ply
-
-    v, f = read_ply(d / "body.ply")
-    joints = None
-    if (d / "joints.json").is_file():
-        joints = json.loads((d / "joints.json").read_text())
-        joints = joints.get("joints", joints)
-    return v, f, joints
-
-
-def evaluate_against(vertices, faces, joints, hull_v, hull_f, gt, samples: int = 20000) -> dict:
-    """Errors of a fit against ground truth gt = (vertices, faces, joints dict or None); millimetres."""
-    from .metrics import joint_errors, surface_distance, vertex_error
-
-    gv, gf, gj = gt
-    sd = surface_distance(vertices, faces, gv, gf, samples=samples)
-    out = {"surface_mean_mm": 1e3 * sd["mean"], "surface_p95_mm": 1e3 * sd["p95"], "surface_max_mm": 1e3 * sd["max"]}
-    if gj:
-        je = joint_errors(joints, gj)
-        out["joint_mean_mm"] = 1e3 * je["mean"]
-        out["joint_max_mm"] = 1e3 * je["max"]
-    if len(gv) == len(vertices):
-        out["vertex_mean_mm"] = 1e3 * vertex_error(vertices, gv)["mean"]
-    if hull_v is not None and len(hull_f):
-        hd = surface_distance(hull_v, hull_f, gv, gf, samples=samples)
-        out["hull_surface_mean_mm"] = 1e3 * hd["mean"]
-        out["hull_surface_p95_mm"] = 1e3 * hd["p95"]
-    return out
-
-
 # --- one frame ---------------------------------------------------------------------------------------------
 
-def _fit_frame(capture, frame, model, cameras, device, opts, state, bar):
-    """Run the stages of one frame. state: None (full pipeline) or (shape, pose, translation) to track from.
+def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou=None):
+    """Run the stages of one frame. state: None (full pipeline) or (shape, pose, translation) to track from;
+    ref_iou: the sequence's first mean IoU (a tracked frame far below it is re-initialised).
 
     Returns (FrameResult, cameras used, observed masks (K', H, W), fitted masks (K', H, W), skeleton document,
     stage timer); cameras with an empty mask this frame are left out (warpfit.checks.check_usable_masks).
@@ -441,7 +288,7 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar):
     def load():
         m = capture.masks(frame)
         if opts["clean_masks"]:
-            m = clean_masks(m)
+            m = stages.clean_masks(m)
         keep, warns = check_usable_masks(m, [c.name for c in cameras], where=f"frame {frame:06d}")
         for w in warns:
             warnings.warn(w, stacklevel=4)
@@ -450,12 +297,12 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar):
         return m, list(cameras), warns
 
     masks, cameras, frame_warnings = st.run("masks", load)
-    grid, hull_v, hull_f = st.run("hull", _stage_hull, masks, cameras, opts, device)
+    grid, hull_v, hull_f = st.run("hull", stages.stage_hull, masks, cameras, opts, device)
     up = getattr(capture, "up", None)
 
     def skeleton():
         try:
-            return _stage_skeleton(grid, up, device)
+            return stages.stage_skeleton(grid, up, device)
         except WarpfitError as exc:
             if state is None:
                 raise
@@ -467,49 +314,48 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar):
     objective = {}
 
     if state is None:
-        p0, ik_info = st.run("ik", _stage_ik, model, skel, masks, cameras, device)
-        # one optimiser call: shape (pose held, the paper's Sec. 5) then pose + shape, coarse to fine; its
-        # history splits the time and the objective values between the two pipeline stages
+        p0, ik_info = st.run("ik", stages.stage_ik, model, skel, masks, cameras, device)
+        # one optimiser call: pose, shape (pose held, the paper's Sec. 5), then pose + shape, coarse to fine;
+        # its history splits the time and the objective values between the pipeline stages
         if bar is not None:
-            bar.set_description(f"frame {frame:06d} {'shape':<8}")
+            bar.set_description(f"frame {frame:06d} {'fit':<8}")
         t0 = time.perf_counter()
-        res = _stage_optimize(model, masks, cameras, p0, ("shape", "pose_shape"), opts["fit_options"], device)
+        res = stages.stage_optimize(model, masks, cameras, p0, tuple(FIRST_FRAME_FIT), opts["fit_options"], device)
         wall = time.perf_counter() - t0
-        if bar is not None:
-            bar.update(1)
-        obj, secs = _split_history(res, {"shape": "shape", "pose_shape": "refine"})
+        obj, secs = stages.split_history(res, FIRST_FRAME_FIT)
         hist = getattr(res, "history", [])
         if hist:
             objective["ik"] = {"smooth": float(hist[0].smooth_start), "eq5": float(hist[0].eq5_start),
                                "level": int(hist[0].level)}
         objective.update(obj)
         objective.setdefault("ik", {})["assignment"] = {k: v for k, v in ik_info.items() if k != "joints"}
-        extra = max(0.0, wall - sum(secs.values()))  # set-up outside the stages: count it to the shape fit
-        st.times["shape"] = secs.get("shape", 0.0) + extra
-        st.times["refine"] = secs.get("refine", 0.0)
-        if bar is not None:
-            bar.update(1)
-        params = _params_of(res)
+        extra = max(0.0, wall - sum(secs.values()))  # set-up outside the stages: count it to the first one
+        for i, name in enumerate(dict.fromkeys(FIRST_FRAME_FIT.values())):
+            st.times[name] = secs.get(name, 0.0) + (extra if i == 0 else 0.0)
+            if bar is not None:
+                bar.update(1)
+        params = stages.params_of(res)
         tracking = False
     else:
         def track():
-            res = _stage_optimize(model, masks, cameras, state, ("pose",), opts["track_options"], device)
-            obj, _ = _split_history(res, {"pose": "track"})
+            res = stages.stage_optimize(model, masks, cameras, state, ("pose",), opts["track_options"], device)
+            obj, _ = stages.split_history(res, {"pose": "track"})
             best, best_obj = res, obj
-            if skel is not None and float(np.mean(res.iou)) < float(opts["reinit_iou"]):
+            lost = ref_iou is not None and float(np.mean(res.iou)) < ref_iou - float(opts["reinit_drop"])
+            if skel is not None and lost:
                 # tracking lost (fast motion, a bad frame): start again from this frame's own skeleton with the
                 # sequence's shape, keep whichever explains the silhouettes better
-                p0, ik_info = _stage_ik(model, skel, masks, cameras, device, shape=state[0])
+                p0, ik_info = stages.stage_ik(model, skel, masks, cameras, device, shape=state[0])
                 p0 = (state[0], p0[1], p0[2])
-                res2 = _stage_optimize(model, masks, cameras, p0, ("pose",), opts["track_options"], device)
+                res2 = stages.stage_optimize(model, masks, cameras, p0, ("pose",), opts["track_options"], device)
                 if res2.eq5 < res.eq5:
-                    best, best_obj = res2, {"track": {**_split_history(res2, {"pose": "track"})[0]["track"],
+                    best, best_obj = res2, {"track": {**stages.split_history(res2, {"pose": "track"})[0]["track"],
                                                       "reinitialised": True}}
             return best, best_obj
 
         res, obj = st.run("track", track)
         objective.update(obj)
-        params = _params_of(res)
+        params = stages.params_of(res)
         tracking = True
 
     shape, pose, trans = params
@@ -522,23 +368,23 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar):
     ious = mask_iou(fitted, masks)
     hull_joints, doc = {}, {"error": "no skeleton (extraction failed on this frame)"}
     if skel is not None:
-        hull_joints = _skeleton_joints(skel)
+        hull_joints = stages.skeleton_joints(skel)
         chosen = getattr(skel, "chosen", None)
         if state is None:
             pick = ik_info["candidate"]
         else:  # tracking: the candidate labelled like the tracked body (left stays left through the sequence)
             cands = list(getattr(skel, "candidates", None) or [hull_joints])
             fitted_j = body.canonical_joints
-            pick = int(np.argmin([np.mean([np.linalg.norm(np.asarray(c[n]) - fitted_j[n]) for n in fitted_j if n in c])
-                                  for c in cands]))
+            pick = int(np.argmin([np.mean([np.linalg.norm(np.asarray(c[n]) - fitted_j[n]) for n in fitted_j if n in c]
+                                          or [np.inf]) for c in cands]))
         if chosen is not None and getattr(skel, "candidates", None) and pick != chosen:
             import dataclasses
 
             cand = skel.candidates[pick]
             skel = dataclasses.replace(skel, chosen=pick, chosen_by="silhouette" if state is None else "tracking",
                                        points=cand, joints={n: cand[n] for n in skel.joints})
-            hull_joints = _skeleton_joints(skel)
-        doc = _skeleton_doc(skel)
+            hull_joints = stages.skeleton_joints(skel)
+        doc = stages.skeleton_doc(skel)
     result = FrameResult(
         frame=int(frame), vertices=np.asarray(body.vertices, np.float64), faces=np.asarray(model.faces),
         joints={k: np.asarray(v, np.float64) for k, v in body.canonical_joints.items()},
@@ -564,7 +410,7 @@ def _write_frame(out: Path, result: FrameResult, capture, cameras, masks, fitted
     write_ply(d / "visual_hull.ply", result.hull_vertices, result.hull_faces)
     write_json(d / "hull_skeleton.json", skeleton_doc)
     write_ply(d / "body.ply", result.vertices, result.faces)
-    write_json(d / "joints.json", _jsonable_joints(result.joints))
+    write_json(d / "joints.json", stages.jsonable_joints(result.joints))
     if opts["overlays"]:
         for k, cam in enumerate(cameras):
             img = capture.image(result.frame, cam.name) if getattr(capture, "has_images", False) else None
@@ -661,7 +507,7 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
     n_stages = sum(len(FULL_STAGES) if (independent or i == 0) else len(TRACK_STAGES) for i, _ in enumerate(todo))
     bar = _progress_bar(n_stages, progress and bool(todo))
     light: list = []  # what the summary needs of each frame (no meshes)
-    first_shape = None
+    first_shape = ref_iou = None
     state = None
     finished = False
     try:
@@ -670,13 +516,13 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
                 r = _load_frame(out_dir, f, model, meta)
             else:
                 r, used, masks, fitted, doc, st = _fit_frame(capture, f, model, cams, dev, opts,
-                                                            None if independent else state, bar)
+                                                            None if independent else state, bar, ref_iou)
                 r.metrics["total_s"] = float(sum(st.times.values()))
                 if opts["evaluate"]:
                     gt = _ground_truth(capture, f)
                     if gt is not None:
                         t0 = time.perf_counter()
-                        r.metrics["ground_truth"] = evaluate_against(r.vertices, r.faces, r.joints, r.hull_vertices,
+                        r.metrics["ground_truth"] = stages.evaluate_against(r.vertices, r.faces, r.joints, r.hull_vertices,
                                                                      r.hull_faces, gt, int(opts["gt_samples"]))
                         r.metrics["evaluate_s"] = time.perf_counter() - t0
                 if out_dir is not None:
@@ -691,7 +537,7 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
             if not independent:
                 state = (r.shape, r.pose, r.translation)
             if first_shape is None:
-                first_shape = r.shape
+                first_shape, ref_iou = r.shape, r.metrics["mean_iou"]
             light.append(_Light(r.frame, r.shape, r.translation, r.metrics))
             try:
                 yield r

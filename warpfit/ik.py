@@ -6,7 +6,7 @@ canonical joints (``scipy.optimize.least_squares``), as Pishchulin et al. retarg
 section 4). Priors keep the solution anatomical:
 
 - elbows and knees are hinges: one flexion angle about an axis fixed in the rest frame (elbow: the forearm
-  folds forward, knee: the shin folds backward), penalised when it goes past straight the wrong way;
+  folds forward, knee: the shin folds backward), penalised past straight (the wrong way) and past 150 deg;
 - the spine, neck and collar rotations and the twist of shoulders and hips carry a small prior towards rest,
   and twist past ~45 degrees a steep one (a thigh turned round would let the knee fold forwards);
 - the shape coefficient has a prior of one unit per sigma (a few cm of joint error).
@@ -36,7 +36,8 @@ _PRIOR = {"pelvis": 0.0, "spine1": 0.04, "spine2": 0.04, "spine3": 0.04, "neck":
           "left_hip": 0.004, "right_hip": 0.004}
 _TWIST_PRIOR = 0.02  # metres per radian of rotation about the limb's own axis (shoulders, hips)
 _TWIST_LIMIT = (0.8, 0.5)  # past 0.8 rad of twist: 0.5 m per radian (a thigh turned round bends its knee back)
-_HINGE_LIMIT = 0.5  # metres per radian of hinge angle past straight (the wrong way)
+_HINGE_LIMIT = 0.5  # metres per radian of hinge angle past straight (the wrong way) or past full flexion
+_HINGE_MAX = 2.6  # radians (150 degrees): full flexion of an elbow or a knee
 _SHAPE_PRIOR = 0.01  # metres per sigma
 
 
@@ -243,7 +244,8 @@ def init_pose(model, hull_joints: dict, shape=None, *, fit_shape: bool = True, w
         tw = np.stack([V[:, k:k + 3] @ ax for k, ax in twist_slices], axis=1)
         r.append(_TWIST_PRIOR * tw)
         r.append(_TWIST_LIMIT[1] * np.maximum(0.0, np.abs(tw) - _TWIST_LIMIT[0]))
-        r.append(np.stack([_HINGE_LIMIT * np.minimum(0.0, hinge[n]) for n in _HINGES], axis=1))
+        r.append(np.stack([_HINGE_LIMIT * (np.minimum(0.0, hinge[n]) + np.maximum(0.0, hinge[n] - _HINGE_MAX))
+                           for n in _HINGES], axis=1))
         if sk.fit_shape:
             r.append(_SHAPE_PRIOR * a[:, None])
         return np.concatenate(r, axis=1)

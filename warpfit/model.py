@@ -376,7 +376,10 @@ class BodyModel:
         ``tape.backward(...)`` fills their ``.grad``. Returns ``(vertices, joints, canonical)`` as Warp vec3
         arrays of shape (V,), (J,), (16,) for unbatched input, (B, V), (B, J), (B, 16) for batched input.
         """
-        from .ops import skin as ops  # the family module: blend_shapes, regress_points, forward_kinematics, skin
+        import importlib
+
+        # the family module itself (``warpfit.ops.skin`` may be bound to the launcher function)
+        ops = importlib.import_module("warpfit.ops.skin")
         from .runtime import resolve_device, warp
 
         wp = warp()

@@ -101,9 +101,12 @@ class ModelObjective:
 
     model: :class:`~warpfit.model.BodyModel`; cameras/masks at this level (see :class:`~warpfit.objective.Objective`).
     ``value_and_grad(shape (S,), pose (J, 3), translation (3,)) -> (E, (dshape (S,), dpose (J, 3), dtrans (3,)))``.
+    use_graph: replay one evaluation (model + selection + terms + adjoints) as a captured graph (CUDA graph;
+    Warp >= 1.19 also captures on CPU, where it saves little); None = on CUDA devices only. The graph is checked against a plain evaluation once and dropped (with a warning) if capture
+    fails or the values differ.
     """
 
-    def __init__(self, model, cameras, masks, *, device=None, **objective_options):
+    def __init__(self, model, cameras, masks, *, device=None, use_graph=None, **objective_options):
         from .objective import Objective
         from .runtime import resolve_device, warp
 
@@ -117,6 +120,9 @@ class ModelObjective:
         self.pose = wp.zeros(model.num_joints, dtype=wp.vec3, device=dev, requires_grad=True)
         self.translation = wp.zeros(1, dtype=wp.vec3, device=dev, requires_grad=True)
         self.evaluations = 0
+        self.use_graph = bool(self.device.is_cuda if use_graph is None else use_graph)
+        self._graph = None
+        self._graph_keep = None
 
     def _set(self, shape, pose, translation):
         self.shape.assign(np.asarray(shape, np.float32))
@@ -129,12 +135,11 @@ class ModelObjective:
         verts, _, _ = self.model.forward_warp(self.shape, self.pose, self.translation, device=self.device)
         return verts
 
-    def value_and_grad(self, shape, pose, translation, *, frozen: bool = False):
-        """E_smooth and its gradient; ``frozen`` keeps the previous evaluation's selection (for checks)."""
+    def _step(self, frozen: bool):
+        """Launch one evaluation (no host sync). Returns (tape, vertices)."""
         from .runtime import warp
 
         wp = warp()
-        self._set(shape, pose, translation)
         for a in (self.shape, self.pose, self.translation):
             a.grad.zero_()
         self.objective.zero_grad()
@@ -143,17 +148,57 @@ class ModelObjective:
             verts, _, _ = self.model.forward_warp(self.shape, self.pose, self.translation, device=self.device)
         if not frozen:
             self.objective.select(verts)
-            if self.objective.grow_if_needed():
-                self.objective.select(verts)
         with tape:
             self.objective.record(verts)
         tape.backward(self.objective.total)
-        self.evaluations += 1
+        return tape, verts
+
+    def _read(self):
         e = float(self.objective.total.numpy()[0])
         g = (self.shape.grad.numpy().astype(np.float64), self.pose.grad.numpy().astype(np.float64),
              self.translation.grad.numpy().astype(np.float64).reshape(3))
-        tape.reset()
         return e, g
+
+    def _capture(self, e_ref):
+        """Capture a selecting evaluation as a CUDA graph; keep it only if its replay reproduces ``e_ref``."""
+        import warnings
+
+        from .runtime import warp
+
+        wp = warp()
+        try:
+            with wp.ScopedCapture(device=self.device) as cap:
+                keep = self._step(frozen=False)
+            self._graph, self._graph_keep = cap.graph, keep  # arrays made in the capture live with the graph
+            wp.capture_launch(self._graph)
+            e = float(self.objective.total.numpy()[0])
+            if not abs(e - e_ref) <= 1e-4 * abs(e_ref) + 1e-12:
+                raise RuntimeError(f"graph replay gave {e} but plain launches {e_ref}")
+        except Exception as exc:  # capture unsupported here: plain launches from now on
+            warnings.warn(f"ModelObjective: CUDA graph disabled ({exc})", RuntimeWarning, stacklevel=3)
+            self._graph, self._graph_keep, self.use_graph = None, None, False
+
+    def value_and_grad(self, shape, pose, translation, *, frozen: bool = False):
+        """E_smooth and its gradient; ``frozen`` keeps the previous evaluation's selection (for checks)."""
+        from .runtime import warp
+
+        wp = warp()
+        self._set(shape, pose, translation)
+        self.evaluations += 1
+        if self._graph is not None and not frozen:
+            wp.capture_launch(self._graph)
+            if not self.objective.grow_if_needed():
+                return self._read()
+            self._graph, self._graph_keep = None, None  # buffers were reallocated: capture again below
+        tape, verts = self._step(frozen=frozen)
+        if not frozen and self.objective.grow_if_needed():  # outline overflowed: redo with larger buffers
+            tape.reset()
+            tape, verts = self._step(frozen=False)
+        out = self._read()
+        tape.reset()
+        if self.use_graph and not frozen and self._graph is None:
+            self._capture(out[0])
+        return out
 
     def exact(self, shape, pose, translation) -> dict:
         """Exact Eq. 5 and IoU at this level (see :meth:`Objective.exact`)."""

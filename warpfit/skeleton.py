@@ -15,8 +15,9 @@ Steps:
    bone ratios far from the template's and left/right asymmetry), plus up priors (feet low, only hands above
    the head) and a cost for long branches left unexplained. The pelvis is where the feet's path passes
    closest to the head, the trunk joints lie at the template's fractions of the pelvis -> head path, arms
-   hang from the trunk node nearest the thorax (placed from the hand back in template lengths), legs at the
-   template's fractions of their paths;
+   follow their paths from the trunk node nearest the thorax (elbow and wrist placed from the hand back in
+   template lengths; shoulders where the template has them in the body frame of spine and hip line), legs at
+   the template's fractions of their paths;
 6. continuous refinement (``scipy.optimize.minimize``, BFGS with analytic gradient): joints centred (distance
    field gradient), bones at the template's lengths under one scale, left and right limbs equal, bones
    inside, the shoulders' and hips' midpoints at the thorax and pelvis, tips at their extremities. The best
@@ -214,7 +215,8 @@ def extract_skeleton(grid, up=(0.0, 0.0, 1.0), template: Template | None = None,
             x0, _ = orient(emb[0], up)
             x, s, fcost = refine(x0, ls, template, dist, vs, fixed_arms=True)
             xv = search_arms(x, template, s, dist, centres, radii, vs)
-            xv, s, fcost = refine(xv, math.log(s), template, dist, vs)
+            # arms fused with the torso: centring would pull them into it, so they keep the searched place
+            xv, s, fcost = refine(xv, math.log(s), template, dist, vs, fixed_arms=True)
             xv, conf = orient(xv, up)
             cov = coverage(xv, centres, radii, vs)
             # the same labelling cost as the extremity candidates, the hands snapped to graph nodes

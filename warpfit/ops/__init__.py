@@ -20,7 +20,7 @@ from .silhouette import (
     project_vertices,
     select_outline_edges,
 )
-from .skin import blend_shapes, forward_kinematics, regress_points  # noqa: E402  (TODO lead: bind skin once renamed)
+from .skin import blend_shapes, forward_kinematics, regress_points, skin
 
 __all__ = [
     "VoxelGrid", "carve", "DistanceTransform", "SilhouetteCost", "distance_transform", "silhouette_cost",

@@ -194,7 +194,7 @@ class DistanceTransform:
             nc, band = self._nchunks, self.band
             wp.launch(k.edt_chunk_sites, dim=lines * nc, device=dev,
                       inputs=[flat, ls, inside, band, nc, self._first, self._last])
-            wp.launch(k.edt_pixel_fill, dim=self.size, device=dev,
+            wp.launch(k.edt_chunk_fill, dim=lines * nc, device=dev,
                       inputs=[flat, ls, inside, band, nc, self._first, self._last, self._sq[0], self._feat[0], wf])
         elif ls.stride > 1 and not dev.is_cuda:  # one thread per outer block: only for a (serial) CPU
             wp.launch(k.edt_first_pass_sweep, dim=self.size // ls.outer_stride, device=dev,

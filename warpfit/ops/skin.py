@@ -235,16 +235,3 @@ def _joint_csr(skin_indices, skin_weights, num_joints):
            wp.array(ws[order].astype(np.float32), dtype=wp.float32, device=dev))
     skin_weights._warpfit_csr = (skin_indices, num_joints, hit)
     return hit
-
-
-class _CallableModule(type(np)):
-    """``warpfit.ops.skin`` is both this module (once imported, Python binds the submodule to the package
-    attribute, shadowing the lazy export) and the launcher: calling the module calls :func:`skin`."""
-
-    def __call__(self, *args, **kwargs):
-        return skin(*args, **kwargs)
-
-
-import sys as _sys  # noqa: E402
-
-_sys.modules[__name__].__class__ = _CallableModule

@@ -1,0 +1,181 @@
+"""The stages of one frame, as :func:`warpfit.fit` calls them (each wraps the module that does the work).
+
+``clean_masks`` (segmentation clean-up) -> ``stage_hull`` (warpfit.ops.carve + warpfit.hull) ->
+``stage_skeleton`` (warpfit.skeleton) -> ``stage_ik`` (warpfit.ik: every skeleton candidate, chosen by the
+silhouette cost) -> ``stage_optimize`` (warpfit.optimize.fit_frame: shape, then pose + shape; or pose only
+when tracking) -> ``evaluate_against`` (ground truth, when the capture has it).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def jsonable_joints(joints: dict) -> dict:
+    """name -> (3,) array -> name -> [x, y, z] floats (JSON)."""
+    return {k: [float(x) for x in np.asarray(v, np.float64).reshape(3)] for k, v in joints.items()}
+
+
+
+def clean_masks(masks, *, max_hole: float = 0.005, min_blob: float = 0.05) -> np.ndarray:
+    """Segmentation clean-up before carving: holes and specks are what background subtraction adds.
+
+    masks: (K, H, W) 0/1 -> (K, H, W) uint8. Per view: background regions enclosed by the person smaller than
+    ``max_hole`` x the person's area are filled (a hole carves a tunnel through the hull; real gaps such as
+    between an arm and the torso are far larger); foreground pieces smaller than ``min_blob`` x the largest
+    piece are removed (a false-positive blob away from the person). 8-connected foreground.
+    """
+    from scipy import ndimage
+
+    m = np.asarray(masks) != 0
+    out = np.zeros(m.shape, np.uint8)
+    eight = np.ones((3, 3), bool)
+    for k in range(m.shape[0]):
+        fg = m[k]
+        area = int(fg.sum())
+        if area == 0:
+            continue
+        lab, n = ndimage.label(fg, structure=eight)
+        if n > 1:
+            sizes = np.bincount(lab.ravel())[1:]
+            keep = np.flatnonzero(sizes >= min_blob * sizes.max()) + 1
+            fg = np.isin(lab, keep)
+        bg, nb = ndimage.label(~fg)  # 4-connected background: a hole is a region not touching the border
+        if nb > 1:
+            sizes = np.bincount(bg.ravel())
+            border = np.unique(np.concatenate([bg[0], bg[-1], bg[:, 0], bg[:, -1]]))
+            small = sizes <= max_hole * area
+            small[0] = False
+            small[border] = False
+            fg = fg | small[bg]
+        out[k] = fg
+    return out
+
+
+def stage_hull(masks, cameras, opts, device):
+    """Visual hull of one frame: (VoxelGrid, vertices (N, 3) float64 metres, faces (M, 3) int64).
+
+    A voxel must be seen by K - 1 cameras (K for K < 3) unless ``opts["hull_min_views"]`` says otherwise: a
+    ghost volume close to one camera, outside the others' fields of view, would otherwise survive.
+    """
+    from .ops import carve
+
+    k = len(cameras)
+    min_views = opts["hull_min_views"] if opts["hull_min_views"] is not None else (k - 1 if k >= 3 else k)
+    grid = carve(masks, cameras, resolution=int(opts["hull_resolution"]), tolerance=int(opts["hull_tolerance"]),
+                 min_views=int(min_views), device=device)
+    try:
+        import trimesh  # noqa: F401  (the GPU machine has none: then the raw marching-cubes mesh)
+
+        from .hull import hull_mesh
+
+        mesh = hull_mesh(grid, device=device)
+        v, f = mesh.vertices, mesh.faces
+    except ImportError:
+        from .hull import marching_cubes_grid
+
+        v, f = marching_cubes_grid(grid, device=device)
+    return grid, np.asarray(v, np.float64), np.asarray(f, np.int64)
+
+
+def stage_skeleton(grid, up, device):
+    """Template skeleton embedded in the hull (:class:`warpfit.skeleton.SkeletonResult`); up: (3,) or None."""
+    from .skeleton import extract_skeleton
+
+    return extract_skeleton(grid, up=(0.0, 0.0, 1.0) if up is None else up, device=device)
+
+
+def skeleton_doc(skel) -> dict:
+    """hull_skeleton.json content: canonical joints (+ "_meta" when the skeleton module provides it)."""
+    try:
+        from .skeleton import skeleton_to_json
+
+        return skeleton_to_json(skel)
+    except (ImportError, AttributeError, KeyError, TypeError):
+        return jsonable_joints(skeleton_joints(skel))
+
+
+def skeleton_joints(skel) -> dict:
+    """name -> (3,) from what extract_skeleton returns (SkeletonResult.joints or a dict)."""
+    joints = getattr(skel, "joints", skel)
+    return {k: np.asarray(v, np.float64).reshape(3) for k, v in dict(joints).items() if not k.startswith("_")}
+
+
+def stage_ik(model, skel, masks, cameras, device, shape=None):
+    """Pose initialisation from the hull skeleton: IK of every candidate joint set the skeleton offers (its
+    labellings and their left/right mirrors), the one whose body explains the silhouettes best (exact Eq. 5,
+    :func:`warpfit.ik.choose_assignment`). Returns ((shape, pose, translation), info dict)."""
+    from .ik import choose_assignment
+
+    candidates = list(getattr(skel, "candidates", None) or [skeleton_joints(skel)])
+    index, results, scores = choose_assignment(model, candidates, cameras, masks, shape=shape, device=device)
+    r = results[index]
+    params = tuple(np.asarray(x, np.float64).copy() for x in (r.shape, r.pose, r.translation))
+    info = {"candidate": int(index), "candidates": len(candidates), "scores": [float(x) for x in scores],
+            "skeleton_choice": int(getattr(skel, "chosen", 0)), "joint_error_m": float(r.joint_error_m),
+            "joints": {k: np.asarray(v, np.float64) for k, v in candidates[index].items() if k in r.joints}}
+    return params, info
+
+
+def stage_optimize(model, masks, cameras, params, stages, extra: dict, device):
+    """warpfit.optimize.fit_frame over ``stages`` from params = (shape, pose, translation) -> FitResult."""
+    from .optimize import fit_frame
+
+    kwargs = {"stages": stages, "device": device}
+    kwargs.update(extra)
+    return fit_frame(model, cameras, masks, init=tuple(params), **kwargs)
+
+
+def split_history(res, names: dict) -> tuple[dict, dict]:
+    """Per pipeline stage (names: optimiser stage -> pipeline stage) from a FitResult's history:
+    ({stage: {"smooth", "eq5", "level"}} at its last level, {stage: seconds})."""
+    objective, seconds = {}, {}
+    for rec in getattr(res, "history", []):
+        name = names.get(rec.stage, rec.stage)
+        objective[name] = {"smooth": float(rec.smooth_end), "eq5": float(rec.eq5_end), "level": int(rec.level)}
+        seconds[name] = seconds.get(name, 0.0) + float(rec.seconds)
+    return objective, seconds
+
+
+def params_of(res) -> tuple:
+    """(shape (S,), pose (J, 3), translation (3,)) float64 copies of a FitResult."""
+    return (np.asarray(res.shape, np.float64).copy(), np.asarray(res.pose, np.float64).copy(),
+            np.asarray(res.translation, np.float64).copy())
+
+
+def read_gt(root: Path, frame: int):
+    """Ground truth of a capture folder's frame: (vertices, faces, joints dict or None), or None without gt/."""
+    d = Path(root) / "gt" / f"{frame:06d}"
+    if not (d / "body.ply").is_file():
+        return None
+    from .outputs import read_ply
+
+    v, f = read_ply(d / "body.ply")
+    joints = None
+    if (d / "joints.json").is_file():
+        joints = json.loads((d / "joints.json").read_text())
+        joints = joints.get("joints", joints)
+    return v, f, joints
+
+
+def evaluate_against(vertices, faces, joints, hull_v, hull_f, gt, samples: int = 20000) -> dict:
+    """Errors of a fit against ground truth gt = (vertices, faces, joints dict or None); millimetres."""
+    from .metrics import joint_errors, surface_distance, vertex_error
+
+    gv, gf, gj = gt
+    sd = surface_distance(vertices, faces, gv, gf, samples=samples)
+    out = {"surface_mean_mm": 1e3 * sd["mean"], "surface_p95_mm": 1e3 * sd["p95"], "surface_max_mm": 1e3 * sd["max"]}
+    if gj:
+        je = joint_errors(joints, gj)
+        out["joint_mean_mm"] = 1e3 * je["mean"]
+        out["joint_max_mm"] = 1e3 * je["max"]
+    if len(gv) == len(vertices):
+        out["vertex_mean_mm"] = 1e3 * vertex_error(vertices, gv)["mean"]
+    if hull_v is not None and len(hull_f):
+        hd = surface_distance(hull_v, hull_f, gv, gf, samples=samples)
+        out["hull_surface_mean_mm"] = 1e3 * hd["mean"]
+        out["hull_surface_p95_mm"] = 1e3 * hd["p95"]
+    return out
