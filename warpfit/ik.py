@@ -121,8 +121,7 @@ class _Skeleton:
         e[self.height_component] = 1.0
         self.dJ = np.asarray(model.rest_joints(self.base_shape + e), dtype=np.float64) - self.J0_base
         self.fit_shape = fit_shape
-        self.can_idx = np.asarray(model._can_idx)
-        self.can_w = np.asarray(model._can_w)
+        self.can_idx, self.can_w = (np.asarray(a) for a in model.canonical_regressor)
         self.canonical_names = list(model.canonical_names)
         # hinge axes in the rest frame: elbows fold the forearm forward (-y), knees the shin backward (+y)
         self.hinge_axis = {}

@@ -201,6 +201,12 @@ class BodyModel:
         return self._mean[: self.num_vertices].copy()
 
     @property
+    def canonical_regressor(self) -> tuple[np.ndarray, np.ndarray]:
+        """How canonical joints derive from posed skeleton joints: (indices (16, k) int32, weights (16, k) float64),
+        ``canonical[c] = sum_i weights[c, i] * joints[indices[c, i]]`` (thorax is the mean of the two collars)."""
+        return self._can_idx, self._can_w
+
+    @property
     def components(self) -> np.ndarray:
         """(S, V, 3) unit-norm PCA components over the body vertices (multiply by shape_std for metres)."""
         return self._components[:, : self.num_vertices]
