@@ -22,6 +22,7 @@ _EXPORTS = {
     "load_cameras": "cameras",
     "Capture": "capture",
     "fit": "fit",
+    "fit_iter": "fit",
     "ops": None,
 }
 
