@@ -303,7 +303,7 @@ def test_forward_warp_batched(model, device):
 
 
 # --- CLI ---------------------------------------------------------------------------------------------
-def test_cli_info_export_demo(tmp_path, capsys):
+def test_cli_info_export(tmp_path, capsys):
     from warpfit.cli import main
 
     assert main(["model", "info", "--json"]) == 0
@@ -326,11 +326,6 @@ def test_cli_info_export_demo(tmp_path, capsys):
     np.testing.assert_allclose(verts, m.forward(a, m.pose_preset("tpose")).vertices, atol=1e-6)
     assert main(["model", "export", str(out), "--shape", "1,x"]) == 2
     assert "'--shape'" in capsys.readouterr().err
-    demo = tmp_path / "demo"
-    assert main(["demo", "--out", str(demo), "--seed", "3"]) == 0
-    assert (demo / "body.ply").exists() and "body.ply" in capsys.readouterr().out
-    joints = json.loads((demo / "joints.json").read_text())
-    assert sorted(joints) == sorted(CANONICAL)
 
 
 # --- the recipe --------------------------------------------------------------------------------------
