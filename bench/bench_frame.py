@@ -1,9 +1,10 @@
 """A whole frame of ``warpfit.fit`` timed stage by stage, and a tracked walking sequence.
 
 Method: a synthetic capture (``warpfit.synth.make_capture``, fixed seed 1001); one warm-up fit compiles every
-kernel; then ``repeats`` fits of the same frame, each stage timed on the host around calls that return NumPy
-results (so the device is synchronised inside every timed region); median and IQR per stage. Nothing is
-written (``out=None``), so ``outputs`` is only the final rasterization. The sequence part fits a 10-frame
+kernel (and gives the accuracy quoted in the notes); then ``repeats`` fits of the same frame without the
+ground-truth comparison, each stage timed on the host around calls that return NumPy results (so the device
+is synchronised inside every timed region); median and IQR per stage; ``frame/total`` is the wall time of
+``warpfit.fit``. Nothing is written (``out=None``). The sequence part fits a 10-frame
 ``walk`` capture in tracking mode: the first frame runs the whole pipeline, the others track (pose only).
 
 ``python bench/bench_frame.py [--device cuda] [--quick] [--json OUT]``
@@ -27,10 +28,10 @@ else:
 SEED = 1001
 
 
-def _fit(cap, device, frames=None):
+def _fit(cap, device, frames=None, evaluate=True):
     import warpfit
 
-    return warpfit.fit(cap, frames, device=device, progress=False)
+    return warpfit.fit(cap, frames, device=device, progress=False, evaluate=evaluate)
 
 
 def frame_rows(device: str, quick: bool) -> list[dict]:
@@ -38,17 +39,17 @@ def frame_rows(device: str, quick: bool) -> list[dict]:
 
     cams, size, repeats = (4, 256, 1) if quick else (8, 1004, 2)
     cap = make_capture(seed=SEED, cameras=cams, size=size, frames=1, device=device)
-    _fit(cap, device)  # warm-up: kernel compilation, caches
+    warm = _fit(cap, device)  # warm-up (kernel compilation, caches) and the accuracy quoted in the notes
     per_stage: dict[str, list[float]] = {}
     totals = []
     results = None
     for _ in range(repeats):
         t0 = time.perf_counter()
-        results = _fit(cap, device)
+        results = _fit(cap, device, evaluate=False)  # the ground-truth comparison is not part of a frame
         totals.append(time.perf_counter() - t0)
         for k, v in results[0].metrics["timings_s"].items():
             per_stage.setdefault(k, []).append(v)
-    m = results[0].metrics
+    m = warm[0].metrics
     gt = m.get("ground_truth") or {}
     note = (f"{cams} cams x {size} px, seed {SEED}; IoU {m['mean_iou']:.4f}; "
             f"surface {gt.get('surface_mean_mm', float('nan')):.2f} mm")

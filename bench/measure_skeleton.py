@@ -93,7 +93,7 @@ def measure_one(model, template, pose, seed, cameras, size, noise, resolution, s
     cams, masks, gt = capture(model, pose, seed, cameras, size, noise)
     names = list(model.canonical_names)
     t0 = time.perf_counter()
-    # the pipeline's hull (warpfit.fit._stage_hull): seen by >= K-1 cameras, tolerance 0 (1 keeps every
+    # the pipeline's hull (warpfit.pipeline's hull stage): seen by >= K-1 cameras, tolerance 0 (1 keeps every
     # region only one camera carves: far fatter hulls and ghost limbs on noisy masks)
     tol = 0 if tolerance is None else tolerance
     grid = carve(masks, cams, resolution=resolution, tolerance=tol, min_views=cameras - 1 if cameras >= 3 else cameras)

@@ -1,4 +1,4 @@
-"""warpfit.fit: the pipeline's orchestration, its outputs (FORMATS.md), atomic writes, resume, the CLI.
+"""warpfit.pipeline (warpfit.fit): the pipeline's orchestration, its outputs (FORMATS.md), atomic writes, resume, the CLI.
 
 Most tests replace the two expensive stages (pose init, optimiser) by fast deterministic stand-ins computed
 from the synthetic ground truth, so they test what this module does (order of stages, state passed between
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import warpfit
-import warpfit.fit as F
+import warpfit.pipeline as F
 import warpfit.stages as S
 from warpfit import outputs
 from warpfit.errors import InputError
@@ -141,6 +141,23 @@ def test_outputs_exist_and_follow_formats(standin, cap_dir, tmp_path):
     _no_temp_files(out)
 
 
+def test_overlays_lie_over_the_colour_images(standin, synth_cap, tmp_path):
+    import shutil
+
+    cap = tmp_path / "cap"
+    synth_cap.write(cap)
+    for k in range(4):
+        img = np.zeros((160, 160, 3), np.uint8)
+        img[:, :, 1] = 200  # a green scene: the background of the overlay must show it (dimmed)
+        outputs.write_png(cap / "images" / f"cam{k:02d}" / "000000.png", img)
+    shutil.rmtree(cap / "gt")
+    warpfit.fit(cap, "0", device="cpu", out=tmp_path / "out", progress=False, **FAST)
+    over = _read_png_size(tmp_path / "out" / "000000" / "overlay" / "cam00.png")[..., ::-1]  # RGB
+    m = synth_cap.masks[0][0] > 0
+    bg = over[~m]
+    assert np.median(bg[:, 1]) == pytest.approx(200 * 0.55, abs=2) and np.median(bg[:, 0]) < 5
+
+
 def test_without_out_nothing_is_written(standin, synth_cap, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     res = warpfit.fit(synth_cap, [0], device="cpu", progress=False, hull_resolution=64, gt_samples=1000)
@@ -156,9 +173,10 @@ def test_tracking_starts_from_previous_frame_with_one_shape(standin, synth_cap):
     res = warpfit.fit(synth_cap, device="cpu", progress=False, **FAST)
     assert standin["ik"] == [0]  # only the first frame is initialised from its skeleton
     stages = [(k, s) for k, s, _ in standin["opt"]]
-    assert stages == [(0, ("pose", "shape", "pose_shape")), (1, ("pose",)), (2, ("pose",))]
+    # frame 0: the pose alone (coarsest level), then shape and pose + shape; later frames: the pose from the last
+    assert stages == [(0, ("pose",)), (0, ("shape", "pose_shape")), (1, ("pose",)), (2, ("pose",))]
     for i in (1, 2):
-        k, _, start = standin["opt"][i]
+        k, _, start = standin["opt"][i + 1]
         np.testing.assert_array_equal(start[0], res[i - 1].shape)
         np.testing.assert_array_equal(start[1], res[i - 1].pose)
         np.testing.assert_array_equal(start[2], res[i - 1].translation)
@@ -170,7 +188,7 @@ def test_tracking_starts_from_previous_frame_with_one_shape(standin, synth_cap):
 def test_independent_fits_each_frame_on_its_own(standin, synth_cap):
     res = warpfit.fit(synth_cap, "0:2", device="cpu", progress=False, independent=True, **FAST)
     assert standin["ik"] == [0, 1]
-    assert [s for _, s, _ in standin["opt"]] == [("pose", "shape", "pose_shape")] * 2
+    assert [s for _, s, _ in standin["opt"]] == [("pose",), ("shape", "pose_shape")] * 2
     assert all("ik" in r.metrics["timings_s"] and not r.metrics["tracking"] for r in res)
 
 
@@ -185,6 +203,40 @@ def test_fit_iter_streams_and_reports_on_early_stop(standin, cap_dir, tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert [f["frame"] for f in summary["frames"]] == [0]
     assert (out / "report.html").is_file()
+
+
+def test_close_ik_candidates_are_both_aligned_and_the_better_kept(standin, synth_cap, monkeypatch):
+    g = synth_cap.gt[0].params
+    good = (np.zeros(20), np.asarray(g["pose"]), np.asarray(g["translation"]))
+    bad = (np.zeros(20), np.asarray(g["pose"]) + 0.3, np.asarray(g["translation"]))
+    far = (np.zeros(20), np.asarray(g["pose"]) - 0.3, np.asarray(g["translation"]))
+    ranked = [(4, 0.100, bad), (1, 0.120, good), (2, 0.5, far)]  # IK ranks the wrong one first, by a little
+
+    def ik(model, skel, masks, cameras, device, shape=None):
+        return bad, {"candidate": 4, "candidates": 3, "scores": [0.1, 0.12, 0.5], "joints": None, "ranked": ranked}
+
+    starts = []
+
+    def opt(model, masks, cameras, params, stages, extra, device):
+        starts.append((stages, np.asarray(params[1]).copy()))
+        err = float(np.abs(np.asarray(params[1]) - np.asarray(g["pose"])).mean())  # closer to the truth: lower
+        rec = [types.SimpleNamespace(stage=s, level=4, smooth_start=1.0, smooth_end=err, eq5_start=1.0,
+                                     eq5_end=err, seconds=0.0) for s in stages]
+        return types.SimpleNamespace(shape=params[0], pose=params[1], translation=params[2], eq5=err,
+                                     iou=np.full(len(cameras), 0.99), history=rec)
+
+    monkeypatch.setattr(S, "stage_ik", ik)
+    monkeypatch.setattr(S, "stage_optimize", opt)
+    r = warpfit.fit(synth_cap, "0", device="cpu", progress=False, **FAST)[0]
+    assert [st for st, _ in starts] == [("pose",), ("pose",), ("shape", "pose_shape")]  # 'far' is not tried
+    np.testing.assert_array_equal(starts[2][1], good[1])  # the shape fit starts from the better alignment
+    hyps = r.metrics["objective"]["pose"]["hypotheses"]
+    assert [h["candidate"] for h in hyps] == [1, 4]
+    assert r.metrics["objective"]["ik"]["assignment"]["candidate"] == 1
+    # one hypothesis only: no second alignment
+    starts.clear()
+    warpfit.fit(synth_cap, "0", device="cpu", progress=False, hypotheses=1, **FAST)
+    assert [st for st, _ in starts] == [("pose",), ("shape", "pose_shape")]
 
 
 # --- atomic writes and resume --------------------------------------------------------------------------------
@@ -227,7 +279,7 @@ def test_crash_mid_frame_then_resume_gives_identical_results(standin, cap_dir, t
     assert (out / "000001" / "keep.tmp").read_bytes() == b"not ours"
     (out / "000001" / "keep.tmp").unlink()
     assert standin["ik"] == []  # frame 0 was not fitted again
-    assert [k for k, _, _ in standin["opt"]] == [1, 2]
+    assert [k for k, _, _ in standin["opt"]] == [1, 2]  # tracking: one pose-only call per frame
     assert res[0].metrics["resumed"] and not res[1].metrics["resumed"]
     for f in ("000000", "000001", "000002"):
         assert _params_core(out / f / "params.json") == _params_core(ref / f / "params.json")
@@ -337,11 +389,10 @@ def test_real_pipeline_tiny_capture(tmp_path):
     assert (tmp_path / "real" / "report.html").is_file()
 
 
-def test_cli_demo_prints_errors_and_report(standin, tmp_path, capsys):
-    import warpfit.commands.demo as demo
+def test_cli_demo_prints_errors_and_report(standin, tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(F.DEFAULT_OPTIONS, "gt_samples", 1000)  # stand-in fits are far from the truth: slow
+    monkeypatch.setitem(F.DEFAULT_OPTIONS, "hull_resolution", 64)
 
-    if not hasattr(demo, "print_errors"):
-        pytest.skip("warpfit demo is still the model helper's first version")
     from warpfit.cli import main
 
     out = tmp_path / "demo"

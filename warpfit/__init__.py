@@ -21,8 +21,8 @@ _EXPORTS = {
     "Camera": "cameras",
     "load_cameras": "cameras",
     "Capture": "capture",
-    "fit": "fit",
-    "fit_iter": "fit",
+    "fit": "pipeline",
+    "fit_iter": "pipeline",
     "ops": None,
 }
 

@@ -205,7 +205,7 @@ def render_html(summary: dict, overlay_files: dict) -> str:
     parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>warpfit report</title>"
              f"<style>{_CSS}</style></head><body>",
              "<h1>warpfit fit report</h1>",
-             _table(["", ""], [
+             _table(["run", ""], [
                  ["capture", e(str(summary["capture"]))], ["device", e(str(summary["device"]))],
                  ["mode", e(summary["mode"])], ["cameras", e(", ".join(summary["cameras"]))],
                  ["frames", str(summary["totals"]["frames"])],

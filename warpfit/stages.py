@@ -114,9 +114,14 @@ def stage_ik(model, skel, masks, cameras, device, shape=None):
     index, results, scores = choose_assignment(model, candidates, cameras, masks, shape=shape, device=device)
     r = results[index]
     params = tuple(np.asarray(x, np.float64).copy() for x in (r.shape, r.pose, r.translation))
+    order = [int(i) for i in np.argsort(scores)]
     info = {"candidate": int(index), "candidates": len(candidates), "scores": [float(x) for x in scores],
             "skeleton_choice": int(getattr(skel, "chosen", 0)), "joint_error_m": float(r.joint_error_m),
-            "joints": {k: np.asarray(v, np.float64) for k, v in candidates[index].items() if k in r.joints}}
+            "joints": {k: np.asarray(v, np.float64) for k, v in candidates[index].items() if k in r.joints},
+            # every candidate's IK result, best first: (candidate index, Eq. 5 score, (shape, pose, translation))
+            "ranked": [(i, float(scores[i]), tuple(np.asarray(x, np.float64).copy() for x in
+                                                  (results[i].shape, results[i].pose, results[i].translation)))
+                       for i in order]}
     return params, info
 
 

@@ -38,7 +38,8 @@ def print_table(results, file=None) -> None:
     for r in results:
         m = r.metrics
         obj = m.get("objective") or {}
-        last = obj[list(obj)[-1]]["eq5"] if obj else float("nan")
+        last = (obj[list(obj)[-1]].get("eq5") if obj else None)
+        last = float("nan") if last is None else last
         t = m.get("total_s")
         line = (f"{r.frame:>6d} {m['mean_iou']:>8.4f} {min(m['iou'].values()):>7.4f} {last:>9.4g} "
                 f"{(t if t is not None else float('nan')):>7.2f}" + (" (resumed)" if m.get("resumed") else ""))
@@ -52,7 +53,7 @@ def print_table(results, file=None) -> None:
 def run(args) -> int:
     import os
 
-    from ..fit import fit
+    from ..pipeline import fit
 
     options = {}
     if args.hull_resolution is not None:

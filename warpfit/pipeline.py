@@ -30,7 +30,6 @@ import json
 import os
 import sys
 import time
-import types
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,10 +40,11 @@ from . import stages
 from .errors import InputError, WarpfitError
 
 FULL_STAGES = ("masks", "hull", "skeleton", "ik", "pose", "shape", "refine", "outputs")
-# optimiser stages of a first (or independent) frame -> pipeline stage names. The pose alone first: the IK
-# pose from the hull skeleton is some centimetres off, and a shape fitted to a wrong pose bends the body to
-# explain it (on seeds 1001/1004, 8 x 1004: surface error 9.6/12.6 mm -> 6.8/6.2 mm with this first step).
-FIRST_FRAME_FIT = {"pose": "pose", "shape": "shape", "pose_shape": "refine"}
+# optimiser stages of a first (or independent) frame after the pose alone -> pipeline stage names. The pose
+# alone first (at the coarsest level): the IK pose from the hull skeleton is some centimetres off, and a
+# shape fitted to a wrong pose bends the body to explain it (seeds 1001/1004, 8 x 1004: surface error
+# 9.6/12.6 mm -> 6.8/6.2 mm with this first step, at the time it was added).
+FIRST_FRAME_FIT = {"shape": "shape", "pose_shape": "refine"}
 TRACK_STAGES = ("masks", "hull", "skeleton", "track", "outputs")
 FRAME_FILES = ("visual_hull.ply", "hull_skeleton.json", "body.ply", "joints.json", "params.json")
 
@@ -57,6 +57,8 @@ DEFAULT_OPTIONS = {
     "fit_options": None,  # extra keyword arguments of optimize.fit_frame for the shape + refine stages
     "track_options": None,  # ... for the pose-only tracking stage
     "clean_masks": True,  # fill small holes, drop small blobs apart from the person (stages.clean_masks())
+    "hypotheses": 2,  # IK candidates whose pose is aligned to the silhouettes before one is kept ...
+    "hypothesis_ratio": 1.3,  # ... when its IK silhouette score is within this factor of the best one's
     "reinit_drop": 0.03,  # tracked frame whose mean IoU falls this far below the first frame's: re-initialise
     "overlays": True,  # write overlay/<cam>.png
     "overlay_size": 1004,  # longest side of an overlay, pixels
@@ -72,7 +74,8 @@ class FrameResult:
     frame: frame number; vertices: (V, 3) float64 metres, world frame; faces: (F, 3) int32; joints: canonical
     16 joints, name -> (3,) metres; shape: (20,) PCA coefficients (units of sigma); pose: (J, 3) axis-angle
     local rotations (radians), pose[0] the root; translation: (3,) metres; metrics: dict with
-    ``objective`` ({stage: {"smooth": float | None, "eq5": float}}), ``iou`` ({camera: float}),
+    ``objective`` ({stage: {"smooth": E_smooth, "eq5": the paper's Eq. 5 on rasterized masks, "level": the
+    pyramid factor both were taken at}}, stages ik, pose, shape, refine or track), ``iou`` ({camera: float}),
     ``mean_iou``, ``timings_s`` ({stage: seconds}), ``total_s``, ``tracking`` (bool), ``ground_truth``
     (dict or None), ``resumed`` (bool); hull_vertices (N, 3) / hull_faces (M, 3): the visual hull mesh;
     hull_skeleton: name -> (3,) joints extracted from the hull.
@@ -315,20 +318,46 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
 
     if state is None:
         p0, ik_info = st.run("ik", stages.stage_ik, model, skel, masks, cameras, device)
-        # one optimiser call: pose, shape (pose held, the paper's Sec. 5), then pose + shape, coarse to fine;
-        # its history splits the time and the objective values between the pipeline stages
-        if bar is not None:
-            bar.set_description(f"frame {frame:06d} {'fit':<8}")
-        t0 = time.perf_counter()
-        res = stages.stage_optimize(model, masks, cameras, p0, tuple(FIRST_FRAME_FIT), opts["fit_options"], device)
-        wall = time.perf_counter() - t0
-        obj, secs = stages.split_history(res, FIRST_FRAME_FIT)
-        hist = getattr(res, "history", [])
+        # pose alone at the coarsest level, from the best IK candidate and from close runners-up (a left/right or
+        # labelling ambiguity the IK score cannot settle); the lowest Eq. 5 goes on to the shape fit (pose held,
+        # the paper's Sec. 5) and the pose + shape refinement, coarse to fine
+        fit_opts = dict(opts["fit_options"])
+        levels = tuple(fit_opts.pop("pyramid", (4, 2, 1)))
+        ranked = ik_info.get("ranked") or [(ik_info.get("candidate", 0), None, p0)]
+        best_score = ranked[0][1]
+        hyps = [ranked[0]] + [c for c in ranked[1:int(opts["hypotheses"])]
+                              if best_score is not None and c[1] <= best_score * float(opts["hypothesis_ratio"])]
+        shared = {}  # per-level objectives (distance fields, buffers) shared by every call on this frame
+
+        def align():
+            tried = []
+            for cand, score, params0 in hyps:
+                r = stages.stage_optimize(model, masks, cameras, params0, ("pose",),
+                                          {**fit_opts, "pyramid": levels[:1], "objectives": shared}, device)
+                tried.append((float(r.eq5), cand, r))
+            tried.sort(key=lambda x: x[0])
+            return tried
+
+        tried = st.run("pose", align)
+        _, cand, res_pose = tried[0]
+        objective["ik"] = {"smooth": None, "eq5": None, "level": None}
+        hist = getattr(res_pose, "history", [])
         if hist:
             objective["ik"] = {"smooth": float(hist[0].smooth_start), "eq5": float(hist[0].eq5_start),
                                "level": int(hist[0].level)}
+        objective["pose"] = {**stages.split_history(res_pose, {"pose": "pose"})[0].get("pose", {}),
+                             "hypotheses": [{"candidate": c, "eq5": e} for e, c, _ in tried]}
+        if cand != ik_info.get("candidate"):
+            ik_info = {**ik_info, "candidate": cand, "joints": None}
+        if bar is not None:
+            bar.set_description(f"frame {frame:06d} {'shape':<8}")
+        t0 = time.perf_counter()
+        res = stages.stage_optimize(model, masks, cameras, stages.params_of(res_pose), tuple(FIRST_FRAME_FIT),
+                                    {**fit_opts, "pyramid": levels, "objectives": shared}, device)
+        wall = time.perf_counter() - t0
+        obj, secs = stages.split_history(res, FIRST_FRAME_FIT)
         objective.update(obj)
-        objective.setdefault("ik", {})["assignment"] = {k: v for k, v in ik_info.items() if k != "joints"}
+        objective["ik"]["assignment"] = {k: v for k, v in ik_info.items() if k not in ("joints", "ranked")}
         extra = max(0.0, wall - sum(secs.values()))  # set-up outside the stages: count it to the first one
         for i, name in enumerate(dict.fromkeys(FIRST_FRAME_FIT.values())):
             st.times[name] = secs.get(name, 0.0) + (extra if i == 0 else 0.0)
@@ -552,7 +581,8 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
         if finished and out_dir is not None and light:
             from .report import build_summary, write_report
 
-            summary = build_summary(light, capture=str(getattr(capture, "root", None) or "<memory>"),
+            root = getattr(capture, "root", None)
+            summary = build_summary(light, capture=str(Path(root).resolve()) if root is not None else "<memory>",
                                     out=str(out_dir), device=meta["device"], cameras=meta["cameras"], mode=mode,
                                     options=dict(opts), sequence_shape=None if independent else first_shape)
             write_report(out_dir, summary)
@@ -585,14 +615,3 @@ def fit(capture_or_path, frames=None, *, cameras=None, device=None, out=None, re
     """
     return list(fit_iter(capture_or_path, frames, cameras=cameras, device=device, out=out, resume=resume,
                          independent=independent, progress=progress, model=model, **options))
-
-
-class _CallableModule(types.ModuleType):
-    """``warpfit.fit`` is this module's name and the public function's: importing ``warpfit.fit`` (the
-    module) binds the module to the package attribute, so the module itself forwards calls to :func:`fit`."""
-
-    def __call__(self, *args, **kwargs):
-        return fit(*args, **kwargs)
-
-
-sys.modules[__name__].__class__ = _CallableModule
