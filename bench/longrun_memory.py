@@ -33,6 +33,26 @@ def live_warp_arrays() -> tuple[int, int]:
     return len(arrays), sum(int(a.capacity or 0) for a in arrays if getattr(a, "capacity", None))
 
 
+def summarise(samples: list[dict], warmup: int) -> dict:
+    """Growth of the resident-memory baseline: the median RSS of the last 20 frames against the median of the 20
+    frames after the warm-up (a frame that re-initialises from its skeleton has a transient peak that the
+    allocator hands back; the peak is reported too, but a leak is a rising baseline), and live Warp arrays."""
+    import numpy as np
+
+    after = samples[warmup:]
+    early = float(np.median([s["rss_mb"] for s in after[:20]]))
+    late = float(np.median([s["rss_mb"] for s in after[-20:]]))
+    peak = max(s["rss_mb"] for s in after)
+    arrays_growth = after[-1]["warp_arrays"] - after[0]["warp_arrays"]
+    growth = (late - early) / early
+    return {"frames": len(samples), "rss_median_after_warmup_mb": early, "rss_median_last20_mb": late,
+            "rss_baseline_growth_pct": round(100 * growth, 2), "rss_peak_after_warmup_mb": peak,
+            "rss_peak_over_baseline_pct": round(100 * (peak - early) / early, 2),
+            "warp_arrays_after_warmup": after[0]["warp_arrays"], "warp_arrays_last": after[-1]["warp_arrays"],
+            "warp_bytes_after_warmup": after[0]["warp_bytes"], "warp_bytes_last": after[-1]["warp_bytes"],
+            "seconds": samples[-1]["elapsed_s"], "flat": growth <= 0.05 and arrays_growth <= 0}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser()
     p.add_argument("--frames", type=int, default=200)
@@ -68,15 +88,7 @@ def main(argv=None) -> int:
             samples.append(s)
             if i % 10 == 0 or i == a.frames - 1:
                 print(json.dumps(s), file=sys.stderr, flush=True)
-    ref = samples[min(a.warmup_frames, len(samples) - 1)]
-    peak_after = max(s["rss_mb"] for s in samples[a.warmup_frames:]) if len(samples) > a.warmup_frames else ref["rss_mb"]
-    growth = (peak_after - ref["rss_mb"]) / ref["rss_mb"]
-    arrays_growth = samples[-1]["warp_arrays"] - ref["warp_arrays"]
-    verdict = {"frames": len(samples), "rss_after_warmup_mb": ref["rss_mb"], "rss_peak_after_warmup_mb": peak_after,
-               "rss_growth_pct": round(100 * growth, 2), "warp_arrays_after_warmup": ref["warp_arrays"],
-               "warp_arrays_last": samples[-1]["warp_arrays"], "warp_bytes_after_warmup": ref["warp_bytes"],
-               "warp_bytes_last": samples[-1]["warp_bytes"], "seconds": samples[-1]["elapsed_s"],
-               "flat": growth <= 0.05 and arrays_growth <= 0}
+    verdict = summarise(samples, a.warmup_frames)
     print(json.dumps(verdict, indent=1))
     if a.json:
         Path(a.json).write_text(json.dumps({"verdict": verdict, "samples": samples}, indent=1))
