@@ -45,6 +45,22 @@ def is_site(m: Any, zero: Any, inside: int):
     return s != inside
 
 
+@wp.func
+def nearer_site(q: int, prev: int, nxt: int):
+    """Squared distance from q to the nearer of two 1D sites (-1: none) and that site; ties go to ``prev``."""
+    best = EDT_INF
+    src = int(-1)
+    if prev >= 0:
+        best = (q - prev) * (q - prev)
+        src = prev
+    if nxt >= 0:
+        dn = (nxt - q) * (nxt - q)
+        if dn < best:
+            best = dn
+            src = nxt
+    return wp.vec2i(best, src)
+
+
 @wp.kernel
 def edt_first_pass(
     mask: wp.array(dtype=Any),
@@ -322,17 +338,9 @@ def edt_chunk_fill(
         i = base + q * st
         if is_site(mask[i], zero, inside):
             prv = q
-        nx = sq_out[i]
-        best = EDT_INF
-        src = int(-1)
-        if prv >= 0:
-            best = (q - prv) * (q - prv)
-            src = prv
-        if nx >= 0:
-            dn = (nx - q) * (nx - q)
-            if dn < best:
-                best = dn
-                src = nx
+        near = nearer_site(q, prv, sq_out[i])
+        best = near[0]
+        src = near[1]
         sq_out[i] = best
         if with_feat != 0:
             if src >= 0:
@@ -517,17 +525,9 @@ def edt_first_pass_sweep(
             elif q < n - 1:
                 nx = below[i + st]
             below[i] = nx
-            pv = sq_out[i]
-            best = EDT_INF
-            src = int(-1)
-            if pv >= 0:
-                best = (q - pv) * (q - pv)
-                src = pv
-            if nx >= 0:
-                dn = (nx - q) * (nx - q)
-                if dn < best:
-                    best = dn
-                    src = nx
+            near = nearer_site(q, sq_out[i], nx)
+            best = near[0]
+            src = near[1]
             sq_out[i] = best
             if with_feat != 0:
                 if src >= 0:
