@@ -61,6 +61,27 @@ def nearer_site(q: int, prev: int, nxt: int):
     return wp.vec2i(best, src)
 
 
+@wp.func
+def store_envelope_value(
+    i: int,
+    src: int,
+    d: int,
+    final: int,
+    with_feat: int,
+    dist_out: wp.array(dtype=wp.float32),
+    sq_out: wp.array(dtype=wp.int32),
+    feat_in: wp.array(dtype=wp.int32),
+    feat_out: wp.array(dtype=wp.int32),
+):
+    """Write one parabola-pass result: the distance (last pass) or squared distance, and the nearest site."""
+    if final != 0:
+        dist_out[i] = wp.sqrt(float(d))
+    else:
+        sq_out[i] = d
+    if with_feat != 0:
+        feat_out[i] = feat_in[src]
+
+
 @wp.kernel
 def edt_first_pass(
     mask: wp.array(dtype=Any),
@@ -186,13 +207,7 @@ def edt_parabola_pass(
         p = v[base + k * st]
         src = base + p * st
         d = (q - p) * (q - p) + sq_in[src]
-        i = base + q * st
-        if final != 0:
-            dist_out[i] = wp.sqrt(float(d))
-        else:
-            sq_out[i] = d
-        if with_feat != 0:
-            feat_out[i] = feat_in[src]
+        store_envelope_value(base + q * st, src, d, final, with_feat, dist_out, sq_out, feat_in, feat_out)
 
 
 @wp.kernel
@@ -475,13 +490,7 @@ def edt_band_fill(
                 break
         src = base + top * st
         d = (j - top) * (j - top) + sq_in[src]
-        i = base + j * st
-        if final != 0:
-            dist_out[i] = wp.sqrt(float(d))
-        else:
-            sq_out[i] = d
-        if with_feat != 0:
-            feat_out[i] = feat_in[src]
+        store_envelope_value(base + j * st, src, d, final, with_feat, dist_out, sq_out, feat_in, feat_out)
 
 
 @wp.kernel
