@@ -269,16 +269,22 @@ def test_background_subtraction_empty_and_sizes(rng):
         background_subtract(plate, plate[:-1])
 
 
-def test_capture_from_backgrounds(tmp_path, rng):
+def background_capture(tmp_path, rng, image_name):
+    """Two cameras with images/ + background/ plates and no masks/: (capture root, true person masks by camera)."""
     cams = cameras(2, [(160, 120)] * 2)
     root = tmp_path / "cap"
     save_cameras_json(root / "cameras.json", cams)
     truths = {}
     for c in cams:
         img, plate, person, _ = synthetic_scene(rng)
-        write_png(root / "images" / c.name / "000003.png", img)
+        write_png(root / "images" / c.name / image_name, img)
         write_png(root / "background" / f"{c.name}.png", plate)
         truths[c.name] = person
+    return root, truths
+
+
+def test_capture_from_backgrounds(tmp_path, rng):
+    root, truths = background_capture(tmp_path, rng, "000003.png")
     cap = Capture.open(root)
     assert cap.source == "background" and cap.frames == [3] and cap.has_images
     m = cap.masks(3)
@@ -293,15 +299,7 @@ def test_capture_from_backgrounds(tmp_path, rng):
 def test_masks_command(tmp_path, rng):
     from warpfit.cli import main
 
-    cams = cameras(2, [(160, 120)] * 2)
-    root = tmp_path / "cap"
-    save_cameras_json(root / "cameras.json", cams)
-    truths = {}
-    for c in cams:
-        img, plate, person, _ = synthetic_scene(rng)
-        write_png(root / "images" / c.name / "000000.jpg", img)
-        write_png(root / "background" / f"{c.name}.png", plate)
-        truths[c.name] = person
+    root, truths = background_capture(tmp_path, rng, "000000.jpg")
     assert main(["masks", str(root)]) == 0
     cap = Capture.open(root)
     assert cap.source == "masks"
