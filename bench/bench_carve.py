@@ -135,10 +135,8 @@ def run(device: str, quick: bool) -> list[dict]:
     med, iqr, n, how = timed("sat", sat_launch)
     rows.append(_common.row("integral images", "warp", med, iqr, n, f"{note_scene}; {how}"))
 
-    resolutions = [64, 128] if quick and not dev.is_cuda else [128, 256]
-    occ_ref = {}
-    for res in resolutions:
-        g = VoxelGrid.from_bounds(bounds[0], bounds[1], res, multiple=COARSE_FACTOR)
+    def carve_variants(g):
+        """Buffers for grid ``g`` and its two carves: every voxel tested (dense) and coarse-to-fine (c2f)."""
         nx, ny, nz = g.dims
         occ = wp.empty((nz, ny, nx), dtype=wp.uint8, device=dev)
         cells = wp.empty((nz // COARSE_FACTOR, ny // COARSE_FACTOR, nx // COARSE_FACTOR), dtype=wp.uint8, device=dev)
@@ -150,6 +148,13 @@ def run(device: str, quick: bool) -> list[dict]:
             classify_cells(cam_args, active, sat, g, COARSE_FACTOR, out=cells)
             carve_voxels(cam_args, active, sat, g, cells, COARSE_FACTOR, out=occ)
 
+        return occ, cells, dense, c2f
+
+    resolutions = [64, 128] if quick and not dev.is_cuda else [128, 256]
+    occ_ref = {}
+    for res in resolutions:
+        g = VoxelGrid.from_bounds(bounds[0], bounds[1], res, multiple=COARSE_FACTOR)
+        occ, cells, dense, c2f = carve_variants(g)
         med, iqr, n, how = timed("dense", dense)
         dense_occ = occ.numpy()
         rows.append(_common.row(f"carve dense {res}^3", "warp", med, iqr, n,
@@ -168,16 +173,7 @@ def run(device: str, quick: bool) -> list[dict]:
     mid, side = bounds.mean(0), float((bounds[1] - bounds[0]).max())
     g = VoxelGrid.from_bounds(mid - side / 2, mid + side / 2, res_cube, multiple=COARSE_FACTOR)
     nx, ny, nz = g.dims
-    occ = wp.empty((nz, ny, nx), dtype=wp.uint8, device=dev)
-    cells = wp.empty((nz // COARSE_FACTOR, ny // COARSE_FACTOR, nx // COARSE_FACTOR), dtype=wp.uint8, device=dev)
-
-    def dense_cube():
-        carve_voxels(cam_args, active, sat, g, cells, 0, out=occ)
-
-    def c2f_cube():
-        classify_cells(cam_args, active, sat, g, COARSE_FACTOR, out=cells)
-        carve_voxels(cam_args, active, sat, g, cells, COARSE_FACTOR, out=occ)
-
+    _, _, dense_cube, c2f_cube = carve_variants(g)
     for label, fn in (("dense", dense_cube), ("c2f", c2f_cube)):
         med, iqr, n, how = timed(label, fn)
         rows.append(_common.row(f"carve {label} {res_cube}^3 cube", "warp", med, iqr, n,
