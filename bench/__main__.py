@@ -34,6 +34,8 @@ def main(argv=None) -> int:
         except Exception:
             traceback.print_exc()
             failed.append(name)
+        if a.json:  # after every family, so a run cut short keeps what finished
+            _common.write_json(a.json, rows, a.device)
     _common.print_table(rows)
     if a.json:
         _common.write_json(a.json, rows, a.device)

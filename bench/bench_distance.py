@@ -57,7 +57,7 @@ def _scipy_edt(masks):
 def run(device: str, quick: bool) -> list[dict]:
     import warp as wp
 
-    from warpfit.ops.distance import DistanceTransform
+    from warpfit.ops.distance import CUDA_METHOD, DistanceTransform
     from warpfit.runtime import resolve_device, warp
 
     warp()
@@ -73,9 +73,13 @@ def run(device: str, quick: bool) -> list[dict]:
         def err(d):
             return float(np.abs(np.asarray(d, np.float64) - ref).max())
 
-        # --- warp: the preallocated plan, masks already on the device
-        for with_idx in (False, True):
-            plan = DistanceTransform(masks.shape, return_indices=with_idx, device=dev)
+        # --- warp: the preallocated plan, masks already on the device (on CUDA also the candidate methods;
+        # bench/gpu_probe_distance.py compares them in more detail)
+        variants = [(None, False), (None, True)]
+        if dev.is_cuda:
+            variants += [(m, False) for m in ("bands", "tiles", "tilescan") if m != CUDA_METHOD]
+        for method, with_idx in variants:
+            plan = DistanceTransform(masks.shape, return_indices=with_idx, device=dev, method=method or "auto")
             wm = wp.array(masks, dtype=wp.uint8, device=dev)
             plan.run(wm)
             e = err(plan.distance.numpy())
@@ -86,11 +90,14 @@ def run(device: str, quick: bool) -> list[dict]:
             else:
                 med, iqr, n, _ = _common.time_fn(lambda: plan.run(wm), device=dev.alias, repeats=repeats)
                 how = "single-threaded Warp CPU"
-            rows.append(_common.row(name, "warp+indices" if with_idx else "warp", med, iqr, n,
-                                    f"{how}; fill {fill:.2f}; max err vs scipy {e:.2e} px", device=dev.alias))
+            impl = ("warp+indices" if with_idx else "warp") + (f" method={method}" if method else "")
+            rows.append(_common.row(name, impl, med, iqr, n,
+                                    f"{how}; method {plan.method}; fill {fill:.2f}; max err vs scipy {e:.2e} px",
+                                    device=dev.alias))
 
         # --- SciPy, single-threaded, per mask
-        med, iqr, n, _ = _common.time_fn(lambda: _scipy_edt(masks), repeats=max(3, repeats // 3 if dev.is_cuda else repeats))
+        med, iqr, n, _ = _common.time_fn(lambda: _scipy_edt(masks),
+                                          repeats=max(3, repeats // 3 if dev.is_cuda else repeats))
         rows.append(_common.row(name, "scipy.ndimage", med, iqr, n, "distance_transform_edt per mask", device="host"))
 
         # --- OpenCV, per mask (exact EDT with DIST_MASK_PRECISE)

@@ -3,11 +3,13 @@
 Cases: batch 1 and 64 bodies (13 380 vertices, 22 joints, 20 shape coefficients), random shapes and poses.
 Implementations in the same run:
 
-- ``warp``: ``BodyModel.forward_warp`` on Warp arrays already on the device (five launches, outputs
-  allocated per call, as the fitter calls it); ``warp-graph`` (CUDA only): the same captured in a CUDA graph.
+- ``warp``: ``BodyModel.forward_warp`` on Warp arrays already on the device (the default launch sequence,
+  ``warpfit.ops.skin.BODY_PATH``; outputs allocated per call, as the fitter calls it); ``warp-graph`` (CUDA
+  only): the same captured in a CUDA graph. ``warp-staged`` / ``warp-fused``: the other sequence of the two
+  (staged: five launches; fused: ``ops.posed_body``, two), the same way.
 - ``warp`` fwd+bwd: the same under ``wp.Tape`` plus ``tape.backward`` seeded with a random vertex gradient
-  (gradients w.r.t. shape, pose, translation), then ``tape.zero``; ``warp-autoadj``: the same with Warp's
-  automatic adjoints instead of the hand-written ones (``warpfit.ops.skin.CUSTOM_ADJOINTS = False``).
+  (gradients w.r.t. shape, pose, translation), then ``tape.zero``; ``warp-autoadj``: the staged sequence with
+  Warp's automatic adjoints instead of the hand-written ones (``warpfit.ops.skin.CUSTOM_ADJOINTS = False``).
 - ``numpy-ref``: ``tests/ref_skin.lbs`` (smplx step order, float64, 4x4 transforms, dense weights).
 - ``numpy-model``: ``BodyModel.forward`` (float64 NumPy, sparse top-4 weights), looped over the batch.
 - ``numpy-fd`` (batch 1, not quick): the gradient without autodiff, by central differences of ``numpy-model``
@@ -55,6 +57,12 @@ def run(device: str, quick: bool) -> list[dict]:
     comps64 = model._comps_scaled
     rows = []
     repeats = 5 if quick else 20
+    import importlib
+
+    skin_ops = importlib.import_module("warpfit.ops.skin")  # the module, not the launcher
+    default_path = skin_ops.BODY_PATH
+    other = "fused" if default_path == "staged" else "staged"
+    paths = [(default_path, "warp"), (other, "warp-" + other)]
     for B in (1, 64):
         rng = np.random.default_rng(B)
         a = rng.normal(size=(B, S))
@@ -70,11 +78,16 @@ def run(device: str, quick: bool) -> list[dict]:
         def fwd():
             model.forward_warp(sh, po, tr, dev)
 
-        med, iqr, n, _ = _common.time_fn(fwd, device=dev, warmup=3, repeats=repeats)
-        rows.append(_common.row(name, "warp", med, iqr, n, nb))
-        if dev.is_cuda:
-            med, iqr, s = _common.time_cuda_graph(fwd, device=dev, repeats=repeats)
-            rows.append(_common.row(name, "warp-graph", med, iqr, len(s), nb))
+        for path, impl in paths:
+            skin_ops.BODY_PATH = path
+            try:
+                med, iqr, n, _ = _common.time_fn(fwd, device=dev, warmup=3, repeats=repeats)
+                rows.append(_common.row(name, impl, med, iqr, n, nb))
+                if dev.is_cuda:
+                    med, iqr, s = _common.time_cuda_graph(fwd, device=dev, repeats=repeats)
+                    rows.append(_common.row(name, impl + "-graph", med, iqr, len(s), nb))
+            finally:
+                skin_ops.BODY_PATH = default_path
 
         # accuracy of the kernels vs the float64 reference, recorded in the notes
         v_ref, _ = ref.lbs(a, p, t, mean64, comps64, model._reg_idx, model._reg_w, model.parents,
@@ -106,14 +119,12 @@ def run(device: str, quick: bool) -> list[dict]:
             tape.zero()
             tape.reset()
 
-        import importlib
-
-        skin_ops = importlib.import_module("warpfit.ops.skin")  # the module, not the launcher
-
-        for custom, impl in ((True, "warp"), (False, "warp-autoadj")):
+        for (path, impl), custom in [(pi, True) for pi in paths] + [(("staged", "warp-autoadj"), False)]:
             skin_ops.CUSTOM_ADJOINTS = custom
+            skin_ops.BODY_PATH = path
             try:
-                note = "hand-written adjoints" if custom else "Warp's automatic adjoints (atomics per vertex)"
+                note = (f"{path} launch sequence, hand-written adjoints" if custom
+                        else "staged, Warp's automatic adjoints (atomics per vertex)")
                 med, iqr, n, _ = _common.time_fn(fwd_bwd, device=dev, warmup=3, repeats=repeats)
                 rows.append(_common.row(name, impl, med, iqr, n,
                                         f"{nb}; grads w.r.t. shape, pose, translation; {note}"))
@@ -125,6 +136,7 @@ def run(device: str, quick: bool) -> list[dict]:
                         rows.append(_common.row(name, impl + "-graph", float("nan"), 0.0, 0, f"capture failed: {exc}"))
             finally:
                 skin_ops.CUSTOM_ADJOINTS = True
+                skin_ops.BODY_PATH = default_path
         if B == 1 and not quick:
             c = seed.numpy().astype(np.float64)[0]
             eps = 1e-6

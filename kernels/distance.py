@@ -272,6 +272,15 @@ def silhouette_row_sums(
 # and latency-bound, so each line is cut into bands of ``band`` elements, one thread per (band, line).
 
 
+@wp.func
+def chunk_slot(line: int, c: int, nlines: int, nchunks: int, line_fastest: int):
+    """Index of (line, chunk) in the chunk summaries and the thread grid: line-major, or chunk-major when
+    ``line_fastest`` (adjacent threads on adjacent lines: coalesced along a strided axis)."""
+    if line_fastest != 0:
+        return c * nlines + line
+    return line * nchunks + c
+
+
 @wp.kernel
 def edt_chunk_sites(
     mask: wp.array(dtype=Any),
@@ -279,26 +288,69 @@ def edt_chunk_sites(
     inside: int,
     chunk: int,
     nchunks: int,
+    nlines: int,
+    line_fastest: int,
     first: wp.array(dtype=wp.int32),
     last: wp.array(dtype=wp.int32),
+    with_bits: int,
+    bits: wp.array(dtype=wp.uint32),
 ):
-    """Per (line, chunk): positions of the first and last site inside the chunk (-1 if none)."""
+    """Per (line, chunk): positions of the first and last site inside the chunk (-1 if none), at
+    ``chunk_slot``; with ``with_bits`` (chunk <= 32) also the chunk's sites as a bit mask (bit q - q0)."""
     t = wp.tid()
     line = t / nchunks
     c = t % nchunks
+    if line_fastest != 0:
+        line = t % nlines
+        c = t / nlines
     base = line_base(ls, line)
     zero = mask.dtype(0)
     q0 = c * chunk
     q1 = wp.min(q0 + chunk, ls.length)
     f = int(-1)
     l = int(-1)
-    for q in range(q0, q1):
-        if is_site(mask[base + q * ls.stride], zero, inside):
-            if f < 0:
-                f = q
-            l = q
+    bm = wp.uint32(0)
+    st = ls.stride
+    last_q = q1 - 1
+    # 4 loads in flight per step (clamped to the chunk, the extras masked off): the loop is latency-bound
+    for g in range(0, q1 - q0, 4):
+        q = q0 + g
+        s0 = is_site(mask[base + q * st], zero, inside)
+        s1 = is_site(mask[base + wp.min(q + 1, last_q) * st], zero, inside) and q + 1 <= last_q
+        s2 = is_site(mask[base + wp.min(q + 2, last_q) * st], zero, inside) and q + 2 <= last_q
+        s3 = is_site(mask[base + wp.min(q + 3, last_q) * st], zero, inside) and q + 3 <= last_q
+        for k in range(4):
+            hit = s0
+            if k == 1:
+                hit = s1
+            elif k == 2:
+                hit = s2
+            elif k == 3:
+                hit = s3
+            if hit:
+                if f < 0:
+                    f = q + k
+                l = q + k
+                bm = bm | (wp.uint32(1) << wp.uint32(g + k))
     first[t] = f
     last[t] = l
+    if with_bits != 0:
+        bits[t] = bm
+
+
+@wp.func
+def store_line_dist(a: wp.array(dtype=wp.int32), i: int, q: int, best: int, src: int):
+    """1D-pass result as a squared distance (EDT_INF if no site)."""
+    a[i] = best
+
+
+@wp.func
+def store_line_dist(a: wp.array(dtype=wp.int16), i: int, q: int, best: int, src: int):
+    """1D-pass result as the distance itself, int16 (sides <= 4096), -1 if no site: half the int32 traffic."""
+    if src >= 0:
+        a[i] = wp.int16(wp.abs(q - src))
+    else:
+        a[i] = wp.int16(-1)
 
 
 @wp.kernel
@@ -308,26 +360,31 @@ def edt_chunk_fill(
     inside: int,
     chunk: int,
     nchunks: int,
+    nlines: int,
+    line_fastest: int,
     first: wp.array(dtype=wp.int32),
     last: wp.array(dtype=wp.int32),
-    sq_out: wp.array(dtype=wp.int32),
+    sq_out: wp.array(dtype=Any),
     feat_out: wp.array(dtype=wp.int32),
     with_feat: int,
 ):
-    """1D pass, banded: the nearest site left/right of the chunk comes from the chunk summaries."""
+    """1D pass, banded: the nearest site left/right of the chunk comes from the chunk summaries. ``sq_out``
+    int32 gets squared distances, int16 the distances (:func:`store_line_dist`)."""
     t = wp.tid()
     line = t / nchunks
     c = t % nchunks
+    if line_fastest != 0:
+        line = t % nlines
+        c = t / nlines
     base = line_base(ls, line)
     st = ls.stride
     zero = mask.dtype(0)
     q0 = c * chunk
     q1 = wp.min(q0 + chunk, ls.length)
-    row0 = line * nchunks
     left = int(-1)
     cc = c - 1
     while cc >= 0:
-        l = last[row0 + cc]
+        l = last[chunk_slot(line, cc, nlines, nchunks, line_fastest)]
         if l >= 0:
             left = l
             break
@@ -335,33 +392,98 @@ def edt_chunk_fill(
     right = int(-1)
     cc = c + 1
     while cc < nchunks:
-        f = first[row0 + cc]
+        f = first[chunk_slot(line, cc, nlines, nchunks, line_fastest)]
         if f >= 0:
             right = f
             break
         cc += 1
-    # backward: the next site at or after q, parked in sq_out as a position
+    # backward: the next site at or after q, parked in sq_out as a position (fits int16 too)
     nxt = right
     for r in range(q1 - q0):
         q = q1 - 1 - r
         i = base + q * st
         if is_site(mask[i], zero, inside):
             nxt = q
-        sq_out[i] = nxt
+        sq_out[i] = sq_out.dtype(nxt)
     prv = left
     for q in range(q0, q1):
         i = base + q * st
         if is_site(mask[i], zero, inside):
             prv = q
-        near = nearer_site(q, prv, sq_out[i])
-        best = near[0]
+        near = nearer_site(q, prv, int(sq_out[i]))
         src = near[1]
-        sq_out[i] = best
+        store_line_dist(sq_out, i, q, near[0], src)
         if with_feat != 0:
             if src >= 0:
                 feat_out[i] = base + src * st
             else:
                 feat_out[i] = -1
+
+
+@wp.kernel
+def edt_chunk_fill_bits(
+    ls: LineSet,
+    chunk: int,
+    nchunks: int,
+    nlines: int,
+    first: wp.array(dtype=wp.int32),
+    last: wp.array(dtype=wp.int32),
+    bits: wp.array(dtype=wp.uint32),
+    sq_out: wp.array(dtype=Any),
+    feat_out: wp.array(dtype=wp.int32),
+    with_feat: int,
+):
+    """1D pass from the chunk summaries alone (chunk <= 32, chunk-major threads as ``line_fastest``): the
+    sites come from the chunk's bit mask, so the mask is not read again and each output is stored once, with
+    no read-back (a gap between two sites is filled when its right site is reached)."""
+    t = wp.tid()
+    line = t % nlines
+    c = t / nlines
+    base = line_base(ls, line)
+    st = ls.stride
+    q0 = c * chunk
+    q1 = wp.min(q0 + chunk, ls.length)
+    left = int(-1)
+    cc = c - 1
+    while cc >= 0:
+        l = last[cc * nlines + line]
+        if l >= 0:
+            left = l
+            break
+        cc -= 1
+    right = int(-1)
+    cc = c + 1
+    while cc < nchunks:
+        f = first[cc * nlines + line]
+        if f >= 0:
+            right = f
+            break
+        cc += 1
+    bm = bits[t]
+    prv = left
+    gap = q0
+    for q in range(q0, q1 + 1):
+        site = False
+        nxt = right
+        if q < q1:
+            site = ((bm >> wp.uint32(q - q0)) & wp.uint32(1)) != wp.uint32(0)
+            nxt = q
+        if site or q == q1:
+            for j in range(gap, q):
+                near = nearer_site(j, prv, nxt)
+                src = near[1]
+                store_line_dist(sq_out, base + j * st, j, near[0], src)
+                if with_feat != 0:
+                    if src >= 0:
+                        feat_out[base + j * st] = base + src * st
+                    else:
+                        feat_out[base + j * st] = -1
+            if site:
+                store_line_dist(sq_out, base + q * st, q, 0, q)
+                if with_feat != 0:
+                    feat_out[base + q * st] = base + q * st
+                prv = q
+                gap = q + 1
 
 
 @wp.kernel
@@ -544,3 +666,223 @@ def edt_first_pass_sweep(
                 else:
                     feat_out[i] = -1
 
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Shared-memory line pass ("tiles"): the last parabola pass, along the contiguous axis, with the whole line of
+# previous-pass values in a shared-memory tile and one thread block per line. The band-start searches and the
+# per-band envelopes then read shared memory instead of walking global memory serially.
+
+TILE_LINE = wp.constant(1024)  # longest line edt_line_tile holds (a tile shape is compile-time)
+TILE_ROWS = wp.constant(2)  # lines per block: 2 x 32 threads, so all lines of 8 x 1004^2 are resident at once
+TILE_ELEMS = wp.constant(2048)  # TILE_ROWS * TILE_LINE
+TILE_KSLOTS = wp.constant(257)  # band-start argmins per line: bands of >= 4 elements on a 1024 line, + 1
+TILE_KALL = wp.constant(514)  # TILE_ROWS * TILE_KSLOTS
+
+
+@wp.func
+def line_value(v: wp.int16):
+    """Squared 1D distance from an int16 distance (-1: no site on the line -> EDT_INF)."""
+    if v < wp.int16(0):
+        return EDT_INF
+    return int(v) * int(v)
+
+
+@wp.func
+def line_value(v: wp.int32):
+    """Squared distance as stored (EDT_INF: none)."""
+    return int(v)
+
+
+@wp.func
+def argmin_update(fp: int, p: int, q: int, best: int, arg: int, ties_left: int):
+    """Fold candidate site p (value fp, EDT_INF: none) for query q into (best, arg); ties go to the
+    smaller position (``ties_left``: p is left of every position seen so far)."""
+    if fp != EDT_INF:
+        val = fp + (q - p) * (q - p)
+        if arg < 0 or val < best or (ties_left != 0 and val == best):
+            return wp.vec2i(val, p)
+    return wp.vec2i(best, arg)
+
+
+@wp.kernel
+def edt_line_tile(
+    sq_in: wp.array(dtype=Any),
+    feat_in: wp.array(dtype=wp.int32),
+    n: int,
+    nlines: int,
+    band: int,
+    scan: int,
+    with_feat: int,
+    prev: wp.array(dtype=wp.int32),
+    zn: wp.array(dtype=wp.int32),
+    zd: wp.array(dtype=wp.int32),
+    feat_out: wp.array(dtype=wp.int32),
+    dist_out: wp.array(dtype=wp.float32),
+):
+    """Final parabola pass over contiguous lines of ``n <= TILE_LINE`` elements (launch_tiled; a block holds
+    TILE_ROWS consecutive lines in one shared tile). ``sq_in``: int32 squared distances or int16 distances of
+    the previous pass (:func:`line_value`).
+
+    Phase 1: the leftmost argmin at every band start ``b * band`` and at ``n - 1`` by an outward search in
+    shared memory (as :func:`edt_band_argmin`, 4 distances per step for memory-level parallelism), gathered in a
+    shared tile. Phase 2, per band ``[a, e)``, over the sites between its two boundary argmins (the leftmost
+    argmin is monotone): ``scan == 0``: FH with the linked-list stack in global scratch ``prev, zn, zd``
+    (as :func:`edt_band_fill`; disjoint per band); ``scan == 1``: a direct scan per query from the previous
+    query's argmin, stopped once ``(p - j)^2`` exceeds the best value (shared memory only, no stack).
+    Writes ``dist_out`` (float32, inf if no site) and the feature ``feat_in[argmin]``."""
+    blk, lane = wp.tid()
+    line0 = blk * TILE_ROWS
+    f = wp.tile_load(sq_in, shape=TILE_ELEMS, offset=line0 * n, storage="shared")
+    ks = wp.tile_full(shape=TILE_KALL, value=int(-1), dtype=int, storage="shared")
+    nb = (n + band - 1) / band
+    bd = wp.block_dim()
+    nk = TILE_ROWS * (nb + 1)
+    j0 = int(0)
+    while j0 < nk:  # block-uniform loop: every thread reaches the cooperative scatter
+        item = j0 + lane
+        r = item / (nb + 1)
+        b = item % (nb + 1)
+        arg = int(-1)
+        ok = item < nk and line0 + r < nlines
+        if ok:
+            t0 = r * n  # this line inside the tile
+            a = wp.min(b * band, n - 1)
+            best = EDT_INF
+            d = int(0)
+            while True:
+                if arg >= 0 and d * d > best:
+                    break
+                if a - d < 0 and a + d >= n:
+                    break
+                pl0 = a - d
+                pl1 = a - d - 1
+                pl2 = a - d - 2
+                pl3 = a - d - 3
+                pr0 = a + d
+                pr1 = a + d + 1
+                pr2 = a + d + 2
+                pr3 = a + d + 3
+                # all loads first (independent), then the folds in order: distance d left, d right, d+1 ...
+                vl0 = line_value(f[t0 + wp.max(pl0, 0)])
+                vl1 = line_value(f[t0 + wp.max(pl1, 0)])
+                vl2 = line_value(f[t0 + wp.max(pl2, 0)])
+                vl3 = line_value(f[t0 + wp.max(pl3, 0)])
+                vr0 = line_value(f[t0 + wp.min(pr0, n - 1)])
+                vr1 = line_value(f[t0 + wp.min(pr1, n - 1)])
+                vr2 = line_value(f[t0 + wp.min(pr2, n - 1)])
+                vr3 = line_value(f[t0 + wp.min(pr3, n - 1)])
+                if pl0 < 0:
+                    vl0 = EDT_INF
+                if pl1 < 0:
+                    vl1 = EDT_INF
+                if pl2 < 0:
+                    vl2 = EDT_INF
+                if pl3 < 0:
+                    vl3 = EDT_INF
+                if pr0 >= n or d == 0:
+                    vr0 = EDT_INF
+                if pr1 >= n:
+                    vr1 = EDT_INF
+                if pr2 >= n:
+                    vr2 = EDT_INF
+                if pr3 >= n:
+                    vr3 = EDT_INF
+                u = argmin_update(vl0, pl0, a, best, arg, 1)
+                u = argmin_update(vr0, pr0, a, u[0], u[1], 0)
+                u = argmin_update(vl1, pl1, a, u[0], u[1], 1)
+                u = argmin_update(vr1, pr1, a, u[0], u[1], 0)
+                u = argmin_update(vl2, pl2, a, u[0], u[1], 1)
+                u = argmin_update(vr2, pr2, a, u[0], u[1], 0)
+                u = argmin_update(vl3, pl3, a, u[0], u[1], 1)
+                u = argmin_update(vr3, pr3, a, u[0], u[1], 0)
+                best = u[0]
+                arg = u[1]
+                d += 4
+        wp.tile_scatter_masked(ks, r * TILE_KSLOTS + b, arg, ok)
+        j0 += bd
+    # phase 2 in lock-step over the queries of a band (block-uniform loops): each result goes through the
+    # shared tile ``out`` so the distances leave the block as coalesced stores, not one line per thread
+    out = wp.tile_empty(shape=TILE_ELEMS, dtype=float, storage="shared")
+    nq = TILE_ROWS * nb
+    j0 = int(0)
+    while j0 < nq:
+        item = j0 + lane
+        r = item / nb
+        b = item % nb
+        valid = item < nq and line0 + r < nlines
+        t0 = r * n
+        base = (line0 + r) * n
+        a = b * band
+        e = wp.min(a + band, n)
+        lo = int(-1)
+        hi = int(-1)
+        if valid:
+            lo = ks[r * TILE_KSLOTS + b]
+            hi = ks[r * TILE_KSLOTS + b + 1]
+        bottom = lo
+        top = int(lo)
+        cur = int(lo)
+        if valid and lo >= 0 and scan == 0:
+            # FH over the sites (lo, hi]: linked-list stack at the sites' own slots of prev / zn / zd
+            for q in range(lo + 1, hi + 1):
+                fq = line_value(f[t0 + q])
+                if fq == EDT_INF:
+                    continue
+                num = int(0)
+                den = int(0)
+                while True:
+                    p = top
+                    sp = base + p
+                    num = (fq - line_value(f[t0 + p])) + (q - p) * (q + p)
+                    den = 2 * (q - p)
+                    pop = False
+                    if p != bottom:
+                        if wp.int64(num) * wp.int64(zd[sp]) <= wp.int64(zn[sp]) * wp.int64(den):
+                            pop = True
+                    if pop:
+                        top = prev[sp]
+                    else:
+                        break
+                sq_ = base + q
+                prev[sq_] = top
+                zn[sq_] = num
+                zd[sq_] = den
+                top = q
+        for s in range(band):
+            has = valid and s < e - a
+            j = a + s  # scan: left to right from the previous argmin
+            if scan == 0:
+                j = e - 1 - s  # FH: right to left, popping the stack
+            val = float(wp.inf)
+            arg = int(-1)
+            if has and lo >= 0:
+                if scan != 0:
+                    best = EDT_INF
+                    for p in range(cur, hi + 1):
+                        if arg >= 0 and p > j and (p - j) * (p - j) > best:
+                            break
+                        u = argmin_update(line_value(f[t0 + p]), p, j, best, arg, 0)
+                        best = u[0]
+                        arg = u[1]
+                    cur = arg
+                    val = wp.sqrt(float(best))
+                else:
+                    while top != bottom:
+                        sp = base + top
+                        if wp.int64(zn[sp]) > wp.int64(j) * wp.int64(zd[sp]):
+                            top = prev[sp]
+                        else:
+                            break
+                    arg = top
+                    val = wp.sqrt(float((j - top) * (j - top) + line_value(f[t0 + top])))
+            wp.tile_scatter_masked(out, t0 + j, val, has)
+            if has and with_feat != 0:
+                if arg >= 0:
+                    feat_out[base + j] = feat_in[base + arg]
+                else:
+                    feat_out[base + j] = -1
+        j0 += bd
+    count = wp.min(TILE_ROWS, nlines - line0) * n
+    for i in range(lane, count, bd):
+        dist_out[line0 * n + i] = out[i]

@@ -270,7 +270,8 @@ def match_contour_points(
     half_length: wp.array(dtype=float),
     match: wp.array2d(dtype=wp.int32),
 ):
-    """match[k, i] = the outline edge (mesh edge id) nearest to observed contour point i of camera k, or -1.
+    """match[k, i] = the outline edge (mesh edge id) nearest to observed contour point i of camera k, or -1;
+    of equally near edges the smallest id, so the result does not depend on the order of edges in a cell.
 
     Exact nearest segment by a ring search over the binned outline: rings of cells around the point's cell
     are visited outward until no unvisited cell can hold a closer segment (a segment within distance d has
@@ -311,7 +312,9 @@ def match_contour_points(
                     for q in range(n):
                         e = binned[s0 + q]
                         d2 = point_segment_distance_sq(p, uv[base + edges[e, 0]], uv[base + edges[e, 1]])
-                        if d2 < best:
+                        # ties (a point nearest to a vertex two outline edges share) go to the smaller edge
+                        # id: the order inside a cell comes from atomics, so on a GPU it changes run to run
+                        if d2 < best or (d2 == best and e < best_e):
                             best = d2
                             best_e = e
                 x += step

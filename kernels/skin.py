@@ -168,3 +168,273 @@ def skin_adjoint_joints_kernel(
     wp.atomic_add(adj_positions, b, j, a_pos)
     # d/dJ of R (v - J) summed over the joint's vertices: -R^T sum(w g)
     wp.atomic_add(adj_rest_joints, b, j, -(wp.transpose(rotations[b, j]) * a_pos))
+
+
+# --- fused path (warpfit.ops.skin.posed_body): 2 forward launches, 2 backward launches -----------------------
+# The joints are linear in the shape coefficients, so they come from a pre-regressed mean and components
+# (J_j = joint_mean[j] + sum_s shape_s joint_components[s, j]) and need no pass over the vertices. Forward
+# kinematics runs one thread per (body, joint), each walking its own ancestor chain (depth <= 8 for the body
+# model) instead of one thread per body through the whole chain. The backward reduces per-(entry = vertex,
+# joint) adjoints in thread blocks (Warp tiles) before one atomic add per block, and the chain adjoint is in
+# closed form per joint (subtree sums), so neither backward kernel is serial.
+
+# per-joint backward accumulator: [0:9] sum w g x^T (x the vertex moved by the joint, row-major), [9:12] sum w g,
+# [12:32] shape-coefficient adjoint (only the root row's is used: every entry is in the root's subtree)
+vec32 = wp.types.vector(length=32, dtype=wp.float32)
+SHAPE_SLOTS = wp.constant(20)  # most shape coefficients the fused path handles (slots 12..31 of vec32)
+
+
+@wp.func
+def axis_angle_vjp(r: wp.vec3, adj: wp.mat33):
+    """Adjoint of :func:`axis_angle_to_matrix`: ``d<adj, R(r)>/dr`` (same branch as the forward).
+
+    ``R = I + a K + c K^2`` with ``K = skew(r)``, ``<K, M> = vee(M - M^T) . r`` and ``K^2 = r r^T - t^2 I``, so
+    ``d/dr = a vee(M - M^T) + c ((M + M^T) r - 2 tr(M) r) + 2 r (a' <K, M> + c' <K^2, M>)`` with ``a' = da/dt^2``,
+    ``c' = dc/dt^2`` (series below t = 0.1 to avoid the cancellation of the closed forms)."""
+    t2 = wp.dot(r, r)
+    a = float(0.0)
+    c = float(0.0)
+    da = float(0.0)
+    dc = float(0.0)
+    if t2 < 1.0e-6:
+        a = 1.0 - t2 / 6.0
+        c = 0.5 - t2 / 24.0
+        da = -1.0 / 6.0
+        dc = -1.0 / 24.0
+    else:
+        t = wp.sqrt(t2)
+        s = wp.sin(0.5 * t)
+        a = wp.sin(t) / t
+        c = 2.0 * s * s / t2
+        if t2 < 1.0e-2:
+            da = -1.0 / 6.0 + t2 / 60.0 - t2 * t2 / 1680.0
+            dc = -1.0 / 24.0 + t2 / 360.0 - t2 * t2 / 13440.0
+        else:
+            da = (wp.cos(t) - a) / (2.0 * t2)
+            dc = (a - 2.0 * c) / (2.0 * t2)
+    m = adj
+    k = wp.skew(r)
+    kk = k * k
+    vee = wp.vec3(m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1])
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    sym = (m + wp.transpose(m)) * r
+    return a * vee + c * (sym - 2.0 * tr * r) + 2.0 * (da * wp.ddot(k, m) + dc * wp.ddot(kk, m)) * r
+
+
+@wp.func
+def regressed_joint(
+    shape: wp.array2d(dtype=float), joint_mean: wp.array(dtype=wp.vec3),
+    joint_components: wp.array2d(dtype=wp.vec3), b: int, j: int,
+):
+    """Rest position of joint ``j`` of body ``b``: the regression of the blended vertices, in closed form."""
+    v = joint_mean[j]
+    for s in range(wp.static(SHAPE_SLOTS)):  # unrolled: the loads issue together (latency, not bandwidth)
+        if s < joint_components.shape[0]:
+            v = v + shape[b, s] * joint_components[s, j]
+    return v
+
+
+@wp.kernel(enable_backward=False)
+def posed_joints_kernel(
+    shape: wp.array2d(dtype=float),  # (B, S) sigma
+    pose: wp.array2d(dtype=wp.vec3),  # (B, J) local axis-angle, radians
+    translation: wp.array(dtype=wp.vec3),  # (B,) metres
+    joint_mean: wp.array(dtype=wp.vec3),  # (J,) joints of the mean body, metres
+    joint_components: wp.array2d(dtype=wp.vec3),  # (S, J) joint offsets per unit coefficient, metres
+    parents: wp.array(dtype=wp.int32),  # (J,) parents[j] < j, -1 for the root
+    rest_joints: wp.array2d(dtype=wp.vec3),  # (B, J) out
+    rotations: wp.array2d(dtype=wp.mat33),  # (B, J) out: global rotations
+    positions: wp.array2d(dtype=wp.vec3),  # (B, J) out: posed joints, translation included
+    accum: wp.array(dtype=vec32),  # (B * J,) out: zeroed here for the backward's atomics
+):
+    # P_j - J_root - t = L_a0 ((J_a1 - J_a0) + L_a1 ((J_a2 - J_a1) + ...)) along root a0 .. j: evaluated
+    # inside-out while walking up from j (Horner), no other thread's result needed
+    b, j = wp.tid()
+    jc = regressed_joint(shape, joint_mean, joint_components, b, j)
+    rest_joints[b, j] = jc
+    m = axis_angle_to_matrix(pose[b, j])
+    x = wp.vec3(0.0, 0.0, 0.0)
+    p = parents[j]
+    while p >= 0:
+        jp = regressed_joint(shape, joint_mean, joint_components, b, p)
+        lp = axis_angle_to_matrix(pose[b, p])
+        x = lp * (x + (jc - jp))
+        m = lp * m
+        jc = jp
+        p = parents[p]
+    rotations[b, j] = m
+    positions[b, j] = jc + translation[b] + x
+    accum[b * parents.shape[0] + j] = vec32()
+
+
+@wp.kernel(enable_backward=False)
+def blend_skin_kernel(
+    mean: wp.array(dtype=wp.vec3),  # (N,) mean rest vertices (the first V are skinned)
+    components: wp.array2d(dtype=wp.vec3),  # (S, N) pre-scaled components
+    shape: wp.array2d(dtype=float),  # (B, S)
+    rest_joints: wp.array2d(dtype=wp.vec3),  # (B, J)
+    rotations: wp.array2d(dtype=wp.mat33),  # (B, J)
+    positions: wp.array2d(dtype=wp.vec3),  # (B, J)
+    skin_indices: wp.array2d(dtype=wp.int32),  # (V, 4)
+    skin_weights: wp.array2d(dtype=float),  # (V, 4)
+    canonical_indices: wp.array2d(dtype=wp.int32),  # (C, K) rows into the joints
+    canonical_weights: wp.array2d(dtype=float),  # (C, K)
+    out: wp.array2d(dtype=wp.vec3),  # (B, V) posed vertices
+    canonical: wp.array2d(dtype=wp.vec3),  # (B, C) canonical joints (threads i < C, besides their vertex)
+):
+    b, i = wp.tid()
+    if i < skin_indices.shape[0]:
+        v = mean[i]
+        for s in range(wp.static(SHAPE_SLOTS)):  # unrolled (S <= SHAPE_SLOTS on this path)
+            if s < components.shape[0]:
+                v = v + shape[b, s] * components[s, i]
+        acc = wp.vec3(0.0, 0.0, 0.0)
+        for k in range(4):
+            w = skin_weights[i, k]
+            if w != 0.0:
+                j = skin_indices[i, k]
+                acc = acc + w * (rotations[b, j] * (v - rest_joints[b, j]) + positions[b, j])
+        out[b, i] = acc
+    if i < canonical_indices.shape[0]:
+        c = wp.vec3(0.0, 0.0, 0.0)
+        for k in range(canonical_indices.shape[1]):
+            c = c + canonical_weights[i, k] * positions[b, canonical_indices[i, k]]
+        canonical[b, i] = c
+
+
+@wp.kernel(enable_backward=False)
+def blend_skin_adjoint_kernel(
+    mean: wp.array(dtype=wp.vec3),  # (N,)
+    components: wp.array2d(dtype=wp.vec3),  # (S, N), S <= SHAPE_SLOTS
+    shape: wp.array2d(dtype=float),  # (B, S)
+    rest_joints: wp.array2d(dtype=wp.vec3),  # (B, J)
+    rotations: wp.array2d(dtype=wp.mat33),  # (B, J)
+    positions: wp.array2d(dtype=wp.vec3),  # (B, J)
+    parents: wp.array(dtype=wp.int32),  # (J,)
+    entry_source: wp.array(dtype=wp.int32),  # (E,) >= 0 a vertex; -1 the joint's own adjoint; -2 - c canonical row c
+    entry_joint: wp.array(dtype=wp.int32),  # (E,) entries grouped by joint, each joint's run padded to a
+    entry_weight: wp.array(dtype=float),  # (E,)    multiple of the block size with weight-0 entries
+    adj_out: wp.array2d(dtype=wp.vec3),  # (B, V) adjoint of the posed vertices
+    adj_positions: wp.array2d(dtype=wp.vec3),  # (B, J) adjoint of the posed joints (read when has_adj_positions)
+    has_adj_positions: int,
+    adj_canonical: wp.array2d(dtype=wp.vec3),  # (B, C) (read when has_adj_canonical)
+    has_adj_canonical: int,
+    accum: wp.array(dtype=vec32),  # (B * J,) accumulated into: subtree sums per joint
+):
+    # One thread per entry: a skinning weight (w, vertex i, joint k) contributes g = w adj_out[i] at the point
+    # x = Rg_k (v_i - J_k) + P_k; an outside adjoint of a posed joint (its own .grad, a canonical row's) has
+    # the same form with x = P_k. A block never straddles two joints (the padding), so its partial sum goes
+    # out with one atomic add per ancestor row instead of one per entry.
+    b, e = wp.tid()
+    k = entry_joint[e]
+    w = entry_weight[e]
+    src = entry_source[e]
+    c = vec32()
+    if w != 0.0:
+        g = wp.vec3(0.0, 0.0, 0.0)
+        x = positions[b, k]
+        if src >= 0:
+            g = w * adj_out[b, src]
+            rk = rotations[b, k]
+            adj_r = wp.transpose(rk) * g  # adjoint of the rest vertex through this entry
+            v = mean[src]
+            for s in range(wp.static(SHAPE_SLOTS)):  # unrolled: registers, loads issued together
+                if s < components.shape[0]:
+                    cs = components[s, src]
+                    v = v + shape[b, s] * cs
+                    c[12 + s] = wp.dot(adj_r, cs)
+            x = x + rk * (v - rest_joints[b, k])
+        elif src == -1:
+            if has_adj_positions != 0:
+                g = adj_positions[b, k]
+        elif has_adj_canonical != 0:
+            g = w * adj_canonical[b, -2 - src]
+        c[0] = g[0] * x[0]
+        c[1] = g[0] * x[1]
+        c[2] = g[0] * x[2]
+        c[3] = g[1] * x[0]
+        c[4] = g[1] * x[1]
+        c[5] = g[1] * x[2]
+        c[6] = g[2] * x[0]
+        c[7] = g[2] * x[1]
+        c[8] = g[2] * x[2]
+        c[9] = g[0]
+        c[10] = g[1]
+        c[11] = g[2]
+    total = wp.tile_sum(wp.tile(c, preserve_type=True))
+    nj = parents.shape[0]
+    a = k
+    while a >= 0:  # the block's joint and all its ancestors (uniform across the block)
+        wp.tile_atomic_add(accum, total, b * nj + a)
+        a = parents[a]
+
+
+@wp.func
+def external_joint_adjoint(
+    adj_positions: wp.array2d(dtype=wp.vec3), has_adj_positions: int,
+    joint_canonical_offsets: wp.array(dtype=wp.int32), joint_canonical_rows: wp.array(dtype=wp.int32),
+    joint_canonical_weights: wp.array(dtype=float), adj_canonical: wp.array2d(dtype=wp.vec3),
+    has_adj_canonical: int, b: int, d: int,
+):
+    """Adjoint of posed joint ``d`` from outside the skinning: its own ``.grad`` plus the canonical joints'."""
+    p = wp.vec3(0.0, 0.0, 0.0)
+    if has_adj_positions != 0:
+        p = adj_positions[b, d]
+    if has_adj_canonical != 0:
+        for q in range(joint_canonical_offsets[d], joint_canonical_offsets[d + 1]):
+            p = p + joint_canonical_weights[q] * adj_canonical[b, joint_canonical_rows[q]]
+    return p
+
+
+@wp.kernel(enable_backward=False)
+def posed_joints_adjoint_kernel(
+    pose: wp.array2d(dtype=wp.vec3),  # (B, J)
+    joint_components: wp.array2d(dtype=wp.vec3),  # (S, J)
+    parents: wp.array(dtype=wp.int32),  # (J,)
+    rotations: wp.array2d(dtype=wp.mat33),  # (B, J) from the forward
+    positions: wp.array2d(dtype=wp.vec3),  # (B, J) from the forward
+    adj_positions: wp.array2d(dtype=wp.vec3),  # (B, J) (read when has_adj_positions)
+    has_adj_positions: int,
+    joint_canonical_offsets: wp.array(dtype=wp.int32),  # (J + 1,) canonical rows using each joint (CSR)
+    joint_canonical_rows: wp.array(dtype=wp.int32),
+    joint_canonical_weights: wp.array(dtype=float),
+    adj_canonical: wp.array2d(dtype=wp.vec3),  # (B, C) (read when has_adj_canonical)
+    has_adj_canonical: int,
+    accum: wp.array(dtype=vec32),  # (B * J,) subtree sums from blend_skin_adjoint_kernel; zeroed again here
+    want_shape: int,
+    want_pose: int,
+    want_translation: int,
+    adj_shape: wp.array2d(dtype=float),  # (B, S) accumulated into
+    adj_pose: wp.array2d(dtype=wp.vec3),  # (B, J) accumulated into
+    adj_translation: wp.array(dtype=wp.vec3),  # (B,) accumulated into
+):
+    # With G the adjoint of the global rotation Rg_j and p the adjoint of the posed joint P_j (both summed over
+    # the subtree of j, as the chain rule through every descendant gives):
+    #   G_j = (sum_sub g x^T - psum P_j^T) Rg_j (the row's first 9 slots),  adj local rotation = Rg_parent^T G_j,
+    #   adj J_j = (Rg_parent - Rg_j)^T psum_j + Rg_j^T pe_j,  adj translation = psum_root.
+    b, j = wp.tid()
+    nj = parents.shape[0]
+    row = accum[b * nj + j]
+    accum[b * nj + j] = vec32()  # each thread clears only its own row: a second backward starts from zero
+    xs = wp.mat33(row[0], row[1], row[2], row[3], row[4], row[5], row[6], row[7], row[8])
+    ps = wp.vec3(row[9], row[10], row[11])
+    pe_j = external_joint_adjoint(adj_positions, has_adj_positions, joint_canonical_offsets, joint_canonical_rows,
+                                  joint_canonical_weights, adj_canonical, has_adj_canonical, b, j)
+    rj = rotations[b, j]
+    par = parents[j]
+    rp = wp.identity(n=3, dtype=float)
+    if par >= 0:
+        rp = rotations[b, par]
+    if want_pose != 0:
+        gj = (xs - wp.outer(ps, positions[b, j])) * rj
+        adj_pose[b, j] = adj_pose[b, j] + axis_angle_vjp(pose[b, j], wp.transpose(rp) * gj)
+    if want_shape != 0:
+        aj = wp.transpose(rp - rj) * ps + wp.transpose(rj) * pe_j
+        for s in range(wp.static(SHAPE_SLOTS)):
+            if s < joint_components.shape[0]:
+                v = wp.dot(aj, joint_components[s, j])
+                if j == 0:
+                    v += row[12 + s]
+                wp.atomic_add(adj_shape, b, s, v)
+    if want_translation != 0 and par < 0:
+        adj_translation[b] = adj_translation[b] + ps

@@ -25,6 +25,15 @@ def pytest_generate_tests(metafunc):
         metafunc.parametrize("device", _devices())
 
 
+@pytest.fixture(scope="session")
+def synth_device():
+    """Where tests synthesise captures: the CPU, unless this Warp build has no CPU compiler (the GPU machine's
+    stripped pack), then the first CUDA device."""
+    import warpfit.runtime as rt
+
+    return "cpu" if rt.warp().is_cpu_available() else "cuda:0"
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)

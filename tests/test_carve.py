@@ -282,9 +282,9 @@ def test_splat_points_matches_projection(device, rng):
 
 
 @pytest.fixture(scope="module")
-def synth_capture():
+def synth_capture(synth_device):
     synth = pytest.importorskip("warpfit.synth")
-    return synth.make_capture(seed=1, cameras=8, size=200, frames=1, device="cpu")
+    return synth.make_capture(seed=1, cameras=8, size=200, frames=1, device=synth_device)
 
 
 @pytest.mark.parametrize("conservative", [True, False])

@@ -114,9 +114,9 @@ def test_cli_check_exit_codes(device, tmp_path, scene, capsys):
     assert main(["check", bad, "--frame", "7", "--device", device]) == 2
 
 
-def test_synth_capture_rotated_camera(device):
+def test_synth_capture_rotated_camera(device, synth_device):
     synth = pytest.importorskip("warpfit.synth")
-    cap = synth.make_capture(seed=2, cameras=8, size=200, frames=1, device="cpu")
+    cap = synth.make_capture(seed=2, cameras=8, size=200, frames=1, device=synth_device)
     clean = check_cameras(cap.cameras, cap.masks[0], device=device)
     assert clean["ok"], format_table(clean)
     bad = list(cap.cameras)

@@ -289,9 +289,9 @@ def test_silhouette_cost_warp_arrays_and_2d(device, rng):
     assert per.shape == (1,) and total == pytest.approx(want, rel=1e-5)
 
 
-@pytest.mark.parametrize("band", [1, 3, 32])
+@pytest.mark.parametrize("band", [1, 3, 32, 40])
 def test_methods_agree(device, rng, band):
-    # the banded kernels (CUDA default) and the per-line kernels (CPU default) on the same random cases
+    # the banded and shared-memory-tile kernels (CUDA candidates) and the per-line kernels (CPU default)
     wp = _wp()
     for trial in range(12):
         nd = 2 if trial % 3 else 3
@@ -299,7 +299,7 @@ def test_methods_agree(device, rng, band):
         m = rng.random(shape) < rng.choice([0.002, 0.03, 0.3])
         inside = bool(trial % 2)
         want = edt_ref(m, ndim=nd, inside=inside)
-        for method in ("lines", "bands"):
+        for method in ("lines", "bands", "tiles", "tilescan"):
             plan = DistanceTransform(shape, ndim=nd, inside=inside, return_indices=True, method=method, band=band,
                                      device=device)
             d, idx = plan.run(wp.array(m.astype(np.uint8), device=device))
@@ -307,18 +307,35 @@ def test_methods_agree(device, rng, band):
             _check_indices(m, d.numpy(), idx.numpy().reshape(shape + (nd,)), nd, inside=inside)
 
 
-def test_bands_long_lines(device, rng):
+@pytest.mark.parametrize("method", ["bands", "tiles", "tilescan"])
+def test_bands_long_lines(device, rng, method):
     wp = _wp()
     m = np.zeros((3, 300, 200), np.uint8)
     m[0, rng.integers(0, 300, 4), rng.integers(0, 200, 4)] = 1
     m[1, 150:160, 20:25] = 1
     m[2] = rng.random((300, 200)) < 0.4
-    plan = DistanceTransform(m.shape, method="bands", device=device)
+    plan = DistanceTransform(m.shape, method=method, device=device)
     _close(plan.run(wp.array(m, device=device)).numpy(), edt_ref(m))
     row = np.zeros((1, 4096), np.uint8)
     row[0, 4000] = 1
-    plan = DistanceTransform(row.shape, method="bands", device=device)
+    plan = DistanceTransform(row.shape, method=method, device=device)
     _close(plan.run(wp.array(row, device=device)).numpy(), edt_ref(row))
+
+
+def test_tiles_line_limit(device, rng):
+    # the shared-memory pass holds lines up to TILE_LINE; longer lines fall back to the banded pass
+    from warpfit.kernels.distance import TILE_LINE
+
+    wp = _wp()
+    for w, tiled in ((TILE_LINE, True), (TILE_LINE + 1, False), (1, True)):
+        m = rng.random((2, 5, w)) < 0.01
+        m[0, 0, -1] = True  # a site on the last column: the band-start search at n - 1
+        for inside, method in ((False, "tiles"), (True, "tilescan")):
+            plan = DistanceTransform(m.shape, inside=inside, return_indices=True, method=method, device=device)
+            assert plan._tile_last == tiled
+            d, idx = plan.run(wp.array(m.astype(np.uint8), device=device))
+            _close(d.numpy(), edt_ref(m, inside=inside))
+            _check_indices(m, d.numpy(), idx.numpy(), 2, inside=inside)
 
 
 def test_silhouette_cost_plan_reuse_and_capture(device, rng):
@@ -343,3 +360,29 @@ def test_silhouette_cost_plan_reuse_and_capture(device, rng):
         masks.assign(mm.astype(np.uint8))
         wp.capture_launch(cap.graph)
         np.testing.assert_allclose(cost.result()[1], silhouette_cost_ref(mm, om)[1], rtol=1e-5)
+
+
+@pytest.mark.parametrize("method", ["tiles", "tilescan"])
+def test_tiles_all_lanes(device, rng, method):
+    # The shared-memory pass splits each line between the threads of a block. On the CPU a block normally runs
+    # one lane; wp.config.enable_cpu_blocks runs all 64 (fibers), so the cross-thread hand-off of the
+    # band-start argmins (shared tile, cooperative scatter) is exercised here as on a GPU.
+    wp = _wp()
+    yy, xx = np.mgrid[:41, :45]
+    ring = np.abs(np.hypot(yy - 20, xx - 22) - 15) < 0.6  # all sites near-equidistant: wide envelopes
+    cases = [ring[None], rng.random((3, 37, 300)) < 0.01, rng.random((5, 7, 9)) < 0.3, np.zeros((1, 3, 4), bool),
+             _ellipses(33, 130, rng)[None], rng.random((4, 9, 11, 13)) < 0.05]
+    old = wp.config.enable_cpu_blocks
+    wp.config.enable_cpu_blocks = True
+    try:
+        for i, m in enumerate(cases):
+            nd = 3 if m.ndim == 4 else 2
+            inside = bool(i % 2)
+            plan = DistanceTransform(m.shape, ndim=nd, inside=inside, return_indices=True, method=method,
+                                     device=device)
+            assert plan._tile_last
+            d, idx = plan.run(wp.array(m.astype(np.uint8), device=device))
+            _close(d.numpy(), edt_ref(m, ndim=nd, inside=inside))
+            _check_indices(m, d.numpy(), idx.numpy().reshape(m.shape + (nd,)), nd, inside=inside)
+    finally:
+        wp.config.enable_cpu_blocks = old

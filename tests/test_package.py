@@ -68,12 +68,14 @@ def test_kernels_modules_hold_device_code_only(path):
                 f"{path.name}:{node.lineno}: '{node.name}' must be a @wp.kernel, @wp.func or @wp.struct"
             )
             continue
-        if isinstance(node, (ast.Assign, ast.AnnAssign)):  # module constants: wp.constant(...) or literals
+        if isinstance(node, (ast.Assign, ast.AnnAssign)):
+            # module constants (wp.constant(...) or literals) and device types (wp.types.vector/matrix(...))
             value = node.value
             ok = isinstance(value, ast.Constant) or (
-                isinstance(value, ast.Call) and isinstance(value.func, ast.Attribute) and value.func.attr == "constant"
+                isinstance(value, ast.Call) and isinstance(value.func, ast.Attribute)
+                and value.func.attr in ("constant", "vector", "matrix")
             )
-            assert ok, f"{path.name}:{node.lineno}: module-level assignments must be constants"
+            assert ok, f"{path.name}:{node.lineno}: module-level assignments must be constants or device types"
             continue
         pytest.fail(f"{path.name}:{node.lineno}: unexpected top-level statement {type(node).__name__}")
 

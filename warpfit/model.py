@@ -372,6 +372,11 @@ class BodyModel:
                     "canonical_weights": wp.array(self._can_w.astype(f32), dtype=wp.float32, device=dev),
                     "faces": wp.array(self.faces.reshape(-1), dtype=wp.int32, device=dev),
                 }
+                # the fused path's joints: the regression applied to the mean and each component (float64)
+                jm = np.einsum("jk,jkc->jc", self._reg_w, self._mean[self._reg_idx])
+                jc = np.einsum("jk,sjkc->sjc", self._reg_w, self._comps_scaled[:, self._reg_idx])
+                self._device_cache[key]["joint_mean"] = wp.array(jm.astype(f32), dtype=wp.vec3, device=dev)
+                self._device_cache[key]["joint_components"] = wp.array(jc.astype(f32), dtype=wp.vec3, device=dev)
             return self._device_cache[key]
 
     def forward_warp(self, shape, pose, translation, device=None):
@@ -399,11 +404,17 @@ class BodyModel:
             raise ShapeError(f"forward_warp: batch sizes differ: shape {B}, pose {pose2.shape[0]}, "
                              f"translation {trans2.shape[0]}")
         d = self.device_arrays(dev)
-        rest = ops.blend_shapes(d["mean"], d["components"], shape2, device=dev)
-        J0 = ops.regress_points(rest, d["joint_indices"], d["joint_weights"], device=dev)
-        rot, pos = ops.forward_kinematics(pose2, J0, d["parents"], trans2, device=dev)
-        verts = ops.skin(rest, J0, rot, pos, d["skin_indices"], d["skin_weights"], device=dev)
-        can = ops.regress_points(pos, d["canonical_indices"], d["canonical_weights"], device=dev)
+        if ops.BODY_PATH == "fused" and shape2.shape[1] <= ops.FUSED_MAX_SHAPE:  # 2 + 2 launches (posed_body)
+            verts, pos, can = ops.posed_body(shape2, pose2, trans2, d["mean"], d["components"], d["joint_mean"],
+                                             d["joint_components"], d["parents"], d["skin_indices"],
+                                             d["skin_weights"], d["canonical_indices"], d["canonical_weights"],
+                                             device=dev)
+        else:
+            rest = ops.blend_shapes(d["mean"], d["components"], shape2, device=dev)
+            J0 = ops.regress_points(rest, d["joint_indices"], d["joint_weights"], device=dev)
+            rot, pos = ops.forward_kinematics(pose2, J0, d["parents"], trans2, device=dev)
+            verts = ops.skin(rest, J0, rot, pos, d["skin_indices"], d["skin_weights"], device=dev)
+            can = ops.regress_points(pos, d["canonical_indices"], d["canonical_weights"], device=dev)
         if not batched:
             verts, pos, can = verts.reshape((self.num_vertices,)), pos.reshape((self.num_joints,)), can.reshape((16,))
         return verts, pos, can

@@ -19,8 +19,14 @@ by int64 cross-multiplication). ``method="lines"`` (CPU default) runs one thread
 (CUDA default) cuts lines into bands of ``band`` elements, one thread each: the 1D pass from per-chunk site
 summaries; the parabola pass finds the exact nearest site at each band start by an outward search (stops at
 the distance found), then runs FH per band over only the sites between its two boundary argmins (the argmin
-is monotone along a line). Both give the same distances; ties between equidistant sites may pick different
-feature indices.
+is monotone along a line). ``"tiles"`` / ``"tilescan"`` (CUDA candidates, see ``CUDA_METHOD``): the 1D pass
+along the outermost spatial axis with chunk-major threads (coalesced; the chunk summaries carry a site bit mask,
+so the mask is read once), then, for the last pass along the contiguous axis (lines up to ``TILE_LINE`` = 1024;
+longer lines use the banded pass), two lines per 64-thread block held in a shared-memory tile (``wp.tile_load``):
+band-start argmins by outward search in shared memory, handed between threads through a shared tile, then per
+band FH with a global linked-list stack (``tiles``) or a direct monotone scan in shared memory (``tilescan``).
+In 2D the 1D pass hands over int16 distances instead of int32 squares. All methods give the same distances;
+ties between equidistant sites may pick different feature indices.
 """
 
 from __future__ import annotations
@@ -37,6 +43,12 @@ __all__ = ["DistanceTransform", "SilhouetteCost", "distance_transform", "silhoue
 
 _MAX_SIDE = 4096  # keeps squared distances (<= 3 * 4096^2) and breakpoint numerators inside int32
 _MAX_ELEMENTS = 2**31 - 1  # feature indices are flat int32
+
+METHODS = ("lines", "bands", "tiles", "tilescan")
+# The kernels ``method="auto"`` picks on CUDA. "tiles": on an H200 (bench/results/h200_s2/suite_cuda.json) 8 x 1004^2
+# body-like blobs took 0.589 ms against 0.800 ms for "bands" (silhouettes are blobs); on 20 % salt noise "tilescan"
+# is fastest (0.299 ms) and "tiles" slowest (1.73 ms: its outward search in noise is short, its stack walk long).
+CUDA_METHOD = "tiles"
 
 
 def _is_warp_array(x) -> bool:
@@ -89,13 +101,16 @@ class DistanceTransform:
     """A distance-transform plan for masks of one fixed ``shape`` on one device.
 
     shape: (H, W) or (K, H, W) for ``ndim=2``; (D, H, W) or (B, D, H, W) for ``ndim=3``.
-    After construction ``run(masks)`` launches 2 (2D) or 3 (3D) kernels, plus one when ``return_indices``,
-    into preallocated buffers and returns them:
+    After construction ``run(masks)`` launches a fixed sequence of kernels (2 to 7 by method and ``ndim``, plus
+    one when ``return_indices``) into preallocated buffers and returns them:
 
     - ``distance``: Warp float32 array of ``shape``, pixels; ``+inf`` where the image has no site.
     - ``indices`` (only with ``return_indices``): Warp int32 array ``shape + (ndim,)``, the (row, col) --
       (z, y, x) in 3D -- of a nearest site inside the same image/volume, ``-1`` where there is none.
       For a (B, D, H, W) batch it is (B * D, H, W, 3) (Warp arrays have at most 4 dimensions).
+
+    method: ``"auto"`` (``"lines"`` on a CPU, ``CUDA_METHOD`` on CUDA), ``"lines"``, ``"bands"``, ``"tiles"``
+    or ``"tilescan"`` (see the module docstring); band: chunk/band length of the banded passes (elements).
 
     ``run`` allocates nothing and never synchronises, so it can be recorded with ``wp.ScopedCapture``
     (call it once before capturing, so each mask dtype's kernel overload is compiled). The returned arrays
@@ -114,10 +129,10 @@ class DistanceTransform:
         self.inside = bool(inside)
         self.return_indices = bool(return_indices)
         self.device = resolve_device(device)
-        if method not in ("auto", "lines", "bands"):
-            raise ShapeError(f"argument 'method' expects 'auto', 'lines' or 'bands' but got {method!r}")
+        if method not in ("auto",) + METHODS:
+            raise ShapeError(f"argument 'method' expects 'auto' or one of {METHODS} but got {method!r}")
         # one thread per line suits a single-threaded CPU; a GPU needs the banded kernels' parallelism
-        self.method = ("bands" if self.device.is_cuda else "lines") if method == "auto" else method
+        self.method = (CUDA_METHOD if self.device.is_cuda else "lines") if method == "auto" else method
         self.band = int(band)
         if self.band < 1:
             raise ShapeError(f"argument 'band' expects a positive integer but got {band!r}")
@@ -129,8 +144,10 @@ class DistanceTransform:
         # bands (GPU): the 1D pass along the contiguous last axis, then the parabola passes along strided axes,
         # where adjacent threads are adjacent lines (coalesced). lines (CPU): the reverse, so the parabola pass
         # that ends the transform walks contiguous memory (about 2x faster single-threaded).
+        # tiles (GPU): the 1D pass along the outermost spatial axis (coalesced, line_fastest), the last pass
+        # along the contiguous axis with each line in shared memory (edt_line_tile), so the lines order.
         axes = list(range(len(full) - 1, len(full) - 1 - self.ndim, -1))
-        if self.method == "lines":
+        if self.method in ("lines", "tiles", "tilescan"):
             axes = axes[::-1]
         self._passes = [_line_set(kernels, full, a) for a in axes]
         self._sq = [wp.empty(n, dtype=wp.int32, device=dev) for _ in range(2 if self.ndim == 3 else 1)]
@@ -151,7 +168,17 @@ class DistanceTransform:
             self._feat = [dummy, dummy]
             self._coords = None
             self.indices = None
-        if self.method == "bands":
+        ls_last = self._passes[-1][0]
+        self._tiles = self.method in ("tiles", "tilescan")
+        self._tile_last = self._tiles and ls_last.stride == 1 and ls_last.length <= kernels.TILE_LINE
+        if self._tile_last:
+            # about 31 bands per line: its 32 band-start searches fill one warp (a block holds TILE_ROWS lines)
+            self._tile_band = max(4, -(-ls_last.length // 31))
+        self._sq16 = None
+        if self._tile_last and self.ndim == 2:
+            # 2D: the 1D pass feeds the shared-memory pass directly, as int16 distances (half the traffic)
+            self._sq16 = wp.empty(n, dtype=wp.int16, device=dev)
+        if self.method != "lines":
             # per pass: chunk/band summaries (first/last site per chunk; argmin per band start)
             ls0, lines0 = self._passes[0]
             self._nchunks = -(-ls0.length // self.band)
@@ -160,6 +187,11 @@ class DistanceTransform:
             self._nbands = [-(-ls.length // self.band) for ls, _ in self._passes]
             self._karg = wp.empty(max(lines * (nb + 1) for (_, lines), nb in zip(self._passes, self._nbands)),
                                   dtype=wp.int32, device=dev)
+        self._dummy_u = wp.empty(1, dtype=wp.uint32, device=dev)
+        # tiles with chunks of <= 32: the chunk summaries carry a site bit mask, and the 1D fill reads no mask
+        self._bits = None
+        if self._tiles and self.band <= 32:
+            self._bits = wp.empty(self._first.shape[0], dtype=wp.uint32, device=dev)
         self._dummy_f = wp.empty(1, dtype=wp.float32, device=dev)
         self._dummy_i = wp.empty(1, dtype=wp.int32, device=dev)
 
@@ -188,14 +220,23 @@ class DistanceTransform:
         wf = 1 if self.return_indices else 0
         dev = self.device
         inside = 1 if self.inside else 0
-        bands = self.method == "bands"
+        bands = self.method != "lines"
         ls, lines = self._passes[0]
         if bands:
             nc, band = self._nchunks, self.band
+            lf = 1 if self._tiles else 0  # tiles: chunk-major threads, coalesced on a strided axis
+            sq0 = self._sq16 if self._sq16 is not None else self._sq[0]
+            use_bits = self._bits is not None
             wp.launch(k.edt_chunk_sites, dim=lines * nc, device=dev,
-                      inputs=[flat, ls, inside, band, nc, self._first, self._last])
-            wp.launch(k.edt_chunk_fill, dim=lines * nc, device=dev,
-                      inputs=[flat, ls, inside, band, nc, self._first, self._last, self._sq[0], self._feat[0], wf])
+                      inputs=[flat, ls, inside, band, nc, lines, lf, self._first, self._last,
+                              1 if use_bits else 0, self._bits if use_bits else self._dummy_u])
+            if use_bits:  # the mask is read once: the fill works from the chunk bit masks
+                wp.launch(k.edt_chunk_fill_bits, dim=lines * nc, device=dev,
+                          inputs=[ls, band, nc, lines, self._first, self._last, self._bits, sq0, self._feat[0], wf])
+            else:
+                wp.launch(k.edt_chunk_fill, dim=lines * nc, device=dev,
+                          inputs=[flat, ls, inside, band, nc, lines, lf, self._first, self._last, sq0,
+                                  self._feat[0], wf])
         elif ls.stride > 1 and not dev.is_cuda:  # one thread per outer block: only for a (serial) CPU
             wp.launch(k.edt_first_pass_sweep, dim=self.size // ls.outer_stride, device=dev,
                       inputs=[flat, ls, inside, self._v, self._sq[0], self._feat[0], wf])
@@ -207,7 +248,14 @@ class DistanceTransform:
             final = 1 if j == len(self._passes) - 1 else 0
             dst = 1 - src
             outs = [self._dummy_i if final else self._sq[dst], self._feat[dst], self._dist if final else self._dummy_f]
-            if bands:
+            if final and self._tile_last:
+                sq_in = self._sq16 if self._sq16 is not None else self._sq[src]
+                rows = int(k.TILE_ROWS)
+                wp.launch_tiled(k.edt_line_tile, dim=[-(-lines // rows)], block_dim=32 * rows, device=dev,
+                                inputs=[sq_in, self._feat[src], ls.length, lines, self._tile_band,
+                                        1 if self.method == "tilescan" else 0, wf,
+                                        self._v, self._zn, self._zd, self._feat[dst], self._dist])
+            elif bands:
                 nb = self._nbands[j]
                 wp.launch(k.edt_band_argmin, dim=lines * (nb + 1), device=dev,
                           inputs=[self._sq[src], ls, lines, self.band, nb, self._karg])

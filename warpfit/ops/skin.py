@@ -9,13 +9,17 @@ and returns the output. Batched over B bodies. Pipeline order:
     rot, pos = forward_kinematics(pose, joints, parents, translation) # (B, J) mat33, (B, J) vec3
     verts = skin(rest, joints, rot, pos, skin_indices, skin_weights)  # (B, V) vec3
     canonical = regress_points(pos, canonical_indices, canonical_weights)
+
+or all of it at once, 2 launches forward and 2 backward (``BODY_PATH = "fused"`` in ``BodyModel.forward_warp``):
+
+    verts, pos, canonical = posed_body(shape, pose, translation, mean, components, *joint_regression(...), ...)
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..errors import ShapeError
+from ..errors import InputError, ShapeError
 from ..runtime import resolve_device, warp
 
 
@@ -23,6 +27,20 @@ from ..runtime import resolve_device, warp
 # False falls back to Warp's automatic adjoints (same results, slower on GPUs); the tests check both.
 CUSTOM_ADJOINTS = True
 LANES = 128  # threads sharing one (body, coefficient|joint) reduction
+
+# Which launch sequence ``BodyModel.forward_warp`` uses:
+#   "staged": blend_shapes -> regress_points -> forward_kinematics -> skin -> regress_points (5 forward
+#             launches; backward: 2 hand-written adjoint kernels + Warp's automatic ones for the other 3);
+#   "fused":  :func:`posed_body` (2 forward launches: per-joint forward kinematics, blend + skin + canonical;
+#             backward: 2 launches, block (tile) reductions, closed-form chain adjoint, no serial kernel).
+# Both give the same values and gradients (tests/test_skin.py checks each against central differences).
+# "fused" is the default: on an H200 (bench/results/h200_s2/skin_probe.json) forward + backward as CUDA-graph
+# replays took 0.063 ms against 0.173 ms staged at batch 1 (forward 0.028 vs 0.036 ms). Models with more shape
+# coefficients than the fused kernels hold (FUSED_MAX_SHAPE) take the staged path.
+BODY_PATH = "fused"
+FUSED_MAX_SHAPE = 20  # = kernels.skin.SHAPE_SLOTS (not imported here: this module must not import Warp)
+ENTRY_PAD = 256  # skinning entries of each joint padded to a multiple of this (a block never spans 2 joints)
+ENTRY_BLOCK = 256  # threads per block of the fused backward's entry pass; must divide ENTRY_PAD
 
 
 def _active_tape():
@@ -235,3 +253,200 @@ def _joint_csr(skin_indices, skin_weights, num_joints):
            wp.array(ws[order].astype(np.float32), dtype=wp.float32, device=dev))
     skin_weights._warpfit_csr = (skin_indices, num_joints, hit)
     return hit
+
+
+# --- fused path ---------------------------------------------------------------------------------------------
+def joint_regression(mean, components, joint_indices, joint_weights):
+    """The joints' regression applied to the mean and to each component (the joints are linear in the shape).
+
+    mean: (N, 3); components: (S, N, 3); joint_indices, joint_weights: (J, K). Returns (joint_mean (J, 3),
+    joint_components (S, J, 3)) float64, metres and metres per unit coefficient.
+    """
+    mean = np.asarray(mean, dtype=np.float64)
+    comps = np.asarray(components, dtype=np.float64)
+    idx = np.asarray(joint_indices, dtype=np.int64)
+    w = np.asarray(joint_weights, dtype=np.float64)
+    if idx.size and (idx.min() < 0 or idx.max() >= mean.shape[0]):
+        raise ShapeError(f"argument 'joint_indices' expects values in [0, {mean.shape[0]}) "
+                         f"but got {idx.min()}..{idx.max()}")
+    jm = np.einsum("jk,jkc->jc", w, mean[idx])
+    jc = np.einsum("jk,sjkc->sjc", w, comps[:, idx])
+    return jm, jc
+
+
+def posed_body(shape, pose, translation, mean, components, joint_mean, joint_components, parents,
+               skin_indices, skin_weights, canonical_indices=None, canonical_weights=None, device=None):
+    """The whole body model in 2 forward launches, with a hand-written backward of 2 launches (``wp.Tape``).
+
+    shape: (B, S) float32 sigma (S <= 20); pose: (B, J) vec3 local axis-angle, radians; translation: (B,) vec3,
+    metres; mean: (N, 3) / (N,) vec3 rest vertices of the mean body (the first V are skinned); components:
+    (S, N) vec3 pre-scaled, metres per sigma; joint_mean: (J,) vec3 and joint_components: (S, J) vec3 from
+    :func:`joint_regression`; parents: (J,) int32, parents[0] = -1, parents[j] < j; skin_indices: (V, 4) int32;
+    skin_weights: (V, 4) float32 rows summing to one; canonical_indices / canonical_weights: (C, K) rows of
+    fixed combinations of the posed joints (None: C = 0).
+    Returns (vertices (B, V) vec3, positions (B, J) vec3 posed joints, canonical (B, C) vec3), all metres,
+    translation included; the same values as the staged launchers (blend_shapes ... skin, regress_points).
+    Gradients reach ``shape``, ``pose``, ``translation`` (those with ``requires_grad``) from the ``.grad`` of
+    all three outputs.
+    """
+    wp = warp()
+    from ..kernels import skin as k
+
+    dev = _device_of(device, shape, pose, translation)
+    shape = _array("shape", shape, wp.float32, 2, dev)
+    B, S = shape.shape
+    if S > k.SHAPE_SLOTS:
+        raise ShapeError(f"argument 'shape' expects at most {k.SHAPE_SLOTS} coefficients on the fused path "
+                         f"but got {S} (use BODY_PATH = 'staged')")
+    pose = _array("pose", pose, wp.vec3, 2, dev, (B, None))
+    J = pose.shape[1]
+    translation = _array("translation", translation, wp.vec3, 1, dev, (B,))
+    mean = _array("mean", mean, wp.vec3, 1, dev)
+    components = _array("components", components, wp.vec3, 2, dev, (S, mean.shape[0]))
+    joint_mean = _array("joint_mean", joint_mean, wp.vec3, 1, dev, (J,))
+    joint_components = _array("joint_components", joint_components, wp.vec3, 2, dev, (S, J))
+    if not isinstance(parents, wp.array):
+        par = np.asarray(parents, dtype=np.int64).reshape(-1)
+        if par.size != J or par[0] != -1 or np.any(par[1:] < 0) or np.any(par[1:] >= np.arange(1, J)):
+            raise ShapeError(f"argument 'parents' expects ({J},) with parents[0] = -1 and parents[j] < j "
+                             f"but got {par.tolist()}")
+    parents = _array("parents", parents, wp.int32, 1, dev, (J,))
+    if not isinstance(skin_indices, wp.array):
+        idx_np = np.asarray(skin_indices)
+        if idx_np.size and (idx_np.min() < 0 or idx_np.max() >= J):
+            raise ShapeError(f"argument 'skin_indices' expects joint indices in [0, {J}) "
+                             f"but got {idx_np.min()}..{idx_np.max()}")
+    skin_indices = _array("skin_indices", skin_indices, wp.int32, 2, dev, (None, 4))
+    V = skin_indices.shape[0]
+    if V > mean.shape[0]:
+        raise ShapeError(f"argument 'skin_indices' has {V} rows but 'mean' only {mean.shape[0]} vertices")
+    skin_weights = _array("skin_weights", skin_weights, wp.float32, 2, dev, (V, 4))
+    if canonical_indices is None:
+        canonical_indices = np.zeros((0, 1), np.int32)
+        canonical_weights = np.zeros((0, 1), np.float32)
+    if not isinstance(canonical_indices, wp.array):
+        ci = np.asarray(canonical_indices)
+        if ci.size and (ci.min() < 0 or ci.max() >= J):
+            raise ShapeError(f"argument 'canonical_indices' expects joint indices in [0, {J}) "
+                             f"but got {ci.min()}..{ci.max()}")
+    canonical_indices = _array("canonical_indices", canonical_indices, wp.int32, 2, dev)
+    canonical_weights = _array("canonical_weights", canonical_weights, wp.float32, 2, dev,
+                               tuple(canonical_indices.shape))
+    C = canonical_indices.shape[0]
+
+    rg = _grad(shape, pose, translation)
+    rest_joints = wp.empty((B, J), dtype=wp.vec3, device=dev)
+    rotations = wp.empty((B, J), dtype=wp.mat33, device=dev)
+    positions = wp.empty((B, J), dtype=wp.vec3, device=dev)
+    accum = wp.empty(B * J, dtype=k.vec32, device=dev)
+    verts = wp.empty((B, V), dtype=wp.vec3, device=dev)
+    canonical = wp.empty((B, C), dtype=wp.vec3, device=dev)
+    if rg:  # the three outputs' gradients are views of one zeroed buffer: one memset, not three
+        gbuf = wp.zeros(B * (V + J + C), dtype=wp.vec3, device=dev)
+        verts.grad = gbuf[: B * V].reshape((B, V))
+        positions.grad = gbuf[B * V: B * (V + J)].reshape((B, J))
+        canonical.grad = gbuf[B * (V + J):].reshape((B, C))
+    if B == 0:
+        return verts, positions, canonical
+    wp.launch(k.posed_joints_kernel, dim=(B, J),
+              inputs=[shape, pose, translation, joint_mean, joint_components, parents],
+              outputs=[rest_joints, rotations, positions, accum], device=dev, record_tape=False)
+    wp.launch(k.blend_skin_kernel, dim=(B, max(V, C)),
+              inputs=[mean, components, shape, rest_joints, rotations, positions, skin_indices, skin_weights,
+                      canonical_indices, canonical_weights],
+              outputs=[verts, canonical], device=dev, record_tape=False)
+    tape = _active_tape()
+    if tape is None or not rg:
+        return verts, positions, canonical
+    if ENTRY_BLOCK < 1 or ENTRY_PAD % ENTRY_BLOCK:
+        raise InputError(f"warpfit.ops.skin.ENTRY_BLOCK ({ENTRY_BLOCK}) must divide ENTRY_PAD ({ENTRY_PAD}): "
+                         "a block of the entry pass must not span two joints")
+    ent_v, ent_j, ent_w = _entries_by_joint(skin_indices, skin_weights, canonical_indices, canonical_weights, J)
+    jc_off, jc_rows, jc_w = _canonical_by_joint(canonical_indices, canonical_weights, J)
+    dummy_f = wp.empty((1, 1), dtype=wp.float32, device=dev)
+    dummy_v = wp.empty((1, 1), dtype=wp.vec3, device=dev)
+    dummy_t = wp.empty(1, dtype=wp.vec3, device=dev)
+
+    def backward():
+        # read the output gradients now: callers may have replaced the .grad arrays after the forward
+        gv = verts.grad if verts.grad is not None else wp.zeros((B, V), dtype=wp.vec3, device=dev)
+        gp, has_gp = (positions.grad, 1) if positions.grad is not None else (dummy_v, 0)
+        gc, has_gc = (canonical.grad, 1) if canonical.grad is not None and C else (dummy_v, 0)
+        wp.launch(k.blend_skin_adjoint_kernel, dim=(B, ent_v.shape[0]),
+                  inputs=[mean, components, shape, rest_joints, rotations, positions, parents, ent_v, ent_j,
+                          ent_w, gv, gp, has_gp, gc, has_gc], outputs=[accum], device=dev,
+                  block_dim=ENTRY_BLOCK, record_tape=False)
+        wp.launch(k.posed_joints_adjoint_kernel, dim=(B, J),
+                  inputs=[pose, joint_components, parents, rotations, positions, gp, has_gp, jc_off, jc_rows,
+                          jc_w, gc, has_gc, accum,
+                          int(shape.requires_grad), int(pose.requires_grad), int(translation.requires_grad)],
+                  outputs=[shape.grad if shape.requires_grad else dummy_f,
+                           pose.grad if pose.requires_grad else dummy_v,
+                           translation.grad if translation.requires_grad else dummy_t],
+                  device=dev, record_tape=False)
+
+    # Tape.zero clears the three output gradients through one alias of their shared buffer (one memset)
+    owner = gbuf[:]
+    owner.grad = gbuf
+    tape.record_func(backward, [owner] + [a for a in (shape, pose, translation) if a.requires_grad])
+    return verts, positions, canonical
+
+
+def _entries_by_joint(skin_indices, skin_weights, canonical_indices, canonical_weights, num_joints):
+    """The fused backward's entries, grouped by joint: each joint's skinning weights (source = vertex index),
+    then its own adjoint (source -1, weight 1), then its canonical-row weights (source -2 - row); each joint's
+    run padded with weight-0 entries to a multiple of ``ENTRY_PAD``. Returns (source, joint, weight) int32,
+    int32, float32 Warp arrays, cached on ``skin_weights`` (as :func:`_joint_csr`)."""
+    wp = warp()
+    key = (skin_indices, canonical_indices, canonical_weights)
+    hit = getattr(skin_weights, "_warpfit_entries", None)
+    if hit is not None and all(x is y for x, y in zip(hit[0], key)) and hit[1] == (num_joints, ENTRY_PAD):
+        return hit[2]
+    idx = skin_indices.numpy().astype(np.int64)
+    w = skin_weights.numpy().astype(np.float64)
+    ci = canonical_indices.numpy().astype(np.int64)
+    cw = canonical_weights.numpy().astype(np.float64)
+    src = [np.repeat(np.arange(idx.shape[0]), idx.shape[1]), np.full(num_joints, -1),
+           -2 - np.repeat(np.arange(ci.shape[0]), ci.shape[1])]
+    jnt = [idx.reshape(-1), np.arange(num_joints), ci.reshape(-1)]
+    wts = [w.reshape(-1), np.ones(num_joints), cw.reshape(-1)]
+    src, jnt, wts = (np.concatenate(x) for x in (src, jnt, wts))
+    keep = wts != 0
+    src, jnt, wts = src[keep], jnt[keep], wts[keep]
+    es, ej, ew = [], [], []
+    for j in range(num_joints):
+        sel = jnt == j
+        n = int(sel.sum())
+        pad = -n % ENTRY_PAD
+        es.append(np.concatenate([src[sel], np.zeros(pad, np.int64)]))
+        ej.append(np.full(n + pad, j))
+        ew.append(np.concatenate([wts[sel], np.zeros(pad)]))
+    dev = skin_indices.device
+    out = (wp.array(np.concatenate(es).astype(np.int32), dtype=wp.int32, device=dev),
+           wp.array(np.concatenate(ej).astype(np.int32), dtype=wp.int32, device=dev),
+           wp.array(np.concatenate(ew).astype(np.float32), dtype=wp.float32, device=dev))
+    skin_weights._warpfit_entries = (key, (num_joints, ENTRY_PAD), out)
+    return out
+
+
+def _canonical_by_joint(canonical_indices, canonical_weights, num_joints):
+    """For each joint, the canonical rows that use it and their weights (CSR), cached on the weights array."""
+    wp = warp()
+    hit = getattr(canonical_weights, "_warpfit_by_joint", None)
+    if hit is not None and hit[0] is canonical_indices and hit[1] == num_joints:
+        return hit[2]
+    idx = canonical_indices.numpy().astype(np.int64)
+    w = canonical_weights.numpy()
+    rows = np.repeat(np.arange(idx.shape[0]), idx.shape[1])
+    joints, ws = idx.reshape(-1), w.reshape(-1)
+    keep = ws != 0
+    rows, joints, ws = rows[keep], joints[keep], ws[keep]
+    order = np.argsort(joints, kind="stable")
+    offsets = np.zeros(num_joints + 1, np.int32)
+    np.cumsum(np.bincount(joints, minlength=num_joints), out=offsets[1:])
+    dev = canonical_indices.device
+    out = (wp.array(offsets, dtype=wp.int32, device=dev),
+           wp.array(rows[order].astype(np.int32), dtype=wp.int32, device=dev),
+           wp.array(ws[order].astype(np.float32), dtype=wp.float32, device=dev))
+    canonical_weights._warpfit_by_joint = (canonical_indices, num_joints, out)
+    return out

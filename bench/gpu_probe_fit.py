@@ -1,0 +1,62 @@
+"""Same capture, same code, two devices: does a frame fit the same? (lead's probe; run on CPU and on CUDA).
+
+Synthesises seed 1001 (8 cameras, 1004 px, as bench_frame), fits it twice on ``--device`` and prints, per run,
+a checksum of the masks, the objective record per stage (smooth E, exact Eq. 5, IoU, IK assignment) and the
+final ground-truth errors, as one JSON line each; writes $OUT/fit_probe_<device>.json.
+``python3 bench/gpu_probe_fit.py --device cuda:0 [--runs 2] [--size 1004]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import sys
+
+import numpy as np
+
+if __package__ in (None, ""):
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def _plain(x):
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return x.round(6).tolist() if x.size <= 64 else f"array{x.shape}"
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    return x if isinstance(x, (int, float, str, bool, type(None))) else repr(x)[:80]
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser()
+    p.add_argument("--device", default="cuda:0")
+    p.add_argument("--runs", type=int, default=2)
+    p.add_argument("--size", type=int, default=1004)
+    p.add_argument("--seed", type=int, default=1001)
+    a = p.parse_args(argv)
+    import warpfit
+    from warpfit.synth import make_capture
+
+    cap = make_capture(seed=a.seed, cameras=8, size=a.size, frames=1, device=a.device)
+    masks = np.asarray(cap.masks[0])
+    digest = hashlib.sha1(np.ascontiguousarray(masks).tobytes()).hexdigest()[:12]
+    rows = []
+    for run in range(a.runs):
+        r = warpfit.fit(cap, None, device=a.device, progress=False, evaluate=True)[0]
+        m = r.metrics
+        row = {"device": a.device, "run": run, "masks_sha1": digest, "mask_pixels": int(masks.sum()),
+               "mean_iou": m["mean_iou"], "ground_truth": _plain(m.get("ground_truth")),
+               "objective": _plain(m.get("objective")), "shape": np.round(r.shape, 4).tolist()}
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    with open(os.path.join(os.environ.get("OUT", "."), f"fit_probe_{a.device.replace(':', '')}.json"), "w") as f:
+        json.dump(rows, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
