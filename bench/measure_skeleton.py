@@ -2,8 +2,10 @@
 
 For every pose (A-pose, T-pose, arms down, one arm raised, elbows bent, walking stride, slight crouch) and
 ``--seeds`` seeds: a synthetic capture (``warpfit.synth.make_capture``; the T-pose, which synth does not draw,
-is built the same way here), a 128^3 visual hull (``warpfit.ops.carve``), ``extract_skeleton`` (hull
-joints), then every candidate's IK (``warpfit.ik.init_pose``) scored by the exact Eq. 5 silhouette cost
+is built the same way here), its masks cleaned as the pipeline does (``warpfit.stages.clean_masks``), a
+128^3 visual hull (``warpfit.ops.carve``, the pipeline's K - 1 views), ``extract_skeleton`` (hull joints;
+given the masks and cameras, so a coarse 4-camera hull is carved again around the body), then every
+candidate's IK (``warpfit.ik.init_pose``) scored by the exact Eq. 5 silhouette cost
 (``warpfit.ik.choose_assignment``) which picks one. Reported per pose and overall:
 
 - hull err: mean (and max) distance of the chosen candidate's 16 canonical joints to the ground truth, cm;
@@ -85,21 +87,27 @@ def _err(a: dict, b: dict, names) -> np.ndarray:
     return np.array([np.linalg.norm(np.asarray(a[n]) - np.asarray(b[n])) for n in names])
 
 
-def measure_one(model, template, pose, seed, cameras, size, noise, resolution, score_scale, tolerance=None):
+def measure_one(model, template, pose, seed, cameras, size, noise, resolution, score_scale, tolerance=None,
+                clean=True):
     from warpfit.ik import choose_assignment
     from warpfit.ops import carve
     from warpfit.skeleton import extract_skeleton
+    from warpfit.stages import clean_masks
 
     cams, masks, gt = capture(model, pose, seed, cameras, size, noise)
+    if clean:  # the pipeline's mask clean-up (holes filled, specks dropped) before it carves
+        masks = clean_masks(masks)
     names = list(model.canonical_names)
     t0 = time.perf_counter()
     # the pipeline's hull (warpfit.pipeline's hull stage): seen by >= K-1 cameras, tolerance 0 (1 keeps every
     # region only one camera carves: far fatter hulls and ghost limbs on noisy masks)
     tol = 0 if tolerance is None else tolerance
-    grid = carve(masks, cams, resolution=resolution, tolerance=tol, min_views=cameras - 1 if cameras >= 3 else cameras)
+    min_views = cameras - 1 if cameras >= 3 else cameras
+    grid = carve(masks, cams, resolution=resolution, tolerance=tol, min_views=min_views)
     t_carve = time.perf_counter() - t0
     t0 = time.perf_counter()
-    sk = extract_skeleton(grid, template=template)
+    # masks + cameras: a coarse hull (every 4-camera carve) is carved again around the body
+    sk = extract_skeleton(grid, template=template, masks=masks, cameras=cams, min_views=min_views, tolerance=tol)
     t_skel = time.perf_counter() - t0
     t0 = time.perf_counter()
     chosen, iks, scores = choose_assignment(model, sk.candidates, cams, masks, scale=score_scale)
@@ -117,7 +125,8 @@ def measure_one(model, template, pose, seed, cameras, size, noise, resolution, s
         "best_ok": bool(means[chosen] <= min(means) + 1e-9),
         "best_hull_err_m": float(min(means)),
         "chosen": int(chosen), "chosen_arms": sk.candidate_info[chosen]["arms"],
-        "candidates": len(sk.candidates),
+        "candidates": len(sk.candidates), "voxel_size_m": float(sk.diagnostics["voxel_size"]),
+        "recarved": bool(sk.diagnostics.get("recarved", False)),
         "t_carve_s": t_carve, "t_skeleton_s": t_skel, "t_ik_s": float(iks[chosen].seconds),
         "t_choose_s": t_choose,
         "per_joint_hull_err_m": {n: float(e) for n, e in zip(names, hull_err[chosen])},
@@ -164,13 +173,13 @@ def print_table(title, summary):
 
 
 def run_condition(model, template, name, seeds, size, resolution, score_scale, poses=POSES, seed0=1000,
-                  verbose=False, tolerance=None):
+                  verbose=False, tolerance=None, clean=True):
     cameras, noise = CONDITIONS[name]
     rows = []
     for pose in poses:
         for k in range(seeds):
             r = measure_one(model, template, pose, seed0 + k, cameras, size, noise, resolution, score_scale,
-                            tolerance)
+                            tolerance, clean)
             rows.append(r)
             if verbose:
                 print(f"  {name} {pose:12s} seed {seed0 + k}: hull {100 * r['hull_err_mean_m']:.1f} cm "
@@ -225,6 +234,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed0", type=int, default=1000)
     ap.add_argument("--tolerance", type=int, default=None,
                     help="carve tolerance (default 0, the pipeline's)")
+    ap.add_argument("--no-clean-masks", dest="clean_masks", action="store_false",
+                    help="carve the raw masks (default: warpfit.stages.clean_masks first, as the pipeline does)")
     ap.add_argument("--json", default=None, help="write rows and summaries here")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
@@ -239,7 +250,7 @@ def main(argv=None) -> int:
     report = {"meta": _meta(), "args": vars(args), "conditions": {}}
     for c in conds:
         rows = run_condition(model, tpl, c, args.seeds, args.size, args.resolution, args.score_scale, poses,
-                             args.seed0, args.verbose, args.tolerance)
+                             args.seed0, args.verbose, args.tolerance, args.clean_masks)
         summ = summarise(rows)
         cams, noise = CONDITIONS[c]
         print_table(f"condition {c}: {cams} cameras, noise {noise}, {args.size} px, hull {args.resolution}^3 "

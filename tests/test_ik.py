@@ -123,13 +123,54 @@ def test_choose_assignment_tells_the_mirror(model):
             for i, a in enumerate(np.linspace(0, 2 * np.pi, 4, endpoint=False) + 0.3)]
     masks = rasterize_masks(body.vertices, model.faces, cams)
     true = body.canonical_joints
-    index, results, scores = choose_assignment(model, [_mirror(true), true], cams, masks, scale=1)
-    assert index == 1, scores
-    assert scores[0] > scores[1] + 0.02
-    assert results[1].joint_error_m < 0.02
-    # the score_fn hook gives the same numbers
+    for common in (0, 2):
+        index, results, scores = choose_assignment(model, [_mirror(true), true], cams, masks, scale=1,
+                                                   common_shape=common)
+        assert index == 1, scores
+        assert scores[0] > scores[1] + 0.02
+        assert results[1].joint_error_m < 0.02
+        if common == 0:
+            first = scores
+    # the score_fn hook gives the same numbers as the first pass (each candidate fits its own stature)
     sf = make_score_fn(model, cams, masks, scale=1)
-    assert abs(sf(true) - scores[1]) < 1e-6 and len(sf.results) == 1
+    assert abs(sf(true) - first[1]) < 1e-6 and len(sf.results) == 1
+
+
+def test_choose_assignment_common_shape(model):
+    """The best ``common_shape`` candidates are solved again with one body shape (the median of their
+    stature components) and rank before the others; without it each keeps the stature it fitted."""
+    from warpfit.cameras import look_at
+    from warpfit.ops import rasterize_masks
+
+    rng = np.random.default_rng(5)
+    shape = np.zeros(model.num_shape)
+    body = model.forward(shape=shape, translation=[0.0, 0.0, 0.0])
+    cams = [look_at(f"c{i}", [3.5 * np.cos(a), 3.5 * np.sin(a), 1.4], [0, 0, 0.9], width=64, height=64, focal=75.0)
+            for i, a in enumerate(np.linspace(0, 2 * np.pi, 3, endpoint=False))]
+    masks = rasterize_masks(body.vertices, model.faces, cams)
+    true = body.canonical_joints
+    # candidates: the truth, the truth scaled about the feet (a taller / a shorter body), the mirror
+    feet = 0.5 * (true["left_ankle"] + true["right_ankle"])
+    tall = {n: feet + 1.06 * (p - feet) for n, p in true.items()}
+    short = {n: feet + 0.95 * (p - feet) + rng.normal(0, 0.005, 3) for n, p in true.items()}
+    cands = [tall, true, short, _mirror(true)]
+    i0, r0, s0 = choose_assignment(model, cands, cams, masks, scale=1, common_shape=0)
+    i3, r3, s3 = choose_assignment(model, cands, cams, masks, scale=1, common_shape=3)
+    assert i0 == int(np.argmin(s0)) and i3 == int(np.argmin(s3))
+    top = [int(i) for i in np.argsort(s0, kind="stable")[:3]]
+    for i in top:  # re-scored with one shape: the score differs from the first pass's
+        assert r3[i].extra["first_score"] == pytest.approx(s0[i])
+        assert r3[i].extra["common_shape_score"] == pytest.approx(s3[i])
+    assert any(abs(s3[i] - s0[i]) > 1e-6 for i in top)
+    # the results are each candidate's own IK (stature fitted), the same as without the second pass
+    for a, b in zip(r0, r3):
+        np.testing.assert_allclose(a.shape, b.shape)
+    assert set(np.argsort(s3, kind="stable")[:3]) == set(top)
+    rest = [i for i in range(4) if i not in top]
+    assert all(s3[j] > max(s3[i] for i in top) for j in rest)
+    # negative control: without the second pass the statures differ (tall vs short fitted their own)
+    stature = [r.extra["shape_delta_sigma"] for r in r0]
+    assert max(stature) - min(stature) > 0.3, stature
 
 
 def test_bad_inputs(model):

@@ -92,7 +92,115 @@ def test_arms_touching_the_torso():
     picked = extract_skeleton(grid, template=TPL, score_fn=lambda j: float(_err(j, gt).mean()))
     assert picked.candidate_info[picked.chosen]["arms"] == "searched_arms"
     without = extract_skeleton(grid, template=TPL, virtual_arms=False)
-    assert min(_err(c, gt).mean() for c in without.candidates) > 0.1
+    best_searched = min(errs[i] for i in searched)
+    assert min(_err(c, gt).mean() for c in without.candidates) > max(0.07, 1.5 * best_searched)
+
+
+def test_one_arm_against_the_torso():
+    """One arm raised (a hand tip), the other hanging against the torso (no tip of its own): a candidate
+    keeps the raised arm from its tip and searches the hanging one (``searched_right_arm``), finding its
+    wrist; without the arm search no candidate does (negative control)."""
+    gt = posed_points({"left_shoulder": rot((0, 1, 0), -125), "right_shoulder": rot((0, 1, 0), -38)}, yaw_deg=20)
+    grid = voxelise(gt, 64)
+    res = extract_skeleton(grid, template=TPL)
+    wrist = [float(np.linalg.norm(c["right_wrist"] - gt["right_wrist"])) for c in res.candidates]
+    hybrid = [i for i, ci in enumerate(res.candidate_info) if ci["arms"] == "searched_right_arm"]
+    assert hybrid, [ci["arms"] for ci in res.candidate_info]
+    best = min(hybrid, key=lambda i: wrist[i])
+    assert wrist[best] < 0.06, wrist
+    assert _err(res.candidates[best], gt).mean() < 0.07
+    without = extract_skeleton(grid, template=TPL, virtual_arms=False)
+    assert min(float(np.linalg.norm(c["right_wrist"] - gt["right_wrist"])) for c in without.candidates) > 0.2
+
+
+def test_candidates_are_distinct(figures):
+    """Near-duplicate candidates (canonical joints within dedupe_m on average) are dropped, mirrors aside;
+    dedupe_m=0 keeps them (the same labelling families then repeat)."""
+    from warpfit.template import CANONICAL as C
+
+    grid, _gt, res = figures["arms_down"]
+
+    def mean_d(a, b):
+        return float(np.mean([np.linalg.norm(a[n] - b[n]) for n in C]))
+
+    for i in range(len(res.candidates)):
+        for j in range(i):
+            if res.candidate_info[i]["mirror_of"] != j:
+                assert mean_d(res.candidates[i], res.candidates[j]) >= 0.02
+    every = extract_skeleton(grid, template=TPL, dedupe_m=0.0)
+    assert len(every.candidates) >= len(res.candidates)
+
+
+def _grad_check(fun, v, h=1e-4):
+    """(max |analytic - central difference| / max |central difference|, analytic, numeric) of
+    fun(v) -> (E, grad)."""
+    g = fun(v)[1]
+    num = np.array([(fun(v + h * e)[0] - fun(v - h * e)[0]) / (2 * h) for e in np.eye(len(v))])
+    return float(np.abs(g - num).max() / max(np.abs(num).max(), 1e-12)), g, num
+
+
+@pytest.mark.parametrize("fixed_arms", [False, True, ("right",)])
+def test_refine_gradient(rng, fixed_arms):
+    """The refinement energy's analytic gradient (bones, symmetry, centring, inside, midpoints, shoulder
+    height on the spine, tips, scale) against float64 central differences on a smooth random field, with
+    a negative control: dropping the shoulder-height term's gradient (or any one coordinate) fails."""
+    from scipy import ndimage
+
+    from warpfit.embedding import IDX, refine_objective
+
+    dist = ndimage.gaussian_filter(rng.uniform(0.0, 6.0, (24, 24, 24)), 3.0) + 1.0
+    vs = 0.1
+    x0 = (TPL.positions - TPL.positions.mean(0)) / vs + 12.0 + rng.normal(0.0, 0.4, TPL.positions.shape)
+    fun, v0 = refine_objective(x0, 0.05, TPL, dist, vs, fixed_arms=fixed_arms)
+    v = v0 + rng.normal(0.0, 0.2, v0.shape)
+    rel, g, num = _grad_check(fun, v)
+    # a fixed arm is not optimised: its coordinates get no gradient (the energy may still depend on them)
+    sides = ("left", "right") if fixed_arms is True else (fixed_arms or ())
+    frozen = np.zeros(len(v), bool)
+    for sd in sides:
+        for n in ("shoulder", "elbow", "wrist", "hand"):
+            frozen[3 * IDX[f"{sd}_{n}"]:3 * IDX[f"{sd}_{n}"] + 3] = True
+    assert np.all(g[frozen] == 0)
+    num = np.where(frozen, 0.0, num)
+    rel = float(np.abs(g - num).max() / np.abs(num).max())
+    assert rel < 1e-4, rel
+    # negative control 1: the same check flags a gradient with one coordinate wrong
+    bad = g.copy()
+    k = 3 * IDX["pelvis"] + 2
+    bad[k] += 0.05 * np.abs(num).max()
+    assert np.abs(bad - num).max() / np.abs(num).max() > 1e-2
+    # negative control 2: the shoulder-height term matters (moving a free shoulder along the spine changes E
+    # beyond what the other terms explain): its gradient is not zero
+    if fixed_arms is not True:
+        i_s = 3 * IDX["left_shoulder"] + 2
+        assert abs(num[i_s]) > 1e-3
+
+
+def test_tight_hull_recarves_a_coarse_hull():
+    """A 4-camera carve's automatic box spans the camera ring: tight_hull carves the body's box again
+    (finer voxels, the body still inside); a hull already fine enough is returned as it is."""
+    from warpfit.ops import carve
+    from warpfit.skeleton import tight_hull
+    from warpfit.synth import make_capture
+
+    cap = make_capture(seed=11, cameras=4, size=192, pose="apose")
+    masks = cap.masks[0]
+    coarse = carve(masks, cap.cameras, resolution=48, min_views=3)
+    tight = tight_hull(coarse, masks, cap.cameras)
+    assert tight is not coarse
+    assert tight.voxel_size < 0.7 * coarse.voxel_size
+    assert max(tight.occupancy.shape) == max(coarse.occupancy.shape)
+    # every true joint lies in (or within a voxel of) the re-carved hull
+    occ = tight.occupancy > 0
+    for n, p in cap.gt[0].joints.items():
+        i = np.round((np.asarray(p) - tight.origin) / tight.voxel_size).astype(int)[::-1]  # z, y, x
+        lo, hi = np.maximum(i - 1, 0), i + 2
+        assert occ[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]].any(), n
+    # already fine (the threshold below the blob's extent): unchanged; extract_skeleton reports it
+    assert tight_hull(tight, masks, cap.cameras, min_voxels=8) is tight
+    res = extract_skeleton(coarse, masks=masks, cameras=cap.cameras)
+    assert res.diagnostics["recarved"] is True
+    assert abs(res.diagnostics["voxel_size"] - tight.voxel_size) < 1e-9
 
 
 def test_other_up_direction():
@@ -166,6 +274,8 @@ def test_bad_inputs():
         extract_skeleton(Grid(np.zeros((8, 8, 8), np.uint8), np.zeros(3), 0.01))
     with pytest.raises(InputError, match="voxel_size"):
         extract_skeleton(Grid(np.ones((8, 8, 8), np.uint8), np.zeros(3), -1.0))
+    with pytest.raises(InputError, match="arm_grid"):
+        extract_skeleton(Grid(np.ones((8, 8, 8), np.uint8), np.zeros(3), 0.05), arm_grid="medium")
     # a lone box has no limbs: a clear error, not a made-up skeleton
     box = np.zeros((20, 20, 20), np.uint8)
     box[5:15, 5:15, 5:15] = 1

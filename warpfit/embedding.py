@@ -210,19 +210,41 @@ _MIDPOINTS = [(IDX["left_shoulder"], IDX["right_shoulder"], IDX["thorax"]),
               (IDX["left_hip"], IDX["right_hip"], IDX["pelvis"])]
 
 
-def refine(x0, log_scale, template: Template, dist, vs, iters=60, fixed_arms: bool = False):
+def _fixed_sides(fixed_arms) -> tuple:
+    """``fixed_arms`` of :func:`refine` / :func:`search_arms` -> the sides it names: True = both, False /
+    None = none, or a tuple of ``"left"`` / ``"right"``."""
+    if fixed_arms is True:
+        return ("left", "right")
+    if not fixed_arms:
+        return ()
+    return tuple(fixed_arms)
+
+
+def refine(x0, log_scale, template: Template, dist, vs, iters=60, fixed_arms=False):
     """Continuous refinement of all 21 points (voxel xyz) and one scale; returns (x (21, 3), scale, cost).
-    With ``fixed_arms`` the arms (shoulder to hand) keep their place and take no part in the terms.
+    With ``fixed_arms`` (True = both, or a tuple of sides) those arms (shoulder to hand) keep their place and
+    take no part in the terms.
 
     E = sum_bones ((|b| - s L_b) / sigma_b)^2                 template ratios under one scale s
       + sum_pairs ((|b_l| - |b_r|) / sigma)^2                 left/right symmetry
       - w_c sum_joints dist(x_j)                              centredness (gradient of the distance field)
       + w_in sum_bone samples max(0, 1.5 - dist)^2            bones inside
       + w_tip sum_tips |x - x0|^2 / r^2                        tips stay at the extremities found
+      + sum_shoulders (((x_s - x_thorax) . u - c_s) / sigma)^2  shoulders at the template's height on the spine
+                                                              (u along pelvis -> thorax): an elbow placed
+                                                              wrong must not drag its shoulder round the thorax
     """
     from scipy.optimize import minimize
 
-    arm = set(_ARM["left"] + _ARM["right"]) if fixed_arms else set()
+    fun, v0 = refine_objective(x0, log_scale, template, dist, vs, fixed_arms)
+    res = minimize(fun, v0, jac=True, method="BFGS", options={"maxiter": iters, "gtol": 1e-3})
+    return res.x[:-1].reshape(-1, 3), float(res.x[-1]), float(res.fun)
+
+
+def refine_objective(x0, log_scale, template: Template, dist, vs, fixed_arms=False):
+    """The energy of :func:`refine` and its start: returns (fun, v0), fun(v (64,)) -> (E, dE/dv (64,)) with
+    v = the 21 points (voxel xyz, flattened) and the scale; v0 = (x0, exp(log_scale))."""
+    arm = {i for side in _fixed_sides(fixed_arms) for i in _ARM[side]}
     bones = [b for b in _BONES if b[1] not in arm]
     L = np.array([template.bone_length(NAMES[c]) for _, c in bones]) / vs
     pa = np.array([p for p, _ in bones])
@@ -230,11 +252,19 @@ def refine(x0, log_scale, template: Template, dist, vs, iters=60, fixed_arms: bo
     sig_b = 0.08 * L + 0.02 / vs
     pair_idx = np.array([[bones.index(next(b for b in bones if NAMES[b[1]] == l)),
                           bones.index(next(b for b in bones if NAMES[b[1]] == r))]
-                         for l, r in _LIMB_PAIRS if IDX[l] not in arm])
+                         for l, r in _LIMB_PAIRS if IDX[l] not in arm and IDX[r] not in arm])
     tips = np.array([IDX[t] for t in TIPS if IDX[t] not in arm])
     centred = _CENTRED & ~np.isin(np.arange(len(NAMES)), list(arm))
-    midpoints = [m for m in _MIDPOINTS if m[0] not in arm]
+    midpoints = [m for m in _MIDPOINTS if not (m[0] in arm and m[1] in arm)]
     frozen = np.isin(np.arange(len(NAMES)), list(arm))
+    # shoulders' offset along the spine axis, as in the template (m -> voxels)
+    u_t = template.point("thorax") - template.point("pelvis")
+    u_t = u_t / np.linalg.norm(u_t)
+    shoulders = [(IDX[f"{sd}_shoulder"],
+                  float((template.point(f"{sd}_shoulder") - template.point("thorax")) @ u_t) / vs)
+                 for sd in ("left", "right") if IDX[f"{sd}_shoulder"] not in arm]
+    sh_sigma = 0.03 / vs
+    i_th, i_pe = IDX["thorax"], IDX["pelvis"]
     ts = np.linspace(0.15, 0.85, 4)
     s0 = math.exp(log_scale)
     w_c, w_in, w_tip = 0.5, 2.0, 1.0
@@ -282,6 +312,22 @@ def refine(x0, log_scale, template: Template, dist, vs, iters=60, fixed_arms: bo
             gx[il] += 0.5 * gm
             gx[ir] += 0.5 * gm
             gx[ic] -= gm
+        # shoulders at their height along the spine
+        if shoulders:
+            v = x[i_th] - x[i_pe]
+            nv = np.linalg.norm(v) + 1e-9
+            u = v / nv
+            P = (np.eye(3) - np.outer(u, u)) / nv  # d u / d v
+            for i_s, c_s in shoulders:
+                a = x[i_s] - x[i_th]
+                r = (float(a @ u) - s * c_s) / sh_sigma
+                e += r * r
+                g = 2 * r / sh_sigma
+                gu = P @ a  # d (a . u) / d v
+                gx[i_s] += g * u
+                gx[i_th] += g * (gu - u)
+                gx[i_pe] -= g * gu
+                gs -= g * c_s
         # tips
         rt = (x[tips] - x0[tips]) / tip_sigma
         e += w_tip * float((rt ** 2).sum())
@@ -293,9 +339,7 @@ def refine(x0, log_scale, template: Template, dist, vs, iters=60, fixed_arms: bo
         gx[frozen] = 0.0
         return e, np.r_[gx.ravel(), gs]
 
-    v0 = np.r_[x0.ravel(), s0]
-    res = minimize(fun, v0, jac=True, method="BFGS", options={"maxiter": iters, "gtol": 1e-3})
-    return res.x[:-1].reshape(-1, 3), float(res.x[-1]), float(res.fun)
+    return fun, np.r_[np.asarray(x0, dtype=np.float64).ravel(), s0]
 
 
 def _seg_dist(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -308,10 +352,18 @@ def _seg_dist(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
 _ARM = {side: [IDX[f"{side}_{n}"] for n in ("shoulder", "elbow", "wrist", "hand")] for side in ("left", "right")}
 
 
-def _arm_grid():
-    """Arm configurations searched by :func:`search_arms`: (abduction, forward flexion, elbow flexion), deg."""
-    return [(a, f, e) for a in (4, 10, 18, 28, 40, 55) for f in (-30, -12, 0, 12, 30, 55)
-            for e in (0, 25, 50, 80, 105)]
+def _arm_grid(kind: str = "fine"):
+    """Arm configurations searched by :func:`search_arms`: (abduction, forward flexion, elbow flexion), deg.
+
+    "fine": 640 of them, abduction up to 55 (an arm further out leaves a hand tip), flexion from -45 (swung
+    back in a stride) to 60, the elbow up to 130, steps of 5-20 degrees; "coarse": 180, steps of 6-30
+    degrees. The coarse grid suits the fat hulls of few cameras: a fine one finds arms that fill their ghost
+    volume (on the 4-camera captures of bench/measure_skeleton.py it put more wrists beyond 15 cm)."""
+    if kind == "coarse":
+        return [(a, f, e) for a in (4, 10, 18, 28, 40, 55) for f in (-30, -12, 0, 12, 30, 55)
+                for e in (0, 25, 50, 80, 105)]
+    return [(a, f, e) for a in (2, 6, 10, 15, 20, 28, 40, 55) for f in (-45, -30, -18, -8, 0, 8, 18, 30, 45, 60)
+            for e in (0, 15, 30, 50, 70, 90, 110, 130)]
 
 
 def _body_frame(x: np.ndarray) -> np.ndarray:
@@ -326,26 +378,30 @@ def _body_frame(x: np.ndarray) -> np.ndarray:
     return np.stack([lat, -fwd, u], axis=1)
 
 
-def search_arms(x, template: Template, scale: float, dist, centres, radii, vs):
+def search_arms(x, template: Template, scale: float, dist, centres, radii, vs, sides=("left", "right"),
+                grid: str = "fine"):
     """Arms placed without extremities, for arms that touch the torso (the hull fuses them, so the graph has
     no hand tips): each arm hangs from the template's shoulder in the body frame (spine, hip line) in the
     configuration of :func:`_arm_grid` whose bones stay inside and best cover the hull. x: (21, 3) voxel xyz,
-    returns a copy with both arms replaced."""
+    returns a copy with the arms of ``sides`` replaced (the other arm, e.g. one found from its hand tip, counts
+    as part of the body the searched arm need not cover). grid: "fine" | "coarse" (:func:`_arm_grid`)."""
     x = x.copy()
     P = lambda n: x[IDX[n]]  # noqa: E731
     R = _body_frame(x)  # template (left, back, up) -> world
     lengths = np.array([template.bone_length(n) for n in ("left_elbow", "left_wrist", "left_hand")]) * scale / vs
-    bones_rest = [(p, c) for p, c in _BONES if c not in _ARM["left"] + _ARM["right"]]
+    searched = [i for side in sides for i in _ARM[side]]
+    bones_rest = [(p, c) for p, c in _BONES if c not in searched]
     d_body = _seg_dist(centres, x[[p for p, _ in bones_rest]], x[[c for _, c in bones_rest]]).min(1)
     margin = 0.03 / vs
     norm = radii.sum() * (0.1 / vs) ** 2
     ts = np.linspace(0.0, 1.0, 5)
-    ang = np.deg2rad(np.array(_arm_grid(), dtype=np.float64))  # (C, 3)
+    ang = np.deg2rad(np.array(_arm_grid(grid), dtype=np.float64))  # (C, 3)
     a_, f_, e_ = ang.T
     back = np.array([0.0, -1.0, 0.0])
     d_arm = {}
     # two rounds, each arm given the other: the first arm searched must not claim the other's volume
-    for side, sg in (("left", 1.0), ("right", -1.0), ("left", 1.0), ("right", -1.0)):
+    rounds = [(sd, 1.0 if sd == "left" else -1.0) for sd in ("left", "right") if sd in sides]
+    for side, sg in rounds * (2 if len(rounds) > 1 else 1):
         other = "right" if side == "left" else "left"
         d_rest = np.minimum(d_body, d_arm[other]) if other in d_arm else d_body
         sh = P("thorax") + R @ (template.point(f"{side}_shoulder") - template.point("thorax")) * scale / vs

@@ -321,13 +321,22 @@ def make_score_fn(model, cameras, masks, *, shape=None, scale: int | None = None
     return score_fn
 
 
-def choose_assignment(model, candidates, cameras, masks, *, shape=None, scale: int | None = None, device=None):
+def choose_assignment(model, candidates, cameras, masks, *, shape=None, scale: int | None = None, device=None,
+                      common_shape: int = 4):
     """Pick among candidate joint sets (e.g. a skeleton and its left/right mirror) by the silhouette cost.
 
     candidates: list of dicts canonical name -> (3,) metres (``SkeletonResult.candidates`` works: extra keys
     are ignored); cameras: K :class:`~warpfit.cameras.Camera`; masks: (K, H, W) observed 0/1; scale: as in
     :func:`silhouette_score`.
+    common_shape: the best this many (by the first scores) are solved again with one common body shape (the
+    median of their stature components, :func:`init_pose` with ``fit_shape=False``) and scored again: each
+    IK fits its own stature, and a body a little taller or slimmer can outscore the right pose with the
+    wrong one (an arm in front of the torso for one hanging at its side); 0 or 1 skips this.
     Returns ``(index, ik_results (list[IKResult]), scores (list[float]))``; ``index`` is the lowest score.
+    ik_results are every candidate's own IK (its stature fitted: closer to the targets than the common
+    shape's); the re-solved candidates' scores are their second (common-shape) scores, the others keep their
+    first score raised by a constant so that they rank behind those (the ordering of ``scores`` is the
+    choice's).
     """
     if not candidates:
         raise InputError("argument 'candidates' must not be empty")
@@ -336,4 +345,21 @@ def choose_assignment(model, candidates, cameras, masks, *, shape=None, scale: i
         r = init_pose(model, c, shape=shape)
         results.append(r)
         scores.append(silhouette_score(model, r, cameras, masks, scale=scale, device=device))
-    return int(np.argmin(scores)), results, scores
+    k = min(int(common_shape), len(candidates))
+    if k >= 2:
+        top = [int(i) for i in np.argsort(scores, kind="stable")[:k]]
+        a = float(np.median([results[i].extra["shape_delta_sigma"] for i in top]))
+        base = results[top[0]]
+        common = np.asarray(base.shape, dtype=np.float64).copy()
+        common[base.extra["height_component"]] += a - base.extra["shape_delta_sigma"]
+        second = {}
+        for i in top:
+            r = init_pose(model, candidates[i], shape=common, fit_shape=False)
+            second[i] = silhouette_score(model, r, cameras, masks, scale=scale, device=device)
+            results[i].extra.update(common_shape_score=second[i], first_score=scores[i])
+        worst = max(second.values())
+        rest = [scores[i] for i in range(len(scores)) if i not in second]
+        lift = worst - min(rest) + 1e-6 if rest and min(rest) <= worst else 0.0
+        for i in range(len(scores)):
+            scores[i] = second[i] if i in second else scores[i] + lift
+    return int(np.argmin(scores)), results, [float(x) for x in scores]

@@ -2,6 +2,8 @@
 
 Steps:
 
+0. (with ``masks`` and ``cameras``) a coarse hull, e.g. a 4-camera carve whose automatic box spans the camera
+   ring, is carved again inside the body's box (:func:`tight_hull`);
 1. inner distance field: 3D EDT of the occupancy (``warpfit.ops.distance_transform(..., ndim=3, inside=True)``)
    after dropping voxels below the floor and all but the largest blob;
 2. medial spheres: ridge voxels of the distance field, packed greedily by decreasing radius (a sphere's centre
@@ -17,15 +19,20 @@ Steps:
    closest to the head, the trunk joints lie at the template's fractions of the pelvis -> head path, arms
    follow their paths from the trunk node nearest the thorax (elbow and wrist placed from the hand back in
    template lengths; shoulders where the template has them in the body frame of spine and hip line), legs at
-   the template's fractions of their paths;
+   the template's fractions of their paths. Embedded are the ``n_embed`` best labellings, the best one whose
+   head is the top of the hull and the best one by distance ratios and up priors alone (ghost limbs of a
+   4-camera hull make the unexplained-branch term unreliable);
 6. continuous refinement (``scipy.optimize.minimize``, BFGS with analytic gradient): joints centred (distance
    field gradient), bones at the template's lengths under one scale, left and right limbs equal, bones
-   inside, the shoulders' and hips' midpoints at the thorax and pelvis, tips at their extremities. The best
+   inside, the shoulders' and hips' midpoints at the thorax and pelvis, the shoulders at the template's
+   height along the spine, tips at their extremities. The best
    labellings are then ranked by the embedding cost plus *coverage*: medial spheres no bone passes near;
-7. arms touching the torso are fused with it in a hull and leave no hand tips: one more candidate labels head
-   and feet only and searches both arms over a grid of (abduction, flexion, elbow) angles from the template's
-   shoulders for the configuration that stays inside and covers the hull best;
-8. candidates: those labellings, each with its mirror (left <-> right: the hull cannot tell front from back).
+7. arms touching the torso are fused with it in a hull and leave no hand tips: candidates label head and feet
+   only and search both arms over a grid of (abduction, flexion, elbow) angles from the template's shoulders
+   for the configuration that stays inside and covers the hull best; and the best labelling is offered with
+   each one of its arms searched instead (one arm raised, the other against the torso);
+8. candidates: those labellings, each with its mirror (left <-> right: the hull cannot tell front from back),
+   near-duplicates dropped.
    A caller's ``score_fn(joints) -> float`` (e.g. :func:`warpfit.ik.make_score_fn`: the model's silhouette
    cost after IK) picks among them; without it the ranking decides and, within a mirror pair, the toes
    (feet point forward). Finally the template's ``hull_bias`` (systematic offsets measured on synthetic
@@ -51,7 +58,7 @@ from .medial import connect_components, find_extremities, inside_distance, media
 from .template import CANONICAL, NAMES, TIPS, Template, default_template
 
 __all__ = ["SkeletonResult", "extract_skeleton", "model_template", "skeleton_to_json", "write_hull_skeleton",
-           "inside_distance", "medial_spheres"]
+           "inside_distance", "medial_spheres", "tight_hull"]
 
 
 @dataclass
@@ -63,7 +70,8 @@ class SkeletonResult:
     candidates: list of dicts like ``points`` (every candidate considered; mirrors are adjacent:
         ``candidate_info[i]["mirror_of"]``);
     candidate_info: per candidate ``{"embedding_cost", "label_cost", "coverage_cost", "refine_cost", "scale",
-        "tips", "arms" ("extremities" | "searched_arms"), "mirror_of", "toe_forward", "score"}``;
+        "tips", "arms" ("extremities" | "searched_arms" | "searched_left_arm" | "searched_right_arm": which arms
+        come from the arm search instead of hand tips), "mirror_of", "toe_forward", "score"}``;
     chosen: index into ``candidates``; chosen_by: ``"score_fn"`` or ``"embedding"``;
     diagnostics: counts and timings (seconds).
     """
@@ -99,6 +107,52 @@ def _grid_arrays(grid):
     return occ > 0, origin, vs
 
 
+def _largest_blob(occ: np.ndarray) -> np.ndarray:
+    """The largest 26-connected component of a bool volume (ghost fragments of a carve carry no skeleton)."""
+    from scipy import ndimage
+
+    lab, n = ndimage.label(occ, structure=np.ones((3, 3, 3), bool))
+    if n <= 1:
+        return occ
+    sizes = np.bincount(lab.ravel())
+    sizes[0] = 0
+    return lab == int(np.argmax(sizes))
+
+
+def tight_hull(grid, masks, cameras, *, min_voxels: int = 96, resolution: int | None = None,
+               min_views: int | None = None, tolerance: int = 0, margin: float = 0.06, device=None):
+    """The visual hull carved again inside the box of ``grid``'s largest blob, when that blob is coarse.
+
+    A carve's automatic box follows what half of the cameras see: with 4 cameras it spans the whole ring
+    (~5 m), so a 128-voxel hull has 4-5 cm voxels and limbs 2 voxels thick, too coarse for a skeleton.
+    grid: VoxelGrid (as :func:`extract_skeleton`); masks: (K, H, W) 0/1 and cameras: K Camera, those the
+    grid was carved from. When the largest blob spans fewer than ``min_voxels`` voxels along its longest
+    axis, returns ``warpfit.ops.carve(masks, cameras, bounds=blob box + margin m, resolution=resolution
+    (default: the grid's longest dimension), tolerance, min_views (default K - 1 for K >= 3, else K))``;
+    otherwise ``grid`` itself.
+    """
+    occ, origin, vs = _grid_arrays(grid)
+    if not occ.any():
+        return grid
+    blob = _largest_blob(occ)
+    zyx = np.argwhere(blob)
+    lo_i, hi_i = zyx.min(0)[::-1], zyx.max(0)[::-1]  # x, y, z voxel indices
+    if int((hi_i - lo_i).max()) + 1 >= int(min_voxels):
+        return grid
+    from .ops import carve
+
+    cameras = list(cameras)
+    k = len(cameras)
+    if min_views is None:
+        min_views = k - 1 if k >= 3 else k
+    if resolution is None:
+        resolution = int(max(occ.shape))
+    # voxel centres +- half a voxel are the blob's faces; the margin keeps a conservative carve's shell
+    bounds = np.stack([origin + (lo_i - 0.5) * vs - margin, origin + (hi_i + 0.5) * vs + margin])
+    return carve(masks, cameras, bounds=bounds, resolution=int(resolution), tolerance=int(tolerance),
+                 min_views=int(min_views), device=device)
+
+
 _MODEL_TEMPLATE = []
 
 
@@ -119,7 +173,8 @@ def model_template() -> Template:
 def extract_skeleton(grid, up=(0.0, 0.0, 1.0), template: Template | None = None, *, score_fn=None,
                      max_candidates: int = 3, max_extremities: int = 9, n_embed: int = 6, floor: float | None = 0.0,
                      virtual_arms: bool = True, floor_clearance: float = 0.02,
-                     device=None) -> SkeletonResult:
+                     masks=None, cameras=None, min_views: int | None = None, tolerance: int = 0,
+                     dedupe_m: float = 0.02, arm_grid: str | None = None, device=None) -> SkeletonResult:
     """Embed the template skeleton into a voxel visual hull.
 
     grid: VoxelGrid with ``occupancy`` (nz, ny, nx) (nonzero = inside, indexed [z, y, x]), ``origin`` (3,)
@@ -137,10 +192,25 @@ def extract_skeleton(grid, up=(0.0, 0.0, 1.0), template: Template | None = None,
     floor: height (m, along ``up``) of the floor; voxels below ``floor + floor_clearance`` are dropped
     (silhouette cones reach below the floor where no camera looks from beneath, and a shadow segmented with
     the person is a flat plate on the floor); None keeps everything.
+    masks, cameras: optional (K, H, W) 0/1 masks and K cameras the grid was carved from; with both, a coarse
+    hull (a 4-camera carve's box spans the ring) is first carved again around the body (:func:`tight_hull`,
+    with ``min_views`` (default K - 1) and ``tolerance``); ``diagnostics["recarved"]`` says whether it was.
+    dedupe_m: a candidate whose canonical joints lie within this mean distance (m) of an earlier one's is
+    dropped (with its mirror). arm_grid: "fine" | "coarse" grid of the arm search (``warpfit.embedding``);
+    None: "coarse" when ``cameras`` are given and fewer than 6 (a fat hull), else "fine".
     Raises InputError when the hull is empty or has fewer than five extremities.
     """
     t0 = time.perf_counter()
     template = template or model_template()
+    if arm_grid is None:
+        arm_grid = "coarse" if cameras is not None and len(list(cameras)) < 6 else "fine"
+    if arm_grid not in ("fine", "coarse"):
+        raise InputError(f"argument 'arm_grid' expects 'fine', 'coarse' or None but got {arm_grid!r}")
+    recarved = False
+    if masks is not None and cameras is not None:
+        tight = tight_hull(grid, masks, cameras, min_views=min_views, tolerance=tolerance, device=device)
+        recarved = tight is not grid
+        grid = tight
     occ, origin, vs = _grid_arrays(grid)
     up = np.asarray(up, dtype=np.float64).reshape(3)
     up = up / np.linalg.norm(up)
@@ -191,8 +261,22 @@ def extract_skeleton(grid, up=(0.0, 0.0, 1.0), template: Template | None = None,
     labellings = label_costs(D, heights, np.array([b for _, b in exts]), template, vs, span)
     t_label = time.perf_counter()
 
+    # the extremity nearest the top of the hull: fused with raised or forward hands, a 4-camera head can sit
+    # on a short branch that ghost bumps (a 'third leg' between the legs) outrank; its best labelling as the
+    # head is always embedded too, and kept whatever its rank
+    top_k = int(np.argmin(np.linalg.norm(centres[ext_nodes] - centres[top], axis=1)))
+    to_embed = list(labellings[:n_embed])
+    forced = next((lb for lb in labellings if lb[2][0] == top_k), None)
+    if forced is not None and forced not in to_embed:
+        to_embed.append(forced)
+    # ... and the best labelling by bone ratios and up priors alone: the unexplained-branch term can rank a
+    # right labelling far down when ghost limbs of a 4-camera hull are long (it is scored in full below)
+    by_ratio = label_costs(D, heights, np.zeros(len(exts)), template, vs, span)
+    ratio_lab = by_ratio[0][2] if by_ratio else None
+    if ratio_lab is not None and all(lb[2] != ratio_lab for lb in to_embed):
+        to_embed.append(next(lb for lb in labellings if lb[2] == ratio_lab))
     embedded = []
-    for cost, ls, lab_e in labellings[:n_embed]:
+    for cost, ls, lab_e in to_embed:
         lab_nodes = tuple(ext_nodes[k] for k in lab_e)
         emb = embed(lab_nodes, graph, centres, template, math.exp(ls), vs)
         if emb is None:
@@ -203,18 +287,38 @@ def extract_skeleton(grid, up=(0.0, 0.0, 1.0), template: Template | None = None,
         cov = coverage(x, centres, radii, vs)
         embedded.append((cost + cov, cost, cov, fcost, s, x, conf, lab_nodes, "extremities"))
     embedded.sort(key=lambda e: e[0])
-    embedded = embedded[:max_candidates]
+    top_node = ext_nodes[top_k]
+    kept = embedded[:max_candidates]
+    if not any(e[7][0] == top_node for e in kept):
+        kept += [e for e in embedded[max_candidates:] if e[7][0] == top_node][:1]
+    if ratio_lab is not None:
+        ratio_nodes = tuple(ext_nodes[k] for k in ratio_lab)
+        if not any(e[7] == ratio_nodes for e in kept):
+            kept += [e for e in embedded if e[7] == ratio_nodes][:1]
+    embedded = kept
+    if virtual_arms and embedded:
+        # one arm against the torso, the other free (one arm raised, a hand on the hip): the best labelling
+        # keeps one arm from its hand tip and the other is searched (a hand tip of the fused arm, if any,
+        # is usually a bump of the torso or the thigh)
+        _total, cost, _cov, _fcost, s, x, _conf, lab_nodes, _arms = embedded[0]
+        for side in ("left", "right"):
+            xh = search_arms(x, template, s, dist, centres, radii, vs, sides=(side,), grid=arm_grid)
+            xh, s_h, fcost_h = refine(xh, math.log(s), template, dist, vs, fixed_arms=(side,))
+            xh, conf_h = orient(xh, up)
+            cov = coverage(xh, centres, radii, vs)
+            embedded.append((cost + cov, cost, cov, fcost_h, s_h, xh, conf_h, lab_nodes, f"searched_{side}_arm"))
     if virtual_arms:
         # arms touching the torso leave no hand tips: label head and feet only, search the arms
         heads = label_costs_no_hands(D, heights, np.array([b for _, b in exts]), template, vs, span)
-        for cost, ls, lab_e in heads[:1]:
+        heads_top = [hd for hd in heads if hd[2][0] == top_k][:1]
+        for cost, ls, lab_e in heads[:1] + [hd for hd in heads_top if hd not in heads[:1]]:
             lab_nodes = tuple(None if k is None else ext_nodes[k] for k in lab_e)
             emb = embed(lab_nodes, graph, centres, template, math.exp(ls), vs)
             if emb is None:
                 continue
             x0, _ = orient(emb[0], up)
             x, s, fcost = refine(x0, ls, template, dist, vs, fixed_arms=True)
-            xv = search_arms(x, template, s, dist, centres, radii, vs)
+            xv = search_arms(x, template, s, dist, centres, radii, vs, grid=arm_grid)
             # arms fused with the torso: centring would pull them into it, so they keep the searched place
             xv, s, fcost = refine(xv, math.log(s), template, dist, vs, fixed_arms=True)
             xv, conf = orient(xv, up)
@@ -237,10 +341,19 @@ def extract_skeleton(grid, up=(0.0, 0.0, 1.0), template: Template | None = None,
             embedded.append((cost + cov, cost, cov, fcost, s, xv, conf, lab_nodes, "searched_arms"))
         embedded.sort(key=lambda e: e[0])
     cands, info = [], []
+    can_idx = [IDX[n] for n in CANONICAL]
+    kept_worlds = []
     for total, cost, cov, fcost, s, x, conf, lab_nodes, arms in embedded:
         world = origin + unbias(x, vs, template.hull_bias) * vs
+        # the labelling families often agree: a near-duplicate (canonical joints within dedupe_m on average)
+        # adds nothing for the silhouette choice but its cost
+        mirrored = mirror_points(world)
+        if any(min(np.linalg.norm(world[can_idx] - w[can_idx], axis=1).mean(),
+                   np.linalg.norm(mirrored[can_idx] - w[can_idx], axis=1).mean()) < dedupe_m for w in kept_worlds):
+            continue
+        kept_worlds.append(world)
         base = len(cands)
-        for k, pts in enumerate((world, mirror_points(world))):
+        for k, pts in enumerate((world, mirrored)):
             cands.append({n: pts[i].copy() for i, n in enumerate(NAMES)})
             info.append({
                 "embedding_cost": float(total),
@@ -274,6 +387,8 @@ def extract_skeleton(grid, up=(0.0, 0.0, 1.0), template: Template | None = None,
         chosen_by=chosen_by,
         diagnostics={
             "voxel_size": vs,
+            "recarved": recarved,
+            "arm_grid": arm_grid,
             "spheres": int(len(centres)),
             "graph_components": int(ncomp),
             "extremities": int(len(exts)),

@@ -60,12 +60,16 @@ _DEFAULT = {
 
 
 # Mean offset (m) of the embedded joints from the true ones, in the body frame (lateral towards the joint's
-# own side, forward, up), where it is consistent (spread < 1.5 cm): medial axes of a visual hull sit low in
-# the feet and the knees follow. Measured on synthetic 128^3 hulls (8 cameras; seeds 2000-2001 of every pose,
-# not those of bench/measure_skeleton.py) and subtracted by warpfit.skeleton.
+# own side, forward, up), subtracted by warpfit.skeleton: a visual hull's medial axis sits off the joints in
+# consistent ways (the trunk's behind the spine, the wrists towards the hand tips). Measured on synthetic
+# 128^3 hulls of 8 cameras, clean and with realistic noise (seeds 1000-1001 and 3000-3001 of every pose of
+# bench/measure_skeleton.py; its acceptance seeds, 5000+, are others), for the chosen candidates within 8 cm.
 HULL_BIAS = {
-    "left_knee": (0.008, -0.012, -0.048), "left_ankle": (0.004, 0.025, -0.031),
-    "left_hip": (-0.011, 0.020, 0.007), "pelvis": (0.0, 0.010, 0.0), "neck": (0.0, 0.014, 0.003),
+    "head": (0.0, 0.013, 0.0), "neck": (0.0, 0.013, -0.006), "thorax": (0.0, -0.015, -0.010),
+    "pelvis": (0.0, 0.007, -0.016),
+    "left_shoulder": (0.008, -0.010, -0.005), "left_elbow": (0.0, 0.008, -0.013),
+    "left_wrist": (0.007, 0.025, -0.022),
+    "left_hip": (-0.009, 0.020, -0.013), "left_knee": (-0.003, -0.006, -0.002), "left_ankle": (-0.001, 0.010, -0.008),
 }
 
 
