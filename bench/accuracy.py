@@ -1,6 +1,6 @@
 """Accuracy of ``warpfit.fit`` on fresh synthetic captures against their ground truth (issue 7's acceptance).
 
-Seeds 1001-1005 (never used for tuning), three conditions: 8 cameras clean, 8 cameras with realistic mask
+Seeds 1001-1005 by default (tuning seeds since session 2; the session-2 acceptance ran once on 2001-2005), three conditions: 8 cameras clean, 8 cameras with realistic mask
 noise, 4 cameras clean; one frame each at 1004 x 1004. Per seed and condition: symmetric surface distance
 fitted vs ground truth (mean and 95th percentile, exact point-to-triangle over 20000 samples per surface),
 mean IoU of the fitted silhouettes with the *observed* masks, mean canonical joint error, time per frame

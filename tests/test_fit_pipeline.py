@@ -70,7 +70,7 @@ def standin(monkeypatch, synth_cap):
         return types.SimpleNamespace(shape=a, pose=p, translation=t, eq5=0.1, iou=np.full(len(cameras), 0.99),
                                      history=rec)
 
-    def skeleton(grid, up, device):  # the skeleton stage runs for real in test_real_pipeline_tiny_capture
+    def skeleton(grid, up, device, **kwargs):  # the skeleton stage runs for real in test_real_pipeline_tiny_capture
         assert grid.occupancy.any()
         return types.SimpleNamespace(joints=dict(synth_cap.gt[0].joints))
 
@@ -173,10 +173,12 @@ def test_tracking_starts_from_previous_frame_with_one_shape(standin, synth_cap):
     res = warpfit.fit(synth_cap, device="cpu", progress=False, **FAST)
     assert standin["ik"] == [0]  # only the first frame is initialised from its skeleton
     stages = [(k, s) for k, s, _ in standin["opt"]]
-    # frame 0: the pose alone (coarsest level), then shape and pose + shape; later frames: the pose from the last
-    assert stages == [(0, ("pose",)), (0, ("shape", "pose_shape")), (1, ("pose",)), (2, ("pose",))]
+    # frame 0: the pose alone (coarsest level), then shape and pose + shape (coarsest), then pose + shape at the
+    # finer levels; later frames: the pose from the last
+    assert stages == [(0, ("pose",)), (0, ("shape", "pose_shape")), (0, ("pose_shape",)), (1, ("pose",)),
+                      (2, ("pose",))]
     for i in (1, 2):
-        k, _, start = standin["opt"][i + 1]
+        k, _, start = standin["opt"][i + 2]
         np.testing.assert_array_equal(start[0], res[i - 1].shape)
         np.testing.assert_array_equal(start[1], res[i - 1].pose)
         np.testing.assert_array_equal(start[2], res[i - 1].translation)
@@ -188,7 +190,7 @@ def test_tracking_starts_from_previous_frame_with_one_shape(standin, synth_cap):
 def test_independent_fits_each_frame_on_its_own(standin, synth_cap):
     res = warpfit.fit(synth_cap, "0:2", device="cpu", progress=False, independent=True, **FAST)
     assert standin["ik"] == [0, 1]
-    assert [s for _, s, _ in standin["opt"]] == [("pose",), ("shape", "pose_shape")] * 2
+    assert [s for _, s, _ in standin["opt"]] == [("pose",), ("shape", "pose_shape"), ("pose_shape",)] * 2
     assert all("ik" in r.metrics["timings_s"] and not r.metrics["tracking"] for r in res)
 
 
@@ -218,8 +220,8 @@ def test_close_ik_candidates_are_both_aligned_and_the_better_kept(standin, synth
     starts = []
 
     def opt(model, masks, cameras, params, stages, extra, device):
-        starts.append((stages, np.asarray(params[1]).copy()))
-        err = float(np.abs(np.asarray(params[1]) - np.asarray(g["pose"])).mean())  # closer to the truth: lower
+        starts.append((stages, np.asarray(params[1]).copy(), tuple(extra.get("pyramid", ()))))
+        err = 0.1 + float(np.abs(np.asarray(params[1]) - np.asarray(g["pose"])).mean())  # closer to the truth: lower
         rec = [types.SimpleNamespace(stage=s, level=4, smooth_start=1.0, smooth_end=err, eq5_start=1.0,
                                      eq5_end=err, seconds=0.0) for s in stages]
         return types.SimpleNamespace(shape=params[0], pose=params[1], translation=params[2], eq5=err,
@@ -228,15 +230,24 @@ def test_close_ik_candidates_are_both_aligned_and_the_better_kept(standin, synth
     monkeypatch.setattr(S, "stage_ik", ik)
     monkeypatch.setattr(S, "stage_optimize", opt)
     r = warpfit.fit(synth_cap, "0", device="cpu", progress=False, **FAST)[0]
-    assert [st for st, _ in starts] == [("pose",), ("pose",), ("shape", "pose_shape")]  # 'far' is not tried
+    # 'far' is not tried; 'bad' aligns much worse than 'good' and gets no shape fit
+    assert [st for st, _, _ in starts] == [("pose",), ("pose",), ("shape", "pose_shape"), ("pose_shape",)]
+    assert [lv for _, _, lv in starts] == [(4,), (4,), (4,), (2, 1)]  # coarsest level, then the finer ones
     np.testing.assert_array_equal(starts[2][1], good[1])  # the shape fit starts from the better alignment
     hyps = r.metrics["objective"]["pose"]["hypotheses"]
     assert [h["candidate"] for h in hyps] == [1, 4]
     assert r.metrics["objective"]["ik"]["assignment"]["candidate"] == 1
+    # both aligned about as well: both are shape-fitted at the coarsest level, the better one goes on
+    starts.clear()
+    r = warpfit.fit(synth_cap, "0", device="cpu", progress=False, hypothesis_prune=1e9, **FAST)[0]
+    assert [st for st, _, _ in starts] == [("pose",), ("pose",), ("shape", "pose_shape"), ("shape", "pose_shape"),
+                                          ("pose_shape",)]
+    np.testing.assert_array_equal(starts[4][1], good[1])
+    assert [h["candidate"] for h in r.metrics["objective"]["pose"]["refined"]] == [1, 4]
     # one hypothesis only: no second alignment
     starts.clear()
     warpfit.fit(synth_cap, "0", device="cpu", progress=False, hypotheses=1, **FAST)
-    assert [st for st, _ in starts] == [("pose",), ("shape", "pose_shape")]
+    assert [st for st, _, _ in starts] == [("pose",), ("shape", "pose_shape"), ("pose_shape",)]
 
 
 # --- atomic writes and resume --------------------------------------------------------------------------------

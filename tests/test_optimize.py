@@ -140,3 +140,14 @@ def test_graph_replay_matches_plain_launches(model, device):
         for x, y in zip(g0, g1):
             np.testing.assert_allclose(y, x, rtol=1e-4, atol=1e-7 * np.abs(x).max())
     assert e0 < plain.value_and_grad(np.zeros(model.num_shape), pose, trans)[0]
+    # evaluations on the frozen selection (ICP-style rounds) replay their own graph, on the same selection
+    plain.value_and_grad(0.5 * shape, pose, trans)
+    graph.value_and_grad(0.5 * shape, pose, trans)
+    for k, a in enumerate([0.6 * shape, 0.7 * shape]):
+        e0, g0 = plain.value_and_grad(a, pose, trans, frozen=True)
+        e1, g1 = graph.value_and_grad(a, pose, trans, frozen=True)
+        if k == 0:
+            assert graph._graph_frozen is not None
+        assert e1 == pytest.approx(e0, rel=1e-5)
+        for x, y in zip(g0, g1):
+            np.testing.assert_allclose(y, x, rtol=1e-4, atol=1e-7 * np.abs(x).max())

@@ -105,13 +105,15 @@ def _split_large(tri: np.ndarray, max_levels: int = 6) -> np.ndarray:
     return tri
 
 
-def point_mesh_distance(points, vertices, faces, *, chunk: int = 200_000) -> np.ndarray:
+def point_mesh_distance(points, vertices, faces, *, chunk: int = 50_000) -> np.ndarray:
     """Exact unsigned distance from each point to a triangle mesh.
 
     points: (N, 3) metres; vertices: (V, 3) metres; faces: (F, 3) int -> (N,) float64 metres.
     Candidates come from a cKDTree over triangle centroids; a point's answer is accepted only once the
     farthest candidate centroid is farther than (best distance + largest triangle radius), which proves no
     other triangle can be closer; otherwise the candidate set grows (up to all triangles).
+    chunk: point-triangle pairs per vectorised pass (200 000 kept ~30 (chunk, 3) float64 temporaries alive,
+    +60-130 MB resident per call; 50 000 gives the same distances no slower).
     """
     from scipy.spatial import cKDTree
 

@@ -224,16 +224,33 @@ class Objective:
     def select(self, vertices):
         """Forward-only part: project, classify faces, render the model mask, pick outline edges, match the
         observed contour. vertices: (V,) wp.array(vec3) on this device. Not recorded on any tape."""
+        self._ops.project_vertices(vertices, self.cams, uv=self._sel_uv, depth=self._sel_depth, record_tape=False)
+        self._select_from(vertices, self._sel_uv, self._sel_depth)
+
+    def _select_from(self, vertices, uv, depth):
+        """The selection from an existing projection uv / depth (K * V,) of ``vertices`` (not recorded)."""
         ops = self._ops
-        ops.project_vertices(vertices, self.cams, uv=self._sel_uv, depth=self._sel_depth, record_tape=False)
-        ops.classify_faces(self.faces, self._sel_uv, self._sel_depth, self.cams, out=self.facing)
+        ops.classify_faces(self.faces, uv, depth, self.cams, out=self.facing)
         model_mask = self.raster.run(vertices)
-        ops.select_outline_edges(self.edges, self.edge_faces, self.facing, self._sel_uv, model_mask,
+        ops.select_outline_edges(self.edges, self.edge_faces, self.facing, uv, model_mask,
                                  offset=self.outline_offset, counts=self.counts, outline=self.outline,
                                  edge_side=self.edge_side)
-        ops.bin_outline_edges(self.edges, self.outline, self.counts, self._sel_uv, self.grid)
-        ops.match_contour_points(self.points, self.point_counts, self.edges, self._sel_uv, self.grid,
-                                 match=self.match)
+        ops.bin_outline_edges(self.edges, self.outline, self.counts, uv, self.grid)
+        ops.match_contour_points(self.points, self.point_counts, self.edges, uv, self.grid, match=self.match)
+
+    def record_selecting(self, vertices, tape, *, select: bool = True):
+        """One evaluation that projects once (cheaper than :meth:`select` + :meth:`record`, same result):
+        the projection and the terms are recorded on ``tape`` (a ``wp.Tape``), the selection in between,
+        from that same projection, is not. select=False keeps the previous selection."""
+        ops = self._ops
+        for a in (self.total, self.per_camera_m2i, self.per_camera_i2m):
+            a.zero_()
+        with tape:
+            ops.project_vertices(vertices, self.cams, uv=self.uv, depth=self.depth)
+        if select:
+            self._select_from(vertices, self.uv, self.depth)
+        with tape:
+            self._accumulate()
 
     def record(self, vertices):
         """Differentiable part (record it on a tape): zero the accumulators, project, add both terms into
@@ -242,6 +259,11 @@ class Objective:
         for a in (self.total, self.per_camera_m2i, self.per_camera_i2m):
             a.zero_()
         ops.project_vertices(vertices, self.cams, uv=self.uv, depth=self.depth)
+        self._accumulate()
+
+    def _accumulate(self):
+        """Both terms from the current projection ``self.uv`` and selection (recorded when a tape is active)."""
+        ops = self._ops
         ops.accumulate_model_to_image(self.edges, self.outline, self.counts, self.uv, self.dist, self.weights,
                                       samples=self.samples, robust=self.robust, robust_scale=self.robust_scale,
                                       one_sided=self.one_sided, per_camera=self.per_camera_m2i, total=self.total)

@@ -11,6 +11,8 @@ iterations run at the cheapest level). The cost minimised is
 
     f = E_smooth (warpfit.objective) + shape_prior * |shape|^2 + pose_prior * |pose - pose_init|^2
 
+(divided by its value at the stage's start when ``normalize``: L-BFGS-B's ftol test is then relative)
+
 with box bounds: shape within +-shape_bound sigma; each joint's axis-angle within +-pose_bound radians of its
 initial value (a simple stand-in for joint limits; the root rotation gets +-root_bound); translation within
 +-translation_bound metres. Gradients come from Warp adjoints through the body model (``wp.Tape``); SciPy
@@ -121,8 +123,8 @@ class ModelObjective:
         self.translation = wp.zeros(1, dtype=wp.vec3, device=dev, requires_grad=True)
         self.evaluations = 0
         self.use_graph = bool(self.device.is_cuda if use_graph is None else use_graph)
-        self._graph = None
-        self._graph_keep = None
+        self._graph = self._graph_keep = None  # selecting evaluation
+        self._graph_frozen = self._graph_frozen_keep = None  # evaluation on the frozen selection
 
     def _set(self, shape, pose, translation):
         self.shape.assign(np.asarray(shape, np.float32))
@@ -146,10 +148,8 @@ class ModelObjective:
         tape = wp.Tape()
         with tape:
             verts, _, _ = self.model.forward_warp(self.shape, self.pose, self.translation, device=self.device)
-        if not frozen:
-            self.objective.select(verts)
-        with tape:
-            self.objective.record(verts)
+        # one projection for the selection (not recorded) and the terms (recorded)
+        self.objective.record_selecting(verts, tape, select=not frozen)
         tape.backward(self.objective.total)
         return tape, verts
 
@@ -159,8 +159,9 @@ class ModelObjective:
              self.translation.grad.numpy().astype(np.float64).reshape(3))
         return e, g
 
-    def _capture(self, e_ref):
-        """Capture a selecting evaluation as a CUDA graph; keep it only if its replay reproduces ``e_ref``."""
+    def _capture(self, e_ref, frozen: bool = False):
+        """Capture an evaluation (selecting, or on the frozen selection) as a CUDA graph; keep it only if its
+        replay reproduces ``e_ref``."""
         import warnings
 
         from .runtime import warp
@@ -168,36 +169,47 @@ class ModelObjective:
         wp = warp()
         try:
             with wp.ScopedCapture(device=self.device) as cap:
-                keep = self._step(frozen=False)
-            self._graph, self._graph_keep = cap.graph, keep  # arrays made in the capture live with the graph
-            wp.capture_launch(self._graph)
+                keep = self._step(frozen=frozen)
+            # arrays made in the capture live with the graph
+            if frozen:
+                self._graph_frozen, self._graph_frozen_keep = cap.graph, keep
+            else:
+                self._graph, self._graph_keep = cap.graph, keep
+            wp.capture_launch(cap.graph)
             e = float(self.objective.total.numpy()[0])
             if not abs(e - e_ref) <= 1e-4 * abs(e_ref) + 1e-12:
                 raise RuntimeError(f"graph replay gave {e} but plain launches {e_ref}")
         except Exception as exc:  # capture unsupported here: plain launches from now on
             warnings.warn(f"ModelObjective: CUDA graph disabled ({exc})", RuntimeWarning, stacklevel=3)
-            self._graph, self._graph_keep, self.use_graph = None, None, False
+            self._drop_graphs()
+            self.use_graph = False
+
+    def _drop_graphs(self):
+        self._graph = self._graph_keep = self._graph_frozen = self._graph_frozen_keep = None
 
     def value_and_grad(self, shape, pose, translation, *, frozen: bool = False):
-        """E_smooth and its gradient; ``frozen`` keeps the previous evaluation's selection (for checks)."""
+        """E_smooth and its gradient; ``frozen`` keeps the previous evaluation's selection (ICP-style rounds,
+        checks). With ``use_graph`` both kinds of evaluation replay their own captured graph."""
         from .runtime import warp
 
         wp = warp()
         self._set(shape, pose, translation)
         self.evaluations += 1
-        if self._graph is not None and not frozen:
-            wp.capture_launch(self._graph)
-            if not self.objective.grow_if_needed():
+        graph = self._graph_frozen if frozen else self._graph
+        if graph is not None:
+            wp.capture_launch(graph)
+            if frozen or not self.objective.grow_if_needed():
                 return self._read()
-            self._graph, self._graph_keep = None, None  # buffers were reallocated: capture again below
+            self._drop_graphs()  # buffers were reallocated: capture again below
         tape, verts = self._step(frozen=frozen)
         if not frozen and self.objective.grow_if_needed():  # outline overflowed: redo with larger buffers
             tape.reset()
+            self._drop_graphs()
             tape, verts = self._step(frozen=False)
         out = self._read()
         tape.reset()
-        if self.use_graph and not frozen and self._graph is None:
-            self._capture(out[0])
+        if self.use_graph and (self._graph_frozen if frozen else self._graph) is None:
+            self._capture(out[0], frozen=frozen)
         return out
 
     def exact(self, shape, pose, translation) -> dict:
@@ -217,7 +229,8 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
               shape_prior: float = 1e-5, pose_prior: float = 1e-4, shape_bound: float = 3.0,
               pose_bound: float = 0.8, root_bound: float = np.pi, translation_bound: float = 0.5,
               robust: str = "huber", robust_scale: float = 4.0, samples: int = 2, restarts: int = 3,
-              reselect_every: int = 0, callback=None,
+              reselect_every: int = 0, normalize: bool = True, eval_factor: float | None = 3.0,
+              step_reference: int | None = None, callback=None,
               report_start: bool = True, objectives: dict | None = None) -> FitResult:
     """Fit shape and/or pose of ``model`` to K observed silhouettes.
 
@@ -234,6 +247,14 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
     0 = reselect at every evaluation, with ``restarts``). callback(record: StageRecord) after every stage.
     objectives: a dict to reuse per-level :class:`ModelObjective` s between calls on the SAME cameras and
     masks (e.g. a shape stage then a pose stage of one frame; pass ``res.objectives``); filled in place.
+    max_iter as a dict may also hold ``(stage, factor)`` keys (they win over the factor's entry).
+    eval_factor: a stage stops after ``eval_factor * iterations`` objective evaluations (line searches that
+    keep failing on the discontinuous selection would otherwise burn the time; None: no such limit).
+    normalize: divide the cost by its value at each stage's start, so L-BFGS-B's ftol test is relative.
+    step_reference: the factor whose variable unit is ``_SCALE`` (default: the coarsest factor of this call;
+    give the pyramid's coarsest when a fit is split over several calls, to keep the same step sizes).
+    report_start: also compute the exact Eq. 5 at each stage's start (free when the previous stage ran at
+    the same factor: its end is reused).
     Returns :class:`FitResult`.
     """
     t_all = time.perf_counter()
@@ -267,7 +288,7 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
     else:
         iters = None
     pose0 = p.copy()
-    coarsest = max(int(lv) for _, lv in plan)
+    coarsest = int(step_reference) if step_reference else max(int(lv) for _, lv in plan)
 
     objectives = {} if objectives is None else objectives
     history = []
@@ -282,15 +303,22 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
         if iters is None:
             n_iter = int(max_iter)
         else:
-            n_iter = iters.get(level, max(iters.values()))
-            if stage == "shape" and len(plan) > 1:
-                n_iter = min(n_iter, SHAPE_STAGE_MAX_ITER)
+            if (stage, level) in iters:
+                n_iter = int(iters[(stage, level)])
+            else:
+                n_iter = iters.get(level, max(v for k, v in iters.items() if not isinstance(k, tuple)))
+                if stage == "shape" and len(plan) > 1:
+                    n_iter = min(n_iter, SHAPE_STAGE_MAX_ITER)
         t0 = time.perf_counter()
-        start = mo.exact(a, p, t) if report_start else None
+        if history and history[-1].level == level and result_obj is not None:
+            start = result_obj[1]  # the previous stage ended here, at this factor
+        else:
+            start = mo.exact(a, p, t) if report_start else None
         a, p, t, info = _run_stage(mo, stage, a, p, t, pose0, n_iter, shape_prior=shape_prior,
                                    pose_prior=pose_prior, shape_bound=shape_bound, pose_bound=pose_bound,
                                    root_bound=root_bound, translation_bound=translation_bound, restarts=restarts,
-                                   step=level / coarsest, reselect_every=reselect_every)
+                                   step=level / coarsest, reselect_every=reselect_every, normalize=normalize,
+                                   max_evals=None if eval_factor is None else max(4, int(eval_factor * n_iter)))
         end = mo.exact(a, p, t)
         rec = StageRecord(stage=stage, level=level, iterations=info["nit"], evaluations=info["nfev"],
                           smooth_start=info["f0"], smooth_end=info["f"],
@@ -309,11 +337,12 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
 
 
 def _run_stage(mo: ModelObjective, stage, a, p, t, pose0, max_iter, *, shape_prior, pose_prior, shape_bound,
-               pose_bound, root_bound, translation_bound, restarts=3, step=1.0, reselect_every=10):
+               pose_bound, root_bound, translation_bound, restarts=3, step=1.0, reselect_every=10,
+               normalize=True, max_evals=None):
     """One L-BFGS-B run over the blocks of ``stage``; returns the new (shape, pose, translation, info).
 
     reselect_every: L-BFGS-B iterations per selection (ICP-style alternation); 0: reselect at every
-    evaluation (with ``restarts`` restarts). step: size of one unit of the optimiser's variables relative to ``_SCALE`` (L-BFGS-B's first step after
+    evaluation (with ``restarts`` restarts). max_evals: stop the stage after about this many evaluations. step: size of one unit of the optimiser's variables relative to ``_SCALE`` (L-BFGS-B's first step after
     each (re)start has unit length, so finer levels use smaller units and waste fewer line-search evaluations).
     """
     from scipy.optimize import minimize
@@ -338,7 +367,11 @@ def _run_stage(mo: ModelObjective, stage, a, p, t, pose0, max_iter, *, shape_pri
             x0.append(t / sc)
             bounds += list(zip((t - translation_bound) / sc, (t + translation_bound) / sc))
     x0 = np.concatenate(x0)
-    state = {"f0": None, "last": None, "frozen": False}
+    # fscale: L-BFGS-B's ftol test is absolute for |f| < 1 ((f_k - f_k+1) / max(|f_k|, |f_k+1|, 1)), and E_smooth
+    # is O(1e-3..1e-2): a single noisy line search (the selection changes between evaluations) then reads as
+    # convergence and stalls a stage after a few iterations. Dividing by the stage's starting value makes the
+    # test relative to the objective (set at the first evaluation, which is at x0).
+    state = {"f0": None, "last": None, "frozen": False, "fscale": None if normalize else 1.0}
 
     def unpack(x):
         aa, pp, tt = a, p, t
@@ -365,13 +398,17 @@ def _run_stage(mo: ModelObjective, stage, a, p, t, pose0, max_iter, *, shape_pri
         dp = pp - pose0
         f += pose_prior * float((dp * dp).sum())
         gp = gp + 2.0 * pose_prior * dp
+        if state["fscale"] is None:
+            state["fscale"] = 1.0 / f if f > 1e-12 else 1.0
         grads = {"shape": ga, "pose": gp.ravel(), "translation": gt}
-        g = np.concatenate([grads[b] * scale[b] for b in blocks])
-        return f, g
+        c = state["fscale"]
+        g = np.concatenate([grads[b] * (scale[b] * c) for b in blocks])
+        return f * c, g
 
     # E_smooth is O(1e-3): compare changes relative to it (ftol), never stop on an absolute gradient.
     opts = {"ftol": 1e-7, "gtol": 1e-12, "maxls": 20, "maxcor": 30}
     x, nit, nfev, msg = x0, 0, 0, ""
+    budget = int(max_evals) if max_evals else 1 << 30
     if reselect_every:
         # ICP-style alternation: select outline + correspondences at x, minimise the (smooth) objective with
         # that selection frozen for min(reselect_every, max_iter / 3) iterations, reselect; stop when a round
@@ -387,7 +424,7 @@ def _run_stage(mo: ModelObjective, stage, a, p, t, pose0, max_iter, *, shape_pri
                 stale += 1  # a round that did not help once reselected
             if f_best is None or f_now < f_best:
                 f_best, x_best = f_now, x
-            if stale >= 2 or nit >= max_iter:
+            if stale >= 2 or nit >= max_iter or nfev >= budget:
                 break
             x = x_best
             state["frozen"] = True
@@ -395,7 +432,8 @@ def _run_stage(mo: ModelObjective, stage, a, p, t, pose0, max_iter, *, shape_pri
             n_round = min(int(reselect_every), max(5, int(max_iter) // 3))
             rounds += 1
             res = minimize(fun, x, jac=True, method="L-BFGS-B", bounds=bounds,
-                           options=dict(opts, maxiter=max(1, min(n_round, int(max_iter) - nit))))
+                           options=dict(opts, maxiter=max(1, min(n_round, int(max_iter) - nit)),
+                                        maxfun=max(2, budget - nfev)))
             nit += int(res.nit)
             nfev += int(res.nfev)
             msg = str(res.message)
@@ -408,14 +446,14 @@ def _run_stage(mo: ModelObjective, stage, a, p, t, pose0, max_iter, *, shape_pri
         f_best = None
         for _ in range(1 + max(0, int(restarts))):
             res = minimize(fun, x, jac=True, method="L-BFGS-B", bounds=bounds,
-                           options=dict(opts, maxiter=max(1, int(max_iter) - nit)))
+                           options=dict(opts, maxiter=max(1, int(max_iter) - nit), maxfun=max(2, budget - nfev)))
             nit += int(res.nit)
             nfev += int(res.nfev)
             msg = str(res.message)
             improved = f_best is None or res.fun < f_best - 1e-3 * abs(f_best)
             if f_best is None or res.fun < f_best:
                 x, f_best = res.x, float(res.fun)
-            if nit >= max_iter or not improved:
+            if nit >= max_iter or not improved or nfev >= budget:
                 break
 
     class res:  # noqa: N801 - the chosen end point

@@ -7,9 +7,12 @@ Stages of a frame (timed one by one, names as in ``metrics["timings_s"]``):
 ``hull``      visual hull: :func:`warpfit.ops.carve` + :func:`warpfit.hull.hull_mesh`
 ``skeleton``  joints embedded in the hull (:func:`warpfit.skeleton.extract_skeleton`)
 ``ik``        pose initialisation of the body model from the hull joints, left/right chosen by silhouette cost
-``pose``      pose alone against the silhouettes, shape held (corrects the IK pose before the shape is fitted)
-``shape``     shape fit with the pose held (the paper's Eq. 5 over the 20 PCA coefficients)
-``refine``    pose and shape together (:func:`warpfit.optimize.fit_frame`)
+``pose``      pose alone against the silhouettes, shape held, at the coarsest level, for the best IK candidate and
+              close runners-up (corrects the IK pose before the shape is fitted)
+``shape``     per surviving hypothesis (Eq. 5 after the pose within ``hypothesis_prune`` of the best): shape fit
+              with the pose held (the paper's Eq. 5 over the 20 PCA coefficients), then pose and shape together,
+              both at the coarsest level; the lowest Eq. 5 is kept
+``refine``    pose and shape together at the finer levels (:func:`warpfit.optimize.fit_frame`)
 ``track``     (later frames of a sequence) pose only, from the previous frame, one shape for the sequence
 ``outputs``   fitted silhouettes (IoU per camera), files, overlays
 
@@ -45,6 +48,18 @@ FULL_STAGES = ("masks", "hull", "skeleton", "ik", "pose", "shape", "refine", "ou
 # shape fitted to a wrong pose bends the body to explain it (seeds 1001/1004, 8 x 1004: surface error
 # 9.6/12.6 mm -> 6.8/6.2 mm with this first step, at the time it was added).
 FIRST_FRAME_FIT = {"shape": "shape", "pose_shape": "refine"}
+# L-BFGS-B iterations of a first frame's stages at the coarsest level (per hypothesis); the finer levels: FINE_ITERS.
+# fit_options["max_iter"] replaces all of them.
+FIRST_FRAME_ITERS = {"pose": 40, "shape": 20, "pose_shape": 70}
+# the finer levels of a first frame: at most FINE_ITERS[factor] iterations per level (at 8 x 1004 they still
+# gain at 60; a frame is ~30 s on the 2-core CPU, so there is room). Every first-frame stage runs in
+# ICP-style rounds (outline and correspondences frozen for up to RESELECT iterations, a third of the stage at
+# most, then reselected): a selection that changes at every evaluation makes most L-BFGS-B line searches fail
+# (3-7 evaluations per iteration, stages stalling after a few iterations); frozen rounds are smooth (~1.4).
+# Measured from the same starts (seeds 1001/1004, 8 x 1004, shape + pose_shape at 4 then pose_shape at 2):
+# Eq. 5 at level 2 0.0058/0.0043 with a selection per evaluation (~330 evaluations), 0.0066/0.0022 in rounds
+# of 10, 0.0049/0.0017 in rounds of 20-25 (~200 evaluations).
+FINE_ITERS, RESELECT = {2: 80, 1: 100}, 25  # per factor (others: 80)
 TRACK_STAGES = ("masks", "hull", "skeleton", "track", "outputs")
 FRAME_FILES = ("visual_hull.ply", "hull_skeleton.json", "body.ply", "joints.json", "params.json")
 
@@ -59,6 +74,8 @@ DEFAULT_OPTIONS = {
     "clean_masks": True,  # fill small holes, drop small blobs apart from the person (stages.clean_masks())
     "hypotheses": 2,  # IK candidates whose pose is aligned to the silhouettes before one is kept ...
     "hypothesis_ratio": 1.3,  # ... when its IK silhouette score is within this factor of the best one's
+    "hypothesis_prune": 1.1,  # ... and those within this factor of the best Eq. 5 after the pose alone are
+    # also shape-fitted and refined at the coarsest level before one is kept
     "reinit_drop": 0.03,  # tracked frame whose mean IoU falls this far below the first frame's: re-initialise
     "overlays": True,  # write overlay/<cam>.png
     "overlay_size": 1004,  # longest side of an overlay, pixels
@@ -305,7 +322,7 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
 
     def skeleton():
         try:
-            return stages.stage_skeleton(grid, up, device)
+            return stages.stage_skeleton(grid, up, device, masks=masks, cameras=cameras, opts=opts)
         except WarpfitError as exc:
             if state is None:
                 raise
@@ -328,46 +345,80 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
         hyps = [ranked[0]] + [c for c in ranked[1:int(opts["hypotheses"])]
                               if best_score is not None and c[1] <= best_score * float(opts["hypothesis_ratio"])]
         shared = {}  # per-level objectives (distance fields, buffers) shared by every call on this frame
+        coarse = levels[:1]
+        user_iters = "max_iter" in fit_opts
 
-        def align():
+        def extra(stage_iters, **kw):
+            e = {"reselect_every": RESELECT, **fit_opts, "objectives": shared, **kw}
+            if not user_iters:
+                e["max_iter"] = stage_iters
+            return e
+
+        c0 = int(levels[0])
+
+        def align():  # the pose alone of every hypothesis (coarsest level)
             tried = []
             for cand, score, params0 in hyps:
                 r = stages.stage_optimize(model, masks, cameras, params0, ("pose",),
-                                          {**fit_opts, "pyramid": levels[:1], "objectives": shared}, device)
+                                          extra({("pose", c0): FIRST_FRAME_ITERS["pose"]}, pyramid=coarse), device)
                 tried.append((float(r.eq5), cand, r))
             tried.sort(key=lambda x: x[0])
             return tried
 
         tried = st.run("pose", align)
         _, cand, res_pose = tried[0]
+        # every hypothesis whose aligned pose explains the silhouettes about as well as the best one gets the
+        # shape fit and the pose + shape refinement at the coarsest level too, and the lowest Eq. 5 after that
+        # goes on: which start ends in the better minimum is only clear once the shape has moved (seed 1004:
+        # Eq. 5 0.0260 vs 0.0250 after the pose alone, 0.0048 vs 0.0072 after the coarse refinement)
+        keep = [x for x in tried if x[0] <= tried[0][0] * float(opts["hypothesis_prune"])]
+
+        def shape_fits():
+            out = []
+            for e_pose, c, r in keep:
+                r2 = stages.stage_optimize(model, masks, cameras, stages.params_of(r), tuple(FIRST_FRAME_FIT),
+                                           extra({("shape", c0): FIRST_FRAME_ITERS["shape"],
+                                                  ("pose_shape", c0): FIRST_FRAME_ITERS["pose_shape"]},
+                                                 pyramid=coarse), device)
+                out.append((float(r2.eq5), c, r, r2))
+            out.sort(key=lambda x: x[0])
+            return out
+
+        refined = st.run("shape", shape_fits)
+        _, cand, res_pose, res_coarse = refined[0]
         objective["ik"] = {"smooth": None, "eq5": None, "level": None}
         hist = getattr(res_pose, "history", [])
         if hist:
             objective["ik"] = {"smooth": float(hist[0].smooth_start), "eq5": float(hist[0].eq5_start),
                                "level": int(hist[0].level)}
         objective["pose"] = {**stages.split_history(res_pose, {"pose": "pose"})[0].get("pose", {}),
-                             "hypotheses": [{"candidate": c, "eq5": e} for e, c, _ in tried]}
+                             "hypotheses": [{"candidate": c, "eq5": e} for e, c, _ in tried],
+                             "refined": [{"candidate": c, "eq5": e} for e, c, _, _ in refined]}
         if cand != ik_info.get("candidate"):
             ik_info = {**ik_info, "candidate": cand, "joints": None}
-        if bar is not None:
-            bar.set_description(f"frame {frame:06d} {'shape':<8}")
-        t0 = time.perf_counter()
-        res = stages.stage_optimize(model, masks, cameras, stages.params_of(res_pose), tuple(FIRST_FRAME_FIT),
-                                    {**fit_opts, "pyramid": levels, "objectives": shared}, device)
-        wall = time.perf_counter() - t0
-        obj, secs = stages.split_history(res, FIRST_FRAME_FIT)
-        objective.update(obj)
+        objective.update(stages.split_history(res_coarse, FIRST_FRAME_FIT)[0])
         objective["ik"]["assignment"] = {k: v for k, v in ik_info.items() if k not in ("joints", "ranked")}
-        extra = max(0.0, wall - sum(secs.values()))  # set-up outside the stages: count it to the first one
-        for i, name in enumerate(dict.fromkeys(FIRST_FRAME_FIT.values())):
-            st.times[name] = secs.get(name, 0.0) + (extra if i == 0 else 0.0)
-            if bar is not None:
-                bar.update(1)
+
+        def finish():  # pose + shape at the finer levels, from the chosen coarse fit
+            if len(levels) < 2:
+                return res_coarse
+            kw = {"pyramid": levels[1:], "step_reference": c0, "report_start": False}
+            iters = {int(lv): FINE_ITERS.get(int(lv), 80) for lv in levels[1:]}
+            return stages.stage_optimize(model, masks, cameras, stages.params_of(res_coarse), ("pose_shape",),
+                                         extra(iters, **kw), device)
+
+        res = st.run("refine", finish)
+        if res is not res_coarse:
+            objective.update(stages.split_history(res, {"pose_shape": "refine"})[0])
         params = stages.params_of(res)
         tracking = False
     else:
+        # tracking starts next to the answer: the stop rules it was timed with (15 s a frame vs ~50 s for a first
+        # frame), i.e. the absolute ftol test and no evaluation cap
+        track_opts = {"normalize": False, "eval_factor": None, **opts["track_options"]}
+
         def track():
-            res = stages.stage_optimize(model, masks, cameras, state, ("pose",), opts["track_options"], device)
+            res = stages.stage_optimize(model, masks, cameras, state, ("pose",), track_opts, device)
             obj, _ = stages.split_history(res, {"pose": "track"})
             best, best_obj = res, obj
             lost = ref_iou is not None and float(np.mean(res.iou)) < ref_iou - float(opts["reinit_drop"])
@@ -376,7 +427,7 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
                 # sequence's shape, keep whichever explains the silhouettes better
                 p0, ik_info = stages.stage_ik(model, skel, masks, cameras, device, shape=state[0])
                 p0 = (state[0], p0[1], p0[2])
-                res2 = stages.stage_optimize(model, masks, cameras, p0, ("pose",), opts["track_options"], device)
+                res2 = stages.stage_optimize(model, masks, cameras, p0, ("pose",), track_opts, device)
                 if res2.eq5 < res.eq5:
                     best, best_obj = res2, {"track": {**stages.split_history(res2, {"pose": "track"})[0]["track"],
                                                       "reinitialised": True}}
@@ -563,6 +614,11 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
                 elif bar is not None:
                     bar.update(1)
                 del masks, fitted
+                # issue 9 (mem helper): glibc keeps a frame's freed NumPy/Warp temporaries resident (RSS steps of
+                # ~45 MB over a sequence, malloc's bytes in use flat); malloc_trim(0) hands them back, ~ms/frame
+                from .memory import release_host_memory
+
+                release_host_memory()
             if not independent:
                 state = (r.shape, r.pose, r.translation)
             if first_shape is None:

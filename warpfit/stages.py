@@ -63,8 +63,7 @@ def stage_hull(masks, cameras, opts, device):
     """
     from .ops import carve
 
-    k = len(cameras)
-    min_views = opts["hull_min_views"] if opts["hull_min_views"] is not None else (k - 1 if k >= 3 else k)
+    min_views = hull_min_views(opts, len(cameras))
     grid = carve(masks, cameras, resolution=int(opts["hull_resolution"]), tolerance=int(opts["hull_tolerance"]),
                  min_views=int(min_views), device=device)
     try:
@@ -81,11 +80,24 @@ def stage_hull(masks, cameras, opts, device):
     return grid, np.asarray(v, np.float64), np.asarray(f, np.int64)
 
 
-def stage_skeleton(grid, up, device):
-    """Template skeleton embedded in the hull (:class:`warpfit.skeleton.SkeletonResult`); up: (3,) or None."""
+def hull_min_views(opts, k: int) -> int:
+    """Cameras that must see a hull voxel: ``opts["hull_min_views"]``, else K - 1 (K for K < 3)."""
+    return int(opts["hull_min_views"]) if opts["hull_min_views"] is not None else (k - 1 if k >= 3 else k)
+
+
+def stage_skeleton(grid, up, device, masks=None, cameras=None, opts=None):
+    """Template skeleton embedded in the hull (:class:`warpfit.skeleton.SkeletonResult`); up: (3,) or None.
+
+    With the frame's (cleaned) masks, cameras and options, a hull whose voxels are too coarse for the limbs (the
+    automatic box of a 4-camera ring spans the ring) is carved again around the body first, with the hull's
+    own min_views and tolerance (:func:`warpfit.skeleton.tight_hull`)."""
     from .skeleton import extract_skeleton
 
-    return extract_skeleton(grid, up=(0.0, 0.0, 1.0) if up is None else up, device=device)
+    up = (0.0, 0.0, 1.0) if up is None else up
+    if masks is None or cameras is None or opts is None:
+        return extract_skeleton(grid, up=up, device=device)
+    return extract_skeleton(grid, up=up, device=device, masks=masks, cameras=cameras,
+                            min_views=hull_min_views(opts, len(cameras)), tolerance=int(opts["hull_tolerance"]))
 
 
 def skeleton_doc(skel) -> dict:
