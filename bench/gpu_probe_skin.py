@@ -8,9 +8,13 @@ vertices, 22 joints, 20 shape coefficients), batch 1 and 64:
 - ``fused`` / ``fused-b128`` / ``fused-b64``: ``BODY_PATH = "fused"`` (``ops.posed_body``) with 256 / 128 / 64
   threads per block in the backward's entry pass (``ENTRY_BLOCK``).
 
-For each: the forward, forward + backward exactly as ``bench/bench_skin.py`` times it (``wp.Tape``, backward
-seeded on the vertices, ``tape.zero()``, ``tape.reset()``) and the same without the two zeroing passes, each as
-CUDA-graph replays (``wp.ScopedCapture``; warm-up, CUDA events, median and IQR of >= 50 samples of 10 replays);
+For each: the forward, forward + backward exactly as ``bench/bench_skin.py`` times it (the inputs' gradients
+zeroed, a fresh ``wp.Tape``, backward seeded on the vertices), the same without zeroing (the lower bound), and
+the session-2 bench protocol (one tape reused with ``tape.zero(); tape.reset()``, captured at the 25th call as
+the bench did: ``Tape.reset`` keeps ``tape.gradients``, so the capture zeroes every earlier call's
+buffers), each as CUDA-graph replays (``wp.ScopedCapture``; warm-up, CUDA events, median and IQR of >= 50
+samples of 10 replays) with the number of memsets in the capture (``memsets_captured``; on CPU
+``*_memsets_per_call``);
 the per-kernel / memset / memcpy times of one plain (not captured) forward + backward
 (``wp.ScopedTimer(cuda_filter=wp.TIMING_ALL)``, median of 5 runs); and the gradients w.r.t. shape, pose and
 translation (seeds on vertices, joints and canonical joints) against ``staged`` (max abs difference over max
@@ -47,6 +51,8 @@ VARIANTS = {  # in run order (the time budget cuts from the end)
     "fused-b64": ("fused", True, 64),
 }
 REFERENCE = "staged"
+OLD_BENCH_CALLS = 23  # the session-2 bench_skin's plain calls on its tape before time_cuda_graph (3 warm-up + 20
+# timed); the graph helper's own plain call is then the 24th and the capture the 25th, as there
 
 
 def _stats(samples):
@@ -61,7 +67,7 @@ def _time_graph(wp, dev, fn, repeats, inner=10):
     fn()
     wp.synchronize_device(dev)
     with wp.ScopedCapture(device=dev) as cap:
-        fn()
+        memsets = _count_memsets(wp, fn)
     for _ in range(5):
         wp.capture_launch(cap.graph)
     wp.synchronize_device(dev)
@@ -81,7 +87,25 @@ def _time_graph(wp, dev, fn, repeats, inner=10):
         wp.record_event(e1)
         wp.synchronize_event(e1)
         samples.append(wp.get_event_elapsed_time(e0, e1) / inner)
-    return _stats(samples)
+    return {**_stats(samples), "memsets_captured": memsets}
+
+
+def _count_memsets(wp, fn):
+    """Run ``fn()`` once, counting ``wp.array.zero_`` calls (tape.zero and gradient allocations: one memset
+    each, a memset node when captured)."""
+    orig = wp.array.zero_
+    count = [0]
+
+    def zero_(self):
+        count[0] += 1
+        return orig(self)
+
+    wp.array.zero_ = zero_
+    try:
+        fn()
+    finally:
+        wp.array.zero_ = orig
+    return count[0]
 
 
 def _time_plain(wp, dev, fn, repeats):
@@ -142,29 +166,47 @@ def run_variant(name, model, ops, dev, B, repeats, inputs):
     def fwd():
         model.forward_warp(sh, po, tr, dev)
 
-    ftape = wp.Tape()
+    keep = {}
 
-    def fwd_bwd():  # bench/bench_skin.py's protocol
-        with ftape:
+    def fwd_bwd():  # bench/bench_skin.py's protocol (as warpfit.optimize evaluates): zero inputs' grads, fresh tape
+        for x in (sh, po, tr):
+            x.grad.zero_()
+        tape = wp.Tape()
+        with tape:
             verts, _, _ = model.forward_warp(sh, po, tr, dev)
-        ftape.backward(grads={verts: seed_v.reshape(verts.shape)})
-        ftape.zero()
-        ftape.reset()
+        tape.backward(grads={verts: seed_v.reshape(verts.shape)})
+        keep["fwd_bwd"] = tape  # buffers made in a capture live with its graph
 
-    ntape = wp.Tape()
-
-    def fwd_bwd_nozero():
-        with ntape:
+    def fwd_bwd_nozero():  # the same without zeroing the inputs' gradients (they accumulate): the lower bound
+        tape = wp.Tape()
+        with tape:
             verts, _, _ = model.forward_warp(sh, po, tr, dev)
-        ntape.backward(grads={verts: seed_v.reshape(verts.shape)})
-        ntape.launches = []
-        ntape.gradients = {}
+        tape.backward(grads={verts: seed_v.reshape(verts.shape)})
+        keep["fwd_bwd_nozero"] = tape
 
-    for key, fn in (("fwd", fwd), ("fwd_bwd", fwd_bwd), ("fwd_bwd_nozero", fwd_bwd_nozero)):
+    otape = wp.Tape()
+
+    def fwd_bwd_oldbench():  # the session-2 bench_skin protocol: one tape reused, zero() + reset() per call;
+        with otape:  # Tape.reset keeps tape.gradients, so every call adds its buffers and zeroes all earlier ones
+            verts, _, _ = model.forward_warp(sh, po, tr, dev)
+        otape.backward(grads={verts: seed_v.reshape(verts.shape)})
+        otape.zero()
+        otape.reset()
+
+    for key, fn in (("fwd", fwd), ("fwd_bwd", fwd_bwd), ("fwd_bwd_nozero", fwd_bwd_nozero),
+                    ("fwd_bwd_oldbench", fwd_bwd_oldbench)):
         try:
+            if key == "fwd_bwd_oldbench":  # the plain calls bench_skin made before its graph helper (3 + 20)
+                for _ in range(OLD_BENCH_CALLS):
+                    fn()
+                res["oldbench_tape_gradients_before"] = len(otape.gradients)
             if wp.get_device(dev).is_cuda:
                 res[key + "_graph"] = _time_graph(wp, dev, fn, repeats)
-            res[key + "_plain"] = _time_plain(wp, dev, fn, max(5, repeats // 5))
+            elif key != "fwd":  # CPU: count what a capture would contain (after the same one plain call)
+                fn()
+                res[key + "_memsets_per_call"] = _count_memsets(wp, fn)
+            if key != "fwd_bwd_oldbench":  # its plain time grows with every call
+                res[key + "_plain"] = _time_plain(wp, dev, fn, max(5, repeats // 5))
         except Exception as exc:  # keep the other measurements
             res[key + "_error"] = f"{type(exc).__name__}: {exc}"
     if wp.get_device(dev).is_cuda:
@@ -278,9 +320,17 @@ def _print_row(res):
     agree = res.get("grads_agree_1e-4", "ref")
     print(f"{res['variant']:>15} B={res['batch']:<3} fwd graph {_fmt(res, 'fwd_graph')} "
           f"plain {_fmt(res, 'fwd_plain')} | "
-          f"fwd+bwd graph {_fmt(res, 'fwd_bwd_graph')} (no zero {_fmt(res, 'fwd_bwd_nozero_graph')}) "
+          f"fwd+bwd graph {_fmt(res, 'fwd_bwd_graph')} (no zero {_fmt(res, 'fwd_bwd_nozero_graph')}, "
+          f"old bench protocol {_fmt(res, 'fwd_bwd_oldbench_graph')}) "
           f"plain {_fmt(res, 'fwd_bwd_plain')} ms | grads agree: {agree} | {res['wall_s']} s")
-    for k in ("fwd_error", "fwd_bwd_error", "fwd_bwd_nozero_error", "profile_error"):
+    mem = [(k, res[k + "_graph"]["memsets_captured"]) for k in ("fwd_bwd", "fwd_bwd_nozero", "fwd_bwd_oldbench")
+           if k + "_graph" in res]
+    mem += [(k[: -len("_memsets_per_call")], v) for k, v in res.items() if k.endswith("_memsets_per_call")]
+    if mem:
+        held = res.get("oldbench_tape_gradients_before")
+        print(f"{'':>15} memsets per call (captured as graph nodes): " + ", ".join(f"{k} {v}" for k, v in mem)
+              + f" (old bench tape: {held} gradients after {OLD_BENCH_CALLS} calls)")
+    for k in ("fwd_error", "fwd_bwd_error", "fwd_bwd_nozero_error", "fwd_bwd_oldbench_error", "profile_error"):
         if k in res:
             print(f"{'':>15} {k}: {res[k]}")
     if "rel_diff_vs_" + REFERENCE in res:
