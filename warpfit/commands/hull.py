@@ -44,7 +44,9 @@ def run(args) -> int:
         from ..skeleton import extract_skeleton, write_hull_skeleton
 
         try:  # a hull without a recognisable body keeps its mesh; the skeleton is skipped with a warning
-            skel = extract_skeleton(grid, up=(0.0, 0.0, 1.0) if cap.up is None else cap.up, device=args.device)
+            # masks + cameras: a hull too coarse for the limbs is carved again around the body (as warpfit fit does)
+            skel = extract_skeleton(grid, up=(0.0, 0.0, 1.0) if cap.up is None else cap.up, device=args.device,
+                                    masks=cap.masks(frame), cameras=cap.cameras, tolerance=args.tolerance)
             write_hull_skeleton(os.path.join(folder, "hull_skeleton.json"), skel)
         except WarpfitError as exc:
             print(f"warpfit: warning: frame {frame:06d}: no hull skeleton: {exc}", file=sys.stderr)
