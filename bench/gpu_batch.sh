@@ -2,12 +2,7 @@
 # ON the GPU machine: one JSON per bench family in $OUT, most important first, each under its own time limit,
 # so a call cut short still brings back what finished. usage: bash bench/gpu_batch.sh fam:seconds ...
 set -uo pipefail
-OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
-[ -d "$HOME/wsite/warp" ] || bash .w2/unpack.sh >/dev/null || exit 3
-python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site .whl/*.whl >/dev/null 2>&1
-[ -e warpfit/kernels ] || ln -s ../kernels warpfit/kernels
-export PYTHONPATH=$HOME/wsite:/tmp/site:$PWD PYTHONUNBUFFERED=1
-nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.sm --format=csv,noheader
+source "$(dirname "$0")/gpu_env.sh"
 python3 -c "
 import json, bench._common as c
 json.dump({'metadata': c.metadata('cuda:0'), 'results': [c.copy_bandwidth('cuda:0')]}, open('$OUT/memcpy.json', 'w'))

@@ -3,12 +3,7 @@
 # (ONLY=families) and the CUDA tests, each under its own limit; logs and JSON in $OUT
 # (7 files: the device tool brings back at most 8).
 set -uo pipefail
-OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
-[ -d "$HOME/wsite/warp" ] || bash .w2/unpack.sh >/dev/null || exit 3
-python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site .whl/*.whl >/dev/null 2>&1
-[ -e warpfit/kernels ] || ln -s ../kernels warpfit/kernels
-export PYTHONPATH=$HOME/wsite:/tmp/site:$PWD PYTHONUNBUFFERED=1
-nvidia-smi --query-gpu=name,driver_version --format=csv,noheader
+source "$(dirname "$0")/gpu_env.sh"
 quiet() { grep -v '^Module \|^Warp '; }
 for p in ${PROBES:-distance skin objective fit}; do
   echo "== probe $p" | tee -a "$OUT/probes.log"

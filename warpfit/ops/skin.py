@@ -230,29 +230,35 @@ def skin(rest, rest_joints, rotations, positions, skin_indices, skin_weights, de
     return out
 
 
-def _joint_csr(skin_indices, skin_weights, num_joints):
-    """Per-joint lists of (vertex, weight) for the joint-side adjoint, cached on the weights array itself
-    (so the cache lives exactly as long as the arrays; the model's device arrays are cached per device)."""
+def _by_joint(indices, weights, num_joints, cache_name):
+    """CSR by joint of a (rows, K) joint-index / weight table: (offsets (J + 1,), rows, weights) int32, int32,
+    float32 Warp arrays of the nonzero entries, row order kept within a joint. Cached on the weights array itself
+    under ``cache_name`` (so the cache lives exactly as long as the arrays; the model's device arrays are cached
+    per device)."""
     wp = warp()
-    hit = getattr(skin_weights, "_warpfit_csr", None)
-    if hit is not None and hit[0] is skin_indices and hit[1] == num_joints:
+    hit = getattr(weights, cache_name, None)
+    if hit is not None and hit[0] is indices and hit[1] == num_joints:
         return hit[2]
-    idx = skin_indices.numpy().astype(np.int64)
-    w = skin_weights.numpy()
-    V = idx.shape[0]
-    verts = np.repeat(np.arange(V), idx.shape[1])
+    idx = indices.numpy().astype(np.int64)
+    w = weights.numpy()
+    rows = np.repeat(np.arange(idx.shape[0]), idx.shape[1])
     joints, ws = idx.reshape(-1), w.reshape(-1)
     keep = ws != 0
-    verts, joints, ws = verts[keep], joints[keep], ws[keep]
+    rows, joints, ws = rows[keep], joints[keep], ws[keep]
     order = np.argsort(joints, kind="stable")
     offsets = np.zeros(num_joints + 1, np.int32)
     np.cumsum(np.bincount(joints, minlength=num_joints), out=offsets[1:])
-    dev = skin_indices.device
-    hit = (wp.array(offsets, dtype=wp.int32, device=dev),
-           wp.array(verts[order].astype(np.int32), dtype=wp.int32, device=dev),
+    dev = indices.device
+    out = (wp.array(offsets, dtype=wp.int32, device=dev),
+           wp.array(rows[order].astype(np.int32), dtype=wp.int32, device=dev),
            wp.array(ws[order].astype(np.float32), dtype=wp.float32, device=dev))
-    skin_weights._warpfit_csr = (skin_indices, num_joints, hit)
-    return hit
+    setattr(weights, cache_name, (indices, num_joints, out))
+    return out
+
+
+def _joint_csr(skin_indices, skin_weights, num_joints):
+    """Per-joint lists of (vertex, weight) for the joint-side adjoint (see :func:`_by_joint`)."""
+    return _by_joint(skin_indices, skin_weights, num_joints, "_warpfit_csr")
 
 
 # --- fused path ---------------------------------------------------------------------------------------------
@@ -430,23 +436,5 @@ def _entries_by_joint(skin_indices, skin_weights, canonical_indices, canonical_w
 
 
 def _canonical_by_joint(canonical_indices, canonical_weights, num_joints):
-    """For each joint, the canonical rows that use it and their weights (CSR), cached on the weights array."""
-    wp = warp()
-    hit = getattr(canonical_weights, "_warpfit_by_joint", None)
-    if hit is not None and hit[0] is canonical_indices and hit[1] == num_joints:
-        return hit[2]
-    idx = canonical_indices.numpy().astype(np.int64)
-    w = canonical_weights.numpy()
-    rows = np.repeat(np.arange(idx.shape[0]), idx.shape[1])
-    joints, ws = idx.reshape(-1), w.reshape(-1)
-    keep = ws != 0
-    rows, joints, ws = rows[keep], joints[keep], ws[keep]
-    order = np.argsort(joints, kind="stable")
-    offsets = np.zeros(num_joints + 1, np.int32)
-    np.cumsum(np.bincount(joints, minlength=num_joints), out=offsets[1:])
-    dev = canonical_indices.device
-    out = (wp.array(offsets, dtype=wp.int32, device=dev),
-           wp.array(rows[order].astype(np.int32), dtype=wp.int32, device=dev),
-           wp.array(ws[order].astype(np.float32), dtype=wp.float32, device=dev))
-    canonical_weights._warpfit_by_joint = (canonical_indices, num_joints, out)
-    return out
+    """For each joint, the canonical rows that use it and their weights (see :func:`_by_joint`)."""
+    return _by_joint(canonical_indices, canonical_weights, num_joints, "_warpfit_by_joint")
