@@ -77,7 +77,9 @@ def run(device: str, quick: bool) -> list[dict]:
         # bench/gpu_probe_distance.py compares them in more detail)
         variants = [(None, False), (None, True)]
         if dev.is_cuda:
-            variants += [(m, False) for m in ("bands", "tiles", "tilescan") if m != CUDA_METHOD]
+            variants += [(m, False) for m in ("bands", "tiles", "tilescan", "pba") if m != CUDA_METHOD]
+            if CUDA_METHOD != "pba":
+                variants.append(("pba", True))
         for method, with_idx in variants:
             plan = DistanceTransform(masks.shape, return_indices=with_idx, device=dev, method=method or "auto")
             wm = wp.array(masks, dtype=wp.uint8, device=dev)

@@ -41,12 +41,14 @@ def _import_warpfit():
         warpfit.kernels = kernels
 
 
-# (label, method, band, return_indices, also on the noise case, tile band or None = auto ~ n / 31): the current
-# CUDA default first, then the candidates. band = chunk of the 1D pass (tiles: <= 32 reads the mask once, via
-# chunk bit masks); tile band = queries per thread in the shared-memory pass (auto: 33 for n = 1004).
+# (label, method, band, return_indices, also on the noise case, tile band or None = auto ~ n / 31): the
+# candidates, "pba" (parallel-banding last pass; ignores the tile band) right after the current CUDA default.
+# band = chunk of the 1D pass (tiles/pba: <= 32 reads the mask once, via chunk bit masks); tile band = queries
+# per thread in the shared-memory pass of tiles/tilescan (auto: 33 for n = 1004).
 VARIANTS = [
     ("bands", "bands", 32, False, True, None),
     ("tiles", "tiles", 32, False, True, None),
+    ("pba", "pba", 32, False, True, None),
     ("tilescan", "tilescan", 32, False, True, None),
     ("tiles chunk16", "tiles", 16, False, False, None),
     ("tilescan chunk16", "tilescan", 16, False, False, None),
@@ -57,6 +59,7 @@ VARIANTS = [
     ("tilescan tb64", "tilescan", 32, False, False, 64),
     ("bands+idx", "bands", 32, True, False, None),
     ("tiles+idx", "tiles", 32, True, False, None),
+    ("pba+idx", "pba", 32, True, False, None),
     ("tilescan+idx", "tilescan", 32, True, False, None),
     ("lines", "lines", 32, False, False, None),
 ]

@@ -9,6 +9,9 @@ axis of a contiguous (batch, *spatial) buffer.
 Exactness: squared distances are int32 (at most 3 * 4096^2 < 2^31). The envelope's breakpoints are kept as
 rationals ``zn / zd`` and compared by int64 cross-multiplication, so no float rounding ever picks a wrong
 parabola. ``EDT_INF`` marks "no site on this line (yet)".
+
+GPU variants further down: banded passes (a thread per band of a line), a shared-memory last pass
+(:func:`edt_line_tile`) and a parallel-banding last pass (:func:`edt_line_pba`, Cao et al. 2010).
 """
 
 from typing import Any
@@ -886,3 +889,309 @@ def edt_line_tile(
     count = wp.min(TILE_ROWS, nlines - line0) * n
     for i in range(lane, count, bd):
         dist_out[line0 * n + i] = out[i]
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Parallel-banding line pass ("pba", Cao et al. 2010 phase 2-3): the last parabola pass along the contiguous
+# axis with no step whose cost grows with the distance found. Each line of the shared tile is cut into
+# PBA_BANDS bands of m <= PBA_DEPTH elements, one thread each: (1) the thread builds its band's lower
+# envelope (FH stack) in its own PBA_DEPTH slots of a shared tile; (2) neighbouring groups of bands merge their
+# envelopes pairwise in log2(32) = 5 rounds (the bridge of two lower hulls: dominated sites leave the left
+# group's end and the right group's start, so each band keeps a contiguous range [lo, hi) of its stack);
+# (3) the survivors are compacted per line and each thread colours its band by walking the envelope from the
+# entry at its band start, found by binary search. Parabola ``f(p) + (q - p)^2`` <-> point (p, f(p) + p^2):
+# the envelope is the lower convex hull of those points.
+# Shared-memory banks: the band length m is odd (ceil(n / 32), plus 1 if even), so the 32 threads of a warp,
+# each at the same offset of its own band, hit distinct banks of the line tile; the stacks are stored
+# slot-major (slot k of band g at k * PBA_LANES + g) so that they do too, whatever each stack's depth.
+
+PBA_BANDS = wp.constant(32)  # bands (threads) per line
+PBA_DEPTH = wp.constant(33)  # longest band (odd m <= 33 covers n <= TILE_LINE in 32 bands): stack slots per band
+PBA_LANES = wp.constant(64)  # TILE_ROWS * PBA_BANDS: one thread per band of the block's lines
+PBA_SLOTS = wp.constant(2112)  # PBA_LANES * PBA_DEPTH stack slots; >= TILE_ELEMS (reused for the results)
+PBA_NOCUT = wp.constant(1073741824)  # "keep the whole left group" (no slot code is this large)
+
+
+@wp.func
+def hull_hidden(l: int, fl: int, t: int, ft: int, r: int, fr: int):
+    """Is site t (l < t < r) off the strict lower envelope of the three parabolas, i.e. is the breakpoint
+    of (t, r) at or left of that of (l, t)? ``(fr - ft + r^2 - t^2) / (r - t) <= (ft - fl + t^2 - l^2) / (t - l)``
+    by int64 cross-multiplication (the FH pop test; ties pop: t then wins at one point at most)."""
+    n1 = (ft - fl) + (t - l) * (t + l)
+    n2 = (fr - ft) + (r - t) * (r + t)
+    return wp.int64(n2) * wp.int64(t - l) <= wp.int64(n1) * wp.int64(r - t)
+
+
+@wp.func
+def pba_first(lo: Any, hi: Any, g0: int, g1: int):
+    """Slot code ``PBA_DEPTH * g + k`` (entry k of band g's stack) of the first surviving entry of bands
+    [g0, g1), -1 if none. Codes increase with the site position."""
+    g = int(g0)
+    while g < g1:
+        a = lo[g]
+        if hi[g] > a:
+            return g * PBA_DEPTH + a
+        g += 1
+    return int(-1)
+
+
+@wp.func
+def pba_last(lo: Any, hi: Any, g0: int, g1: int):
+    """Slot code of the last surviving stack entry of bands [g0, g1), -1 if none."""
+    g = g1 - 1
+    while g >= g0:
+        h = hi[g]
+        if h > lo[g]:
+            return g * PBA_DEPTH + h - 1
+        g -= 1
+    return int(-1)
+
+
+@wp.func
+def pba_prev(lo: Any, hi: Any, c: int, g0: int):
+    """The surviving entry before slot code c within bands [g0, c's band], -1 if none."""
+    g = c / PBA_DEPTH
+    if c % PBA_DEPTH - 1 >= lo[g]:
+        return c - 1
+    return pba_last(lo, hi, g0, g)
+
+
+@wp.func
+def pba_next(lo: Any, hi: Any, c: int, g1: int):
+    """The surviving entry after slot code c within bands [c's band, g1), -1 if none."""
+    g = c / PBA_DEPTH
+    if c % PBA_DEPTH + 1 < hi[g]:
+        return c + 1
+    return pba_first(lo, hi, g + 1, g1)
+
+
+@wp.func
+def pba_slot(c: int):
+    """Shared stack index of slot code c (slot-major: entry k of band g at k * PBA_LANES + g)."""
+    return (c % PBA_DEPTH) * PBA_LANES + c / PBA_DEPTH
+
+
+@wp.kernel
+def edt_line_pba(
+    sq_in: wp.array(dtype=Any),
+    feat_in: wp.array(dtype=wp.int32),
+    n: int,
+    nlines: int,
+    with_feat: int,
+    feat_out: wp.array(dtype=wp.int32),
+    dist_out: wp.array(dtype=wp.float32),
+):
+    """Final parabola pass over contiguous lines of ``n <= TILE_LINE`` elements by parallel banding
+    (launch_tiled, block_dim = PBA_LANES; a block holds TILE_ROWS consecutive lines). ``sq_in``: int32 squared
+    distances or int16 distances of the previous pass (:func:`line_value`). All state is in shared tiles, and
+    every loop that holds a cooperative call is block-uniform; virtual lanes ``g = j0 + lane`` step by
+    ``block_dim`` so a CPU block of one lane does all 64 bands. Writes ``dist_out`` (float32 pixels, inf if the
+    line has no site) and, with ``with_feat``, ``feat_out = feat_in[nearest site]`` (-1 if none)."""
+    blk, lane = wp.tid()
+    line0 = blk * TILE_ROWS
+    bd = wp.block_dim()
+    f = wp.tile_load(sq_in, shape=TILE_ELEMS, offset=line0 * n, storage="shared")
+    stk = wp.tile_zeros(shape=PBA_SLOTS, dtype=wp.int16, storage="shared")  # site positions, per band
+    lo = wp.tile_zeros(shape=PBA_LANES, dtype=int, storage="shared")  # surviving range [lo, hi) of each stack
+    hi = wp.tile_zeros(shape=PBA_LANES, dtype=int, storage="shared")
+    cut_t = wp.tile_zeros(shape=PBA_LANES, dtype=int, storage="shared")  # per merged group: last kept left code
+    cut_h = wp.tile_zeros(shape=PBA_LANES, dtype=int, storage="shared")  # and first kept right code
+    m = (n + PBA_BANDS - 1) / PBA_BANDS
+    if m % 2 == 0:
+        m += 1  # odd: conflict-free bank access (bands past the line end stay empty)
+
+    # (1) each band's lower envelope: FH, the stack in the band's own slots (a push per block-uniform step)
+    j0 = int(0)
+    while j0 < PBA_LANES:
+        g = j0 + lane
+        r = g / PBA_BANDS
+        ok = g < PBA_LANES and line0 + r < nlines
+        t0 = r * n
+        a = (g % PBA_BANDS) * m
+        top = int(-1)
+        xt = int(0)  # the top entry's site and value, kept in registers
+        ft = int(0)
+        for s in range(m):
+            q = a + s
+            push = False
+            if ok and q < n:
+                fq = line_value(f[t0 + q])
+                if fq != EDT_INF:
+                    push = True
+                    while top > 0:
+                        xl = int(stk[(top - 1) * PBA_LANES + g])
+                        fl = line_value(f[t0 + xl])
+                        if hull_hidden(xl, fl, xt, ft, q, fq):
+                            top -= 1
+                            xt = xl
+                            ft = fl
+                        else:
+                            break
+                    top += 1
+                    xt = q
+                    ft = fq
+            wp.tile_scatter_masked(stk, wp.max(top, 0) * PBA_LANES + wp.min(g, PBA_LANES - 1), wp.int16(q), push)
+        wp.tile_scatter_masked(hi, wp.min(g, PBA_LANES - 1), top + 1, ok)
+        j0 += bd
+
+    # (2) merge groups of ``half`` bands pairwise: the bridge of the left and right lower hulls
+    half = int(1)
+    while half < PBA_BANDS:
+        gs = 2 * half
+        j0 = int(0)
+        while j0 < PBA_LANES:
+            g = j0 + lane
+            merger = g < PBA_LANES and (g % PBA_BANDS) % gs == 0
+            tc = PBA_NOCUT
+            hc = int(-1)
+            if merger:
+                t0 = (g / PBA_BANDS) * n
+                gm = g + half
+                ge = g + gs
+                tl = pba_last(lo, hi, g, gm)
+                hr = pba_first(lo, hi, gm, ge)
+                if tl >= 0 and hr >= 0:
+                    pl = pba_prev(lo, hi, tl, g)
+                    nr = pba_next(lo, hi, hr, ge)
+                    xt = int(stk[pba_slot(tl)])
+                    ft = line_value(f[t0 + xt])
+                    xh = int(stk[pba_slot(hr)])
+                    fh = line_value(f[t0 + xh])
+                    # the neighbours pl / nr of the two ends, their sites and values cached while they stay
+                    xp = int(0)
+                    fp = int(0)
+                    if pl >= 0:
+                        xp = int(stk[pba_slot(pl)])
+                        fp = line_value(f[t0 + xp])
+                    xn = int(0)
+                    fn = int(0)
+                    if nr >= 0:
+                        xn = int(stk[pba_slot(nr)])
+                        fn = line_value(f[t0 + xn])
+                    while True:
+                        if pl >= 0 and hull_hidden(xp, fp, xt, ft, xh, fh):  # the left end is dominated: drop it
+                            tl = pl
+                            xt = xp
+                            ft = fp
+                            pl = pba_prev(lo, hi, tl, g)
+                            if pl >= 0:
+                                xp = int(stk[pba_slot(pl)])
+                                fp = line_value(f[t0 + xp])
+                            continue
+                        if nr >= 0 and hull_hidden(xt, ft, xh, fh, xn, fn):  # the right start is dominated
+                            hr = nr
+                            xh = xn
+                            fh = fn
+                            nr = pba_next(lo, hi, hr, ge)
+                            if nr >= 0:
+                                xn = int(stk[pba_slot(nr)])
+                                fn = line_value(f[t0 + xn])
+                            continue
+                        break
+                    tc = tl
+                    hc = hr
+            gi = wp.min(g, PBA_LANES - 1)
+            wp.tile_scatter_masked(cut_t, gi, tc, merger)
+            wp.tile_scatter_masked(cut_h, gi, hc, merger)
+            j0 += bd
+        # every band trims its own range by its group's cut (slot codes increase with the site position)
+        j0 = int(0)
+        while j0 < PBA_LANES:
+            g = j0 + lane
+            ok = g < PBA_LANES
+            gi = wp.min(g, PBA_LANES - 1)
+            w = (g % PBA_BANDS) % gs
+            a = lo[gi]
+            e = hi[gi]
+            if ok:
+                if w < half:
+                    e = wp.max(wp.min(e, cut_t[g - w] - g * PBA_DEPTH + 1), a)
+                else:
+                    a = wp.min(wp.max(a, cut_h[g - w] - g * PBA_DEPTH), e)
+            wp.tile_scatter_masked(lo, gi, a, ok)
+            wp.tile_scatter_masked(hi, gi, e, ok)
+            j0 += bd
+        half = gs
+
+    # (3) compact each line's envelope: line r's sites at env[r * TILE_LINE + k], k < its total
+    env = wp.tile_zeros(shape=TILE_ELEMS, dtype=wp.int16, storage="shared")
+    pre_t = wp.tile_zeros(shape=PBA_LANES, dtype=int, storage="shared")  # survivors in the bands before g
+    j0 = int(0)
+    while j0 < PBA_LANES:
+        g = j0 + lane
+        ok = g < PBA_LANES
+        gi = wp.min(g, PBA_LANES - 1)
+        r = gi / PBA_BANDS
+        a = lo[gi]
+        e = hi[gi]
+        pre = int(0)
+        for c in range(r * PBA_BANDS, gi):
+            pre += hi[c] - lo[c]
+        wp.tile_scatter_masked(pre_t, gi, pre, ok)
+        for s in range(m):
+            src = wp.min(a + s, PBA_DEPTH - 1) * PBA_LANES + gi
+            wp.tile_scatter_masked(env, wp.min(r * TILE_LINE + pre + s, TILE_ELEMS - 1), stk[src], ok and a + s < e)
+        j0 += bd
+
+    # (4) colour each band from the envelope entry at its start (binary search). The nearest site of each
+    # element goes to the free stack tile, so the distances and features leave the block as coalesced stores.
+    j0 = int(0)
+    while j0 < PBA_LANES:
+        g = j0 + lane
+        gi = wp.min(g, PBA_LANES - 1)
+        r = gi / PBA_BANDS
+        ok = g < PBA_LANES and line0 + r < nlines
+        t0 = r * n
+        e0 = r * TILE_LINE
+        a = (gi % PBA_BANDS) * m
+        gz = r * PBA_BANDS + PBA_BANDS - 1  # the line's last band
+        tot = pre_t[gz] + hi[gz] - lo[gz]
+        # entry k+1 beats entry k at query j  <=>  (f1 - f0) + (x1 - x0)(x1 + x0) < 2 j (x1 - x0); true for
+        # k below the entry that holds j, false from it on (breakpoints strictly increase)
+        k = int(0)
+        if ok and tot > 1 and a < n:
+            kl = int(0)
+            kh = tot - 1
+            while kl < kh:
+                mid = (kl + kh) / 2
+                x0 = int(env[e0 + mid])
+                x1 = int(env[e0 + mid + 1])
+                if (line_value(f[t0 + x1]) - line_value(f[t0 + x0])) + (x1 - x0) * (x1 + x0) < 2 * a * (x1 - x0):
+                    kl = mid + 1
+                else:
+                    kh = mid
+            k = kl
+        x0 = int(-1)
+        f0 = int(0)
+        if ok and tot > 0:
+            x0 = int(env[e0 + k])
+            f0 = line_value(f[t0 + x0])
+        for s in range(m):
+            j = a + s
+            has = ok and j < n
+            if has and tot > 0:
+                while k < tot - 1:
+                    x1 = int(env[e0 + k + 1])
+                    f1 = line_value(f[t0 + x1])
+                    if (f1 - f0) + (x1 - x0) * (x1 + x0) < 2 * j * (x1 - x0):
+                        k += 1
+                        x0 = x1
+                        f0 = f1
+                    else:
+                        break
+            wp.tile_scatter_masked(stk, wp.min(t0 + j, TILE_ELEMS - 1), wp.int16(x0), has)
+        j0 += bd
+    for r in range(wp.min(TILE_ROWS, nlines - line0)):
+        t0 = r * n
+        base = (line0 + r) * n
+        for j in range(lane, n, bd):
+            p = int(stk[t0 + j])
+            val = float(wp.inf)
+            if p >= 0:
+                val = wp.sqrt(float((j - p) * (j - p) + line_value(f[t0 + p])))
+            dist_out[base + j] = val
+            if with_feat != 0:
+                if p >= 0:
+                    feat_out[base + j] = feat_in[base + p]
+                else:
+                    feat_out[base + j] = -1

@@ -299,7 +299,7 @@ def test_methods_agree(device, rng, band):
         m = rng.random(shape) < rng.choice([0.002, 0.03, 0.3])
         inside = bool(trial % 2)
         want = edt_ref(m, ndim=nd, inside=inside)
-        for method in ("lines", "bands", "tiles", "tilescan"):
+        for method in ("lines", "bands", "tiles", "tilescan", "pba"):
             plan = DistanceTransform(shape, ndim=nd, inside=inside, return_indices=True, method=method, band=band,
                                      device=device)
             d, idx = plan.run(wp.array(m.astype(np.uint8), device=device))
@@ -307,7 +307,7 @@ def test_methods_agree(device, rng, band):
             _check_indices(m, d.numpy(), idx.numpy().reshape(shape + (nd,)), nd, inside=inside)
 
 
-@pytest.mark.parametrize("method", ["bands", "tiles", "tilescan"])
+@pytest.mark.parametrize("method", ["bands", "tiles", "tilescan", "pba"])
 def test_bands_long_lines(device, rng, method):
     wp = _wp()
     m = np.zeros((3, 300, 200), np.uint8)
@@ -330,7 +330,7 @@ def test_tiles_line_limit(device, rng):
     for w, tiled in ((TILE_LINE, True), (TILE_LINE + 1, False), (1, True)):
         m = rng.random((2, 5, w)) < 0.01
         m[0, 0, -1] = True  # a site on the last column: the band-start search at n - 1
-        for inside, method in ((False, "tiles"), (True, "tilescan")):
+        for inside, method in ((False, "tiles"), (True, "tilescan"), (w % 2 == 1, "pba")):
             plan = DistanceTransform(m.shape, inside=inside, return_indices=True, method=method, device=device)
             assert plan._tile_last == tiled
             d, idx = plan.run(wp.array(m.astype(np.uint8), device=device))
@@ -362,7 +362,7 @@ def test_silhouette_cost_plan_reuse_and_capture(device, rng):
         np.testing.assert_allclose(cost.result()[1], silhouette_cost_ref(mm, om)[1], rtol=1e-5)
 
 
-@pytest.mark.parametrize("method", ["tiles", "tilescan"])
+@pytest.mark.parametrize("method", ["tiles", "tilescan", "pba"])
 def test_tiles_all_lanes(device, rng, method):
     # The shared-memory pass splits each line between the threads of a block. On the CPU a block normally runs
     # one lane; wp.config.enable_cpu_blocks runs all 64 (fibers), so the cross-thread hand-off of the
@@ -384,5 +384,62 @@ def test_tiles_all_lanes(device, rng, method):
             d, idx = plan.run(wp.array(m.astype(np.uint8), device=device))
             _close(d.numpy(), edt_ref(m, ndim=nd, inside=inside))
             _check_indices(m, d.numpy(), idx.numpy().reshape(m.shape + (nd,)), nd, inside=inside)
+    finally:
+        wp.config.enable_cpu_blocks = old
+
+
+def _pba_cases(rng, w):
+    """Masks of width w for the parallel-banding pass: sites that the band merges must drop or keep."""
+    h = 5
+    yy, xx = np.mgrid[:h, :w]
+    one = np.zeros((h, w), bool)
+    one[int(rng.integers(0, h)), int(rng.integers(0, w))] = True  # one pixel
+    corners = np.zeros((h, w), bool)
+    corners[0, 0] = corners[h - 1, w - 1] = True  # borders, farthest apart
+    far = np.zeros((h, w), bool)
+    far[0, :] = True
+    far[h - 1, w // 2] = True  # one near site dominating many bands of a line of equal far ones
+    ring = np.abs(np.hypot(yy - h / 2, xx - w / 2) - min(h, w) / 3) < 0.7  # many equidistant sites
+    checker = ((yy // 2 + xx // 3) % 2) == 0  # ties between parabolas everywhere
+    return np.stack([one, corners, far, ring | (rng.random((h, w)) < 0.01), checker,
+                     rng.random((h, w)) < 0.4, np.zeros((h, w), bool), np.ones((h, w), bool)])
+
+
+@pytest.mark.parametrize("w", [1, 2, 31, 32, 33, 65, 1023, 1024])
+def test_pba_all_lanes_edge_cases(device, rng, w):
+    # method="pba" on all 64 lanes of a block (see test_tiles_all_lanes): band lengths 1..32, bands past the
+    # line end, an odd number of lines (a half-empty last block), empty and full images, both directions
+    wp = _wp()
+    m = _pba_cases(rng, w)[:7]  # 7 images x 5 lines = 35 lines: the last block holds one line
+    old = wp.config.enable_cpu_blocks
+    wp.config.enable_cpu_blocks = True
+    try:
+        for inside in (False, True):
+            plan = DistanceTransform(m.shape, inside=inside, return_indices=True, method="pba", device=device)
+            assert plan._tile_last
+            d, idx = plan.run(wp.array(m.astype(np.uint8), device=device))
+            _close(d.numpy(), edt_ref(m, inside=inside))
+            _check_indices(m, d.numpy(), idx.numpy(), 2, inside=inside)
+        full = _pba_cases(rng, w)[-2:]  # empty and full images
+        plan = DistanceTransform(full.shape, method="pba", device=device)
+        d = plan.run(wp.array(full.astype(np.uint8), device=device)).numpy()
+        assert np.isinf(d[0]).all() and (d[1] == 0).all()
+    finally:
+        wp.config.enable_cpu_blocks = old
+
+
+def test_pba_brute_force_and_1x1(device, rng):
+    wp = _wp()
+    old = wp.config.enable_cpu_blocks
+    wp.config.enable_cpu_blocks = True
+    try:
+        m = rng.random((3, 9, 70)) < 0.03
+        d = DistanceTransform(m.shape, method="pba", device=device).run(wp.array(m.astype(np.uint8), device=device))
+        for img, di in zip(m, d.numpy()):
+            _close(di, edt_brute(img))
+        for v in (0, 1):
+            one = np.full((1, 1), v, np.uint8)
+            d = DistanceTransform(one.shape, method="pba", device=device).run(wp.array(one, device=device))
+            assert d.numpy()[0, 0] == (0.0 if v else np.inf)
     finally:
         wp.config.enable_cpu_blocks = old

@@ -25,8 +25,13 @@ so the mask is read once), then, for the last pass along the contiguous axis (li
 longer lines use the banded pass), two lines per 64-thread block held in a shared-memory tile (``wp.tile_load``):
 band-start argmins by outward search in shared memory, handed between threads through a shared tile, then per
 band FH with a global linked-list stack (``tiles``) or a direct monotone scan in shared memory (``tilescan``).
-In 2D the 1D pass hands over int16 distances instead of int32 squares. All methods give the same distances;
-ties between equidistant sites may pick different feature indices.
+In 2D the 1D pass hands over int16 distances instead of int32 squares. ``"pba"`` (CUDA candidate, not yet
+timed on a GPU): the same 1D and middle passes as ``tiles``, then the last pass by parallel banding (Cao et al.
+2010, phases 2-3) in shared memory, whose cost does not grow with the distances: 32 threads per line each build
+the lower envelope of their band (FH stack in shared memory), neighbouring bands merge envelopes pairwise in 5
+rounds (the bridge of two lower hulls), and each thread colours its band from the envelope entry at its start,
+found by binary search in the compacted envelope. All methods give the same distances; ties between equidistant
+sites may pick different feature indices.
 """
 
 from __future__ import annotations
@@ -44,10 +49,13 @@ __all__ = ["DistanceTransform", "SilhouetteCost", "distance_transform", "silhoue
 _MAX_SIDE = 4096  # keeps squared distances (<= 3 * 4096^2) and breakpoint numerators inside int32
 _MAX_ELEMENTS = 2**31 - 1  # feature indices are flat int32
 
-METHODS = ("lines", "bands", "tiles", "tilescan")
+METHODS = ("lines", "bands", "tiles", "tilescan", "pba")
 # The kernels ``method="auto"`` picks on CUDA. "tiles": on an H200 (bench/results/h200_s2/suite_cuda.json) 8 x 1004^2
 # body-like blobs took 0.589 ms against 0.800 ms for "bands" (silhouettes are blobs); on 20 % salt noise "tilescan"
 # is fastest (0.299 ms) and "tiles" slowest (1.73 ms: its outward search in noise is short, its stack walk long).
+# "pba" (exact on the CPU, all 64 lanes of a block as fibers) has no GPU timing yet: bench/gpu_probe_distance.py
+# times it against "tiles"; switch here once it is exact on CUDA and beats "tiles" on the blob case (the real
+# workload), recording the figures in this comment.
 CUDA_METHOD = "tiles"
 
 
@@ -109,8 +117,9 @@ class DistanceTransform:
       (z, y, x) in 3D -- of a nearest site inside the same image/volume, ``-1`` where there is none.
       For a (B, D, H, W) batch it is (B * D, H, W, 3) (Warp arrays have at most 4 dimensions).
 
-    method: ``"auto"`` (``"lines"`` on a CPU, ``CUDA_METHOD`` on CUDA), ``"lines"``, ``"bands"``, ``"tiles"``
-    or ``"tilescan"`` (see the module docstring); band: chunk/band length of the banded passes (elements).
+    method: ``"auto"`` (``"lines"`` on a CPU, ``CUDA_METHOD`` on CUDA), ``"lines"``, ``"bands"``, ``"tiles"``,
+    ``"tilescan"`` or ``"pba"`` (see the module docstring); band: chunk/band length of the banded passes
+    (elements; the tiles/pba last pass picks its own).
 
     ``run`` allocates nothing and never synchronises, so it can be recorded with ``wp.ScopedCapture``
     (call it once before capturing, so each mask dtype's kernel overload is compiled). The returned arrays
@@ -147,7 +156,7 @@ class DistanceTransform:
         # tiles (GPU): the 1D pass along the outermost spatial axis (coalesced, line_fastest), the last pass
         # along the contiguous axis with each line in shared memory (edt_line_tile), so the lines order.
         axes = list(range(len(full) - 1, len(full) - 1 - self.ndim, -1))
-        if self.method in ("lines", "tiles", "tilescan"):
+        if self.method in ("lines", "tiles", "tilescan", "pba"):
             axes = axes[::-1]
         self._passes = [_line_set(kernels, full, a) for a in axes]
         self._sq = [wp.empty(n, dtype=wp.int32, device=dev) for _ in range(2 if self.ndim == 3 else 1)]
@@ -169,7 +178,7 @@ class DistanceTransform:
             self._coords = None
             self.indices = None
         ls_last = self._passes[-1][0]
-        self._tiles = self.method in ("tiles", "tilescan")
+        self._tiles = self.method in ("tiles", "tilescan", "pba")
         self._tile_last = self._tiles and ls_last.stride == 1 and ls_last.length <= kernels.TILE_LINE
         if self._tile_last:
             # about 31 bands per line: its 32 band-start searches fill one warp (a block holds TILE_ROWS lines)
@@ -251,10 +260,14 @@ class DistanceTransform:
             if final and self._tile_last:
                 sq_in = self._sq16 if self._sq16 is not None else self._sq[src]
                 rows = int(k.TILE_ROWS)
-                wp.launch_tiled(k.edt_line_tile, dim=[-(-lines // rows)], block_dim=32 * rows, device=dev,
-                                inputs=[sq_in, self._feat[src], ls.length, lines, self._tile_band,
-                                        1 if self.method == "tilescan" else 0, wf,
-                                        self._v, self._zn, self._zd, self._feat[dst], self._dist])
+                if self.method == "pba":
+                    wp.launch_tiled(k.edt_line_pba, dim=[-(-lines // rows)], block_dim=int(k.PBA_LANES), device=dev,
+                                    inputs=[sq_in, self._feat[src], ls.length, lines, wf, self._feat[dst], self._dist])
+                else:
+                    wp.launch_tiled(k.edt_line_tile, dim=[-(-lines // rows)], block_dim=32 * rows, device=dev,
+                                    inputs=[sq_in, self._feat[src], ls.length, lines, self._tile_band,
+                                            1 if self.method == "tilescan" else 0, wf,
+                                            self._v, self._zn, self._zd, self._feat[dst], self._dist])
             elif bands:
                 nb = self._nbands[j]
                 wp.launch(k.edt_band_argmin, dim=lines * (nb + 1), device=dev,
