@@ -40,7 +40,7 @@ def cap_dir(synth_cap, tmp_path_factory):
 @pytest.fixture
 def standin(monkeypatch, synth_cap):
     """Fast stand-ins for skeleton, IK and the optimiser (halfway from the start towards the ground truth)."""
-    calls = {"ik": [], "opt": []}
+    calls = {"ik": [], "opt": [], "skeleton": []}
     gts = [g.params for g in synth_cap.gt]
 
     def frame_of(masks):  # which synthetic frame these observed masks are (cleaned, maybe a camera subset)
@@ -72,6 +72,7 @@ def standin(monkeypatch, synth_cap):
 
     def skeleton(grid, up, device, **kwargs):  # the skeleton stage runs for real in test_real_pipeline_tiny_capture
         assert grid.occupancy.any()
+        calls["skeleton"].append(sorted(kwargs))
         return types.SimpleNamespace(joints=dict(synth_cap.gt[0].joints))
 
     monkeypatch.setattr(S, "stage_skeleton", skeleton)
@@ -185,6 +186,12 @@ def test_tracking_starts_from_previous_frame_with_one_shape(standin, synth_cap):
         np.testing.assert_array_equal(res[i].shape, res[0].shape)  # one shape for the sequence
         assert res[i].metrics["tracking"] and "track" in res[i].metrics["timings_s"]
     assert not res[0].metrics["tracking"]
+
+
+@pytest.mark.parametrize("recarve", [False, True])
+def test_skeleton_recarve_option_passes_masks_and_cameras(standin, synth_cap, recarve):
+    warpfit.fit(synth_cap, "0", device="cpu", progress=False, skeleton_recarve=recarve, **FAST)
+    assert standin["skeleton"] == [["cameras", "masks", "opts"] if recarve else []]
 
 
 def test_independent_fits_each_frame_on_its_own(standin, synth_cap):

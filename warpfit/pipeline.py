@@ -69,6 +69,9 @@ DEFAULT_OPTIONS = {
     "hull_tolerance": 0,  # cameras allowed to miss a hull voxel (noisy masks: 1)
     "hull_min_views": None,  # a hull voxel must be seen by this many cameras (None: K - 1, K for K < 3), so
     # ghost volumes near a camera, outside the others' fields of view, are not kept
+    "skeleton_recarve": False,  # re-carve a hull too coarse for the limbs around the body before the skeleton
+    # (what `warpfit hull` does). Off: on seeds 2001-2005 with 4 cameras it gave better hull joints but worse fits
+    # (surface 6.76 mm mean against 2.62 mm, two starts in a wrong basin), so the fit keeps the coarse-hull skeleton
     "fit_options": None,  # extra keyword arguments of optimize.fit_frame for the shape + refine stages
     "track_options": None,  # ... for the pose-only tracking stage
     "clean_masks": True,  # fill small holes, drop small blobs apart from the person (stages.clean_masks())
@@ -322,7 +325,9 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
 
     def skeleton():
         try:
-            return stages.stage_skeleton(grid, up, device, masks=masks, cameras=cameras, opts=opts)
+            if opts["skeleton_recarve"]:
+                return stages.stage_skeleton(grid, up, device, masks=masks, cameras=cameras, opts=opts)
+            return stages.stage_skeleton(grid, up, device)
         except WarpfitError as exc:
             if state is None:
                 raise
