@@ -619,7 +619,7 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
                 elif bar is not None:
                     bar.update(1)
                 del masks, fitted
-                # issue 9 (mem helper): glibc keeps a frame's freed NumPy/Warp temporaries resident (RSS steps of
+                # glibc keeps a frame's freed NumPy/Warp temporaries resident (RSS steps of
                 # ~45 MB over a sequence, malloc's bytes in use flat); malloc_trim(0) hands them back, ~ms/frame
                 from .memory import release_host_memory
 
