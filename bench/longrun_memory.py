@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import gc
 import json
+import os
 import platform
 import subprocess
 import sys
@@ -163,6 +164,8 @@ def _measure(frames, size, cameras, device, seed, options, workdir, log_every, l
     import warpfit.memory as wmem
     from warpfit.synth import synthesize
 
+    if workdir is not None:
+        os.makedirs(workdir, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=workdir) as tmp:
         cap = Path(tmp) / "cap"
         t0 = time.perf_counter()
