@@ -374,3 +374,13 @@ def test_macro_weights_are_partitions_of_unity():
     np.testing.assert_allclose(eth, 1.0, atol=1e-12)
     breast = sum(w for rel, w, _ in terms if rel.startswith("breast/"))
     np.testing.assert_allclose(breast, 1.0 - p["gender"], atol=1e-12)  # breast macros are female-only
+
+
+def test_rest_joints_are_the_regression_of_the_rest_vertices(model):
+    """rest_joints uses the regression applied to the mean and the components (joints are linear in the shape);
+    it must equal regressing the blended vertices, for any shape."""
+    rng = np.random.default_rng(7)
+    for a in (np.zeros(model.num_shape), rng.normal(size=model.num_shape), 3.0 * rng.normal(size=model.num_shape)):
+        v = model.rest_vertices(a, hidden=True)
+        want = np.einsum("jk,jkc->jc", model._reg_w, v[model._reg_idx])
+        np.testing.assert_allclose(model.rest_joints(a), want, rtol=0, atol=1e-12)

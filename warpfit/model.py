@@ -148,6 +148,7 @@ class BodyModel:
             self.joint_names = [str(n) for n in arrays["joint_names"]]
             self._reg_idx = np.asarray(arrays["joint_regressor_indices"], np.int32)
             self._reg_w = np.asarray(arrays["joint_regressor_weights"], np.float64)
+            self._joint_basis_cache = None  # (joint mean, joint components): see _joint_basis
             self.canonical_names = [str(n) for n in arrays["canonical_names"]]
             self._can_idx = np.asarray(arrays["canonical_indices"], np.int32)
             self._can_w = np.asarray(arrays["canonical_weights"], np.float64)
@@ -308,10 +309,20 @@ class BodyModel:
         v = self._mean + np.tensordot(a, self._comps_scaled, axes=1)
         return v if hidden else v[: self.num_vertices]
 
+    def _joint_basis(self):
+        """The joint regression applied to the mean and to each scaled component: ((J, 3), (S, J, 3)) float64.
+        Joints are linear in the shape, so rest joints need no (V, 3) blend (IK evaluates them hundreds of times)."""
+        if self._joint_basis_cache is None:
+            jm = np.einsum("jk,jkc->jc", self._reg_w, self._mean[self._reg_idx])
+            jc = np.einsum("jk,sjkc->sjc", self._reg_w, self._comps_scaled[:, self._reg_idx])
+            self._joint_basis_cache = (jm, jc)
+        return self._joint_basis_cache
+
     def rest_joints(self, shape=None) -> np.ndarray:
         """(J, 3) rest joint positions of ``shape``, metres."""
-        v = self.rest_vertices(shape, hidden=True)
-        return np.einsum("jk,jkc->jc", self._reg_w, v[self._reg_idx])
+        a = self._check_shape(shape)
+        jm, jc = self._joint_basis()
+        return jm + np.tensordot(a, jc, axes=1)
 
     def forward(self, shape=None, pose=None, translation=None, device=None, as_warp: bool = False) -> BodyOutput:
         """Posed body. shape: (S,) sigma; pose: (J, 3) axis-angle radians (or flat (3J,)); translation: (3,)
@@ -373,8 +384,7 @@ class BodyModel:
                     "faces": wp.array(self.faces.reshape(-1), dtype=wp.int32, device=dev),
                 }
                 # the fused path's joints: the regression applied to the mean and each component (float64)
-                jm = np.einsum("jk,jkc->jc", self._reg_w, self._mean[self._reg_idx])
-                jc = np.einsum("jk,sjkc->sjc", self._reg_w, self._comps_scaled[:, self._reg_idx])
+                jm, jc = self._joint_basis()
                 self._device_cache[key]["joint_mean"] = wp.array(jm.astype(f32), dtype=wp.vec3, device=dev)
                 self._device_cache[key]["joint_components"] = wp.array(jc.astype(f32), dtype=wp.vec3, device=dev)
             return self._device_cache[key]
