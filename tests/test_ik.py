@@ -185,3 +185,31 @@ def test_bad_inputs(model):
         init_pose(model, [1, 2, 3])
     with pytest.raises(InputError, match="empty"):
         choose_assignment(model, [], [], np.zeros((1, 4, 4), np.uint8))
+
+
+def test_silhouette_scorer_equals_eq5_of_the_rendered_masks(model):
+    """The reusable scorer (observed side made once) gives the exact Eq. 5 of the result's rasterized mesh
+    against the downsampled masks, for several results in turn, as a fresh computation does."""
+    from warpfit.cameras import look_at
+    from warpfit.ik import SilhouetteScorer
+    from warpfit.ops import rasterize_masks, silhouette_cost
+    from warpfit.optimize import downsample_masks
+
+    cams = [look_at(f"c{i}", [3.0 * np.cos(a), 3.0 * np.sin(a), 1.2], [0, 0, 0.9], width=90, height=70, focal=80.0)
+            for i, a in enumerate(np.linspace(0, 2 * np.pi, 3, endpoint=False))]
+    truth = model.forward(pose=model.pose_preset("apose"))
+    masks = rasterize_masks(truth.vertices, model.faces, cams)
+    scorer = SilhouetteScorer(model, cams, masks, scale=2, device="cpu")
+    obs = downsample_masks(masks, 2)
+    values = []
+    for pose in (model.pose_preset("apose"), model.pose_preset("tpose"), model.pose_preset("rest")):
+        r = init_pose(model, {k: v for k, v in model.forward(pose=pose).canonical_joints.items()})
+        out = model.forward(shape=r.shape, pose=r.pose, translation=r.translation)
+        ren = rasterize_masks(out.vertices, model.faces, cams, scale=2)[:, : obs.shape[1], : obs.shape[2]]
+        pad = np.zeros(obs.shape, np.uint8)
+        pad[:, : ren.shape[1], : ren.shape[2]] = ren
+        want = silhouette_cost(pad, obs)[0]
+        got = scorer(r)
+        assert got == pytest.approx(want, rel=1e-9)
+        values.append(got)
+    assert values[0] < min(values[1:])  # the observed pose scores best

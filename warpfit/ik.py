@@ -287,35 +287,56 @@ def _auto_scale(masks, scale):
     return max(1, int(min(h, w)) // 250)
 
 
+class SilhouetteScorer:
+    """Exact Eq. 5 of IK results against fixed observed ``masks`` (K, H, W), both at 1/``scale`` resolution
+    (block average; None: about 250 pixels on the short side, 4 for 1004 x 1004 views). The observed side (the
+    downsampled masks and their distance field) is made once: a frame scores 10-20 candidates.
+    ``scorer(result) -> float`` rasterizes the result's mesh into ``cameras`` and returns the cost."""
+
+    def __init__(self, model, cameras, masks, *, scale: int | None = None, device=None):
+        import importlib
+
+        from .optimize import downsample_masks
+        from .runtime import resolve_device
+
+        self.model, self.cameras = model, list(cameras)
+        self.scale = _auto_scale(masks, scale)
+        self.observed = downsample_masks(masks, self.scale)
+        self.device = resolve_device(device)
+        # the module, not the ops package's silhouette_cost launcher
+        self._cost = importlib.import_module("warpfit.ops.distance").SilhouetteCost(self.observed, device=self.device)
+
+    def __call__(self, result: IKResult) -> float:
+        from .ops import rasterize_masks
+        from .runtime import warp
+
+        out = self.model.forward(shape=result.shape, pose=result.pose, translation=result.translation)
+        rendered = rasterize_masks(out.vertices, self.model.faces, self.cameras, scale=self.scale, device=self.device)
+        obs = self.observed
+        pad = np.zeros(obs.shape, np.uint8)  # the rendered grid may be a pixel larger or smaller
+        h, w = min(obs.shape[1], rendered.shape[1]), min(obs.shape[2], rendered.shape[2])
+        pad[:, :h, :w] = rendered[:, :h, :w]
+        self._cost.run(warp().array(pad, dtype=warp().uint8, device=self.device))
+        return float(self._cost.result()[0])
+
+
 def silhouette_score(model, result: IKResult, cameras, masks, *, scale: int | None = None, device=None) -> float:
     """Exact Eq. 5 (``warpfit.ops.silhouette_cost``) of the IK result's mesh rasterized into ``cameras``
-    against the observed ``masks`` (K, H, W), both at 1/``scale`` resolution (block average; None: about
-    250 pixels on the short side, 4 for 1004 x 1004 views)."""
-    from .ops import rasterize_masks, silhouette_cost
-    from .optimize import downsample_masks
-
-    scale = _auto_scale(masks, scale)
-    out = model.forward(shape=result.shape, pose=result.pose, translation=result.translation)
-    obs = downsample_masks(masks, scale)
-    rendered = rasterize_masks(out.vertices, model.faces, list(cameras), scale=scale, device=device)
-    rendered = rendered[:, : obs.shape[1], : obs.shape[2]]
-    if rendered.shape != obs.shape:
-        pad = np.zeros(obs.shape, np.uint8)
-        pad[:, : rendered.shape[1], : rendered.shape[2]] = rendered
-        rendered = pad
-    total, _per = silhouette_cost(rendered, obs, device=device)
-    return float(total)
+    against the observed ``masks`` (K, H, W), both at 1/``scale`` resolution (see :class:`SilhouetteScorer`,
+    which keeps the observed side for many results)."""
+    return SilhouetteScorer(model, cameras, masks, scale=scale, device=device)(result)
 
 
 def make_score_fn(model, cameras, masks, *, shape=None, scale: int | None = None, device=None):
     """A ``score_fn(joints) -> float`` for :func:`warpfit.skeleton.extract_skeleton`: IK of the candidate,
     then its Eq. 5 silhouette cost (lower is better). The IK results are kept in ``score_fn.results``."""
     results = []
+    scorer = SilhouetteScorer(model, cameras, masks, scale=scale, device=device)
 
     def score_fn(joints):
         r = init_pose(model, joints, shape=shape)
         results.append(r)
-        return silhouette_score(model, r, cameras, masks, scale=scale, device=device)
+        return scorer(r)
 
     score_fn.results = results
     return score_fn
@@ -341,10 +362,11 @@ def choose_assignment(model, candidates, cameras, masks, *, shape=None, scale: i
     if not candidates:
         raise InputError("argument 'candidates' must not be empty")
     results, scores = [], []
+    scorer = SilhouetteScorer(model, cameras, masks, scale=scale, device=device)
     for c in candidates:
         r = init_pose(model, c, shape=shape)
         results.append(r)
-        scores.append(silhouette_score(model, r, cameras, masks, scale=scale, device=device))
+        scores.append(scorer(r))
     k = min(int(common_shape), len(candidates))
     if k >= 2:
         top = [int(i) for i in np.argsort(scores, kind="stable")[:k]]
@@ -355,7 +377,7 @@ def choose_assignment(model, candidates, cameras, masks, *, shape=None, scale: i
         second = {}
         for i in top:
             r = init_pose(model, candidates[i], shape=common, fit_shape=False)
-            second[i] = silhouette_score(model, r, cameras, masks, scale=scale, device=device)
+            second[i] = scorer(r)
             results[i].extra.update(common_shape_score=second[i], first_score=scores[i])
         worst = max(second.values())
         rest = [scores[i] for i in range(len(scores)) if i not in second]
