@@ -316,3 +316,14 @@ def test_gradient_through_the_body_model(device):
     bad = g[idx].copy()
     bad[-3:] *= 2  # translation gradient doubled
     assert _grad_error(bad, fd[idx]) > 0.05
+
+
+def test_signed_distance_batch_equals_each_mask(device, rng):
+    """A (K, H, W) batch on a device gives each mask's own signed distance (empty and full ones included)."""
+    masks = (rng.random((4, 13, 17)) < 0.3).astype(np.uint8)
+    masks[1] = 0
+    masks[2] = 1
+    d = signed_distance(masks, device=device)
+    assert d.shape == masks.shape and d.dtype == np.float32
+    for k in range(len(masks)):
+        np.testing.assert_allclose(d[k], signed_distance(masks[k], device="cpu"), atol=1e-5)

@@ -77,27 +77,29 @@ def mesh_edges(faces) -> tuple[np.ndarray, np.ndarray]:
     return edges, ef
 
 
-def signed_distance(mask) -> np.ndarray:
-    """Signed distance to a mask's boundary, (H, W) mask -> (H, W) float32 pixels: + outside, - inside.
+def signed_distance(mask, device=None) -> np.ndarray:
+    """Signed distance to a mask's boundary: (H, W) or (K, H, W) masks -> float32 pixels, + outside, - inside.
 
     The boundary lies half a pixel from the pixel centres next to it: outside, ``D = edt(outside) - 0.5``;
-    inside, ``D = -(edt(inside) - 0.5)``. An empty mask gives a large constant (the camera then has weight 0);
+    inside, ``D = -(edt(inside) - 0.5)``, both from :func:`warpfit.ops.distance_transform` (exact, on
+    ``device``; None: Warp's default). An empty mask gives a large constant (the camera then has weight 0);
     a full one gives -(distance to the image border + 0.5).
     """
-    from scipy import ndimage
+    from .ops import distance_transform
 
     m = np.asarray(mask) != 0
-    h, w = m.shape
-    big = float(h + w)
-    if not m.any():
-        return np.full((h, w), big, np.float32)
-    out = ndimage.distance_transform_edt(~m) - 0.5
-    if m.all():
-        yy, xx = np.mgrid[0:h, 0:w]
-        inside = np.minimum(np.minimum(yy + 1, h - yy), np.minimum(xx + 1, w - xx)) - 0.5
-    else:
-        inside = ndimage.distance_transform_edt(m) - 0.5
-    return np.where(m, -inside, out).astype(np.float32)
+    batch = m[None] if m.ndim == 2 else m
+    K, h, w = batch.shape
+    outside = distance_transform(batch, device=device) - 0.5  # +inf in an empty image
+    inside = distance_transform(batch, inside=True, device=device) - 0.5  # +inf in a full one
+    out = np.where(batch, -inside, outside).astype(np.float32)
+    for k in range(K):
+        if not batch[k].any():
+            out[k] = float(h + w)
+        elif batch[k].all():
+            yy, xx = np.mgrid[0:h, 0:w]
+            out[k] = -(np.minimum(np.minimum(yy + 1, h - yy), np.minimum(xx + 1, w - xx)) - 0.5)
+    return out[0] if m.ndim == 2 else out
 
 
 def contour_points(mask) -> np.ndarray:
@@ -183,7 +185,8 @@ class Objective:
         dev = self.device
         self.area = self.observed.reshape(K, -1).sum(1).astype(np.float64)
         self.weights_np = np.where(self.area > 0, 0.5 / np.maximum(self.area, 1.0) ** 1.5, 0.0).astype(np.float32)
-        dist = np.stack([signed_distance(mk) for mk in self.observed])
+        # the observed distance fields of all cameras in one batch on the objective's device
+        dist = signed_distance(self.observed, device=self.device)
         pts = [contour_points(mk) for mk in self.observed]
         P = max(1, max(len(p) for p in pts))
         pts_pad = np.zeros((K, P, 2), np.float32)
