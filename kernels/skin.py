@@ -81,6 +81,28 @@ def forward_kinematics_kernel(
             positions[b, j] = positions[b, p] + rp * (rest_joints[b, j] - rest_joints[b, p])
 
 
+@wp.func
+def skin_point(
+    v: wp.vec3,
+    b: int,
+    i: int,
+    rest_joints: wp.array2d(dtype=wp.vec3),
+    rotations: wp.array2d(dtype=wp.mat33),
+    positions: wp.array2d(dtype=wp.vec3),
+    skin_indices: wp.array2d(dtype=wp.int32),
+    skin_weights: wp.array2d(dtype=float),
+):
+    """Linear blend skinning of rest vertex ``v`` (row ``i`` of the skinning table) in body ``b``:
+    ``sum_k w_k (R_k (v - J_k) + P_k)``."""
+    acc = wp.vec3(0.0, 0.0, 0.0)
+    for k in range(4):
+        w = skin_weights[i, k]
+        if w != 0.0:
+            j = skin_indices[i, k]
+            acc = acc + w * (rotations[b, j] * (v - rest_joints[b, j]) + positions[b, j])
+    return acc
+
+
 @wp.kernel
 def skin_kernel(
     rest: wp.array2d(dtype=wp.vec3),  # (B, N) rest vertices (the first V are skinned)
@@ -92,14 +114,7 @@ def skin_kernel(
     out: wp.array2d(dtype=wp.vec3),  # (B, V)
 ):
     b, i = wp.tid()
-    v = rest[b, i]
-    acc = wp.vec3(0.0, 0.0, 0.0)
-    for k in range(4):
-        w = skin_weights[i, k]
-        if w != 0.0:
-            j = skin_indices[i, k]
-            acc = acc + w * (rotations[b, j] * (v - rest_joints[b, j]) + positions[b, j])
-    out[b, i] = acc
+    out[b, i] = skin_point(rest[b, i], b, i, rest_joints, rotations, positions, skin_indices, skin_weights)
 
 
 # --- hand-written adjoints (recorded with Tape.record_func by warpfit.ops.skin) ------------------------------
@@ -288,13 +303,7 @@ def blend_skin_kernel(
         for s in range(wp.static(SHAPE_SLOTS)):  # unrolled (S <= SHAPE_SLOTS on this path)
             if s < components.shape[0]:
                 v = v + shape[b, s] * components[s, i]
-        acc = wp.vec3(0.0, 0.0, 0.0)
-        for k in range(4):
-            w = skin_weights[i, k]
-            if w != 0.0:
-                j = skin_indices[i, k]
-                acc = acc + w * (rotations[b, j] * (v - rest_joints[b, j]) + positions[b, j])
-        out[b, i] = acc
+        out[b, i] = skin_point(v, b, i, rest_joints, rotations, positions, skin_indices, skin_weights)
     if i < canonical_indices.shape[0]:
         c = wp.vec3(0.0, 0.0, 0.0)
         for k in range(canonical_indices.shape[1]):

@@ -176,6 +176,23 @@ def forward_kinematics(pose, rest_joints, parents, translation, device=None):
     return rotations, positions
 
 
+def _skin_table(skin_indices, skin_weights, num_joints, vertices_name, num_vertices, dev):
+    """Checked skinning table: (skin_indices (V, 4) int32, skin_weights (V, 4) float32 Warp arrays, V), with
+    joint indices in [0, num_joints) (checked on host input) and V at most the ``vertices_name`` array's length."""
+    wp = warp()
+    J = num_joints
+    if not isinstance(skin_indices, wp.array):
+        idx_np = np.asarray(skin_indices)
+        if idx_np.size and (idx_np.min() < 0 or idx_np.max() >= J):
+            raise ShapeError(f"argument 'skin_indices' expects joint indices in [0, {J}) "
+                             f"but got {idx_np.min()}..{idx_np.max()}")
+    skin_indices = _array("skin_indices", skin_indices, wp.int32, 2, dev, (None, 4))
+    V = skin_indices.shape[0]
+    if V > num_vertices:
+        raise ShapeError(f"argument 'skin_indices' has {V} rows but '{vertices_name}' only {num_vertices} vertices")
+    return skin_indices, _array("skin_weights", skin_weights, wp.float32, 2, dev, (V, 4)), V
+
+
 def skin(rest, rest_joints, rotations, positions, skin_indices, skin_weights, device=None):
     """Linear blend skinning of the first V rest vertices.
 
@@ -193,16 +210,7 @@ def skin(rest, rest_joints, rotations, positions, skin_indices, skin_weights, de
     J = rotations.shape[1]
     rest_joints = _array("rest_joints", rest_joints, wp.vec3, 2, dev, (B, J))
     positions = _array("positions", positions, wp.vec3, 2, dev, (B, J))
-    if not isinstance(skin_indices, wp.array):
-        idx_np = np.asarray(skin_indices)
-        if idx_np.size and (idx_np.min() < 0 or idx_np.max() >= J):
-            raise ShapeError(f"argument 'skin_indices' expects joint indices in [0, {J}) "
-                             f"but got {idx_np.min()}..{idx_np.max()}")
-    skin_indices = _array("skin_indices", skin_indices, wp.int32, 2, dev, (None, 4))
-    V = skin_indices.shape[0]
-    if V > rest.shape[1]:
-        raise ShapeError(f"argument 'skin_indices' has {V} rows but 'rest' only {rest.shape[1]} vertices")
-    skin_weights = _array("skin_weights", skin_weights, wp.float32, 2, dev, (V, 4))
+    skin_indices, skin_weights, V = _skin_table(skin_indices, skin_weights, J, "rest", rest.shape[1], dev)
     out = wp.empty((B, V), dtype=wp.vec3, device=dev,
                    requires_grad=_grad(rest, rest_joints, rotations, positions, skin_weights))
     tape = _active_tape()
@@ -317,16 +325,7 @@ def posed_body(shape, pose, translation, mean, components, joint_mean, joint_com
             raise ShapeError(f"argument 'parents' expects ({J},) with parents[0] = -1 and parents[j] < j "
                              f"but got {par.tolist()}")
     parents = _array("parents", parents, wp.int32, 1, dev, (J,))
-    if not isinstance(skin_indices, wp.array):
-        idx_np = np.asarray(skin_indices)
-        if idx_np.size and (idx_np.min() < 0 or idx_np.max() >= J):
-            raise ShapeError(f"argument 'skin_indices' expects joint indices in [0, {J}) "
-                             f"but got {idx_np.min()}..{idx_np.max()}")
-    skin_indices = _array("skin_indices", skin_indices, wp.int32, 2, dev, (None, 4))
-    V = skin_indices.shape[0]
-    if V > mean.shape[0]:
-        raise ShapeError(f"argument 'skin_indices' has {V} rows but 'mean' only {mean.shape[0]} vertices")
-    skin_weights = _array("skin_weights", skin_weights, wp.float32, 2, dev, (V, 4))
+    skin_indices, skin_weights, V = _skin_table(skin_indices, skin_weights, J, "mean", mean.shape[0], dev)
     if canonical_indices is None:
         canonical_indices = np.zeros((0, 1), np.int32)
         canonical_weights = np.zeros((0, 1), np.float32)
