@@ -161,12 +161,7 @@ def forward_kinematics(pose, rest_joints, parents, translation, device=None):
     pose = _array("pose", pose, wp.vec3, 2, dev)
     B, J = pose.shape
     rest_joints = _array("rest_joints", rest_joints, wp.vec3, 2, dev, (B, J))
-    if not isinstance(parents, wp.array):
-        par = np.asarray(parents, dtype=np.int64).reshape(-1)
-        if par.size != J or par[0] != -1 or np.any(par[1:] < 0) or np.any(par[1:] >= np.arange(1, J)):
-            raise ShapeError(f"argument 'parents' expects ({J},) with parents[0] = -1 and parents[j] < j "
-                             f"but got {par.tolist()}")
-    parents = _array("parents", parents, wp.int32, 1, dev, (J,))
+    parents = _parents(parents, J, dev)
     translation = _array("translation", translation, wp.vec3, 1, dev, (B,))
     rg = _grad(pose, rest_joints, translation)
     rotations = wp.empty((B, J), dtype=wp.mat33, device=dev, requires_grad=rg)
@@ -174,6 +169,19 @@ def forward_kinematics(pose, rest_joints, parents, translation, device=None):
     wp.launch(k.forward_kinematics_kernel, dim=B, inputs=[pose, rest_joints, parents, translation],
               outputs=[rotations, positions], device=dev)
     return rotations, positions
+
+
+def _parents(parents, num_joints, dev):
+    """Checked kinematic tree: (J,) int32 Warp array with parents[0] = -1 and parents[j] < j (checked on host
+    input, so a chain can be walked root first)."""
+    wp = warp()
+    J = num_joints
+    if not isinstance(parents, wp.array):
+        par = np.asarray(parents, dtype=np.int64).reshape(-1)
+        if par.size != J or par[0] != -1 or np.any(par[1:] < 0) or np.any(par[1:] >= np.arange(1, J)):
+            raise ShapeError(f"argument 'parents' expects ({J},) with parents[0] = -1 and parents[j] < j "
+                             f"but got {par.tolist()}")
+    return _array("parents", parents, wp.int32, 1, dev, (J,))
 
 
 def _skin_table(skin_indices, skin_weights, num_joints, vertices_name, num_vertices, dev):
@@ -319,12 +327,7 @@ def posed_body(shape, pose, translation, mean, components, joint_mean, joint_com
     components = _array("components", components, wp.vec3, 2, dev, (S, mean.shape[0]))
     joint_mean = _array("joint_mean", joint_mean, wp.vec3, 1, dev, (J,))
     joint_components = _array("joint_components", joint_components, wp.vec3, 2, dev, (S, J))
-    if not isinstance(parents, wp.array):
-        par = np.asarray(parents, dtype=np.int64).reshape(-1)
-        if par.size != J or par[0] != -1 or np.any(par[1:] < 0) or np.any(par[1:] >= np.arange(1, J)):
-            raise ShapeError(f"argument 'parents' expects ({J},) with parents[0] = -1 and parents[j] < j "
-                             f"but got {par.tolist()}")
-    parents = _array("parents", parents, wp.int32, 1, dev, (J,))
+    parents = _parents(parents, J, dev)
     skin_indices, skin_weights, V = _skin_table(skin_indices, skin_weights, J, "mean", mean.shape[0], dev)
     if canonical_indices is None:
         canonical_indices = np.zeros((0, 1), np.int32)
