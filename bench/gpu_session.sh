@@ -1,13 +1,14 @@
 #!/usr/bin/env bash
 # ON the GPU machine, call 2 of the two-chunk warp carry (../shared/gpu/README.md): the probes, the suite
-# (ONLY=families) and the CUDA tests, each under its own limit; logs and JSON in $OUT
+# (ONLY=families; PROBE_ARGS_<probe> adds arguments to one probe) and the CUDA tests, each under its own limit; logs and JSON in $OUT
 # (7 files: the device tool brings back at most 8).
 set -uo pipefail
 source "$(dirname "$0")/gpu_env.sh"
 quiet() { grep -v '^Module \|^Warp '; }
 for p in ${PROBES:-distance skin objective fit}; do
   echo "== probe $p" | tee -a "$OUT/probes.log"
-  timeout "${PROBE_S:-60}" python3 bench/gpu_probe_$p.py --device cuda:0 2>&1 | quiet > /tmp/probe_$p.log
+  args_var="PROBE_ARGS_$p"  # e.g. PROBE_ARGS_distance="--only tiles,pba"
+  timeout "${PROBE_S:-60}" python3 bench/gpu_probe_$p.py --device cuda:0 ${!args_var:-} 2>&1 | quiet > /tmp/probe_$p.log
   cat /tmp/probe_$p.log >> "$OUT/probes.log"; tail -n 25 /tmp/probe_$p.log
 done
 only=${ONLY:-skin,raster,distance,carve,fit_iter,frame}
