@@ -3,7 +3,7 @@
 Synthesises seed 1001 (8 cameras, 1004 px, as bench_frame), fits it twice on ``--device`` and prints, per run,
 a checksum of the masks, the objective record per stage (smooth E, exact Eq. 5, IoU, IK assignment) and the
 final ground-truth errors, as one JSON line each; writes $OUT/fit_probe_<device>.json.
-``python3 bench/gpu_probe_fit.py --device cuda:0 [--runs 2] [--size 1004]``
+``python3 bench/gpu_probe_fit.py --device cuda:0 [--runs 2] [--size 1004] [--profile]``
 """
 
 from __future__ import annotations
@@ -38,6 +38,9 @@ def main(argv=None):
     p.add_argument("--runs", type=int, default=2)
     p.add_argument("--size", type=int, default=1004)
     p.add_argument("--seed", type=int, default=1001)
+    p.add_argument("--profile", action="store_true",
+                   help="cProfile the last run (no ground truth) and write the host-side hot spots to "
+                        "$OUT/fit_profile_<device>.txt")
     a = p.parse_args(argv)
     import warpfit
     from warpfit.synth import make_capture
@@ -54,8 +57,39 @@ def main(argv=None):
                "objective": _plain(m.get("objective")), "shape": np.round(r.shape, 4).tolist()}
         rows.append(row)
         print(json.dumps(row), flush=True)
-    with open(os.path.join(os.environ.get("OUT", "."), f"fit_probe_{a.device.replace(':', '')}.json"), "w") as f:
+    out = os.environ.get("OUT", ".")
+    tag = a.device.replace(":", "")
+    with open(os.path.join(out, f"fit_probe_{tag}.json"), "w") as f:
         json.dump(rows, f, indent=1)
+    if a.profile:
+        _profile(cap, a.device, os.path.join(out, f"fit_profile_{tag}.txt"))
+
+
+def _profile(cap, device, path):
+    """One more fit (kernels compiled, no ground truth) under cProfile: stage timings, then the top functions
+    by cumulative and by own time, so a host-bound frame shows where the host spends it."""
+    import cProfile
+    import io
+    import pstats
+    import time
+
+    import warpfit
+
+    prof = cProfile.Profile()
+    t0 = time.perf_counter()
+    prof.enable()
+    r = warpfit.fit(cap, None, device=device, progress=False, evaluate=False)[0]
+    prof.disable()
+    wall = time.perf_counter() - t0
+    buf = io.StringIO()
+    buf.write(f"frame wall {wall:.3f} s (under cProfile)\nstages {json.dumps(r.metrics['timings_s'])}\n")
+    st = pstats.Stats(prof, stream=buf)
+    st.sort_stats("cumulative").print_stats(45)
+    st.sort_stats("tottime").print_stats(35)
+    text = buf.getvalue().replace(os.path.dirname(os.path.dirname(os.path.abspath(__file__))) + "/", "")
+    with open(path, "w") as f:
+        f.write(text)
+    print(f"profile: frame {wall:.2f} s under cProfile, stages {r.metrics['timings_s']}; wrote {path}", flush=True)
 
 
 if __name__ == "__main__":
