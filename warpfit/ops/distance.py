@@ -16,18 +16,18 @@ Conventions: distances in pixels (voxels), pixel centres at integer coordinates,
 Algorithm (``warpfit.kernels.distance``): exact separable EDT, a 1D pass then one lower-envelope-of-parabolas
 pass (Felzenszwalb-Huttenlocher) per further axis, integer-exact (int32 squared distances, breakpoints compared
 by int64 cross-multiplication). ``method="lines"`` (CPU default) runs one thread per line, O(N). ``"bands"``
-(CUDA default) cuts lines into bands of ``band`` elements, one thread each: the 1D pass from per-chunk site
+(session 1's CUDA kernels) cuts lines into bands of ``band`` elements, one thread each: the 1D pass from per-chunk site
 summaries; the parabola pass finds the exact nearest site at each band start by an outward search (stops at
 the distance found), then runs FH per band over only the sites between its two boundary argmins (the argmin
-is monotone along a line). ``"tiles"`` / ``"tilescan"`` (CUDA candidates, see ``CUDA_METHOD``): the 1D pass
+is monotone along a line). ``"tiles"`` / ``"tilescan"`` (CUDA alternatives, see ``CUDA_METHOD``): the 1D pass
 along the outermost spatial axis with chunk-major threads (coalesced; the chunk summaries carry a site bit mask,
 so the mask is read once), then, for the last pass along the contiguous axis (lines up to ``TILE_LINE`` = 1024;
 longer lines use the banded pass), two lines per 64-thread block held in a shared-memory tile (``wp.tile_load``):
 band-start argmins by outward search in shared memory, handed between threads through a shared tile, then per
 band FH with a global linked-list stack (``tiles``) or a direct monotone scan in shared memory (``tilescan``).
-In 2D the 1D pass hands over int16 distances instead of int32 squares. ``"pba"`` (CUDA candidate, not yet
-timed on a GPU): the same 1D and middle passes as ``tiles``, then the last pass by parallel banding (Cao et al.
-2010, phases 2-3) in shared memory, whose cost does not grow with the distances: 32 threads per line each build
+In 2D the 1D pass hands over int16 distances instead of int32 squares. ``"pba"`` (the CUDA default, 2x
+faster than ``tiles`` on silhouettes): the 1D and middle passes of ``tiles``, then the last pass by parallel
+banding (Cao et al. 2010, phases 2-3) in shared memory, whose cost does not grow with the distances: 32 threads per line each build
 the lower envelope of their band (FH stack in shared memory), neighbouring bands merge envelopes pairwise in 5
 rounds (the bridge of two lower hulls), and each thread colours its band from the envelope entry at its start,
 found by binary search in the compacted envelope. All methods give the same distances; ties between equidistant
@@ -50,13 +50,11 @@ _MAX_SIDE = 4096  # keeps squared distances (<= 3 * 4096^2) and breakpoint numer
 _MAX_ELEMENTS = 2**31 - 1  # feature indices are flat int32
 
 METHODS = ("lines", "bands", "tiles", "tilescan", "pba")
-# The kernels ``method="auto"`` picks on CUDA. "tiles": on an H200 (bench/results/h200_s2/suite_cuda.json) 8 x 1004^2
-# body-like blobs took 0.589 ms against 0.800 ms for "bands" (silhouettes are blobs); on 20 % salt noise "tilescan"
-# is fastest (0.299 ms) and "tiles" slowest (1.73 ms: its outward search in noise is short, its stack walk long).
-# "pba" (exact on the CPU, all 64 lanes of a block as fibers) has no GPU timing yet: bench/gpu_probe_distance.py
-# times it against "tiles"; switch here once it is exact on CUDA and beats "tiles" on the blob case (the real
-# workload), recording the figures in this comment.
-CUDA_METHOD = "tiles"
+# The kernels ``method="auto"`` picks on CUDA: "pba". On an H200 (bench/results/h200_s3/bench_cuda.json, one run of
+# the suite) 8 x 1004^2 body-like blobs took 0.288 ms with "pba", 0.588 with "tiles", 0.800 with "bands" and 1.30
+# with "tilescan"; on 20 % salt noise 0.322 ms with "pba", 0.299 with "tilescan" (its direct scan suits short
+# distances), 1.67 with "tiles". pba's row pass is 0.23 of its 0.29 ms; all exact against SciPy.
+CUDA_METHOD = "pba"
 
 
 def _is_warp_array(x) -> bool:
