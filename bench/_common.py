@@ -116,6 +116,13 @@ def metadata(device: str) -> dict:
     return meta
 
 
+def peer_ratio(best_peer_ms: float, median_ms: float) -> str:
+    """'3.2x faster' / '1.5x slower': a warpfit figure against the best peer of the same case."""
+    if best_peer_ms >= median_ms:
+        return f"{best_peer_ms / median_ms:.1f}x faster"
+    return f"{median_ms / best_peer_ms:.1f}x slower"
+
+
 def print_table(rows: list[dict], file=sys.stdout) -> None:
     """One table: benchmark, implementation, median, spread, and the ratio to the best peer of the same case."""
     best_peer = {}
@@ -128,7 +135,7 @@ def print_table(rows: list[dict], file=sys.stdout) -> None:
     for r in rows:
         ratio = ""
         if r["impl"].startswith("warp") and r["name"] in best_peer and r["median_ms"] > 0:
-            ratio = f"{best_peer[r['name']] / r['median_ms']:.1f}x faster"
+            ratio = peer_ratio(best_peer[r["name"]], r["median_ms"])
         print(f"{r['name']:<{w}}  {r['impl']:<22} {r['median_ms']:>11.4f} {r['spread_ms']:>9.4f} {r['repeats']:>4}  {ratio}",
               file=file)
 

@@ -7,7 +7,11 @@ peer of the same case and to the memory-bandwidth floor (a row's ``bytes`` over 
 from __future__ import annotations
 
 import json
+import os
 import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from bench import _common  # noqa: E402
 
 
 def table(doc: dict) -> str:
@@ -25,8 +29,7 @@ def table(doc: dict) -> str:
     for r in rows:
         ratio = ""
         if r["impl"].startswith("warp") and r["name"] in best and r["median_ms"] > 0:
-            ratio = f"{best[r['name']] / r['median_ms']:.1f}x faster" if best[r["name"]] >= r["median_ms"] else \
-                f"{r['median_ms'] / best[r['name']]:.1f}x slower"
+            ratio = _common.peer_ratio(best[r["name"]], r["median_ms"])
         floor = xfloor = ""
         if bw and r.get("bytes") and r["impl"].startswith("warp"):
             f_ms = r["bytes"] / (bw * 1e9) * 1e3

@@ -213,3 +213,36 @@ def test_silhouette_scorer_equals_eq5_of_the_rendered_masks(model):
         assert got == pytest.approx(want, rel=1e-9)
         values.append(got)
     assert values[0] < min(values[1:])  # the observed pose scores best
+
+
+def test_rodrigues_and_fk_match_references(model):
+    # ik._rodrigues (closed form, series near zero) against SciPy, and the level-wise fk against a plain walk
+    # down the tree with SciPy rotations
+    from scipy.spatial.transform import Rotation
+
+    from warpfit.ik import _rodrigues
+
+    rng = np.random.default_rng(7)
+    r = np.concatenate([rng.normal(0.0, 1.5, (50, 3)), rng.normal(0.0, 1e-6, (5, 3)), np.zeros((1, 3)),
+                        [[np.pi - 1e-3, 0.0, 0.0]]])
+    R = _rodrigues(r)
+    np.testing.assert_allclose(R, Rotation.from_rotvec(r).as_matrix(), atol=1e-12)
+    sk = _Skeleton(model, None, True)
+    B, J = 3, len(sk.names)
+    pose = rng.normal(0.0, 0.4, (B, J, 3))
+    trans = rng.normal(0.0, 0.2, (B, 3))
+    a = rng.normal(0.0, 0.5, B)
+    P, can = sk.fk(pose, trans, a)
+    for b in range(B):
+        J0 = sk.J0_base + a[b] * sk.dJ
+        Rg, Pr = [None] * J, np.zeros((J, 3))
+        for j, par in enumerate(sk.parents):
+            Rl = Rotation.from_rotvec(pose[b, j]).as_matrix()
+            Rg[j] = Rl if par < 0 else Rg[par] @ Rl
+            Pr[j] = J0[j] + trans[b] if par < 0 else Pr[par] + Rg[par] @ (J0[j] - J0[par])
+        np.testing.assert_allclose(P[b], Pr, atol=1e-12)
+        np.testing.assert_allclose(can[b], np.einsum("ck,cka->ca", sk.can_w, Pr[sk.can_idx]), atol=1e-12)
+    # negative control: a sign error in one skew entry must fail the comparison
+    Rbad = R.copy()
+    Rbad[:, 0, 1] *= -1.0
+    assert not np.allclose(Rbad[:50], Rotation.from_rotvec(r[:50]).as_matrix(), atol=1e-6)

@@ -66,17 +66,27 @@ class IKResult:
 
 def _rodrigues(r: np.ndarray) -> np.ndarray:
     """(N, 3) axis-angle -> (N, 3, 3) rotation matrices: I + a [r]x + c [r]x^2 with a = sin t / t,
-    c = (1 - cos t) / t^2 (series below 1e-4 rad, so finite differences stay smooth through zero)."""
+    c = (1 - cos t) / t^2 (series below 1e-4 rad, so finite differences stay smooth through zero), using
+    [r]x^2 = r r^T - t^2 I (no 3 x 3 products: fk evaluates this for every joint of every row of a Jacobian)."""
     t2 = np.einsum("ij,ij->i", r, r)
     t = np.sqrt(t2)
     small = t < 1e-4
     ts = np.where(small, 1.0, t)
     a = np.where(small, 1.0 - t2 / 6.0, np.sin(ts) / ts)
     c = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(ts)) / np.where(small, 1.0, t2))
-    K = np.zeros((len(r), 3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -r[:, 2], r[:, 1], -r[:, 0]
-    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = r[:, 2], -r[:, 1], r[:, 0]
-    return np.eye(3)[None] + a[:, None, None] * K + c[:, None, None] * (K @ K)
+    R = c[:, None, None] * (r[:, :, None] * r[:, None, :])
+    diag = 1.0 - c * t2
+    ar = a[:, None] * r
+    R[:, 0, 0] += diag
+    R[:, 1, 1] += diag
+    R[:, 2, 2] += diag
+    R[:, 0, 1] -= ar[:, 2]
+    R[:, 1, 0] += ar[:, 2]
+    R[:, 0, 2] += ar[:, 1]
+    R[:, 2, 0] -= ar[:, 1]
+    R[:, 1, 2] -= ar[:, 0]
+    R[:, 2, 1] += ar[:, 0]
+    return R
 
 
 def _kabsch(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
@@ -105,6 +115,11 @@ class _Skeleton:
         if missing:
             raise InputError(f"body model lacks joint(s) {', '.join(missing)} needed by warpfit.ik")
         self.parents = np.asarray(model.parents, dtype=int)
+        # joints grouped by depth in the tree (parents before children): fk composes a whole level at once
+        depth = np.zeros(len(self.parents), dtype=int)
+        for j, par in enumerate(self.parents):
+            depth[j] = 0 if par < 0 else depth[par] + 1
+        self.levels = [(js, self.parents[js]) for js in (np.flatnonzero(depth == d) for d in range(depth.max() + 1))]
         S = int(model.num_shape)
         self.base_shape = np.zeros(S) if shape is None else np.asarray(shape, dtype=np.float64).reshape(S)
         self.J0_base = np.asarray(model.rest_joints(self.base_shape), dtype=np.float64)
@@ -178,12 +193,11 @@ class _Skeleton:
         R = _rodrigues(pose.reshape(-1, 3)).reshape(B, J, 3, 3)
         Rg = np.empty_like(R)
         P = np.empty_like(J0)
-        for j, par in enumerate(self.parents):
-            if par < 0:
-                Rg[:, j], P[:, j] = R[:, j], J0[:, j] + trans
-            else:
-                Rg[:, j] = Rg[:, par] @ R[:, j]
-                P[:, j] = P[:, par] + np.einsum("bij,bj->bi", Rg[:, par], J0[:, j] - J0[:, par])
+        roots = self.levels[0][0]
+        Rg[:, roots], P[:, roots] = R[:, roots], J0[:, roots] + trans[:, None]
+        for js, ps in self.levels[1:]:
+            Rg[:, js] = Rg[:, ps] @ R[:, js]
+            P[:, js] = P[:, ps] + np.einsum("bjik,bjk->bji", Rg[:, ps], J0[:, js] - J0[:, ps])
         can = np.einsum("ck,bcka->bca", self.can_w, P[:, self.can_idx])
         return (P, can) if batch else (P[0], can[0])
 
