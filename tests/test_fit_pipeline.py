@@ -40,7 +40,7 @@ def cap_dir(synth_cap, tmp_path_factory):
 @pytest.fixture
 def standin(monkeypatch, synth_cap):
     """Fast stand-ins for skeleton, IK and the optimiser (halfway from the start towards the ground truth)."""
-    calls = {"ik": [], "opt": [], "skeleton": []}
+    calls = {"ik": [], "opt": [], "skeleton": [], "extra": []}
     gts = [g.params for g in synth_cap.gt]
 
     def frame_of(masks):  # which synthetic frame these observed masks are (cleaned, maybe a camera subset)
@@ -60,6 +60,7 @@ def standin(monkeypatch, synth_cap):
         k = frame_of(masks)
         g = gts[k]
         calls["opt"].append((k, stages, tuple(np.asarray(x).copy() for x in params)))
+        calls["extra"].append(extra)
         a, p, t = (np.asarray(x, np.float64) for x in params)
         if "shape" in stages or "pose_shape" in stages:
             a = 0.5 * (a + np.asarray(g["shape"]))
@@ -186,6 +187,44 @@ def test_tracking_starts_from_previous_frame_with_one_shape(standin, synth_cap):
         np.testing.assert_array_equal(res[i].shape, res[0].shape)  # one shape for the sequence
         assert res[i].metrics["tracking"] and "track" in res[i].metrics["timings_s"]
     assert not res[0].metrics["tracking"]
+
+
+@pytest.mark.parametrize("predict", [True, False])
+def test_tracking_also_tries_the_extrapolated_pose(standin, synth_cap, predict):
+    from warpfit.pipeline import predict_state
+
+    res = warpfit.fit(synth_cap, device="cpu", progress=False, track_predict=predict, **FAST)
+    extras = standin["extra"][3:]  # the tracking calls of frames 1 and 2
+    assert "alternatives" not in extras[0]  # frame 1: only one frame behind it
+    if predict:
+        want = predict_state([(0, (res[0].shape, res[0].pose, res[0].translation)),
+                              (1, (res[1].shape, res[1].pose, res[1].translation))], 2)
+        (got,) = extras[1]["alternatives"]
+        for g, w in zip(got, want):
+            np.testing.assert_array_equal(g, w)
+        assert res[2].metrics["objective"]["track"]["start"] == "previous"  # the stand-in reports no start
+    else:
+        assert "alternatives" not in extras[1]
+
+
+def test_predict_state_extrapolates_evenly_spaced_frames():
+    from warpfit.pipeline import _PREDICT_MAX_STEP, predict_state
+
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=20)
+    p0, t0 = rng.normal(0.0, 0.3, (22, 3)), rng.normal(size=3)
+    p1, t1 = p0 + rng.normal(0.0, 0.05, (22, 3)), t0 + [0.02, -0.01, 0.0]
+    p1[5] = p0[5] + [_PREDICT_MAX_STEP + 0.1, 0.0, 0.0]  # a joint that jumped: held, not extrapolated
+    hist = [(4, (a * 0, p0, t0)), (6, (a, p1, t1))]
+    shape, pose, trans = predict_state(hist, 8)
+    np.testing.assert_array_equal(shape, a)
+    want = 2 * p1 - p0
+    want[5] = p1[5]
+    np.testing.assert_allclose(pose, want, atol=1e-15)
+    np.testing.assert_allclose(trans, 2 * t1 - t0, atol=1e-15)
+    assert predict_state(hist, 7) is None  # not the same step
+    assert predict_state(hist[1:], 8) is None  # one frame only
+    assert predict_state([(6, hist[0][1]), (4, hist[1][1])], 2) is None  # not increasing
 
 
 @pytest.mark.parametrize("recarve", [False, True])

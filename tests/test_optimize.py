@@ -108,6 +108,24 @@ def test_pose_only_tracking_keeps_shape(model, reselect_every):
     assert res.iou.mean() > 0.95
 
 
+def test_fit_frame_fits_the_best_of_several_starts(model):
+    """alternatives: the start with the lower exact Eq. 5 at the first level is fitted (index in res.start)."""
+    from warpfit.ops import rasterize_masks
+
+    cams = _cameras(3, 64)
+    shape, pose, trans = _truth(model)
+    masks = rasterize_masks(model.forward(shape, pose, trans).vertices, model.faces, cams)
+    near = (shape, pose, trans + [0.01, 0.0, 0.0])
+    far = (shape, pose, trans + [0.15, -0.1, 0.0])
+    kw = dict(optimize="pose", pyramid=(1,), max_iter=2, device="cpu")
+    res = fit_frame(model, cams, masks, far, alternatives=[near], **kw)
+    assert res.start == 1
+    assert res.history[0].eq5_start < 0.5 * fit_frame(model, cams, masks, far, **kw).history[0].eq5_start
+    assert fit_frame(model, cams, masks, near, alternatives=[far], **kw).start == 0
+    with pytest.raises(InputError):
+        fit_frame(model, cams, masks, near, alternatives=[(shape, pose)], **kw)
+
+
 def test_fit_frame_rejects_bad_arguments(model):
     cams = _cameras(2, 32)
     masks = np.zeros((2, 32, 32), np.uint8)

@@ -96,6 +96,7 @@ class FitResult:
     history: list = field(default_factory=list)
     seconds: float = 0.0
     objectives: dict = field(default_factory=dict, repr=False)
+    start: int = 0  # which start was fitted: 0 = init, i = alternatives[i - 1] (see fit_frame)
 
 
 class ModelObjective:
@@ -231,7 +232,7 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
               robust: str = "huber", robust_scale: float = 4.0, samples: int = 2, restarts: int = 3,
               reselect_every: int = 0, normalize: bool = True, eval_factor: float | None = 3.0,
               step_reference: int | None = None, callback=None,
-              report_start: bool = True, objectives: dict | None = None) -> FitResult:
+              report_start: bool = True, objectives: dict | None = None, alternatives=None) -> FitResult:
     """Fit shape and/or pose of ``model`` to K observed silhouettes.
 
     model: BodyModel; cameras: K Camera (full resolution); masks: (K, H, W) uint8 0/1 observed silhouettes;
@@ -255,6 +256,9 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
     give the pyramid's coarsest when a fit is split over several calls, to keep the same step sizes).
     report_start: also compute the exact Eq. 5 at each stage's start (free when the previous stage ran at
     the same factor: its end is reused).
+    alternatives: further starts (shape, pose, translation), e.g. a tracked pose extrapolated from the last two
+    frames: the exact Eq. 5 of every start is taken at the first stage's factor and the lowest one is fitted
+    (``FitResult.start``: 0 = init, i = alternatives[i - 1]; ties keep init).
     Returns :class:`FitResult`.
     """
     t_all = time.perf_counter()
@@ -270,6 +274,15 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
     a = model._check_shape(shape).copy()
     p = model._check_pose(pose).copy()
     t = model._check_translation(translation).copy()
+    starts = [(a, p, t)]
+    for i, alt in enumerate(alternatives or ()):
+        try:
+            sa, sp, st = alt
+        except (TypeError, ValueError):
+            raise InputError(f"argument 'alternatives'[{i}] expects (shape, pose, translation)") from None
+        starts.append((model._check_shape(sa).copy(), model._check_pose(sp).copy(),
+                       model._check_translation(st).copy()))
+    chosen = 0
     if stages is None:
         stages = _OPTIMIZE_ALIASES.get(optimize) if optimize is not None else ("shape", "pose_shape")
         if stages is None:
@@ -312,6 +325,12 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
         t0 = time.perf_counter()
         if history and history[-1].level == level and result_obj is not None:
             start = result_obj[1]  # the previous stage ended here, at this factor
+        elif not history and len(starts) > 1:
+            scored = [mo.exact(*x) for x in starts]
+            chosen = int(np.argmin([float(x["eq5"]) for x in scored]))  # first of equals: init
+            a, p, t = (x.copy() for x in starts[chosen])
+            pose0 = p.copy()
+            start = scored[chosen]
         else:
             start = mo.exact(a, p, t) if report_start else None
         a, p, t, info = _run_stage(mo, stage, a, p, t, pose0, n_iter, shape_prior=shape_prior,
@@ -333,7 +352,7 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
     smooth = float(mo.value_and_grad(a, p, t)[0])
     return FitResult(shape=a, pose=p, translation=t, vertices=verts, objective=smooth, eq5=float(end["eq5"]),
                      iou=np.asarray(end["iou"]), history=history, seconds=time.perf_counter() - t_all,
-                     objectives=objectives)
+                     objectives=objectives, start=chosen)
 
 
 def _run_stage(mo: ModelObjective, stage, a, p, t, pose0, max_iter, *, shape_prior, pose_prior, shape_bound,

@@ -80,6 +80,11 @@ DEFAULT_OPTIONS = {
     "hypothesis_prune": 1.1,  # ... and those within this factor of the best Eq. 5 after the pose alone are
     # also shape-fitted and refined at the coarsest level before one is kept
     "reinit_drop": 0.03,  # tracked frame whose mean IoU falls this far below the first frame's: re-initialise
+    "track_predict": False,  # also try the pose extrapolated from the last two frames (constant velocity) as the
+    # tracking start; the one with the lower Eq. 5 at the coarsest level is fitted. Off: on 10-frame walks (8 x 1004,
+    # CPU) it chose the prediction every time (start Eq. 5 ~50x lower) but the tracked fits stopped sooner and ended
+    # a little worse: seed 1001 1.06 vs 1.01 mm mean surface error at 13 % less time, seed 1002 1.47 vs 1.37 mm
+    # (worst frame 1.77 vs 1.46) at the same time
     "overlays": True,  # write overlay/<cam>.png
     "overlay_size": 1004,  # longest side of an overlay, pixels
     "evaluate": True,  # compare with the capture's gt/ when it has one (metrics["ground_truth"])
@@ -295,9 +300,11 @@ def sweep_temp_files(out: Path) -> int:
 
 # --- one frame ---------------------------------------------------------------------------------------------
 
-def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou=None):
+def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou=None, predicted=None):
     """Run the stages of one frame. state: None (full pipeline) or (shape, pose, translation) to track from;
-    ref_iou: the sequence's first mean IoU (a tracked frame far below it is re-initialised).
+    ref_iou: the sequence's first mean IoU (a tracked frame far below it is re-initialised); predicted: None or
+    a second tracking start (see :func:`predict_state`), fitted instead of ``state`` when it explains the
+    silhouettes better at the coarsest level.
 
     Returns (FrameResult, cameras used, observed masks (K', H, W), fitted masks (K', H, W), skeleton document,
     stage timer); cameras with an empty mask this frame are left out (warpfit.checks.check_usable_masks).
@@ -423,8 +430,13 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
         track_opts = {"normalize": False, "eval_factor": None, **opts["track_options"]}
 
         def track():
-            res = stages.stage_optimize(model, masks, cameras, state, ("pose",), track_opts, device)
+            opts_t = dict(track_opts)
+            if predicted is not None:
+                opts_t["alternatives"] = [predicted]
+            res = stages.stage_optimize(model, masks, cameras, state, ("pose",), opts_t, device)
             obj, _ = stages.split_history(res, {"pose": "track"})
+            if predicted is not None:
+                obj["track"]["start"] = "predicted" if getattr(res, "start", 0) == 1 else "previous"
             best, best_obj = res, obj
             lost = ref_iou is not None and float(np.mean(res.iou)) < ref_iou - float(opts["reinit_drop"])
             if skel is not None and lost:
@@ -594,14 +606,19 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
     light: list = []  # what the summary needs of each frame (no meshes)
     first_shape = ref_iou = None
     state = None
+    recent: list = []  # (frame, state) of the last two frames fitted or loaded, for the motion prediction
     finished = False
     try:
         for f in frame_list:
             if f in done:
                 r = _load_frame(out_dir, f, model, meta)
             else:
+                predicted = None
+                if not independent and opts["track_predict"]:
+                    predicted = predict_state(recent, f)
                 r, used, masks, fitted, doc, st = _fit_frame(capture, f, model, cams, dev, opts,
-                                                            None if independent else state, bar, ref_iou)
+                                                            None if independent else state, bar, ref_iou,
+                                                            predicted=predicted)
                 r.metrics["total_s"] = float(sum(st.times.values()))
                 if opts["evaluate"]:
                     gt = _ground_truth(capture, f)
@@ -626,6 +643,7 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
                 release_host_memory()
             if not independent:
                 state = (r.shape, r.pose, r.translation)
+                recent = (recent + [(f, state)])[-2:]
             if first_shape is None:
                 first_shape, ref_iou = r.shape, r.metrics["mean_iou"]
             light.append(_Light(r.frame, r.shape, r.translation, r.metrics))
@@ -647,6 +665,30 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
                                     out=str(out_dir), device=meta["device"], cameras=meta["cameras"], mode=mode,
                                     options=dict(opts), sequence_shape=None if independent else first_shape)
             write_report(out_dir, summary)
+
+
+# per-joint change (radians of axis-angle) between two frames above which that joint is not extrapolated: axis-angle
+# differences stop being rotation rates near the pi wrap and for large motions
+_PREDICT_MAX_STEP = 0.5
+
+
+def predict_state(history, frame):
+    """Constant-velocity prediction of the body at ``frame`` from the last two tracked frames.
+
+    history: [(frame, (shape (S,), pose (J, 3), translation (3,))), ...] (the last two used). Returns (shape,
+    pose, translation) with pose and translation extrapolated linearly in the frame number (the shape kept), or
+    None when there are fewer than two frames or the frames are not evenly spaced (a gap, a restart).
+    Joints whose axis-angle moved more than ``_PREDICT_MAX_STEP`` rad keep their last value."""
+    if len(history) < 2:
+        return None
+    (f0, (_, p0, t0)), (f1, (a1, p1, t1)) = history[-2], history[-1]
+    if not f1 - f0 > 0 or frame - f1 != f1 - f0:
+        return None
+    p0, p1 = np.asarray(p0, np.float64), np.asarray(p1, np.float64)
+    dp = p1 - p0
+    dp[np.linalg.norm(dp, axis=1) > _PREDICT_MAX_STEP] = 0.0
+    t1 = np.asarray(t1, np.float64)
+    return (np.asarray(a1, np.float64).copy(), p1 + dp, t1 + (t1 - np.asarray(t0, np.float64)))
 
 
 @dataclass
