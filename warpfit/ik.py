@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import InputError, ShapeError
+from .model import rodrigues
 
 # joints whose rotation moves at least one canonical joint (wrists, ankles, feet, head move only end points)
 _SOLVED_3DOF = ("pelvis", "spine1", "spine2", "spine3", "neck", "left_collar", "left_shoulder",
@@ -65,28 +66,9 @@ class IKResult:
 
 
 def _rodrigues(r: np.ndarray) -> np.ndarray:
-    """(N, 3) axis-angle -> (N, 3, 3) rotation matrices: I + a [r]x + c [r]x^2 with a = sin t / t,
-    c = (1 - cos t) / t^2 (series below 1e-4 rad, so finite differences stay smooth through zero), using
-    [r]x^2 = r r^T - t^2 I (no 3 x 3 products: fk evaluates this for every joint of every row of a Jacobian)."""
-    t2 = np.einsum("ij,ij->i", r, r)
-    t = np.sqrt(t2)
-    small = t < 1e-4
-    ts = np.where(small, 1.0, t)
-    a = np.where(small, 1.0 - t2 / 6.0, np.sin(ts) / ts)
-    c = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(ts)) / np.where(small, 1.0, t2))
-    R = c[:, None, None] * (r[:, :, None] * r[:, None, :])
-    diag = 1.0 - c * t2
-    ar = a[:, None] * r
-    R[:, 0, 0] += diag
-    R[:, 1, 1] += diag
-    R[:, 2, 2] += diag
-    R[:, 0, 1] -= ar[:, 2]
-    R[:, 1, 0] += ar[:, 2]
-    R[:, 0, 2] += ar[:, 1]
-    R[:, 2, 0] -= ar[:, 1]
-    R[:, 1, 2] -= ar[:, 0]
-    R[:, 2, 1] += ar[:, 0]
-    return R
+    """(N, 3) axis-angle -> (N, 3, 3) rotation matrices (:func:`warpfit.model.rodrigues`), with the series
+    below 1e-4 rad so the finite-difference Jacobians stay smooth through zero."""
+    return rodrigues(r, series_below=1e-4)
 
 
 def _kabsch(src: np.ndarray, dst: np.ndarray) -> np.ndarray:

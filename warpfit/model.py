@@ -98,18 +98,29 @@ class BodyOutput:
     rest_joints: np.ndarray | None = None
 
 
-def _rodrigues(r: np.ndarray) -> np.ndarray:
-    """(J, 3) axis-angle -> (J, 3, 3) rotation matrices (float64)."""
+def rodrigues(r: np.ndarray, series_below: float = 1e-6) -> np.ndarray:
+    """(N, 3) axis-angle -> (N, 3, 3) rotation matrices (float64): I + a [r]x + c [r]x^2 with a = sin t / t and
+    c = 2 sin^2(t/2) / t^2 (no cancellation), Taylor series for t < ``series_below`` rad (warpfit.ik takes 1e-4
+    so its finite differences stay smooth through zero). Uses [r]x^2 = r r^T - t^2 I: no 3 x 3 products."""
+    r = np.asarray(r, dtype=np.float64)
     t2 = np.einsum("ij,ij->i", r, r)
     t = np.sqrt(t2)
-    small = t2 < 1e-12
+    small = t < series_below
     ts = np.where(small, 1.0, t)
     a = np.where(small, 1.0 - t2 / 6.0, np.sin(ts) / ts)
     c = np.where(small, 0.5 - t2 / 24.0, 2.0 * np.sin(0.5 * ts) ** 2 / np.where(small, 1.0, t2))
-    K = np.zeros((len(r), 3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -r[:, 2], r[:, 1], -r[:, 0]
-    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = r[:, 2], -r[:, 1], r[:, 0]
-    return np.eye(3)[None] + a[:, None, None] * K + c[:, None, None] * (K @ K)
+    R = c[:, None, None] * (r[:, :, None] * r[:, None, :])
+    diag = 1.0 - c * t2
+    ar = a[:, None] * r
+    for i in range(3):
+        R[:, i, i] += diag
+    R[:, 0, 1] -= ar[:, 2]
+    R[:, 1, 0] += ar[:, 2]
+    R[:, 0, 2] += ar[:, 1]
+    R[:, 2, 0] -= ar[:, 1]
+    R[:, 1, 2] -= ar[:, 0]
+    R[:, 2, 1] += ar[:, 0]
+    return R
 
 
 def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -252,7 +263,7 @@ class BodyModel:
                 s, e, w = (self.joint_index(f"{side}_{p}") for p in ("shoulder", "elbow", "wrist"))
                 target = np.array([sx * np.cos(below), 0.0, -np.sin(below)])
                 rs = _rotation_between(J0[e] - J0[s], target)
-                Rs = _rodrigues(rs[None])[0]
+                Rs = rodrigues(rs[None])[0]
                 # elbow: straighten the forearm along the same target direction (local = in the rest frame)
                 re = _rotation_between(J0[w] - J0[e], Rs.T @ target)
                 pose[s], pose[e] = rs, re
@@ -337,7 +348,7 @@ class BodyModel:
         V = self.num_vertices
         v = self._mean + np.tensordot(a, self._comps_scaled, axes=1)  # 1. blend shapes
         J0 = np.einsum("jk,jkc->jc", self._reg_w, v[self._reg_idx])  # 2. joints from vertices
-        R = _rodrigues(p)  # 3. rigid transforms
+        R = rodrigues(p)  # 3. rigid transforms
         Rg = np.empty_like(R)
         P = np.empty_like(J0)
         for j, par in enumerate(self.parents):
