@@ -270,13 +270,6 @@ def refine_objective(x0, log_scale, template: Template, dist, vs, fixed_arms=Fal
     w_c, w_in, w_tip = 0.5, 2.0, 1.0
     tip_sigma = 0.03 / vs
     mid_sigma = 0.04 / vs
-    # one-hot rows of each bone's parent and child point: the gradient scatter as two small products (np.add.at
-    # was a third of the time of this function, which runs ~80 times per refinement)
-    to_pa = np.zeros((len(pa), len(NAMES)))
-    to_pa[np.arange(len(pa)), pa] = 1.0
-    to_ch = np.zeros((len(ch), len(NAMES)))
-    to_ch[np.arange(len(ch)), ch] = 1.0
-    w_pa, w_ch = (1.0 - ts)[:, None, None], ts[:, None, None]
 
     def fun(v):
         x = v[:-1].reshape(-1, 3)
@@ -294,6 +287,8 @@ def refine_objective(x0, log_scale, template: Template, dist, vs, fixed_arms=Fal
         gsym = 2 * rs / (0.02 / vs)
         gb[pair_idx[:, 0]] += gsym[:, None] * u[pair_idx[:, 0]]
         gb[pair_idx[:, 1]] -= gsym[:, None] * u[pair_idx[:, 1]]
+        np.add.at(gx, ch, gb)
+        np.add.at(gx, pa, -gb)
         # centredness
         # one trilinear gather: the centred joints, then 4 samples along every bone
         nc = int(centred.sum())
@@ -302,11 +297,13 @@ def refine_objective(x0, log_scale, template: Template, dist, vs, fixed_arms=Fal
         e -= w_c * float(dv_all[:nc].sum())
         gx[centred] -= w_c * gd_all[:nc]
         nb = len(pa)
-        # bones inside: the 4 samples of every bone at once, (4, nb)
-        short = np.maximum(0.0, 1.5 - dv_all[nc:].reshape(len(ts), nb))
-        e += w_in * float((short ** 2).sum())
-        gp = gd_all[nc:].reshape(len(ts), nb, 3) * (-2 * w_in * short)[..., None]
-        gx += to_ch.T @ (gb + (w_ch * gp).sum(0)) + to_pa.T @ ((w_pa * gp).sum(0) - gb)
+        for k, t in enumerate(ts):
+            sl = slice(nc + k * nb, nc + (k + 1) * nb)
+            short = np.maximum(0.0, 1.5 - dv_all[sl])
+            e += w_in * float((short ** 2).sum())
+            gp = gd_all[sl] * (-2 * w_in * short)[:, None]
+            np.add.at(gx, pa, (1 - t) * gp)
+            np.add.at(gx, ch, t * gp)
         # the shoulders' (hips') midpoint near the thorax (pelvis)
         for il, ir, ic in midpoints:
             rm = (0.5 * (x[il] + x[ir]) - x[ic]) / mid_sigma
