@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # ON the GPU machine, call 2 of the two-chunk warp carry (../shared/gpu/README.md): the probes, the suite
-# (ONLY=families; PROBE_ARGS_<probe> adds arguments to one probe) and the CUDA tests, each under its own limit; logs and JSON in $OUT
-# (7 files: the device tool brings back at most 8).
+# (ONLY=families; PROBE_ARGS_<probe> adds arguments to one probe) and the CUDA tests, each under its own
+# limit; logs and JSON in $OUT (7 files: the device tool brings back at most 8).
 set -uo pipefail
 source "$(dirname "$0")/gpu_env.sh"
 quiet() { grep -v '^Module \|^Warp '; }

@@ -13,23 +13,23 @@ Conventions: distances in pixels (voxels), pixel centres at integer coordinates,
 ``scipy.ndimage.distance_transform_edt(mask != 0)``. A mask with no site (no set element, or with
 ``inside=True`` no unset element) gives ``+inf`` everywhere and feature indices ``-1``.
 
-Algorithm (``warpfit.kernels.distance``): exact separable EDT, a 1D pass then one lower-envelope-of-parabolas
-pass (Felzenszwalb-Huttenlocher) per further axis, integer-exact (int32 squared distances, breakpoints compared
-by int64 cross-multiplication). ``method="lines"`` (CPU default) runs one thread per line, O(N). ``"bands"``
-(session 1's CUDA kernels) cuts lines into bands of ``band`` elements, one thread each: the 1D pass from per-chunk site
-summaries; the parabola pass finds the exact nearest site at each band start by an outward search (stops at
-the distance found), then runs FH per band over only the sites between its two boundary argmins (the argmin
-is monotone along a line). ``"tiles"`` / ``"tilescan"`` (CUDA alternatives, see ``CUDA_METHOD``): the 1D pass
-along the outermost spatial axis with chunk-major threads (coalesced; the chunk summaries carry a site bit mask,
-so the mask is read once), then, for the last pass along the contiguous axis (lines up to ``TILE_LINE`` = 1024;
-longer lines use the banded pass), two lines per 64-thread block held in a shared-memory tile (``wp.tile_load``):
-band-start argmins by outward search in shared memory, handed between threads through a shared tile, then per
-band FH with a global linked-list stack (``tiles``) or a direct monotone scan in shared memory (``tilescan``).
-In 2D the 1D pass hands over int16 distances instead of int32 squares. ``"pba"`` (the CUDA default, 2x
-faster than ``tiles`` on silhouettes): the 1D and middle passes of ``tiles``, then the last pass by parallel
-banding (Cao et al. 2010, phases 2-3) in shared memory, whose cost does not grow with the distances: 32 threads per line each build
-the lower envelope of their band (FH stack in shared memory), neighbouring bands merge envelopes pairwise in 5
-rounds (the bridge of two lower hulls), and each thread colours its band from the envelope entry at its start,
+Algorithm (``warpfit.kernels.distance``): exact separable EDT, a 1D pass then one lower-envelope-of-parabolas pass
+(Felzenszwalb-Huttenlocher) per further axis, integer-exact (int32 squared distances, breakpoints compared by
+int64 cross-multiplication). ``method="lines"`` (CPU default) runs one thread per line, O(N). ``"bands"`` (session
+1's CUDA kernels) cuts lines into bands of ``band`` elements, one thread each: the 1D pass from per-chunk site
+summaries; the parabola pass finds the exact nearest site at each band start by an outward search (stops at the
+distance found), then runs FH per band over only the sites between its two boundary argmins (the argmin is
+monotone along a line). ``"tiles"`` / ``"tilescan"`` (CUDA alternatives, see ``CUDA_METHOD``): the 1D pass along
+the outermost spatial axis with chunk-major threads (coalesced; the chunk summaries carry a site bit mask, so the
+mask is read once), then, for the last pass along the contiguous axis (lines up to ``TILE_LINE`` = 1024; longer
+lines use the banded pass), two lines per 64-thread block held in a shared-memory tile (``wp.tile_load``):
+band-start argmins by outward search in shared memory, handed between threads through a shared tile, then per band
+FH with a global linked-list stack (``tiles``) or a direct monotone scan in shared memory (``tilescan``). In 2D
+the 1D pass hands over int16 distances instead of int32 squares. ``"pba"`` (the CUDA default, 2x faster than
+``tiles`` on silhouettes): the 1D and middle passes of ``tiles``, then the last pass by parallel banding (Cao et
+al. 2010, phases 2-3) in shared memory, whose cost does not grow with the distances: 32 threads per line each
+build the lower envelope of their band (FH stack in shared memory), neighbouring bands merge envelopes pairwise in
+5 rounds (the bridge of two lower hulls), and each thread colours its band from the envelope entry at its start,
 found by binary search in the compacted envelope. All methods give the same distances; ties between equidistant
 sites may pick different feature indices.
 """
