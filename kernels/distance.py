@@ -489,6 +489,145 @@ def edt_chunk_fill_bits(
                 gap = q + 1
 
 
+# One-kernel 1D pass for lines up to COL_SEGS * COL_WORDS * 32 elements along a strided axis (the first pass of
+# tiles/pba): a block holds COL_LINES adjacent lines (a warp's lanes: adjacent addresses, so every load and store
+# is coalesced) times COL_SEGS segments, one thread each. Each thread packs its segment's sites into 32-bit words
+# in a shared tile and publishes its first and last site; after one barrier the nearest site beyond the segment
+# on either side comes from the neighbours' summaries in shared memory, and every element is written once from
+# the words (next site by a bit scan). Cross-segment state never leaves the block.
+COL_LINES = wp.constant(32)  # lines per block
+COL_SEGS = wp.constant(8)  # segments (threads) per line
+COL_WORDS = wp.constant(4)  # 32-element site words per segment: lines <= COL_SEGS * COL_WORDS * 32 = 1024
+COL_LANES = wp.constant(256)  # COL_LINES * COL_SEGS (block_dim)
+COL_SLOTS = wp.constant(1024)  # COL_LANES * COL_WORDS
+
+
+@wp.func
+def low_bit_index(b: wp.uint32):
+    """Index of the lowest set bit of a nonzero word (popcount of the bits below it)."""
+    return wp.bit_count((b & (~b + wp.uint32(1))) - wp.uint32(1))
+
+
+@wp.kernel
+def edt_column_words(
+    mask: wp.array(dtype=Any),
+    ls: LineSet,
+    inside: int,
+    nlines: int,
+    with_feat: int,
+    sq_out: wp.array(dtype=Any),
+    feat_out: wp.array(dtype=wp.int32),
+):
+    """1D pass (launch_tiled, block_dim = COL_LANES; block b holds lines [b * COL_LINES, +COL_LINES)) for lines
+    of at most COL_SEGS * COL_WORDS * 32 elements: ``sq_out`` (int32 squared distances / int16 distances, see
+    :func:`store_line_dist`) and, with ``with_feat``, ``feat_out`` (flat index of the nearest site, -1 if none)."""
+    blk, lane = wp.tid()
+    bd = wp.block_dim()
+    n = ls.length
+    st = ls.stride
+    seg = (n + COL_SEGS - 1) / COL_SEGS
+    zero = mask.dtype(0)
+    words = wp.tile_zeros(shape=COL_SLOTS, dtype=wp.uint32, storage="shared")  # word w of lane g at w * LANES + g
+    first_t = wp.tile_zeros(shape=COL_LANES, dtype=int, storage="shared")
+    last_t = wp.tile_zeros(shape=COL_LANES, dtype=int, storage="shared")
+    # (1) site words and the first / last site of each (line, segment); lane g = segment * COL_LINES + line
+    j0 = int(0)
+    while j0 < COL_LANES:
+        g = j0 + lane
+        gi = wp.min(g, COL_LANES - 1)
+        line = blk * COL_LINES + gi % COL_LINES
+        q0 = (gi / COL_LINES) * seg
+        q1 = wp.min(q0 + seg, n)
+        ok = g < COL_LANES and line < nlines
+        base = int(0)
+        if ok:
+            base = line_base(ls, line)
+        f = int(-1)
+        l = int(-1)
+        for w in range(COL_WORDS):
+            a = q0 + 32 * w
+            e = wp.min(a + 32, q1)
+            bm = wp.uint32(0)
+            if ok:
+                # 4 loads in flight per step (clamped to the word, the extras masked off): latency-bound
+                for k in range(0, e - a, 4):
+                    q = a + k
+                    s0 = is_site(mask[base + q * st], zero, inside)
+                    s1 = is_site(mask[base + wp.min(q + 1, e - 1) * st], zero, inside) and q + 1 < e
+                    s2 = is_site(mask[base + wp.min(q + 2, e - 1) * st], zero, inside) and q + 2 < e
+                    s3 = is_site(mask[base + wp.min(q + 3, e - 1) * st], zero, inside) and q + 3 < e
+                    if s0:
+                        bm = bm | (wp.uint32(1) << wp.uint32(k))
+                        l = q
+                    if s1:
+                        bm = bm | (wp.uint32(2) << wp.uint32(k))
+                        l = q + 1
+                    if s2:
+                        bm = bm | (wp.uint32(4) << wp.uint32(k))
+                        l = q + 2
+                    if s3:
+                        bm = bm | (wp.uint32(8) << wp.uint32(k))
+                        l = q + 3
+                if f < 0 and bm != wp.uint32(0):
+                    f = a + low_bit_index(bm)
+            wp.tile_scatter_masked(words, w * COL_LANES + gi, bm, ok)
+        wp.tile_scatter_masked(first_t, gi, f, ok)
+        wp.tile_scatter_masked(last_t, gi, l, ok)
+        j0 += bd
+    # (2) every element once, from the words: the previous site carried forward, the next one by a bit scan
+    j0 = int(0)
+    while j0 < COL_LANES:
+        g = j0 + lane
+        gi = wp.min(g, COL_LANES - 1)
+        c = gi % COL_LINES
+        s = gi / COL_LINES
+        line = blk * COL_LINES + c
+        q0 = s * seg
+        q1 = wp.min(q0 + seg, n)
+        if g < COL_LANES and line < nlines:
+            base = line_base(ls, line)
+            prv = int(-1)  # the last site above the segment
+            ss = s - 1
+            while ss >= 0 and prv < 0:
+                prv = last_t[ss * COL_LINES + c]
+                ss -= 1
+            below = int(-1)  # the first site below the segment
+            ss = s + 1
+            while ss < COL_SEGS and below < 0:
+                below = first_t[ss * COL_LINES + c]
+                ss += 1
+            for w in range(COL_WORDS):
+                a = q0 + 32 * w
+                e = wp.min(a + 32, q1)
+                if a < e:
+                    bm = words[w * COL_LANES + gi]
+                    after = below  # the first site after this word
+                    ww = w + 1
+                    while ww < COL_WORDS:
+                        nb = words[ww * COL_LANES + gi]
+                        if nb != wp.uint32(0) and q0 + 32 * ww < q1:
+                            after = q0 + 32 * ww + low_bit_index(nb)
+                            break
+                        ww += 1
+                    for q in range(a, e):
+                        rest = bm >> wp.uint32(q - a)
+                        nxt = after
+                        if rest != wp.uint32(0):
+                            nxt = q + low_bit_index(rest)
+                            if nxt == q:
+                                prv = q
+                        near = nearer_site(q, prv, nxt)
+                        src = near[1]
+                        i = base + q * st
+                        store_line_dist(sq_out, i, q, near[0], src)
+                        if with_feat != 0:
+                            if src >= 0:
+                                feat_out[i] = base + src * st
+                            else:
+                                feat_out[i] = -1
+        j0 += bd
+
+
 @wp.kernel
 def edt_band_argmin(
     sq_in: wp.array(dtype=wp.int32),

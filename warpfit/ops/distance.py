@@ -195,6 +195,9 @@ class DistanceTransform:
             self._karg = wp.empty(max(lines * (nb + 1) for (_, lines), nb in zip(self._passes, self._nbands)),
                                   dtype=wp.int32, device=dev)
         self._dummy_u = wp.empty(1, dtype=wp.uint32, device=dev)
+        # tiles/pba, lines of <= 1024 along the first (strided) axis: the one-kernel 1D pass (edt_column_words)
+        col_max = int(kernels.COL_SEGS) * int(kernels.COL_WORDS) * 32
+        self._column_words = self._tiles and self._passes[0][0].length <= col_max
         # tiles with chunks of <= 32: the chunk summaries carry a site bit mask, and the 1D fill reads no mask
         self._bits = None
         if self._tiles and self.band <= 32:
@@ -229,7 +232,11 @@ class DistanceTransform:
         inside = 1 if self.inside else 0
         bands = self.method != "lines"
         ls, lines = self._passes[0]
-        if bands:
+        if self._column_words:  # one kernel, the cross-segment hand-off in shared memory
+            sq0 = self._sq16 if self._sq16 is not None else self._sq[0]
+            wp.launch_tiled(k.edt_column_words, dim=[-(-lines // int(k.COL_LINES))], block_dim=int(k.COL_LANES),
+                            device=dev, inputs=[flat, ls, inside, lines, wf, sq0, self._feat[0]])
+        elif bands:
             nc, band = self._nchunks, self.band
             lf = 1 if self._tiles else 0  # tiles: chunk-major threads, coalesced on a strided axis
             sq0 = self._sq16 if self._sq16 is not None else self._sq[0]

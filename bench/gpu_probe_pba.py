@@ -1,0 +1,161 @@
+"""GPU probe for build-time variants of the distance kernels: the same ``DistanceTransform`` plan run with a
+copy of ``kernels/distance.py`` (or another kernel file) whose module constants are overridden, side by side.
+
+A variant is ``LABEL=PATH[:NAME=VALUE,...]``: the file at PATH (relative to the repository root) is loaded as
+its own Python module (so Warp builds it as its own module, with its own cache entry), each ``NAME = wp.constant(
+...)`` line named is rewritten to the value given, and the plan's kernel module is swapped for it. Every variant
+is checked against SciPy on 2 of the 8 masks and timed as CUDA-graph replays (median, IQR), with per-kernel GPU
+times, as in ``gpu_probe_distance.py``. ``--ncu`` runs each variant's plan a few times without timing, for
+``ncu -k regex:edt_`` to profile warm launches. Writes ``$OUT/pba_probe.json``.
+
+    python3 bench/gpu_probe_pba.py --device cuda:0 \\
+        --variant rows1=kernels/distance.py:TILE_ROWS=1,TILE_ELEMS=1024,PBA_LANES=32,PBA_SLOTS=1056,TILE_KALL=257
+    python3 bench/gpu_probe_pba.py --device cpu --size 64   # smoke test here
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import os
+import re
+import sys
+import tempfile
+import time
+import traceback
+
+import numpy as np
+
+_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if _ROOT not in sys.path:
+    sys.path.insert(0, _ROOT)
+
+from bench.gpu_probe_distance import _check, _import_warpfit, _kernel_times, _scipy  # noqa: E402
+
+
+def parse_variant(spec: str):
+    """``LABEL=PATH[:NAME=VALUE,...]`` -> (label, path, {name: value})."""
+    label, _, rest = spec.partition("=")
+    path, _, consts = rest.partition(":")
+    over = {}
+    for item in filter(None, consts.split(",")):
+        name, _, value = item.partition("=")
+        over[name.strip()] = value.strip()
+    return label, path or "kernels/distance.py", over
+
+
+def load_variant(label: str, path: str, over: dict):
+    """The kernel file at ``path`` with its ``NAME = wp.constant(...)`` lines rewritten, as a fresh module
+    (one per label)."""
+    mod_name = "warpfit_probe_" + re.sub(r"\W", "_", label)
+    if mod_name in sys.modules:
+        return sys.modules[mod_name]
+    src = open(os.path.join(_ROOT, path)).read()
+    for name, value in over.items():
+        pat = re.compile(rf"^{re.escape(name)} = wp\.constant\((.*?)\)(\s*#.*)?$", re.M)
+        if not pat.search(src):
+            raise ValueError(f"{path}: no line '{name} = wp.constant(...)'")
+        src = pat.sub(f"{name} = wp.constant({value})", src, count=1)
+    tmp = os.path.join(tempfile.mkdtemp(prefix="pba_probe_"), mod_name + ".py")
+    with open(tmp, "w") as f:
+        f.write(src)
+    spec = importlib.util.spec_from_file_location(mod_name, tmp)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[mod_name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _plan(cls, shape, idx_on, dev, module):
+    """A pba plan built against ``module`` in place of warpfit.kernels.distance (its structs, its kernels)."""
+    import warpfit.kernels as pkg
+    from warpfit.kernels import distance as base
+
+    if module is not None:
+        pkg.distance = module
+    try:
+        return cls(shape, return_indices=idx_on, method="pba", device=dev)
+    finally:
+        pkg.distance = base
+
+
+def probe(device: str, size: int, repeats: int, variants, with_idx: bool, ncu: bool) -> dict:
+    _import_warpfit()
+    import warp as wp
+
+    from bench import _common
+    from bench.bench_distance import body_masks, noise_masks
+    from warpfit.ops.distance import DistanceTransform
+    from warpfit.runtime import resolve_device, warp
+
+    warp()
+    dev = resolve_device(device)
+    rows = []
+    cases = [("blob", body_masks(size=size))] + ([] if ncu else [("noise", noise_masks(size=size))])
+    for case, masks in cases:
+        ref = _scipy(masks)
+        wm = wp.array(masks, dtype=wp.uint8, device=dev)
+        for label, path, over in variants:
+            for idx_on in ((False, True) if with_idx else (False,)):
+                row = {"case": case, "variant": label, "path": path, "constants": over, "indices": idx_on}
+                t0 = time.perf_counter()
+                try:
+                    plan = _plan(DistanceTransform, masks.shape, idx_on, dev,
+                                 None if path == "-" else load_variant(label, path, over))
+                    plan.run(wm)  # compiles
+                    d = plan.distance.numpy()
+                    idx = plan.indices.numpy().reshape(masks.shape + (2,)) if idx_on else None
+                    err, idx_err, idx_ok = _check(masks, ref, d, idx)
+                    row.update(max_err_px=err, exact=bool(err <= 1e-3 and idx_ok and idx_err <= 1e-3))
+                    if ncu:
+                        for _ in range(3):
+                            plan.run(wm)
+                        wp.synchronize_device(dev)
+                    elif dev.is_cuda:
+                        med, iqr, samples = _common.time_cuda_graph(lambda: plan.run(wm), device=dev.alias,
+                                                                    repeats=repeats)
+                        row.update(graph_ms=round(med, 4), graph_iqr_ms=round(iqr, 4), graph_samples=len(samples))
+                        row["kernels_ms"] = _kernel_times(wp, lambda: plan.run(wm), dev)
+                    else:
+                        med, iqr, n, _ = _common.time_fn(lambda: plan.run(wm), device=dev.alias, warmup=1, repeats=2)
+                        row.update(plain_ms=round(med, 4))
+                except Exception as exc:
+                    traceback.print_exc()
+                    row.update(error=f"{type(exc).__name__}: {exc}", exact=False)
+                row["probe_s"] = round(time.perf_counter() - t0, 2)
+                rows.append(row)
+                ms = row.get("graph_ms", row.get("plain_ms", float("nan")))
+                tag = label + ("+idx" if idx_on else "")
+                print(f"{case:5s} {tag:18s} {ms:9.4f} ms  exact={row.get('exact')}  err={row.get('max_err_px')}  "
+                      f"kernels={row.get('kernels_ms', '')}  {row.get('error', '')}", flush=True)
+    return {"metadata": _common.metadata(dev.alias), "size": size, "rows": rows}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--device", default="cuda:0")
+    ap.add_argument("--size", type=int, default=1004)
+    ap.add_argument("--repeats", type=int, default=50)
+    ap.add_argument("--variant", action="append", default=[],
+                    help="LABEL=PATH[:NAME=VALUE,...]; PATH '-' is the installed kernels (default: base only)")
+    ap.add_argument("--indices", action="store_true", help="also each variant with the feature transform")
+    ap.add_argument("--ncu", action="store_true", help="run each plan a few times, untimed (for ncu)")
+    ap.add_argument("--lineinfo", action="store_true", help="build with line info (wp.config.lineinfo), for ncu")
+    ap.add_argument("--json", default=None, help="output path (default: $OUT/pba_probe.json)")
+    a = ap.parse_args(argv)
+    variants = [parse_variant(v) for v in (a.variant or ["base=-"])]
+    if a.lineinfo:
+        import warp as wp
+
+        wp.config.lineinfo = True
+    res = probe(a.device, a.size, max(a.repeats, 1), variants, a.indices, a.ncu)
+    path = a.json or os.path.join(os.environ.get("OUT", "."), "pba_probe.json")
+    with open(path, "w") as f:
+        json.dump(res, f, indent=1)
+    print(f"wrote {path}")
+    return 0 if all(r.get("exact") is not False for r in res["rows"]) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# ON the GPU machine (call 2 of the warp carry, ../shared/gpu/README.md): the pba probe over the variants in
+# $VARIANTS (gpu_probe_pba.py --variant specs, space-separated), then Nsight Compute on the base plan's warm
+# launches (edt_line_pba and the 1D-pass kernels): details page and per-SASS-line stall samples, into $OUT.
+set -uo pipefail
+source "$(dirname "$0")/gpu_env.sh"
+quiet() { grep -v '^Module \|^Warp '; }
+args=(); for v in ${VARIANTS:-base=-}; do args+=(--variant "$v"); done
+timeout "${PROBE_S:-240}" python3 bench/gpu_probe_pba.py --device cuda:0 --indices "${args[@]}" 2>&1 | quiet | tee "$OUT/pba_probe.log"
+[ "${NCU:-1}" = 1 ] || exit 0
+NCU_BIN=$(command -v ncu || ls /opt/nvidia/nsight-compute/*/ncu 2>/dev/null | head -1)
+echo "== ncu: $NCU_BIN"
+timeout "${NCU_S:-200}" "$NCU_BIN" --clock-control none -k "regex:${NCU_KERNELS:-edt_(line_pba|chunk)}" --launch-skip 3 \
+  --launch-count 3 --set full --import-source yes -f -o "$OUT/pba" \
+  python3 bench/gpu_probe_pba.py --device cuda:0 --ncu --lineinfo --json /tmp/ncu_probe.json 2>&1 | quiet | tail -n 5
+"$NCU_BIN" -i "$OUT/pba.ncu-rep" --page details > "$OUT/ncu_details.txt" 2>&1
+"$NCU_BIN" -i "$OUT/pba.ncu-rep" --page source --csv --print-source sass -k regex:edt_line_pba > "$OUT/ncu_sass.csv" 2>&1 \
+  || "$NCU_BIN" -i "$OUT/pba.ncu-rep" --page source --csv -k regex:edt_line_pba > "$OUT/ncu_sass.csv" 2>&1
+grep -E "^  [a-z_]+|Duration|Registers Per|Achieved Occupancy|Theoretical Occupancy|Block Limit|Dynamic Shared|Warp Cycles Per Issued|Executed Ipc A|Local Memory" "$OUT/ncu_details.txt" | head -n 90
+wc -c "$OUT"/*
