@@ -10,8 +10,8 @@ timeout "${PROBE_S:-240}" python3 bench/gpu_probe_pba.py --device cuda:0 --indic
 [ "${NCU:-1}" = 1 ] || exit 0
 NCU_BIN=$(command -v ncu || ls /opt/nvidia/nsight-compute/*/ncu 2>/dev/null | head -1)
 echo "== ncu: $NCU_BIN"
-timeout "${NCU_S:-200}" "$NCU_BIN" --clock-control none -k "regex:${NCU_KERNELS:-edt_(line_pba|chunk)}" --launch-skip 3 \
-  --launch-count 3 --set full --import-source yes -f -o "$OUT/pba" \
+timeout "${NCU_S:-200}" "$NCU_BIN" --clock-control none -k "regex:${NCU_KERNELS:-edt_(line_pba|column)}" --launch-skip "${NCU_SKIP:-2}" \
+  --launch-count "${NCU_COUNT:-2}" --set full --import-source yes -f -o "$OUT/pba" \
   python3 bench/gpu_probe_pba.py --device cuda:0 --ncu --lineinfo --json /tmp/ncu_probe.json 2>&1 | quiet | tail -n 5
 "$NCU_BIN" -i "$OUT/pba.ncu-rep" --page details > "$OUT/ncu_details.txt" 2>&1
 "$NCU_BIN" -i "$OUT/pba.ncu-rep" --page source --csv --print-source sass -k regex:edt_line_pba > "$OUT/ncu_sass.csv" 2>&1 \
