@@ -1,9 +1,10 @@
 """GPU probe for build-time variants of the distance kernels: the same ``DistanceTransform`` plan run with a
 copy of ``kernels/distance.py`` (or another kernel file) whose module constants are overridden, side by side.
 
-A variant is ``LABEL=PATH[:NAME=VALUE,...]``: the file at PATH (relative to the repository root) is loaded as
-its own Python module (so Warp builds it as its own module, with its own cache entry), each ``NAME = wp.constant(
-...)`` line named is rewritten to the value given, and the plan's kernel module is swapped for it. Every variant
+A variant is ``LABEL=PATH[:NAME=VALUE,...]``: the file at PATH (relative to the repository root; ``-``: the
+package's own kernels/distance.py) is loaded as its own Python module (so Warp builds it as its own module, with its own cache entry), each ``NAME = wp.constant(
+...)`` line named is rewritten to the value given, and the plan's kernel module is swapped for it; a name
+``plan.ATTR`` sets that plan attribute instead (an int or bool, e.g. ``plan._pba_stacks=0``). Every variant
 is checked against SciPy on 2 of the 8 masks and timed as CUDA-graph replays (median, IQR), with per-kernel GPU
 times, as in ``gpu_probe_distance.py``. ``--ncu`` runs each variant's plan a few times without timing, for
 ``ncu -k regex:edt_`` to profile warm launches. Writes ``$OUT/pba_probe.json``.
@@ -42,7 +43,7 @@ def parse_variant(spec: str):
     for item in filter(None, consts.split(",")):
         name, _, value = item.partition("=")
         over[name.strip()] = value.strip()
-    return label, path or "kernels/distance.py", over
+    return label, path or "-", over
 
 
 def load_variant(label: str, path: str, over: dict):
@@ -51,7 +52,7 @@ def load_variant(label: str, path: str, over: dict):
     mod_name = "warpfit_probe_" + re.sub(r"\W", "_", label)
     if mod_name in sys.modules:
         return sys.modules[mod_name]
-    src = open(os.path.join(_ROOT, path)).read()
+    src = open(os.path.join(_ROOT, "kernels/distance.py" if path == "-" else path)).read()
     for name, value in over.items():
         pat = re.compile(rf"^{re.escape(name)} = wp\.constant\((.*?)\)(\s*#.*)?$", re.M)
         if not pat.search(src):
@@ -101,8 +102,12 @@ def probe(device: str, size: int, repeats: int, variants, with_idx: bool, ncu: b
                 row = {"case": case, "variant": label, "path": path, "constants": over, "indices": idx_on}
                 t0 = time.perf_counter()
                 try:
+                    consts = {k: v for k, v in over.items() if not k.startswith("plan.")}
                     plan = _plan(DistanceTransform, masks.shape, idx_on, dev,
-                                 None if path == "-" else load_variant(label, path, over))
+                                 None if path == "-" and not consts else load_variant(label, path, consts))
+                    for k, v in over.items():
+                        if k.startswith("plan."):
+                            setattr(plan, k[5:], type(getattr(plan, k[5:]))(int(v)))
                     plan.run(wm)  # compiles
                     d = plan.distance.numpy()
                     idx = plan.indices.numpy().reshape(masks.shape + (2,)) if idx_on else None

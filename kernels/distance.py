@@ -1334,3 +1334,243 @@ def edt_line_pba(
                     feat_out[base + j] = feat_in[base + p]
                 else:
                     feat_out[base + j] = -1
+
+
+@wp.func
+def pba_entry(lo: Any, pre: Any, g0: int, g1: int, k: int):
+    """Slot code of the k-th surviving entry (k < the line's total) of the line whose bands are [g0, g1), from
+    the survivors before each band (``pre``, nondecreasing): the last band with pre <= k that holds entries."""
+    bl = g0
+    bh = g1 - 1
+    while bl < bh:  # the last band c with pre[c] <= k
+        mid = (bl + bh + 1) / 2
+        if pre[mid] <= k:
+            bl = mid
+        else:
+            bh = mid - 1
+    return bl * PBA_DEPTH + lo[bl] + k - pre[bl]
+
+
+@wp.kernel
+def edt_line_pba2(
+    sq_in: wp.array(dtype=Any),
+    feat_in: wp.array(dtype=wp.int32),
+    n: int,
+    nlines: int,
+    with_feat: int,
+    feat_out: wp.array(dtype=wp.int32),
+    dist_out: wp.array2d(dtype=wp.float32),
+):
+    """:func:`edt_line_pba` with no compacted envelope: each thread colours its band straight from the merged
+    band stacks (the entry at its band start by binary search over the per-band survivor counts) and writes
+    its distances into a float tile that leaves the block as one cooperative store. ``dist_out``: (nlines, n)
+    float32 (inf if the line has no site); with ``with_feat``, ``feat_out = feat_in[nearest site]`` (-1 if none),
+    written by each thread directly."""
+    blk, lane = wp.tid()
+    line0 = blk * TILE_ROWS
+    bd = wp.block_dim()
+    f = wp.tile_load(sq_in, shape=TILE_ELEMS, offset=line0 * n, storage="shared")
+    stk = wp.tile_zeros(shape=PBA_SLOTS, dtype=wp.int16, storage="shared")  # site positions, per band
+    lo = wp.tile_zeros(shape=PBA_LANES, dtype=int, storage="shared")  # surviving range [lo, hi) of each stack
+    hi = wp.tile_zeros(shape=PBA_LANES, dtype=int, storage="shared")
+    cut_t = wp.tile_zeros(shape=PBA_LANES, dtype=int, storage="shared")  # per merged group: last kept left code
+    cut_h = wp.tile_zeros(shape=PBA_LANES, dtype=int, storage="shared")  # and first kept right code
+    out = wp.tile_zeros(shape=(TILE_ROWS, TILE_LINE), dtype=wp.float32, storage="shared")
+    m = (n + PBA_BANDS - 1) / PBA_BANDS
+    if m % 2 == 0:
+        m += 1  # odd: conflict-free bank access (bands past the line end stay empty)
+
+    # (1) each band's lower envelope: FH, the stack in the band's own slots (a push per block-uniform step)
+    j0 = int(0)
+    while j0 < PBA_LANES:
+        g = j0 + lane
+        r = g / PBA_BANDS
+        ok = g < PBA_LANES and line0 + r < nlines
+        t0 = r * n
+        a = (g % PBA_BANDS) * m
+        top = int(-1)
+        xt = int(0)  # the top entry's site and value, kept in registers
+        ft = int(0)
+        for s in range(m):
+            q = a + s
+            push = False
+            if ok and q < n:
+                fq = line_value(f[t0 + q])
+                if fq != EDT_INF:
+                    push = True
+                    while top > 0:
+                        xl = int(stk[(top - 1) * PBA_LANES + g])
+                        fl = line_value(f[t0 + xl])
+                        if hull_hidden(xl, fl, xt, ft, q, fq):
+                            top -= 1
+                            xt = xl
+                            ft = fl
+                        else:
+                            break
+                    top += 1
+                    xt = q
+                    ft = fq
+            wp.tile_scatter_masked(stk, wp.max(top, 0) * PBA_LANES + wp.min(g, PBA_LANES - 1), wp.int16(q), push)
+        wp.tile_scatter_masked(hi, wp.min(g, PBA_LANES - 1), top + 1, ok)
+        j0 += bd
+
+    # (2) merge groups of ``half`` bands pairwise: the bridge of the left and right lower hulls
+    half = int(1)
+    while half < PBA_BANDS:
+        gs = 2 * half
+        j0 = int(0)
+        while j0 < PBA_LANES:
+            g = j0 + lane
+            merger = g < PBA_LANES and (g % PBA_BANDS) % gs == 0
+            tc = PBA_NOCUT
+            hc = int(-1)
+            if merger:
+                t0 = (g / PBA_BANDS) * n
+                gm = g + half
+                ge = g + gs
+                tl = pba_last(lo, hi, g, gm)
+                hr = pba_first(lo, hi, gm, ge)
+                if tl >= 0 and hr >= 0:
+                    pl = pba_prev(lo, hi, tl, g)
+                    nr = pba_next(lo, hi, hr, ge)
+                    xt = int(stk[pba_slot(tl)])
+                    ft = line_value(f[t0 + xt])
+                    xh = int(stk[pba_slot(hr)])
+                    fh = line_value(f[t0 + xh])
+                    # the neighbours pl / nr of the two ends, their sites and values cached while they stay
+                    xp = int(0)
+                    fp = int(0)
+                    if pl >= 0:
+                        xp = int(stk[pba_slot(pl)])
+                        fp = line_value(f[t0 + xp])
+                    xn = int(0)
+                    fn = int(0)
+                    if nr >= 0:
+                        xn = int(stk[pba_slot(nr)])
+                        fn = line_value(f[t0 + xn])
+                    while True:
+                        if pl >= 0 and hull_hidden(xp, fp, xt, ft, xh, fh):  # the left end is dominated: drop it
+                            tl = pl
+                            xt = xp
+                            ft = fp
+                            pl = pba_prev(lo, hi, tl, g)
+                            if pl >= 0:
+                                xp = int(stk[pba_slot(pl)])
+                                fp = line_value(f[t0 + xp])
+                            continue
+                        if nr >= 0 and hull_hidden(xt, ft, xh, fh, xn, fn):  # the right start is dominated
+                            hr = nr
+                            xh = xn
+                            fh = fn
+                            nr = pba_next(lo, hi, hr, ge)
+                            if nr >= 0:
+                                xn = int(stk[pba_slot(nr)])
+                                fn = line_value(f[t0 + xn])
+                            continue
+                        break
+                    tc = tl
+                    hc = hr
+            gi = wp.min(g, PBA_LANES - 1)
+            wp.tile_scatter_masked(cut_t, gi, tc, merger)
+            wp.tile_scatter_masked(cut_h, gi, hc, merger)
+            j0 += bd
+        # every band trims its own range by its group's cut (slot codes increase with the site position)
+        j0 = int(0)
+        while j0 < PBA_LANES:
+            g = j0 + lane
+            ok = g < PBA_LANES
+            gi = wp.min(g, PBA_LANES - 1)
+            w = (g % PBA_BANDS) % gs
+            a = lo[gi]
+            e = hi[gi]
+            if ok:
+                if w < half:
+                    e = wp.max(wp.min(e, cut_t[g - w] - g * PBA_DEPTH + 1), a)
+                else:
+                    a = wp.min(wp.max(a, cut_h[g - w] - g * PBA_DEPTH), e)
+            wp.tile_scatter_masked(lo, gi, a, ok)
+            wp.tile_scatter_masked(hi, gi, e, ok)
+            j0 += bd
+        half = gs
+
+    # (3) survivors in the bands of the line before each band (the merged envelope is their concatenation)
+    pre_t = wp.tile_zeros(shape=PBA_LANES, dtype=int, storage="shared")
+    j0 = int(0)
+    while j0 < PBA_LANES:
+        g = j0 + lane
+        gi = wp.min(g, PBA_LANES - 1)
+        pre = int(0)
+        for c in range((gi / PBA_BANDS) * PBA_BANDS, gi):
+            pre += hi[c] - lo[c]
+        wp.tile_scatter_masked(pre_t, gi, pre, g < PBA_LANES)
+        j0 += bd
+
+    # (4) colour each band: the envelope entry at its start by binary search, then a walk along the stacks
+    j0 = int(0)
+    while j0 < PBA_LANES:
+        g = j0 + lane
+        gi = wp.min(g, PBA_LANES - 1)
+        r = gi / PBA_BANDS
+        ok = g < PBA_LANES and line0 + r < nlines
+        t0 = r * n
+        a = (gi % PBA_BANDS) * m
+        g0 = r * PBA_BANDS
+        g1 = g0 + PBA_BANDS
+        tot = pre_t[g1 - 1] + hi[g1 - 1] - lo[g1 - 1]
+        # entry k+1 beats entry k at query j  <=>  (f1 - f0) + (x1 - x0)(x1 + x0) < 2 j (x1 - x0); true for
+        # k below the entry that holds j, false from it on (breakpoints strictly increase)
+        k = int(0)
+        if ok and tot > 1 and a < n:
+            kl = int(0)
+            kh = tot - 1
+            while kl < kh:
+                mid = (kl + kh) / 2
+                c0 = pba_entry(lo, pre_t, g0, g1, mid)
+                c1 = pba_next(lo, hi, c0, g1)
+                x0 = int(stk[pba_slot(c0)])
+                x1 = int(stk[pba_slot(c1)])
+                if (line_value(f[t0 + x1]) - line_value(f[t0 + x0])) + (x1 - x0) * (x1 + x0) < 2 * a * (x1 - x0):
+                    kl = mid + 1
+                else:
+                    kh = mid
+            k = kl
+        code = int(-1)
+        x0 = int(-1)
+        f0 = int(0)
+        if ok and tot > 0:
+            code = pba_entry(lo, pre_t, g0, g1, k)
+            x0 = int(stk[pba_slot(code)])
+            f0 = line_value(f[t0 + x0])
+        nc = int(-1)  # the next entry, its site and value
+        xn = int(0)
+        fn = int(0)
+        if code >= 0:
+            nc = pba_next(lo, hi, code, g1)
+            if nc >= 0:
+                xn = int(stk[pba_slot(nc)])
+                fn = line_value(f[t0 + xn])
+        rowb = (line0 + r) * n
+        for s in range(m):
+            j = a + s
+            has = ok and j < n
+            val = float(wp.inf)
+            if has and code >= 0:
+                while nc >= 0:
+                    if (fn - f0) + (xn - x0) * (xn + x0) < 2 * j * (xn - x0):
+                        x0 = xn
+                        f0 = fn
+                        nc = pba_next(lo, hi, nc, g1)
+                        if nc >= 0:
+                            xn = int(stk[pba_slot(nc)])
+                            fn = line_value(f[t0 + xn])
+                    else:
+                        break
+                val = wp.sqrt(float((j - x0) * (j - x0) + f0))
+            wp.tile_scatter_masked(out, r, wp.min(j, TILE_LINE - 1), val, has)
+            if has and with_feat != 0:
+                if code >= 0:
+                    feat_out[rowb + j] = feat_in[rowb + x0]
+                else:
+                    feat_out[rowb + j] = -1
+        j0 += bd
+    wp.tile_store(dist_out, out, offset=(line0, 0))

@@ -55,6 +55,9 @@ METHODS = ("lines", "bands", "tiles", "tilescan", "pba")
 # with "tilescan"; on 20 % salt noise 0.322 ms with "pba", 0.299 with "tilescan" (its direct scan suits short
 # distances), 1.67 with "tiles". pba's row pass is 0.23 of its 0.29 ms; all exact against SciPy.
 CUDA_METHOD = "pba"
+# pba's last step: colour from the merged band stacks and store a float tile (edt_line_pba2), or from a compacted
+# envelope with a per-element store loop (edt_line_pba)
+PBA_FROM_STACKS = True
 
 
 def _is_warp_array(x) -> bool:
@@ -181,6 +184,7 @@ class DistanceTransform:
         if self._tile_last:
             # about 31 bands per line: its 32 band-start searches fill one warp (a block holds TILE_ROWS lines)
             self._tile_band = max(4, -(-ls_last.length // 31))
+        self._pba_stacks = PBA_FROM_STACKS
         self._sq16 = None
         if self._tile_last and self.ndim == 2:
             # 2D: the 1D pass feeds the shared-memory pass directly, as int16 distances (half the traffic)
@@ -265,7 +269,11 @@ class DistanceTransform:
             if final and self._tile_last:
                 sq_in = self._sq16 if self._sq16 is not None else self._sq[src]
                 rows = int(k.TILE_ROWS)
-                if self.method == "pba":
+                if self.method == "pba" and self._pba_stacks:
+                    wp.launch_tiled(k.edt_line_pba2, dim=[-(-lines // rows)], block_dim=int(k.PBA_LANES), device=dev,
+                                    inputs=[sq_in, self._feat[src], ls.length, lines, wf, self._feat[dst],
+                                            self._dist.reshape((lines, ls.length))])
+                elif self.method == "pba":
                     wp.launch_tiled(k.edt_line_pba, dim=[-(-lines // rows)], block_dim=int(k.PBA_LANES), device=dev,
                                     inputs=[sq_in, self._feat[src], ls.length, lines, wf, self._feat[dst], self._dist])
                 else:
