@@ -338,6 +338,31 @@ def test_tiles_line_limit(device, rng):
             _check_indices(m, d.numpy(), idx.numpy(), 2, inside=inside)
 
 
+@pytest.mark.parametrize("h", [1, 7, 255, 1023, 1024, 1025, 1100])
+def test_column_words_line_limit(device, rng, h):
+    # tiles/pba: the first pass (along the outermost spatial axis) runs in one kernel for lines of up to 1024
+    # (edt_column_words: 8 segments of 4 words of 32 per line), longer ones on the chunk kernels; all 256
+    # lanes of a block (32 lines x 8 segments) run on the CPU too (enable_cpu_blocks)
+    from warpfit.kernels.distance import COL_SEGS, COL_WORDS
+
+    wp = _wp()
+    m = rng.random((2, h, 37)) < 0.004  # 74 lines: the last block of 32 is part-filled
+    m[0, :, 3] = False  # a column with no site
+    m[0, h - 1, 5] = m[0, 0, 6] = True  # sites on the first and last rows
+    m[1, :, 7] = True  # a column full of sites
+    old = wp.config.enable_cpu_blocks
+    wp.config.enable_cpu_blocks = True
+    try:
+        for inside, method in ((False, "pba"), (True, "tiles")):
+            plan = DistanceTransform(m.shape, inside=inside, return_indices=True, method=method, device=device)
+            assert plan._column_words == (h <= COL_SEGS * COL_WORDS * 32)
+            d, idx = plan.run(wp.array(m.astype(np.uint8), device=device))
+            _close(d.numpy(), edt_ref(m, inside=inside))
+            _check_indices(m, d.numpy(), idx.numpy(), 2, inside=inside)
+    finally:
+        wp.config.enable_cpu_blocks = old
+
+
 def test_silhouette_cost_plan_reuse_and_capture(device, rng):
     from warpfit.ops import SilhouetteCost
 
@@ -406,9 +431,11 @@ def _pba_cases(rng, w):
 
 
 @pytest.mark.parametrize("w", [1, 2, 31, 32, 33, 65, 1023, 1024])
-def test_pba_all_lanes_edge_cases(device, rng, w):
+@pytest.mark.parametrize("stacks", [True, False])
+def test_pba_all_lanes_edge_cases(device, rng, w, stacks):
     # method="pba" on all 64 lanes of a block (see test_tiles_all_lanes): band lengths 1..32, bands past the
-    # line end, an odd number of lines (a half-empty last block), empty and full images, both directions
+    # line end, an odd number of lines (a half-empty last block), empty and full images, both directions;
+    # both last steps (colour from the band stacks: edt_line_pba2; from a compacted envelope: edt_line_pba)
     wp = _wp()
     m = _pba_cases(rng, w)[:7]  # 7 images x 5 lines = 35 lines: the last block holds one line
     old = wp.config.enable_cpu_blocks
@@ -416,6 +443,7 @@ def test_pba_all_lanes_edge_cases(device, rng, w):
     try:
         for inside in (False, True):
             plan = DistanceTransform(m.shape, inside=inside, return_indices=True, method="pba", device=device)
+            plan._pba_stacks = stacks
             assert plan._tile_last
             d, idx = plan.run(wp.array(m.astype(np.uint8), device=device))
             _close(d.numpy(), edt_ref(m, inside=inside))
