@@ -81,7 +81,7 @@ def _plan(cls, shape, idx_on, dev, module):
         pkg.distance = base
 
 
-def probe(device: str, size: int, repeats: int, variants, with_idx: bool, ncu: bool) -> dict:
+def probe(device: str, size: int, repeats: int, variants, with_idx: bool, ncu: bool, path=None) -> dict:
     _import_warpfit()
     import warp as wp
 
@@ -130,6 +130,9 @@ def probe(device: str, size: int, repeats: int, variants, with_idx: bool, ncu: b
                     row.update(error=f"{type(exc).__name__}: {exc}", exact=False)
                 row["probe_s"] = round(time.perf_counter() - t0, 2)
                 rows.append(row)
+                if path:  # after every row, so a run cut short by its time limit keeps what it measured
+                    with open(path, "w") as f:
+                        json.dump({"metadata": _common.metadata(dev.alias), "size": size, "rows": rows}, f, indent=1)
                 ms = row.get("graph_ms", row.get("plain_ms", float("nan")))
                 tag = label + ("+idx" if idx_on else "")
                 print(f"{case:5s} {tag:18s} {ms:9.4f} ms  exact={row.get('exact')}  err={row.get('max_err_px')}  "
@@ -154,8 +157,8 @@ def main(argv=None) -> int:
         import warp as wp
 
         wp.config.lineinfo = True
-    res = probe(a.device, a.size, max(a.repeats, 1), variants, a.indices, a.ncu)
     path = a.json or os.path.join(os.environ.get("OUT", "."), "pba_probe.json")
+    res = probe(a.device, a.size, max(a.repeats, 1), variants, a.indices, a.ncu, path)
     with open(path, "w") as f:
         json.dump(res, f, indent=1)
     print(f"wrote {path}")
