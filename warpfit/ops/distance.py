@@ -58,6 +58,8 @@ CUDA_METHOD = "pba"
 # pba's last step: colour from the merged band stacks and store a float tile (edt_line_pba2), or from a compacted
 # envelope with a per-element store loop (edt_line_pba)
 PBA_FROM_STACKS = True
+# tiles/pba's first pass in one kernel (edt_column_words, lines <= 1024), or as chunk summaries + fill (2 kernels)
+COLUMN_WORDS = True
 
 
 def _is_warp_array(x) -> bool:
@@ -201,7 +203,7 @@ class DistanceTransform:
         self._dummy_u = wp.empty(1, dtype=wp.uint32, device=dev)
         # tiles/pba, lines of <= 1024 along the first (strided) axis: the one-kernel 1D pass (edt_column_words)
         col_max = int(kernels.COL_SEGS) * int(kernels.COL_WORDS) * 32
-        self._column_words = self._tiles and self._passes[0][0].length <= col_max
+        self._column_words = COLUMN_WORDS and self._tiles and self._passes[0][0].length <= col_max
         # tiles with chunks of <= 32: the chunk summaries carry a site bit mask, and the 1D fill reads no mask
         self._bits = None
         if self._tiles and self.band <= 32:
