@@ -17,6 +17,7 @@ times, as in ``gpu_probe_distance.py``. ``--ncu`` runs each variant's plan a few
 from __future__ import annotations
 
 import argparse
+import hashlib
 import importlib.util
 import json
 import os
@@ -48,8 +49,9 @@ def parse_variant(spec: str):
 
 def load_variant(label: str, path: str, over: dict):
     """The kernel file at ``path`` with its ``NAME = wp.constant(...)`` lines rewritten, as a fresh module
-    (one per label)."""
-    mod_name = "warpfit_probe_" + re.sub(r"\W", "_", label)
+    (one per file and set of constants, so variants that differ only in plan attributes share a build)."""
+    key = path + "".join(f",{k}={v}" for k, v in sorted(over.items()))
+    mod_name = "warpfit_probe_" + hashlib.sha1(key.encode()).hexdigest()[:10]
     if mod_name in sys.modules:
         return sys.modules[mod_name]
     src = open(os.path.join(_ROOT, "kernels/distance.py" if path == "-" else path)).read()
