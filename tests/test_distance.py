@@ -339,12 +339,15 @@ def test_tiles_line_limit(device, rng):
 
 
 @pytest.mark.parametrize("h", [1, 7, 255, 1023, 1024, 1025, 1100])
-def test_column_words_line_limit(device, rng, h):
+def test_column_words_line_limit(device, rng, h, monkeypatch):
     # tiles/pba: the first pass (along the outermost spatial axis) runs in one kernel for lines of up to 1024
     # (edt_column_words: 8 segments of 4 words of 32 per line), longer ones on the chunk kernels; all 256
     # lanes of a block (32 lines x 8 segments) run on the CPU too (enable_cpu_blocks)
     from warpfit.kernels.distance import COL_SEGS, COL_WORDS
 
+    import warpfit.ops.distance as dist
+
+    monkeypatch.setattr(dist, "COLUMN_WORDS", True)
     wp = _wp()
     m = rng.random((2, h, 37)) < 0.004  # 74 lines: the last block of 32 is part-filled
     m[0, :, 3] = False  # a column with no site
@@ -387,11 +390,17 @@ def test_silhouette_cost_plan_reuse_and_capture(device, rng):
         np.testing.assert_allclose(cost.result()[1], silhouette_cost_ref(mm, om)[1], rtol=1e-5)
 
 
+@pytest.mark.parametrize("candidates", [False, True])
 @pytest.mark.parametrize("method", ["tiles", "tilescan", "pba"])
-def test_tiles_all_lanes(device, rng, method):
+def test_tiles_all_lanes(device, rng, method, candidates, monkeypatch):
     # The shared-memory pass splits each line between the threads of a block. On the CPU a block normally runs
     # one lane; wp.config.enable_cpu_blocks runs all 64 (fibers), so the cross-thread hand-off of the
-    # band-start argmins (shared tile, cooperative scatter) is exercised here as on a GPU.
+    # band-start argmins (shared tile, cooperative scatter) is exercised here as on a GPU. ``candidates``:
+    # the same with the untimed CUDA candidates on (edt_column_words first pass, edt_line_pba2 last step).
+    import warpfit.ops.distance as dist
+
+    monkeypatch.setattr(dist, "COLUMN_WORDS", candidates)
+    monkeypatch.setattr(dist, "PBA_FROM_STACKS", candidates)
     wp = _wp()
     yy, xx = np.mgrid[:41, :45]
     ring = np.abs(np.hypot(yy - 20, xx - 22) - 15) < 0.6  # all sites near-equidistant: wide envelopes

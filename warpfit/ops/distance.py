@@ -55,11 +55,14 @@ METHODS = ("lines", "bands", "tiles", "tilescan", "pba")
 # with "tilescan"; on 20 % salt noise 0.322 ms with "pba", 0.299 with "tilescan" (its direct scan suits short
 # distances), 1.67 with "tiles". pba's row pass is 0.23 of its 0.29 ms; all exact against SciPy.
 CUDA_METHOD = "pba"
-# pba's last step: colour from the merged band stacks and store a float tile (edt_line_pba2), or from a compacted
-# envelope with a per-element store loop (edt_line_pba)
-PBA_FROM_STACKS = True
-# tiles/pba's first pass in one kernel (edt_column_words, lines <= 1024), or as chunk summaries + fill (2 kernels)
-COLUMN_WORDS = True
+# Two CUDA candidates, exact and tested on the CPU (all lanes of a block) but not yet timed on a GPU, so both are
+# off until a GPU run picks them (bench/gpu_profile_pba.sh times them against the session-3 kernels):
+# - PBA_FROM_STACKS: pba's last step colours from the merged band stacks and writes a float tile with one store
+#   (edt_line_pba2) instead of compacting the envelope and storing element by element (edt_line_pba, measured).
+# - COLUMN_WORDS: the tiles/pba first pass (lines <= 1024) as one kernel with the segment summaries in shared
+#   memory (edt_column_words) instead of chunk summaries in global memory + a fill kernel (measured).
+PBA_FROM_STACKS = False
+COLUMN_WORDS = False
 
 
 def _is_warp_array(x) -> bool:
