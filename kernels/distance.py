@@ -10,8 +10,10 @@ Exactness: squared distances are int32 (at most 3 * 4096^2 < 2^31). The envelope
 rationals ``zn / zd`` and compared by int64 cross-multiplication, so no float rounding ever picks a wrong
 parabola. ``EDT_INF`` marks "no site on this line (yet)".
 
-GPU variants further down: banded passes (a thread per band of a line), a shared-memory last pass
-(:func:`edt_line_tile`) and a parallel-banding last pass (:func:`edt_line_pba`, Cao et al. 2010).
+GPU variants further down: banded passes (a thread per band of a line), a one-kernel first pass with the
+segment summaries in shared memory (:func:`edt_column_words`), a shared-memory last pass (:func:`edt_line_tile`)
+and parallel-banding last passes (:func:`edt_line_pba`, :func:`edt_line_pba2`; Cao et al. 2010). Warp issues a
+block barrier after every shared-tile write, so per-thread writes sit in block-uniform loops.
 """
 
 from typing import Any

@@ -30,8 +30,10 @@ the 1D pass hands over int16 distances instead of int32 squares. ``"pba"`` (the 
 al. 2010, phases 2-3) in shared memory, whose cost does not grow with the distances: 32 threads per line each
 build the lower envelope of their band (FH stack in shared memory), neighbouring bands merge envelopes pairwise in
 5 rounds (the bridge of two lower hulls), and each thread colours its band from the envelope entry at its start,
-found by binary search in the compacted envelope. All methods give the same distances; ties between equidistant
-sites may pick different feature indices.
+found by binary search in the compacted envelope. Two untimed CUDA candidates (``COLUMN_WORDS``,
+``PBA_FROM_STACKS``, off by default): the first pass in one kernel (:func:`edt_column_words`) and a last step
+that colours from the merged band stacks into a float tile (:func:`edt_line_pba2`). All methods give the same
+distances; ties between equidistant sites may pick different feature indices.
 """
 
 from __future__ import annotations
