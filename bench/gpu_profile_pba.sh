@@ -6,7 +6,7 @@ set -uo pipefail
 source "$(dirname "$0")/gpu_env.sh"
 quiet() { grep -v '^Module \|^Warp '; }
 args=(); for v in ${VARIANTS:-base=-}; do args+=(--variant "$v"); done
-[ "${PROBE:-1}" = 1 ] && timeout "${PROBE_S:-240}" python3 bench/gpu_probe_pba.py --device cuda:0 --indices "${args[@]}" 2>&1 | quiet | tee "$OUT/pba_probe.log"
+[ "${PROBE:-1}" = 1 ] && timeout "${PROBE_S:-240}" python3 bench/gpu_probe_pba.py --device cuda:0 $([ "${INDICES:-1}" = 1 ] && echo --indices) "${args[@]}" 2>&1 | quiet | tee "$OUT/pba_probe.log"
 [ "${NCU:-1}" = 1 ] || exit 0
 NCU_BIN=$(command -v ncu || ls /opt/nvidia/nsight-compute/*/ncu 2>/dev/null | head -1)
 echo "== ncu: $NCU_BIN"
