@@ -1368,6 +1368,9 @@ def edt_line_pba2(
     its distances into a float tile that leaves the block as one cooperative store. ``dist_out``: (nlines, n)
     float32 (inf if the line has no site); with ``with_feat``, ``feat_out = feat_in[nearest site]`` (-1 if none),
     written by each thread directly."""
+    # Phases (1)-(2) repeat edt_line_pba's: a @wp.func taking the f tile, instantiated for int16 and int32
+    # tiles, hits Warp's "redefinition of ..." codegen error (1.19 and 1.20.1, as for edt_line_tile). Only
+    # one of the two kernels stays once a GPU run has timed them (bench/gpu_profile_pba.sh).
     blk, lane = wp.tid()
     line0 = blk * TILE_ROWS
     bd = wp.block_dim()
