@@ -178,6 +178,11 @@ def main(argv=None) -> int:
     variants = [v for v in VARIANTS if not a.only or v[0] in a.only.split(",")]
     res = probe(a.device, a.size, max(a.repeats, 1), variants)
     path = a.json or os.path.join(os.environ.get("OUT", "."), "distance_probe.json")
+    return write_rows(res, path)
+
+
+def write_rows(res: dict, path: str) -> int:
+    """Write a probe's result as JSON; exit status 1 if any row was not exact."""
     with open(path, "w") as f:
         json.dump(res, f, indent=1)
     print(f"wrote {path}")

@@ -33,7 +33,7 @@ _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 if _ROOT not in sys.path:
     sys.path.insert(0, _ROOT)
 
-from bench.gpu_probe_distance import _check, _import_warpfit, _kernel_times, _scipy  # noqa: E402
+from bench.gpu_probe_distance import _check, _import_warpfit, _kernel_times, _scipy, write_rows  # noqa: E402
 
 
 def parse_variant(spec: str):
@@ -161,10 +161,7 @@ def main(argv=None) -> int:
         wp.config.lineinfo = True
     path = a.json or os.path.join(os.environ.get("OUT", "."), "pba_probe.json")
     res = probe(a.device, a.size, max(a.repeats, 1), variants, a.indices, a.ncu, path)
-    with open(path, "w") as f:
-        json.dump(res, f, indent=1)
-    print(f"wrote {path}")
-    return 0 if all(r.get("exact") is not False for r in res["rows"]) else 1
+    return write_rows(res, path)
 
 
 if __name__ == "__main__":
