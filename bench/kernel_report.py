@@ -136,7 +136,8 @@ def main(argv=None) -> int:
     ap.add_argument("--arch", type=int, default=90)
     ap.add_argument("--block-dim", type=int, default=256, help="the module's block_dim (tile kernels: launch_tiled's)")
     ap.add_argument("--overload", action="append", default=[],
-                    help="KERNEL:ARG=DTYPE[+ARG=DTYPE...] for a generic kernel (1D arrays), e.g. edt_line_pba:sq_in=int16")
+                    help="KERNEL:ARG=DTYPE[+ARG=DTYPE...] for a generic kernel (1D arrays), "
+                         "e.g. edt_line_pba:sq_in=int16")
     ap.add_argument("--loops", action="append", default=[], help="kernel name prefix whose SASS loops to list")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
@@ -185,7 +186,8 @@ def main(argv=None) -> int:
                     loops, total = sass_loops(sass, name)
                     report[name]["sass_instructions"] = total
                     report[name]["loops"] = loops
-                    print(f"\n{name}: {total} SASS instructions; loops (start-end: instructions, BAR, LDS, STS, LDG, STG)")
+                    print(f"\n{name}: {total} SASS instructions; loops "
+                          "(start-end: instructions, BAR, LDS, STS, LDG, STG)")
                     for lo, hi, n, bars, lds, sts, ldg, stg in loops:
                         print(f"  {lo:05x}-{hi:05x}: {n:4d}  {bars} BAR  {lds} LDS  {sts} STS  {ldg} LDG  {stg} STG")
     if a.json:
