@@ -7,7 +7,8 @@ with its own cache entry), each ``NAME = wp.constant(...)`` line named is rewrit
 plan's kernel module is swapped for it; a name ``plan.ATTR`` sets that plan attribute instead (an int or bool,
 e.g. ``plan._pba_stacks=0``). Every variant is checked against SciPy on 2 of the 8 masks and timed as
 CUDA-graph replays (median, IQR), with per-kernel GPU times, as in ``gpu_probe_distance.py``. ``--ncu`` runs
-each variant's plan a few times without timing, for ``ncu -k regex:edt_`` to profile warm launches. Writes ``$OUT/pba_probe.json``.
+each variant's plan a few times without timing, for ``ncu -k regex:edt_`` to profile warm launches. Writes
+``$OUT/pba_probe.json``.
 
     python3 bench/gpu_probe_pba.py --device cuda:0 --variant s3=- \\
         --variant b16=-:PBA_BANDS=16,PBA_DEPTH=65,TILE_ROWS=2,PBA_LANES=32,PBA_SLOTS=2080,plan._column_words=1
