@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # ON the GPU machine (call 2 of the warp carry, ../shared/gpu/README.md): the pba probe over the variants in
 # $VARIANTS (gpu_probe_pba.py --variant specs, space-separated), then Nsight Compute on the base plan's warm
-# launches (edt_line_pba and the 1D-pass kernels): details page and per-SASS-line stall samples, into $OUT.
+# launches (the row pass and the 1D-pass kernels; NCU_KERNELS, NCU_SKIP, NCU_COUNT): details page and
+# per-SASS-line stall samples, into $OUT. INDICES=0 skips the feature-transform rows, PROBE=0 the probe.
 set -uo pipefail
 source "$(dirname "$0")/gpu_env.sh"
 quiet() { grep -v '^Module \|^Warp '; }
@@ -10,8 +11,8 @@ args=(); for v in ${VARIANTS:-base=-}; do args+=(--variant "$v"); done
 [ "${NCU:-1}" = 1 ] || exit 0
 NCU_BIN=$(command -v ncu || ls /opt/nvidia/nsight-compute/*/ncu 2>/dev/null | head -1)
 echo "== ncu: $NCU_BIN"
-timeout "${NCU_S:-200}" "$NCU_BIN" --clock-control none -k "regex:${NCU_KERNELS:-edt_(line_pba|column)}" --launch-skip "${NCU_SKIP:-2}" \
-  --launch-count "${NCU_COUNT:-2}" --set full --import-source yes -f -o "$OUT/pba" \
+timeout "${NCU_S:-200}" "$NCU_BIN" --clock-control none -k "regex:${NCU_KERNELS:-edt_(line_pba|column|chunk)}" --launch-skip "${NCU_SKIP:-3}" \
+  --launch-count "${NCU_COUNT:-3}" --set full --import-source yes -f -o "$OUT/pba" \
   python3 bench/gpu_probe_pba.py --device cuda:0 --ncu --lineinfo --json /tmp/ncu_probe.json 2>&1 | quiet | tail -n 5
 "$NCU_BIN" -i "$OUT/pba.ncu-rep" --page details > "$OUT/ncu_details.txt" 2>&1
 "$NCU_BIN" -i "$OUT/pba.ncu-rep" --page source --csv --print-source sass -k regex:edt_line_pba > "$OUT/ncu_sass.csv" 2>&1 \
