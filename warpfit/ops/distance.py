@@ -192,6 +192,8 @@ class DistanceTransform:
             # about 31 bands per line: its 32 band-start searches fill one warp (a block holds TILE_ROWS lines)
             self._tile_band = max(4, -(-ls_last.length // 31))
         self._pba_stacks = PBA_FROM_STACKS
+        if self._tile_last:  # the distances as (lines, length) rows, for the 2D tile store of edt_line_pba2
+            self._dist_lines = self._dist.reshape((self._passes[-1][1], ls_last.length))
         self._sq16 = None
         if self._tile_last and self.ndim == 2:
             # 2D: the 1D pass feeds the shared-memory pass directly, as int16 distances (half the traffic)
@@ -279,7 +281,7 @@ class DistanceTransform:
                 if self.method == "pba" and self._pba_stacks:
                     wp.launch_tiled(k.edt_line_pba2, dim=[-(-lines // rows)], block_dim=int(k.PBA_LANES), device=dev,
                                     inputs=[sq_in, self._feat[src], ls.length, lines, wf, self._feat[dst],
-                                            self._dist.reshape((lines, ls.length))])
+                                            self._dist_lines])
                 elif self.method == "pba":
                     wp.launch_tiled(k.edt_line_pba, dim=[-(-lines // rows)], block_dim=int(k.PBA_LANES), device=dev,
                                     inputs=[sq_in, self._feat[src], ls.length, lines, wf, self._feat[dst], self._dist])
