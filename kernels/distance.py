@@ -286,6 +286,37 @@ def chunk_slot(line: int, c: int, nlines: int, nchunks: int, line_fastest: int):
     return line * nchunks + c
 
 
+@wp.func
+def line_sites(mask: Any, base: int, st: int, q0: int, q1: int, zero: Any, inside: int):
+    """First and last site among elements [q0, q1) of the line at ``base`` (stride ``st``), -1 if none, and their
+    bit mask (bit q - q0; only meaningful for q1 - q0 <= 32)."""
+    f = int(-1)
+    l = int(-1)
+    bm = wp.uint32(0)
+    last_q = q1 - 1
+    # 4 loads in flight per step (clamped to the range, the extras masked off): the loop is latency-bound
+    for g in range(0, q1 - q0, 4):
+        q = q0 + g
+        s0 = is_site(mask[base + q * st], zero, inside)
+        s1 = is_site(mask[base + wp.min(q + 1, last_q) * st], zero, inside) and q + 1 <= last_q
+        s2 = is_site(mask[base + wp.min(q + 2, last_q) * st], zero, inside) and q + 2 <= last_q
+        s3 = is_site(mask[base + wp.min(q + 3, last_q) * st], zero, inside) and q + 3 <= last_q
+        for k in range(4):
+            hit = s0
+            if k == 1:
+                hit = s1
+            elif k == 2:
+                hit = s2
+            elif k == 3:
+                hit = s3
+            if hit:
+                if f < 0:
+                    f = q + k
+                l = q + k
+                bm = bm | (wp.uint32(1) << wp.uint32(g + k))
+    return f, l, bm
+
+
 @wp.kernel
 def edt_chunk_sites(
     mask: wp.array(dtype=Any),
@@ -312,31 +343,7 @@ def edt_chunk_sites(
     zero = mask.dtype(0)
     q0 = c * chunk
     q1 = wp.min(q0 + chunk, ls.length)
-    f = int(-1)
-    l = int(-1)
-    bm = wp.uint32(0)
-    st = ls.stride
-    last_q = q1 - 1
-    # 4 loads in flight per step (clamped to the chunk, the extras masked off): the loop is latency-bound
-    for g in range(0, q1 - q0, 4):
-        q = q0 + g
-        s0 = is_site(mask[base + q * st], zero, inside)
-        s1 = is_site(mask[base + wp.min(q + 1, last_q) * st], zero, inside) and q + 1 <= last_q
-        s2 = is_site(mask[base + wp.min(q + 2, last_q) * st], zero, inside) and q + 2 <= last_q
-        s3 = is_site(mask[base + wp.min(q + 3, last_q) * st], zero, inside) and q + 3 <= last_q
-        for k in range(4):
-            hit = s0
-            if k == 1:
-                hit = s1
-            elif k == 2:
-                hit = s2
-            elif k == 3:
-                hit = s3
-            if hit:
-                if f < 0:
-                    f = q + k
-                l = q + k
-                bm = bm | (wp.uint32(1) << wp.uint32(g + k))
+    f, l, bm = line_sites(mask, base, ls.stride, q0, q1, zero, inside)
     first[t] = f
     last[t] = l
     if with_bits != 0:
@@ -548,30 +555,14 @@ def edt_column_words(
         l = int(-1)
         for w in range(COL_WORDS):
             a = q0 + 32 * w
-            e = wp.min(a + 32, q1)
             bm = wp.uint32(0)
             if ok:
-                # 4 loads in flight per step (clamped to the word, the extras masked off): latency-bound
-                for k in range(0, e - a, 4):
-                    q = a + k
-                    s0 = is_site(mask[base + q * st], zero, inside)
-                    s1 = is_site(mask[base + wp.min(q + 1, e - 1) * st], zero, inside) and q + 1 < e
-                    s2 = is_site(mask[base + wp.min(q + 2, e - 1) * st], zero, inside) and q + 2 < e
-                    s3 = is_site(mask[base + wp.min(q + 3, e - 1) * st], zero, inside) and q + 3 < e
-                    if s0:
-                        bm = bm | (wp.uint32(1) << wp.uint32(k))
-                        l = q
-                    if s1:
-                        bm = bm | (wp.uint32(2) << wp.uint32(k))
-                        l = q + 1
-                    if s2:
-                        bm = bm | (wp.uint32(4) << wp.uint32(k))
-                        l = q + 2
-                    if s3:
-                        bm = bm | (wp.uint32(8) << wp.uint32(k))
-                        l = q + 3
-                if f < 0 and bm != wp.uint32(0):
-                    f = a + low_bit_index(bm)
+                wf, wl, wb = line_sites(mask, base, st, a, wp.min(a + 32, q1), zero, inside)
+                bm = wb
+                if f < 0:
+                    f = wf
+                if wl >= 0:
+                    l = wl
             wp.tile_scatter_masked(words, w * COL_LANES + gi, bm, ok)
         wp.tile_scatter_masked(first_t, gi, f, ok)
         wp.tile_scatter_masked(last_t, gi, l, ok)
