@@ -140,6 +140,7 @@ def main(argv=None) -> int:
                          "e.g. edt_line_pba:sq_in=int16")
     ap.add_argument("--loops", action="append", default=[], help="kernel name prefix whose SASS loops to list")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--sass", default=None, help="also write the module's full SASS listing here")
     a = ap.parse_args(argv)
 
     from bench.gpu_probe_distance import _import_warpfit
@@ -180,7 +181,13 @@ def main(argv=None) -> int:
         if tool is None:
             print("no cuobjdump (set $CUOBJDUMP, or unpack the nvidia-cuda-cuobjdump wheel under /tmp): loops skipped")
         else:
-            sass = subprocess.run([tool, "-sass", cubin], capture_output=True, text=True, check=True).stdout
+            run = subprocess.run([tool, "-sass", cubin], capture_output=True, text=True)
+            if run.returncode != 0:
+                raise SystemExit(f"kernel_report: {tool} -sass failed: {(run.stderr or run.stdout).strip()[:300]}")
+            sass = run.stdout
+            if a.sass:
+                with open(a.sass, "w") as f:
+                    f.write(sass)
             for prefix in a.loops:
                 for name in sorted(k for k in report if k.startswith(prefix + "_")):
                     loops, total = sass_loops(sass, name)

@@ -1041,6 +1041,8 @@ PBA_BANDS = wp.constant(32)  # bands (threads) per line
 PBA_DEPTH = wp.constant(33)  # longest band (odd m <= 33 covers n <= TILE_LINE in 32 bands): stack slots per band
 PBA_LANES = wp.constant(64)  # TILE_ROWS * PBA_BANDS: one thread per band of the block's lines
 PBA_SLOTS = wp.constant(2112)  # PBA_LANES * PBA_DEPTH stack slots; >= TILE_ELEMS (reused for the results)
+PBA_STRIDED = wp.constant(0)  # edt_line_pba2's last step: 1 = element-strided colouring, stored straight out
+PBA_OUT_LINE = wp.constant(1024)  # its distance tile's line (TILE_LINE; 1 with PBA_STRIDED: the tile is unused)
 PBA_NOCUT = wp.constant(1073741824)  # "keep the whole left group" (no slot code is this large)
 
 
@@ -1371,7 +1373,8 @@ def edt_line_pba2(
     hi = wp.tile_zeros(shape=PBA_LANES, dtype=int, storage="shared")
     cut_t = wp.tile_zeros(shape=PBA_LANES, dtype=int, storage="shared")  # per merged group: last kept left code
     cut_h = wp.tile_zeros(shape=PBA_LANES, dtype=int, storage="shared")  # and first kept right code
-    out = wp.tile_zeros(shape=(TILE_ROWS, TILE_LINE), dtype=wp.float32, storage="shared")
+    # the distance tile: (TILE_ROWS, TILE_LINE), or a (TILE_ROWS, 1) stub when PBA_STRIDED writes straight out
+    out = wp.tile_zeros(shape=(TILE_ROWS, PBA_OUT_LINE), dtype=wp.float32, storage="shared")
     m = (n + PBA_BANDS - 1) / PBA_BANDS
     if m % 2 == 0:
         m += 1  # odd: conflict-free bank access (bands past the line end stay empty)
@@ -1500,6 +1503,61 @@ def edt_line_pba2(
             pre += hi[c] - lo[c]
         wp.tile_scatter_masked(pre_t, gi, pre, g < PBA_LANES)
         j0 += bd
+
+    if PBA_STRIDED != 0:
+        # (4') colour the elements j = b, b + PBA_BANDS, ... of band index b, walking the whole envelope from its
+        # first entry: a warp's stores are PBA_BANDS consecutive floats per line (whole 32-byte sectors), so
+        # the distances go straight to global memory, with no float tile and no barrier per element
+        j0 = int(0)
+        while j0 < PBA_LANES:
+            g = j0 + lane
+            gi = wp.min(g, PBA_LANES - 1)
+            r = gi / PBA_BANDS
+            ok = g < PBA_LANES and line0 + r < nlines
+            t0 = r * n
+            g0 = r * PBA_BANDS
+            g1 = g0 + PBA_BANDS
+            tot = pre_t[g1 - 1] + hi[g1 - 1] - lo[g1 - 1]
+            code = int(-1)
+            x0 = int(-1)
+            f0 = int(0)
+            if ok and tot > 0:
+                code = pba_entry(lo, pre_t, g0, g1, 0)
+                x0 = int(stk[pba_slot(code)])
+                f0 = line_value(f[t0 + x0])
+            nc = int(-1)
+            xn = int(0)
+            fn = int(0)
+            if code >= 0:
+                nc = pba_next(lo, hi, code, g1)
+                if nc >= 0:
+                    xn = int(stk[pba_slot(nc)])
+                    fn = line_value(f[t0 + xn])
+            if ok:
+                row = line0 + r
+                rowb = row * n
+                for j in range(gi % PBA_BANDS, n, PBA_BANDS):
+                    val = float(wp.inf)
+                    if code >= 0:
+                        while nc >= 0:
+                            if (fn - f0) + (xn - x0) * (xn + x0) < 2 * j * (xn - x0):
+                                x0 = xn
+                                f0 = fn
+                                nc = pba_next(lo, hi, nc, g1)
+                                if nc >= 0:
+                                    xn = int(stk[pba_slot(nc)])
+                                    fn = line_value(f[t0 + xn])
+                            else:
+                                break
+                        val = wp.sqrt(float((j - x0) * (j - x0) + f0))
+                    dist_out[row, j] = val
+                    if with_feat != 0:
+                        if code >= 0:
+                            feat_out[rowb + j] = feat_in[rowb + x0]
+                        else:
+                            feat_out[rowb + j] = -1
+            j0 += bd
+        return
 
     # (4) colour each band: the envelope entry at its start by binary search, then a walk along the stacks
     j0 = int(0)
