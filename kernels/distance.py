@@ -1100,6 +1100,16 @@ def pba_next(lo: Any, hi: Any, c: int, g1: int):
 
 
 @wp.func
+def pba_band_after(lo: Any, hi: Any, g: int, g1: int):
+    """The first band in [g, g1) whose stack holds surviving entries, g1 if none."""
+    while g < g1:
+        if hi[g] > lo[g]:
+            return g
+        g += 1
+    return g1
+
+
+@wp.func
 def pba_slot(c: int):
     """Shared stack index of slot code c (slot-major: entry k of band g at k * PBA_LANES + g)."""
     return (c % PBA_DEPTH) * PBA_LANES + c / PBA_DEPTH
@@ -1495,7 +1505,7 @@ def edt_line_pba2(
     # (3) survivors in the bands of the line before each band (the merged envelope is their concatenation)
     pre_t = wp.tile_zeros(shape=PBA_LANES, dtype=int, storage="shared")
     j0 = int(0)
-    while j0 < PBA_LANES:
+    while j0 < PBA_LANES and PBA_STRIDED == 0:  # (the strided last step walks the stacks from the start)
         g = j0 + lane
         gi = wp.min(g, PBA_LANES - 1)
         pre = int(0)
@@ -1507,52 +1517,62 @@ def edt_line_pba2(
     if PBA_STRIDED != 0:
         # (4') colour the elements j = b, b + PBA_BANDS, ... of band index b, walking the whole envelope from its
         # first entry: a warp's stores are PBA_BANDS consecutive floats per line (whole 32-byte sectors), so
-        # the distances go straight to global memory, with no float tile and no barrier per element
+        # the distances go straight to global memory, with no float tile and no barrier per element. The walk
+        # keeps its entry as (band, stack index) in registers: no slot-code division per step.
         j0 = int(0)
         while j0 < PBA_LANES:
             g = j0 + lane
             gi = wp.min(g, PBA_LANES - 1)
             r = gi / PBA_BANDS
             ok = g < PBA_LANES and line0 + r < nlines
-            t0 = r * n
-            g0 = r * PBA_BANDS
-            g1 = g0 + PBA_BANDS
-            tot = pre_t[g1 - 1] + hi[g1 - 1] - lo[g1 - 1]
-            code = int(-1)
-            x0 = int(-1)
-            f0 = int(0)
-            if ok and tot > 0:
-                code = pba_entry(lo, pre_t, g0, g1, 0)
-                x0 = int(stk[pba_slot(code)])
-                f0 = line_value(f[t0 + x0])
-            nc = int(-1)
-            xn = int(0)
-            fn = int(0)
-            if code >= 0:
-                nc = pba_next(lo, hi, code, g1)
-                if nc >= 0:
-                    xn = int(stk[pba_slot(nc)])
-                    fn = line_value(f[t0 + xn])
             if ok:
+                t0 = r * n
+                g0 = r * PBA_BANDS
+                g1 = g0 + PBA_BANDS
+                gc = pba_band_after(lo, hi, g0, g1)  # the current entry: band gc (g1: none), stack index kc
+                kc = int(0)
+                x0 = int(-1)
+                f0 = int(0)
+                if gc < g1:
+                    kc = lo[gc]
+                    x0 = int(stk[kc * PBA_LANES + gc])
+                    f0 = line_value(f[t0 + x0])
+                gn = gc  # the next entry: band gn (g1: none), stack index kn, its site and value
+                kn = kc + 1
+                if gc < g1 and kn >= hi[gc]:
+                    gn = pba_band_after(lo, hi, gc + 1, g1)
+                    if gn < g1:
+                        kn = lo[gn]
+                xn = int(0)
+                fn = int(0)
+                if gn < g1:
+                    xn = int(stk[kn * PBA_LANES + gn])
+                    fn = line_value(f[t0 + xn])
                 row = line0 + r
                 rowb = row * n
                 for j in range(gi % PBA_BANDS, n, PBA_BANDS):
                     val = float(wp.inf)
-                    if code >= 0:
-                        while nc >= 0:
+                    if gc < g1:
+                        while gn < g1:
                             if (fn - f0) + (xn - x0) * (xn + x0) < 2 * j * (xn - x0):
+                                gc = gn
+                                kc = kn
                                 x0 = xn
                                 f0 = fn
-                                nc = pba_next(lo, hi, nc, g1)
-                                if nc >= 0:
-                                    xn = int(stk[pba_slot(nc)])
+                                kn = kc + 1
+                                if kn >= hi[gc]:
+                                    gn = pba_band_after(lo, hi, gc + 1, g1)
+                                    if gn < g1:
+                                        kn = lo[gn]
+                                if gn < g1:
+                                    xn = int(stk[kn * PBA_LANES + gn])
                                     fn = line_value(f[t0 + xn])
                             else:
                                 break
                         val = wp.sqrt(float((j - x0) * (j - x0) + f0))
                     dist_out[row, j] = val
                     if with_feat != 0:
-                        if code >= 0:
+                        if gc < g1:
                             feat_out[rowb + j] = feat_in[rowb + x0]
                         else:
                             feat_out[rowb + j] = -1
