@@ -465,6 +465,42 @@ def test_pba_all_lanes_edge_cases(device, rng, w, stacks):
         wp.config.enable_cpu_blocks = old
 
 
+# build-time variants of the pba row pass (bench/gpu_profile_pba.sh times them on a GPU): 16 or 8 bands per
+# line, colouring from the band stacks into a float tile (edt_line_pba2) or element-strided straight out
+_B16 = dict(PBA_BANDS=16, PBA_DEPTH=65, TILE_ROWS=2, PBA_LANES=32, PBA_SLOTS=2080)
+_B8 = dict(PBA_BANDS=8, PBA_DEPTH=129, TILE_ROWS=4, PBA_LANES=32, PBA_SLOTS=4128, TILE_ELEMS=4096, TILE_KALL=1028)
+_STRIDED = dict(PBA_STRIDED=1, PBA_OUT_LINE=1)
+PBA_VARIANTS = {"b16": (_B16, False), "b8-stacks": (_B8, True), "b8-strided": ({**_B8, **_STRIDED}, True),
+                "b16-strided": ({**_B16, **_STRIDED}, True), "b32-strided": (_STRIDED, True)}
+
+
+@pytest.mark.parametrize("variant", sorted(PBA_VARIANTS))
+def test_pba_build_variants(device, rng, variant):
+    # each variant's kernel module (constants rewritten, bench/gpu_probe_pba.py) on all lanes of its blocks:
+    # band lengths from 1 up, bands past the line end, a half-empty last block, both directions, the
+    # feature transform; lines of 33 and 1023 (odd) and 1024 (the longest a tile holds)
+    from bench.gpu_probe_pba import _plan, load_variant
+
+    wp = _wp()
+    consts, stacks = PBA_VARIANTS[variant]
+    mod = load_variant(variant, "-", {k: str(v) for k, v in consts.items()})
+    old = wp.config.enable_cpu_blocks
+    wp.config.enable_cpu_blocks = True
+    try:
+        for w in (33, 1023, 1024):
+            m = _pba_cases(rng, w)[:7]
+            for inside in (False, True):
+                plan = _plan(DistanceTransform, m.shape, True, device, mod)
+                plan.inside = inside
+                plan._pba_stacks = stacks
+                assert plan._tile_last
+                d, idx = plan.run(wp.array(m.astype(np.uint8), device=device))
+                _close(d.numpy(), edt_ref(m, inside=inside))
+                _check_indices(m, d.numpy(), idx.numpy(), 2, inside=inside)
+    finally:
+        wp.config.enable_cpu_blocks = old
+
+
 def test_pba_brute_force_and_1x1(device, rng):
     wp = _wp()
     old = wp.config.enable_cpu_blocks
