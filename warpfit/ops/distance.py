@@ -32,7 +32,8 @@ build the lower envelope of their band (FH stack in shared memory), neighbouring
 5 rounds (the bridge of two lower hulls), and each thread colours its band from the envelope entry at its start,
 found by binary search in the compacted envelope. Two untimed CUDA candidates (``COLUMN_WORDS``,
 ``PBA_FROM_STACKS``, off by default): the first pass in one kernel (:func:`edt_column_words`) and a last step
-that colours from the merged band stacks into a float tile (:func:`edt_line_pba2`). All methods give the same
+that colours from the merged band stacks into a float tile (:func:`edt_line_pba2`; with the kernel constant
+``PBA_STRIDED``, element-strided straight to global memory). All methods give the same
 distances; ties between equidistant sites may pick different feature indices.
 """
 
@@ -60,7 +61,9 @@ CUDA_METHOD = "pba"
 # Two CUDA candidates, exact and tested on the CPU (all lanes of a block) but not yet timed on a GPU, so both are
 # off until a GPU run picks them (bench/gpu_profile_pba.sh times them against the session-3 kernels):
 # - PBA_FROM_STACKS: pba's last step colours from the merged band stacks and writes a float tile with one store
-#   (edt_line_pba2) instead of compacting the envelope and storing element by element (edt_line_pba, measured).
+#   (edt_line_pba2) instead of compacting the envelope and storing element by element (edt_line_pba, measured);
+#   the kernel constants PBA_BANDS (with PBA_DEPTH, TILE_ROWS, ...) and PBA_STRIDED pick its bands per line and
+#   whether it colours element-strided straight to global memory (no float tile); tests: test_pba_build_variants.
 # - COLUMN_WORDS: the tiles/pba first pass (lines <= 1024) as one kernel with the segment summaries in shared
 #   memory (edt_column_words) instead of chunk summaries in global memory + a fill kernel (measured).
 PBA_FROM_STACKS = False
