@@ -1368,7 +1368,8 @@ def edt_line_pba2(
 ):
     """:func:`edt_line_pba` with no compacted envelope: each thread colours its band straight from the merged
     band stacks (the entry at its band start by binary search over the per-band survivor counts) and writes
-    its distances into a float tile that leaves the block as one cooperative store. ``dist_out``: (nlines, n)
+    its distances into a float tile that leaves the block as one cooperative store (with ``PBA_STRIDED``: each
+    thread colours every PBA_BANDS-th element of its line, straight to global memory). ``dist_out``: (nlines, n)
     float32 (inf if the line has no site); with ``with_feat``, ``feat_out = feat_in[nearest site]`` (-1 if none),
     written by each thread directly."""
     # Phases (1)-(2) repeat edt_line_pba's: a @wp.func taking the f tile, instantiated for int16 and int32

@@ -478,7 +478,8 @@ PBA_VARIANTS = {"b16": (_B16, False), "b8-stacks": (_B8, True), "b8-strided": ({
 def test_pba_build_variants(device, rng, variant):
     # each variant's kernel module (constants rewritten, bench/gpu_probe_pba.py) on all lanes of its blocks:
     # band lengths from 1 up, bands past the line end, a half-empty last block, both directions, the
-    # feature transform; lines of 33 and 1023 (odd) and 1024 (the longest a tile holds)
+    # feature transform; lines of 1 and 2 (fewer elements than bands), 33 and 1023 (odd), 1024 (the longest a
+    # tile holds)
     from bench.gpu_probe_pba import _plan, load_variant
 
     wp = _wp()
@@ -487,7 +488,7 @@ def test_pba_build_variants(device, rng, variant):
     old = wp.config.enable_cpu_blocks
     wp.config.enable_cpu_blocks = True
     try:
-        for w in (33, 1023, 1024):
+        for w in (1, 2, 33, 1023, 1024):
             m = _pba_cases(rng, w)[:7]
             for inside in (False, True):
                 plan = _plan(DistanceTransform, m.shape, True, device, mod)
