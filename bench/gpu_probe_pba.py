@@ -100,14 +100,14 @@ def probe(device: str, size: int, repeats: int, variants, with_idx: bool, ncu: b
     for case, masks in cases:
         ref = _scipy(masks)
         wm = wp.array(masks, dtype=wp.uint8, device=dev)
-        for label, path, over in variants:
+        for label, src, over in variants:  # (not `path`: that is where the rows go)
             for idx_on in ((False, True) if with_idx else (False,)):
-                row = {"case": case, "variant": label, "path": path, "constants": over, "indices": idx_on}
+                row = {"case": case, "variant": label, "path": src, "constants": over, "indices": idx_on}
                 t0 = time.perf_counter()
                 try:
                     consts = {k: v for k, v in over.items() if not k.startswith("plan.")}
                     plan = _plan(DistanceTransform, masks.shape, idx_on, dev,
-                                 None if path == "-" and not consts else load_variant(label, path, consts))
+                                 None if src == "-" and not consts else load_variant(label, src, consts))
                     for k, v in over.items():
                         if k.startswith("plan."):
                             setattr(plan, k[5:], type(getattr(plan, k[5:]))(int(v)))

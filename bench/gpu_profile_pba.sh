@@ -13,7 +13,7 @@ B16=PBA_BANDS=16,PBA_DEPTH=65,TILE_ROWS=2,PBA_LANES=32,PBA_SLOTS=2080
 B8=PBA_BANDS=8,PBA_DEPTH=129,TILE_ROWS=4,PBA_LANES=32,PBA_SLOTS=4128,TILE_ELEMS=4096,TILE_KALL=1028
 C=plan._column_words=1
 S=plan._pba_stacks=1
-T=PBA_STRIDED=1,PBA_OUT_LINE=1,plan._pba_stacks=1
+T=PBA_STRIDED=1,plan._pba_stacks=1
 DEFAULT="s3=- b8t=-:$B8,$T,$C b16t=-:$B16,$T,$C col=-:$C s3t=-:$T,$C b16s=-:$B16,$C,$S b8s=-:$B8,$C,$S colstk=-:$C,$S b16c=-:$B16,$C b8c=-:$B8,$C"
 args=(); for v in ${VARIANTS:-$DEFAULT}; do args+=(--variant "$v"); done
 [ "${PROBE:-1}" = 1 ] && timeout "${PROBE_S:-240}" python3 bench/gpu_probe_pba.py --device cuda:0 $([ "${INDICES:-1}" = 1 ] && echo --indices) "${args[@]}" 2>&1 | tee "$OUT/pba_probe.log" | quiet

@@ -1042,7 +1042,7 @@ PBA_DEPTH = wp.constant(33)  # longest band (odd m <= 33 covers n <= TILE_LINE i
 PBA_LANES = wp.constant(64)  # TILE_ROWS * PBA_BANDS: one thread per band of the block's lines
 PBA_SLOTS = wp.constant(2112)  # PBA_LANES * PBA_DEPTH stack slots; >= TILE_ELEMS (reused for the results)
 PBA_STRIDED = wp.constant(0)  # edt_line_pba2's last step: 1 = element-strided colouring, stored straight out
-PBA_OUT_LINE = wp.constant(1024)  # its distance tile's line (TILE_LINE; 1 with PBA_STRIDED: the tile is unused)
+PBA_OUT_LINE = wp.constant(1 if PBA_STRIDED else TILE_LINE)  # its distance tile's line (strided: unused, 1)
 PBA_NOCUT = wp.constant(1073741824)  # "keep the whole left group" (no slot code is this large)
 
 

@@ -469,7 +469,7 @@ def test_pba_all_lanes_edge_cases(device, rng, w, stacks):
 # line, colouring from the band stacks into a float tile (edt_line_pba2) or element-strided straight out
 _B16 = dict(PBA_BANDS=16, PBA_DEPTH=65, TILE_ROWS=2, PBA_LANES=32, PBA_SLOTS=2080)
 _B8 = dict(PBA_BANDS=8, PBA_DEPTH=129, TILE_ROWS=4, PBA_LANES=32, PBA_SLOTS=4128, TILE_ELEMS=4096, TILE_KALL=1028)
-_STRIDED = dict(PBA_STRIDED=1, PBA_OUT_LINE=1)
+_STRIDED = dict(PBA_STRIDED=1)
 PBA_VARIANTS = {"b16": (_B16, False), "b8-stacks": (_B8, True), "b8-strided": ({**_B8, **_STRIDED}, True),
                 "b16-strided": ({**_B16, **_STRIDED}, True), "b32-strided": (_STRIDED, True)}
 
