@@ -11,7 +11,7 @@ each variant's plan a few times without timing, for ``ncu -k regex:edt_`` to pro
 ``$OUT/pba_probe.json``.
 
     python3 bench/gpu_probe_pba.py --device cuda:0 --variant s3=- \\
-        --variant b16=-:PBA_BANDS=16,PBA_DEPTH=65,TILE_ROWS=2,PBA_LANES=32,PBA_SLOTS=2080,plan._column_words=1
+        --variant b16=-:PBA_BANDS=16,TILE_ROWS=2,plan._column_words=1
     python3 bench/gpu_probe_pba.py --device cpu --size 64   # smoke test here
 """
 

@@ -9,12 +9,14 @@ quiet() { grep -v '^Module \|^Warp '; }
 # default: the session-3 kernels (s3) first (the same-machine baseline), then the candidates: the one-kernel
 # first pass (col, c), colouring from the band stacks (stk, s) or strided straight to global memory (t), 16 or 8
 # bands per line (b16, b8); the most promising first, as a time-limited run keeps only the rows it finished
-B16=PBA_BANDS=16,PBA_DEPTH=65,TILE_ROWS=2,PBA_LANES=32,PBA_SLOTS=2080
-B8=PBA_BANDS=8,PBA_DEPTH=129,TILE_ROWS=4,PBA_LANES=32,PBA_SLOTS=4128,TILE_ELEMS=4096,TILE_KALL=1028
+# (the other pba/tile constants follow from PBA_BANDS and TILE_ROWS in kernels/distance.py)
+B16=PBA_BANDS=16,TILE_ROWS=2
+B8=PBA_BANDS=8,TILE_ROWS=4
 C=plan._column_words=1
 S=plan._pba_stacks=1
 T=PBA_STRIDED=1,plan._pba_stacks=1
-DEFAULT="s3=- b8t=-:$B8,$T,$C b16t=-:$B16,$T,$C col=-:$C s3t=-:$T,$C b16s=-:$B16,$C,$S b8s=-:$B8,$C,$S colstk=-:$C,$S b16c=-:$B16,$C b8c=-:$B8,$C"
+B32=PBA_BANDS=32,TILE_ROWS=2
+DEFAULT="s3=- b8t=-:$B8,$T,$C b16t=-:$B16,$T,$C col=-:$C s3t=-:$B32,$T,$C b16s=-:$B16,$C,$S b8s=-:$B8,$C,$S colstk=-:$C,$S b16c=-:$B16,$C b8c=-:$B8,$C"
 args=(); for v in ${VARIANTS:-$DEFAULT}; do args+=(--variant "$v"); done
 [ "${PROBE:-1}" = 1 ] && timeout "${PROBE_S:-240}" python3 bench/gpu_probe_pba.py --device cuda:0 $([ "${INDICES:-1}" = 1 ] && echo --indices) "${args[@]}" 2>&1 | tee "$OUT/pba_probe.log" | quiet
 [ "${NCU:-1}" = 1 ] || exit 0

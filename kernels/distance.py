@@ -810,9 +810,9 @@ def edt_first_pass_sweep(
 
 TILE_LINE = wp.constant(1024)  # longest line edt_line_tile holds (a tile shape is compile-time)
 TILE_ROWS = wp.constant(2)  # lines per block: 2 x 32 threads, so all lines of 8 x 1004^2 are resident at once
-TILE_ELEMS = wp.constant(2048)  # TILE_ROWS * TILE_LINE
+TILE_ELEMS = wp.constant(TILE_ROWS * TILE_LINE)  # the block's line tile
 TILE_KSLOTS = wp.constant(257)  # band-start argmins per line: bands of >= 4 elements on a 1024 line, + 1
-TILE_KALL = wp.constant(514)  # TILE_ROWS * TILE_KSLOTS
+TILE_KALL = wp.constant(TILE_ROWS * TILE_KSLOTS)
 
 
 @wp.func
@@ -1037,10 +1037,10 @@ def edt_line_tile(
 # each at the same offset of its own band, hit distinct banks of the line tile; the stacks are stored
 # slot-major (slot k of band g at k * PBA_LANES + g) so that they do too, whatever each stack's depth.
 
-PBA_BANDS = wp.constant(32)  # bands (threads) per line
-PBA_DEPTH = wp.constant(33)  # longest band (odd m <= 33 covers n <= TILE_LINE in 32 bands): stack slots per band
-PBA_LANES = wp.constant(64)  # TILE_ROWS * PBA_BANDS: one thread per band of the block's lines
-PBA_SLOTS = wp.constant(2112)  # PBA_LANES * PBA_DEPTH stack slots; >= TILE_ELEMS (reused for the results)
+PBA_BANDS = wp.constant(32)  # bands (threads) per line, a power of two (the constants below follow from it)
+PBA_DEPTH = wp.constant(TILE_LINE // PBA_BANDS + 1)  # longest band (odd m) on a TILE_LINE line: slots per band
+PBA_LANES = wp.constant(TILE_ROWS * PBA_BANDS)  # one thread per band of the block's lines
+PBA_SLOTS = wp.constant(PBA_LANES * PBA_DEPTH)  # stack slots; >= TILE_ELEMS (reused for the results)
 PBA_STRIDED = wp.constant(0)  # edt_line_pba2's last step: 1 = element-strided colouring, stored straight out
 PBA_OUT_LINE = wp.constant(1 if PBA_STRIDED else TILE_LINE)  # its distance tile's line (strided: unused, 1)
 PBA_NOCUT = wp.constant(1073741824)  # "keep the whole left group" (no slot code is this large)

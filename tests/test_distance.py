@@ -1,6 +1,7 @@
 """Distance family: exact EDT (2D batch, 3D), feature transform, plan reuse / capture, silhouette cost."""
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -467,11 +468,14 @@ def test_pba_all_lanes_edge_cases(device, rng, w, stacks):
 
 # build-time variants of the pba row pass (bench/gpu_profile_pba.sh times them on a GPU): 16 or 8 bands per
 # line, colouring from the band stacks into a float tile (edt_line_pba2) or element-strided straight out
-_B16 = dict(PBA_BANDS=16, PBA_DEPTH=65, TILE_ROWS=2, PBA_LANES=32, PBA_SLOTS=2080)
-_B8 = dict(PBA_BANDS=8, PBA_DEPTH=129, TILE_ROWS=4, PBA_LANES=32, PBA_SLOTS=4128, TILE_ELEMS=4096, TILE_KALL=1028)
-_STRIDED = dict(PBA_STRIDED=1)
-PBA_VARIANTS = {"b16": (_B16, False), "b8-stacks": (_B8, True), "b8-strided": ({**_B8, **_STRIDED}, True),
-                "b16-strided": ({**_B16, **_STRIDED}, True), "b32-strided": (_STRIDED, True)}
+# (every variant names all three independent constants, so it stays itself whatever the package defaults are)
+_B32 = dict(PBA_BANDS=32, TILE_ROWS=2)
+_B16 = dict(PBA_BANDS=16, TILE_ROWS=2)
+_B8 = dict(PBA_BANDS=8, TILE_ROWS=4)
+_TILE, _STRIDED = dict(PBA_STRIDED=0), dict(PBA_STRIDED=1)
+PBA_VARIANTS = {"b32": ({**_B32, **_TILE}, False), "b16": ({**_B16, **_TILE}, False),
+                "b8-stacks": ({**_B8, **_TILE}, True), "b8-strided": ({**_B8, **_STRIDED}, True),
+                "b16-strided": ({**_B16, **_STRIDED}, True), "b32-strided": ({**_B32, **_STRIDED}, True)}
 
 
 @pytest.mark.parametrize("variant", sorted(PBA_VARIANTS))
@@ -517,3 +521,45 @@ def test_pba_brute_force_and_1x1(device, rng):
             assert d.numpy()[0, 0] == (0.0 if v else np.inf)
     finally:
         wp.config.enable_cpu_blocks = old
+
+
+def test_adopt_pba_variant_picks_fastest_exact_and_rewrites(tmp_path):
+    # bench/adopt_pba_variant.py: the fastest variant exact on every case wins (a faster one that is wrong on
+    # one case, or a foreign kernel file, does not); its constants and plan switches land in copies of the two
+    # source files, comments kept
+    import shutil
+
+    from bench import adopt_pba_variant as ad
+
+    b8t = {"PBA_BANDS": "8", "PBA_STRIDED": "1", "plan._pba_stacks": "1", "plan._column_words": "1"}
+    rows = [
+        {"case": "blob", "variant": "s3", "path": "-", "constants": {}, "indices": False, "graph_ms": 0.29, "exact": True},
+        {"case": "blob", "variant": "fast_wrong", "path": "-", "constants": {"PBA_BANDS": "4"}, "indices": False,
+         "graph_ms": 0.01, "exact": True},
+        {"case": "noise", "variant": "fast_wrong", "path": "-", "constants": {}, "indices": False, "graph_ms": 0.02,
+         "exact": False},
+        {"case": "blob", "variant": "other_file", "path": "x.py", "constants": {}, "indices": False, "graph_ms": 0.02,
+         "exact": True},
+        {"case": "blob", "variant": "b8t", "path": "-", "constants": b8t, "indices": True, "graph_ms": 0.05, "exact": True},
+        {"case": "blob", "variant": "b8t", "path": "-", "constants": b8t, "indices": False, "graph_ms": 0.08, "exact": True},
+    ]
+    assert ad.choose(rows)["variant"] == "b8t"
+    assert ad.choose(rows[:1])["variant"] == "s3"
+    with pytest.raises(ValueError):
+        ad.choose(rows, "fast_wrong")
+    with pytest.raises(ValueError):
+        ad.choose([r for r in rows if r["variant"] in ("fast_wrong", "other_file")])
+    kern, host = tmp_path / "distance.py", tmp_path / "host.py"
+    shutil.copy(ad.KERNELS, kern)
+    shutil.copy(ad.HOST, host)
+    lines = ad.adopt(ad.choose(rows), kernels=str(kern), host_path=str(host))
+    assert len(lines) == 4
+    ks, hs = kern.read_text(), host.read_text()
+    assert re.search(r"^PBA_BANDS = wp\.constant\(8\)  # bands", ks, re.M)
+    assert re.search(r"^PBA_STRIDED = wp\.constant\(1\)  #", ks, re.M)
+    assert re.search(r"^PBA_FROM_STACKS = True$", hs, re.M) and re.search(r"^COLUMN_WORDS = True$", hs, re.M)
+    assert ks.count("\n") == open(ad.KERNELS).read().count("\n")  # nothing else touched
+    with pytest.raises(ValueError):
+        ad.adopt({"constants": {"NO_SUCH_CONSTANT": "1"}}, kernels=str(kern), host_path=str(host))
+    with pytest.raises(ValueError):
+        ad.edits({"plan._no_switch": "1"})
