@@ -12,11 +12,12 @@ quiet() { grep -v '^Module \|^Warp '; }
 # (the other pba/tile constants follow from PBA_BANDS and TILE_ROWS in kernels/distance.py)
 B16=PBA_BANDS=16,TILE_ROWS=2
 B8=PBA_BANDS=8,TILE_ROWS=4
+B4=PBA_BANDS=4,TILE_ROWS=8
 C=plan._column_words=1
 S=plan._pba_stacks=1
 T=PBA_STRIDED=1,plan._pba_stacks=1
 B32=PBA_BANDS=32,TILE_ROWS=2
-DEFAULT="s3=- b8t=-:$B8,$T,$C b16t=-:$B16,$T,$C col=-:$C s3t=-:$B32,$T,$C b16s=-:$B16,$C,$S b8s=-:$B8,$C,$S colstk=-:$C,$S b16c=-:$B16,$C b8c=-:$B8,$C"
+DEFAULT="s3=- b8t=-:$B8,$T,$C b16t=-:$B16,$T,$C col=-:$C s3t=-:$B32,$T,$C b4t=-:$B4,$T,$C b16s=-:$B16,$C,$S b8s=-:$B8,$C,$S colstk=-:$C,$S b16c=-:$B16,$C b8c=-:$B8,$C"
 args=(); for v in ${VARIANTS:-$DEFAULT}; do args+=(--variant "$v"); done
 [ "${PROBE:-1}" = 1 ] && timeout "${PROBE_S:-240}" python3 bench/gpu_probe_pba.py --device cuda:0 $([ "${INDICES:-1}" = 1 ] && echo --indices) "${args[@]}" 2>&1 | tee "$OUT/pba_probe.log" | quiet
 [ "${NCU:-1}" = 1 ] || exit 0
