@@ -809,7 +809,7 @@ def edt_first_pass_sweep(
 # per-band envelopes then read shared memory instead of walking global memory serially.
 
 TILE_LINE = wp.constant(1024)  # longest line edt_line_tile holds (a tile shape is compile-time)
-TILE_ROWS = wp.constant(2)  # lines per block: 2 x 32 threads, so all lines of 8 x 1004^2 are resident at once
+TILE_ROWS = wp.constant(2)  # lines per block (edt_line_tile: 32 threads a line; pba: PBA_BANDS a line)
 TILE_ELEMS = wp.constant(TILE_ROWS * TILE_LINE)  # the block's line tile
 TILE_KSLOTS = wp.constant(257)  # band-start argmins per line: bands of >= 4 elements on a 1024 line, + 1
 TILE_KALL = wp.constant(TILE_ROWS * TILE_KSLOTS)
