@@ -466,7 +466,7 @@ def test_pba_all_lanes_edge_cases(device, rng, w, stacks):
         wp.config.enable_cpu_blocks = old
 
 
-# build-time variants of the pba row pass (bench/gpu_profile_pba.sh times them on a GPU): 16 or 8 bands per
+# build-time variants of the pba row pass (bench/gpu_profile_pba.sh times them on a GPU): 32, 16 or 8 bands per
 # line, colouring from the band stacks into a float tile (edt_line_pba2) or element-strided straight out
 # (every variant names all three independent constants, so it stays itself whatever the package defaults are)
 _B32 = dict(PBA_BANDS=32, TILE_ROWS=2)
