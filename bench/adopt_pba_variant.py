@@ -18,10 +18,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import re
 import sys
 
 _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if _ROOT not in sys.path:
+    sys.path.insert(0, _ROOT)
+
+from bench.gpu_probe_pba import rewrite_lines  # noqa: E402  (the probe's own constant rewrite)
 KERNELS = os.path.join(_ROOT, "kernels", "distance.py")
 HOST = os.path.join(_ROOT, "warpfit", "ops", "distance.py")
 # plan attribute -> the host module switch that sets it by default
@@ -61,25 +64,14 @@ def edits(constants: dict) -> tuple[dict, dict]:
     return kern, host
 
 
-def rewrite(src: str, assigns: dict, pattern: str, fmt: str, where: str) -> str:
-    """Replace the value in each ``NAME = ...`` line matched by ``pattern`` (keeping a trailing comment)."""
-    for name, value in assigns.items():
-        pat = re.compile(pattern.format(name=re.escape(name)), re.M)
-        if not pat.search(src):
-            raise ValueError(f"{where}: no line for '{name}'")
-        src = pat.sub(lambda m: fmt.format(name=name, value=value) + (m.group("c") or ""), src, count=1)
-    return src
-
-
 def adopt(row: dict, dry_run: bool = False, kernels: str = KERNELS, host_path: str = HOST) -> list[str]:
     """Apply ``row``'s constants and switches to the two source files; returns a line per edit."""
     kern, host = edits(row.get("constants", {}))
     lines = [f"{n} = {v}  (kernels/distance.py)" for n, v in kern.items()]
     lines += [f"{n} = {v}  (warpfit/ops/distance.py)" for n, v in host.items()]
-    ksrc = rewrite(open(kernels).read(), kern, r"^{name} = wp\.constant\(.*?\)(?P<c>\s*#.*)?$",
-                   "{name} = wp.constant({value})", "kernels/distance.py")
-    hsrc = rewrite(open(host_path).read(), host, r"^{name} = (True|False)(?P<c>\s*#.*)?$", "{name} = {value}",
-                   "warpfit/ops/distance.py")
+    ksrc = rewrite_lines(open(kernels).read(), kern, where="kernels/distance.py")
+    hsrc = rewrite_lines(open(host_path).read(), host, r"^{name} = (True|False)(?P<c>\s*#.*)?$", "{name} = {value}",
+                         where="warpfit/ops/distance.py")
     if not dry_run:
         for path, src in ((kernels, ksrc), (host_path, hsrc)):
             tmp = path + ".tmp"

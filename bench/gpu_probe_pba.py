@@ -48,6 +48,22 @@ def parse_variant(spec: str):
     return label, path or "-", over
 
 
+CONSTANT_LINE = r"^{name} = wp\.constant\(.*?\)(?P<c>\s*#.*)?$"  # a kernel module constant (and its comment)
+
+
+def rewrite_lines(src: str, assigns: dict, pattern: str = CONSTANT_LINE, fmt: str = "{name} = wp.constant({value})",
+                  where: str = "-") -> str:
+    """``src`` with the first line matching ``pattern`` (``{name}`` filled in) of each name in ``assigns``
+    replaced by ``fmt`` (``{name}``, ``{value}``), its trailing comment kept; ValueError naming ``where`` if a
+    name has no such line."""
+    for name, value in assigns.items():
+        pat = re.compile(pattern.format(name=re.escape(name)), re.M)
+        if not pat.search(src):
+            raise ValueError(f"{where}: no line for '{name}'")
+        src = pat.sub(lambda m: fmt.format(name=name, value=value) + (m.group("c") or ""), src, count=1)
+    return src
+
+
 def load_variant(label: str, path: str, over: dict):
     """The kernel file at ``path`` with its ``NAME = wp.constant(...)`` lines rewritten, as a fresh module
     (one per file and set of constants, so variants that differ only in plan attributes share a build)."""
@@ -56,11 +72,7 @@ def load_variant(label: str, path: str, over: dict):
     if mod_name in sys.modules:
         return sys.modules[mod_name]
     src = open(os.path.join(_ROOT, "kernels/distance.py" if path == "-" else path)).read()
-    for name, value in over.items():
-        pat = re.compile(rf"^{re.escape(name)} = wp\.constant\((.*?)\)(\s*#.*)?$", re.M)
-        if not pat.search(src):
-            raise ValueError(f"{path}: no line '{name} = wp.constant(...)'")
-        src = pat.sub(f"{name} = wp.constant({value})", src, count=1)
+    src = rewrite_lines(src, over, where=path)
     tmp = os.path.join(tempfile.mkdtemp(prefix="pba_probe_"), mod_name + ".py")
     with open(tmp, "w") as f:
         f.write(src)

@@ -62,7 +62,7 @@ CUDA_METHOD = "pba"
 # off until a GPU run picks them (bench/gpu_profile_pba.sh times them against the session-3 kernels):
 # - PBA_FROM_STACKS: pba's last step colours from the merged band stacks and writes a float tile with one store
 #   (edt_line_pba2) instead of compacting the envelope and storing element by element (edt_line_pba, measured);
-#   the kernel constants PBA_BANDS (with PBA_DEPTH, TILE_ROWS, ...) and PBA_STRIDED pick its bands per line and
+#   the kernel constants PBA_BANDS and TILE_ROWS (the rest follow) and PBA_STRIDED pick its bands per line and
 #   whether it colours element-strided straight to global memory (no float tile); tests: test_pba_build_variants.
 # - COLUMN_WORDS: the tiles/pba first pass (lines <= 1024) as one kernel with the segment summaries in shared
 #   memory (edt_column_words) instead of chunk summaries in global memory + a fill kernel (measured).
