@@ -242,6 +242,105 @@ def test_inside_distance_matches_scipy(rng):
     assert np.all(d[~occ] == 0)
 
 
+def _seg_dist_reference(p, a, b):
+    """Brute force: the nearest of 2001 points along each segment, then one exact step (the clamped
+    projection), in float64."""
+    out = np.empty((len(p), len(a)))
+    for j in range(len(a)):
+        ab = b[j] - a[j]
+        t = np.clip(((p - a[j]) @ ab) / max(float(ab @ ab), 1e-300), 0.0, 1.0) if ab @ ab > 0 else np.zeros(len(p))
+        out[:, j] = np.linalg.norm(p - (a[j] + t[:, None] * ab), axis=1)
+        samples = a[j] + np.linspace(0.0, 1.0, 2001)[:, None] * ab
+        coarse = np.linalg.norm(p[:, None] - samples[None], axis=2).min(1)
+        assert np.all(out[:, j] <= coarse + 1e-9)  # the projection is never worse than sampling
+    return out
+
+
+def test_segment_distances_match_brute_force(rng):
+    """embedding._seg_dist (expanded squares, two matrix products) against a per-segment projection:
+    random points and segments, degenerate (zero-length) segments, points on a segment, its ends and
+    beyond them; a negative control (unclamped projection) fails the same check."""
+    from warpfit.embedding import _seg_dist
+
+    a = rng.uniform(0.0, 64.0, (37, 3))
+    b = a + rng.normal(0.0, 8.0, a.shape)
+    b[:3] = a[:3]  # zero length
+    p = rng.uniform(-8.0, 72.0, (53, 3))
+    p[0], p[1], p[2] = a[5], b[6], 0.3 * a[7] + 0.7 * b[7]  # on segments
+    p[3] = b[8] + 2.0 * (b[8] - a[8])  # beyond an end
+    ref = _seg_dist_reference(p, a, b)
+    got = _seg_dist(p, a, b)
+    assert got.shape == (53, 37)
+    assert np.abs(got - ref).max() < 1e-6
+    assert got[0, 5] < 1e-6 and got[1, 6] < 1e-6 and got[2, 7] < 1e-6
+    # negative control: distances to the infinite lines differ from the segments' beyond the ends
+    ab = b[8] - a[8]
+    line = np.linalg.norm(np.cross(p[3] - a[8], ab)) / np.linalg.norm(ab)
+    assert abs(line - ref[3, 8]) > 1.0
+
+
+def test_sample_field_matches_scipy_and_its_gradient(rng):
+    """medial.sample_field: trilinear samples of the zero-padded field equal scipy's order-1
+    map_coordinates (mode grid-constant) inside, across the borders and outside an odd-sized grid; the
+    gradient equals float64 central differences away from cell faces; a gradient with two axes swapped fails."""
+    from scipy import ndimage
+
+    from warpfit.medial import sample_field
+
+    field = rng.normal(size=(5, 7, 9))
+    pts = rng.uniform(-1.5, 10.5, (400, 3))  # x, y, z voxel; some beyond every face
+    pts[:3] = [[0.0, 0.0, 0.0], [8.0, 6.0, 4.0], [8.5, 6.5, 4.5]]  # corners, half a voxel outside
+    ref = ndimage.map_coordinates(field, pts[:, ::-1].T, order=1, mode="grid-constant", cval=0.0)
+    assert np.abs(sample_field(field, pts) - ref).max() < 1e-12
+    val, g = sample_field(field, pts, grad=True)
+    assert np.abs(val - ref).max() < 1e-12
+    inner = rng.uniform(0.0, 8.0, (200, 3))
+    inner = np.floor(inner) + rng.uniform(0.05, 0.95, inner.shape)  # off the kinks of the interpolant
+    _, g = sample_field(field, inner, grad=True)
+    h = 1e-6
+    num = np.stack([(sample_field(field, inner + h * e) - sample_field(field, inner - h * e)) / (2 * h)
+                    for e in np.eye(3)], axis=1)
+    scale = np.abs(num).max()
+    assert np.abs(g - num).max() / scale < 1e-6
+    assert np.abs(g[:, [1, 0, 2]] - num).max() / scale > 1e-2  # negative control
+
+
+def test_arm_coverage_drops_only_a_constant(rng):
+    """embedding._arm_coverage leaves out medial spheres that no arm configuration can change: its cost
+    differs from the brute-force sum over all spheres by one constant, so the chosen configuration is the
+    same; a negative control (spheres dropped by a wrong rule) changes more than a constant."""
+    from warpfit.embedding import _arm_coverage, _seg_dist
+
+    centres = rng.uniform(0.0, 60.0, (300, 3))
+    radii = rng.uniform(0.5, 4.0, 300)
+    d_rest = rng.uniform(0.0, 30.0, 300)
+    sh = np.array([30.0, 30.0, 40.0])
+    lengths = np.array([9.0, 8.0, 3.0])
+    C = 50
+    pts = np.empty((C, 4, 3))
+    pts[:, 0] = sh
+    for k in range(3):
+        d = rng.normal(size=(C, 3))
+        pts[:, k + 1] = pts[:, k] + lengths[k] * d / np.linalg.norm(d, axis=1, keepdims=True)
+    margin = 1.0
+
+    def brute(keep):
+        seg = _seg_dist(centres[keep], pts[:, :-1].reshape(-1, 3), pts[:, 1:].reshape(-1, 3)).reshape(-1, C, 3)
+        d = np.minimum(d_rest[keep, None], seg.min(2))
+        r = radii[keep, None]
+        return (r * np.maximum(0.0, d - r - margin) ** 2).sum(0)
+
+    full = brute(np.ones(300, bool))
+    got = _arm_coverage(pts, centres, radii, d_rest, margin)
+    diff = full - got
+    assert np.ptp(diff) < 1e-9 * max(1.0, np.abs(full).max())
+    assert np.ptp(full) > 1.0  # the configurations differ
+    assert int(np.argmin(got)) == int(np.argmin(full))
+    # negative control: dropping the spheres the rest leaves unexplained changes the ranking's differences
+    wrong = brute(d_rest - radii - margin <= 0)
+    assert np.ptp(full - wrong) > 1e-3
+
+
 def test_medial_spheres_of_a_ball():
     z, y, x = np.mgrid[:31, :31, :31]
     ball = (x - 15) ** 2 + (y - 15) ** 2 + (z - 15) ** 2 <= 10 ** 2

@@ -270,6 +270,13 @@ def refine_objective(x0, log_scale, template: Template, dist, vs, fixed_arms=Fal
     w_c, w_in, w_tip = 0.5, 2.0, 1.0
     tip_sigma = 0.03 / vs
     mid_sigma = 0.04 / vs
+    # bone -> point incidence (n_points, n_bones): gradients scattered onto the bones' ends by one product each
+    # (np.add.at on a few dozen rows is dominated by its per-call cost)
+    to_child = np.zeros((len(NAMES), len(pa)))
+    to_child[ch, np.arange(len(pa))] = 1.0
+    to_parent = np.zeros_like(to_child)
+    to_parent[pa, np.arange(len(pa))] = 1.0
+    to_bone = to_child - to_parent
 
     def fun(v):
         x = v[:-1].reshape(-1, 3)
@@ -287,8 +294,7 @@ def refine_objective(x0, log_scale, template: Template, dist, vs, fixed_arms=Fal
         gsym = 2 * rs / (0.02 / vs)
         gb[pair_idx[:, 0]] += gsym[:, None] * u[pair_idx[:, 0]]
         gb[pair_idx[:, 1]] -= gsym[:, None] * u[pair_idx[:, 1]]
-        np.add.at(gx, ch, gb)
-        np.add.at(gx, pa, -gb)
+        gx += to_bone @ gb
         # centredness
         # one trilinear gather: the centred joints, then 4 samples along every bone
         nc = int(centred.sum())
@@ -297,13 +303,10 @@ def refine_objective(x0, log_scale, template: Template, dist, vs, fixed_arms=Fal
         e -= w_c * float(dv_all[:nc].sum())
         gx[centred] -= w_c * gd_all[:nc]
         nb = len(pa)
-        for k, t in enumerate(ts):
-            sl = slice(nc + k * nb, nc + (k + 1) * nb)
-            short = np.maximum(0.0, 1.5 - dv_all[sl])
-            e += w_in * float((short ** 2).sum())
-            gp = gd_all[sl] * (-2 * w_in * short)[:, None]
-            np.add.at(gx, pa, (1 - t) * gp)
-            np.add.at(gx, ch, t * gp)
+        short = np.maximum(0.0, 1.5 - dv_all[nc:]).reshape(len(ts), nb)
+        e += w_in * float((short ** 2).sum())
+        gp = gd_all[nc:].reshape(len(ts), nb, 3) * (-2 * w_in * short)[..., None]
+        gx += to_parent @ np.einsum("k,kbi->bi", 1 - ts, gp) + to_child @ np.einsum("k,kbi->bi", ts, gp)
         # the shoulders' (hips') midpoint near the thorax (pelvis)
         for il, ir, ic in midpoints:
             rm = (0.5 * (x[il] + x[ir]) - x[ic]) / mid_sigma
@@ -343,10 +346,35 @@ def refine_objective(x0, log_scale, template: Template, dist, vs, fixed_arms=Fal
 
 
 def _seg_dist(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distances (N, S) from points p (N, 3) to segments a -> b (S, 3)."""
-    ab = b - a
-    t = np.clip(np.einsum("nsk,sk->ns", p[:, None, :] - a[None], ab) / np.maximum((ab * ab).sum(1), 1e-9), 0, 1)
-    return np.linalg.norm(p[:, None, :] - (a[None] + t[..., None] * ab[None]), axis=2)
+    """Distances (N, S) from points p (N, 3) to segments a -> b (S, 3).
+
+    |p - a - t ab|^2 = |p - a|^2 - 2 t (p - a).ab + t^2 |ab|^2 with t the clamped projection: two (N, 3) x (3, S)
+    products and (N, S) temporaries instead of (N, S, 3) ones (the arm search takes ~2000 segments)."""
+    p = np.asarray(p, dtype=np.float64)
+    a = np.asarray(a, dtype=np.float64)
+    ab = np.asarray(b, dtype=np.float64) - a
+    ab2 = (ab * ab).sum(1)
+    pa_ab = p @ ab.T - (a * ab).sum(1)  # (p - a) . ab
+    pa2 = (p * p).sum(1)[:, None] - 2.0 * (p @ a.T) + (a * a).sum(1)  # |p - a|^2
+    t = np.clip(pa_ab / np.maximum(ab2, 1e-9), 0.0, 1.0)
+    return np.sqrt(np.maximum(pa2 - t * (2.0 * pa_ab - t * ab2), 0.0))
+
+
+def _arm_coverage(pts: np.ndarray, centres: np.ndarray, radii: np.ndarray, d_rest: np.ndarray, margin: float):
+    """Coverage cost of each arm configuration, up to one constant shared by all: sum over medial spheres of
+    r * max(0, min(d_rest, d_arm) - r - margin)^2. pts: (C, 4, 3) shoulder, elbow, wrist, hand of every
+    configuration (one shoulder); centres (M, 3), radii (M,), d_rest (M,) the distance to the rest of the body.
+
+    Only spheres the rest leaves unexplained and some arm can reach tell configurations apart: the others
+    contribute the same to every one (0, or their distance to the rest, as no point of an arm lies further from
+    the shoulder than the arm is long), so they are left out."""
+    reach = float(np.linalg.norm(pts[0, 1:] - pts[0, :-1], axis=1).sum())
+    open_ = (d_rest - radii - margin > 0) & (np.linalg.norm(centres - pts[0, 0], axis=1) - reach < d_rest)
+    c_open, r_open = centres[open_], radii[open_, None]
+    C = len(pts)
+    seg = _seg_dist(c_open, pts[:, :-1].reshape(-1, 3), pts[:, 1:].reshape(-1, 3)).reshape(len(c_open), C, 3)
+    d = np.minimum(d_rest[open_, None], seg.min(2))  # (M', C)
+    return (r_open * np.maximum(0.0, d - r_open - margin) ** 2).sum(0)
 
 
 _ARM = {side: [IDX[f"{side}_{n}"] for n in ("shoulder", "elbow", "wrist", "hand")] for side in ("left", "right")}
@@ -416,12 +444,10 @@ def search_arms(x, template: Template, scale: float, dist, centres, radii, vs, s
         C = len(pts)
         samples = (pts[:, :-1, None, :] + ts[None, None, :, None] * (pts[:, 1:, None, :] - pts[:, :-1, None, :]))
         out = np.maximum(0.0, 1.0 - sample_field(dist, samples.reshape(-1, 3))).reshape(C, -1)
-        seg = _seg_dist(centres, pts[:, :-1].reshape(-1, 3), pts[:, 1:].reshape(-1, 3)).reshape(len(centres), C, 3)
-        d = np.minimum(d_rest[:, None], seg.min(2))  # (M, C)
-        cov = (radii[:, None] * np.maximum(0.0, d - radii[:, None] - margin) ** 2).sum(0) / norm * 10.0
+        cov = _arm_coverage(pts, centres, radii, d_rest, margin) / norm * 10.0
         best = int(np.argmin(cov + 0.5 * (out ** 2).sum(1)))
         x[_ARM[side]] = pts[best]
-        d_arm[side] = seg[:, best].min(1)
+        d_arm[side] = _seg_dist(centres, pts[best, :-1], pts[best, 1:]).min(1)
     return x
 
 

@@ -32,22 +32,27 @@ def sample_field(field: np.ndarray, pts: np.ndarray, grad: bool = False):
     (Gathers the 8 corners directly: ``ndimage.map_coordinates`` copies the whole field to float64 per call.)
     """
     nz, ny, nx = field.shape
-    p = np.asarray(pts, dtype=np.float64)
+    p = np.asarray(pts, dtype=np.float64).reshape(-1, 3)
     i0 = np.floor(p).astype(np.int64)
     f = p - i0
     idx = i0[:, None, :] + _CORNERS[None]  # (N, 8, 3) x, y, z
     ok = np.all((idx >= 0) & (idx < np.array([nx, ny, nz])), axis=2)
     flat = np.where(ok, (idx[..., 2] * ny + idx[..., 1]) * nx + idx[..., 0], 0)
-    v = np.where(ok, field.ravel()[flat], 0.0)  # (N, 8)
-    w1 = np.where(_CORNERS[None], f[:, None, :], 1.0 - f[:, None, :])  # (N, 8, 3) per-axis weights
-    val = (v * w1.prod(axis=2)).sum(1)
+    V = np.where(ok, field.ravel()[flat], 0.0).reshape(-1, 2, 2, 2)  # [n, dx, dy, dz]
+    fx, fy, fz = f[:, 0, None], f[:, 1, None], f[:, 2, None]
+    # one axis at a time (z, then y, then x): the interpolant and its slopes without (N, 8, 3) weights
+    a = V[..., 0] + fz[..., None] * (V[..., 1] - V[..., 0])  # (N, dx, dy), along z
+    b = a[..., 0] + fy * (a[..., 1] - a[..., 0])  # (N, dx), along y
+    val = b[:, 0] + fx[:, 0] * (b[:, 1] - b[:, 0])
     if not grad:
         return val
-    sgn = np.where(_CORNERS, 1.0, -1.0)  # d weight / d f per axis
+    dz = V[..., 1] - V[..., 0]  # (N, dx, dy)
+    dz = dz[..., 0] + fy * (dz[..., 1] - dz[..., 0])
+    dy = a[..., 1] - a[..., 0]  # (N, dx)
     g = np.empty((len(p), 3))
-    for k in range(3):
-        others = [j for j in range(3) if j != k]
-        g[:, k] = (v * sgn[None, :, k] * w1[:, :, others[0]] * w1[:, :, others[1]]).sum(1)
+    g[:, 0] = b[:, 1] - b[:, 0]
+    g[:, 1] = dy[:, 0] + fx[:, 0] * (dy[:, 1] - dy[:, 0])
+    g[:, 2] = dz[:, 0] + fx[:, 0] * (dz[:, 1] - dz[:, 0])
     return val, g
 
 
