@@ -3,6 +3,7 @@
 # (gpu_profile_pba.sh, no ncu), make the fastest exact one the default in this copy (adopt_pba_variant.py; the
 # edit comes back as adopt.diff), then the CUDA distance tests and `python -m bench --only distance` on it.
 # Here afterwards: python3 bench/adopt_pba_variant.py <files_at>/pba_probe.json makes the same edit.
+# FRAME_S > 0 also times a whole frame and the tracked walk (python -m bench --only frame) on the winner.
 set -uo pipefail
 source "$(dirname "$0")/gpu_env.sh"
 quiet() { grep -v '^Module \|^Warp '; }
@@ -14,3 +15,7 @@ echo "== tests"; WARPFIT_TEST_DEVICES=cuda timeout "${TESTS_S:-150}" python3 -m 
   tests/test_distance.py > "$OUT/tests_distance_cuda.log" 2>&1; tail -n 4 "$OUT/tests_distance_cuda.log"
 echo "== bench"; timeout "${BENCH_S:-100}" python3 -m bench --device cuda --only distance --json "$OUT/bench_distance.json" \
   2>&1 | quiet > "$OUT/bench_distance.log"; tail -n 16 "$OUT/bench_distance.log"
+if [ "${FRAME_S:-0}" -gt 0 ]; then
+  echo "== frame"; timeout "$FRAME_S" python3 -m bench --device cuda --only frame --json "$OUT/bench_frame.json" \
+    2>&1 | quiet > "$OUT/bench_frame.log"; tail -n 14 "$OUT/bench_frame.log"
+fi
