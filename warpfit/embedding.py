@@ -76,7 +76,8 @@ def label_costs(D: np.ndarray, heights: np.ndarray, branches: np.ndarray, templa
     sq = np.where(unused, branches[None] ** 2, 0.0).sum(1)
     cost += 7.0 * sq / (0.3 * stature * np.exp(ls)) ** 2
     order = np.argsort(cost, kind="stable")
-    return [(float(cost[i]), float(ls[i]), tuple(int(k) for k in labs[i])) for i in order]
+    # all of them (callers look further down the list); tolist() converts in one call per array
+    return [(c, s, tuple(lab)) for c, s, lab in zip(cost[order].tolist(), ls[order].tolist(), labs[order].tolist())]
 
 
 def label_costs_no_hands(D: np.ndarray, heights: np.ndarray, branches: np.ndarray, template: Template,
