@@ -364,7 +364,8 @@ def _seg_dist(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def _arm_coverage(pts: np.ndarray, centres: np.ndarray, radii: np.ndarray, d_rest: np.ndarray, margin: float):
     """Coverage cost of each arm configuration, up to one constant shared by all: sum over medial spheres of
     r * max(0, min(d_rest, d_arm) - r - margin)^2. pts: (C, 4, 3) shoulder, elbow, wrist, hand of every
-    configuration (one shoulder); centres (M, 3), radii (M,), d_rest (M,) the distance to the rest of the body.
+    configuration, voxels (all with the same shoulder and bone lengths, as :func:`search_arms` makes them);
+    centres (M, 3), radii (M,), d_rest (M,) the distance to the rest of the body.
 
     Only spheres the rest leaves unexplained and some arm can reach tell configurations apart: the others
     contribute the same to every one (0, or their distance to the rest, as no point of an arm lies further from
