@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # ON the GPU machine, call 2 of the warp carry (../shared/gpu/README.md): time the pba variants
 # (gpu_profile_pba.sh, no ncu), make the fastest exact one the default in this copy (adopt_pba_variant.py; the
-# edit comes back as adopt.diff), then `python -m bench --only distance` and the CUDA distance tests on it (VARIANTS: the probe's list).
+# edit comes back as adopt.diff), then `python -m bench --only distance` and the CUDA distance tests on it.
+# VARIANTS (gpu_profile_pba.sh) narrows the probe's variant list.
 # Here afterwards: python3 bench/adopt_pba_variant.py <files_at>/pba_probe.json makes the same edit.
 # FRAME_S > 0 also times a whole frame and the tracked walk (python -m bench --only frame) on the winner.
 set -uo pipefail

@@ -2,6 +2,9 @@
 of one busy kernel one after the other and then from T threads (median of --repeats), on the CPU device. If
 the threaded time is near one launch's, per-camera launches in a thread pool would use more cores (Warp runs a
 CPU kernel on one thread). The module is loaded before any thread starts (loading is not meant to race).
+Caution: the probe's kernel uses no tiles. On x86-64 Warp keeps the CPU's shared-tile storage pointer in a
+static (warp/native/tile.h, 1.20.1), so tile kernels (the tiles/pba distance kernels, the fused skinning
+adjoint) must not be launched from several threads at once.
 
     python bench/probe_cpu_threads.py --threads 2 --json out.json
 """

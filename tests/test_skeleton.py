@@ -248,7 +248,7 @@ def _seg_dist_reference(p, a, b):
     out = np.empty((len(p), len(a)))
     for j in range(len(a)):
         ab = b[j] - a[j]
-        t = np.clip(((p - a[j]) @ ab) / max(float(ab @ ab), 1e-300), 0.0, 1.0) if ab @ ab > 0 else np.zeros(len(p))
+        t = np.clip(((p - a[j]) @ ab) / float(ab @ ab), 0.0, 1.0) if ab @ ab > 0 else np.zeros(len(p))
         out[:, j] = np.linalg.norm(p - (a[j] + t[:, None] * ab), axis=1)
         samples = a[j] + np.linspace(0.0, 1.0, 2001)[:, None] * ab
         coarse = np.linalg.norm(p[:, None] - samples[None], axis=2).min(1)

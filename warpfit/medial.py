@@ -41,12 +41,12 @@ def sample_field(field: np.ndarray, pts: np.ndarray, grad: bool = False):
     V = np.where(ok, field.ravel()[flat], 0.0).reshape(-1, 2, 2, 2)  # [n, dx, dy, dz]
     fx, fy, fz = f[:, 0, None], f[:, 1, None], f[:, 2, None]
     # one axis at a time (z, then y, then x): the interpolant and its slopes without (N, 8, 3) weights
-    a = V[..., 0] + fz[..., None] * (V[..., 1] - V[..., 0])  # (N, dx, dy), along z
+    dz = V[..., 1] - V[..., 0]  # (N, dx, dy): the slope along z
+    a = V[..., 0] + fz[..., None] * dz  # (N, dx, dy), along z
     b = a[..., 0] + fy * (a[..., 1] - a[..., 0])  # (N, dx), along y
     val = b[:, 0] + fx[:, 0] * (b[:, 1] - b[:, 0])
     if not grad:
         return val
-    dz = V[..., 1] - V[..., 0]  # (N, dx, dy)
     dz = dz[..., 0] + fy * (dz[..., 1] - dz[..., 0])
     dy = a[..., 1] - a[..., 0]  # (N, dx)
     g = np.empty((len(p), 3))
