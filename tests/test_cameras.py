@@ -151,10 +151,15 @@ def test_invalid_json(tmp_path):
         load_cameras(tmp_path)
 
 
+@pytest.mark.parametrize("null", [False, True], ids=["absent", "null"])
 @pytest.mark.parametrize("key", ["K", "R", "t"])
-def test_missing_matrix(tmp_path, rng, key):
+def test_missing_matrix(tmp_path, rng, key, null):
+    """An absent or null K, R or t is one CalibrationError (a null t once reached a KeyError; hypothesis found it)."""
     doc, _ = base_doc(rng)
-    del doc["cameras"]["cam01"][key]
+    if null:
+        doc["cameras"]["cam01"][key] = None
+    else:
+        del doc["cameras"]["cam01"][key]
     with pytest.raises(CalibrationError, match=rf"cameras.json: camera 'cam01': missing {key}"):
         load_cameras(write_json(tmp_path / "cameras.json", doc))
 

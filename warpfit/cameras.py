@@ -279,7 +279,7 @@ def _read_cameras_json(p, image_size):
         where = f"{fname}: camera '{name}'"
         if not isinstance(c, dict):
             raise CalibrationError(f"{where}: expected an object with K, R, t but got {type(c).__name__}")
-        missing = [k for k in ("K", "R", "t") if k not in c]
+        missing = [k for k in ("K", "R", "t") if c.get(k) is None]  # absent or null: only dist may be null
         if missing:
             raise CalibrationError(f"{where}: missing {', '.join(missing)} (each camera needs K, R, t; see FORMATS.md)")
         arrays = {}
