@@ -1,14 +1,15 @@
 """Accuracy of ``warpfit.fit`` on fresh synthetic captures against their ground truth (issue 7's acceptance).
 
-Seeds 1001-1005 by default (tuning seeds since session 2; the session-2 acceptance ran once on 2001-2005), three conditions: 8 cameras clean, 8 cameras with realistic mask
-noise, 4 cameras clean; one frame each at 1004 x 1004. Per seed and condition: symmetric surface distance
+Seeds 1001-1005 by default (tuning seeds since session 2; the session-2 acceptance ran once on 2001-2005), three
+conditions by default: 8 cameras clean, 8 cameras with realistic mask noise, 4 cameras clean (and on request
+``walk8``: the first frame of a synthetic walk, 8 cameras clean); one frame each at 1004 x 1004. Per seed and condition: symmetric surface distance
 fitted vs ground truth (mean and 95th percentile, exact point-to-triangle over 20000 samples per surface),
 mean IoU of the fitted silhouettes with the *observed* masks, mean canonical joint error, time per frame
 (the pipeline's stages, without this evaluation), and the bare visual hull's surface distance for
 comparison. Then the mean per condition against the targets.
 
-``python bench/accuracy.py [--device cuda] [--seeds 1001-1005] [--conditions clean8,noisy8,clean4]
-[--size 1004] [--json OUT] [--quick]``  (quick: 2 seeds, 320 px)
+``python bench/accuracy.py [--device cuda] [--seeds 1001-1005] [--conditions clean8,noisy8,clean4,walk8]
+[--size 1004] [--json OUT] [--quick] [--options JSON]``  (quick: 2 seeds, 320 px)
 """
 
 from __future__ import annotations
@@ -24,16 +25,21 @@ import numpy as np
 if __package__ in (None, ""):
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-CONDITIONS = {  # name: (cameras, noise)
-    "clean8": (8, "none"),
-    "noisy8": (8, "realistic"),
-    "clean4": (4, "none"),
+CONDITIONS = {  # name: (cameras, noise, motion)
+    "clean8": (8, "none", "static"),
+    "noisy8": (8, "realistic", "static"),
+    "clean4": (4, "none", "static"),
+    # the first frame of a synthetic walk (a gait pose, arms swinging): where the trunk and hips traded off
+    # before the fitter's rest prior (session 8)
+    "walk8": (8, "none", "walk"),
 }
+DEFAULT_CONDITIONS = ("clean8", "noisy8", "clean4")
 # targets of issue 7 (mm, IoU, seconds)
 TARGETS = {
     "clean8": {"surface_mean_mm": 4.0, "surface_p95_mm": 12.0, "mean_iou": 0.98},
     "noisy8": {"surface_mean_mm": 7.0},
     "clean4": {"surface_mean_mm": 8.0},
+    "walk8": {"surface_mean_mm": 4.0, "surface_p95_mm": 12.0, "mean_iou": 0.98},  # as clean8
 }
 FRAME_SECONDS_TARGET = 60.0  # one 8 x 1004 frame on the 2-core CPU
 
@@ -43,8 +49,8 @@ def evaluate(seed: int, condition: str, size: int, device=None, **options) -> di
     import warpfit
     from warpfit.synth import make_capture
 
-    cams, noise = CONDITIONS[condition]
-    cap = make_capture(seed=seed, cameras=cams, size=size, frames=1, noise=noise, device=device)
+    cams, noise, motion = CONDITIONS[condition]
+    cap = make_capture(seed=seed, cameras=cams, size=size, frames=1, noise=noise, motion=motion, device=device)
     t0 = time.perf_counter()
     try:
         r = warpfit.fit(cap, device=device, progress=False, **options)[0]
@@ -137,11 +143,21 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="bench/accuracy.py", description=__doc__.splitlines()[0])
     p.add_argument("--device", default=None)
     p.add_argument("--seeds", default="1001-1005")
-    p.add_argument("--conditions", default=",".join(CONDITIONS))
+    p.add_argument("--conditions", default=",".join(DEFAULT_CONDITIONS),
+                   help=f"comma-separated, from {', '.join(CONDITIONS)} (default: %(default)s)")
     p.add_argument("--size", type=int, default=1004)
     p.add_argument("--quick", action="store_true", help="2 seeds at 320 px (a smoke run; targets not meaningful)")
     p.add_argument("--json", default=None)
+    p.add_argument("--options", default=None, metavar="JSON",
+                   help='keyword arguments of warpfit.fit, e.g. \'{"fit_options": {"rest_prior": 0}}\' (an A/B run '
+                        'of one option from the same code)')
     a = p.parse_args(argv)
+    try:
+        options = json.loads(a.options) if a.options else {}
+    except json.JSONDecodeError as exc:
+        p.error(f"--options is not JSON ({exc})")
+    if not isinstance(options, dict):
+        p.error("--options must be a JSON object")
     seeds = _seeds(a.seeds)
     size = a.size
     if a.quick:
@@ -153,7 +169,7 @@ def main(argv=None) -> int:
     rows = []
     for cond in conds:
         for seed in seeds:
-            r = evaluate(seed, cond, size, a.device)
+            r = evaluate(seed, cond, size, a.device, **options)
             rows.append(r)
             print_rows([r] if len(rows) > 1 else [r], file=sys.stderr)
             sys.stderr.flush()
@@ -163,7 +179,8 @@ def main(argv=None) -> int:
     if a.json:
         from bench import _common
 
-        doc = {"metadata": _common.metadata(a.device or "cpu"), "rows": rows, "summary": summary}
+        doc = {"metadata": {**_common.metadata(a.device or "cpu"), "options": options}, "rows": rows,
+               "summary": summary}
         with open(a.json + ".tmp", "w") as f:
             json.dump(doc, f, indent=1, default=float)
         os.replace(a.json + ".tmp", a.json)

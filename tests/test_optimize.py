@@ -5,7 +5,7 @@ import pytest
 
 from warpfit.cameras import look_at
 from warpfit.errors import InputError, ShapeError
-from warpfit.optimize import downsample_masks, fit_frame
+from warpfit.optimize import REST_PRIOR_JOINTS, downsample_masks, fit_frame, pose_priors, rest_weights
 
 
 @pytest.fixture(scope="module")
@@ -137,6 +137,72 @@ def test_fit_frame_rejects_bad_arguments(model):
         fit_frame(model, cams, masks, optimize="everything", device="cpu")
     with pytest.raises(ShapeError):
         fit_frame(model, cams, masks, shape=np.zeros(3), device="cpu")
+    for bad in (-1e-3, float("nan"), "strong", {4: -1.0}, {"coarse": 1e-2}):
+        with pytest.raises(InputError, match="rest_prior"):
+            fit_frame(model, cams, masks, rest_prior=bad, device="cpu")
+
+
+def _central_differences(f, x, h=1e-6):
+    g = np.zeros_like(x)
+    for i in np.ndindex(x.shape):
+        e = np.zeros_like(x)
+        e[i] = h
+        g[i] = (f(x + e) - f(x - e)) / (2 * h)
+    return g
+
+
+def test_pose_priors_gradient_matches_central_differences(rng):
+    """pose_priors' gradient against float64 central differences; a wrong factor on the rest term fails."""
+    J = 22
+    pose, pose0 = rng.normal(0, 0.4, (J, 3)), rng.normal(0, 0.4, (J, 3))
+    rest_w = np.where(rng.random(J) < 0.5, 1e-2, 0.0)
+    f0, g = pose_priors(pose, pose0, 1e-4, rest_w)
+    ref = np.sum(1e-4 * (pose - pose0) ** 2) + np.sum(rest_w[:, None] * pose ** 2)
+    assert f0 == pytest.approx(ref, rel=1e-12)
+    fd = _central_differences(lambda x: pose_priors(x, pose0, 1e-4, rest_w)[0], pose)
+    np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-10)
+    # negative control: the rest term's gradient without its factor 2 is caught by the same check
+    wrong = g - rest_w[:, None] * pose
+    assert not np.allclose(wrong, fd, rtol=1e-6, atol=1e-10)
+    # no rest weights: the start prior alone
+    f1, g1 = pose_priors(pose, pose0, 1e-4, None)
+    assert f1 == pytest.approx(np.sum(1e-4 * (pose - pose0) ** 2))
+    np.testing.assert_allclose(g1, 2e-4 * (pose - pose0))
+
+
+def test_rest_weights_by_level(model):
+    """A plain weight acts at the coarsest level only, {factor: weight} where named; only REST_PRIOR_JOINTS."""
+    names = list(model.joint_names)
+    mask = np.array([n in REST_PRIOR_JOINTS for n in names])
+    assert mask.sum() == len(REST_PRIOR_JOINTS) and not mask[model.joint_index("pelvis")]
+    np.testing.assert_array_equal(rest_weights(names, 0.5, 4, 4), 0.5 * mask)
+    assert rest_weights(names, 0.5, 2, 4) is None and rest_weights(names, 0.5, 1, 4) is None
+    assert rest_weights(names, 0.0, 4, 4) is None
+    by_level = {4: 0.5, 2: 0.1}
+    np.testing.assert_array_equal(rest_weights(names, by_level, 2, 4), 0.1 * mask)
+    assert rest_weights(names, by_level, 1, 4) is None
+
+
+def test_rest_prior_pulls_only_its_joints_towards_rest(model):
+    """A pose fit from a start with bent spine, collars and shoulders towards a truth with the same bends: with
+    rest_prior 0 the spine and collars keep their bend, with a strong one they come back towards rest while the
+    shoulders (not in REST_PRIOR_JOINTS) still follow the silhouettes."""
+    from warpfit.ops import rasterize_masks
+
+    cams = _cameras(4, 96)
+    shape, pose, trans = _truth(model)
+    bent = [model.joint_index(n) for n in ("spine1", "spine2", "left_collar", "right_collar")]
+    pose[bent] += [0.15, 0.0, 0.1]
+    masks = rasterize_masks(model.forward(shape, pose, trans).vertices, model.faces, cams)
+    kw = dict(shape=shape, pose=pose, translation=trans, optimize="pose", pyramid=(1,), max_iter=15, device="cpu")
+    free = fit_frame(model, cams, masks, rest_prior=0.0, **kw)
+    held = fit_frame(model, cams, masks, rest_prior=10.0, **kw)
+    norm = lambda p, js: float(np.linalg.norm(p[js]))  # noqa: E731
+    assert norm(free.pose, bent) > 0.8 * norm(pose, bent)
+    assert norm(held.pose, bent) < 0.6 * norm(pose, bent)
+    shoulders = [model.joint_index(n) for n in ("left_shoulder", "right_shoulder")]
+    assert all(n not in REST_PRIOR_JOINTS for n in ("left_shoulder", "right_shoulder", "pelvis"))
+    assert norm(held.pose, shoulders) > 0.7 * norm(pose, shoulders)
 
 
 def test_graph_replay_matches_plain_launches(model, device):

@@ -10,6 +10,7 @@ Default schedule: every stage at the coarsest level, then only the last stage at
 iterations run at the cheapest level). The cost minimised is
 
     f = E_smooth (warpfit.objective) + shape_prior * |shape|^2 + pose_prior * |pose - pose_init|^2
+        + rest_prior * sum_{j in REST_PRIOR_JOINTS} |pose_j|^2        (at the coarsest level only)
 
 (divided by its value at the stage's start when ``normalize``: L-BFGS-B's ftol test is then relative)
 
@@ -30,7 +31,8 @@ import numpy as np
 from .checks import check_mask_batch
 from .errors import InputError, ShapeError
 
-__all__ = ["fit_frame", "FitResult", "StageRecord", "downsample_masks", "ModelObjective", "STAGES"]
+__all__ = ["fit_frame", "FitResult", "StageRecord", "downsample_masks", "ModelObjective", "STAGES",
+           "REST_PRIOR_JOINTS", "pose_priors", "rest_weights"]
 
 STAGES = {"shape": ("shape",), "pose": ("pose", "translation"), "pose_shape": ("shape", "pose", "translation")}
 _OPTIMIZE_ALIASES = {"shape": ("shape",), "pose": ("pose",), "both": ("pose_shape",), "pose_shape": ("pose_shape",)}
@@ -38,6 +40,17 @@ DEFAULT_MAX_ITER = {4: 150, 2: 60, 1: 30}
 SHAPE_STAGE_MAX_ITER = 50  # the shape-only stage (pose held, often still wrong) gains little beyond this
 # variable scaling for L-BFGS-B: one unit of x is about this much of each block
 _SCALE = {"shape": 1.0, "pose": 0.1, "translation": 0.05}
+# joints pulled towards their rest rotation by ``rest_prior`` at the coarsest pyramid level: the spine, neck,
+# head, collars, wrists and feet, which the silhouettes constrain least. Without it the trunk trades off against
+# the hips at the coarse level (pelvis and spine1 turn against each other, the thighs follow) and the fit ends
+# in a basin with the hips 3-5 cm off and Eq. 5 ten times the truth's (8 x 1004 walk frames, seeds 6 and 7:
+# spine1 25 deg where the truth has 1). Held at every level it biased real bends (a 45 deg forward lean fitted
+# at 14-19 deg, surface error 0.8-1.3 -> 2.6-2.8 mm), so the finer levels let go (lean fitted at 27-35 deg,
+# 1.0-1.4 mm). Session 8, 2-core CPU, 8 x 1004 (bench/results/accuracy_cpu_*_s8*.json), mean surface error
+# without -> with: walk frames (seeds 1-9) 1.98 -> 1.24 mm; seeds 2001-2005 clean 1.42 -> 1.31, noisy
+# 2.37 -> 2.25, 4 cameras 2.68 -> 2.35; seeds 1001-1005 clean 1.46 -> 1.20.
+REST_PRIOR_JOINTS = ("spine1", "spine2", "spine3", "neck", "head", "left_collar", "right_collar", "left_wrist",
+                     "right_wrist", "left_foot", "right_foot")
 
 
 def downsample_masks(masks, factor: int) -> np.ndarray:
@@ -227,8 +240,9 @@ def _schedule(stages, pyramid):
 
 def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, translation=None, stages=None,
               optimize=None, pyramid=(4, 2, 1), schedule=None, device=None, max_iter=None,
-              shape_prior: float = 1e-5, pose_prior: float = 1e-4, shape_bound: float = 3.0,
-              pose_bound: float = 0.8, root_bound: float = np.pi, translation_bound: float = 0.5,
+              shape_prior: float = 1e-5, pose_prior: float = 1e-4, rest_prior: float = 1e-2,
+              shape_bound: float = 3.0, pose_bound: float = 0.8, root_bound: float = np.pi,
+              translation_bound: float = 0.5,
               robust: str = "huber", robust_scale: float = 4.0, samples: int = 2, restarts: int = 3,
               reselect_every: int = 0, normalize: bool = True, eval_factor: float | None = 3.0,
               step_reference: int | None = None, callback=None,
@@ -252,6 +266,10 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
     eval_factor: a stage stops after ``eval_factor * iterations`` objective evaluations (line searches that
     keep failing on the discontinuous selection would otherwise burn the time; None: no such limit).
     normalize: divide the cost by its value at each stage's start, so L-BFGS-B's ftol test is relative.
+    rest_prior: weight of the squared rotation (radians) of each joint in :data:`REST_PRIOR_JOINTS` (spine, neck,
+    head, collars, wrists, feet) at the pyramid's coarsest level (``step_reference`` when given), 0 at the finer
+    ones: the coarse stages find the basin with a stiff trunk, the fine ones let a bent spine bend; or
+    ``{factor: weight}`` (factors not named get 0); 0 turns it off.
     step_reference: the factor whose variable unit is ``_SCALE`` (default: the coarsest factor of this call;
     give the pyramid's coarsest when a fit is split over several calls, to keep the same step sizes).
     report_start: also compute the exact Eq. 5 at each stage's start (free when the previous stage ran at
@@ -266,6 +284,22 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
     m = check_mask_batch("masks", masks, allow_2d=False)
     if m.shape[0] != len(cameras):
         raise ShapeError(f"argument 'masks' expects one mask per camera ({len(cameras)}) but got {m.shape[0]}")
+    rest_by_level = None
+    if isinstance(rest_prior, dict):
+        try:
+            rest_by_level = {int(k): v for k, v in rest_prior.items()}
+        except (TypeError, ValueError):
+            raise InputError("argument 'rest_prior' expects a weight or {factor: weight} but got "
+                             f"{rest_prior!r}") from None
+    weights = [("shape_prior", shape_prior), ("pose_prior", pose_prior)]
+    weights += [("rest_prior", w) for w in (rest_by_level.values() if rest_by_level is not None else [rest_prior])]
+    for name, w in weights:
+        try:
+            ok = np.isfinite(float(w)) and float(w) >= 0.0
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise InputError(f"argument {name!r} expects a finite weight >= 0 but got {w!r}")
     if init is not None:
         try:
             shape, pose, translation = init
@@ -302,6 +336,7 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
         iters = None
     pose0 = p.copy()
     coarsest = int(step_reference) if step_reference else max(int(lv) for _, lv in plan)
+    names = list(getattr(model, "joint_names", ()))
 
     objectives = {} if objectives is None else objectives
     history = []
@@ -333,9 +368,11 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
             start = scored[chosen]
         else:
             start = mo.exact(a, p, t) if report_start else None
+        rest_w = rest_weights(names, rest_prior if rest_by_level is None else rest_by_level, level, coarsest)
         a, p, t, info = _run_stage(mo, stage, a, p, t, pose0, n_iter, shape_prior=shape_prior,
-                                   pose_prior=pose_prior, shape_bound=shape_bound, pose_bound=pose_bound,
-                                   root_bound=root_bound, translation_bound=translation_bound, restarts=restarts,
+                                   pose_prior=pose_prior, rest_w=rest_w, shape_bound=shape_bound,
+                                   pose_bound=pose_bound, root_bound=root_bound,
+                                   translation_bound=translation_bound, restarts=restarts,
                                    step=level / coarsest, reselect_every=reselect_every, normalize=normalize,
                                    max_evals=None if eval_factor is None else max(4, int(eval_factor * n_iter)))
         end = mo.exact(a, p, t)
@@ -355,8 +392,40 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
                      objectives=objectives, start=chosen)
 
 
+def rest_weights(joint_names, rest_prior, level: int, coarsest: int):
+    """Per-joint weights (J,) of the rest prior at pyramid ``level``, or None where it is off.
+
+    rest_prior: a weight (used at ``coarsest`` only) or {factor: weight} (factors not named: 0); joints in
+    :data:`REST_PRIOR_JOINTS` get it, the others 0.
+    """
+    if isinstance(rest_prior, dict):
+        w = float(rest_prior.get(int(level), 0.0))
+    else:
+        w = float(rest_prior) if int(level) == int(coarsest) else 0.0
+    if w <= 0.0 or not len(joint_names):
+        return None
+    return w * np.array([n in REST_PRIOR_JOINTS for n in joint_names], dtype=np.float64)
+
+
+def pose_priors(pose, pose0, pose_prior: float, rest_w=None):
+    """The pose terms of the fitted cost and their gradient.
+
+    pose, pose0: (J, 3) axis-angle radians (current, the call's start); rest_w: (J,) weights of |pose_j|^2
+    (``rest_prior`` on :data:`REST_PRIOR_JOINTS`, 0 elsewhere) or None.
+    Returns (pose_prior |pose - pose0|^2 + sum_j rest_w_j |pose_j|^2, gradient (J, 3)).
+    """
+    dp = pose - pose0
+    f = pose_prior * float((dp * dp).sum())
+    g = 2.0 * pose_prior * dp
+    if rest_w is not None:
+        w = np.asarray(rest_w, np.float64)[:, None]
+        f += float((w * pose * pose).sum())
+        g = g + 2.0 * w * pose
+    return f, g
+
+
 def _run_stage(mo: ModelObjective, stage, a, p, t, pose0, max_iter, *, shape_prior, pose_prior, shape_bound,
-               pose_bound, root_bound, translation_bound, restarts=3, step=1.0, reselect_every=10,
+               pose_bound, rest_w=None, root_bound, translation_bound, restarts=3, step=1.0, reselect_every=10,
                normalize=True, max_evals=None):
     """One L-BFGS-B run over the blocks of ``stage``; returns the new (shape, pose, translation, info).
 
@@ -414,9 +483,9 @@ def _run_stage(mo: ModelObjective, stage, a, p, t, pose0, max_iter, *, shape_pri
         state["last"] = e
         f = e + shape_prior * float(aa @ aa)
         ga = ga + 2.0 * shape_prior * aa
-        dp = pp - pose0
-        f += pose_prior * float((dp * dp).sum())
-        gp = gp + 2.0 * pose_prior * dp
+        fp, gpp = pose_priors(pp, pose0, pose_prior, rest_w)
+        f += fp
+        gp = gp + gpp
         if state["fscale"] is None:
             state["fscale"] = 1.0 / f if f > 1e-12 else 1.0
         grads = {"shape": ga, "pose": gp.ravel(), "translation": gt}
