@@ -75,8 +75,12 @@ DEFAULT_OPTIONS = {
     "fit_options": None,  # extra keyword arguments of optimize.fit_frame for the shape + refine stages
     "track_options": None,  # ... for the pose-only tracking stage
     "clean_masks": True,  # fill small holes, drop small blobs apart from the person (stages.clean_masks())
-    "hypotheses": 2,  # IK candidates whose pose is aligned to the silhouettes before one is kept ...
-    "hypothesis_ratio": 1.3,  # ... when its IK silhouette score is within this factor of the best one's
+    "hypotheses": 3,  # IK candidates whose pose is aligned to the silhouettes before one is kept ...
+    "hypothesis_ratio": 2.0,  # ... when its IK silhouette score is within this factor of the best one's. The IK
+    # score (the mean shape's silhouettes at 1/4 size) misranks close starts: walk seed 7 (6 frames, frame 0) went
+    # 4.98 -> 1.16 mm with its runner-up at 1.64x the best score aligned too, static seed 1004 1.92 -> 1.58 mm
+    # with its third (was 2 and 1.3; seeds 2001-2005 and walk frames 1-9 unchanged; at most two more pose-only
+    # alignments at the coarsest level, ~1-2 s of a 15 s CPU first frame)
     "hypothesis_prune": 1.1,  # ... and those within this factor of the best Eq. 5 after the pose alone are
     # also shape-fitted and refined at the coarsest level before one is kept
     "reinit_drop": 0.03,  # tracked frame whose mean IoU falls this far below the first frame's: re-initialise
