@@ -2,11 +2,12 @@
 
 Seeds 1001-1005 by default (tuning seeds since session 2; the session-2 acceptance ran once on 2001-2005), three
 conditions by default: 8 cameras clean, 8 cameras with realistic mask noise, 4 cameras clean (and on request
-``walk8``: the first frame of a synthetic walk, 8 cameras clean); one frame each at 1004 x 1004. Per seed and condition: symmetric surface distance
-fitted vs ground truth (mean and 95th percentile, exact point-to-triangle over 20000 samples per surface),
-mean IoU of the fitted silhouettes with the *observed* masks, mean canonical joint error, time per frame
-(the pipeline's stages, without this evaluation), and the bare visual hull's surface distance for
-comparison. Then the mean per condition against the targets.
+``walk8``: the first frame of a synthetic walk, 8 cameras clean); one frame each at 1004 x 1004. Per seed and
+condition: symmetric surface distance fitted vs ground truth (mean and 95th percentile, exact point-to-triangle
+over 20000 samples per surface), mean IoU of the fitted silhouettes with the *observed* masks, mean canonical
+joint error, time per frame (the pipeline's stages, without this evaluation), and the bare visual hull's surface
+distance for comparison. Then the mean per condition against the targets. ``--options`` passes keyword
+arguments to ``warpfit.fit`` (recorded in the JSON's metadata): an A/B run of one option from the same code.
 
 ``python bench/accuracy.py [--device cuda] [--seeds 1001-1005] [--conditions clean8,noisy8,clean4,walk8]
 [--size 1004] [--json OUT] [--quick] [--options JSON]``  (quick: 2 seeds, 320 px)

@@ -240,7 +240,7 @@ def _schedule(stages, pyramid):
 
 def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, translation=None, stages=None,
               optimize=None, pyramid=(4, 2, 1), schedule=None, device=None, max_iter=None,
-              shape_prior: float = 1e-5, pose_prior: float = 1e-4, rest_prior: float = 1e-2,
+              shape_prior: float = 1e-5, pose_prior: float = 1e-4, rest_prior: float | dict = 1e-2,
               shape_bound: float = 3.0, pose_bound: float = 0.8, root_bound: float = np.pi,
               translation_bound: float = 0.5,
               robust: str = "huber", robust_scale: float = 4.0, samples: int = 2, restarts: int = 3,
