@@ -184,9 +184,9 @@ def test_rest_weights_by_level(model):
 
 
 def test_rest_prior_pulls_only_its_joints_towards_rest(model):
-    """A pose fit from a start with bent spine, collars and shoulders towards a truth with the same bends: with
-    rest_prior 0 the spine and collars keep their bend, with a strong one they come back towards rest while the
-    shoulders (not in REST_PRIOR_JOINTS) still follow the silhouettes."""
+    """A pose fit started at a truth with bent spine and collars: with rest_prior 0 they keep their bend, with a
+    strong one they come back towards rest while the shoulders (not in REST_PRIOR_JOINTS) still follow the
+    silhouettes."""
     from warpfit.ops import rasterize_masks
 
     cams = _cameras(4, 96)
