@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from ref_objective import central_difference
 from warpfit.cameras import look_at
 from warpfit.errors import InputError, ShapeError
 from warpfit.optimize import REST_PRIOR_JOINTS, downsample_masks, fit_frame, pose_priors, rest_weights
@@ -142,15 +143,6 @@ def test_fit_frame_rejects_bad_arguments(model):
             fit_frame(model, cams, masks, rest_prior=bad, device="cpu")
 
 
-def _central_differences(f, x, h=1e-6):
-    g = np.zeros_like(x)
-    for i in np.ndindex(x.shape):
-        e = np.zeros_like(x)
-        e[i] = h
-        g[i] = (f(x + e) - f(x - e)) / (2 * h)
-    return g
-
-
 def test_pose_priors_gradient_matches_central_differences(rng):
     """pose_priors' gradient against float64 central differences; a wrong factor on the rest term fails."""
     J = 22
@@ -159,7 +151,7 @@ def test_pose_priors_gradient_matches_central_differences(rng):
     f0, g = pose_priors(pose, pose0, 1e-4, rest_w)
     ref = np.sum(1e-4 * (pose - pose0) ** 2) + np.sum(rest_w[:, None] * pose ** 2)
     assert f0 == pytest.approx(ref, rel=1e-12)
-    fd = _central_differences(lambda x: pose_priors(x, pose0, 1e-4, rest_w)[0], pose)
+    fd = central_difference(lambda x: pose_priors(x, pose0, 1e-4, rest_w)[0], pose, h=1e-6)
     np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-10)
     # negative control: the rest term's gradient without its factor 2 is caught by the same check
     wrong = g - rest_w[:, None] * pose

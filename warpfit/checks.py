@@ -90,6 +90,17 @@ def check_positive_int(name: str, value, maximum: int | None = None) -> int:
     return int(value)
 
 
+def check_weight(name: str, value) -> float:
+    """A finite number >= 0 (the weight of a prior term)."""
+    try:
+        w = float(value)
+    except (TypeError, ValueError):
+        w = float("nan")
+    if not (np.isfinite(w) and w >= 0.0):
+        raise InputError(f"argument '{name}' expects a finite weight >= 0 but got {value!r}")
+    return w
+
+
 FULL_MASK_FRACTION = 0.98  # a silhouette covering this much of the image is a failed segmentation, not a person
 MIN_USABLE_CAMERAS = 3  # below this a visual hull and a silhouette fit are not constrained in depth
 

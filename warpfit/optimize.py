@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .checks import check_mask_batch
+from .checks import check_mask_batch, check_weight
 from .errors import InputError, ShapeError
 
 __all__ = ["fit_frame", "FitResult", "StageRecord", "downsample_masks", "ModelObjective", "STAGES",
@@ -284,22 +284,16 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
     m = check_mask_batch("masks", masks, allow_2d=False)
     if m.shape[0] != len(cameras):
         raise ShapeError(f"argument 'masks' expects one mask per camera ({len(cameras)}) but got {m.shape[0]}")
-    rest_by_level = None
     if isinstance(rest_prior, dict):
         try:
-            rest_by_level = {int(k): v for k, v in rest_prior.items()}
+            rest_prior = {int(k): v for k, v in rest_prior.items()}
         except (TypeError, ValueError):
             raise InputError("argument 'rest_prior' expects a weight or {factor: weight} but got "
                              f"{rest_prior!r}") from None
-    weights = [("shape_prior", shape_prior), ("pose_prior", pose_prior)]
-    weights += [("rest_prior", w) for w in (rest_by_level.values() if rest_by_level is not None else [rest_prior])]
-    for name, w in weights:
-        try:
-            ok = np.isfinite(float(w)) and float(w) >= 0.0
-        except (TypeError, ValueError):
-            ok = False
-        if not ok:
-            raise InputError(f"argument {name!r} expects a finite weight >= 0 but got {w!r}")
+    check_weight("shape_prior", shape_prior)
+    check_weight("pose_prior", pose_prior)
+    for w in rest_prior.values() if isinstance(rest_prior, dict) else [rest_prior]:
+        check_weight("rest_prior", w)
     if init is not None:
         try:
             shape, pose, translation = init
@@ -368,7 +362,7 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
             start = scored[chosen]
         else:
             start = mo.exact(a, p, t) if report_start else None
-        rest_w = rest_weights(names, rest_prior if rest_by_level is None else rest_by_level, level, coarsest)
+        rest_w = rest_weights(names, rest_prior, level, coarsest)
         a, p, t, info = _run_stage(mo, stage, a, p, t, pose0, n_iter, shape_prior=shape_prior,
                                    pose_prior=pose_prior, rest_w=rest_w, shape_bound=shape_bound,
                                    pose_bound=pose_bound, root_bound=root_bound,
