@@ -73,8 +73,17 @@ def evaluate(seed: int, condition: str, size: int, device=None, **options) -> di
         "mean_iou": r.metrics["mean_iou"], "min_iou": min(r.metrics["iou"].values()), "clean_iou": clean_iou,
         "joint_mean_mm": g.get("joint_mean_mm"), "vertex_mean_mm": g.get("vertex_mean_mm"),
         "hull_surface_mean_mm": g.get("hull_surface_mean_mm"), "hull_surface_p95_mm": g.get("hull_surface_p95_mm"),
+        "eq5": _final_eq5(r.metrics["objective"]),
         "frame_s": r.metrics["total_s"], "wall_s": wall, "timings_s": r.metrics["timings_s"],
     }
+
+
+def _final_eq5(objective: dict):
+    """Eq. 5 at the end of the frame's last optimiser stage (None when the frame has none)."""
+    for stage in ("refine", "shape", "pose", "track"):
+        if (objective.get(stage) or {}).get("eq5") is not None:
+            return float(objective[stage]["eq5"])
+    return None
 
 
 def _f(v, fmt):

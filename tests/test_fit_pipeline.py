@@ -15,11 +15,14 @@ import pytest
 
 import warpfit
 import warpfit.pipeline as F
+import warpfit.skeleton as SK
 import warpfit.stages as S
 from warpfit import outputs
 from warpfit.errors import InputError
 
-FAST = {"evaluate": False, "hull_resolution": 64}  # the stand-in tests need neither gt errors nor a fine hull
+# the stand-in tests need neither gt errors nor a fine hull, and one skeleton per frame (the 4-camera capture's
+# hull would be carved again for a second one: test_skeleton_recarve_both_...)
+FAST = {"evaluate": False, "hull_resolution": 64, "skeleton_recarve": False}
 CANONICAL = {"head", "neck", "thorax", "pelvis", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow",
              "left_wrist", "right_wrist", "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle",
              "right_ankle"}
@@ -229,8 +232,84 @@ def test_predict_state_extrapolates_evenly_spaced_frames():
 
 @pytest.mark.parametrize("recarve", [False, True])
 def test_skeleton_recarve_option_passes_masks_and_cameras(standin, synth_cap, recarve):
-    warpfit.fit(synth_cap, "0", device="cpu", progress=False, skeleton_recarve=recarve, **FAST)
+    warpfit.fit(synth_cap, "0", device="cpu", progress=False, **{**FAST, "skeleton_recarve": recarve})
     assert standin["skeleton"] == [["cameras", "masks", "opts"] if recarve else []]
+
+
+def test_skeleton_recarve_both_fits_each_skeleton_and_keeps_the_better(standin, synth_cap, monkeypatch):
+    g = synth_cap.gt[0].params
+    good = (np.zeros(20), np.asarray(g["pose"]), np.asarray(g["translation"]))
+    bad = (np.zeros(20), np.asarray(g["pose"]) + 0.3, np.asarray(g["translation"]))
+    winner = {"recarved": good, "hull": bad}
+
+    def skeleton(grid, up, device, **kwargs):
+        standin["skeleton"].append(sorted(kwargs))
+        tag = "recarved" if kwargs else "hull"
+        if winner[tag] is None:
+            raise InputError(f"visual hull ({tag}): found 3 extremities")
+        return types.SimpleNamespace(joints=dict(synth_cap.gt[0].joints), tag=tag)
+
+    def ik(model, skel, masks, cameras, device, shape=None):
+        p = winner[skel.tag]
+        return p, {"candidate": 0, "candidates": 1, "scores": [0.1], "joints": None, "ranked": [(0, 0.1, p)]}
+
+    starts = []
+
+    def opt(model, masks, cameras, params, stages, extra, device):
+        starts.append((stages, np.asarray(params[1]).copy()))
+        err = 0.1 + float(np.abs(np.asarray(params[1]) - np.asarray(g["pose"])).mean())
+        if winner.get("coarse_misleads") and tuple(extra.get("pyramid", ())) == (4,):
+            err = 1.0 / err  # the coarsest level ranks the two the other way
+        rec = [types.SimpleNamespace(stage=s, level=4, smooth_start=1.0, smooth_end=err, eq5_start=1.0,
+                                     eq5_end=err, seconds=0.0) for s in stages]
+        return types.SimpleNamespace(shape=params[0], pose=params[1], translation=params[2], eq5=err,
+                                     iou=np.full(len(cameras), 0.99), history=rec)
+
+    monkeypatch.setattr(S, "stage_skeleton", skeleton)
+    monkeypatch.setattr(S, "stage_ik", ik)
+    monkeypatch.setattr(S, "stage_optimize", opt)
+    # 4 cameras, a 64-voxel hull: coarse enough to be carved again, so two skeletons, each fitted through every
+    # level; the re-carved one's fits better and is kept
+    r = warpfit.fit(synth_cap, "0:2", device="cpu", progress=False, **{**FAST, "skeleton_recarve": "both"})
+    assert standin["skeleton"] == [[], ["cameras", "masks", "opts"], []]  # the tracked frame: the hull's only
+    assert [st for st, _ in starts[:6]] == [("pose",), ("pose",), ("shape", "pose_shape"), ("shape", "pose_shape"),
+                                            ("pose_shape",), ("pose_shape",)]
+    np.testing.assert_array_equal(starts[4][1], bad[1])
+    np.testing.assert_array_equal(starts[5][1], good[1])
+    np.testing.assert_array_equal(r[0].pose, good[1])
+    a = r[0].metrics["objective"]["ik"]["assignment"]
+    assert a["skeleton"] == "recarved" and a["skeleton_eq5"]["recarved"] < a["skeleton_eq5"]["hull"]
+    assert len(r) == 2
+    # the finest level decides, not the coarsest
+    winner["coarse_misleads"] = True
+    r = warpfit.fit(synth_cap, "0", device="cpu", progress=False, **{**FAST, "skeleton_recarve": "both"})[0]
+    np.testing.assert_array_equal(r.pose, good[1])
+    winner["coarse_misleads"] = False
+    # the other way round: the hull's skeleton wins
+    starts.clear()
+    standin["skeleton"].clear()
+    winner.update(recarved=bad, hull=good)
+    r = warpfit.fit(synth_cap, "0", device="cpu", progress=False, **{**FAST, "skeleton_recarve": "both"})[0]
+    np.testing.assert_array_equal(r.pose, good[1])
+    assert r.metrics["objective"]["ik"]["assignment"]["skeleton"] == "hull"
+    # the hull's skeleton fails: the re-carved one alone
+    starts.clear()
+    standin["skeleton"].clear()
+    winner.update(recarved=good, hull=None)
+    r = warpfit.fit(synth_cap, "0", device="cpu", progress=False, **{**FAST, "skeleton_recarve": "both"})[0]
+    assert [st for st, _ in starts] == [("pose",), ("shape", "pose_shape"), ("pose_shape",)]
+    assert "skeleton" not in r.metrics["objective"]["ik"]["assignment"]
+    winner.update(recarved=None)  # both fail: the hull's error
+    with pytest.raises(InputError, match=r"\(hull\): found 3"):
+        warpfit.fit(synth_cap, "0", device="cpu", progress=False, **{**FAST, "skeleton_recarve": "both"})
+    # a hull fine enough already (tight_hull gives the grid itself, as for 8 cameras): one skeleton
+    standin["skeleton"].clear()
+    winner.update(hull=good)
+    monkeypatch.setattr(SK, "tight_hull", lambda grid, *a, **k: grid)
+    warpfit.fit(synth_cap, "0", device="cpu", progress=False, **{**FAST, "skeleton_recarve": "both"})
+    assert standin["skeleton"] == [[]]
+    with pytest.raises(InputError, match="skeleton_recarve"):
+        warpfit.fit(synth_cap, "0", device="cpu", progress=False, **{**FAST, "skeleton_recarve": "yes"})
 
 
 def test_independent_fits_each_frame_on_its_own(standin, synth_cap):

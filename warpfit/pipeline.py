@@ -69,9 +69,13 @@ DEFAULT_OPTIONS = {
     "hull_tolerance": 0,  # cameras allowed to miss a hull voxel (noisy masks: 1)
     "hull_min_views": None,  # a hull voxel must be seen by this many cameras (None: K - 1, K for K < 3), so
     # ghost volumes near a camera, outside the others' fields of view, are not kept
-    "skeleton_recarve": False,  # re-carve a hull too coarse for the limbs around the body before the skeleton
-    # (what `warpfit hull` does). Off: on seeds 2001-2005 with 4 cameras it gave better hull joints but worse fits
-    # (surface 6.76 mm mean against 2.62 mm, two starts in a wrong basin), so the fit keeps the coarse-hull skeleton
+    "skeleton_recarve": "both",  # a hull too coarse for the limbs (4 cameras: the carve's box spans the ring)
+    # is carved again around the body for a second skeleton (what `warpfit hull` does); "both": the first frame is
+    # fitted from each skeleton and the lower Eq. 5 kept; True: the re-carved one only; False: the hull's only.
+    # 4 cameras, 1004 px (session 9): seeds 1001-1005 5.30 mm mean surface error (False) / 3.22 (True) / 3.16
+    # ("both"), seeds 2001-2005 2.32 / 5.17 / 2.24; either skeleton alone ends in a wrong basin on some seed
+    # (1005: 12.5 vs 2.2 mm; 2002: 3.0 vs 15.6 mm) and the final Eq. 5 told them apart on all ten. Cost: a
+    # second skeleton, IK and fit on a 4-camera first frame (~+80 % on the CPU); 6-8 cameras are not re-carved
     "fit_options": None,  # extra keyword arguments of optimize.fit_frame for the shape + refine stages
     "track_options": None,  # ... for the pose-only tracking stage
     "clean_masks": True,  # fill small holes, drop small blobs apart from the person (stages.clean_masks())
@@ -167,6 +171,9 @@ def _check_options(options: dict) -> dict:
             opts[k] = {}
         elif not isinstance(opts[k], dict):
             raise InputError(f"fit: option '{k}' expects a dict of fit_frame keyword arguments but got {opts[k]!r}")
+    if opts["skeleton_recarve"] not in (False, True, "both"):
+        raise InputError(f"fit: option 'skeleton_recarve' expects False, True or 'both' but got "
+                         f"{opts['skeleton_recarve']!r}")
     return opts
 
 
@@ -336,30 +343,33 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
 
     def skeleton():
         try:
-            if opts["skeleton_recarve"]:
-                return stages.stage_skeleton(grid, up, device, masks=masks, cameras=cameras, opts=opts)
-            return stages.stage_skeleton(grid, up, device)
+            return stages.stage_skeletons(grid, up, device, masks, cameras, opts, first=state is None)
         except WarpfitError as exc:
             if state is None:
                 raise
             warnings.warn(f"frame {frame:06d}: hull skeleton failed ({exc}); tracking goes on without it",
                           stacklevel=3)
-            return None
+            return [None]
 
-    skel = st.run("skeleton", skeleton)
+    skels = st.run("skeleton", skeleton)
+    skel = skels[0]
     objective = {}
 
     if state is None:
-        p0, ik_info = st.run("ik", stages.stage_ik, model, skel, masks, cameras, device)
+        iks = st.run("ik", lambda: [stages.stage_ik(model, sk, masks, cameras, device) for sk in skels])
         # pose alone at the coarsest level, from the best IK candidate and from close runners-up (a left/right or
         # labelling ambiguity the IK score cannot settle); the lowest Eq. 5 goes on to the shape fit (pose held,
-        # the paper's Sec. 5) and the pose + shape refinement, coarse to fine
+        # the paper's Sec. 5) and the pose + shape refinement, coarse to fine. With two skeletons (the option
+        # skeleton_recarve="both") each one's hypotheses go through the coarsest level on their own.
         fit_opts = dict(opts["fit_options"])
         levels = tuple(fit_opts.pop("pyramid", (4, 2, 1)))
-        ranked = ik_info.get("ranked") or [(ik_info.get("candidate", 0), None, p0)]
-        best_score = ranked[0][1]
-        hyps = [ranked[0]] + [c for c in ranked[1:int(opts["hypotheses"])]
-                              if best_score is not None and c[1] <= best_score * float(opts["hypothesis_ratio"])]
+
+        def hypotheses(p0, ik_info):
+            ranked = ik_info.get("ranked") or [(ik_info.get("candidate", 0), None, p0)]
+            best_score = ranked[0][1]
+            return [ranked[0]] + [c for c in ranked[1:int(opts["hypotheses"])] if best_score is not None
+                                  and c[1] <= best_score * float(opts["hypothesis_ratio"])]
+
         shared = {}  # per-level objectives (distance fields, buffers) shared by every call on this frame
         coarse = levels[:1]
         user_iters = "max_iter" in fit_opts
@@ -372,7 +382,7 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
 
         c0 = int(levels[0])
 
-        def align():  # the pose alone of every hypothesis (coarsest level)
+        def align(hyps):  # the pose alone of every hypothesis (coarsest level)
             tried = []
             for cand, score, params0 in hyps:
                 r = stages.stage_optimize(model, masks, cameras, params0, ("pose",),
@@ -381,17 +391,15 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
             tried.sort(key=lambda x: x[0])
             return tried
 
-        tried = st.run("pose", align)
-        _, cand, res_pose = tried[0]
+        tries = st.run("pose", lambda: [align(hypotheses(*ik)) for ik in iks])
         # every hypothesis whose aligned pose explains the silhouettes about as well as the best one gets the
         # shape fit and the pose + shape refinement at the coarsest level too, and the lowest Eq. 5 after that
         # goes on: which start ends in the better minimum is only clear once the shape has moved (seed 1004:
         # Eq. 5 0.0260 vs 0.0250 after the pose alone, 0.0048 vs 0.0072 after the coarse refinement)
-        keep = [x for x in tried if x[0] <= tried[0][0] * float(opts["hypothesis_prune"])]
 
-        def shape_fits():
+        def shape_fits(tried):
             out = []
-            for e_pose, c, r in keep:
+            for e_pose, c, r in [x for x in tried if x[0] <= tried[0][0] * float(opts["hypothesis_prune"])]:
                 r2 = stages.stage_optimize(model, masks, cameras, stages.params_of(r), tuple(FIRST_FRAME_FIT),
                                            extra({("shape", c0): FIRST_FRAME_ITERS["shape"],
                                                   ("pose_shape", c0): FIRST_FRAME_ITERS["pose_shape"]},
@@ -400,7 +408,25 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
             out.sort(key=lambda x: x[0])
             return out
 
-        refined = st.run("shape", shape_fits)
+        refines = st.run("shape", lambda: [shape_fits(tried) for tried in tries])
+
+        def finish(res_coarse):  # pose + shape at the finer levels, from a coarse fit
+            if len(levels) < 2:
+                return res_coarse
+            kw = {"pyramid": levels[1:], "step_reference": c0, "report_start": False}
+            iters = {int(lv): FINE_ITERS.get(int(lv), 80) for lv in levels[1:]}
+            return stages.stage_optimize(model, masks, cameras, stages.params_of(res_coarse), ("pose_shape",),
+                                         extra(iters, **kw), device)
+
+        # with two skeletons both best starts are refined and the lower Eq. 5 at the finest level is kept: the
+        # coarsest level's Eq. 5 picked the worse one on two of ten 4-camera seeds (2005: 0.0038 vs 0.0041 at
+        # 1/4 size, 0.00037 vs 0.00028 at full size), the finest one's matched the surface error on all ten
+        finals = st.run("refine", lambda: [finish(r[0][3]) for r in refines])
+        best = int(np.argmin([float(r.eq5) for r in finals]))
+        skel, (p0, ik_info), tried, refined, res = skels[best], iks[best], tries[best], refines[best], finals[best]
+        if len(skels) > 1:  # reported with the IK assignment (metrics["objective"]["ik"]["assignment"])
+            ik_info = {**ik_info, "skeleton": "recarved" if best else "hull",
+                       "skeleton_eq5": {"hull": float(finals[0].eq5), "recarved": float(finals[1].eq5)}}
         _, cand, res_pose, res_coarse = refined[0]
         objective["ik"] = {"smooth": None, "eq5": None, "level": None}
         hist = getattr(res_pose, "history", [])
@@ -414,16 +440,6 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
             ik_info = {**ik_info, "candidate": cand, "joints": None}
         objective.update(stages.split_history(res_coarse, FIRST_FRAME_FIT)[0])
         objective["ik"]["assignment"] = {k: v for k, v in ik_info.items() if k not in ("joints", "ranked")}
-
-        def finish():  # pose + shape at the finer levels, from the chosen coarse fit
-            if len(levels) < 2:
-                return res_coarse
-            kw = {"pyramid": levels[1:], "step_reference": c0, "report_start": False}
-            iters = {int(lv): FINE_ITERS.get(int(lv), 80) for lv in levels[1:]}
-            return stages.stage_optimize(model, masks, cameras, stages.params_of(res_coarse), ("pose_shape",),
-                                         extra(iters, **kw), device)
-
-        res = st.run("refine", finish)
         if res is not res_coarse:
             objective.update(stages.split_history(res, {"pose_shape": "refine"})[0])
         params = stages.params_of(res)

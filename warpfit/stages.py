@@ -100,6 +100,34 @@ def stage_skeleton(grid, up, device, masks=None, cameras=None, opts=None):
                             min_views=hull_min_views(opts, len(cameras)), tolerance=int(opts["hull_tolerance"]))
 
 
+def stage_skeletons(grid, up, device, masks, cameras, opts, first: bool = True) -> list:
+    """The skeletons a frame starts from, per ``opts["skeleton_recarve"]``: False, [the hull's]; True, [the
+    re-carved tight hull's] (:func:`stage_skeleton` with masks); "both", on a first frame whose hull is coarse
+    enough to be carved again (:func:`warpfit.skeleton.tight_hull`), [the hull's, the tight hull's], else [the
+    hull's] (a tracked frame, ``first=False``, only uses the hull's). A skeleton that fails is left out when the
+    other one is found; when every one fails, the hull's error is raised."""
+    mode = opts["skeleton_recarve"]
+    if mode is True:
+        return [stage_skeleton(grid, up, device, masks=masks, cameras=cameras, opts=opts)]
+    if mode != "both" or not first:
+        return [stage_skeleton(grid, up, device)]
+    from .errors import WarpfitError
+    from .skeleton import tight_hull
+
+    tight = tight_hull(grid, masks, cameras, min_views=hull_min_views(opts, len(cameras)),
+                       tolerance=int(opts["hull_tolerance"]), device=device)
+    runs = [(grid, {})] + ([] if tight is grid else [(tight, {"masks": masks, "cameras": cameras, "opts": opts})])
+    out, error = [], None
+    for g, kw in runs:
+        try:
+            out.append(stage_skeleton(g, up, device, **kw))
+        except WarpfitError as exc:
+            error = error or exc
+    if not out:
+        raise error
+    return out
+
+
 def skeleton_doc(skel) -> dict:
     """hull_skeleton.json content: canonical joints (+ "_meta" when the skeleton module provides it)."""
     try:
