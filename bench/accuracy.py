@@ -33,6 +33,7 @@ CONDITIONS = {  # name: (cameras, noise, motion)
     # the first frame of a synthetic walk (a gait pose, arms swinging): where the trunk and hips traded off
     # before the fitter's rest prior (session 8)
     "walk8": (8, "none", "walk"),
+    "walk4": (4, "none", "walk"),  # the same with 4 cameras (session 9)
 }
 DEFAULT_CONDITIONS = ("clean8", "noisy8", "clean4")
 # targets of issue 7 (mm, IoU, seconds)
@@ -41,6 +42,7 @@ TARGETS = {
     "noisy8": {"surface_mean_mm": 7.0},
     "clean4": {"surface_mean_mm": 8.0},
     "walk8": {"surface_mean_mm": 4.0, "surface_p95_mm": 12.0, "mean_iou": 0.98},  # as clean8
+    "walk4": {"surface_mean_mm": 8.0},  # as clean4
 }
 FRAME_SECONDS_TARGET = 60.0  # one 8 x 1004 frame on the 2-core CPU
 

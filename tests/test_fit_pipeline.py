@@ -236,6 +236,24 @@ def test_skeleton_recarve_option_passes_masks_and_cameras(standin, synth_cap, re
     assert standin["skeleton"] == [["cameras", "masks", "opts"] if recarve else []]
 
 
+def _optimizer_scoring_the_start(true_pose, starts, coarse_misleads=lambda: False):
+    """Stand-in for stages.stage_optimize that leaves the parameters where they are and scores them by their
+    distance from ``true_pose`` (closer: lower Eq. 5; inverted at the coarsest level while ``coarse_misleads()``);
+    appends (stages, start pose, pyramid) to ``starts``."""
+    def opt(model, masks, cameras, params, stages, extra, device):
+        pyramid = tuple(extra.get("pyramid", ()))
+        starts.append((stages, np.asarray(params[1]).copy(), pyramid))
+        err = 0.1 + float(np.abs(np.asarray(params[1]) - np.asarray(true_pose)).mean())
+        if coarse_misleads() and pyramid == (4,):
+            err = 1.0 / err
+        rec = [types.SimpleNamespace(stage=s, level=4, smooth_start=1.0, smooth_end=err, eq5_start=1.0,
+                                     eq5_end=err, seconds=0.0) for s in stages]
+        return types.SimpleNamespace(shape=params[0], pose=params[1], translation=params[2], eq5=err,
+                                     iou=np.full(len(cameras), 0.99), history=rec)
+
+    return opt
+
+
 def test_skeleton_recarve_both_fits_each_skeleton_and_keeps_the_better(standin, synth_cap, monkeypatch):
     g = synth_cap.gt[0].params
     good = (np.zeros(20), np.asarray(g["pose"]), np.asarray(g["translation"]))
@@ -254,25 +272,15 @@ def test_skeleton_recarve_both_fits_each_skeleton_and_keeps_the_better(standin, 
         return p, {"candidate": 0, "candidates": 1, "scores": [0.1], "joints": None, "ranked": [(0, 0.1, p)]}
 
     starts = []
-
-    def opt(model, masks, cameras, params, stages, extra, device):
-        starts.append((stages, np.asarray(params[1]).copy()))
-        err = 0.1 + float(np.abs(np.asarray(params[1]) - np.asarray(g["pose"])).mean())
-        if winner.get("coarse_misleads") and tuple(extra.get("pyramid", ())) == (4,):
-            err = 1.0 / err  # the coarsest level ranks the two the other way
-        rec = [types.SimpleNamespace(stage=s, level=4, smooth_start=1.0, smooth_end=err, eq5_start=1.0,
-                                     eq5_end=err, seconds=0.0) for s in stages]
-        return types.SimpleNamespace(shape=params[0], pose=params[1], translation=params[2], eq5=err,
-                                     iou=np.full(len(cameras), 0.99), history=rec)
-
     monkeypatch.setattr(S, "stage_skeleton", skeleton)
     monkeypatch.setattr(S, "stage_ik", ik)
-    monkeypatch.setattr(S, "stage_optimize", opt)
+    monkeypatch.setattr(S, "stage_optimize",
+                        _optimizer_scoring_the_start(g["pose"], starts, lambda: winner.get("coarse_misleads")))
     # 4 cameras, a 64-voxel hull: coarse enough to be carved again, so two skeletons, each fitted through every
     # level; the re-carved one's fits better and is kept
     r = warpfit.fit(synth_cap, "0:2", device="cpu", progress=False, **{**FAST, "skeleton_recarve": "both"})
     assert standin["skeleton"] == [[], ["cameras", "masks", "opts"], []]  # the tracked frame: the hull's only
-    assert [st for st, _ in starts[:6]] == [("pose",), ("pose",), ("shape", "pose_shape"), ("shape", "pose_shape"),
+    assert [st for st, _, _ in starts[:6]] == [("pose",), ("pose",), ("shape", "pose_shape"), ("shape", "pose_shape"),
                                             ("pose_shape",), ("pose_shape",)]
     np.testing.assert_array_equal(starts[4][1], bad[1])
     np.testing.assert_array_equal(starts[5][1], good[1])
@@ -297,7 +305,7 @@ def test_skeleton_recarve_both_fits_each_skeleton_and_keeps_the_better(standin, 
     standin["skeleton"].clear()
     winner.update(recarved=good, hull=None)
     r = warpfit.fit(synth_cap, "0", device="cpu", progress=False, **{**FAST, "skeleton_recarve": "both"})[0]
-    assert [st for st, _ in starts] == [("pose",), ("shape", "pose_shape"), ("pose_shape",)]
+    assert [st for st, _, _ in starts] == [("pose",), ("shape", "pose_shape"), ("pose_shape",)]
     assert "skeleton" not in r.metrics["objective"]["ik"]["assignment"]
     winner.update(recarved=None)  # both fail: the hull's error
     with pytest.raises(InputError, match=r"\(hull\): found 3"):
@@ -343,17 +351,8 @@ def test_close_ik_candidates_are_both_aligned_and_the_better_kept(standin, synth
         return bad, {"candidate": 4, "candidates": 3, "scores": [0.1, 0.12, 0.5], "joints": None, "ranked": ranked}
 
     starts = []
-
-    def opt(model, masks, cameras, params, stages, extra, device):
-        starts.append((stages, np.asarray(params[1]).copy(), tuple(extra.get("pyramid", ()))))
-        err = 0.1 + float(np.abs(np.asarray(params[1]) - np.asarray(g["pose"])).mean())  # closer to the truth: lower
-        rec = [types.SimpleNamespace(stage=s, level=4, smooth_start=1.0, smooth_end=err, eq5_start=1.0,
-                                     eq5_end=err, seconds=0.0) for s in stages]
-        return types.SimpleNamespace(shape=params[0], pose=params[1], translation=params[2], eq5=err,
-                                     iou=np.full(len(cameras), 0.99), history=rec)
-
     monkeypatch.setattr(S, "stage_ik", ik)
-    monkeypatch.setattr(S, "stage_optimize", opt)
+    monkeypatch.setattr(S, "stage_optimize", _optimizer_scoring_the_start(g["pose"], starts))
     r = warpfit.fit(synth_cap, "0", device="cpu", progress=False, **FAST)[0]
     # 'far' is not tried; 'bad' aligns much worse than 'good' and gets no shape fit
     assert [st for st, _, _ in starts] == [("pose",), ("pose",), ("shape", "pose_shape"), ("pose_shape",)]
