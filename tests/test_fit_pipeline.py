@@ -372,6 +372,14 @@ def test_close_ik_candidates_are_both_aligned_and_the_better_kept(standin, synth
     starts.clear()
     warpfit.fit(synth_cap, "0", device="cpu", progress=False, hypotheses=1, **FAST)
     assert [st for st, _, _ in starts] == [("pose",), ("shape", "pose_shape"), ("pose_shape",)]
+    # two skeletons (this 4-camera hull is carved again): the default prunes nothing, both of each skeleton's
+    # hypotheses are shape-fitted; 1.1 given explicitly prunes as with one skeleton
+    for prune, shape_fits in ((None, 4), (1.1, 2)):
+        starts.clear()
+        warpfit.fit(synth_cap, "0", device="cpu", progress=False,
+                    **{**FAST, "skeleton_recarve": "both", "hypothesis_prune": prune})
+        assert [st for st, _, _ in starts] == ([("pose",)] * 4 + [("shape", "pose_shape")] * shape_fits
+                                               + [("pose_shape",)] * 2)
 
 
 # --- atomic writes and resume --------------------------------------------------------------------------------
@@ -453,6 +461,10 @@ def test_out_inside_masks_is_refused(cap_dir):
 def test_bad_arguments(cap_dir, tmp_path):
     with pytest.raises(InputError, match="unknown option"):
         warpfit.fit(cap_dir, "0", device="cpu", progress=False, hull_resolutoin=64)
+    for bad in ({"hypothesis_prune": 0.5}, {"hypothesis_prune": "x"}, {"hypothesis_ratio": float("nan")},
+                {"hypothesis_ratio": None}):
+        with pytest.raises(InputError, match=f"option '{next(iter(bad))}' expects a factor >= 1"):
+            warpfit.fit(cap_dir, "0", device="cpu", progress=False, **bad)
     with pytest.raises(InputError, match="resume"):
         warpfit.fit(cap_dir, "0", device="cpu", progress=False, resume=True)
     with pytest.raises(InputError, match="frame"):

@@ -101,6 +101,17 @@ def check_weight(name: str, value) -> float:
     return w
 
 
+def check_factor(name: str, value) -> float:
+    """A number >= 1, inf allowed (a ratio to the best candidate's score within which others are kept)."""
+    try:
+        f = float(value)
+    except (TypeError, ValueError):
+        f = float("nan")
+    if not f >= 1.0:  # NaN fails too
+        raise InputError(f"{name} expects a factor >= 1 (inf: keep all) but got {value!r}")
+    return f
+
+
 FULL_MASK_FRACTION = 0.98  # a silhouette covering this much of the image is a failed segmentation, not a person
 MIN_USABLE_CAMERAS = 3  # below this a visual hull and a silhouette fit are not constrained in depth
 

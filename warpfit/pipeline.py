@@ -85,8 +85,13 @@ DEFAULT_OPTIONS = {
     # 4.98 -> 1.16 mm with its runner-up at 1.64x the best score aligned too, static seed 1004 1.92 -> 1.58 mm
     # with its third (was 2 and 1.3; seeds 2001-2005 and walk frames 1-9 unchanged; at most two more pose-only
     # alignments at the coarsest level, ~1-2 s of a 15 s CPU first frame)
-    "hypothesis_prune": 1.1,  # ... and those within this factor of the best Eq. 5 after the pose alone are
-    # also shape-fitted and refined at the coarsest level before one is kept
+    "hypothesis_prune": None,  # ... and those within this factor of the best Eq. 5 after the pose alone are
+    # also shape-fitted and refined at the coarsest level before one is kept. None: 1.1 from one skeleton, every
+    # one from two (a fat 4-camera hull, skeleton_recarve="both"), where the mean shape's Eq. 5 after the pose
+    # misranks starts (walk4 seed 1002: the true pose 0.0198 vs a wrong start 0.0135, after the shape 0.0015 vs
+    # 0.0073). Measured, 4 cameras, 1.1 -> all: seeds 1001-1005 3.16 -> 2.51 mm, 2001-2005 2.24 -> 2.22, walk
+    # first frames 1-6 3.38 -> 2.21 (no seed worse by more than 0.12 mm), shape stage ~2x; with 8 cameras all
+    # cost 5x the shape stage for 1.20 -> 1.16 mm (1001-1005), so 1.1 stays there
     "reinit_drop": 0.03,  # tracked frame whose mean IoU falls this far below the first frame's: re-initialise
     "track_predict": False,  # also try the pose extrapolated from the last two frames (constant velocity) as the
     # tracking start; the one with the lower Eq. 5 at the coarsest level is fitted. Off: on 10-frame walks (8 x 1004,
@@ -171,6 +176,11 @@ def _check_options(options: dict) -> dict:
             opts[k] = {}
         elif not isinstance(opts[k], dict):
             raise InputError(f"fit: option '{k}' expects a dict of fit_frame keyword arguments but got {opts[k]!r}")
+    from .checks import check_factor
+
+    for k in ("hypothesis_ratio", "hypothesis_prune"):
+        if opts[k] is not None or k == "hypothesis_ratio":
+            opts[k] = check_factor(f"fit: option '{k}'", opts[k])
     if opts["skeleton_recarve"] not in (False, True, "both"):
         raise InputError(f"fit: option 'skeleton_recarve' expects False, True or 'both' but got "
                          f"{opts['skeleton_recarve']!r}")
@@ -399,7 +409,7 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
 
         def shape_fits(tried):
             out = []
-            for e_pose, c, r in [x for x in tried if x[0] <= tried[0][0] * float(opts["hypothesis_prune"])]:
+            for e_pose, c, r in [x for x in tried if x[0] <= tried[0][0] * prune]:
                 r2 = stages.stage_optimize(model, masks, cameras, stages.params_of(r), tuple(FIRST_FRAME_FIT),
                                            extra({("shape", c0): FIRST_FRAME_ITERS["shape"],
                                                   ("pose_shape", c0): FIRST_FRAME_ITERS["pose_shape"]},
@@ -408,6 +418,8 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
             out.sort(key=lambda x: x[0])
             return out
 
+        prune = opts["hypothesis_prune"]
+        prune = float(prune) if prune is not None else (np.inf if len(skels) > 1 else 1.1)
         refines = st.run("shape", lambda: [shape_fits(tried) for tried in tries])
 
         def finish(res_coarse):  # pose + shape at the finer levels, from a coarse fit
