@@ -529,6 +529,9 @@ def test_real_pipeline_tiny_capture(tmp_path):
     r = res[0]
     assert r.metrics["mean_iou"] > 0.8, r.metrics
     assert set(r.metrics["objective"]) >= {"ik", "pose", "shape", "refine"}
+    # 4 cameras: the hull was carved again and the frame fitted from both skeletons (skeleton_recarve="both")
+    a = r.metrics["objective"]["ik"]["assignment"]
+    assert a["skeleton"] in ("hull", "recarved") and a["skeleton_eq5"][a["skeleton"]] == min(a["skeleton_eq5"].values())
     # the optimiser lowered the paper's Eq. 5 from the initial pose
     assert r.metrics["objective"]["refine"]["eq5"] < r.metrics["objective"]["ik"]["eq5"]
     g = r.metrics["ground_truth"]
