@@ -5,14 +5,17 @@ Stages of a frame (timed one by one, names as in ``metrics["timings_s"]``):
 ``masks``     silhouettes of the frame (:meth:`Capture.masks`), cleaned (:func:`warpfit.stages.clean_masks`),
               cameras with an empty mask dropped (:func:`warpfit.checks.check_usable_masks`)
 ``hull``      visual hull: :func:`warpfit.ops.carve` + :func:`warpfit.hull.hull_mesh`
-``skeleton``  joints embedded in the hull (:func:`warpfit.skeleton.extract_skeleton`)
+``skeleton``  joints embedded in the hull (:func:`warpfit.skeleton.extract_skeleton`); a first frame whose hull
+              is coarse (4 cameras) gets a second skeleton from the hull carved again around the body
+              (``skeleton_recarve="both"``), and every stage below runs for each skeleton
 ``ik``        pose initialisation of the body model from the hull joints, left/right chosen by silhouette cost
 ``pose``      pose alone against the silhouettes, shape held, at the coarsest level, for the best IK candidate and
               close runners-up (corrects the IK pose before the shape is fitted)
-``shape``     per surviving hypothesis (Eq. 5 after the pose within ``hypothesis_prune`` of the best): shape fit
-              with the pose held (the paper's Eq. 5 over the 20 PCA coefficients), then pose and shape together,
-              both at the coarsest level; the lowest Eq. 5 is kept
-``refine``    pose and shape together at the finer levels (:func:`warpfit.optimize.fit_frame`)
+``shape``     per surviving hypothesis (Eq. 5 after the pose within ``hypothesis_prune`` of the best; every one
+              with two skeletons): shape fit with the pose held (the paper's Eq. 5 over the 20 PCA
+              coefficients), then pose and shape together, both at the coarsest level; the lowest Eq. 5 is kept
+``refine``    pose and shape together at the finer levels (:func:`warpfit.optimize.fit_frame`); with two
+              skeletons each one's best is refined and the lower Eq. 5 at full size kept
 ``track``     (later frames of a sequence) pose only, from the previous frame, one shape for the sequence
 ``outputs``   fitted silhouettes (IoU per camera), files, overlays
 
