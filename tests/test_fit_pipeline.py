@@ -532,6 +532,8 @@ def test_real_pipeline_tiny_capture(tmp_path):
     # 4 cameras: the hull was carved again and the frame fitted from both skeletons (skeleton_recarve="both")
     a = r.metrics["objective"]["ik"]["assignment"]
     assert a["skeleton"] in ("hull", "recarved") and a["skeleton_eq5"][a["skeleton"]] == min(a["skeleton_eq5"].values())
+    doc = json.loads((tmp_path / "real" / "000000" / "hull_skeleton.json").read_text())
+    assert doc["_meta"]["diagnostics"]["recarved"] == (a["skeleton"] == "recarved")
     # the optimiser lowered the paper's Eq. 5 from the initial pose
     assert r.metrics["objective"]["refine"]["eq5"] < r.metrics["objective"]["ik"]["eq5"]
     g = r.metrics["ground_truth"]

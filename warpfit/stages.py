@@ -120,9 +120,13 @@ def stage_skeletons(grid, up, device, masks, cameras, opts, first: bool = True) 
     out, error = [], None
     for g, kw in runs:
         try:
-            out.append(stage_skeleton(g, up, device, **kw))
+            sk = stage_skeleton(g, up, device, **kw)
         except WarpfitError as exc:
             error = error or exc
+            continue
+        if g is tight and isinstance(getattr(sk, "diagnostics", None), dict):
+            sk.diagnostics["recarved"] = True  # carved again here, before extract_skeleton saw it
+        out.append(sk)
     if not out:
         raise error
     return out
