@@ -50,6 +50,7 @@ FRAME_SECONDS_TARGET = 60.0  # one 8 x 1004 frame on the 2-core CPU
 def evaluate(seed: int, condition: str, size: int, device=None, **options) -> dict:
     """Fit one fresh synthetic frame and compare with its ground truth; returns one table row."""
     import warpfit
+    from warpfit.pipeline import final_eq5
     from warpfit.synth import make_capture
 
     cams, noise, motion = CONDITIONS[condition]
@@ -75,17 +76,10 @@ def evaluate(seed: int, condition: str, size: int, device=None, **options) -> di
         "mean_iou": r.metrics["mean_iou"], "min_iou": min(r.metrics["iou"].values()), "clean_iou": clean_iou,
         "joint_mean_mm": g.get("joint_mean_mm"), "vertex_mean_mm": g.get("vertex_mean_mm"),
         "hull_surface_mean_mm": g.get("hull_surface_mean_mm"), "hull_surface_p95_mm": g.get("hull_surface_p95_mm"),
-        "eq5": _final_eq5(r.metrics["objective"]),
+        "eq5": final_eq5(r.metrics["objective"]),
         "frame_s": r.metrics["total_s"], "wall_s": wall, "timings_s": r.metrics["timings_s"],
     }
 
-
-def _final_eq5(objective: dict):
-    """Eq. 5 at the end of the frame's last optimiser stage (None when the frame has none)."""
-    for stage in ("refine", "shape", "pose", "track"):
-        if (objective.get(stage) or {}).get("eq5") is not None:
-            return float(objective[stage]["eq5"])
-    return None
 
 
 def _f(v, fmt):

@@ -192,6 +192,37 @@ def test_tracking_starts_from_previous_frame_with_one_shape(standin, synth_cap):
     assert not res[0].metrics["tracking"]
 
 
+@pytest.mark.parametrize("full", [True, False])
+def test_lost_tracking_is_reinitialised_and_the_lowest_eq5_kept(standin, synth_cap, monkeypatch, full):
+    stand_in = S.stage_optimize
+    tracked = []  # frame 1's tracking calls: the tracking itself, then the re-initialisation from its skeleton
+
+    def opt(model, masks, cameras, params, stages, extra, device):
+        r = stand_in(model, masks, cameras, params, stages, extra, device)
+        k = standin["opt"][-1][0]
+        if k == 1 and extra.get("normalize") is False:  # frame 1 tracked: lost (IoU 0.5), then a better re-init
+            tracked.append(stages)
+            r.iou, r.eq5 = np.full(len(cameras), 0.5), 0.5 if len(tracked) == 1 else 0.4
+        elif k == 1:  # frame 1 by the whole first-frame pipeline: Eq. 5 0.05 at the end, a shape of its own
+            r.shape = np.asarray(r.shape) + 0.01
+            for rec in r.history:
+                rec.eq5_end = 0.05
+        return r
+
+    monkeypatch.setattr(S, "stage_optimize", opt)
+    res = warpfit.fit(synth_cap, device="cpu", progress=False, **{**FAST, "reinit_full": full})
+    assert tracked == [("pose",), ("pose",)]
+    assert standin["ik"] == ([0, 1, 1] if full else [0, 1])  # the re-init's IK, then the full pipeline's
+    t = res[1].metrics["objective"]["track"]
+    assert t["reinitialised"] == ("full" if full else True)
+    if full:  # the full fit's shape is kept and tracked on
+        assert t["eq5"] == 0.05
+        assert not np.array_equal(res[1].shape, res[0].shape)
+        np.testing.assert_array_equal(res[2].shape, res[1].shape)
+    else:
+        np.testing.assert_array_equal(res[1].shape, res[0].shape)
+
+
 @pytest.mark.parametrize("predict", [True, False])
 def test_tracking_also_tries_the_extrapolated_pose(standin, synth_cap, predict):
     from warpfit.pipeline import predict_state

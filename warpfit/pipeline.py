@@ -16,13 +16,15 @@ Stages of a frame (timed one by one, names as in ``metrics["timings_s"]``):
               coefficients), then pose and shape together, both at the coarsest level; the lowest Eq. 5 is kept
 ``refine``    pose and shape together at the finer levels (:func:`warpfit.optimize.fit_frame`); with two
               skeletons each one's best is refined and the lower Eq. 5 at full size kept
-``track``     (later frames of a sequence) pose only, from the previous frame, one shape for the sequence
+``track``     (later frames of a sequence) pose only, from the previous frame, one shape for the sequence (a
+              full re-initialisation may replace it)
 ``outputs``   fitted silhouettes (IoU per camera), files, overlays
 
 Sequences: frame 0 (the first one asked for) runs the whole pipeline; each later frame starts from the
 previous frame's pose and keeps its shape (tracking) unless ``independent=True``, which fits every frame on
 its own as the paper does. A tracked frame whose silhouettes come out poorly explained (mean IoU more than
-``reinit_drop`` below the first frame's) is re-initialised from its own hull skeleton and the better kept.
+``reinit_drop`` below the first frame's) is re-initialised from its own hull skeleton with the sequence's shape
+and (``reinit_full``) by the whole first-frame pipeline, shape included; the lowest Eq. 5 is kept and tracked on.
 The stage functions live in :mod:`warpfit.stages`; this module orders them, carries state between frames,
 writes the outputs and resumes.
 
@@ -36,6 +38,7 @@ import json
 import os
 import sys
 import time
+import types
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -96,6 +99,8 @@ DEFAULT_OPTIONS = {
     # first frames 1-6 3.38 -> 2.21 (no seed worse by more than 0.12 mm), shape stage ~2x; with 8 cameras all
     # cost 5x the shape stage for 1.20 -> 1.16 mm (1001-1005), so 1.1 stays there
     "reinit_drop": 0.03,  # tracked frame whose mean IoU falls this far below the first frame's: re-initialise
+    "reinit_full": True,  # ... from its own skeleton with the sequence's shape, and also by the whole first-frame
+    # pipeline (shape included); the lowest Eq. 5 is kept and tracked on
     "track_predict": False,  # also try the pose extrapolated from the last two frames (constant velocity) as the
     # tracking start; the one with the lower Eq. 5 at the coarsest level is fitted. Off: on 10-frame walks (8 x 1004,
     # CPU) it chose the prediction every time (start Eq. 5 ~50x lower) but the tracked fits stopped sooner and ended
@@ -324,6 +329,15 @@ def sweep_temp_files(out: Path) -> int:
 
 # --- one frame ---------------------------------------------------------------------------------------------
 
+def final_eq5(objective: dict):
+    """Eq. 5 at the end of a frame's last optimiser stage, from ``FrameResult.metrics["objective"]`` (None when
+    the frame has none)."""
+    for stage in ("refine", "shape", "pose", "track"):
+        if (objective.get(stage) or {}).get("eq5") is not None:
+            return float(objective[stage]["eq5"])
+    return None
+
+
 def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou=None, predicted=None):
     """Run the stages of one frame. state: None (full pipeline) or (shape, pose, translation) to track from;
     ref_iou: the sequence's first mean IoU (a tracked frame far below it is re-initialised); predicted: None or
@@ -338,6 +352,7 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
     from .ops import rasterize_masks
 
     st = _Stages(bar, frame)
+    all_cameras = cameras
 
     def load():
         m = capture.masks(frame)
@@ -483,6 +498,20 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
                 if res2.eq5 < res.eq5:
                     best, best_obj = res2, {"track": {**stages.split_history(res2, {"pose": "track"})[0]["track"],
                                                       "reinitialised": True}}
+                if opts["reinit_full"]:
+                    # and the whole first-frame pipeline on this frame, shape included: after a poor first frame
+                    # the sequence's shape is part of what went wrong (4-camera walk seed 1002, frame 3: 5.2 mm
+                    # re-initialised with it, 1.9 mm fitted on its own); the later frames track the one kept
+                    try:
+                        full = _fit_frame(capture, frame, model, all_cameras, device, opts, None, None)[0]
+                        e = final_eq5(full.metrics["objective"])
+                    except WarpfitError as exc:  # e.g. no skeleton of this frame's hull: keep the tracked fit
+                        warnings.warn(f"frame {frame:06d}: full re-initialisation failed ({exc})", stacklevel=3)
+                        e = None
+                    if e is not None and e < float(best.eq5):
+                        best = types.SimpleNamespace(shape=full.shape, pose=full.pose, translation=full.translation,
+                                                     eq5=e)
+                        best_obj = {"track": {"eq5": e, "reinitialised": "full"}}
             return best, best_obj
 
         res, obj = st.run("track", track)

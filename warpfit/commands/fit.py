@@ -11,7 +11,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
                        description="Fit the PCA body model to the calibrated silhouettes of each selected frame: "
                                    "visual hull -> hull skeleton -> pose init -> shape fit -> pose + shape "
                                    "refinement. Later frames track from the previous one with one shape for the "
-                                   "sequence (--independent fits each frame on its own).")
+                                   "sequence; a frame where tracking is lost is fitted again from scratch "
+                                   "(--independent fits each frame on its own).")
     p.add_argument("capture", help="capture folder (cameras.json or intri/extri.yml, masks/)")
     p.add_argument("--out", required=True, help="output folder (must not lie inside the capture's masks/)")
     p.add_argument("--frames", default=None, help="frames: '3', '0:10', '0,2,5' (default: all)")
