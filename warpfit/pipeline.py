@@ -511,7 +511,8 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
                     if e is not None and e < float(best.eq5):
                         best = types.SimpleNamespace(shape=full.shape, pose=full.pose, translation=full.translation,
                                                      eq5=e)
-                        best_obj = {"track": {"eq5": e, "reinitialised": "full"}}
+                        best_obj = {"track": {**(full.metrics["objective"].get("refine") or {}), "eq5": e,
+                                              "reinitialised": "full"}}
             return best, best_obj
 
         res, obj = st.run("track", track)
