@@ -10,8 +10,9 @@ joint error, time per frame (the pipeline's stages, without this evaluation), an
 distance for comparison. Then the mean per condition against the targets. ``--options`` passes keyword
 arguments to ``warpfit.fit`` (recorded in the JSON's metadata): an A/B run of one option from the same code.
 
-``python bench/accuracy.py [--device cuda] [--seeds 1001-1005] [--conditions clean8,noisy8,clean4,walk8,walk4,noisy4]
-[--size 1004] [--json OUT] [--quick] [--options JSON]``  (quick: 2 seeds, 320 px)
+``python bench/accuracy.py [--device cuda] [--seeds 1001-1005]
+[--conditions clean8,noisy8,clean4,walk8,walk4,noisy4] [--size 1004] [--json OUT] [--quick] [--options JSON]``
+(quick: 2 seeds, 320 px)
 """
 
 from __future__ import annotations
@@ -82,7 +83,6 @@ def evaluate(seed: int, condition: str, size: int, device=None, **options) -> di
         "eq5": final_eq5(r.metrics["objective"]),
         "frame_s": r.metrics["total_s"], "wall_s": wall, "timings_s": r.metrics["timings_s"],
     }
-
 
 
 def _f(v, fmt):

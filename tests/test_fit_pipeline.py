@@ -351,6 +351,19 @@ def test_skeleton_recarve_both_fits_each_skeleton_and_keeps_the_better(standin, 
         warpfit.fit(synth_cap, "0", device="cpu", progress=False, **{**FAST, "skeleton_recarve": "yes"})
 
 
+@pytest.mark.parametrize("recarve", [False, True])
+def test_stage_skeletons_marks_only_the_recarved_skeleton(monkeypatch, recarve):
+    grid, tight = types.SimpleNamespace(name="hull"), types.SimpleNamespace(name="tight")
+    monkeypatch.setattr(SK, "tight_hull", lambda g, *a, **k: tight if recarve else g)
+    monkeypatch.setattr(S, "stage_skeleton", lambda g, up, device, **kw: types.SimpleNamespace(
+        grid=g.name, diagnostics={"recarved": False}))
+    opts = {**F.DEFAULT_OPTIONS, "skeleton_recarve": "both"}
+    sks = S.stage_skeletons(grid, None, "cpu", np.zeros((4, 2, 2)), [None] * 4, opts)
+    assert [(sk.grid, sk.diagnostics["recarved"]) for sk in sks] == (
+        [("hull", False), ("tight", True)] if recarve else [("hull", False)])
+    assert len(S.stage_skeletons(grid, None, "cpu", None, None, opts, first=False)) == 1
+
+
 def test_independent_fits_each_frame_on_its_own(standin, synth_cap):
     res = warpfit.fit(synth_cap, "0:2", device="cpu", progress=False, independent=True, **FAST)
     assert standin["ik"] == [0, 1]

@@ -124,7 +124,7 @@ def stage_skeletons(grid, up, device, masks, cameras, opts, first: bool = True) 
         except WarpfitError as exc:
             error = error or exc
             continue
-        if g is tight and isinstance(getattr(sk, "diagnostics", None), dict):
+        if kw and isinstance(getattr(sk, "diagnostics", None), dict):
             sk.diagnostics["recarved"] = True  # carved again here, before extract_skeleton saw it
         out.append(sk)
     if not out:
