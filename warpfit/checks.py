@@ -90,12 +90,17 @@ def check_positive_int(name: str, value, maximum: int | None = None) -> int:
     return int(value)
 
 
+def _number(value) -> float:
+    """float(value), NaN when it is not a number (so every range test below fails on it)."""
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return float("nan")
+
+
 def check_weight(name: str, value) -> float:
     """A finite number >= 0 (the weight of a prior term)."""
-    try:
-        w = float(value)
-    except (TypeError, ValueError):
-        w = float("nan")
+    w = _number(value)
     if not (np.isfinite(w) and w >= 0.0):
         raise InputError(f"argument '{name}' expects a finite weight >= 0 but got {value!r}")
     return w
@@ -103,10 +108,7 @@ def check_weight(name: str, value) -> float:
 
 def check_factor(name: str, value) -> float:
     """A number >= 1, inf allowed (a ratio to the best candidate's score within which others are kept)."""
-    try:
-        f = float(value)
-    except (TypeError, ValueError):
-        f = float("nan")
+    f = _number(value)
     if not f >= 1.0:  # NaN fails too
         raise InputError(f"{name} expects a factor >= 1 (inf: keep all) but got {value!r}")
     return f
