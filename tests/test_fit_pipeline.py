@@ -192,8 +192,8 @@ def test_tracking_starts_from_previous_frame_with_one_shape(standin, synth_cap):
     assert not res[0].metrics["tracking"]
 
 
-@pytest.mark.parametrize("full", [True, False])
-def test_lost_tracking_is_reinitialised_and_the_lowest_eq5_kept(standin, synth_cap, monkeypatch, full):
+@pytest.mark.parametrize("full, recarve", [(True, False), (False, False), (True, "both")])
+def test_lost_tracking_is_reinitialised_and_the_lowest_eq5_kept(standin, synth_cap, monkeypatch, full, recarve):
     stand_in = S.stage_optimize
     tracked = []  # frame 1's tracking calls: the tracking itself, then the re-initialisation from its skeleton
 
@@ -210,9 +210,16 @@ def test_lost_tracking_is_reinitialised_and_the_lowest_eq5_kept(standin, synth_c
         return r
 
     monkeypatch.setattr(S, "stage_optimize", opt)
-    res = warpfit.fit(synth_cap, device="cpu", progress=False, **{**FAST, "reinit_full": full})
+    res = warpfit.fit(synth_cap, device="cpu", progress=False,
+                      **{**FAST, "reinit_full": full, "skeleton_recarve": recarve})
     assert tracked == [("pose",), ("pose",)]
-    assert standin["ik"] == ([0, 1, 1] if full else [0, 1])  # the re-init's IK, then the full pipeline's
+    if recarve:  # 4 cameras, a 64-voxel hull: a first frame has two skeletons, and so has the full re-init, which
+        # extracts only the re-carved one again (the hull's is the tracked frame's)
+        assert standin["skeleton"] == [[], ["arm_grid"], [], ["arm_grid"], []]
+        assert standin["ik"] == [0, 0, 1, 1, 1]
+    else:  # one skeleton a frame, extracted once; the re-init's IK, then the full pipeline's
+        assert standin["skeleton"] == [[], [], []]
+        assert standin["ik"] == ([0, 1, 1] if full else [0, 1])
     t = res[1].metrics["objective"]["track"]
     assert t["reinitialised"] == ("full" if full else True)
     if full:  # the full fit's shape is kept and tracked on
@@ -310,7 +317,9 @@ def test_skeleton_recarve_both_fits_each_skeleton_and_keeps_the_better(standin, 
     # 4 cameras, a 64-voxel hull: coarse enough to be carved again, so two skeletons, each fitted through every
     # level; the re-carved one's fits better and is kept
     r = warpfit.fit(synth_cap, "0:2", device="cpu", progress=False, **{**FAST, "skeleton_recarve": "both"})
-    assert standin["skeleton"] == [[], ["cameras", "masks", "opts"], []]  # the tracked frame: the hull's only
+    # the tight hull extracted as it is (arm_grid given, tight_hull not run on it again); the tracked frame: the
+    # hull's only
+    assert standin["skeleton"] == [[], ["arm_grid"], []]
     assert [st for st, _, _ in starts[:6]] == [("pose",), ("pose",), ("shape", "pose_shape"), ("shape", "pose_shape"),
                                             ("pose_shape",), ("pose_shape",)]
     np.testing.assert_array_equal(starts[4][1], bad[1])

@@ -338,6 +338,103 @@ def final_eq5(objective: dict):
     return None
 
 
+def _fit_first_frame(model, masks, cameras, skels, opts, device, st):
+    """The whole first-frame pipeline on one frame's masks (K, H, W) and K cameras from its skeletons (one or,
+    with skeleton_recarve="both", two): IK, the pose alone, shape, pose + shape, coarse to fine, timed by ``st``
+    (:class:`_Stages`). Returns (the skeleton kept, its IK info, metrics["objective"], (shape, pose,
+    translation))."""
+    objective = {}
+    iks = st.run("ik", lambda: [stages.stage_ik(model, sk, masks, cameras, device) for sk in skels])
+    # pose alone at the coarsest level, from the best IK candidate and from close runners-up (a left/right or
+    # labelling ambiguity the IK score cannot settle); the lowest Eq. 5 goes on to the shape fit (pose held,
+    # the paper's Sec. 5) and the pose + shape refinement, coarse to fine. With two skeletons (the option
+    # skeleton_recarve="both") each one's hypotheses go through the coarsest level on their own.
+    fit_opts = dict(opts["fit_options"])
+    levels = tuple(fit_opts.pop("pyramid", (4, 2, 1)))
+
+    def hypotheses(p0, ik_info):
+        ranked = ik_info.get("ranked") or [(ik_info.get("candidate", 0), None, p0)]
+        best_score = ranked[0][1]
+        return [ranked[0]] + [c for c in ranked[1:int(opts["hypotheses"])] if best_score is not None
+                              and c[1] <= best_score * float(opts["hypothesis_ratio"])]
+
+    shared = {}  # per-level objectives (distance fields, buffers) shared by every call on this frame
+    coarse = levels[:1]
+    user_iters = "max_iter" in fit_opts
+
+    def extra(stage_iters, **kw):
+        e = {"reselect_every": RESELECT, **fit_opts, "objectives": shared, **kw}
+        if not user_iters:
+            e["max_iter"] = stage_iters
+        return e
+
+    c0 = int(levels[0])
+
+    def align(hyps):  # the pose alone of every hypothesis (coarsest level)
+        tried = []
+        for cand, score, params0 in hyps:
+            r = stages.stage_optimize(model, masks, cameras, params0, ("pose",),
+                                      extra({("pose", c0): FIRST_FRAME_ITERS["pose"]}, pyramid=coarse), device)
+            tried.append((float(r.eq5), cand, r))
+        tried.sort(key=lambda x: x[0])
+        return tried
+
+    tries = st.run("pose", lambda: [align(hypotheses(*ik)) for ik in iks])
+    # every hypothesis whose aligned pose explains the silhouettes about as well as the best one gets the
+    # shape fit and the pose + shape refinement at the coarsest level too, and the lowest Eq. 5 after that
+    # goes on: which start ends in the better minimum is only clear once the shape has moved (seed 1004:
+    # Eq. 5 0.0260 vs 0.0250 after the pose alone, 0.0048 vs 0.0072 after the coarse refinement)
+
+    def shape_fits(tried):
+        out = []
+        for e_pose, c, r in [x for x in tried if x[0] <= tried[0][0] * prune]:
+            r2 = stages.stage_optimize(model, masks, cameras, stages.params_of(r), tuple(FIRST_FRAME_FIT),
+                                       extra({("shape", c0): FIRST_FRAME_ITERS["shape"],
+                                              ("pose_shape", c0): FIRST_FRAME_ITERS["pose_shape"]},
+                                             pyramid=coarse), device)
+            out.append((float(r2.eq5), c, r, r2))
+        out.sort(key=lambda x: x[0])
+        return out
+
+    prune = opts["hypothesis_prune"]
+    prune = float(prune) if prune is not None else (np.inf if len(skels) > 1 else 1.1)
+    refines = st.run("shape", lambda: [shape_fits(tried) for tried in tries])
+
+    def finish(res_coarse):  # pose + shape at the finer levels, from a coarse fit
+        if len(levels) < 2:
+            return res_coarse
+        kw = {"pyramid": levels[1:], "step_reference": c0, "report_start": False}
+        iters = {int(lv): FINE_ITERS.get(int(lv), 80) for lv in levels[1:]}
+        return stages.stage_optimize(model, masks, cameras, stages.params_of(res_coarse), ("pose_shape",),
+                                     extra(iters, **kw), device)
+
+    # with two skeletons both best starts are refined and the lower Eq. 5 at the finest level is kept: the
+    # coarsest level's Eq. 5 picked the worse one on two of ten 4-camera seeds (2005: 0.0038 vs 0.0041 at
+    # 1/4 size, 0.00037 vs 0.00028 at full size), the finest one's matched the surface error on all ten
+    finals = st.run("refine", lambda: [finish(r[0][3]) for r in refines])
+    best = int(np.argmin([float(r.eq5) for r in finals]))
+    skel, (p0, ik_info), tried, refined, res = skels[best], iks[best], tries[best], refines[best], finals[best]
+    if len(skels) > 1:  # reported with the IK assignment (metrics["objective"]["ik"]["assignment"])
+        ik_info = {**ik_info, "skeleton": "recarved" if best else "hull",
+                   "skeleton_eq5": {"hull": float(finals[0].eq5), "recarved": float(finals[1].eq5)}}
+    _, cand, res_pose, res_coarse = refined[0]
+    objective["ik"] = {"smooth": None, "eq5": None, "level": None}
+    hist = getattr(res_pose, "history", [])
+    if hist:
+        objective["ik"] = {"smooth": float(hist[0].smooth_start), "eq5": float(hist[0].eq5_start),
+                           "level": int(hist[0].level)}
+    objective["pose"] = {**stages.split_history(res_pose, {"pose": "pose"})[0].get("pose", {}),
+                         "hypotheses": [{"candidate": c, "eq5": e} for e, c, _ in tried],
+                         "refined": [{"candidate": c, "eq5": e} for e, c, _, _ in refined]}
+    if cand != ik_info.get("candidate"):
+        ik_info = {**ik_info, "candidate": cand, "joints": None}
+    objective.update(stages.split_history(res_coarse, FIRST_FRAME_FIT)[0])
+    objective["ik"]["assignment"] = {k: v for k, v in ik_info.items() if k not in ("joints", "ranked")}
+    if res is not res_coarse:
+        objective.update(stages.split_history(res, {"pose_shape": "refine"})[0])
+    return skel, ik_info, objective, stages.params_of(res)
+
+
 def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou=None, predicted=None):
     """Run the stages of one frame. state: None (full pipeline) or (shape, pose, translation) to track from;
     ref_iou: the sequence's first mean IoU (a tracked frame far below it is re-initialised); predicted: None or
@@ -352,7 +449,6 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
     from .ops import rasterize_masks
 
     st = _Stages(bar, frame)
-    all_cameras = cameras
 
     def load():
         m = capture.masks(frame)
@@ -384,95 +480,7 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
     objective = {}
 
     if state is None:
-        iks = st.run("ik", lambda: [stages.stage_ik(model, sk, masks, cameras, device) for sk in skels])
-        # pose alone at the coarsest level, from the best IK candidate and from close runners-up (a left/right or
-        # labelling ambiguity the IK score cannot settle); the lowest Eq. 5 goes on to the shape fit (pose held,
-        # the paper's Sec. 5) and the pose + shape refinement, coarse to fine. With two skeletons (the option
-        # skeleton_recarve="both") each one's hypotheses go through the coarsest level on their own.
-        fit_opts = dict(opts["fit_options"])
-        levels = tuple(fit_opts.pop("pyramid", (4, 2, 1)))
-
-        def hypotheses(p0, ik_info):
-            ranked = ik_info.get("ranked") or [(ik_info.get("candidate", 0), None, p0)]
-            best_score = ranked[0][1]
-            return [ranked[0]] + [c for c in ranked[1:int(opts["hypotheses"])] if best_score is not None
-                                  and c[1] <= best_score * float(opts["hypothesis_ratio"])]
-
-        shared = {}  # per-level objectives (distance fields, buffers) shared by every call on this frame
-        coarse = levels[:1]
-        user_iters = "max_iter" in fit_opts
-
-        def extra(stage_iters, **kw):
-            e = {"reselect_every": RESELECT, **fit_opts, "objectives": shared, **kw}
-            if not user_iters:
-                e["max_iter"] = stage_iters
-            return e
-
-        c0 = int(levels[0])
-
-        def align(hyps):  # the pose alone of every hypothesis (coarsest level)
-            tried = []
-            for cand, score, params0 in hyps:
-                r = stages.stage_optimize(model, masks, cameras, params0, ("pose",),
-                                          extra({("pose", c0): FIRST_FRAME_ITERS["pose"]}, pyramid=coarse), device)
-                tried.append((float(r.eq5), cand, r))
-            tried.sort(key=lambda x: x[0])
-            return tried
-
-        tries = st.run("pose", lambda: [align(hypotheses(*ik)) for ik in iks])
-        # every hypothesis whose aligned pose explains the silhouettes about as well as the best one gets the
-        # shape fit and the pose + shape refinement at the coarsest level too, and the lowest Eq. 5 after that
-        # goes on: which start ends in the better minimum is only clear once the shape has moved (seed 1004:
-        # Eq. 5 0.0260 vs 0.0250 after the pose alone, 0.0048 vs 0.0072 after the coarse refinement)
-
-        def shape_fits(tried):
-            out = []
-            for e_pose, c, r in [x for x in tried if x[0] <= tried[0][0] * prune]:
-                r2 = stages.stage_optimize(model, masks, cameras, stages.params_of(r), tuple(FIRST_FRAME_FIT),
-                                           extra({("shape", c0): FIRST_FRAME_ITERS["shape"],
-                                                  ("pose_shape", c0): FIRST_FRAME_ITERS["pose_shape"]},
-                                                 pyramid=coarse), device)
-                out.append((float(r2.eq5), c, r, r2))
-            out.sort(key=lambda x: x[0])
-            return out
-
-        prune = opts["hypothesis_prune"]
-        prune = float(prune) if prune is not None else (np.inf if len(skels) > 1 else 1.1)
-        refines = st.run("shape", lambda: [shape_fits(tried) for tried in tries])
-
-        def finish(res_coarse):  # pose + shape at the finer levels, from a coarse fit
-            if len(levels) < 2:
-                return res_coarse
-            kw = {"pyramid": levels[1:], "step_reference": c0, "report_start": False}
-            iters = {int(lv): FINE_ITERS.get(int(lv), 80) for lv in levels[1:]}
-            return stages.stage_optimize(model, masks, cameras, stages.params_of(res_coarse), ("pose_shape",),
-                                         extra(iters, **kw), device)
-
-        # with two skeletons both best starts are refined and the lower Eq. 5 at the finest level is kept: the
-        # coarsest level's Eq. 5 picked the worse one on two of ten 4-camera seeds (2005: 0.0038 vs 0.0041 at
-        # 1/4 size, 0.00037 vs 0.00028 at full size), the finest one's matched the surface error on all ten
-        finals = st.run("refine", lambda: [finish(r[0][3]) for r in refines])
-        best = int(np.argmin([float(r.eq5) for r in finals]))
-        skel, (p0, ik_info), tried, refined, res = skels[best], iks[best], tries[best], refines[best], finals[best]
-        if len(skels) > 1:  # reported with the IK assignment (metrics["objective"]["ik"]["assignment"])
-            ik_info = {**ik_info, "skeleton": "recarved" if best else "hull",
-                       "skeleton_eq5": {"hull": float(finals[0].eq5), "recarved": float(finals[1].eq5)}}
-        _, cand, res_pose, res_coarse = refined[0]
-        objective["ik"] = {"smooth": None, "eq5": None, "level": None}
-        hist = getattr(res_pose, "history", [])
-        if hist:
-            objective["ik"] = {"smooth": float(hist[0].smooth_start), "eq5": float(hist[0].eq5_start),
-                               "level": int(hist[0].level)}
-        objective["pose"] = {**stages.split_history(res_pose, {"pose": "pose"})[0].get("pose", {}),
-                             "hypotheses": [{"candidate": c, "eq5": e} for e, c, _ in tried],
-                             "refined": [{"candidate": c, "eq5": e} for e, c, _, _ in refined]}
-        if cand != ik_info.get("candidate"):
-            ik_info = {**ik_info, "candidate": cand, "joints": None}
-        objective.update(stages.split_history(res_coarse, FIRST_FRAME_FIT)[0])
-        objective["ik"]["assignment"] = {k: v for k, v in ik_info.items() if k not in ("joints", "ranked")}
-        if res is not res_coarse:
-            objective.update(stages.split_history(res, {"pose_shape": "refine"})[0])
-        params = stages.params_of(res)
+        skel, ik_info, objective, params = _fit_first_frame(model, masks, cameras, skels, opts, device, st)
         tracking = False
     else:
         # tracking starts next to the answer: the stop rules it was timed with (15 s a frame vs ~50 s for a first
@@ -502,17 +510,21 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
                     # and the whole first-frame pipeline on this frame, shape included: after a poor first frame
                     # the sequence's shape is part of what went wrong (4-camera walk seed 1002, frame 3: 5.2 mm
                     # re-initialised with it, 1.9 mm fitted on its own); the later frames track the one kept
+                    # (this frame's masks, hull and skeleton as they are; the re-carved skeleton too, as on a
+                    # first frame)
                     try:
-                        full = _fit_frame(capture, frame, model, all_cameras, device, opts, None, None)[0]
-                        e = final_eq5(full.metrics["objective"])
-                    except WarpfitError as exc:  # e.g. no skeleton of this frame's hull: keep the tracked fit
+                        skels_full = stages.stage_skeletons(grid, up, device, masks, cameras, opts, first=True,
+                                                            tracked_skeleton=skel)
+                        _, _, full_obj, full_params = _fit_first_frame(model, masks, cameras, skels_full, opts,
+                                                                       device, _Stages(None, frame))
+                        e = final_eq5(full_obj)
+                    except WarpfitError as exc:  # e.g. an optimiser failure: keep the tracked fit
                         warnings.warn(f"frame {frame:06d}: full re-initialisation failed ({exc})", stacklevel=3)
                         e = None
                     if e is not None and e < float(best.eq5):
-                        best = types.SimpleNamespace(shape=full.shape, pose=full.pose, translation=full.translation,
-                                                     eq5=e)
-                        best_obj = {"track": {**(full.metrics["objective"].get("refine") or {}), "eq5": e,
-                                              "reinitialised": "full"}}
+                        best = types.SimpleNamespace(shape=full_params[0], pose=full_params[1],
+                                                     translation=full_params[2], eq5=e)
+                        best_obj = {"track": {**(full_obj.get("refine") or {}), "eq5": e, "reinitialised": "full"}}
             return best, best_obj
 
         res, obj = st.run("track", track)

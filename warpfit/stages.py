@@ -85,28 +85,32 @@ def hull_min_views(opts, k: int) -> int:
     return int(opts["hull_min_views"]) if opts["hull_min_views"] is not None else (k - 1 if k >= 3 else k)
 
 
-def stage_skeleton(grid, up, device, masks=None, cameras=None, opts=None):
+def stage_skeleton(grid, up, device, masks=None, cameras=None, opts=None, arm_grid=None):
     """Template skeleton embedded in the hull (:class:`warpfit.skeleton.SkeletonResult`); up: (3,) or None.
 
     With the frame's (cleaned) masks, cameras and options, a hull whose voxels are too coarse for the limbs (the
     automatic box of a 4-camera ring spans the ring) is carved again around the body first, with the hull's
-    own min_views and tolerance (:func:`warpfit.skeleton.tight_hull`)."""
+    own min_views and tolerance (:func:`warpfit.skeleton.tight_hull`). arm_grid: as extract_skeleton's."""
     from .skeleton import extract_skeleton
 
     up = (0.0, 0.0, 1.0) if up is None else up
     if masks is None or cameras is None or opts is None:
-        return extract_skeleton(grid, up=up, device=device)
+        return extract_skeleton(grid, up=up, device=device, arm_grid=arm_grid)
     return extract_skeleton(grid, up=up, device=device, masks=masks, cameras=cameras,
                             min_views=hull_min_views(opts, len(cameras)), tolerance=int(opts["hull_tolerance"]))
 
 
-def stage_skeletons(grid, up, device, masks, cameras, opts, first: bool = True) -> list:
+def stage_skeletons(grid, up, device, masks, cameras, opts, first: bool = True, tracked_skeleton=None) -> list:
     """The skeletons a frame starts from, per ``opts["skeleton_recarve"]``: False, [the hull's]; True, [the
     re-carved tight hull's] (:func:`stage_skeleton` with masks); "both", on a first frame whose hull is coarse
     enough to be carved again (:func:`warpfit.skeleton.tight_hull`), [the hull's, the tight hull's], else [the
     hull's] (a tracked frame, ``first=False``, only uses the hull's). A skeleton that fails is left out when the
-    other one is found; when every one fails, the hull's error is raised."""
+    other one is found; when every one fails, the hull's error is raised. tracked_skeleton: what this call
+    gave with ``first=False`` on the same frame (a tracked frame fitted again from scratch), not extracted again.
+    """
     mode = opts["skeleton_recarve"]
+    if tracked_skeleton is not None and (mode != "both" or not first):
+        return [tracked_skeleton]
     if mode is True:
         return [stage_skeleton(grid, up, device, masks=masks, cameras=cameras, opts=opts)]
     if mode != "both" or not first:
@@ -116,15 +120,21 @@ def stage_skeletons(grid, up, device, masks, cameras, opts, first: bool = True) 
 
     tight = tight_hull(grid, masks, cameras, min_views=hull_min_views(opts, len(cameras)),
                        tolerance=int(opts["hull_tolerance"]), device=device)
-    runs = [(grid, {})] + ([] if tight is grid else [(tight, {"masks": masks, "cameras": cameras, "opts": opts})])
+    # the tight hull is extracted as it is (not handed the masks, which would re-run tight_hull on it), with
+    # the arm search a re-carved extraction picks (extract_skeleton's arm_grid default with cameras)
+    arm_grid = "coarse" if len(cameras) < 6 else "fine"
+    runs = [(grid, None)] + ([] if tight is grid else [(tight, arm_grid)])
     out, error = [], None
-    for g, kw in runs:
+    for g, arms in runs:
         try:
-            sk = stage_skeleton(g, up, device, **kw)
+            if arms is None and tracked_skeleton is not None:
+                sk = tracked_skeleton
+            else:
+                sk = stage_skeleton(g, up, device, **({} if arms is None else {"arm_grid": arms}))
         except WarpfitError as exc:
             error = error or exc
             continue
-        if kw and isinstance(getattr(sk, "diagnostics", None), dict):
+        if arms is not None and isinstance(getattr(sk, "diagnostics", None), dict):
             sk.diagnostics["recarved"] = True  # carved again here, before extract_skeleton saw it
         out.append(sk)
     if not out:
