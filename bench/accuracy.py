@@ -11,8 +11,9 @@ distance for comparison. Then the mean per condition against the targets. ``--op
 arguments to ``warpfit.fit`` (recorded in the JSON's metadata): an A/B run of one option from the same code.
 
 ``python bench/accuracy.py [--device cuda] [--seeds 1001-1005]
-[--conditions clean8,noisy8,clean4,walk8,walk4,noisy4] [--size 1004] [--json OUT] [--quick] [--options JSON]``
-(quick: 2 seeds, 320 px)
+[--conditions clean8,noisy8,clean4,walk8,walk4,noisy4] [--size 1004] [--frames N] [--json OUT] [--quick]
+[--options JSON]`` (quick: 2 seeds, 320 px; ``--frames N``: each seed an N-frame sequence, tracked, its row the
+means over the frames with ``surface_worst_frame_mm`` and ``per_frame``)
 """
 
 from __future__ import annotations
@@ -51,38 +52,59 @@ TARGETS = {
 FRAME_SECONDS_TARGET = 60.0  # one 8 x 1004 frame on the 2-core CPU
 
 
-def evaluate(seed: int, condition: str, size: int, device=None, **options) -> dict:
-    """Fit one fresh synthetic frame and compare with its ground truth; returns one table row."""
+def evaluate(seed: int, condition: str, size: int, device=None, frames: int = 1, **options) -> dict:
+    """Fit one fresh synthetic capture of ``frames`` frames (a tracked sequence when > 1) and compare with its
+    ground truth; returns one table row (means over the frames; ``per_frame`` holds each frame's figures)."""
     import warpfit
     from warpfit.pipeline import final_eq5
     from warpfit.synth import make_capture
 
     cams, noise, motion = CONDITIONS[condition]
-    cap = make_capture(seed=seed, cameras=cams, size=size, frames=1, noise=noise, motion=motion, device=device)
+    cap = make_capture(seed=seed, cameras=cams, size=size, frames=frames, noise=noise, motion=motion,
+                       device=device)
     t0 = time.perf_counter()
     try:
-        r = warpfit.fit(cap, device=device, progress=False, **options)[0]
+        res = warpfit.fit(cap, device=device, progress=False, **options)
     except warpfit.WarpfitError as exc:
         return {"seed": seed, "condition": condition, "error": " ".join(str(exc).split())}
     wall = time.perf_counter() - t0
-    g = r.metrics["ground_truth"] or {}
-    clean_iou = None
-    if noise != "none":  # IoU against the clean silhouettes too: how well the body is found, not the noise
-        from warpfit.metrics import iou
-        from warpfit.ops import rasterize_masks
+    per_frame = []
+    for i, r in enumerate(res):
+        g = r.metrics["ground_truth"] or {}
+        clean_iou = None
+        if noise != "none":  # IoU against the clean silhouettes too: how well the body is found, not the noise
+            from warpfit.metrics import iou
+            from warpfit.ops import rasterize_masks
 
-        fitted = rasterize_masks(r.vertices, r.faces, cap.cameras, device=device)
-        clean_iou = float(np.mean(iou(fitted, cap.clean_masks[0])))
-    return {
-        "seed": seed, "condition": condition, "cameras": cams, "noise": noise, "size": size,
-        "pose": cap.gt[0].params.get("pose_name"),
-        "surface_mean_mm": g.get("surface_mean_mm"), "surface_p95_mm": g.get("surface_p95_mm"),
-        "mean_iou": r.metrics["mean_iou"], "min_iou": min(r.metrics["iou"].values()), "clean_iou": clean_iou,
-        "joint_mean_mm": g.get("joint_mean_mm"), "vertex_mean_mm": g.get("vertex_mean_mm"),
-        "hull_surface_mean_mm": g.get("hull_surface_mean_mm"), "hull_surface_p95_mm": g.get("hull_surface_p95_mm"),
-        "eq5": final_eq5(r.metrics["objective"]),
-        "frame_s": r.metrics["total_s"], "wall_s": wall, "timings_s": r.metrics["timings_s"],
-    }
+            fitted = rasterize_masks(r.vertices, r.faces, cap.cameras, device=device)
+            clean_iou = float(np.mean(iou(fitted, cap.clean_masks[i])))
+        o = r.metrics["objective"]
+        per_frame.append({
+            "frame": r.frame, "surface_mean_mm": g.get("surface_mean_mm"), "surface_p95_mm": g.get("surface_p95_mm"),
+            "mean_iou": r.metrics["mean_iou"], "min_iou": min(r.metrics["iou"].values()), "clean_iou": clean_iou,
+            "joint_mean_mm": g.get("joint_mean_mm"), "vertex_mean_mm": g.get("vertex_mean_mm"),
+            "hull_surface_mean_mm": g.get("hull_surface_mean_mm"), "hull_surface_p95_mm": g.get("hull_surface_p95_mm"),
+            "eq5": final_eq5(o), "frame_s": r.metrics["total_s"], "timings_s": r.metrics["timings_s"],
+            "tracking": r.metrics["tracking"], "reinitialised": (o.get("track") or {}).get("reinitialised"),
+            "escape": (o.get("escape") or {}).get("taken") if (o.get("escape") or {}).get("kept") else None})
+
+    def mean(k):
+        vals = [f[k] for f in per_frame if f.get(k) is not None]
+        return float(np.mean(vals)) if vals else None
+
+    row = {"seed": seed, "condition": condition, "cameras": cams, "noise": noise, "size": size,
+           "pose": cap.gt[0].params.get("pose_name"), "frames": len(per_frame),
+           **{k: mean(k) for k in ("surface_mean_mm", "surface_p95_mm", "mean_iou", "clean_iou", "joint_mean_mm",
+                                   "vertex_mean_mm", "hull_surface_mean_mm", "hull_surface_p95_mm", "eq5",
+                                   "frame_s")},
+           "min_iou": min(f["min_iou"] for f in per_frame), "wall_s": wall}
+    if frames == 1:
+        row["timings_s"] = per_frame[0]["timings_s"]
+    else:
+        row["surface_worst_frame_mm"] = max((f["surface_mean_mm"] for f in per_frame
+                                             if f["surface_mean_mm"] is not None), default=None)
+        row["per_frame"] = per_frame
+    return row
 
 
 def _f(v, fmt):
@@ -155,6 +177,8 @@ def main(argv=None) -> int:
     p.add_argument("--conditions", default=",".join(DEFAULT_CONDITIONS),
                    help=f"comma-separated, from {', '.join(CONDITIONS)} (default: %(default)s)")
     p.add_argument("--size", type=int, default=1004)
+    p.add_argument("--frames", type=int, default=1,
+                   help="frames per capture: > 1 fits each seed as a tracked sequence (walk conditions: a walk)")
     p.add_argument("--quick", action="store_true", help="2 seeds at 320 px (a smoke run; targets not meaningful)")
     p.add_argument("--json", default=None)
     p.add_argument("--options", default=None, metavar="JSON",
@@ -178,7 +202,7 @@ def main(argv=None) -> int:
     rows = []
     for cond in conds:
         for seed in seeds:
-            r = evaluate(seed, cond, size, a.device, **options)
+            r = evaluate(seed, cond, size, a.device, frames=a.frames, **options)
             rows.append(r)
             print_rows([r] if len(rows) > 1 else [r], file=sys.stderr)
             sys.stderr.flush()

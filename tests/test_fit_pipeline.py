@@ -610,3 +610,68 @@ def test_cli_demo_prints_errors_and_report(standin, tmp_path, capsys, monkeypatc
     assert (out / "capture" / "cameras.json").is_file() and (out / "fit" / "000000" / "body.ply").is_file()
     # a second run into the same folder works (the capture is regenerated)
     assert main(["demo", "--out", str(out), "--size", "160", "--cameras", "4", "--device", "cpu", "--no-progress"]) == 0
+
+
+def _optimizer_preferring_rested_arms(fine_eq5, calls):
+    """Stand-in for stages.stage_optimize: parameters unchanged; Eq. 5 0.1 (IoU 0.9: a poor fit), except from a
+    mean-shape start with both arms at rest, 0.01 at the coarsest level; ``fine_eq5`` at the finer levels for
+    such a start (0.1 for any other). Appends (stages, pyramid, arms at rest) to ``calls``."""
+    from warpfit.escape import arms_at_rest
+    from warpfit.model import BodyModel
+
+    model = BodyModel.load()
+
+    def opt(model_, masks, cameras, params, stages, extra, device):
+        pyramid = tuple(extra.get("pyramid", ()))
+        rested = bool(np.all(np.asarray(params[0]) == 0)
+                      and np.array_equal(arms_at_rest(model, params[1]), np.asarray(params[1])))
+        calls.append((stages, pyramid, rested))
+        err = (0.01 if pyramid == (4,) else fine_eq5) if rested else 0.1
+        rec = [types.SimpleNamespace(stage=s, level=pyramid[-1] if pyramid else 1, smooth_start=1.0, smooth_end=err,
+                                     eq5_start=1.0, eq5_end=err, seconds=0.0) for s in stages]
+        return types.SimpleNamespace(shape=np.asarray(params[0]).copy(), pose=np.asarray(params[1]).copy(),
+                                     translation=np.asarray(params[2]).copy(), eq5=err,
+                                     iou=np.full(len(cameras), 0.9), history=rec)
+
+    return opt
+
+
+@pytest.mark.parametrize("fine_eq5, kept", [(0.05, True), (0.2, False)])
+def test_escape_restarts_a_poor_first_frame_and_keeps_a_lower_eq5(standin, synth_cap, monkeypatch, capsys, fine_eq5,
+                                                                  kept):
+    calls = []
+    monkeypatch.setattr(S, "stage_optimize", _optimizer_preferring_rested_arms(fine_eq5, calls))
+    rng = np.random.default_rng(3)
+    pose0 = rng.normal(0.0, 0.2, (22, 3))
+    monkeypatch.setattr(S, "stage_ik", lambda model, skel, masks, cameras, device, shape=None: (
+        (np.full(20, 0.5), pose0.copy(), np.zeros(3)), {"candidate": 0, "candidates": 1, "scores": [0.1],
+                                                         "joints": None}))
+    r = warpfit.fit(synth_cap, "0", device="cpu", progress=True, **FAST)[0]  # escape="auto", IoU 0.9 < 0.95
+    assert f"{len(F.FULL_STAGES) + 1}/{len(F.FULL_STAGES) + 1}" in capsys.readouterr().err  # the bar counts it
+    e = r.metrics["objective"]["escape"]
+    # round 1: four starts (arms, yaw-, yaw+, legs), each the pose alone then shape + pose + shape (coarsest);
+    # "arms" lowers Eq. 5 from 0.1 to 0.01 and is taken; round 2 finds nothing 10 % lower; then the finer levels
+    assert [s for s, p, _ in calls[3:]] == [("pose",), ("shape", "pose_shape")] * 8 + [("pose_shape",)]
+    assert e["taken"] == ["arms"] and len(e["rounds"]) == 2 and e["rounds"][0]["tried"]["arms"] == 0.01
+    assert set(e["rounds"][0]["tried"]) == {"arms", "yaw-", "yaw+", "legs"}
+    assert e["kept"] is kept and e["eq5_before"] == 0.1 and e["eq5_after"] == fine_eq5
+    assert e["eq5"] == (fine_eq5 if kept else None)
+    assert "escape" in r.metrics["timings_s"]
+    from warpfit.escape import arms_at_rest
+    from warpfit.model import BodyModel
+
+    if kept:
+        np.testing.assert_array_equal(r.pose, arms_at_rest(BodyModel.load(), pose0))
+        assert np.all(r.shape == 0) and r.metrics["objective"]["refine"]["eq5"] == fine_eq5
+    else:
+        np.testing.assert_array_equal(r.pose, pose0)
+        np.testing.assert_array_equal(r.shape, np.full(20, 0.5))
+    # "auto" stays off above escape_iou, False never runs, True always does
+    for opt, runs in (({"escape_iou": 0.85}, False), ({"escape": False}, False),
+                      ({"escape": True, "escape_iou": 0.5}, True)):
+        calls.clear()
+        r = warpfit.fit(synth_cap, "0", device="cpu", progress=False, **{**FAST, **opt})[0]
+        assert ("escape" in r.metrics["objective"]) is runs and len(calls) == (3 + 17 if runs else 3)
+    for bad in ({"escape": "yes"}, {"escape_iou": 1.5}, {"escape_iou": "x"}):
+        with pytest.raises(InputError, match="escape"):
+            warpfit.fit(synth_cap, "0", device="cpu", progress=False, **{**FAST, **bad})

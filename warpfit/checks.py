@@ -114,6 +114,14 @@ def check_factor(name: str, value) -> float:
     return f
 
 
+def check_fraction(name: str, value) -> float:
+    """A number in [0, 1] (e.g. an IoU threshold)."""
+    f = _number(value)
+    if not 0.0 <= f <= 1.0:  # NaN fails too
+        raise InputError(f"{name} expects a number in [0, 1] but got {value!r}")
+    return f
+
+
 FULL_MASK_FRACTION = 0.98  # a silhouette covering this much of the image is a failed segmentation, not a person
 MIN_USABLE_CAMERAS = 3  # below this a visual hull and a silhouette fit are not constrained in depth
 

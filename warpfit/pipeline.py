@@ -16,6 +16,9 @@ Stages of a frame (timed one by one, names as in ``metrics["timings_s"]``):
               coefficients), then pose and shape together, both at the coarsest level; the lowest Eq. 5 is kept
 ``refine``    pose and shape together at the finer levels (:func:`warpfit.optimize.fit_frame`); with two
               skeletons each one's best is refined and the lower Eq. 5 at full size kept
+``escape``    (a first frame whose mean IoU is below ``escape_iou``; option ``escape``) restarts from the mean
+              shape with the arms at rest, the trunk turned, the legs relabelled (:mod:`warpfit.escape`), in
+              rounds at the coarsest level, then refined; kept only when its Eq. 5 at full size is lower
 ``track``     (later frames of a sequence) pose only, from the previous frame, one shape for the sequence (a
               full re-initialisation may replace it)
 ``outputs``   fitted silhouettes (IoU per camera), files, overlays
@@ -66,6 +69,9 @@ FIRST_FRAME_ITERS = {"pose": 40, "shape": 20, "pose_shape": 70}
 # Eq. 5 at level 2 0.0058/0.0043 with a selection per evaluation (~330 evaluations), 0.0066/0.0022 in rounds
 # of 10, 0.0049/0.0017 in rounds of 20-25 (~200 evaluations).
 FINE_ITERS, RESELECT = {2: 80, 1: 100}, 25  # per factor (others: 80)
+# the escape step (option "escape"): at most this many rounds of restarts, each kept when its Eq. 5 at the
+# coarsest level is below ESCAPE_GAIN x the current one (1002 needed three: yaw-, legs, arms)
+ESCAPE_ROUNDS, ESCAPE_GAIN = 3, 0.9
 TRACK_STAGES = ("masks", "hull", "skeleton", "track", "outputs")
 FRAME_FILES = ("visual_hull.ply", "hull_skeleton.json", "body.ply", "joints.json", "params.json")
 
@@ -98,6 +104,12 @@ DEFAULT_OPTIONS = {
     # 0.0073). Measured, 4 cameras, 1.1 -> all: seeds 1001-1005 3.16 -> 2.51 mm, 2001-2005 2.24 -> 2.22, walk
     # first frames 1-6 3.38 -> 2.21 (no seed worse by more than 0.12 mm), shape stage ~2x; with 8 cameras all
     # cost 5x the shape stage for 1.20 -> 1.16 mm (1001-1005), so 1.1 stays there
+    "escape": "auto",  # restarts out of a wrong basin after a first frame (warpfit.escape: the arms at rest,
+    # the trunk turned +-0.4 rad, the knees and ankles relabelled, each from the mean shape, at the coarsest level,
+    # up to ESCAPE_ROUNDS rounds while one lowers Eq. 5 by 10 %; the refined result is kept only when its Eq. 5 is
+    # lower): "auto" when the fit's mean IoU is below escape_iou, True always, False never. 4-camera walk seeds
+    # 1001/1002 (first frames, CPU): 14.3 / 14.6 mm -> 1.2 / 2.3 mm, ~40 s a round on the 2-core CPU
+    "escape_iou": 0.95,  # ... the "auto" threshold (good fits: 0.98-0.99 on clean masks; those walks: 0.915)
     "reinit_drop": 0.03,  # tracked frame whose mean IoU falls this far below the first frame's: re-initialise
     "reinit_full": True,  # ... from its own skeleton with the sequence's shape, and also by the whole first-frame
     # pipeline (shape included); the lowest Eq. 5 is kept and tracked on
@@ -152,6 +164,13 @@ class _Stages:
     def __init__(self, bar, frame: int):
         self.bar, self.frame, self.times = bar, frame, {}
 
+    def run_extra(self, name, fn, *args, **kwargs):
+        """run() for a stage the bar's total did not count (one that runs only when needed)."""
+        if self.bar is not None:
+            self.bar.total += 1
+            self.bar.refresh()
+        return self.run(name, fn, *args, **kwargs)
+
     def run(self, name, fn, *args, **kwargs):
         if self.bar is not None:
             self.bar.set_description(f"frame {self.frame:06d} {name:<8}")
@@ -184,11 +203,14 @@ def _check_options(options: dict) -> dict:
             opts[k] = {}
         elif not isinstance(opts[k], dict):
             raise InputError(f"fit: option '{k}' expects a dict of fit_frame keyword arguments but got {opts[k]!r}")
-    from .checks import check_factor
+    from .checks import check_factor, check_fraction
 
     for k in ("hypothesis_ratio", "hypothesis_prune"):
         if opts[k] is not None or k == "hypothesis_ratio":
             opts[k] = check_factor(f"fit: option '{k}'", opts[k])
+    if opts["escape"] not in (False, True, "auto"):
+        raise InputError(f"fit: option 'escape' expects False, True or 'auto' but got {opts['escape']!r}")
+    opts["escape_iou"] = check_fraction("fit: option 'escape_iou'", opts["escape_iou"])
     if opts["skeleton_recarve"] not in (False, True, "both"):
         raise InputError(f"fit: option 'skeleton_recarve' expects False, True or 'both' but got "
                          f"{opts['skeleton_recarve']!r}")
@@ -338,10 +360,11 @@ def final_eq5(objective: dict):
     return None
 
 
-def _fit_first_frame(model, masks, cameras, skels, opts, device, st):
+def _fit_first_frame(model, masks, cameras, skels, opts, device, st, up=None):
     """The whole first-frame pipeline on one frame's masks (K, H, W) and K cameras from its skeletons (one or,
-    with skeleton_recarve="both", two): IK, the pose alone, shape, pose + shape, coarse to fine, timed by ``st``
-    (:class:`_Stages`). Returns (the skeleton kept, its IK info, metrics["objective"], (shape, pose,
+    with skeleton_recarve="both", two): IK, the pose alone, shape, pose + shape, coarse to fine, then (option
+    ``escape``) restarts out of a wrong basin, timed by ``st`` (:class:`_Stages`); up: (3,) world up or None.
+    Returns (the skeleton kept, its IK info, metrics["objective"], (shape, pose,
     translation))."""
     objective = {}
     iks = st.run("ik", lambda: [stages.stage_ik(model, sk, masks, cameras, device) for sk in skels])
@@ -418,6 +441,43 @@ def _fit_first_frame(model, masks, cameras, skels, opts, device, st):
         ik_info = {**ik_info, "skeleton": "recarved" if best else "hull",
                    "skeleton_eq5": {"hull": float(finals[0].eq5), "recarved": float(finals[1].eq5)}}
     _, cand, res_pose, res_coarse = refined[0]
+
+    def coarse_fit(params0):  # the pose alone, then shape and pose + shape, at the coarsest level
+        r = stages.stage_optimize(model, masks, cameras, params0, ("pose",),
+                                  extra({("pose", c0): FIRST_FRAME_ITERS["pose"]}, pyramid=coarse), device)
+        return stages.stage_optimize(model, masks, cameras, stages.params_of(r), tuple(FIRST_FRAME_FIT),
+                                     extra({("shape", c0): FIRST_FRAME_ITERS["shape"],
+                                            ("pose_shape", c0): FIRST_FRAME_ITERS["pose_shape"]},
+                                           pyramid=coarse), device)
+
+    def ik(joints):
+        return stages.stage_ik(model, types.SimpleNamespace(joints=joints), masks, cameras, device)[0]
+
+    def escape():  # rounds of restarts from the fit (warpfit.escape), then the finer levels from the best
+        from .escape import escape_starts
+
+        current, e_cur, found, rounds = stages.params_of(res), float(refined[0][0]), None, []
+        for _ in range(ESCAPE_ROUNDS):
+            tried = sorted(((float(r.eq5), name, r) for name, r in
+                            ((name, coarse_fit(p)) for name, p in escape_starts(model, current, ik=ik, up=up))),
+                           key=lambda x: x[0])
+            rounds.append({"eq5_start": e_cur, "tried": {name: e for e, name, _ in tried}})
+            if not tried[0][0] < ESCAPE_GAIN * e_cur:
+                break
+            e_cur, found = tried[0][0], tried[0][2]
+            rounds[-1]["taken"] = tried[0][1]
+            current = stages.params_of(found)
+        info = {"rounds": rounds, "taken": [r["taken"] for r in rounds if "taken" in r], "eq5_before": float(res.eq5)}
+        if found is None:
+            return None, {**info, "kept": False}
+        final = finish(found)
+        kept = bool(final.eq5 < res.eq5)  # "eq5": the frame's Eq. 5 after this step (the report's column)
+        return final, {**info, "eq5_after": float(final.eq5), "kept": kept, "eq5": float(final.eq5) if kept else None}
+
+    if opts["escape"] is True or (opts["escape"] == "auto" and float(np.mean(res.iou)) < opts["escape_iou"]):
+        escaped, objective["escape"] = st.run_extra("escape", escape)
+        if objective["escape"]["kept"]:
+            res = escaped
     objective["ik"] = {"smooth": None, "eq5": None, "level": None}
     hist = getattr(res_pose, "history", [])
     if hist:
@@ -480,7 +540,7 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
     objective = {}
 
     if state is None:
-        skel, ik_info, objective, params = _fit_first_frame(model, masks, cameras, skels, opts, device, st)
+        skel, ik_info, objective, params = _fit_first_frame(model, masks, cameras, skels, opts, device, st, up)
         tracking = False
     else:
         # tracking starts next to the answer: the stop rules it was timed with (15 s a frame vs ~50 s for a first
@@ -516,7 +576,7 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
                         skels_full = stages.stage_skeletons(grid, up, device, masks, cameras, opts, first=True,
                                                             tracked_skeleton=skel)
                         _, _, full_obj, full_params = _fit_first_frame(model, masks, cameras, skels_full, opts,
-                                                                       device, _Stages(None, frame))
+                                                                       device, _Stages(None, frame), up)
                         e = final_eq5(full_obj)
                     except WarpfitError as exc:  # e.g. an optimiser failure: keep the tracked fit
                         warnings.warn(f"frame {frame:06d}: full re-initialisation failed ({exc})", stacklevel=3)

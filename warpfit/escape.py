@@ -1,0 +1,84 @@
+"""Restarts that move a first-frame fit out of a wrong basin (the pipeline's ``escape`` step).
+
+A fit from a poor skeleton can settle where the silhouettes are explained by the wrong limbs: an upper arm
+folded across the chest, legs crossed into each other's places, the trunk turned 20-40 degrees with the hips
+compensating. The shape then adapts to that pose and locks it in, so restarting the pose alone does not get out
+(4-camera walk seeds 1001/1002: 14.3 / 14.6 mm surface error; from the fitted shape with the arms at rest, still
+13 mm). Each start here therefore goes back to the **mean shape** and changes one group of joints of the fitted
+pose (:func:`escape_starts`):
+
+``arms``   both arms at rest (collars, shoulders, elbows, wrists zero);
+``yaw-`` / ``yaw+``   the trunk turned by -/+ ``yaw`` radians about the world up axis through the pelvis, the hips
+           counter-rotated so the legs keep their world orientation, the spine straight and the arms at rest;
+``legs``   the fitted body's knees and ankles relabelled left <-> right and solved again by IK (the caller's
+           ``ik``), for legs that crossed into each other's places.
+
+The pipeline fits each start at the coarsest pyramid level (pose alone, then shape and pose + shape), takes the
+lowest Eq. 5 when it is clearly lower than the fit's, and repeats from there for a few rounds (1001: arms, 14.3 ->
+1.2 mm; 1002: yaw-, legs, arms, 14.6 -> 2.3 mm).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .poses import matrix_to_rotvec, rotvec_to_matrix
+
+ARM_JOINTS = ("collar", "shoulder", "elbow", "wrist")
+SPINE_JOINTS = ("spine1", "spine2", "spine3")
+RELABELLED = ("knee", "ankle")  # the canonical leg joints ``legs`` exchanges (the hips stay with the pelvis)
+
+
+def _indices(model, names) -> list[int]:
+    return [model.joint_index(n) for n in names if n in model.joint_names]
+
+
+def arms_at_rest(model, pose) -> np.ndarray:
+    """pose (J, 3) with both arms' collar, shoulder, elbow and wrist rotations zero (a copy)."""
+    out = np.array(pose, dtype=np.float64, copy=True)
+    out[_indices(model, [f"{s}_{j}" for s in ("left", "right") for j in ARM_JOINTS])] = 0.0
+    return out
+
+
+def turned_trunk(model, pose, angle: float, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """pose (J, 3) with the root turned by ``angle`` radians about ``up`` (world), the root's leg children
+    (joints named ``*_hip``) counter-rotated so their world orientation is unchanged, the spine straight and the
+    arms at rest (a copy)."""
+    p = np.array(pose, dtype=np.float64, copy=True)
+    u = np.asarray(up, np.float64).reshape(3)
+    u = u / np.linalg.norm(u)
+    r0 = rotvec_to_matrix(p[0])
+    r1 = rotvec_to_matrix(u * float(angle)) @ r0
+    p[0] = matrix_to_rotvec(r1)
+    for j, parent in enumerate(model.parents):
+        if parent == 0 and model.joint_names[j].endswith("_hip"):
+            # world orientation G = R_root L_hip kept: L' = R1^T R0 L
+            p[j] = matrix_to_rotvec(r1.T @ r0 @ rotvec_to_matrix(p[j]))
+    p[_indices(model, SPINE_JOINTS)] = 0.0
+    return arms_at_rest(model, p)
+
+
+def relabelled_legs(joints: dict) -> dict:
+    """Canonical joints (name -> (3,)) with the knees and ankles exchanged between left and right."""
+    out = dict(joints)
+    for j in RELABELLED:
+        if f"left_{j}" in joints and f"right_{j}" in joints:
+            out[f"left_{j}"], out[f"right_{j}"] = joints[f"right_{j}"], joints[f"left_{j}"]
+    return out
+
+
+def escape_starts(model, params, *, ik=None, up=None, yaw: float = 0.4) -> list[tuple[str, tuple]]:
+    """The restarts of a fit ``params`` = (shape (S,), pose (J, 3), translation (3,)): [(name, (shape, pose,
+    translation))], every shape the mean (zeros). ik: None or ``ik(joints: dict) -> (shape, pose, translation)``
+    for the ``legs`` start (left out without it); up: (3,) world up (default z)."""
+    shape, pose, trans = (np.asarray(x, np.float64) for x in params)
+    mean = np.zeros_like(shape)
+    up = (0.0, 0.0, 1.0) if up is None else up
+    starts = [("arms", (mean, arms_at_rest(model, pose), trans.copy())),
+              ("yaw-", (mean, turned_trunk(model, pose, -yaw, up), trans.copy())),
+              ("yaw+", (mean, turned_trunk(model, pose, yaw, up), trans.copy()))]
+    if ik is not None:
+        body = model.forward(shape=shape, pose=pose, translation=trans)
+        _, p2, t2 = ik(relabelled_legs(body.canonical_joints))
+        starts.append(("legs", (mean, np.asarray(p2, np.float64), np.asarray(t2, np.float64))))
+    return starts
