@@ -99,7 +99,7 @@ def evaluate(seed: int, condition: str, size: int, device=None, frames: int = 1,
                                    "frame_s")},
            "min_iou": min(f["min_iou"] for f in per_frame), "wall_s": wall}
     if frames == 1:
-        row["timings_s"] = per_frame[0]["timings_s"]
+        row["timings_s"], row["escape"] = per_frame[0]["timings_s"], per_frame[0]["escape"]
     else:
         row["surface_worst_frame_mm"] = max((f["surface_mean_mm"] for f in per_frame
                                              if f["surface_mean_mm"] is not None), default=None)
