@@ -393,11 +393,20 @@ def _fit_first_frame(model, masks, cameras, skels, opts, device, st, up=None):
 
     c0 = int(levels[0])
 
-    def align(hyps):  # the pose alone of every hypothesis (coarsest level)
+    def pose_fit(params0):  # the pose alone, at the coarsest level
+        return stages.stage_optimize(model, masks, cameras, params0, ("pose",),
+                                     extra({("pose", c0): FIRST_FRAME_ITERS["pose"]}, pyramid=coarse), device)
+
+    def shape_fit(params0):  # shape, then pose + shape, at the coarsest level
+        return stages.stage_optimize(model, masks, cameras, params0, tuple(FIRST_FRAME_FIT),
+                                     extra({("shape", c0): FIRST_FRAME_ITERS["shape"],
+                                            ("pose_shape", c0): FIRST_FRAME_ITERS["pose_shape"]},
+                                           pyramid=coarse), device)
+
+    def align(hyps):  # the pose alone of every hypothesis
         tried = []
         for cand, score, params0 in hyps:
-            r = stages.stage_optimize(model, masks, cameras, params0, ("pose",),
-                                      extra({("pose", c0): FIRST_FRAME_ITERS["pose"]}, pyramid=coarse), device)
+            r = pose_fit(params0)
             tried.append((float(r.eq5), cand, r))
         tried.sort(key=lambda x: x[0])
         return tried
@@ -411,10 +420,7 @@ def _fit_first_frame(model, masks, cameras, skels, opts, device, st, up=None):
     def shape_fits(tried):
         out = []
         for e_pose, c, r in [x for x in tried if x[0] <= tried[0][0] * prune]:
-            r2 = stages.stage_optimize(model, masks, cameras, stages.params_of(r), tuple(FIRST_FRAME_FIT),
-                                       extra({("shape", c0): FIRST_FRAME_ITERS["shape"],
-                                              ("pose_shape", c0): FIRST_FRAME_ITERS["pose_shape"]},
-                                             pyramid=coarse), device)
+            r2 = shape_fit(stages.params_of(r))
             out.append((float(r2.eq5), c, r, r2))
         out.sort(key=lambda x: x[0])
         return out
@@ -442,13 +448,8 @@ def _fit_first_frame(model, masks, cameras, skels, opts, device, st, up=None):
                    "skeleton_eq5": {"hull": float(finals[0].eq5), "recarved": float(finals[1].eq5)}}
     _, cand, res_pose, res_coarse = refined[0]
 
-    def coarse_fit(params0):  # the pose alone, then shape and pose + shape, at the coarsest level
-        r = stages.stage_optimize(model, masks, cameras, params0, ("pose",),
-                                  extra({("pose", c0): FIRST_FRAME_ITERS["pose"]}, pyramid=coarse), device)
-        return stages.stage_optimize(model, masks, cameras, stages.params_of(r), tuple(FIRST_FRAME_FIT),
-                                     extra({("shape", c0): FIRST_FRAME_ITERS["shape"],
-                                            ("pose_shape", c0): FIRST_FRAME_ITERS["pose_shape"]},
-                                           pyramid=coarse), device)
+    def coarse_fit(params0):  # a restart goes through the coarsest level as a hypothesis does
+        return shape_fit(stages.params_of(pose_fit(params0)))
 
     def ik(joints):
         return stages.stage_ik(model, types.SimpleNamespace(joints=joints), masks, cameras, device)[0]
@@ -474,9 +475,10 @@ def _fit_first_frame(model, masks, cameras, skels, opts, device, st, up=None):
         kept = bool(final.eq5 < res.eq5)  # "eq5": the frame's Eq. 5 after this step (the report's column)
         return final, {**info, "eq5_after": float(final.eq5), "kept": kept, "eq5": float(final.eq5) if kept else None}
 
+    escape_info = None
     if opts["escape"] is True or (opts["escape"] == "auto" and float(np.mean(res.iou)) < opts["escape_iou"]):
-        escaped, objective["escape"] = st.run_extra("escape", escape)
-        if objective["escape"]["kept"]:
+        escaped, escape_info = st.run_extra("escape", escape)
+        if escape_info["kept"]:
             res = escaped
     objective["ik"] = {"smooth": None, "eq5": None, "level": None}
     hist = getattr(res_pose, "history", [])
@@ -492,6 +494,8 @@ def _fit_first_frame(model, masks, cameras, skels, opts, device, st, up=None):
     objective["ik"]["assignment"] = {k: v for k, v in ik_info.items() if k not in ("joints", "ranked")}
     if res is not res_coarse:
         objective.update(stages.split_history(res, {"pose_shape": "refine"})[0])
+    if escape_info is not None:  # after the stages it follows (the report's columns keep the stage order)
+        objective["escape"] = escape_info
     return skel, ik_info, objective, stages.params_of(res)
 
 
