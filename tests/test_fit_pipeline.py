@@ -594,6 +594,26 @@ def test_real_pipeline_tiny_capture(tmp_path):
     assert (tmp_path / "real" / "report.html").is_file()
 
 
+def test_real_escape_restarts_never_raise_eq5(tmp_path):
+    """The escape step with every real stage (the restarts' IK and coarse fits, the refinement): forced on a tiny
+    capture, it records its rounds, and the frame's Eq. 5 is never above the fit it started from."""
+    from warpfit.pipeline import final_eq5
+    from warpfit.synth import make_capture
+
+    cap = make_capture(seed=11, cameras=4, size=160, pose="apose", device="cpu")
+    r = warpfit.fit(cap, device="cpu", out=tmp_path / "esc", progress=False, evaluate=False, escape=True,
+                    skeleton_recarve=False, hull_resolution=64, hypotheses=1, overlays=False)[0]
+    e = r.metrics["objective"]["escape"]
+    assert set(e["rounds"][0]["tried"]) == {"arms", "yaw-", "yaw+", "legs"}
+    assert all(np.isfinite(v) for rnd in e["rounds"] for v in rnd["tried"].values())
+    assert 1 <= len(e["rounds"]) <= F.ESCAPE_ROUNDS and len(e["taken"]) <= len(e["rounds"])
+    assert final_eq5(r.metrics["objective"]) <= e["eq5_before"]
+    assert (e["eq5"] is not None) == e["kept"]
+    assert "escape" in r.metrics["timings_s"] and (tmp_path / "esc" / "report.html").is_file()
+    p = json.loads((tmp_path / "esc" / "000000" / "params.json").read_text())
+    assert p["objective"]["escape"]["taken"] == e["taken"]
+
+
 def test_cli_demo_prints_errors_and_report(standin, tmp_path, capsys, monkeypatch):
     monkeypatch.setitem(F.DEFAULT_OPTIONS, "gt_samples", 1000)  # stand-in fits are far from the truth: slow
     monkeypatch.setitem(F.DEFAULT_OPTIONS, "hull_resolution", 64)

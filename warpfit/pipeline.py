@@ -470,7 +470,7 @@ def _fit_first_frame(model, masks, cameras, skels, opts, device, st, up=None):
             current = stages.params_of(found)
         info = {"rounds": rounds, "taken": [r["taken"] for r in rounds if "taken" in r], "eq5_before": float(res.eq5)}
         if found is None:
-            return None, {**info, "kept": False}
+            return None, {**info, "eq5_after": None, "kept": False, "eq5": None}
         final = finish(found)
         kept = bool(final.eq5 < res.eq5)  # "eq5": the frame's Eq. 5 after this step (the report's column)
         return final, {**info, "eq5_after": float(final.eq5), "kept": kept, "eq5": float(final.eq5) if kept else None}
