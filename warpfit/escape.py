@@ -14,8 +14,9 @@ pose (:func:`escape_starts`):
            ``ik``), for legs that crossed into each other's places.
 
 The pipeline fits each start at the coarsest pyramid level (pose alone, then shape and pose + shape), takes the
-lowest Eq. 5 when it is clearly lower than the fit's, and repeats from there for a few rounds (1001: arms, 14.3 ->
-1.2 mm; 1002: yaw-, legs, arms, 14.6 -> 2.3 mm).
+lowest Eq. 5 when it is clearly lower than the fit's, and repeats from there for a few rounds (single first frames
+of the walks 1001 / 1002: 14.3 / 14.6 -> 1.25 / 2.9 mm; the first frames of their 6-frame sequences 20.1 / 17.3 ->
+1.2 / 1.4 mm, taking "yaw-" then "arms", and "yaw+").
 """
 
 from __future__ import annotations

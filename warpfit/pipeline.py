@@ -70,7 +70,7 @@ FIRST_FRAME_ITERS = {"pose": 40, "shape": 20, "pose_shape": 70}
 # of 10, 0.0049/0.0017 in rounds of 20-25 (~200 evaluations).
 FINE_ITERS, RESELECT = {2: 80, 1: 100}, 25  # per factor (others: 80)
 # the escape step (option "escape"): at most this many rounds of restarts, each kept when its Eq. 5 at the
-# coarsest level is below ESCAPE_GAIN x the current one (1002 needed three: yaw-, legs, arms)
+# coarsest level is below ESCAPE_GAIN x the current one (the 1001 sequence's first frame took two: yaw-, arms)
 ESCAPE_ROUNDS, ESCAPE_GAIN = 3, 0.9
 TRACK_STAGES = ("masks", "hull", "skeleton", "track", "outputs")
 FRAME_FILES = ("visual_hull.ply", "hull_skeleton.json", "body.ply", "joints.json", "params.json")
@@ -108,7 +108,8 @@ DEFAULT_OPTIONS = {
     # the trunk turned +-0.4 rad, the knees and ankles relabelled, each from the mean shape, at the coarsest level,
     # up to ESCAPE_ROUNDS rounds while one lowers Eq. 5 by 10 %; the refined result is kept only when its Eq. 5 is
     # lower): "auto" when the fit's mean IoU is below escape_iou, True always, False never. 4-camera walk seeds
-    # 1001/1002 (first frames, CPU): 14.3 / 14.6 mm -> 1.2 / 2.3 mm, ~40 s a round on the 2-core CPU
+    # 1001/1002 (first frames, CPU): 14.3 / 14.6 mm -> 1.25 / 2.9 mm, ~40 s a round on the 2-core CPU (8 cameras
+    # ~15 s); noisy masks (IoU 0.91-0.95) pay one round and came out unchanged
     "escape_iou": 0.95,  # ... the "auto" threshold (good fits: 0.98-0.99 on clean masks; those walks: 0.915)
     "reinit_drop": 0.03,  # tracked frame whose mean IoU falls this far below the first frame's: re-initialise
     "reinit_full": True,  # ... from its own skeleton with the sequence's shape, and also by the whole first-frame
