@@ -79,6 +79,7 @@ def evaluate(seed: int, condition: str, size: int, device=None, frames: int = 1,
             fitted = rasterize_masks(r.vertices, r.faces, cap.cameras, device=device)
             clean_iou = float(np.mean(iou(fitted, cap.clean_masks[i])))
         o = r.metrics["objective"]
+        esc = o.get("escape") or {}
         per_frame.append({
             "frame": r.frame, "surface_mean_mm": g.get("surface_mean_mm"), "surface_p95_mm": g.get("surface_p95_mm"),
             "mean_iou": r.metrics["mean_iou"], "min_iou": min(r.metrics["iou"].values()), "clean_iou": clean_iou,
@@ -86,7 +87,7 @@ def evaluate(seed: int, condition: str, size: int, device=None, frames: int = 1,
             "hull_surface_mean_mm": g.get("hull_surface_mean_mm"), "hull_surface_p95_mm": g.get("hull_surface_p95_mm"),
             "eq5": final_eq5(o), "frame_s": r.metrics["total_s"], "timings_s": r.metrics["timings_s"],
             "tracking": r.metrics["tracking"], "reinitialised": (o.get("track") or {}).get("reinitialised"),
-            "escape": (o.get("escape") or {}).get("taken") if (o.get("escape") or {}).get("kept") else None})
+            "escape": esc.get("taken") if esc.get("kept") else None})
 
     def mean(k):
         vals = [f[k] for f in per_frame if f.get(k) is not None]

@@ -460,9 +460,8 @@ def _fit_first_frame(model, masks, cameras, skels, opts, device, st, up=None):
 
         current, e_cur, found, rounds = stages.params_of(res), float(refined[0][0]), None, []
         for _ in range(ESCAPE_ROUNDS):
-            tried = sorted(((float(r.eq5), name, r) for name, r in
-                            ((name, coarse_fit(p)) for name, p in escape_starts(model, current, ik=ik, up=up))),
-                           key=lambda x: x[0])
+            fits = [(name, coarse_fit(p)) for name, p in escape_starts(model, current, ik=ik, up=up)]
+            tried = sorted(((float(r.eq5), name, r) for name, r in fits), key=lambda x: x[0])
             rounds.append({"eq5_start": e_cur, "tried": {name: e for e, name, _ in tried}})
             if not tried[0][0] < ESCAPE_GAIN * e_cur:
                 break

@@ -170,6 +170,12 @@ def model_template() -> Template:
     return _MODEL_TEMPLATE[0]
 
 
+def arm_grid_for(cameras) -> str:
+    """The arm search's grid for a hull carved from ``cameras`` (None: unknown): "coarse" below 6 cameras (a
+    fat hull), else "fine"."""
+    return "coarse" if cameras is not None and len(list(cameras)) < 6 else "fine"
+
+
 def extract_skeleton(grid, up=(0.0, 0.0, 1.0), template: Template | None = None, *, score_fn=None,
                      max_candidates: int = 3, max_extremities: int = 9, n_embed: int = 6, floor: float | None = 0.0,
                      virtual_arms: bool = True, floor_clearance: float = 0.02,
@@ -203,7 +209,7 @@ def extract_skeleton(grid, up=(0.0, 0.0, 1.0), template: Template | None = None,
     t0 = time.perf_counter()
     template = template or model_template()
     if arm_grid is None:
-        arm_grid = "coarse" if cameras is not None and len(list(cameras)) < 6 else "fine"
+        arm_grid = arm_grid_for(cameras)
     if arm_grid not in ("fine", "coarse"):
         raise InputError(f"argument 'arm_grid' expects 'fine', 'coarse' or None but got {arm_grid!r}")
     recarved = False

@@ -116,14 +116,13 @@ def stage_skeletons(grid, up, device, masks, cameras, opts, first: bool = True, 
     if mode != "both" or not first:
         return [stage_skeleton(grid, up, device)]
     from .errors import WarpfitError
-    from .skeleton import tight_hull
+    from .skeleton import arm_grid_for, tight_hull
 
     tight = tight_hull(grid, masks, cameras, min_views=hull_min_views(opts, len(cameras)),
                        tolerance=int(opts["hull_tolerance"]), device=device)
     # the tight hull is extracted as it is (not handed the masks, which would re-run tight_hull on it), with
-    # the arm search a re-carved extraction picks (extract_skeleton's arm_grid default with cameras)
-    arm_grid = "coarse" if len(cameras) < 6 else "fine"
-    runs = [(grid, None)] + ([] if tight is grid else [(tight, arm_grid)])
+    # the arm search a re-carved extraction picks
+    runs = [(grid, None)] + ([] if tight is grid else [(tight, arm_grid_for(cameras))])
     out, error = [], None
     for g, arms in runs:
         try:
