@@ -34,6 +34,17 @@ def test_arms_at_rest_zeroes_the_arms_only(model, fitted):
     assert np.any(pose[arms] != 0.0)  # the input is left alone (a copy)
 
 
+@pytest.mark.parametrize("side, other", [("left", "right"), ("right", "left")])
+def test_one_arm_at_rest_keeps_the_other(model, fitted, side, other):
+    _, pose, _ = fitted
+    out = E.arms_at_rest(model, pose, (side,))
+    one = [model.joint_index(f"{side}_{j}") for j in E.ARM_JOINTS]
+    assert np.all(out[one] == 0.0)
+    rest = np.setdiff1d(np.arange(model.num_joints), one)
+    np.testing.assert_array_equal(out[rest], pose[rest])  # the other arm among them
+    assert np.any(out[[model.joint_index(f"{other}_{j}") for j in E.ARM_JOINTS]] != 0.0)
+
+
 @pytest.mark.parametrize("up", [(0.0, 0.0, 1.0), (0.0, 1.0, 0.0)])
 def test_turned_trunk_keeps_the_legs_world_orientation(model, fitted, up):
     shape, pose, trans = fitted
@@ -79,7 +90,7 @@ def test_escape_starts_go_back_to_the_mean_shape(model, fitted):
         return np.ones(20), pose * 0.5, trans + 1.0
 
     starts = dict(E.escape_starts(model, fitted, ik=ik))
-    assert list(starts) == ["arms", "yaw-", "yaw+", "legs"]
+    assert list(starts) == ["arms", "left-arm", "right-arm", "yaw-", "yaw+", "legs"]
     for a, p, t in starts.values():
         assert np.all(a == 0.0) and p.shape == pose.shape and t.shape == (3,)
     body = model.forward(shape=shape, pose=pose, translation=trans).canonical_joints
@@ -89,4 +100,7 @@ def test_escape_starts_go_back_to_the_mean_shape(model, fitted):
     np.testing.assert_array_equal(starts["legs"][2], trans + 1.0)
     np.testing.assert_array_equal(starts["arms"][2], trans)
     np.testing.assert_allclose(starts["yaw+"][1], E.turned_trunk(model, pose, 0.4))
-    assert list(dict(E.escape_starts(model, fitted))) == ["arms", "yaw-", "yaw+"]  # no IK: no legs start
+    np.testing.assert_array_equal(starts["left-arm"][1], E.arms_at_rest(model, pose, ("left",)))
+    np.testing.assert_array_equal(starts["right-arm"][1], E.arms_at_rest(model, pose, ("right",)))
+    # no IK: no legs start
+    assert list(dict(E.escape_starts(model, fitted))) == ["arms", "left-arm", "right-arm", "yaw-", "yaw+"]

@@ -604,7 +604,7 @@ def test_real_escape_restarts_never_raise_eq5(tmp_path):
     r = warpfit.fit(cap, device="cpu", out=tmp_path / "esc", progress=False, evaluate=False, escape=True,
                     skeleton_recarve=False, hull_resolution=64, hypotheses=1, overlays=False)[0]
     e = r.metrics["objective"]["escape"]
-    assert set(e["rounds"][0]["tried"]) == {"arms", "yaw-", "yaw+", "legs"}
+    assert set(e["rounds"][0]["tried"]) == {"arms", "left-arm", "right-arm", "yaw-", "yaw+", "legs"}
     assert all(np.isfinite(v) for rnd in e["rounds"] for v in rnd["tried"].values())
     assert 1 <= len(e["rounds"]) <= F.ESCAPE_ROUNDS and len(e["taken"]) <= len(e["rounds"])
     assert final_eq5(r.metrics["objective"]) <= e["eq5_before"]
@@ -666,14 +666,15 @@ def test_escape_restarts_a_poor_first_frame_and_keeps_a_lower_eq5(standin, synth
     monkeypatch.setattr(S, "stage_ik", lambda model, skel, masks, cameras, device, shape=None: (
         (np.full(20, 0.5), pose0.copy(), np.zeros(3)), {"candidate": 0, "candidates": 1, "scores": [0.1],
                                                          "joints": None}))
-    r = warpfit.fit(synth_cap, "0", device="cpu", progress=True, **FAST)[0]  # escape="auto", IoU 0.9 < 0.95
+    r = warpfit.fit(synth_cap, "0", device="cpu", progress=True, **FAST)[0]  # escape="auto", IoU 0.9 < 0.98
     assert f"{len(F.FULL_STAGES) + 1}/{len(F.FULL_STAGES) + 1}" in capsys.readouterr().err  # the bar counts it
     e = r.metrics["objective"]["escape"]
-    # round 1: four starts (arms, yaw-, yaw+, legs), each the pose alone then shape + pose + shape (coarsest);
-    # "arms" lowers Eq. 5 from 0.1 to 0.01 and is taken; round 2 finds nothing 10 % lower; then the finer levels
-    assert [s for s, p, _ in calls[3:]] == [("pose",), ("shape", "pose_shape")] * 8 + [("pose_shape",)]
+    # round 1: six starts (arms, left-arm, right-arm, yaw-, yaw+, legs), each the pose alone then shape + pose +
+    # shape (coarsest); "arms" lowers Eq. 5 from 0.1 to 0.01 and is taken; round 2 finds nothing 10 % lower; then
+    # the finer levels
+    assert [s for s, p, _ in calls[3:]] == [("pose",), ("shape", "pose_shape")] * 12 + [("pose_shape",)]
     assert e["taken"] == ["arms"] and len(e["rounds"]) == 2 and e["rounds"][0]["tried"]["arms"] == 0.01
-    assert set(e["rounds"][0]["tried"]) == {"arms", "yaw-", "yaw+", "legs"}
+    assert set(e["rounds"][0]["tried"]) == {"arms", "left-arm", "right-arm", "yaw-", "yaw+", "legs"}
     assert e["kept"] is kept and e["eq5_before"] == 0.1 and e["eq5_after"] == fine_eq5
     assert e["eq5"] == (fine_eq5 if kept else None)
     assert "escape" in r.metrics["timings_s"]
@@ -686,12 +687,13 @@ def test_escape_restarts_a_poor_first_frame_and_keeps_a_lower_eq5(standin, synth
     else:
         np.testing.assert_array_equal(r.pose, pose0)
         np.testing.assert_array_equal(r.shape, np.full(20, 0.5))
-    # "auto" stays off above escape_iou, False never runs, True always does
+    # "auto" stays off above escape_iou, False never runs, True always does (the first frame's 3 calls, then
+    # 2 rounds of 6 starts x 2 fits and the finer levels)
     for opt, runs in (({"escape_iou": 0.85}, False), ({"escape": False}, False),
                       ({"escape": True, "escape_iou": 0.5}, True)):
         calls.clear()
         r = warpfit.fit(synth_cap, "0", device="cpu", progress=False, **{**FAST, **opt})[0]
-        assert ("escape" in r.metrics["objective"]) is runs and len(calls) == (3 + 17 if runs else 3)
+        assert ("escape" in r.metrics["objective"]) is runs and len(calls) == (3 + 25 if runs else 3)
     for bad in ({"escape": "yes"}, {"escape_iou": 1.5}, {"escape_iou": "x"}):
         with pytest.raises(InputError, match="escape"):
             warpfit.fit(synth_cap, "0", device="cpu", progress=False, **{**FAST, **bad})

@@ -8,15 +8,19 @@ compensating. The shape then adapts to that pose and locks it in, so restarting 
 pose (:func:`escape_starts`):
 
 ``arms``   both arms at rest (collars, shoulders, elbows, wrists zero);
+``left-arm`` / ``right-arm``   that arm alone at rest, the other kept: for one forearm folded the wrong way while
+           the other arm is right (4-camera walk seed 7: the left elbow 3 rad off; from both arms at rest the
+           coarse Eq. 5 came to 0.0149, from the left one alone 0.0055, against 0.0076 for the fit);
 ``yaw-`` / ``yaw+``   the trunk turned by -/+ ``yaw`` radians about the world up axis through the pelvis, the hips
            counter-rotated so the legs keep their world orientation, the spine straight and the arms at rest;
 ``legs``   the fitted body's knees and ankles relabelled left <-> right and solved again by IK (the caller's
            ``ik``), for legs that crossed into each other's places.
 
-The pipeline fits each start at the coarsest pyramid level (pose alone, then shape and pose + shape), takes the
-lowest Eq. 5 when it is clearly lower than the fit's, and repeats from there for a few rounds (single first frames
-of the walks 1001 / 1002: 14.3 / 14.6 -> 1.25 / 2.9 mm; the first frames of their 6-frame sequences 20.1 / 17.3 ->
-1.2 / 1.4 mm, taking "yaw-" then "arms", and "yaw+").
+The pipeline fits each start at the coarsest pyramid level (pose alone, reselecting the correspondences at every
+evaluation, then shape and pose + shape), takes the lowest Eq. 5 when it is clearly lower than the fit's, and
+repeats from there for a few rounds (single first frames of the 4-camera walks 1001 / 1002: 14.3 / 14.6 -> 1.3 /
+2.25 mm, taking "yaw-", "arms" / "yaw-", "legs", "left-arm"; walk 7: 6.85 -> 5.1 mm, "yaw+" twice then
+"left-arm"; the first frames of the 1001 / 1002 6-frame sequences 20.1 / 17.3 -> 1.2 / 1.4 mm).
 """
 
 from __future__ import annotations
@@ -34,10 +38,10 @@ def _indices(model, names) -> list[int]:
     return [model.joint_index(n) for n in names if n in model.joint_names]
 
 
-def arms_at_rest(model, pose) -> np.ndarray:
-    """pose (J, 3) with both arms' collar, shoulder, elbow and wrist rotations zero (a copy)."""
+def arms_at_rest(model, pose, sides=("left", "right")) -> np.ndarray:
+    """pose (J, 3) with the collar, shoulder, elbow and wrist rotations of the arms of ``sides`` zero (a copy)."""
     out = np.array(pose, dtype=np.float64, copy=True)
-    out[_indices(model, [f"{s}_{j}" for s in ("left", "right") for j in ARM_JOINTS])] = 0.0
+    out[_indices(model, [f"{s}_{j}" for s in sides for j in ARM_JOINTS])] = 0.0
     return out
 
 
@@ -76,6 +80,7 @@ def escape_starts(model, params, *, ik=None, up=None, yaw: float = 0.4) -> list[
     mean = np.zeros_like(shape)
     up = (0.0, 0.0, 1.0) if up is None else up
     starts = [("arms", (mean, arms_at_rest(model, pose), trans.copy())),
+              *[(f"{side}-arm", (mean, arms_at_rest(model, pose, (side,)), trans.copy())) for side in ("left", "right")],
               ("yaw-", (mean, turned_trunk(model, pose, -yaw, up), trans.copy())),
               ("yaw+", (mean, turned_trunk(model, pose, yaw, up), trans.copy()))]
     if ik is not None:

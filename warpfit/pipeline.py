@@ -17,7 +17,7 @@ Stages of a frame (timed one by one, names as in ``metrics["timings_s"]``):
 ``refine``    pose and shape together at the finer levels (:func:`warpfit.optimize.fit_frame`); with two
               skeletons each one's best is refined and the lower Eq. 5 at full size kept
 ``escape``    (a first frame whose mean IoU is below ``escape_iou``; option ``escape``) restarts from the mean
-              shape with the arms at rest, the trunk turned, the legs relabelled (:mod:`warpfit.escape`), in
+              shape with both arms or one at rest, the trunk turned, the legs relabelled (:mod:`warpfit.escape`), in
               rounds at the coarsest level, then refined; kept only when its Eq. 5 at full size is lower
 ``track``     (later frames of a sequence) pose only, from the previous frame, one shape for the sequence (a
               full re-initialisation may replace it)
@@ -72,6 +72,11 @@ FINE_ITERS, RESELECT = {2: 80, 1: 100}, 25  # per factor (others: 80)
 # the escape step (option "escape"): at most this many rounds of restarts, each kept when its Eq. 5 at the
 # coarsest level is below ESCAPE_GAIN x the current one (the 1001 sequence's first frame took two: yaw-, arms)
 ESCAPE_ROUNDS, ESCAPE_GAIN = 3, 0.9
+# a restart's pose stage reselects the outline and correspondences at every evaluation (not in RESELECT rounds):
+# a limb put back at rest has to travel far, and correspondences frozen at its rest place hold it there (4-camera
+# walk seed 7, the left arm at rest, mean shape: coarse Eq. 5 0.0118 in rounds of 25, 0.0058 reselected at every
+# evaluation, against 0.0076 for the fit; 5 s instead of 3 s a start on the CPU)
+ESCAPE_RESELECT = 0
 TRACK_STAGES = ("masks", "hull", "skeleton", "track", "outputs")
 FRAME_FILES = ("visual_hull.ply", "hull_skeleton.json", "body.ply", "joints.json", "params.json")
 
@@ -104,13 +109,17 @@ DEFAULT_OPTIONS = {
     # 0.0073). Measured, 4 cameras, 1.1 -> all: seeds 1001-1005 3.16 -> 2.51 mm, 2001-2005 2.24 -> 2.22, walk
     # first frames 1-6 3.38 -> 2.21 (no seed worse by more than 0.12 mm), shape stage ~2x; with 8 cameras all
     # cost 5x the shape stage for 1.20 -> 1.16 mm (1001-1005), so 1.1 stays there
-    "escape": "auto",  # restarts out of a wrong basin after a first frame (warpfit.escape: the arms at rest,
-    # the trunk turned +-0.4 rad, the knees and ankles relabelled, each from the mean shape, at the coarsest level,
-    # up to ESCAPE_ROUNDS rounds while one lowers Eq. 5 by 10 %; the refined result is kept only when its Eq. 5 is
-    # lower): "auto" when the fit's mean IoU is below escape_iou, True always, False never. 4-camera walk seeds
-    # 1001/1002 (first frames, CPU): 14.3 / 14.6 mm -> 1.25 / 2.9 mm, ~40 s a round on the 2-core CPU (8 cameras
-    # ~15 s); noisy masks (IoU 0.91-0.95) pay one round and came out unchanged
-    "escape_iou": 0.95,  # ... the "auto" threshold (good fits: 0.98-0.99 on clean masks; those walks: 0.915)
+    "escape": "auto",  # restarts out of a wrong basin after a first frame (warpfit.escape: both arms or one
+    # at rest, the trunk turned +-0.4 rad, the knees and ankles relabelled, each from the mean shape, at the
+    # coarsest level, up to ESCAPE_ROUNDS rounds while one lowers Eq. 5 by 10 %; the refined result is kept only
+    # when its Eq. 5 is lower): "auto" when the fit's mean IoU is below escape_iou, True always, False never.
+    # 4-camera walk first frames (CPU): seeds 1001/1002 14.3 / 14.6 mm -> 1.3 / 2.25 mm, seed 7 6.85 -> 5.1 mm;
+    # 20-40 s a round on the 2-core CPU; noisy masks (IoU 0.91-0.95) pay one round (8 cameras ~35 s) and came
+    # out unchanged
+    "escape_iou": 0.98,  # ... the "auto" threshold: most good fits on clean masks are at 0.982-0.992; 4-camera
+    # fits in a wrong arm basin at 0.968-0.982 (walk 3: 4.68 -> 1.30 mm, clean4 1004: 4.75 -> 1.93, clean4 2002:
+    # 2.98 -> 2.69 with the restarts; session 11, bench/results/accuracy_cpu_*_s11_*.json); the good fits below
+    # it (clean8 2005, 0.969) pay one round for nothing
     "reinit_drop": 0.03,  # tracked frame whose mean IoU falls this far below the first frame's: re-initialise
     "reinit_full": True,  # ... from its own skeleton with the sequence's shape, and also by the whole first-frame
     # pipeline (shape included); the lowest Eq. 5 is kept and tracked on
@@ -394,9 +403,10 @@ def _fit_first_frame(model, masks, cameras, skels, opts, device, st, up=None):
 
     c0 = int(levels[0])
 
-    def pose_fit(params0):  # the pose alone, at the coarsest level
+    def pose_fit(params0, reselect=None):  # the pose alone, at the coarsest level (reselect: see ESCAPE_RESELECT)
+        kw = {} if reselect is None or "reselect_every" in fit_opts else {"reselect_every": reselect}
         return stages.stage_optimize(model, masks, cameras, params0, ("pose",),
-                                     extra({("pose", c0): FIRST_FRAME_ITERS["pose"]}, pyramid=coarse), device)
+                                     extra({("pose", c0): FIRST_FRAME_ITERS["pose"]}, pyramid=coarse, **kw), device)
 
     def shape_fit(params0):  # shape, then pose + shape, at the coarsest level
         return stages.stage_optimize(model, masks, cameras, params0, tuple(FIRST_FRAME_FIT),
@@ -450,7 +460,7 @@ def _fit_first_frame(model, masks, cameras, skels, opts, device, st, up=None):
     _, cand, res_pose, res_coarse = refined[0]
 
     def coarse_fit(params0):  # a restart goes through the coarsest level as a hypothesis does
-        return shape_fit(stages.params_of(pose_fit(params0)))
+        return shape_fit(stages.params_of(pose_fit(params0, ESCAPE_RESELECT)))
 
     def ik(joints):
         return stages.stage_ik(model, types.SimpleNamespace(joints=joints), masks, cameras, device)[0]
