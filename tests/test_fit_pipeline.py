@@ -559,6 +559,7 @@ def test_cli_fit_writes_report(standin, cap_dir, tmp_path, capsys, monkeypatch):
     ["fit", "{cap}", "--out", "{tmp}/o", "--frames", "x:y"],
     ["fit", "{cap}", "--out", "{tmp}/o", "--cameras", "camXX"],
     ["fit", "{cap}", "--out", "{tmp}/o", "--device", "tpu"],
+    ["fit", "{cap}", "--out", "{tmp}/o", "--escape-iou", "1.5"],
 ])
 def test_cli_bad_input_exits_2_with_one_line(cap_dir, tmp_path, capsys, argv):
     from warpfit.cli import main
@@ -568,6 +569,34 @@ def test_cli_bad_input_exits_2_with_one_line(cap_dir, tmp_path, capsys, argv):
     err = capsys.readouterr().err.strip()
     assert err.startswith("warpfit: error:") and "\n" not in err
     assert not (cap_dir / "masks" / "out").exists()
+
+
+@pytest.mark.parametrize("argv, expected", [
+    ([], {}),
+    (["--escape", "never"], {"escape": False}),
+    (["--escape", "always", "--escape-iou", "0.9"], {"escape": True, "escape_iou": 0.9}),
+    (["--escape", "auto"], {"escape": "auto"}),
+])
+def test_cli_fit_passes_the_escape_options(tmp_path, monkeypatch, capsys, argv, expected):
+    import warpfit.pipeline as P
+    from warpfit.cli import main
+
+    seen = {}
+    monkeypatch.setattr(P, "fit", lambda *a, **kw: seen.update(kw) or [])
+    assert main(["fit", str(tmp_path), "--out", str(tmp_path / "o"), "--no-progress"] + argv) == 0
+    assert {k: seen[k] for k in ("escape", "escape_iou") if k in seen} == expected
+
+
+def test_fit_table_shows_the_final_eq5_when_a_restart_was_not_kept(capsys):
+    from warpfit.commands.fit import print_table
+
+    r = types.SimpleNamespace(frame=0, metrics={
+        "iou": {"cam00": 0.9}, "mean_iou": 0.9, "total_s": 1.0, "ground_truth": None,
+        "objective": {"shape": {"eq5": 0.01}, "refine": {"eq5": 0.004},
+                      "escape": {"kept": False, "eq5": None, "eq5_before": 0.004}}})
+    print_table([r])
+    row = capsys.readouterr().out.splitlines()[1].split()
+    assert row[3] == "0.004"  # the refinement's, not the escape record's None (nan)
 
 
 # --- the real pipeline ---------------------------------------------------------------------------------------

@@ -22,6 +22,11 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--independent", action="store_true",
                    help="fit every frame on its own (shape and pose), as the paper does, instead of tracking")
     p.add_argument("--hull-resolution", type=int, default=None, help="voxels along the hull box's longest side")
+    p.add_argument("--escape", choices=("auto", "always", "never"), default=None,
+                   help="restart a first frame out of a wrong basin (arms at rest, trunk turned, legs relabelled): "
+                        "auto (default) when its mean IoU is below --escape-iou; never saves the time on noisy "
+                        "masks (20-40 s a first frame on a CPU)")
+    p.add_argument("--escape-iou", type=float, default=None, help="the auto restart threshold (default 0.98)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -29,6 +34,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
 def print_table(results, file=None) -> None:
     """A short per-frame table: IoU, Eq. 5 after the last stage, time (and ground-truth error if known)."""
     import sys
+
+    from ..pipeline import final_eq5
 
     file = file or sys.stdout
     gt = any(r.metrics.get("ground_truth") for r in results)
@@ -38,8 +45,7 @@ def print_table(results, file=None) -> None:
     print(head, file=file)
     for r in results:
         m = r.metrics
-        obj = m.get("objective") or {}
-        last = (obj[list(obj)[-1]].get("eq5") if obj else None)
+        last = final_eq5(m.get("objective") or {})
         last = float("nan") if last is None else last
         t = m.get("total_s")
         line = (f"{r.frame:>6d} {m['mean_iou']:>8.4f} {min(m['iou'].values()):>7.4f} {last:>9.4g} "
@@ -59,6 +65,10 @@ def run(args) -> int:
     options = {}
     if args.hull_resolution is not None:
         options["hull_resolution"] = args.hull_resolution
+    if args.escape is not None:
+        options["escape"] = {"auto": "auto", "always": True, "never": False}[args.escape]
+    if args.escape_iou is not None:
+        options["escape_iou"] = args.escape_iou
     results = fit(args.capture, args.frames, cameras=args.cameras, device=args.device, out=args.out,
                   resume=args.resume, independent=args.independent, progress=not args.no_progress, **options)
     print_table(results)
