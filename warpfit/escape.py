@@ -10,7 +10,7 @@ pose (:func:`escape_starts`):
 ``arms``   both arms at rest (collars, shoulders, elbows, wrists zero);
 ``left-arm`` / ``right-arm``   that arm alone at rest, the other kept: for one forearm folded the wrong way while
            the other arm is right (4-camera walk seed 7: the left elbow 3 rad off; from both arms at rest the
-           coarse Eq. 5 came to 0.0149, from the left one alone 0.0055, against 0.0076 for the fit);
+           coarse Eq. 5 came to 0.0116, from the left one alone 0.0060, against 0.0076 for the fit);
 ``yaw-`` / ``yaw+``   the trunk turned by -/+ ``yaw`` radians about the world up axis through the pelvis, the hips
            counter-rotated so the legs keep their world orientation, the spine straight and the arms at rest;
 ``legs``   the fitted body's knees and ankles relabelled left <-> right and solved again by IK (the caller's
@@ -20,7 +20,7 @@ The pipeline fits each start at the coarsest pyramid level (pose alone, reselect
 evaluation, then shape and pose + shape), takes the lowest Eq. 5 when it is clearly lower than the fit's, and
 repeats from there for a few rounds (single first frames of the 4-camera walks 1001 / 1002: 14.3 / 14.6 -> 1.3 /
 2.25 mm, taking "yaw-", "arms" / "yaw-", "legs", "left-arm"; walk 7: 6.85 -> 5.1 mm, "yaw+" twice then
-"left-arm"; the first frames of the 1001 / 1002 6-frame sequences 20.1 / 17.3 -> 1.2 / 1.4 mm).
+"left-arm"; the first frames of the 1001 / 1002 6-frame sequences 20.1 / 17.3 -> 1.5 / 1.55 mm).
 """
 
 from __future__ import annotations

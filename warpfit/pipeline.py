@@ -117,7 +117,7 @@ DEFAULT_OPTIONS = {
     # 20-40 s a round on the 2-core CPU; noisy masks (IoU 0.91-0.95) pay one round (8 cameras ~35 s) and came
     # out unchanged
     "escape_iou": 0.98,  # ... the "auto" threshold: most good fits on clean masks are at 0.982-0.992; 4-camera
-    # fits in a wrong arm basin at 0.968-0.982 (walk 3: 4.68 -> 1.30 mm, clean4 1004: 4.75 -> 1.93, clean4 2002:
+    # fits in a wrong arm basin at 0.968-0.979 (walk 3: 4.68 -> 1.30 mm, clean4 1004: 4.75 -> 1.93, clean4 2002:
     # 2.98 -> 2.69 with the restarts; session 11, bench/results/accuracy_cpu_*_s11_*.json); the good fits below
     # it (clean8 2005, 0.969) pay one round for nothing
     "reinit_drop": 0.03,  # tracked frame whose mean IoU falls this far below the first frame's: re-initialise
