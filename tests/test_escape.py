@@ -104,3 +104,20 @@ def test_escape_starts_go_back_to_the_mean_shape(model, fitted):
     np.testing.assert_array_equal(starts["right-arm"][1], E.arms_at_rest(model, pose, ("right",)))
     # no IK: no legs start
     assert list(dict(E.escape_starts(model, fitted))) == ["arms", "left-arm", "right-arm", "yaw-", "yaw+"]
+
+
+def test_quantisation_iou_of_squares():
+    m = np.zeros((3, 40, 50), np.uint8)
+    m[0, 5:15, 5:15] = 1  # 10 x 10: 36 outline pixels
+    m[1, 0:30, 0:30] = 1  # touching the borders: outline counted there too (116 pixels)
+    q = E.quantisation_iou(m)  # camera 2 is empty: left out
+    assert q == pytest.approx(1.0 - (36 / 400 + 116 / 3600) / 2)
+    assert E.quantisation_iou(m[0]) == pytest.approx(1.0 - 36 / 400)  # one (H, W) mask
+    # larger silhouettes lose less to quantisation; one pixel loses a quarter; nothing seen: 1
+    big = np.zeros((1, 200, 200), np.uint8)
+    big[0, 20:180, 20:180] = 1
+    assert E.quantisation_iou(big) > E.quantisation_iou(m[:1]) > 0.9
+    one = np.zeros((1, 5, 5), np.uint8)
+    one[0, 2, 2] = 1
+    assert E.quantisation_iou(one) == pytest.approx(0.75)
+    assert E.quantisation_iou(np.zeros((2, 8, 8), np.uint8)) == 1.0

@@ -723,6 +723,17 @@ def test_escape_restarts_a_poor_first_frame_and_keeps_a_lower_eq5(standin, synth
         calls.clear()
         r = warpfit.fit(synth_cap, "0", device="cpu", progress=False, **{**FAST, **opt})[0]
         assert ("escape" in r.metrics["objective"]) is runs and len(calls) == (3 + 25 if runs else 3)
+    # the gate is the lower of escape_iou and the IoU quantisation leaves a perfect fit (160 px: ~0.95)
+    from warpfit import escape as E
+
+    calls.clear()
+    r = warpfit.fit(synth_cap, "0", device="cpu", progress=False, **FAST)[0]
+    q = E.quantisation_iou(synth_cap.masks[0])
+    assert 0.9 < q < 0.98 and r.metrics["objective"]["escape"]["gate_iou"] == pytest.approx(q)
+    monkeypatch.setattr(E, "quantisation_iou", lambda masks: 0.85)  # a fit at IoU 0.9 is then as good as it gets
+    calls.clear()
+    r = warpfit.fit(synth_cap, "0", device="cpu", progress=False, **FAST)[0]
+    assert "escape" not in r.metrics["objective"] and len(calls) == 3
     for bad in ({"escape": "yes"}, {"escape_iou": 1.5}, {"escape_iou": "x"}):
         with pytest.raises(InputError, match="escape"):
             warpfit.fit(synth_cap, "0", device="cpu", progress=False, **{**FAST, **bad})

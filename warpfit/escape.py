@@ -72,6 +72,23 @@ def relabelled_legs(joints: dict) -> dict:
     return out
 
 
+def quantisation_iou(masks) -> float:
+    """The mean IoU to which pixel quantisation alone lowers even a perfect fit of ``masks`` (K, H, W) 0/1:
+    1 - mean over the non-empty cameras of P / (4 A) (P: outline pixels, A: silhouette pixels), as an outline at
+    a uniformly random sub-pixel position costs a quarter pixel of area per outline pixel on average. Small
+    silhouettes sit far below 1 (160-px images: ~0.95; 1004 px: ~0.99), so the ``escape`` gate takes the lower
+    of this and ``escape_iou``."""
+    m = np.asarray(masks) != 0
+    if m.ndim == 2:
+        m = m[None]
+    p = np.pad(m, ((0, 0), (1, 1), (1, 1)))
+    inner = p[:, 1:-1, 1:-1] & p[:, :-2, 1:-1] & p[:, 2:, 1:-1] & p[:, 1:-1, :-2] & p[:, 1:-1, 2:]
+    area = m.sum(axis=(1, 2)).astype(np.float64)
+    outline = (m & ~inner).sum(axis=(1, 2)).astype(np.float64)
+    seen = area > 0
+    return float(1.0 - np.mean(outline[seen] / (4.0 * area[seen]))) if seen.any() else 1.0
+
+
 def escape_starts(model, params, *, ik=None, up=None, yaw: float = 0.4) -> list[tuple[str, tuple]]:
     """The restarts of a fit ``params`` = (shape (S,), pose (J, 3), translation (3,)): [(name, (shape, pose,
     translation))], every shape the mean (zeros). ik: None or ``ik(joints: dict) -> (shape, pose, translation)``

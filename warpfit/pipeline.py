@@ -16,7 +16,8 @@ Stages of a frame (timed one by one, names as in ``metrics["timings_s"]``):
               coefficients), then pose and shape together, both at the coarsest level; the lowest Eq. 5 is kept
 ``refine``    pose and shape together at the finer levels (:func:`warpfit.optimize.fit_frame`); with two
               skeletons each one's best is refined and the lower Eq. 5 at full size kept
-``escape``    (a first frame whose mean IoU is below ``escape_iou``; option ``escape``) restarts from the mean
+``escape``    (a first frame whose mean IoU is below ``escape_iou``, or below the IoU pixel quantisation leaves
+              a perfect fit if that is lower (small silhouettes); option ``escape``) restarts from the mean
               shape with both arms or one at rest, the trunk turned, the legs relabelled (:mod:`warpfit.escape`), in
               rounds at the coarsest level, then refined; kept only when its Eq. 5 at full size is lower
 ``track``     (later frames of a sequence) pose only, from the previous frame, one shape for the sequence (a
@@ -119,7 +120,8 @@ DEFAULT_OPTIONS = {
     "escape_iou": 0.98,  # ... the "auto" threshold: most good fits on clean masks are at 0.982-0.992; 4-camera
     # fits in a wrong arm basin at 0.968-0.979 (walk 3: 4.68 -> 1.30 mm, clean4 1004: 4.75 -> 1.93, clean4 2002:
     # 2.98 -> 2.69 with the restarts; session 11, bench/results/accuracy_cpu_*_s11_*.json); the good fits below
-    # it (clean8 2005, 0.969) pay one round for nothing
+    # it (clean8 2005, 0.969) pay one round for nothing. The gate is the lower of this and
+    # warpfit.escape.quantisation_iou(masks) (a 4 x 160 px A-pose fitted to 3.7 mm: IoU 0.972, gate 0.954)
     "reinit_drop": 0.03,  # tracked frame whose mean IoU falls this far below the first frame's: re-initialise
     "reinit_full": True,  # ... from its own skeleton with the sequence's shape, and also by the whole first-frame
     # pipeline (shape included); the lowest Eq. 5 is kept and tracked on
@@ -485,9 +487,13 @@ def _fit_first_frame(model, masks, cameras, skels, opts, device, st, up=None):
         kept = bool(final.eq5 < res.eq5)  # "eq5": the frame's Eq. 5 after this step (the report's column)
         return final, {**info, "eq5_after": float(final.eq5), "kept": kept, "eq5": float(final.eq5) if kept else None}
 
+    from .escape import quantisation_iou
+
     escape_info = None
-    if opts["escape"] is True or (opts["escape"] == "auto" and float(np.mean(res.iou)) < opts["escape_iou"]):
+    gate = min(float(opts["escape_iou"]), quantisation_iou(masks))  # small silhouettes: a lower IoU is a good fit
+    if opts["escape"] is True or (opts["escape"] == "auto" and float(np.mean(res.iou)) < gate):
         escaped, escape_info = st.run_extra("escape", escape)
+        escape_info["gate_iou"] = gate
         if escape_info["kept"]:
             res = escaped
     objective["ik"] = {"smooth": None, "eq5": None, "level": None}
