@@ -487,10 +487,11 @@ def _fit_first_frame(model, masks, cameras, skels, opts, device, st, up=None):
         kept = bool(final.eq5 < res.eq5)  # "eq5": the frame's Eq. 5 after this step (the report's column)
         return final, {**info, "eq5_after": float(final.eq5), "kept": kept, "eq5": float(final.eq5) if kept else None}
 
-    from .escape import quantisation_iou
+    escape_info, gate = None, None
+    if opts["escape"] is not False:  # escape=False: no gate to compute
+        from .escape import quantisation_iou
 
-    escape_info = None
-    gate = min(float(opts["escape_iou"]), quantisation_iou(masks))  # small silhouettes: a lower IoU is a good fit
+        gate = min(float(opts["escape_iou"]), quantisation_iou(masks))  # small silhouettes: a lower IoU is good
     if opts["escape"] is True or (opts["escape"] == "auto" and float(np.mean(res.iou)) < gate):
         escaped, escape_info = st.run_extra("escape", escape)
         escape_info["gate_iou"] = gate
