@@ -87,7 +87,7 @@ def evaluate(seed: int, condition: str, size: int, device=None, frames: int = 1,
             "hull_surface_mean_mm": g.get("hull_surface_mean_mm"), "hull_surface_p95_mm": g.get("hull_surface_p95_mm"),
             "eq5": final_eq5(o), "frame_s": r.metrics["total_s"], "timings_s": r.metrics["timings_s"],
             "tracking": r.metrics["tracking"], "reinitialised": (o.get("track") or {}).get("reinitialised"),
-            "escape": esc.get("taken") if esc.get("kept") else None})
+            "escape": esc.get("taken") if esc.get("kept") else None, "escape_rounds": esc.get("rounds")})
 
     def mean(k):
         vals = [f[k] for f in per_frame if f.get(k) is not None]
@@ -101,6 +101,7 @@ def evaluate(seed: int, condition: str, size: int, device=None, frames: int = 1,
            "min_iou": min(f["min_iou"] for f in per_frame), "wall_s": wall}
     if frames == 1:
         row["timings_s"], row["escape"] = per_frame[0]["timings_s"], per_frame[0]["escape"]
+        row["escape_rounds"] = per_frame[0]["escape_rounds"]
     else:
         row["surface_worst_frame_mm"] = max((f["surface_mean_mm"] for f in per_frame
                                              if f["surface_mean_mm"] is not None), default=None)

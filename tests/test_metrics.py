@@ -125,3 +125,33 @@ def test_mesh_validation():
         point_mesh_distance(np.zeros((1, 3)), v, f + 10)
     with pytest.raises(ShapeError):
         surface_distance(v[:, :2], f, v, f)
+
+
+def _outline_loops(m, axes):
+    """Brute-force reference: a set element with any unset or outside neighbour along ``axes``."""
+    out = np.zeros(m.shape, bool)
+    for idx in np.ndindex(m.shape):
+        if not m[idx]:
+            continue
+        for ax in axes:
+            for step in (-1, 1):
+                j = list(idx)
+                j[ax] += step
+                if not 0 <= j[ax] < m.shape[ax] or not m[tuple(j)]:
+                    out[idx] = True
+    return out
+
+
+@pytest.mark.parametrize("shape, axes", [((7, 5), None), ((3, 6, 9), (1, 2)), ((4, 5, 6), None), ((1, 1), None),
+                                         ((2, 1, 7), (-2, -1))])
+def test_outline_matches_loops(shape, axes):
+    from warpfit.metrics import outline
+
+    rng = np.random.default_rng(len(shape) * 10 + shape[-1])
+    for m in (rng.random(shape) > 0.4, np.ones(shape, bool), np.zeros(shape, bool)):
+        want = _outline_loops(m, range(m.ndim) if axes is None else [a % m.ndim for a in axes])
+        np.testing.assert_array_equal(outline(m.astype(np.uint8), axes), want)
+    # batch axis left out: a camera's outline does not see the neighbouring camera's mask
+    b = np.ones((3, 4, 4), bool)
+    assert outline(b, (1, 2))[1, 1:3, 1:3].sum() == 0 and outline(b, (1, 2))[1].sum() == 12
+    assert outline(b)[1].sum() == 12 and outline(b)[0].sum() == 16  # all axes: cameras 0 and 2 are faces

@@ -33,6 +33,7 @@ import math
 import numpy as np
 
 from .errors import InputError
+from .metrics import iou as mask_iou, outline
 
 ABS_IOU = 0.6
 REL_DROP = 0.2
@@ -55,11 +56,7 @@ def downsample_masks(masks: np.ndarray, factor: int) -> np.ndarray:
 
 def surface_voxels(occ: np.ndarray) -> np.ndarray:
     """(nz, ny, nx) 0/1 -> bool mask of occupied voxels with an empty (or outside) 6-neighbour."""
-    o = np.pad(occ != 0, 1)
-    inner = o[1:-1, 1:-1, 1:-1]
-    full = (o[:-2, 1:-1, 1:-1] & o[2:, 1:-1, 1:-1] & o[1:-1, :-2, 1:-1] & o[1:-1, 2:, 1:-1]
-            & o[1:-1, 1:-1, :-2] & o[1:-1, 1:-1, 2:])
-    return inner & ~full
+    return outline(occ)
 
 
 def reproject_grid(grid, camera, device=None, spacing_px: float = 0.7) -> np.ndarray:
@@ -84,10 +81,8 @@ def reproject_grid(grid, camera, device=None, spacing_px: float = 0.7) -> np.nda
 
 
 def iou(a: np.ndarray, b: np.ndarray) -> float:
-    a = a != 0
-    b = b != 0
-    union = np.count_nonzero(a | b)
-    return float(np.count_nonzero(a & b)) / union if union else 1.0
+    """IoU of two (H, W) 0/1 masks (1 when both are empty)."""
+    return float(mask_iou(a, b)[0])
 
 
 def camera_geometry(cam, target) -> dict:

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .metrics import outline
 from .poses import matrix_to_rotvec, rotvec_to_matrix
 
 ARM_JOINTS = ("collar", "shoulder", "elbow", "wrist")
@@ -81,12 +82,10 @@ def quantisation_iou(masks) -> float:
     m = np.asarray(masks) != 0
     if m.ndim == 2:
         m = m[None]
-    p = np.pad(m, ((0, 0), (1, 1), (1, 1)))
-    inner = p[:, 1:-1, 1:-1] & p[:, :-2, 1:-1] & p[:, 2:, 1:-1] & p[:, 1:-1, :-2] & p[:, 1:-1, 2:]
     area = m.sum(axis=(1, 2)).astype(np.float64)
-    outline = (m & ~inner).sum(axis=(1, 2)).astype(np.float64)
+    edge = outline(m, axes=(1, 2)).sum(axis=(1, 2)).astype(np.float64)
     seen = area > 0
-    return float(1.0 - np.mean(outline[seen] / (4.0 * area[seen]))) if seen.any() else 1.0
+    return float(1.0 - np.mean(edge[seen] / (4.0 * area[seen]))) if seen.any() else 1.0
 
 
 def escape_starts(model, params, *, ik=None, up=None, yaw: float = 0.4) -> list[tuple[str, tuple]]:

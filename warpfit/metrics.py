@@ -226,3 +226,17 @@ def iou(masks_a, masks_b) -> np.ndarray:
     inter = np.logical_and(a, b).sum(axis=(1, 2)).astype(np.float64)
     union = np.logical_or(a, b).sum(axis=(1, 2)).astype(np.float64)
     return np.where(union > 0, inter / np.maximum(union, 1), 1.0)
+
+
+def outline(mask, axes=None) -> np.ndarray:
+    """The set elements of ``mask`` (any shape, 0/1) with an unset (or outside) neighbour along any of ``axes``
+    (default all) -> bool array of the same shape: a silhouette's outline pixels with ``axes=(-2, -1)`` on a
+    (K, H, W) batch, a voxel grid's surface voxels (6-neighbourhood) with the default on (nz, ny, nx)."""
+    m = np.asarray(mask) != 0
+    axes = range(m.ndim) if axes is None else [a % m.ndim for a in axes]
+    inner = m.copy()
+    for ax in axes:
+        p = np.pad(m, [(1, 1) if a == ax else (0, 0) for a in range(m.ndim)])
+        n = m.shape[ax]
+        inner &= p.take(range(0, n), axis=ax) & p.take(range(2, n + 2), axis=ax)
+    return m & ~inner

@@ -461,8 +461,9 @@ def _fit_first_frame(model, masks, cameras, skels, opts, device, st, up=None):
                    "skeleton_eq5": {"hull": float(finals[0].eq5), "recarved": float(finals[1].eq5)}}
     _, cand, res_pose, res_coarse = refined[0]
 
-    def coarse_fit(params0):  # a restart goes through the coarsest level as a hypothesis does
-        return shape_fit(stages.params_of(pose_fit(params0, ESCAPE_RESELECT)))
+    def coarse_fit(params0):  # a restart goes through the coarsest level as a hypothesis does: (pose, shape) fits
+        r_pose = pose_fit(params0, ESCAPE_RESELECT)
+        return r_pose, shape_fit(stages.params_of(r_pose))
 
     def ik(joints):
         return stages.stage_ik(model, types.SimpleNamespace(joints=joints), masks, cameras, device)[0]
@@ -472,9 +473,10 @@ def _fit_first_frame(model, masks, cameras, skels, opts, device, st, up=None):
 
         current, e_cur, found, rounds = stages.params_of(res), float(refined[0][0]), None, []
         for _ in range(ESCAPE_ROUNDS):
-            fits = [(name, coarse_fit(p)) for name, p in escape_starts(model, current, ik=ik, up=up)]
-            tried = sorted(((float(r.eq5), name, r) for name, r in fits), key=lambda x: x[0])
-            rounds.append({"eq5_start": e_cur, "tried": {name: e for e, name, _ in tried}})
+            fits = [(name, *coarse_fit(p)) for name, p in escape_starts(model, current, ik=ik, up=up)]
+            tried = sorted(((float(r.eq5), name, r) for name, _, r in fits), key=lambda x: x[0])
+            rounds.append({"eq5_start": e_cur, "tried": {name: e for e, name, _ in tried},
+                           "tried_pose": {name: float(r.eq5) for name, r, _ in fits}})
             if not tried[0][0] < ESCAPE_GAIN * e_cur:
                 break
             e_cur, found = tried[0][0], tried[0][2]
