@@ -22,7 +22,7 @@ from warpfit.errors import InputError
 
 # the stand-in tests need neither gt errors nor a fine hull, and one skeleton per frame (the 4-camera capture's
 # hull would be carved again for a second one: test_skeleton_recarve_both_...)
-FAST = {"evaluate": False, "hull_resolution": 64, "skeleton_recarve": False}
+FAST = {"evaluate": False, "hull_resolution": 64, "skeleton_recarve": False, "shape_frames": 0}  # window: own tests
 CANONICAL = {"head", "neck", "thorax", "pelvis", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow",
              "left_wrist", "right_wrist", "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle",
              "right_ankle"}
@@ -79,9 +79,21 @@ def standin(monkeypatch, synth_cap):
         calls["skeleton"].append(sorted(kwargs))
         return types.SimpleNamespace(joints=dict(synth_cap.gt[0].joints))
 
+    def sequence(model, frames, pyramid, max_iter, device):  # one shape halfway to the truth, poses likewise
+        ks = [frame_of(m) for _, m, _ in frames]
+        calls["sequence"].append(ks)
+        a = 0.5 * (np.asarray(frames[-1][2][0]) + np.asarray(gts[ks[0]]["shape"]))
+        poses = np.stack([0.5 * (np.asarray(p) + np.asarray(gts[k]["pose"])) for k, (_, _, (_, p, _)) in zip(ks, frames)])
+        trans = np.stack([np.asarray(t) for _, _, (_, _, t) in frames])
+        eq5_start = np.full(len(frames), 0.1)
+        return types.SimpleNamespace(shape=a, poses=poses, translations=trans, eq5_start=eq5_start,
+                                     eq5=eq5_start * calls["sequence_gain"])
+
+    calls["sequence"], calls["sequence_gain"] = [], 0.5
     monkeypatch.setattr(S, "stage_skeleton", skeleton)
     monkeypatch.setattr(S, "stage_ik", ik)
     monkeypatch.setattr(S, "stage_optimize", opt)
+    monkeypatch.setattr(S, "stage_sequence", sequence)
     return calls
 
 
@@ -190,6 +202,99 @@ def test_tracking_starts_from_previous_frame_with_one_shape(standin, synth_cap):
         np.testing.assert_array_equal(res[i].shape, res[0].shape)  # one shape for the sequence
         assert res[i].metrics["tracking"] and "track" in res[i].metrics["timings_s"]
     assert not res[0].metrics["tracking"]
+
+
+@pytest.mark.parametrize("gain, kept", [(0.5, True), (2.0, False)])
+def test_shape_frames_fits_one_shape_to_the_first_frames(standin, synth_cap, gain, kept):
+    """shape_frames=3: frames 0-2 are fitted (frame 0 in full, 1 and 2 tracked from the frame before, as without
+    the window), then one shape and their poses are fitted together; kept only when the summed Eq. 5 falls."""
+    standin["sequence_gain"] = gain
+    opts = {**FAST, "shape_frames": 3}
+    res = warpfit.fit(synth_cap, device="cpu", progress=False, **opts)
+    plain = warpfit.fit(synth_cap, device="cpu", progress=False, **FAST)
+    assert standin["sequence"] == [[0, 1, 2]]  # once, over the three frames
+    # tracking inside the window ran from the frames as fitted before the joint fit, as without it
+    for i in (1, 2):
+        k, _, start = standin["opt"][i + 2]
+        np.testing.assert_array_equal(start[1], plain[i - 1].pose)
+    for r, p in zip(res, plain):
+        seq = r.metrics["objective"]["sequence"]
+        assert seq["frames"] == [0, 1, 2] and seq["kept"] is kept and seq["eq5_before"] == pytest.approx(0.1)
+        if kept:
+            assert seq["eq5"] == pytest.approx(0.05) and F.final_eq5(r.metrics["objective"]) == pytest.approx(0.05)
+            np.testing.assert_array_equal(r.shape, res[0].shape)  # one shape for the window
+            assert not np.allclose(r.pose, p.pose)
+            body = warpfit.BodyModel.load().forward(r.shape, r.pose, r.translation)
+            np.testing.assert_allclose(r.vertices, body.vertices, atol=1e-9)
+        else:
+            assert seq["eq5"] is None and F.final_eq5(r.metrics["objective"]) == pytest.approx(0.1)
+            np.testing.assert_array_equal(r.pose, p.pose)
+            np.testing.assert_array_equal(r.shape, p.shape)
+    assert "sequence" in res[2].metrics["timings_s"] and "sequence" not in res[0].metrics["timings_s"]
+    # shape_frames 0 and 1, and independent fits, have no window
+    for extra in ({"shape_frames": 1}, {"shape_frames": 0}, {"shape_frames": 3, "independent": True}):
+        standin["sequence"].clear()
+        warpfit.fit(synth_cap, "0:2", device="cpu", progress=False, **{**FAST, **extra})
+        assert standin["sequence"] == []
+
+
+def test_shape_frames_window_longer_than_the_frames_and_then_tracking(standin, synth_cap):
+    """A window longer than the sequence takes every frame; a window of 2 is fitted after frame 1 and frame 2
+    is tracked from the refitted frame 1, with the refitted shape."""
+    res = warpfit.fit(synth_cap, device="cpu", progress=False, **{**FAST, "shape_frames": 10})
+    assert standin["sequence"] == [[0, 1, 2]]
+    standin["sequence"].clear()
+    standin["opt"].clear()
+    res = warpfit.fit(synth_cap, device="cpu", progress=False, **{**FAST, "shape_frames": 2})
+    assert standin["sequence"] == [[0, 1]]
+    k, stages_, start = standin["opt"][-1]
+    assert k == 2 and stages_ == ("pose",)
+    np.testing.assert_array_equal(start[0], res[1].shape)
+    np.testing.assert_array_equal(start[1], res[1].pose)
+    np.testing.assert_array_equal(res[2].shape, res[0].shape)
+    assert "sequence" not in res[2].metrics["objective"]
+
+
+def test_shape_frames_are_written_after_the_joint_fit_and_resume_fits_them_again(standin, cap_dir, tmp_path,
+                                                                                  monkeypatch):
+    """The window's frames reach the disk and the caller only after the joint fit; a run stopped while they
+    were being written is resumed by fitting the window again: the same files as a run never stopped."""
+    opts = {**FAST, "shape_frames": 3}
+    ref = tmp_path / "ref"
+    warpfit.fit(cap_dir, device="cpu", out=ref, progress=False, **opts)
+    it = warpfit.fit_iter(cap_dir, device="cpu", out=tmp_path / "streamed", progress=False, **opts)
+    first = next(it)
+    assert first.frame == 0 and first.metrics["objective"]["sequence"]["kept"]  # yielded after the joint fit
+    it.close()
+
+    out = tmp_path / "out"
+    real_png = outputs.write_png
+    count = {"n": 0}
+
+    def crashing_png(path, image):
+        count["n"] += 1
+        if count["n"] == 6:  # frame 1's second overlay
+            raise KeyboardInterrupt
+        real_png(path, image)
+
+    monkeypatch.setattr(outputs, "write_png", crashing_png)
+    with pytest.raises(KeyboardInterrupt):
+        warpfit.fit(cap_dir, device="cpu", out=out, progress=False, **opts)
+    monkeypatch.setattr(outputs, "write_png", real_png)
+    assert (out / "000000" / "params.json").is_file() and not (out / "000001" / "params.json").exists()
+    standin["ik"].clear()
+    standin["sequence"].clear()
+    res = warpfit.fit(cap_dir, device="cpu", out=out, resume=True, progress=False, **opts)
+    assert standin["ik"] == [0] and standin["sequence"] == [[0, 1, 2]]  # the window again, frame 0 included
+    assert not any(r.metrics["resumed"] for r in res)
+    for f in ("000000", "000001", "000002"):
+        assert _params_core(out / f / "params.json") == _params_core(ref / f / "params.json")
+        assert (out / f / "body.ply").read_bytes() == (ref / f / "body.ply").read_bytes()
+    # all written: a resume fits nothing
+    standin["opt"].clear()
+    standin["sequence"].clear()
+    warpfit.fit(cap_dir, device="cpu", out=out, resume=True, progress=False, **opts)
+    assert standin["opt"] == [] and standin["sequence"] == []
 
 
 @pytest.mark.parametrize("full, recarve", [(True, False), (False, False), (True, "both")])
@@ -518,6 +623,9 @@ def test_bad_arguments(cap_dir, tmp_path):
                 {"hypothesis_ratio": None}):
         with pytest.raises(InputError, match=f"option '{next(iter(bad))}' expects a factor >= 1"):
             warpfit.fit(cap_dir, "0", device="cpu", progress=False, **bad)
+    for bad in (-1, 2.5, "6", True, None):
+        with pytest.raises(InputError, match="option 'shape_frames' expects a whole number >= 0"):
+            warpfit.fit(cap_dir, "0", device="cpu", progress=False, shape_frames=bad)
     with pytest.raises(InputError, match="resume"):
         warpfit.fit(cap_dir, "0", device="cpu", progress=False, resume=True)
     with pytest.raises(InputError, match="frame"):
@@ -560,6 +668,7 @@ def test_cli_fit_writes_report(standin, cap_dir, tmp_path, capsys, monkeypatch):
     ["fit", "{cap}", "--out", "{tmp}/o", "--cameras", "camXX"],
     ["fit", "{cap}", "--out", "{tmp}/o", "--device", "tpu"],
     ["fit", "{cap}", "--out", "{tmp}/o", "--escape-iou", "1.5"],
+    ["fit", "{cap}", "--out", "{tmp}/o", "--shape-frames", "-1"],
 ])
 def test_cli_bad_input_exits_2_with_one_line(cap_dir, tmp_path, capsys, argv):
     from warpfit.cli import main
@@ -576,15 +685,17 @@ def test_cli_bad_input_exits_2_with_one_line(cap_dir, tmp_path, capsys, argv):
     (["--escape", "never"], {"escape": False}),
     (["--escape", "always", "--escape-iou", "0.9"], {"escape": True, "escape_iou": 0.9}),
     (["--escape", "auto"], {"escape": "auto"}),
+    (["--shape-frames", "0"], {"shape_frames": 0}),
+    (["--shape-frames", "12", "--escape", "never"], {"shape_frames": 12, "escape": False}),
 ])
-def test_cli_fit_passes_the_escape_options(tmp_path, monkeypatch, capsys, argv, expected):
+def test_cli_fit_passes_the_escape_and_window_options(tmp_path, monkeypatch, capsys, argv, expected):
     import warpfit.pipeline as P
     from warpfit.cli import main
 
     seen = {}
     monkeypatch.setattr(P, "fit", lambda *a, **kw: seen.update(kw) or [])
     assert main(["fit", str(tmp_path), "--out", str(tmp_path / "o"), "--no-progress"] + argv) == 0
-    assert {k: seen[k] for k in ("escape", "escape_iou") if k in seen} == expected
+    assert {k: seen[k] for k in ("escape", "escape_iou", "shape_frames") if k in seen} == expected
 
 
 def test_fit_table_shows_the_final_eq5_when_a_restart_was_not_kept(capsys):

@@ -6,7 +6,7 @@ import pytest
 from ref_objective import central_difference
 from warpfit.cameras import look_at
 from warpfit.errors import InputError, ShapeError
-from warpfit.optimize import REST_PRIOR_JOINTS, downsample_masks, fit_frame, pose_priors, rest_weights
+from warpfit.optimize import REST_PRIOR_JOINTS, downsample_masks, fit_frame, fit_sequence, pose_priors, rest_weights
 
 
 @pytest.fixture(scope="module")
@@ -227,3 +227,86 @@ def test_graph_replay_matches_plain_launches(model, device):
         assert e1 == pytest.approx(e0, rel=1e-5)
         for x, y in zip(g0, g1):
             np.testing.assert_allclose(y, x, rtol=1e-4, atol=1e-7 * np.abs(x).max())
+
+
+def _two_frames(model, cams):
+    """Two frames of the truth's body in different poses: [(masks, (shape, pose, translation))]."""
+    from warpfit.ops import rasterize_masks
+
+    shape, pose, trans = _truth(model)
+    pose2 = model.pose_preset("tpose")
+    pose2[0] = [0.0, 0.0, -0.4]
+    out = []
+    for p, t in ((pose, trans), (pose2, trans + [0.1, 0.05, 0.0])):
+        out.append((rasterize_masks(model.forward(shape, p, t).vertices, model.faces, cams), (shape, p, t)))
+    return out
+
+
+def test_sequence_objective_sums_its_frames(model):
+    """SequenceObjective = sum of the frames' ModelObjectives; pose / translation gradients stacked per frame
+    (rows f * J .. f * J + J - 1), the shape gradient summed; frozen selections per frame too."""
+    from warpfit.optimize import ModelObjective, SequenceObjective
+
+    cams = _cameras(3, 64)
+    frames = _two_frames(model, cams)
+    mos = [ModelObjective(model, cams, m, device="cpu") for m, _ in frames]
+    seq = SequenceObjective([ModelObjective(model, cams, m, device="cpu") for m, _ in frames])
+    a = np.zeros(model.num_shape)
+    a[2] = 0.5  # not the truth: every term is non-zero
+    poses = [p + 0.05 for _, (_, p, _) in frames]
+    trans = [t + 0.02 for _, (_, _, t) in frames]
+    J = model.num_joints
+    for frozen in (False, True):
+        e, (ga, gp, gt) = seq.value_and_grad(a, np.concatenate(poses), np.concatenate(trans), frozen=frozen)
+        parts = [mo.value_and_grad(a, p, t, frozen=frozen) for mo, p, t in zip(mos, poses, trans)]
+        assert e == pytest.approx(sum(x[0] for x in parts), rel=1e-6)
+        np.testing.assert_allclose(ga, parts[0][1][0] + parts[1][1][0], rtol=1e-5, atol=1e-12)
+        assert gp.shape == (2 * J, 3) and gt.shape == (6,)
+        for f in range(2):
+            np.testing.assert_allclose(gp[f * J:(f + 1) * J], parts[f][1][1], rtol=1e-5, atol=1e-12)
+            np.testing.assert_allclose(gt[3 * f:3 * f + 3], parts[f][1][2], rtol=1e-5, atol=1e-12)
+    # the frames' gradients differ, so a stacking that mixed them up would fail above
+    assert not np.allclose(parts[0][1][1], parts[1][1][1], rtol=0.1)
+    ps, ts = seq.split(np.concatenate(poses), np.concatenate(trans))
+    np.testing.assert_array_equal(ps[1], poses[1])
+    np.testing.assert_array_equal(ts[1], trans[1])
+
+
+def test_fit_sequence_recovers_the_shared_shape(model):
+    """Two frames of one body in different poses, from the mean shape and perturbed poses: one shape comes
+    out for both, nearer the truth than the start, and every frame's Eq. 5 falls."""
+    cams = _cameras(4, 128)
+    frames = _two_frames(model, cams)
+    shape = frames[0][1][0]
+    starts = []
+    for m, (_, p, t) in frames:
+        p0, t0 = _perturbed_pose(model, p, t)
+        starts.append((cams, m, (np.zeros(model.num_shape), p0, t0)))
+    records = []
+    res = fit_sequence(model, starts, pyramid=(2, 1), max_iter=30, device="cpu", callback=records.append)
+    assert [(r.stage, r.level) for r in records] == [("sequence", 2), ("sequence", 1)]
+    assert res.poses.shape == (2, model.num_joints, 3) and res.translations.shape == (2, 3)
+    assert np.all(res.eq5 < 0.5 * res.eq5_start), (res.eq5, res.eq5_start)
+    rest = model.rest_vertices(shape)
+    s0, s1 = _err_mm(model.rest_vertices(None), rest), _err_mm(model.rest_vertices(res.shape), rest)
+    assert s1 < 0.5 * s0, (s0, s1)
+    for f, (_, (_, p, t)) in enumerate(frames):  # each frame's own pose, not the other's
+        truth = model.forward(shape, p, t).vertices
+        got = model.forward(res.shape, res.poses[f], res.translations[f]).vertices
+        start = model.forward(None, *starts[f][2][1:]).vertices
+        assert _err_mm(got, truth) < 0.5 * _err_mm(start, truth), (f, _err_mm(got, truth), _err_mm(start, truth))
+    assert all(i.mean() > 0.9 for i in res.iou), res.iou
+
+
+def test_fit_sequence_rejects_bad_arguments(model):
+    cams = _cameras(2, 32)
+    masks = np.zeros((2, 32, 32), np.uint8)
+    start = (np.zeros(model.num_shape), np.zeros((model.num_joints, 3)), np.zeros(3))
+    with pytest.raises(InputError):
+        fit_sequence(model, [], device="cpu")
+    with pytest.raises(InputError, match="frame 0"):
+        fit_sequence(model, [(cams, masks)], device="cpu")
+    with pytest.raises(ShapeError, match="one mask per camera"):
+        fit_sequence(model, [(cams, masks[:1], start)], device="cpu")
+    with pytest.raises(InputError, match="pyramid"):
+        fit_sequence(model, [(cams, masks, start)], pyramid=(0,), device="cpu")

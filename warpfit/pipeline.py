@@ -22,11 +22,16 @@ Stages of a frame (timed one by one, names as in ``metrics["timings_s"]``):
               rounds at the coarsest level, then refined; kept only when its Eq. 5 at full size is lower
 ``track``     (later frames of a sequence) pose only, from the previous frame, one shape for the sequence (a
               full re-initialisation may replace it)
+``sequence``  (once, on the last of a sequence's first ``shape_frames`` frames, which are held until then) one
+              shape fitted to all of them together, each frame with its own pose (pose + shape, coarse to fine:
+              :func:`warpfit.optimize.fit_sequence`), kept when their summed Eq. 5 is lower; the rest of the
+              sequence is tracked with it
 ``outputs``   fitted silhouettes (IoU per camera), files, overlays
 
 Sequences: frame 0 (the first one asked for) runs the whole pipeline; each later frame starts from the
 previous frame's pose and keeps its shape (tracking) unless ``independent=True``, which fits every frame on
-its own as the paper does. A tracked frame whose silhouettes come out poorly explained (mean IoU more than
+its own as the paper does. That shape is first fitted to the first ``shape_frames`` frames together (held back
+until then, then written), since one frame's silhouettes determine it loosely. A tracked frame whose silhouettes come out poorly explained (mean IoU more than
 ``reinit_drop`` below the first frame's) is re-initialised from its own hull skeleton with the sequence's shape
 and (``reinit_full``) by the whole first-frame pipeline, shape included; the lowest Eq. 5 is kept and tracked on.
 The stage functions live in :mod:`warpfit.stages`; this module orders them, carries state between frames,
@@ -79,6 +84,10 @@ ESCAPE_ROUNDS, ESCAPE_GAIN = 3, 0.9
 # evaluation, against 0.0076 for the fit; 5 s instead of 3 s a start on the CPU)
 ESCAPE_RESELECT = 0
 TRACK_STAGES = ("masks", "hull", "skeleton", "track", "outputs")
+# the joint shape fit over a sequence's first frames (option shape_frames): pyramid and L-BFGS-B iterations per
+# level. SEQUENCE_SHAPE_NOTE: 6-frame 4-camera walks (CPU), per-frame mean surface error tracked -> refitted
+# together: seed 3 2.96 -> 2.12 mm, seed 4 2.24 -> 1.23, seed 5 2.36 -> 1.53 (prototype, session 12)
+SEQUENCE_PYRAMID, SEQUENCE_ITERS = (4, 2, 1), 60
 FRAME_FILES = ("visual_hull.ply", "hull_skeleton.json", "body.ply", "joints.json", "params.json")
 
 # options of fit(**options): name -> default
@@ -122,6 +131,11 @@ DEFAULT_OPTIONS = {
     # 2.98 -> 2.69 with the restarts; session 11, bench/results/accuracy_cpu_*_s11_*.json); the good fits below
     # it (clean8 2005, 0.969) pay one round for nothing. The gate is the lower of this and
     # warpfit.escape.quantisation_iou(masks) (a 4 x 160 px A-pose fitted to 3.7 mm: IoU 0.972, gate 0.954)
+    "shape_frames": 6,  # tracking: the first this many frames are held, their shape fitted together (each frame
+    # with its own pose, pose + shape over all of them, coarse to fine: warpfit.optimize.fit_sequence), kept when
+    # their summed Eq. 5 is lower, and the rest of the sequence is tracked with that shape; 0 or 1: the first
+    # frame's shape. One frame's silhouettes leave the shape loosely determined (4 cameras above all); six walk
+    # frames at 25 fps fix it better (SEQUENCE_SHAPE_NOTE)
     "reinit_drop": 0.03,  # tracked frame whose mean IoU falls this far below the first frame's: re-initialise
     "reinit_full": True,  # ... from its own skeleton with the sequence's shape, and also by the whole first-frame
     # pipeline (shape included); the lowest Eq. 5 is kept and tracked on
@@ -223,6 +237,10 @@ def _check_options(options: dict) -> dict:
     if opts["escape"] not in (False, True, "auto"):
         raise InputError(f"fit: option 'escape' expects False, True or 'auto' but got {opts['escape']!r}")
     opts["escape_iou"] = check_fraction("fit: option 'escape_iou'", opts["escape_iou"])
+    sf = opts["shape_frames"]
+    if isinstance(sf, bool) or not isinstance(sf, (int, np.integer)) or sf < 0:
+        raise InputError(f"fit: option 'shape_frames' expects a whole number >= 0 but got {sf!r}")
+    opts["shape_frames"] = int(sf)
     if opts["skeleton_recarve"] not in (False, True, "both"):
         raise InputError(f"fit: option 'skeleton_recarve' expects False, True or 'both' but got "
                          f"{opts['skeleton_recarve']!r}")
@@ -366,7 +384,7 @@ def sweep_temp_files(out: Path) -> int:
 def final_eq5(objective: dict):
     """Eq. 5 at the end of a frame's last optimiser stage, from ``FrameResult.metrics["objective"]`` (None when
     the frame has none)."""
-    for stage in ("refine", "shape", "pose", "track"):
+    for stage in ("sequence", "refine", "shape", "pose", "track"):
         if (objective.get(stage) or {}).get("eq5") is not None:
             return float(objective[stage]["eq5"])
     return None
@@ -528,8 +546,6 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
     stage timer); cameras with an empty mask this frame are left out (warpfit.checks.check_usable_masks).
     """
     from .checks import check_usable_masks
-    from .metrics import iou as mask_iou
-    from .ops import rasterize_masks
 
     st = _Stages(bar, frame)
 
@@ -617,12 +633,7 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
 
     shape, pose, trans = params
     body = model.forward(shape=shape, pose=pose, translation=trans)
-    fitted = rasterize_masks(body.vertices, model.faces, cameras, device=device)
-    if fitted.shape != masks.shape:  # cameras of different sizes: compare on the padded frame
-        pad = np.zeros(masks.shape, np.uint8)
-        pad[:, : fitted.shape[1], : fitted.shape[2]] = fitted[:, : masks.shape[1], : masks.shape[2]]
-        fitted = pad
-    ious = mask_iou(fitted, masks)
+    fitted, ious = _fitted_masks(body, model, cameras, masks, device)
     hull_joints, doc = {}, {"error": "no skeleton (extraction failed on this frame)"}
     if skel is not None:
         hull_joints = stages.skeleton_joints(skel)
@@ -652,6 +663,47 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
         hull_vertices=hull_v, hull_faces=hull_f, hull_skeleton=hull_joints,
     )
     return result, cameras, masks, fitted, doc, st
+
+
+def _fitted_masks(body, model, cameras, masks, device):
+    """The fitted body's silhouettes (K, H, W) uint8 on the frame of ``masks`` and their IoU (K,) with them."""
+    from .metrics import iou as mask_iou
+    from .ops import rasterize_masks
+
+    fitted = rasterize_masks(body.vertices, model.faces, cameras, device=device)
+    if fitted.shape != masks.shape:  # cameras of different sizes: compare on the padded frame
+        pad = np.zeros(masks.shape, np.uint8)
+        pad[:, : fitted.shape[1], : fitted.shape[2]] = fitted[:, : masks.shape[1], : masks.shape[2]]
+        fitted = pad
+    return fitted, mask_iou(fitted, masks)
+
+
+def _refit_shape(held, model, device):
+    """The joint shape fit of option ``shape_frames`` over the held frames [(FrameResult, cameras, masks, fitted,
+    skeleton document, stage timer)]: pose + shape of all of them together (warpfit.optimize.fit_sequence), kept
+    when the frames' summed Eq. 5 at full size is lower. Updates the results (and their fitted masks) in place;
+    records metrics["objective"]["sequence"] in each."""
+    frames = [(used, masks, stages.params_of(r)) for r, used, masks, *_ in held]
+    fit = stages.stage_sequence(model, frames, SEQUENCE_PYRAMID, SEQUENCE_ITERS, device)
+    before, after = float(np.sum(fit.eq5_start)), float(np.sum(fit.eq5))
+    kept = bool(after < before)
+    info = {"frames": [int(h[0].frame) for h in held], "kept": kept, "eq5_frames_before": before,
+            "eq5_frames_after": after, "level": int(SEQUENCE_PYRAMID[-1])}
+    for i, item in enumerate(held):
+        r, used, masks = item[0], item[1], item[2]
+        r.metrics["objective"]["sequence"] = {**info, "eq5_before": float(fit.eq5_start[i]),
+                                              "eq5": float(fit.eq5[i]) if kept else None}
+        if not kept:
+            continue
+        r.shape, r.pose, r.translation = fit.shape.copy(), fit.poses[i].copy(), fit.translations[i].copy()
+        body = model.forward(shape=r.shape, pose=r.pose, translation=r.translation)
+        r.vertices = np.asarray(body.vertices, np.float64)
+        r.joints = {k: np.asarray(v, np.float64) for k, v in body.canonical_joints.items()}
+        fitted, ious = _fitted_masks(body, model, used, masks, device)
+        item[3] = fitted
+        r.metrics["iou"] = {c.name: float(v) for c, v in zip(used, ious)}
+        r.metrics["mean_iou"] = float(np.mean(ious))
+    return fit
 
 
 def _write_frame(out: Path, result: FrameResult, capture, cameras, masks, fitted, skeleton_doc, opts) -> None:
@@ -760,59 +812,87 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
     meta = {"mode": mode, "cameras": [c.name for c in cams], "device": device_name(dev), "warpfit": __version__}
 
     done = {f for f in frame_list if resume and _frame_complete(out_dir / f"{f:06d}")}
+    # option shape_frames: the sequence's first frames are held until their shape is fitted together, then
+    # written; a run stopped while writing them left some on disk, and resuming fits them all again (the same
+    # results as a run that was never stopped)
+    window = 0 if independent else int(opts["shape_frames"])
+    hold = window > 1 and len(frame_list) > 1 and not all(f in done for f in frame_list[:window])
+    if hold:
+        done -= set(frame_list[:window])
     todo = [f for f in frame_list if f not in done]
     n_stages = sum(len(FULL_STAGES) if (independent or i == 0) else len(TRACK_STAGES) for i, _ in enumerate(todo))
-    bar = _progress_bar(n_stages, progress and bool(todo))
+    bar = _progress_bar(n_stages + int(hold), progress and bool(todo))
     light: list = []  # what the summary needs of each frame (no meshes)
     first_shape = ref_iou = None
     state = None
     recent: list = []  # (frame, state) of the last two frames fitted or loaded, for the motion prediction
+    held: list = []  # [FrameResult, cameras, masks, fitted, skeleton doc, stage timer] of the held frames
     finished = False
+
+    def complete(r, used, masks, fitted, doc, st):  # ground truth, then the frame's files (params.json last)
+        r.metrics["total_s"] = float(sum(st.times.values()))
+        if opts["evaluate"]:
+            gt = _ground_truth(capture, r.frame)
+            if gt is not None:
+                t0 = time.perf_counter()
+                r.metrics["ground_truth"] = stages.evaluate_against(r.vertices, r.faces, r.joints, r.hull_vertices,
+                                                                    r.hull_faces, gt, int(opts["gt_samples"]))
+                r.metrics["evaluate_s"] = time.perf_counter() - t0
+        if out_dir is not None:
+            from .outputs import write_json
+
+            st.run("outputs", _write_frame, out_dir, r, capture, used, masks, fitted, doc, opts)
+            r.metrics["total_s"] = float(sum(st.times.values()))
+            write_json(out_dir / r.folder / "params.json", params_record(r, meta))  # last: frame complete
+        elif bar is not None:
+            bar.update(1)
+
     try:
-        for f in frame_list:
+        for i, f in enumerate(frame_list):
             if f in done:
-                r = _load_frame(out_dir, f, model, meta)
+                ready = [_load_frame(out_dir, f, model, meta)]
             else:
                 predicted = None
                 if not independent and opts["track_predict"]:
                     predicted = predict_state(recent, f)
-                r, used, masks, fitted, doc, st = _fit_frame(capture, f, model, cams, dev, opts,
-                                                            None if independent else state, bar, ref_iou,
-                                                            predicted=predicted)
-                r.metrics["total_s"] = float(sum(st.times.values()))
-                if opts["evaluate"]:
-                    gt = _ground_truth(capture, f)
-                    if gt is not None:
-                        t0 = time.perf_counter()
-                        r.metrics["ground_truth"] = stages.evaluate_against(r.vertices, r.faces, r.joints, r.hull_vertices,
-                                                                     r.hull_faces, gt, int(opts["gt_samples"]))
-                        r.metrics["evaluate_s"] = time.perf_counter() - t0
-                if out_dir is not None:
-                    from .outputs import write_json
-
-                    st.run("outputs", _write_frame, out_dir, r, capture, used, masks, fitted, doc, opts)
-                    r.metrics["total_s"] = float(sum(st.times.values()))
-                    write_json(out_dir / r.folder / "params.json", params_record(r, meta))  # last: frame complete
-                elif bar is not None:
-                    bar.update(1)
-                del masks, fitted
+                item = list(_fit_frame(capture, f, model, cams, dev, opts, None if independent else state, bar,
+                                       ref_iou, predicted=predicted))
+                if hold and i < window:
+                    held.append(item)
+                    r = item[0]
+                    state = (r.shape, r.pose, r.translation)
+                    recent = (recent + [(f, state)])[-2:]
+                    if ref_iou is None:
+                        ref_iou = r.metrics["mean_iou"]
+                    if len(held) < min(window, len(frame_list)):
+                        continue
+                    item[5].run("sequence", _refit_shape, held, model, dev)
+                    items, held = held, []
+                    ref_iou = items[0][0].metrics["mean_iou"]  # tracking loss is judged against the refitted start
+                else:
+                    items = [item]
+                for it in items:
+                    complete(*it)
+                ready = [it[0] for it in items]
+                del item, items
                 # glibc keeps a frame's freed NumPy/Warp temporaries resident (RSS steps of
                 # ~45 MB over a sequence, malloc's bytes in use flat); malloc_trim(0) hands them back, ~ms/frame
                 from .memory import release_host_memory
 
                 release_host_memory()
-            if not independent:
-                state = (r.shape, r.pose, r.translation)
-                recent = (recent + [(f, state)])[-2:]
-            if first_shape is None:
-                first_shape, ref_iou = r.shape, r.metrics["mean_iou"]
-            light.append(_Light(r.frame, r.shape, r.translation, r.metrics))
-            try:
-                yield r
-            except GeneratorExit:  # the caller stopped early: still report what was done
-                finished = True
-                raise
-            del r
+            for r in ready:
+                if not independent:
+                    state = (r.shape, r.pose, r.translation)
+                    recent = (recent + [(r.frame, state)])[-2:]
+                if first_shape is None:
+                    first_shape, ref_iou = r.shape, r.metrics["mean_iou"]
+                light.append(_Light(r.frame, r.shape, r.translation, r.metrics))
+                try:
+                    yield r
+                except GeneratorExit:  # the caller stopped early: still report what was done
+                    finished = True
+                    raise
+            del r, ready
         finished = True
     finally:
         if bar is not None:

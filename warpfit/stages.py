@@ -187,6 +187,13 @@ def stage_optimize(model, masks, cameras, params, stages, extra: dict, device):
     return fit_frame(model, cameras, masks, init=tuple(params), **kwargs)
 
 
+def stage_sequence(model, frames, pyramid, max_iter, device):
+    """warpfit.optimize.fit_sequence over frames [(cameras, masks, (shape, pose, translation))] -> SequenceFit."""
+    from .optimize import fit_sequence
+
+    return fit_sequence(model, frames, pyramid=pyramid, max_iter=max_iter, device=device)
+
+
 def split_history(res, names: dict) -> tuple[dict, dict]:
     """Per pipeline stage (names: optimiser stage -> pipeline stage) from a FitResult's history:
     ({stage: {"smooth", "eq5", "level"}} at its last level, {stage: seconds})."""

@@ -27,6 +27,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
                         "auto (default) when its mean IoU is below --escape-iou; never saves the time on noisy "
                         "masks (20-40 s a first frame on a CPU)")
     p.add_argument("--escape-iou", type=float, default=None, help="the auto restart threshold (default 0.98)")
+    p.add_argument("--shape-frames", type=int, default=None, metavar="N",
+                   help="fit the sequence's shape to its first N frames together before tracking the rest "
+                        "(default 6; 0 or 1: the first frame's shape)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -69,6 +72,8 @@ def run(args) -> int:
         options["escape"] = {"auto": "auto", "always": True, "never": False}[args.escape]
     if args.escape_iou is not None:
         options["escape_iou"] = args.escape_iou
+    if args.shape_frames is not None:
+        options["shape_frames"] = args.shape_frames
     results = fit(args.capture, args.frames, cameras=args.cameras, device=args.device, out=args.out,
                   resume=args.resume, independent=args.independent, progress=not args.no_progress, **options)
     print_table(results)
