@@ -20,6 +20,8 @@ import warpfit.stages as S
 from warpfit import outputs
 from warpfit.errors import InputError
 
+REAL_STAGE_SEQUENCE = S.stage_sequence  # before any stand-in replaces it
+
 # the stand-in tests need neither gt errors nor a fine hull, and one skeleton per frame (the 4-camera capture's
 # hull would be carved again for a second one: test_skeleton_recarve_both_...)
 FAST = {"evaluate": False, "hull_resolution": 64, "skeleton_recarve": False, "shape_frames": 0}  # window: own tests
@@ -253,6 +255,27 @@ def test_shape_frames_window_longer_than_the_frames_and_then_tracking(standin, s
     np.testing.assert_array_equal(start[1], res[1].pose)
     np.testing.assert_array_equal(res[2].shape, res[0].shape)
     assert "sequence" not in res[2].metrics["objective"]
+
+
+def test_shape_frames_real_joint_fit_after_stand_in_frames(standin, synth_cap, monkeypatch):
+    """The real joint fit (warpfit.optimize.fit_sequence) on the stand-in frames (each halfway to the truth,
+    160 px): kept, one shape, the summed Eq. 5 lower, and the frames' IoU measured again on the refitted
+    bodies. (What it does to the surface error is measured at 1004 px by bench/accuracy.py --frames 6: at
+    160 px, 1.5 cm a pixel, the shape is too loosely determined for a stable threshold.)"""
+    from warpfit.metrics import iou
+    from warpfit.ops import rasterize_masks
+
+    monkeypatch.setattr(S, "stage_sequence", REAL_STAGE_SEQUENCE)
+    res = warpfit.fit(synth_cap, device="cpu", progress=False, **{**FAST, "shape_frames": 3})
+    model = warpfit.BodyModel.load()
+    seqs = [r.metrics["objective"]["sequence"] for r in res]
+    assert all(s["kept"] for s in seqs) and seqs[0]["eq5_frames_after"] < seqs[0]["eq5_frames_before"]
+    assert sum(s["eq5"] for s in seqs) == pytest.approx(seqs[0]["eq5_frames_after"])
+    for k, r in enumerate(res):
+        np.testing.assert_array_equal(r.shape, res[0].shape)
+        got = iou(rasterize_masks(r.vertices, model.faces, synth_cap.cameras, device="cpu"),
+                  F.stages.clean_masks(synth_cap.masks[k]))
+        assert r.metrics["mean_iou"] == pytest.approx(float(np.mean(got)), abs=1e-9)
 
 
 def test_shape_frames_are_written_after_the_joint_fit_and_resume_fits_them_again(standin, cap_dir, tmp_path,
