@@ -240,6 +240,20 @@ def test_shape_frames_fits_one_shape_to_the_first_frames(standin, synth_cap, gai
         assert standin["sequence"] == []
 
 
+def test_shape_frames_joint_fit_failure_keeps_the_tracked_frames(standin, synth_cap, monkeypatch):
+    def failing(*args, **kwargs):
+        raise F.WarpfitError("optimiser: line search failed")
+
+    monkeypatch.setattr(S, "stage_sequence", failing)
+    with pytest.warns(UserWarning, match="joint shape fit failed"):
+        res = warpfit.fit(synth_cap, device="cpu", progress=False, **{**FAST, "shape_frames": 3})
+    plain = warpfit.fit(synth_cap, device="cpu", progress=False, **FAST)
+    for r, p in zip(res, plain):
+        np.testing.assert_array_equal(r.pose, p.pose)
+        seq = r.metrics["objective"]["sequence"]
+        assert seq["kept"] is False and "line search failed" in seq["error"]
+
+
 def test_shape_frames_window_longer_than_the_frames_and_then_tracking(standin, synth_cap):
     """A window longer than the sequence takes every frame; a window of 2 is fitted after frame 1 and frame 2
     is tracked from the refitted frame 1, with the refitted shape."""

@@ -684,11 +684,20 @@ def _refit_shape(held, model, device):
     when the frames' summed Eq. 5 at full size is lower. Updates the results (and their fitted masks) in place;
     records metrics["objective"]["sequence"] in each."""
     frames = [(used, masks, stages.params_of(r)) for r, used, masks, *_ in held]
-    fit = stages.stage_sequence(model, frames, SEQUENCE_PYRAMID, SEQUENCE_ITERS, device)
+    numbers = [int(h[0].frame) for h in held]
+    try:
+        fit = stages.stage_sequence(model, frames, SEQUENCE_PYRAMID, SEQUENCE_ITERS, device)
+    except WarpfitError as exc:  # e.g. an optimiser failure: the frames as tracked
+        warnings.warn(f"frames {numbers[0]:06d}-{numbers[-1]:06d}: joint shape fit failed ({exc}); "
+                      "the frames stay as tracked", stacklevel=3)
+        for r, *_ in held:
+            r.metrics["objective"]["sequence"] = {"frames": numbers, "kept": False, "eq5": None,
+                                                  "error": " ".join(str(exc).split())}
+        return None
     before, after = float(np.sum(fit.eq5_start)), float(np.sum(fit.eq5))
     kept = bool(after < before)
-    info = {"frames": [int(h[0].frame) for h in held], "kept": kept, "eq5_frames_before": before,
-            "eq5_frames_after": after, "level": int(SEQUENCE_PYRAMID[-1])}
+    info = {"frames": numbers, "kept": kept, "eq5_frames_before": before, "eq5_frames_after": after,
+            "level": int(SEQUENCE_PYRAMID[-1])}
     for i, item in enumerate(held):
         r, used, masks = item[0], item[1], item[2]
         r.metrics["objective"]["sequence"] = {**info, "eq5_before": float(fit.eq5_start[i]),
