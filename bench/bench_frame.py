@@ -71,15 +71,24 @@ def sequence_rows(device: str, quick: bool) -> list[dict]:
     cap = make_capture(seed=SEED, cameras=cams, size=size, frames=n, motion="walk", device=device)
     results = _fit(cap, device)
     first = results[0].metrics["total_s"] * 1e3
-    tracked = np.asarray([r.metrics["total_s"] for r in results[1:]]) * 1e3
+    # the joint shape fit of the first frames (option shape_frames) runs once, in the window's last frame: its
+    # own row, and left out of the tracked frames' times
+    joint = [r.metrics["timings_s"].get("sequence") for r in results if "sequence" in r.metrics["timings_s"]]
+    tracked = np.asarray([r.metrics["total_s"] - r.metrics["timings_s"].get("sequence", 0.0)
+                          for r in results[1:]]) * 1e3
     q1, med, q3 = np.percentile(tracked, [25, 50, 75])
     ious = [r.metrics["mean_iou"] for r in results]
     surf = [(r.metrics.get("ground_truth") or {}).get("surface_mean_mm", float("nan")) for r in results]
     note = (f"walk, {n} frames, {cams} cams x {size} px; IoU min {min(ious):.4f}; "
             f"surface mean {np.nanmean(surf):.2f} mm, worst {np.nanmax(surf):.2f} mm")
-    return [_common.row("sequence/first frame (full pipeline)", "warpfit", first, 0.0, 1, note),
+    rows = [_common.row("sequence/first frame (full pipeline)", "warpfit", first, 0.0, 1, note),
             _common.row("sequence/tracked frame", "warpfit", med, q3 - q1, len(tracked),
                         note + f"; tracked < first: {bool(med < first)}")]
+    if joint:
+        n_joint = len(results[0].metrics["objective"]["sequence"].get("frames", []))
+        rows.append(_common.row("sequence/joint shape fit (once)", "warpfit", joint[0] * 1e3, 0.0, 1,
+                                note + f"; over the first {n_joint} frames"))
+    return rows
 
 
 def run(device: str, quick: bool) -> list[dict]:
