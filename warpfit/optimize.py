@@ -510,6 +510,8 @@ def fit_sequence(model, frames, *, pyramid=(4, 2, 1), max_iter=60, device=None, 
         history.append(rec)
         if callback is not None:
             callback(rec)
+        if level != levels[-1]:
+            del objectives[level]  # not needed again (the finest level, built first, is kept for the result)
     ps, ts = seq.split(p, t)
     return SequenceFit(shape=np.asarray(a, np.float64), poses=np.stack(ps), translations=np.stack(ts),
                        eq5=np.array([float(e["eq5"]) for e in ends]), eq5_start=np.array(eq5_start, np.float64),
