@@ -445,7 +445,9 @@ def fit_sequence(model, frames, *, pyramid=(4, 2, 1), max_iter=60, device=None, 
     frames: N >= 1 of (cameras (K_f Camera), masks (K_f, H, W) 0/1, (shape (S,), pose (J, 3), translation (3,)))
     -- the start of each frame; the shared start shape is the last frame's. pyramid: factors, coarse to fine;
     max_iter: L-BFGS-B iterations per level (an int or {factor: n}); reselect_every: iterations per frozen
-    selection (ICP-style rounds, as in :func:`fit_frame`); priors and bounds as in :func:`fit_frame` (bounds
+    selection (ICP-style rounds, as in :func:`fit_frame`, but a level ends at the first round that a fresh
+    selection does not improve: the second such round never helped, walk 1001, 8 x 1004, 6 frames: 36 -> 30 s on
+    the CPU, the same result); priors and bounds as in :func:`fit_frame` (bounds
     around each frame's start; no rest prior: the frames are fitted already). callback(StageRecord) per level.
     Returns :class:`SequenceFit`.
     """
@@ -499,7 +501,7 @@ def fit_sequence(model, frames, *, pyramid=(4, 2, 1), max_iter=60, device=None, 
                                    pose_prior=pose_prior, rest_w=None, shape_bound=shape_bound,
                                    pose_bound=pose_bound, root_bound=pose_bound,
                                    translation_bound=translation_bound, step=level / coarsest,
-                                   reselect_every=reselect_every, normalize=True,
+                                   reselect_every=reselect_every, normalize=True, patience=1,
                                    max_evals=None if eval_factor is None else max(4, int(eval_factor * n_iter)))
         ends = exact(seq, a, p, t)
         rec = StageRecord(stage="sequence", level=level, iterations=info["nit"], evaluations=info["nfev"],
@@ -553,11 +555,12 @@ def pose_priors(pose, pose0, pose_prior: float, rest_w=None):
 
 def _run_stage(mo: ModelObjective, stage, a, p, t, pose0, max_iter, *, shape_prior, pose_prior, shape_bound,
                pose_bound, rest_w=None, root_bound, translation_bound, restarts=3, step=1.0, reselect_every=10,
-               normalize=True, max_evals=None):
+               normalize=True, max_evals=None, patience=2):
     """One L-BFGS-B run over the blocks of ``stage``; returns the new (shape, pose, translation, info).
 
     reselect_every: L-BFGS-B iterations per selection (ICP-style alternation); 0: reselect at every
-    evaluation (with ``restarts`` restarts). max_evals: stop the stage after about this many evaluations. step: size of one unit of the optimiser's variables relative to ``_SCALE`` (L-BFGS-B's first step after
+    evaluation (with ``restarts`` restarts); the rounds stop after ``patience`` rounds in a row that did not
+    lower the freshly selected objective. max_evals: stop the stage after about this many evaluations. step: size of one unit of the optimiser's variables relative to ``_SCALE`` (L-BFGS-B's first step after
     each (re)start has unit length, so finer levels use smaller units and waste fewer line-search evaluations).
     """
     from scipy.optimize import minimize
@@ -639,7 +642,7 @@ def _run_stage(mo: ModelObjective, stage, a, p, t, pose0, max_iter, *, shape_pri
                 stale += 1  # a round that did not help once reselected
             if f_best is None or f_now < f_best:
                 f_best, x_best = f_now, x
-            if stale >= 2 or nit >= max_iter or nfev >= budget:
+            if stale >= patience or nit >= max_iter or nfev >= budget:
                 break
             x = x_best
             state["frozen"] = True
