@@ -104,6 +104,26 @@ def _no_temp_files(root: Path):
     assert left == [], f"temporary files left: {left}"
 
 
+def _crash_at_png(monkeypatch, n, run):
+    """run() with outputs.write_png dying at its n-th call (KeyboardInterrupt inside the atomic write, a
+    half-written temporary left behind); the real write_png is back afterwards."""
+    real_png = outputs.write_png
+    count = {"n": 0}
+
+    def crashing_png(path, image):
+        count["n"] += 1
+        if count["n"] == n:
+            with outputs.atomic_write(path, "wb") as fh:
+                fh.write(b"\x89PNG half")
+                raise KeyboardInterrupt
+        real_png(path, image)
+
+    monkeypatch.setattr(outputs, "write_png", crashing_png)
+    with pytest.raises(KeyboardInterrupt):
+        run()
+    monkeypatch.setattr(outputs, "write_png", real_png)
+
+
 def _read_png_size(path):
     import cv2
 
@@ -305,19 +325,8 @@ def test_shape_frames_are_written_after_the_joint_fit_and_resume_fits_them_again
     it.close()
 
     out = tmp_path / "out"
-    real_png = outputs.write_png
-    count = {"n": 0}
-
-    def crashing_png(path, image):
-        count["n"] += 1
-        if count["n"] == 6:  # frame 1's second overlay
-            raise KeyboardInterrupt
-        real_png(path, image)
-
-    monkeypatch.setattr(outputs, "write_png", crashing_png)
-    with pytest.raises(KeyboardInterrupt):
-        warpfit.fit(cap_dir, device="cpu", out=out, progress=False, **opts)
-    monkeypatch.setattr(outputs, "write_png", real_png)
+    # frame 1's second overlay
+    _crash_at_png(monkeypatch, 6, lambda: warpfit.fit(cap_dir, device="cpu", out=out, progress=False, **opts))
     assert (out / "000000" / "params.json").is_file() and not (out / "000001" / "params.json").exists()
     standin["ik"].clear()
     standin["sequence"].clear()
@@ -584,21 +593,8 @@ def test_crash_mid_frame_then_resume_gives_identical_results(standin, cap_dir, t
     warpfit.fit(cap_dir, device="cpu", out=ref, progress=False, **FAST)
 
     out = tmp_path / "out"
-    real_png = outputs.write_png
-    count = {"n": 0}
-
-    def crashing_png(path, image):
-        count["n"] += 1
-        if count["n"] == 6:  # frame 1, second overlay: the process dies mid-frame
-            with outputs.atomic_write(path, "wb") as fh:
-                fh.write(b"\x89PNG half")
-                raise KeyboardInterrupt
-        real_png(path, image)
-
-    monkeypatch.setattr(outputs, "write_png", crashing_png)
-    with pytest.raises(KeyboardInterrupt):
-        warpfit.fit(cap_dir, device="cpu", out=out, progress=False, **FAST)
-    monkeypatch.setattr(outputs, "write_png", real_png)
+    # frame 1, second overlay: the process dies mid-frame
+    _crash_at_png(monkeypatch, 6, lambda: warpfit.fit(cap_dir, device="cpu", out=out, progress=False, **FAST))
     _no_temp_files(out)
     assert (out / "000000" / "params.json").is_file()
     assert not (out / "000001" / "params.json").exists()  # incomplete: no marker
