@@ -85,7 +85,8 @@ def standin(monkeypatch, synth_cap):
         ks = [frame_of(m) for _, m, _ in frames]
         calls["sequence"].append(ks)
         a = 0.5 * (np.asarray(frames[-1][2][0]) + np.asarray(gts[ks[0]]["shape"]))
-        poses = np.stack([0.5 * (np.asarray(p) + np.asarray(gts[k]["pose"])) for k, (_, _, (_, p, _)) in zip(ks, frames)])
+        poses = np.stack([0.5 * (np.asarray(p) + np.asarray(gts[k]["pose"]))
+                          for k, (_, _, (_, p, _)) in zip(ks, frames)])
         trans = np.stack([np.asarray(t) for _, _, (_, _, t) in frames])
         eq5_start = np.full(len(frames), 0.1)
         return types.SimpleNamespace(shape=a, poses=poses, translations=trans, eq5_start=eq5_start,

@@ -560,7 +560,8 @@ def _run_stage(mo: ModelObjective, stage, a, p, t, pose0, max_iter, *, shape_pri
 
     reselect_every: L-BFGS-B iterations per selection (ICP-style alternation); 0: reselect at every
     evaluation (with ``restarts`` restarts); the rounds stop after ``patience`` rounds in a row that did not
-    lower the freshly selected objective. max_evals: stop the stage after about this many evaluations. step: size of one unit of the optimiser's variables relative to ``_SCALE`` (L-BFGS-B's first step after
+    lower the freshly selected objective. max_evals: stop the stage after about this many evaluations.
+    step: size of one unit of the optimiser's variables relative to ``_SCALE`` (L-BFGS-B's first step after
     each (re)start has unit length, so finer levels use smaller units and waste fewer line-search evaluations).
     """
     from scipy.optimize import minimize

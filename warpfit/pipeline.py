@@ -31,9 +31,10 @@ Stages of a frame (timed one by one, names as in ``metrics["timings_s"]``):
 Sequences: frame 0 (the first one asked for) runs the whole pipeline; each later frame starts from the
 previous frame's pose and keeps its shape (tracking) unless ``independent=True``, which fits every frame on
 its own as the paper does. That shape is first fitted to the first ``shape_frames`` frames together (held back
-until then, then written), since one frame's silhouettes determine it loosely. A tracked frame whose silhouettes come out poorly explained (mean IoU more than
-``reinit_drop`` below the first frame's) is re-initialised from its own hull skeleton with the sequence's shape
-and (``reinit_full``) by the whole first-frame pipeline, shape included; the lowest Eq. 5 is kept and tracked on.
+until then, then written), since one frame's silhouettes determine it loosely. A tracked frame whose
+silhouettes come out poorly explained (mean IoU more than ``reinit_drop`` below the first frame's) is
+re-initialised from its own hull skeleton with the sequence's shape and (``reinit_full``) by the whole
+first-frame pipeline, shape included; the lowest Eq. 5 is kept and tracked on.
 The stage functions live in :mod:`warpfit.stages`; this module orders them, carries state between frames,
 writes the outputs and resumes.
 
@@ -85,8 +86,10 @@ ESCAPE_ROUNDS, ESCAPE_GAIN = 3, 0.9
 ESCAPE_RESELECT = 0
 TRACK_STAGES = ("masks", "hull", "skeleton", "track", "outputs")
 # the joint shape fit over a sequence's first frames (option shape_frames): pyramid and L-BFGS-B iterations per
-# level. SEQUENCE_SHAPE_NOTE: 6-frame 4-camera walks (CPU), per-frame mean surface error tracked -> refitted
-# together: seed 3 2.96 -> 2.12 mm, seed 4 2.24 -> 1.23, seed 5 2.36 -> 1.53 (prototype, session 12)
+# level. SEQUENCE_SHAPE_NOTE: 6-frame walks (CPU, 1004 px), per-frame mean surface error without -> with: 4
+# cameras seeds 3 / 4 / 5 2.96 / 2.24 / 2.36 -> 2.06 / 1.23 / 1.48 mm, seeds 1001 / 1002 1.47 / 1.50 -> 0.82 / 0.93;
+# 8 cameras seed 1001 1.10 -> 0.70 (bench/results/accuracy_cpu_*_s12.json); 60 -> 120 iterations at full size:
+# 0.74 -> 0.69 mm at 1.6x the time, 20: 0.88 mm
 SEQUENCE_PYRAMID, SEQUENCE_ITERS = (4, 2, 1), 60
 FRAME_FILES = ("visual_hull.ply", "hull_skeleton.json", "body.ply", "joints.json", "params.json")
 
