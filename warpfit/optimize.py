@@ -447,8 +447,8 @@ def fit_sequence(model, frames, *, pyramid=(4, 2, 1), max_iter=60, device=None, 
     max_iter: L-BFGS-B iterations per level (an int or {factor: n}); reselect_every: iterations per frozen
     selection (ICP-style rounds, as in :func:`fit_frame`, but a level ends at the first round that a fresh
     selection does not improve: the second such round never helped, walk 1001, 8 x 1004, 6 frames: 36 -> 30 s on
-    the CPU, the same result); priors and bounds as in :func:`fit_frame` (bounds
-    around each frame's start; no rest prior: the frames are fitted already). callback(StageRecord) per level.
+    the CPU, the same result); priors and bounds as in :func:`fit_frame` (bounds around each frame's start, the
+    root's too; no rest prior: the frames are fitted already). callback(StageRecord) per level.
     Returns :class:`SequenceFit`.
     """
     t_all = time.perf_counter()
