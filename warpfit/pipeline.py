@@ -684,8 +684,8 @@ def _fitted_masks(body, model, cameras, masks, device):
 def _refit_shape(held, model, device):
     """The joint shape fit of option ``shape_frames`` over the held frames [(FrameResult, cameras, masks, fitted,
     skeleton document, stage timer)]: pose + shape of all of them together (warpfit.optimize.fit_sequence), kept
-    when the frames' summed Eq. 5 at full size is lower. Updates the results (and their fitted masks) in place;
-    records metrics["objective"]["sequence"] in each."""
+    when the frames' summed Eq. 5 at full size is lower. Updates the results (and their fitted masks) in place
+    and records metrics["objective"]["sequence"] in each."""
     frames = [(used, masks, stages.params_of(r)) for r, used, masks, *_ in held]
     numbers = [int(h[0].frame) for h in held]
     try:
@@ -696,7 +696,7 @@ def _refit_shape(held, model, device):
         for r, *_ in held:
             r.metrics["objective"]["sequence"] = {"frames": numbers, "kept": False, "eq5": None,
                                                   "error": " ".join(str(exc).split())}
-        return None
+        return
     before, after = float(np.sum(fit.eq5_start)), float(np.sum(fit.eq5))
     kept = bool(after < before)
     info = {"frames": numbers, "kept": kept, "eq5_frames_before": before, "eq5_frames_after": after,
@@ -715,7 +715,6 @@ def _refit_shape(held, model, device):
         item[3] = fitted
         r.metrics["iou"] = {c.name: float(v) for c, v in zip(used, ious)}
         r.metrics["mean_iou"] = float(np.mean(ious))
-    return fit
 
 
 def _write_frame(out: Path, result: FrameResult, capture, cameras, masks, fitted, skeleton_doc, opts) -> None:
@@ -859,6 +858,10 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
         elif bar is not None:
             bar.update(1)
 
+    def follow(r, recent):  # the tracking state after frame r, and the last two frames for the prediction
+        state = (r.shape, r.pose, r.translation)
+        return state, (recent + [(r.frame, state)])[-2:]
+
     try:
         for i, f in enumerate(frame_list):
             if f in done:
@@ -872,15 +875,14 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
                 if hold and i < window:
                     held.append(item)
                     r = item[0]
-                    state = (r.shape, r.pose, r.translation)
-                    recent = (recent + [(f, state)])[-2:]
+                    state, recent = follow(r, recent)  # the next held frame tracks from this one as fitted
                     if ref_iou is None:
                         ref_iou = r.metrics["mean_iou"]
                     if len(held) < min(window, len(frame_list)):
                         continue
+                    # the refitted frames are yielded below, where state and ref_iou follow them
                     item[5].run("sequence", _refit_shape, held, model, dev)
                     items, held = held, []
-                    ref_iou = items[0][0].metrics["mean_iou"]  # tracking loss is judged against the refitted start
                 else:
                     items = [item]
                 for it in items:
@@ -894,8 +896,7 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
                 release_host_memory()
             for r in ready:
                 if not independent:
-                    state = (r.shape, r.pose, r.translation)
-                    recent = (recent + [(r.frame, state)])[-2:]
+                    state, recent = follow(r, recent)
                 if first_shape is None:
                     first_shape, ref_iou = r.shape, r.metrics["mean_iou"]
                 light.append(_Light(r.frame, r.shape, r.translation, r.metrics))
