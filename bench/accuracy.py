@@ -11,7 +11,7 @@ distance for comparison. Then the mean per condition against the targets. ``--op
 arguments to ``warpfit.fit`` (recorded in the JSON's metadata): an A/B run of one option from the same code.
 
 ``python bench/accuracy.py [--device cuda] [--seeds 1001-1005]
-[--conditions clean8,noisy8,clean4,walk8,walk4,noisy4] [--size 1004] [--frames N] [--json OUT] [--quick]
+[--conditions clean8,noisy8,clean4,walk8,walk4,noisy4] [--size 1004] [--frames N] [--fps 25] [--json OUT] [--quick]
 [--options JSON]`` (quick: 2 seeds, 320 px; ``--frames N``: each seed an N-frame sequence, tracked, its row the
 means over the frames with ``surface_worst_frame_mm`` and ``per_frame``)
 """
@@ -52,7 +52,8 @@ TARGETS = {
 FRAME_SECONDS_TARGET = 60.0  # one 8 x 1004 frame on the 2-core CPU
 
 
-def evaluate(seed: int, condition: str, size: int, device=None, frames: int = 1, **options) -> dict:
+def evaluate(seed: int, condition: str, size: int, device=None, frames: int = 1, fps: float = 25.0,
+             **options) -> dict:
     """Fit one fresh synthetic capture of ``frames`` frames (a tracked sequence when > 1) and compare with its
     ground truth; returns one table row (means over the frames; ``per_frame`` holds each frame's figures)."""
     import warpfit
@@ -61,7 +62,7 @@ def evaluate(seed: int, condition: str, size: int, device=None, frames: int = 1,
 
     cams, noise, motion = CONDITIONS[condition]
     cap = make_capture(seed=seed, cameras=cams, size=size, frames=frames, noise=noise, motion=motion,
-                       device=device)
+                       fps=fps, device=device)
     t0 = time.perf_counter()
     try:
         res = warpfit.fit(cap, device=device, progress=False, **options)
@@ -181,6 +182,7 @@ def main(argv=None) -> int:
     p.add_argument("--size", type=int, default=1004)
     p.add_argument("--frames", type=int, default=1,
                    help="frames per capture: > 1 fits each seed as a tracked sequence (walk conditions: a walk)")
+    p.add_argument("--fps", type=float, default=25.0, help="frame rate of the walk conditions (default 25)")
     p.add_argument("--quick", action="store_true", help="2 seeds at 320 px (a smoke run; targets not meaningful)")
     p.add_argument("--json", default=None)
     p.add_argument("--options", default=None, metavar="JSON",
@@ -204,7 +206,7 @@ def main(argv=None) -> int:
     rows = []
     for cond in conds:
         for seed in seeds:
-            r = evaluate(seed, cond, size, a.device, frames=a.frames, **options)
+            r = evaluate(seed, cond, size, a.device, frames=a.frames, fps=a.fps, **options)
             rows.append(r)
             print_rows([r] if len(rows) > 1 else [r], file=sys.stderr)
             sys.stderr.flush()
@@ -214,7 +216,7 @@ def main(argv=None) -> int:
     if a.json:
         from bench import _common
 
-        doc = {"metadata": {**_common.metadata(a.device or "cpu"), "options": options}, "rows": rows,
+        doc = {"metadata": {**_common.metadata(a.device or "cpu"), "options": options, "fps": a.fps}, "rows": rows,
                "summary": summary}
         with open(a.json + ".tmp", "w") as f:
             json.dump(doc, f, indent=1, default=float)

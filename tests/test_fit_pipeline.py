@@ -292,6 +292,57 @@ def test_shape_frames_window_longer_than_the_frames_and_then_tracking(standin, s
     assert "sequence" not in res[2].metrics["objective"]
 
 
+def test_shape_stride_fits_every_other_frame_then_tracks_those_between(standin, synth_cap):
+    """shape_frames=2, shape_stride=2: frames 0 and 2 are fitted first (2 tracked from 0 as fitted), their shape
+    fitted together, then frame 1 is tracked from the refitted frame 0 with the refitted shape; results come
+    in frame order."""
+    res = warpfit.fit(synth_cap, device="cpu", progress=False, **{**FAST, "shape_frames": 2, "shape_stride": 2})
+    assert standin["sequence"] == [[0, 2]] and [r.frame for r in res] == [0, 1, 2]
+    stages_ = [(k, s) for k, s, _ in standin["opt"]]
+    assert stages_ == [(0, ("pose",)), (0, ("shape", "pose_shape")), (0, ("pose_shape",)), (2, ("pose",)),
+                       (1, ("pose",))]
+    k, _, start = standin["opt"][3]
+    assert not np.array_equal(start[1], res[0].pose)  # frame 2 from frame 0 as fitted, before the joint fit
+    k, _, start = standin["opt"][4]  # frame 1 from the refitted frame 0
+    np.testing.assert_array_equal(start[0], res[0].shape)
+    np.testing.assert_array_equal(start[1], res[0].pose)
+    np.testing.assert_array_equal(start[2], res[0].translation)
+    for r in res:
+        np.testing.assert_array_equal(r.shape, res[0].shape)  # one shape, the refitted one
+    assert [r.metrics["objective"]["sequence"]["frames"] for r in (res[0], res[2])] == [[0, 2], [0, 2]]
+    assert "sequence" not in res[1].metrics["objective"] and res[1].metrics["tracking"]
+    assert "sequence" in res[2].metrics["timings_s"]
+    # a stride that leaves one frame in the window: no joint fit
+    standin["sequence"].clear()
+    warpfit.fit(synth_cap, device="cpu", progress=False, **{**FAST, "shape_frames": 4, "shape_stride": 3})
+    assert standin["sequence"] == []
+
+
+@pytest.mark.parametrize("png", [5, 9])  # frame 1's first overlay (window frames 0 and 2 fitted) / frame 2's
+def test_shape_stride_resume_fits_the_window_again_and_keeps_frames_between(standin, cap_dir, tmp_path,
+                                                                           monkeypatch, png):
+    """Stopped while writing frame 1 (between the window's frames) or frame 2 (the window's last): the resume
+    fits the window (0, 2) again; frame 1, when complete, is loaded as written; the files equal a run never
+    stopped."""
+    opts = {**FAST, "shape_frames": 2, "shape_stride": 2}
+    ref = tmp_path / "ref"
+    warpfit.fit(cap_dir, device="cpu", out=ref, progress=False, **opts)
+    out = tmp_path / "out"
+    _crash_at_png(monkeypatch, png, lambda: warpfit.fit(cap_dir, device="cpu", out=out, progress=False, **opts))
+    one_done = (out / "000001" / "params.json").is_file()
+    assert (out / "000000" / "params.json").is_file() and one_done is (png == 9)
+    standin["opt"].clear()
+    standin["sequence"].clear()
+    res = warpfit.fit(cap_dir, device="cpu", out=out, resume=True, progress=False, **opts)
+    assert standin["sequence"] == [[0, 2]]
+    assert (1 in {k for k, _, _ in standin["opt"]}) is not one_done
+    assert [r.metrics["resumed"] for r in res] == [False, one_done, False]
+    for f in ("000000", "000001", "000002"):
+        assert _params_core(out / f / "params.json") == _params_core(ref / f / "params.json")
+        assert (out / f / "body.ply").read_bytes() == (ref / f / "body.ply").read_bytes()
+    _no_temp_files(out)
+
+
 def test_shape_frames_real_joint_fit_after_stand_in_frames(standin, synth_cap, monkeypatch):
     """The real joint fit (warpfit.optimize.fit_sequence) on the stand-in frames (each halfway to the truth,
     160 px): kept, one shape, the summed Eq. 5 lower, and the frames' IoU measured again on the refitted
@@ -660,6 +711,9 @@ def test_bad_arguments(cap_dir, tmp_path):
     for bad in (-1, 2.5, "6", True, None):
         with pytest.raises(InputError, match="option 'shape_frames' expects a whole number >= 0"):
             warpfit.fit(cap_dir, "0", device="cpu", progress=False, shape_frames=bad)
+    for bad in (0, -2, 1.5, "2", False, None):
+        with pytest.raises(InputError, match="option 'shape_stride' expects a whole number >= 1"):
+            warpfit.fit(cap_dir, "0", device="cpu", progress=False, shape_stride=bad)
     with pytest.raises(InputError, match="resume"):
         warpfit.fit(cap_dir, "0", device="cpu", progress=False, resume=True)
     with pytest.raises(InputError, match="frame"):
@@ -721,6 +775,7 @@ def test_cli_bad_input_exits_2_with_one_line(cap_dir, tmp_path, capsys, argv):
     (["--escape", "auto"], {"escape": "auto"}),
     (["--shape-frames", "0"], {"shape_frames": 0}),
     (["--shape-frames", "12", "--escape", "never"], {"shape_frames": 12, "escape": False}),
+    (["--shape-frames", "6", "--shape-stride", "3"], {"shape_frames": 6, "shape_stride": 3}),
 ])
 def test_cli_fit_passes_the_escape_and_window_options(tmp_path, monkeypatch, capsys, argv, expected):
     import warpfit.pipeline as P
@@ -729,7 +784,7 @@ def test_cli_fit_passes_the_escape_and_window_options(tmp_path, monkeypatch, cap
     seen = {}
     monkeypatch.setattr(P, "fit", lambda *a, **kw: seen.update(kw) or [])
     assert main(["fit", str(tmp_path), "--out", str(tmp_path / "o"), "--no-progress"] + argv) == 0
-    assert {k: seen[k] for k in ("escape", "escape_iou", "shape_frames") if k in seen} == expected
+    assert {k: seen[k] for k in ("escape", "escape_iou", "shape_frames", "shape_stride") if k in seen} == expected
 
 
 def test_fit_table_shows_the_final_eq5_when_a_restart_was_not_kept(capsys):

@@ -263,6 +263,27 @@ def test_walk_translates_and_changes_pose_with_the_same_shape(model):
     assert not np.array_equal(cap.masks[0], cap.masks[1])
 
 
+@pytest.mark.parametrize("fps", [100.0, 12.5])
+def test_walk_frame_rate_scales_the_motion_between_frames(model, fps):
+    from warpfit.poses import GAIT_CYCLE_S
+    from warpfit.synth import FPS, WALK_SPEED_M_S, make_capture
+
+    base = make_capture(seed=3, cameras=2, size=64, frames=3, motion="walk", device="cpu", model=model)
+    cap = make_capture(seed=3, cameras=2, size=64, frames=3, motion="walk", device="cpu", model=model, fps=fps)
+    pelvis = np.array([g.joints["pelvis"] for g in cap.gt])
+    np.testing.assert_allclose(np.linalg.norm(np.diff(pelvis[:, :2], axis=0), axis=1), WALK_SPEED_M_S / fps,
+                               rtol=1e-6)
+    phases = [g.params["gait_phase"] for g in cap.gt]
+    np.testing.assert_allclose(np.mod(np.diff(phases), 1.0), 1.0 / (fps * GAIT_CYCLE_S), rtol=1e-9)  # (wraps at 1)
+    # the same draws: the first frame's pose and body, then the pose moves fps / 25 times slower
+    np.testing.assert_array_equal(cap.gt[0].params["pose"], base.gt[0].params["pose"])
+    np.testing.assert_array_equal(cap.gt[0].params["shape"], base.gt[0].params["shape"])
+    step = np.abs(np.subtract(cap.gt[1].params["pose"], cap.gt[0].params["pose"])).max()
+    step0 = np.abs(np.subtract(base.gt[1].params["pose"], base.gt[0].params["pose"])).max()
+    assert 0.5 < (step / step0) / (FPS / fps) < 2.0  # (axis-angle of the gait is not linear in the phase)
+    assert cap.gt[0].params["fps"] == fps and cap.info["fps"] == fps
+
+
 def test_long_walk_goes_round_a_circle_inside_the_ring(model):
     from warpfit.poses import rot_z
     from warpfit.synth import FPS, WALK_CIRCLE_RADIUS_M, WALK_SPEED_M_S, make_capture
@@ -341,7 +362,7 @@ def test_build_pose_aims_limbs_where_asked(model, rng):
 @pytest.mark.parametrize("kwargs,word", [
     (dict(cameras=0), "cameras"), (dict(size=10), "size"), (dict(frames=0), "frames"),
     (dict(noise="heavy"), "noise"), (dict(motion="run"), "motion"), (dict(pose="tpose"), "pose"),
-    (dict(seed=-1), "seed"),
+    (dict(seed=-1), "seed"), (dict(fps=0.5), "fps"), (dict(fps=float("nan")), "fps"), (dict(fps="25"), "fps"),
 ])
 def test_bad_arguments_raise_input_error(kwargs, word):
     from warpfit.errors import InputError

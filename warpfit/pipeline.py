@@ -139,6 +139,8 @@ DEFAULT_OPTIONS = {
     # their summed Eq. 5 is lower, and the rest of the sequence is tracked with that shape; 0 or 1: the first
     # frame's shape. One frame's silhouettes leave the shape loosely determined (4 cameras above all); six walk
     # frames at 25 fps fix it better (SEQUENCE_SHAPE_NOTE)
+    "shape_stride": 1,  # ... taken every this many frames (frames 0, s, 2s, ...; those between them are tracked
+    # after the joint fit, with its shape): at high frame rates consecutive frames differ little
     "reinit_drop": 0.03,  # tracked frame whose mean IoU falls this far below the first frame's: re-initialise
     "reinit_full": True,  # ... from its own skeleton with the sequence's shape, and also by the whole first-frame
     # pipeline (shape included); the lowest Eq. 5 is kept and tracked on
@@ -244,6 +246,10 @@ def _check_options(options: dict) -> dict:
     if isinstance(sf, bool) or not isinstance(sf, (int, np.integer)) or sf < 0:
         raise InputError(f"fit: option 'shape_frames' expects a whole number >= 0 but got {sf!r}")
     opts["shape_frames"] = int(sf)
+    ss = opts["shape_stride"]
+    if isinstance(ss, bool) or not isinstance(ss, (int, np.integer)) or ss < 1:
+        raise InputError(f"fit: option 'shape_stride' expects a whole number >= 1 but got {ss!r}")
+    opts["shape_stride"] = int(ss)
     if opts["skeleton_recarve"] not in (False, True, "both"):
         raise InputError(f"fit: option 'skeleton_recarve' expects False, True or 'both' but got "
                          f"{opts['skeleton_recarve']!r}")
@@ -823,13 +829,15 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
     meta = {"mode": mode, "cameras": [c.name for c in cams], "device": device_name(dev), "warpfit": __version__}
 
     done = {f for f in frame_list if resume and _frame_complete(out_dir / f"{f:06d}")}
-    # option shape_frames: the sequence's first frames are held until their shape is fitted together, then
-    # written; a run stopped while writing them left some on disk, and resuming fits them all again (the same
-    # results as a run that was never stopped)
-    window = 0 if independent else int(opts["shape_frames"])
-    hold = window > 1 and len(frame_list) > 1 and not all(f in done for f in frame_list[:window])
+    # options shape_frames / shape_stride: the window's frames (every stride-th frame from the first) are fitted
+    # first (the first in full, each next one tracked from the one before), their shape fitted together, and
+    # then the sequence goes in frame order from the first: the window's frames written as refitted, the frames
+    # between them tracked from their predecessor with the new shape. A run stopped before every window frame
+    # was written fits the window again on resume (the same results as a run that was never stopped).
+    window = [] if independent else frame_list[::int(opts["shape_stride"])][:int(opts["shape_frames"])]
+    hold = len(window) > 1 and not all(f in done for f in window)
     if hold:
-        done -= set(frame_list[:window])
+        done -= set(window)
     todo = [f for f in frame_list if f not in done]
     n_stages = sum(len(FULL_STAGES) if (independent or i == 0) else len(TRACK_STAGES) for i, _ in enumerate(todo))
     bar = _progress_bar(n_stages + int(hold), progress and bool(todo))
@@ -837,7 +845,7 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
     first_shape = ref_iou = None
     state = None
     recent: list = []  # (frame, state) of the last two frames fitted or loaded, for the motion prediction
-    held: list = []  # [FrameResult, cameras, masks, fitted, skeleton doc, stage timer] of the held frames
+    refitted: dict = {}  # frame -> [FrameResult, cameras, masks, fitted, skeleton doc, stage timer] of the window
     finished = False
 
     def complete(r, used, masks, fitted, doc, st):  # ground truth, then the frame's files (params.json last)
@@ -862,50 +870,49 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
         state = (r.shape, r.pose, r.translation)
         return state, (recent + [(r.frame, state)])[-2:]
 
+    def fit_one(f, state, recent, ref_iou):
+        predicted = None
+        if not independent and opts["track_predict"]:
+            predicted = predict_state(recent, f)
+        return list(_fit_frame(capture, f, model, cams, dev, opts, None if independent else state, bar, ref_iou,
+                               predicted=predicted))
+
     try:
-        for i, f in enumerate(frame_list):
+        if hold:
+            held: list = []
+            for f in window:  # each held frame tracks from the one before as fitted
+                held.append(fit_one(f, state, recent, ref_iou))
+                state, recent = follow(held[-1][0], recent)
+                if ref_iou is None:
+                    ref_iou = held[-1][0].metrics["mean_iou"]
+            held[-1][5].run("sequence", _refit_shape, held, model, dev)
+            refitted = {item[0].frame: item for item in held}
+            del held
+            state, recent, ref_iou = None, [], None  # the pass below follows the frames in order from the first
+        for f in frame_list:
             if f in done:
-                ready = [_load_frame(out_dir, f, model, meta)]
+                r = _load_frame(out_dir, f, model, meta)
             else:
-                predicted = None
-                if not independent and opts["track_predict"]:
-                    predicted = predict_state(recent, f)
-                item = list(_fit_frame(capture, f, model, cams, dev, opts, None if independent else state, bar,
-                                       ref_iou, predicted=predicted))
-                if hold and i < window:
-                    held.append(item)
-                    r = item[0]
-                    state, recent = follow(r, recent)  # the next held frame tracks from this one as fitted
-                    if ref_iou is None:
-                        ref_iou = r.metrics["mean_iou"]
-                    if len(held) < min(window, len(frame_list)):
-                        continue
-                    # the refitted frames are yielded below, where state and ref_iou follow them
-                    item[5].run("sequence", _refit_shape, held, model, dev)
-                    items, held = held, []
-                else:
-                    items = [item]
-                for it in items:
-                    complete(*it)
-                ready = [it[0] for it in items]
-                del item, items
+                item = refitted.pop(f, None) or fit_one(f, state, recent, ref_iou)
+                complete(*item)
+                r = item[0]
+                del item
                 # glibc keeps a frame's freed NumPy/Warp temporaries resident (RSS steps of
                 # ~45 MB over a sequence, malloc's bytes in use flat); malloc_trim(0) hands them back, ~ms/frame
                 from .memory import release_host_memory
 
                 release_host_memory()
-            for r in ready:
-                if not independent:
-                    state, recent = follow(r, recent)
-                if first_shape is None:
-                    first_shape, ref_iou = r.shape, r.metrics["mean_iou"]
-                light.append(_Light(r.frame, r.shape, r.translation, r.metrics))
-                try:
-                    yield r
-                except GeneratorExit:  # the caller stopped early: still report what was done
-                    finished = True
-                    raise
-            del r, ready
+            if not independent:
+                state, recent = follow(r, recent)
+            if first_shape is None:
+                first_shape, ref_iou = r.shape, r.metrics["mean_iou"]
+            light.append(_Light(r.frame, r.shape, r.translation, r.metrics))
+            try:
+                yield r
+            except GeneratorExit:  # the caller stopped early: still report what was done
+                finished = True
+                raise
+            del r
         finished = True
     finally:
         if bar is not None:

@@ -44,7 +44,8 @@ FILL = (0.62, 0.78)  # drawn fraction of the image height the person spans (60-8
 MAX_WIDTH_FILL = 0.9  # the person never spans more than this fraction of the image width
 DISTORTION_K1 = 0.02  # |k1| of the cameras that get lens distortion
 
-FPS = 25.0
+FPS = 25.0  # the default frame rate of a walk
+FPS_RANGE = (1.0, 1000.0)
 WALK_SPEED_M_S = 1.2  # 4.8 cm per frame at 25 fps
 WALK_STRAIGHT_MAX_M = 2.0  # longer walks go round a circle (42+ frames)
 WALK_CIRCLE_RADIUS_M = 1.0
@@ -113,8 +114,12 @@ class _Plan:
     info: dict
 
 
-def _check_args(cameras, size, frames, noise, motion, pose):
+def _check_args(cameras, size, frames, noise, motion, pose, fps=FPS):
     cameras = check_positive_int("cameras", cameras, MAX_CAMERAS)
+    if (isinstance(fps, bool) or not isinstance(fps, (int, float, np.integer, np.floating))
+            or not FPS_RANGE[0] <= float(fps) <= FPS_RANGE[1]):
+        raise InputError(f"argument 'fps' expects a frame rate in [{FPS_RANGE[0]:g}, {FPS_RANGE[1]:g}] frames per "
+                         f"second but got {fps!r}")
     frames = check_positive_int("frames", frames)
     if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or not MIN_SIZE <= size <= MAX_SIZE:
         raise InputError(f"argument 'size' expects an integer number of pixels in [{MIN_SIZE}, {MAX_SIZE}] "
@@ -164,7 +169,7 @@ def _outline(vertices) -> np.ndarray:
     return np.asarray(vertices)[ConvexHull(vertices).vertices]
 
 
-def _plan_frames(model, shape, motion, pose_kind, frames, rng):
+def _plan_frames(model, shape, motion, pose_kind, frames, rng, fps=FPS):
     """Per-frame poses and placements (see :func:`make_capture`), and the outline (n, 3) of all frames' bodies
     together (the vertices of the convex hull of their union), which the cameras frame."""
     yaw = float(rng.uniform(-np.pi, np.pi))
@@ -182,14 +187,14 @@ def _plan_frames(model, shape, motion, pose_kind, frames, rng):
     # walk: a gait cycle along the facing direction. A short walk (<= 2 m) is a straight line centred on the
     # drawn offset; a longer one goes round a 1 m circle about it, so the person never leaves the ring.
     rest = rest_joints_of(model, shape)
-    step = WALK_SPEED_M_S / FPS
+    step = WALK_SPEED_M_S / fps
     circle = step * (frames - 1) > WALK_STRAIGHT_MAX_M
     theta0 = yaw - np.pi  # circle: start where the body's facing is the counter-clockwise tangent
     phase0 = float(rng.uniform(0.0, 1.0))
     amplitude = float(rng.uniform(0.85, 1.1))
     outline = None
     for k in range(frames):
-        phase = (phase0 + k / (FPS * GAIT_CYCLE_S)) % 1.0
+        phase = (phase0 + k / (fps * GAIT_CYCLE_S)) % 1.0
         angles = gait_angles(phase, amplitude=amplitude)
         if circle:
             theta = theta0 + k * step / WALK_CIRCLE_RADIUS_M
@@ -204,7 +209,7 @@ def _plan_frames(model, shape, motion, pose_kind, frames, rng):
         outline = _outline(verts if outline is None else np.concatenate([outline, _outline(verts)]))
         out.append({"pose": pose, "translation": translation, "pose_name": "walk",
                     "extra": {"yaw_rad": float(heading), "gait_phase": phase, "gait_amplitude": amplitude,
-                              "speed_m_s": WALK_SPEED_M_S, "fps": FPS, "path": "circle" if circle else "straight",
+                              "speed_m_s": WALK_SPEED_M_S, "fps": fps, "path": "circle" if circle else "straight",
                               "path_centre_xy": offset.tolist()}})
     return out, outline
 
@@ -249,10 +254,10 @@ def place_cameras(points, count: int, size: int, rng: np.random.Generator, *, di
     return cams
 
 
-def _plan(seed, cameras, size, frames, noise, motion, pose, distortion, model) -> _Plan:
+def _plan(seed, cameras, size, frames, noise, motion, pose, distortion, model, fps=FPS) -> _Plan:
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise InputError(f"argument 'seed' expects a non-negative integer but got {seed!r}")
-    cameras, size, frames = _check_args(cameras, size, frames, noise, motion, pose)
+    cameras, size, frames = _check_args(cameras, size, frames, noise, motion, pose, fps)
     if model is None:
         from .model import BodyModel
 
@@ -260,11 +265,11 @@ def _plan(seed, cameras, size, frames, noise, motion, pose, distortion, model) -
     body_rng, pose_rng, cam_rng, noise_rng = (np.random.default_rng(s)
                                               for s in np.random.SeedSequence(int(seed)).spawn(4))
     shape = np.clip(body_rng.standard_normal(model.num_shape), -SHAPE_CLIP, SHAPE_CLIP)
-    plan_frames, outline = _plan_frames(model, shape, motion, pose, frames, pose_rng)
+    plan_frames, outline = _plan_frames(model, shape, motion, pose, frames, pose_rng, float(fps))
     cams = place_cameras(outline, cameras, size, cam_rng, distortion=distortion)  # every frame fits every camera
     fp_camera = int(noise_rng.integers(cameras)) if noise == "realistic" else None
     info = {"synth_version": SYNTH_VERSION, "seed": int(seed), "cameras": cameras, "size": size, "frames": frames,
-            "noise": noise, "motion": motion, "distortion": bool(distortion),
+            "noise": noise, "motion": motion, "fps": float(fps), "distortion": bool(distortion),
             "false_positive_camera": None if fp_camera is None else cams[fp_camera].name,
             "model": _model_record(model)}
     return _Plan(model, int(seed), shape, cams, plan_frames, noise, motion, noise_rng, fp_camera, info)
@@ -423,16 +428,17 @@ def _add_blob(m, person, area, rng):
 # --- the public API --------------------------------------------------------------------------------------
 def make_capture(seed: int = 0, cameras: int = 8, size: int = 1004, frames: int = 1, noise: str = "none",
                  motion: str = "static", device=None, *, pose: str | None = None, distortion: bool = False,
-                 model=None, progress: bool = False) -> SynthCapture:
+                 fps: float = FPS, model=None, progress: bool = False) -> SynthCapture:
     """A synthetic capture in memory (see the module docstring).
 
     seed: non-negative int; cameras: 1-64; size: image width = height, 32-4096 pixels; frames: >= 1
-    (``static`` repeats one pose; ``walk`` advances a gait cycle and 4.8 cm along the facing direction per
-    frame: a straight line up to 2 m, round a 1 m circle beyond, so the person stays inside the ring);
+    (``static`` repeats one pose; ``walk`` advances a gait cycle (1.1 s) at 1.2 m/s along the facing direction,
+    ``fps`` frames a second (default 25: 4.8 cm a frame): a straight line up to 2 m, round a 1 m circle beyond,
+    so the person stays inside the ring);
     noise: ``none`` | ``realistic``; pose: one of :data:`~warpfit.poses.POSE_KINDS` or None (random); distortion: k1 = +-0.02 on some cameras; model: a loaded BodyModel (default: the packaged one);
     device: where the masks are rasterized (None = Warp's default).
     """
-    plan = _plan(seed, cameras, size, frames, noise, motion, pose, distortion, model)
+    plan = _plan(seed, cameras, size, frames, noise, motion, pose, distortion, model, fps)
     bar = _bar(len(plan.frames), progress)
     clean, masks, gts = [], [], []
     for k in range(len(plan.frames)):
@@ -451,8 +457,8 @@ make_synthetic_capture = make_capture
 
 
 def synthesize(out, cameras: int = 8, size: int = 1004, frames: int = 1, seed: int = 0, noise: str = "none",
-               motion: str = "static", *, pose: str | None = None, distortion: bool = False, device=None,
-               model=None, overwrite: bool = False, progress: bool = False) -> Path:
+               motion: str = "static", *, pose: str | None = None, distortion: bool = False, fps: float = FPS,
+               device=None, model=None, overwrite: bool = False, progress: bool = False) -> Path:
     """Write a synthetic capture folder (FORMATS.md, with ``gt/``) to ``out``; returns its Path.
 
     Arguments as :func:`make_capture`. Frames are rendered and written one at a time (memory stays at one
@@ -460,7 +466,7 @@ def synthesize(out, cameras: int = 8, size: int = 1004, frames: int = 1, seed: i
     ``out`` must be absent or empty unless ``overwrite`` (then its masks/, gt/ and calibration files are
     replaced; nothing else there is touched).
     """
-    plan = _plan(seed, cameras, size, frames, noise, motion, pose, distortion, model)
+    plan = _plan(seed, cameras, size, frames, noise, motion, pose, distortion, model, fps)
     root = _prepare_folder(out, overwrite)
     bar = _bar(len(plan.frames) * len(plan.cameras), progress)
     for k in range(len(plan.frames)):

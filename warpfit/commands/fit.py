@@ -30,6 +30,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--shape-frames", type=int, default=None, metavar="N",
                    help="fit the sequence's shape to its first N frames together before tracking the rest "
                         "(default 6; 0 or 1: the first frame's shape)")
+    p.add_argument("--shape-stride", type=int, default=None, metavar="S",
+                   help="... taking every S-th frame for them (frames 0, S, 2S, ...; default 1): at 50-100 fps "
+                        "consecutive frames differ little, so 2-4 spreads the N frames over more motion")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -74,6 +77,8 @@ def run(args) -> int:
         options["escape_iou"] = args.escape_iou
     if args.shape_frames is not None:
         options["shape_frames"] = args.shape_frames
+    if args.shape_stride is not None:
+        options["shape_stride"] = args.shape_stride
     results = fit(args.capture, args.frames, cameras=args.cameras, device=args.device, out=args.out,
                   resume=args.resume, independent=args.independent, progress=not args.no_progress, **options)
     print_table(results)

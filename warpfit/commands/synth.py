@@ -26,7 +26,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="'realistic' imitates background subtraction: 1-2 px erosion/dilation, ragged "
                         "outlines, holes, a floor shadow, a false-positive blob in one camera (default none)")
     p.add_argument("--motion", default="static", metavar="static|walk",
-                   help="'walk': a walking sequence at 1.2 m/s, 25 fps (default static: one pose)")
+                   help="'walk': a walking sequence at 1.2 m/s (default static: one pose)")
+    p.add_argument("--fps", type=float, default=25.0, metavar="HZ",
+                   help="frames per second of a walk, 1-1000 (default 25; 100 gives a quarter of the motion "
+                        "between frames)")
     p.add_argument("--pose", default=None, metavar="KIND", help=f"pose kind ({POSE_KINDS}; default random)")
     p.add_argument("--distortion", action="store_true", help="small lens distortion (k1 +-0.02) on some cameras")
     p.add_argument("--device", default=None, help="where masks are rasterized: cpu, cuda (default: CUDA when present)")
@@ -44,7 +47,8 @@ def run(args) -> int:
     t0 = time.perf_counter()
     root = synthesize(args.out, cameras=args.cameras, size=args.size, frames=frames, seed=args.seed,
                       noise=args.noise, motion=args.motion, pose=args.pose, distortion=args.distortion,
-                      device=args.device, overwrite=args.overwrite, progress=True)
+                      fps=args.fps, device=args.device, overwrite=args.overwrite, progress=True)
     print(f"synth: wrote {root} ({args.cameras} cameras, {args.size}x{args.size}, {frames} frame(s), "
-          f"noise {args.noise}, motion {args.motion}, seed {args.seed}) in {time.perf_counter() - t0:.1f} s")
+          f"noise {args.noise}, motion {args.motion}{f' at {args.fps:g} fps' if args.motion == 'walk' else ''}, "
+          f"seed {args.seed}) in {time.perf_counter() - t0:.1f} s")
     return 0
