@@ -88,7 +88,8 @@ def evaluate(seed: int, condition: str, size: int, device=None, frames: int = 1,
             "hull_surface_mean_mm": g.get("hull_surface_mean_mm"), "hull_surface_p95_mm": g.get("hull_surface_p95_mm"),
             "eq5": final_eq5(o), "frame_s": r.metrics["total_s"], "timings_s": r.metrics["timings_s"],
             "tracking": r.metrics["tracking"], "reinitialised": (o.get("track") or {}).get("reinitialised"),
-            "escape": esc.get("taken") if esc.get("kept") else None, "escape_rounds": esc.get("rounds")})
+            "escape": esc.get("taken") if esc.get("kept") else None, "escape_rounds": esc.get("rounds"),
+            "sequence": {k: v for k, v in (o.get("sequence") or {}).items() if k in ("frames", "kept")} or None})
 
     def mean(k):
         vals = [f[k] for f in per_frame if f.get(k) is not None]
@@ -195,6 +196,10 @@ def main(argv=None) -> int:
         p.error(f"--options is not JSON ({exc})")
     if not isinstance(options, dict):
         p.error("--options must be a JSON object")
+    for k in ("fit_options", "track_options"):  # JSON keys are strings: {"max_iter": {"1": 60}} means factor 1
+        it = (options.get(k) or {}).get("max_iter") if isinstance(options.get(k), dict) else None
+        if isinstance(it, dict):
+            options[k]["max_iter"] = {int(f) if str(f).isdigit() else f: n for f, n in it.items()}
     seeds = _seeds(a.seeds)
     size = a.size
     if a.quick:

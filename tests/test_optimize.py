@@ -1,5 +1,7 @@
 """fit_frame: recovering a known shape and pose from rendered silhouettes; the pyramid's mask downsampling."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -141,6 +143,11 @@ def test_fit_frame_rejects_bad_arguments(model):
     for bad in (-1e-3, float("nan"), "strong", {4: -1.0}, {"coarse": 1e-2}):
         with pytest.raises(InputError, match="rest_prior"):
             fit_frame(model, cams, masks, rest_prior=bad, device="cpu")
+    # iteration budgets: a key that names no pyramid level (a JSON string "1") or a bad count is refused
+    for bad, word in (({"1": 60}, "pyramid factors"), ({0: 5}, "pyramid factors"), ({("wiggle", 1): 5}, "(stage"),
+                      ({1: 0}, "whole number"), ({1: 2.5}, "whole number"), ({("pose", 1): True}, "whole number")):
+        with pytest.raises(InputError, match=rf"max_iter.*{re.escape(word)}"):
+            fit_frame(model, cams, masks, max_iter=bad, device="cpu")
 
 
 def test_pose_priors_gradient_matches_central_differences(rng):

@@ -158,3 +158,22 @@ def check_usable_masks(masks, names, where: str = "") -> tuple[list[int], list[s
             f"at least {MIN_USABLE_CAMERAS} are needed to carve a hull and fit a body"
         )
     return keep, warnings
+
+
+def _is_whole(v) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 1
+
+
+def check_max_iter(name: str, value: dict, stages) -> dict:
+    """An iteration budget {factor: n, (stage, factor): n} checked: factors whole numbers >= 1, stages from
+    ``stages``, n whole numbers >= 1 -> a copy with int values (a key "1" read from JSON would match no
+    pyramid level and silently change nothing)."""
+    out = {}
+    for k, v in value.items():
+        if not (_is_whole(k) or (isinstance(k, tuple) and len(k) == 2 and k[0] in stages and _is_whole(k[1]))):
+            raise InputError(f"argument '{name}' expects keys that are pyramid factors (whole numbers >= 1) or "
+                             f"(stage, factor) but got {k!r}")
+        if not _is_whole(v):
+            raise InputError(f"argument '{name}'[{k!r}] expects a whole number of iterations >= 1 but got {v!r}")
+        out[k] = int(v)
+    return out

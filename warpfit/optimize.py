@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .checks import check_mask_batch, check_weight
+from .checks import check_mask_batch, check_max_iter, check_weight
 from .errors import InputError, ShapeError
 
 __all__ = ["fit_frame", "fit_sequence", "FitResult", "SequenceFit", "StageRecord", "downsample_masks",
@@ -325,7 +325,7 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
             raise InputError(f"argument 'schedule' holds an invalid entry ({s!r}, {lv!r})")
     if isinstance(max_iter, dict) or max_iter is None:
         iters = dict(DEFAULT_MAX_ITER)
-        iters.update(max_iter or {})
+        iters.update(check_max_iter("max_iter", max_iter or {}, STAGES))
     else:
         iters = None
     pose0 = p.copy()
