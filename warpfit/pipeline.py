@@ -85,6 +85,14 @@ ESCAPE_ROUNDS, ESCAPE_GAIN = 3, 0.9
 # evaluation, against 0.0076 for the fit; 5 s instead of 3 s a start on the CPU)
 ESCAPE_RESELECT = 0
 TRACK_STAGES = ("masks", "hull", "skeleton", "track", "outputs")
+# a tracked frame's pose fit: outline and correspondences frozen for rounds of up to TRACK_RESELECT iterations
+# (as a first frame's stages), at most TRACK_ITERS iterations per level. TRACK_ITERS_NOTE: reselected at every
+# evaluation instead (the earlier default), 30 iterations at full size, the stage stopped before 30 on every
+# measured frame and ended higher: 4-camera walks (CPU, 1004 px), the frames tracked after a six-frame window
+# 1.25 -> 1.01 mm (seed 1001, frames 6-11) and 1.43 -> 1.41 (seed 1002); frames between a 100 fps window's,
+# each from the same start, 1.07 -> 1.005 and 1.29 -> 1.19 mm at 0.8-0.9x the time; the window's own frames
+# (refitted together afterwards) moved both ways by up to 0.2 mm (bench/results/*_track_rs25it60_s13.json)
+TRACK_RESELECT, TRACK_ITERS = 25, {1: 60}
 # the joint shape fit over a sequence's first frames (option shape_frames): pyramid and L-BFGS-B iterations per
 # level. SEQUENCE_SHAPE_NOTE: 6-frame walks (CPU, 1004 px), per-frame mean surface error without -> with: 4
 # cameras seeds 3 / 4 / 5 2.96 / 2.24 / 2.36 -> 2.06 / 1.23 / 1.48 mm, seeds 1001 / 1002 1.47 / 1.50 -> 0.82 / 0.93;
@@ -592,8 +600,9 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
         tracking = False
     else:
         # tracking starts next to the answer: the stop rules it was timed with (15 s a frame vs ~50 s for a first
-        # frame), i.e. the absolute ftol test and no evaluation cap
-        track_opts = {"normalize": False, "eval_factor": None, **opts["track_options"]}
+        # frame), i.e. the absolute ftol test and no evaluation cap; in reselect rounds (TRACK_ITERS_NOTE)
+        track_opts = {"normalize": False, "eval_factor": None, "reselect_every": TRACK_RESELECT,
+                      "max_iter": dict(TRACK_ITERS), **opts["track_options"]}
 
         def track():
             opts_t = dict(track_opts)
