@@ -451,6 +451,18 @@ def test_tracking_also_tries_the_extrapolated_pose(standin, synth_cap, predict):
         assert "alternatives" not in extras[1]
 
 
+def test_tracking_fits_in_reselect_rounds_unless_track_options_say_otherwise(standin, synth_cap):
+    warpfit.fit(synth_cap, device="cpu", progress=False, **FAST)
+    for e in standin["extra"][3:]:  # frames 1 and 2, tracked
+        assert e["reselect_every"] == F.TRACK_RESELECT and e["max_iter"] == F.TRACK_ITERS
+        assert e["normalize"] is False and e["eval_factor"] is None
+    standin["extra"].clear()
+    warpfit.fit(synth_cap, device="cpu", progress=False, track_options={"reselect_every": 0, "max_iter": {1: 5}},
+                **FAST)
+    for e in standin["extra"][3:]:
+        assert e["reselect_every"] == 0 and e["max_iter"] == {1: 5}
+
+
 def test_predict_state_extrapolates_evenly_spaced_frames():
     from warpfit.pipeline import _PREDICT_MAX_STEP, predict_state
 

@@ -148,7 +148,9 @@ DEFAULT_OPTIONS = {
     # frame's shape. One frame's silhouettes leave the shape loosely determined (4 cameras above all); six walk
     # frames at 25 fps fix it better (SEQUENCE_SHAPE_NOTE)
     "shape_stride": 1,  # ... taken every this many frames (frames 0, s, 2s, ...; those between them are tracked
-    # after the joint fit, with its shape): at high frame rates consecutive frames differ little
+    # after the joint fit, with its shape), for captures whose consecutive frames barely differ. 4-camera walks at
+    # 100 fps (CPU, 1004 px, current tracking): seed 3 2.60 mm (stride 1) vs 2.64 (2); seed 1001 0.92 vs 0.96 (4);
+    # with the earlier tracking 3.15 / 2.84 and 1.10 / 0.99 (README, bench/results/*100fps*_s13.json)
     "reinit_drop": 0.03,  # tracked frame whose mean IoU falls this far below the first frame's: re-initialise
     "reinit_full": True,  # ... from its own skeleton with the sequence's shape, and also by the whole first-frame
     # pipeline (shape included); the lowest Eq. 5 is kept and tracked on
