@@ -91,7 +91,7 @@ TRACK_STAGES = ("masks", "hull", "skeleton", "track", "outputs")
 # measured frame and ended higher: 4-camera walks (CPU, 1004 px), the frames tracked after a six-frame window
 # 1.25 -> 1.01 mm (seed 1001, frames 6-11) and 1.43 -> 1.41 (seed 1002); frames between a 100 fps window's,
 # each from the same start, 1.07 -> 1.005 and 1.29 -> 1.19 mm at 0.8-0.9x the time; the window's own frames
-# (refitted together afterwards) moved both ways by up to 0.2 mm (bench/results/*_track_rs25it60_s13.json)
+# (refitted together afterwards) moved both ways by up to 0.2 mm (bench/results/*_s13.json: *_track_old_* before)
 TRACK_RESELECT, TRACK_ITERS = 25, {1: 60}
 # the joint shape fit over a sequence's first frames (option shape_frames): pyramid and L-BFGS-B iterations per
 # level. SEQUENCE_SHAPE_NOTE: 6-frame walks (CPU, 1004 px), per-frame mean surface error without -> with: 4
