@@ -86,12 +86,14 @@ ESCAPE_ROUNDS, ESCAPE_GAIN = 3, 0.9
 ESCAPE_RESELECT = 0
 TRACK_STAGES = ("masks", "hull", "skeleton", "track", "outputs")
 # a tracked frame's pose fit: outline and correspondences frozen for rounds of up to TRACK_RESELECT iterations
-# (as a first frame's stages), at most TRACK_ITERS iterations per level. TRACK_ITERS_NOTE: reselected at every
-# evaluation instead (the earlier default), 30 iterations at full size, the stage stopped before 30 on every
-# measured frame and ended higher: 4-camera walks (CPU, 1004 px), the frames tracked after a six-frame window
-# 1.25 -> 1.01 mm (seed 1001, frames 6-11) and 1.43 -> 1.41 (seed 1002); frames between a 100 fps window's,
-# each from the same start, 1.07 -> 1.005 and 1.29 -> 1.19 mm at 0.8-0.9x the time; the window's own frames
-# (refitted together afterwards) moved both ways by up to 0.2 mm (bench/results/*_s13.json: *_track_old_* before)
+# (as a first frame's stages); TRACK_ITERS over fit_frame's iteration defaults (60 at full size, not 30).
+# TRACK_ITERS_NOTE: reselected at every evaluation instead (the earlier default), the stage stopped before 30
+# full-size iterations on all 12 frames measured (30, 60 or 100 allowed: the same fits) and ended at a higher Eq. 5
+# on 10: 4-camera walks (CPU, 1004 px), frames tracked after a six-frame window 1.25 -> 1.01 mm (seed 1001, frames
+# 6-11) and 1.43 -> 1.41 (seed 1002); frames between a 100 fps window's, each from the same start, 1.07 -> 1.005
+# and 1.29 -> 1.19 mm at 0.8-0.9x the time; 21-frame walks at 100 fps 3.15 -> 2.60 (seed 3), 1.10 -> 0.92 (1001);
+# the window's own frames (refitted together afterwards) moved both ways by up to 0.2 mm
+# (bench/results/*_s13.json: *_track_old_* before)
 TRACK_RESELECT, TRACK_ITERS = 25, {1: 60}
 # the joint shape fit over a sequence's first frames (option shape_frames): pyramid and L-BFGS-B iterations per
 # level. SEQUENCE_SHAPE_NOTE: 6-frame walks (CPU, 1004 px), per-frame mean surface error without -> with: 4
