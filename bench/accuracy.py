@@ -3,7 +3,7 @@
 Seeds 1001-1005 by default (tuning seeds since session 2; the session-2 acceptance ran once on 2001-2005), three
 conditions by default: 8 cameras clean, 8 cameras with realistic mask noise, 4 cameras clean (and on request
 ``walk8`` / ``walk4``: the first frame of a synthetic walk, 8 / 4 cameras clean; ``noisy4``: 4 cameras with
-realistic mask noise); one frame each at 1004 x 1004. Per seed and
+realistic mask noise; ``noisywalk4``: a 4-camera walk with it); one frame each at 1004 x 1004. Per seed and
 condition: symmetric surface distance fitted vs ground truth (mean and 95th percentile, exact point-to-triangle
 over 20000 samples per surface), mean IoU of the fitted silhouettes with the *observed* masks, mean canonical
 joint error, time per frame (the pipeline's stages, without this evaluation), and the bare visual hull's surface
@@ -11,7 +11,7 @@ distance for comparison. Then the mean per condition against the targets. ``--op
 arguments to ``warpfit.fit`` (recorded in the JSON's metadata): an A/B run of one option from the same code.
 
 ``python bench/accuracy.py [--device cuda] [--seeds 1001-1005]
-[--conditions clean8,noisy8,clean4,walk8,walk4,noisy4] [--size 1004] [--frames N] [--fps 25] [--json OUT] [--quick]
+[--conditions clean8,noisy8,clean4,walk8,walk4,noisy4,noisywalk4] [--size 1004] [--frames N] [--fps 25] [--json OUT] [--quick]
 [--options JSON]`` (quick: 2 seeds, 320 px; ``--frames N``: each seed an N-frame sequence, tracked, its row the
 means over the frames with ``surface_worst_frame_mm`` and ``per_frame``)
 """
@@ -38,6 +38,7 @@ CONDITIONS = {  # name: (cameras, noise, motion)
     "walk8": (8, "none", "walk"),
     "walk4": (4, "none", "walk"),  # the same with 4 cameras (session 9)
     "noisy4": (4, "realistic", "static"),
+    "noisywalk4": (4, "realistic", "walk"),  # a walk through realistic mask noise (session 13: tracking check)
 }
 DEFAULT_CONDITIONS = ("clean8", "noisy8", "clean4")
 # targets of issue 7 (mm, IoU, seconds)
@@ -48,6 +49,7 @@ TARGETS = {
     "walk8": {"surface_mean_mm": 4.0, "surface_p95_mm": 12.0, "mean_iou": 0.98},  # as clean8
     "walk4": {"surface_mean_mm": 8.0},  # as clean4
     "noisy4": {"surface_mean_mm": 8.0},
+    "noisywalk4": {"surface_mean_mm": 8.0},  # as noisy4
 }
 FRAME_SECONDS_TARGET = 60.0  # one 8 x 1004 frame on the 2-core CPU
 

@@ -31,8 +31,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="fit the sequence's shape to its first N frames together before tracking the rest "
                         "(default 6; 0 or 1: the first frame's shape)")
     p.add_argument("--shape-stride", type=int, default=None, metavar="S",
-                   help="... taking every S-th frame for them (frames 0, S, 2S, ...; default 1): at 50-100 fps "
-                        "consecutive frames differ little, so 2-4 spreads the N frames over more motion")
+                   help="... taking every S-th frame for them (frames 0, S, 2S, ...; default 1), for captures "
+                        "whose consecutive frames barely differ (on 100 fps walks 2-4 measured no better than 1)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
