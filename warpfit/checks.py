@@ -82,8 +82,13 @@ def check_mask_batch(name: str, masks, allow_2d: bool = True):
     return a
 
 
+def is_whole(value, minimum: int = 1) -> bool:
+    """Whether ``value`` is an integer (not a bool) >= ``minimum``."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= minimum
+
+
 def check_positive_int(name: str, value, maximum: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value <= 0:
+    if not is_whole(value):
         raise InputError(f"argument '{name}' expects a positive integer but got {value!r}")
     if maximum is not None and value > maximum:
         raise InputError(f"argument '{name}' expects at most {maximum} but got {value}")
@@ -160,20 +165,16 @@ def check_usable_masks(masks, names, where: str = "") -> tuple[list[int], list[s
     return keep, warnings
 
 
-def _is_whole(v) -> bool:
-    return isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 1
-
-
 def check_max_iter(name: str, value: dict, stages) -> dict:
     """An iteration budget {factor: n, (stage, factor): n} checked: factors whole numbers >= 1, stages from
     ``stages``, n whole numbers >= 1 -> a copy with int values (a key "1" read from JSON would match no
     pyramid level and silently change nothing)."""
     out = {}
     for k, v in value.items():
-        if not (_is_whole(k) or (isinstance(k, tuple) and len(k) == 2 and k[0] in stages and _is_whole(k[1]))):
+        if not (is_whole(k) or (isinstance(k, tuple) and len(k) == 2 and k[0] in stages and is_whole(k[1]))):
             raise InputError(f"argument '{name}' expects keys that are pyramid factors (whole numbers >= 1) or "
                              f"(stage, factor) but got {k!r}")
-        if not _is_whole(v):
+        if not is_whole(v):
             raise InputError(f"argument '{name}'[{k!r}] expects a whole number of iterations >= 1 but got {v!r}")
         out[k] = int(v)
     return out

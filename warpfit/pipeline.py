@@ -246,7 +246,7 @@ def _check_options(options: dict) -> dict:
             opts[k] = {}
         elif not isinstance(opts[k], dict):
             raise InputError(f"fit: option '{k}' expects a dict of fit_frame keyword arguments but got {opts[k]!r}")
-    from .checks import check_factor, check_fraction
+    from .checks import check_factor, check_fraction, is_whole
 
     for k in ("hypothesis_ratio", "hypothesis_prune"):
         if opts[k] is not None or k == "hypothesis_ratio":
@@ -254,14 +254,10 @@ def _check_options(options: dict) -> dict:
     if opts["escape"] not in (False, True, "auto"):
         raise InputError(f"fit: option 'escape' expects False, True or 'auto' but got {opts['escape']!r}")
     opts["escape_iou"] = check_fraction("fit: option 'escape_iou'", opts["escape_iou"])
-    sf = opts["shape_frames"]
-    if isinstance(sf, bool) or not isinstance(sf, (int, np.integer)) or sf < 0:
-        raise InputError(f"fit: option 'shape_frames' expects a whole number >= 0 but got {sf!r}")
-    opts["shape_frames"] = int(sf)
-    ss = opts["shape_stride"]
-    if isinstance(ss, bool) or not isinstance(ss, (int, np.integer)) or ss < 1:
-        raise InputError(f"fit: option 'shape_stride' expects a whole number >= 1 but got {ss!r}")
-    opts["shape_stride"] = int(ss)
+    for k, low in (("shape_frames", 0), ("shape_stride", 1)):
+        if not is_whole(opts[k], low):
+            raise InputError(f"fit: option '{k}' expects a whole number >= {low} but got {opts[k]!r}")
+        opts[k] = int(opts[k])
     if opts["skeleton_recarve"] not in (False, True, "both"):
         raise InputError(f"fit: option 'skeleton_recarve' expects False, True or 'both' but got "
                          f"{opts['skeleton_recarve']!r}")
