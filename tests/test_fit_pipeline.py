@@ -425,12 +425,43 @@ def test_lost_tracking_is_reinitialised_and_the_lowest_eq5_kept(standin, synth_c
         assert standin["ik"] == ([0, 1, 1] if full else [0, 1])
     t = res[1].metrics["objective"]["track"]
     assert t["reinitialised"] == ("full" if full else True)
+    assert t["lost"]["eq5_tracked"] == 0.5 and t["lost"]["eq5_skeleton"] == 0.4
+    assert t["lost"]["eq5_full"] == (0.05 if full else None)
     if full:  # the full fit's shape is kept and tracked on
         assert t["eq5"] == 0.05
         assert not np.array_equal(res[1].shape, res[0].shape)
         np.testing.assert_array_equal(res[2].shape, res[1].shape)
     else:
         np.testing.assert_array_equal(res[1].shape, res[0].shape)
+
+
+def test_a_reinitialisation_must_beat_the_tracked_fit_by_the_gain(standin, synth_cap, monkeypatch):
+    # noisy masks: a re-initialised fit a few per cent lower in Eq. 5 is not evidence of a better body
+    from warpfit.pipeline import REINIT_GAIN
+
+    stand_in = S.stage_optimize
+    tracked = []
+
+    def opt(model, masks, cameras, params, stages, extra, device):
+        r = stand_in(model, masks, cameras, params, stages, extra, device)
+        k = standin["opt"][-1][0]
+        if k == 1 and extra.get("normalize") is False:  # tracked 0.5 (lost), from the skeleton just above 0.9 x
+            tracked.append(stages)
+            r.iou, r.eq5 = np.full(len(cameras), 0.5), 0.5 if len(tracked) == 1 else 0.5 * REINIT_GAIN + 0.01
+        elif k == 1:  # the whole first-frame pipeline: lower, but not by the gain
+            r.shape = np.asarray(r.shape) + 0.01
+            for rec in r.history:
+                rec.eq5_end = 0.5 * REINIT_GAIN + 0.005
+        return r
+
+    monkeypatch.setattr(S, "stage_optimize", opt)
+    res = warpfit.fit(synth_cap, device="cpu", progress=False, **FAST)
+    assert tracked == [("pose",), ("pose",)]
+    t = res[1].metrics["objective"]["track"]
+    assert "reinitialised" not in t
+    assert t["lost"] == pytest.approx({"eq5_tracked": 0.5, "eq5_skeleton": 0.5 * REINIT_GAIN + 0.01,
+                                       "eq5_full": 0.5 * REINIT_GAIN + 0.005})
+    np.testing.assert_array_equal(res[1].shape, res[0].shape)  # the sequence's shape, not the full fit's
 
 
 @pytest.mark.parametrize("predict", [True, False])

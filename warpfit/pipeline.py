@@ -34,7 +34,8 @@ its own as the paper does. That shape is first fitted to the first ``shape_frame
 until then, then written), since one frame's silhouettes determine it loosely. A tracked frame whose
 silhouettes come out poorly explained (mean IoU more than ``reinit_drop`` below the first frame's) is
 re-initialised from its own hull skeleton with the sequence's shape and (``reinit_full``) by the whole
-first-frame pipeline, shape included; the lowest Eq. 5 is kept and tracked on.
+first-frame pipeline, shape included; the lowest Eq. 5 is kept and tracked on, a re-initialisation only when
+its Eq. 5 is below ``REINIT_GAIN`` x the tracked fit's.
 The stage functions live in :mod:`warpfit.stages`; this module orders them, carries state between frames,
 writes the outputs and resumes.
 
@@ -79,6 +80,13 @@ FINE_ITERS, RESELECT = {2: 80, 1: 100}, 25  # per factor (others: 80)
 # the escape step (option "escape"): at most this many rounds of restarts, each kept when its Eq. 5 at the
 # coarsest level is below ESCAPE_GAIN x the current one (the 1001 sequence's first frame took two: yaw-, arms)
 ESCAPE_ROUNDS, ESCAPE_GAIN = 3, 0.9
+# a re-initialised fit of a lost tracked frame (options reinit_drop / reinit_full) replaces the tracked one only
+# when its Eq. 5 is below REINIT_GAIN x the tracked fit's, as a restart must beat the escape's ESCAPE_GAIN: on
+# noisy masks a few per cent of Eq. 5 is noise, and the whole first-frame pipeline (shape free) fits noise better
+# than the tracked pose does (4-camera walk seed 1001 with realistic mask noise, frame 6: the floor shadow
+# spread between the feet; tracked 2.88 mm at Eq. 5 0.01274, full re-initialisation 8.53 mm at 0.01179, the
+# true body 0.01927)
+REINIT_GAIN = 0.9
 # a restart's pose stage reselects the outline and correspondences at every evaluation (not in RESELECT rounds):
 # a limb put back at rest has to travel far, and correspondences frozen at its rest place hold it there (4-camera
 # walk seed 7, the left arm at rest, mean shape: coarse Eq. 5 0.0118 in rounds of 25, 0.0058 reselected at every
@@ -155,7 +163,8 @@ DEFAULT_OPTIONS = {
     # with the earlier tracking 3.15 / 2.84 and 1.10 / 0.99 (README, bench/results/*100fps*_s13.json)
     "reinit_drop": 0.03,  # tracked frame whose mean IoU falls this far below the first frame's: re-initialise
     "reinit_full": True,  # ... from its own skeleton with the sequence's shape, and also by the whole first-frame
-    # pipeline (shape included); the lowest Eq. 5 is kept and tracked on
+    # pipeline (shape included); the lowest Eq. 5 is kept and tracked on (a re-initialisation only below
+    # REINIT_GAIN x the tracked fit's)
     "track_predict": False,  # also try the pose extrapolated from the last two frames (constant velocity) as the
     # tracking start; the one with the lower Eq. 5 at the coarsest level is fitted. Off: on 10-frame walks (8 x 1004,
     # CPU) it chose the prediction every time (start Eq. 5 ~50x lower) but the tracked fits stopped sooner and ended
@@ -616,11 +625,14 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
             lost = ref_iou is not None and float(np.mean(res.iou)) < ref_iou - float(opts["reinit_drop"])
             if skel is not None and lost:
                 # tracking lost (fast motion, a bad frame): start again from this frame's own skeleton with the
-                # sequence's shape, keep whichever explains the silhouettes better
+                # sequence's shape, keep whichever explains the silhouettes better (by REINIT_GAIN)
+                e_tracked = float(res.eq5)
+                tried = {"eq5_tracked": e_tracked, "eq5_skeleton": None, "eq5_full": None}
                 p0, ik_info = stages.stage_ik(model, skel, masks, cameras, device, shape=state[0])
                 p0 = (state[0], p0[1], p0[2])
                 res2 = stages.stage_optimize(model, masks, cameras, p0, ("pose",), track_opts, device)
-                if res2.eq5 < res.eq5:
+                tried["eq5_skeleton"] = float(res2.eq5)
+                if res2.eq5 < REINIT_GAIN * e_tracked:
                     best, best_obj = res2, {"track": {**stages.split_history(res2, {"pose": "track"})[0]["track"],
                                                       "reinitialised": True}}
                 if opts["reinit_full"]:
@@ -638,10 +650,12 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
                     except WarpfitError as exc:  # e.g. an optimiser failure: keep the tracked fit
                         warnings.warn(f"frame {frame:06d}: full re-initialisation failed ({exc})", stacklevel=3)
                         e = None
-                    if e is not None and e < float(best.eq5):
+                    tried["eq5_full"] = e
+                    if e is not None and e < min(float(best.eq5), REINIT_GAIN * e_tracked):
                         best = types.SimpleNamespace(shape=full_params[0], pose=full_params[1],
                                                      translation=full_params[2], eq5=e)
                         best_obj = {"track": {**(full_obj.get("refine") or {}), "eq5": e, "reinitialised": "full"}}
+                best_obj["track"]["lost"] = tried  # what the re-initialisations reached (kept or not)
             return best, best_obj
 
         res, obj = st.run("track", track)
