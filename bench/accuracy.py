@@ -90,6 +90,7 @@ def evaluate(seed: int, condition: str, size: int, device=None, frames: int = 1,
             "hull_surface_mean_mm": g.get("hull_surface_mean_mm"), "hull_surface_p95_mm": g.get("hull_surface_p95_mm"),
             "eq5": final_eq5(o), "frame_s": r.metrics["total_s"], "timings_s": r.metrics["timings_s"],
             "tracking": r.metrics["tracking"], "reinitialised": (o.get("track") or {}).get("reinitialised"),
+            "lost": (o.get("track") or {}).get("lost"),
             "escape": esc.get("taken") if esc.get("kept") else None, "escape_rounds": esc.get("rounds"),
             "sequence": {k: v for k, v in (o.get("sequence") or {}).items() if k in ("frames", "kept")} or None})
 
