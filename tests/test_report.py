@@ -137,7 +137,7 @@ def test_atomic_write_crash_leaves_no_file(tmp_path, monkeypatch):
 # --- summary.json / report.html ------------------------------------------------------------------------
 
 class _R:  # a FrameResult stand-in: only what the report reads
-    def __init__(self, frame, iou, gt=None, resumed=False):
+    def __init__(self, frame, iou, gt=None, resumed=False, track=None):
         self.frame = frame
         self.shape = np.linspace(-1, 1, 20)
         self.translation = np.array([0.1, 0.2, 0.0])
@@ -145,6 +145,8 @@ class _R:  # a FrameResult stand-in: only what the report reads
                         "objective": {"shape": {"smooth": 1.0, "eq5": 2.0}, "refine": {"smooth": 0.5, "eq5": 1.0}},
                         "timings_s": {"masks": 0.1, "hull": 0.2, "refine": 1.5}, "total_s": 1.8,
                         "tracking": frame > 0, "ground_truth": gt, "resumed": resumed}
+        if track is not None:
+            self.metrics["objective"]["track"] = track
 
 
 def test_summary_and_report(tmp_path):
@@ -174,6 +176,26 @@ def test_summary_and_report(tmp_path):
     assert "http://" not in html and "https://" not in html  # opens offline
     assert "class='bad'" in html  # the 0.90 view is flagged
     assert "surface mean (mm)" in html
+
+
+def test_summary_says_where_tracking_was_lost(tmp_path):
+    lost = {"eq5_tracked": 0.5, "eq5_skeleton": 0.6, "eq5_full": 0.48}
+    res = [_R(0, {"cam00": 0.99}), _R(1, {"cam00": 0.98}, track={"eq5": 0.1}),
+           _R(2, {"cam00": 0.90}, track={"eq5": 0.5, "lost": lost}),
+           _R(3, {"cam00": 0.97}, track={"eq5": 0.3, "reinitialised": True, "lost": lost}),
+           _R(4, {"cam00": 0.97}, track={"eq5": 0.3, "reinitialised": "full", "lost": lost})]
+    s = build_summary(res, capture="cap", out=str(tmp_path), device="cpu", cameras=["cam00"], mode="tracking",
+                      options={})
+    assert [f["fitted_by"] for f in s["frames"]] == ["full", "tracked", "lost", "reinitialised",
+                                                     "reinitialised-full"]
+    assert s["totals"]["lost_frames"] == [2, 3, 4]
+    html = write_report(tmp_path, s).read_text()
+    assert "<td>tracking lost at frames</td><td>2, 3, 4</td>" in html
+    assert "<td>reinitialised-full</td>" in html
+    s = build_summary(res[:2], capture="cap", out=str(tmp_path), device="cpu", cameras=["cam00"],
+                      mode="tracking", options={})
+    assert s["totals"]["lost_frames"] == []
+    assert "<td>tracking lost at frames</td><td>none</td>" in render_html(s, {})
 
 
 def test_render_html_escapes_names():

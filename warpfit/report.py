@@ -121,11 +121,26 @@ def frame_entry(result) -> dict:
         "total_s": m.get("total_s"),
         "resumed": bool(m.get("resumed", False)),
         "tracking": m.get("tracking"),
+        "fitted_by": tracking_state(m.get("objective"), m.get("tracking")),
         "ground_truth": m.get("ground_truth"),
         "warnings": list(m.get("warnings") or []),
         "shape": np.asarray(result.shape).tolist(),
         "translation": np.asarray(result.translation).tolist(),
     }
+
+
+def tracking_state(objective, tracking) -> str:
+    """How a frame was fitted, from its metrics["objective"] and metrics["tracking"]: ``"full"`` (the whole
+    first-frame pipeline), ``"tracked"``, ``"lost"`` (the tracking was lost and its fit kept, no
+    re-initialisation beat it), ``"reinitialised"`` (from the frame's own skeleton, the sequence's shape) or
+    ``"reinitialised-full"`` (the whole pipeline, shape included)."""
+    if not tracking:
+        return "full"
+    track = (objective or {}).get("track") or {}
+    how = track.get("reinitialised")
+    if how:
+        return "reinitialised-full" if how == "full" else "reinitialised"
+    return "lost" if track.get("lost") else "tracked"
 
 
 def build_summary(results, *, capture: str, out: str, device: str, cameras: list, mode: str,
@@ -160,6 +175,8 @@ def build_summary(results, *, capture: str, out: str, device: str, cameras: list
             "seconds": float(sum(f["total_s"] or 0.0 for f in fitted)),
             "seconds_per_frame": float(np.mean([f["total_s"] for f in fitted])) if fitted else None,
             "stage_mean_s": {k: float(np.mean(v)) for k, v in stages.items()},
+            # frames whose tracking was lost (re-initialised or not): where a sequence needs a look
+            "lost_frames": [f["frame"] for f in frames if f["fitted_by"] not in ("full", "tracked")],
         },
     }
     if gts:
@@ -210,6 +227,8 @@ def render_html(summary: dict, overlay_files: dict) -> str:
                  ["mode", e(summary["mode"])], ["cameras", e(", ".join(summary["cameras"]))],
                  ["frames", str(summary["totals"]["frames"])],
                  ["mean IoU", _fmt(summary["totals"]["mean_iou"])],
+                 ["tracking lost at frames", e(", ".join(str(f) for f in summary["totals"].get("lost_frames") or [])
+                                               or "none")],
                  ["seconds per frame (fitted in this run)", _fmt(summary["totals"]["seconds_per_frame"], 3)],
                  ["created (UTC)", e(summary["created_utc"])], ["commit", e(str(summary.get("commit")))],
                  ["versions", e(", ".join(f"{k} {v}" for k, v in summary["versions"].items()))],
@@ -226,14 +245,15 @@ def render_html(summary: dict, overlay_files: dict) -> str:
     for f in frames:
         ious = list((f["iou"] or {}).values())
         cls = " class='bad'" if ious and min(ious) < 0.95 else ""
-        row = [f["folder"] + (" (resumed)" if f["resumed"] else ""), _fmt(f["mean_iou"]),
+        row = [f["folder"] + (" (resumed)" if f["resumed"] else ""), _fmt(f.get("fitted_by")), _fmt(f["mean_iou"]),
                f"<span{cls}>{_fmt(min(ious) if ious else None)}</span>"]
         for s in obj_stages:
             o = (f["objective"] or {}).get(s) or {}
             row.append(_fmt(o.get("eq5")))
         rows.append(row)
     parts.append("<h2>Metrics per frame</h2>")
-    parts.append(_table(["frame", "mean IoU", "min IoU"] + [f"Eq. 5 after {s}" for s in obj_stages], rows))
+    parts.append(_table(["frame", "fitted by", "mean IoU", "min IoU"] + [f"Eq. 5 after {s}" for s in obj_stages],
+                        rows))
     # ground truth
     if any(f["ground_truth"] for f in frames):
         keys = [("surface_mean_mm", "surface mean (mm)"), ("surface_p95_mm", "surface p95 (mm)"),
