@@ -121,7 +121,7 @@ def frame_entry(result) -> dict:
         "total_s": m.get("total_s"),
         "resumed": bool(m.get("resumed", False)),
         "tracking": m.get("tracking"),
-        "fitted_by": tracking_state(m.get("objective"), m.get("tracking")),
+        "fitted_by": fitted_by(m.get("objective"), m.get("tracking")),
         "ground_truth": m.get("ground_truth"),
         "warnings": list(m.get("warnings") or []),
         "shape": np.asarray(result.shape).tolist(),
@@ -129,7 +129,7 @@ def frame_entry(result) -> dict:
     }
 
 
-def tracking_state(objective, tracking) -> str:
+def fitted_by(objective, tracking) -> str:
     """How a frame was fitted, from its metrics["objective"] and metrics["tracking"]: ``"full"`` (the whole
     first-frame pipeline), ``"tracked"``, ``"lost"`` (the tracking was lost and its fit kept, no
     re-initialisation beat it), ``"reinitialised"`` (from the frame's own skeleton, the sequence's shape) or
