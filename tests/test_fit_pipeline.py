@@ -980,3 +980,54 @@ def test_escape_restarts_a_poor_first_frame_and_keeps_a_lower_eq5(standin, synth
     for bad in ({"escape": "yes"}, {"escape_iou": 1.5}, {"escape_iou": "x"}):
         with pytest.raises(InputError, match="escape"):
             warpfit.fit(synth_cap, "0", device="cpu", progress=False, **{**FAST, **bad})
+
+
+# --- masks: pieces the visual hull does not explain -------------------------------------------------------------
+def test_drop_unsupported_pieces_removes_a_one_view_blob_and_keeps_the_person(synth_cap):
+    """The true body as the hull: a blob away from the person in one view is dropped; the person's own pieces
+    (one view cut in two by a background line) stay; views with one piece come back untouched; with
+    min_support=0 (negative control) the blob stays; a hull that explains nothing leaves the view as it is."""
+    from warpfit.stages import drop_unsupported_pieces
+
+    g = synth_cap.gt[0]
+    masks = np.asarray(synth_cap.masks[0]).copy()
+    clean = masks.copy()
+    assert not masks[1, :14, :14].any()
+    masks[1, 2:10, 2:10] = 1  # a blob in a corner, away from the person
+    row = int(np.median(np.nonzero(masks[2])[0]))  # view 2: the person in two pieces (a background row through it)
+    masks[2, row, :] = 0
+    out = drop_unsupported_pieces(masks, synth_cap.cameras, g.vertices, g.faces, "cpu")
+    np.testing.assert_array_equal(out[1], clean[1])
+    np.testing.assert_array_equal(out[2], masks[2])
+    np.testing.assert_array_equal(out[[0, 3]], masks[[0, 3]])
+    kept = drop_unsupported_pieces(masks, synth_cap.cameras, g.vertices, g.faces, "cpu", min_support=0.0)
+    assert kept is masks
+    assert drop_unsupported_pieces(clean, synth_cap.cameras, g.vertices, g.faces, "cpu") is clean  # one piece each
+    far = g.vertices + np.array([50.0, 0.0, 0.0])  # a hull far outside every view: no piece supported
+    np.testing.assert_array_equal(drop_unsupported_pieces(masks, synth_cap.cameras, far, g.faces, "cpu"), masks)
+    empty = np.zeros((0, 3), np.int32)
+    assert drop_unsupported_pieces(masks, synth_cap.cameras, g.vertices, empty, "cpu") is masks
+
+
+def test_fit_drops_a_blob_the_hull_does_not_explain(standin, synth_cap, monkeypatch):
+    """In the pipeline (clean_masks on): frame 0's masks as fitted lose a one-view blob larger than
+    clean_masks' size test; with clean_masks=False the blob reaches the fit."""
+    seen = []
+    stand_in = S.stage_optimize
+
+    def opt(model, masks, cameras, params, stages, extra, device):
+        seen.append(np.asarray(masks).copy())
+        return stand_in(model, masks, cameras, params, stages, extra, device)
+
+    monkeypatch.setattr(S, "stage_optimize", opt)
+    frames = [np.asarray(m).copy() for m in synth_cap.masks]
+    area = int(frames[0][1].sum())
+    side = int(np.ceil(np.sqrt(0.1 * area)))  # 10 % of the person: kept by clean_masks (5 %)
+    frames[0][1, 1:1 + side, 1:1 + side] = 1
+    assert not np.any(synth_cap.masks[0][1, 1:1 + side, 1:1 + side])
+    cap = types.SimpleNamespace(cameras=synth_cap.cameras, frames=synth_cap.frames, masks=frames, gt=synth_cap.gt)
+    warpfit.fit(cap, frames=[0], device="cpu", progress=False, **FAST)
+    assert not seen[0][1, 1:1 + side, 1:1 + side].any()
+    seen.clear()
+    warpfit.fit(cap, frames=[0], device="cpu", progress=False, **{**FAST, "clean_masks": False})
+    assert seen[0][1, 1:1 + side, 1:1 + side].all()

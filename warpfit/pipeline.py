@@ -4,7 +4,8 @@ Stages of a frame (timed one by one, names as in ``metrics["timings_s"]``):
 
 ``masks``     silhouettes of the frame (:meth:`Capture.masks`), cleaned (:func:`warpfit.stages.clean_masks`),
               cameras with an empty mask dropped (:func:`warpfit.checks.check_usable_masks`)
-``hull``      visual hull: :func:`warpfit.ops.carve` + :func:`warpfit.hull.hull_mesh`
+``hull``      visual hull: :func:`warpfit.ops.carve` + :func:`warpfit.hull.hull_mesh`; then the masks' pieces
+              the hull does not explain are dropped (:func:`warpfit.stages.drop_unsupported_pieces`)
 ``skeleton``  joints embedded in the hull (:func:`warpfit.skeleton.extract_skeleton`); a first frame whose hull
               is coarse (4 cameras) gets a second skeleton from the hull carved again around the body
               (``skeleton_recarve="both"``), and every stage below runs for each skeleton
@@ -126,7 +127,9 @@ DEFAULT_OPTIONS = {
     # second skeleton, IK and fit on a 4-camera first frame (~+80 % on the CPU); 6-8 cameras are not re-carved
     "fit_options": None,  # extra keyword arguments of optimize.fit_frame for the shape + refine stages
     "track_options": None,  # ... for the pose-only tracking stage
-    "clean_masks": True,  # fill small holes, drop small blobs apart from the person (stages.clean_masks())
+    "clean_masks": True,  # fill small holes, drop small blobs apart from the person (stages.clean_masks()), and
+    # after carving the pieces the visual hull does not explain (stages.drop_unsupported_pieces(): noisywalk4 seed
+    # 1005, frame 2, a one-view blob at 5.1 % of the person passed the 5 % size test)
     "hypotheses": 3,  # IK candidates whose pose is aligned to the silhouettes before one is kept ...
     "hypothesis_ratio": 2.0,  # ... when its IK silhouette score is within this factor of the best one's. The IK
     # score (the mean shape's silhouettes at 1/4 size) misranks close starts: walk seed 7 (6 frames, frame 0) went
@@ -587,7 +590,13 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
         return m, list(cameras), warns
 
     masks, cameras, frame_warnings = st.run("masks", load)
-    grid, hull_v, hull_f = st.run("hull", stages.stage_hull, masks, cameras, opts, device)
+
+    def hull():  # and, with clean_masks, the masks' pieces the hull does not explain dropped (a one-view blob)
+        grid, v, f = stages.stage_hull(masks, cameras, opts, device)
+        kept = stages.drop_unsupported_pieces(masks, cameras, v, f, device) if opts["clean_masks"] else masks
+        return grid, v, f, kept
+
+    grid, hull_v, hull_f, masks = st.run("hull", hull)
     up = getattr(capture, "up", None)
 
     def skeleton():

@@ -55,6 +55,43 @@ def clean_masks(masks, *, max_hole: float = 0.005, min_blob: float = 0.05) -> np
     return out
 
 
+def drop_unsupported_pieces(masks, cameras, hull_vertices, hull_faces, device=None, *, min_support: float = 0.5,
+                            grow_px: int = 2) -> np.ndarray:
+    """Drop the foreground pieces that the visual hull does not explain: a false positive in one view (a blob
+    larger than clean_masks' ``min_blob``, a passer-by) carves no volume with the others, so it is not in the
+    hull's silhouette there, while every piece of the person is.
+
+    masks: (K, H, W) 0/1 as carved; hull_vertices (N, 3) metres, hull_faces (M, 3): the hull's mesh. A view
+    with several 8-connected pieces keeps those with at least ``min_support`` of their pixels inside the hull's
+    silhouette grown by ``grow_px`` pixels (the mesh's surface lies up to a voxel inside the carved volume); a
+    view where no piece qualifies is left as it is. Returns (K, H, W) uint8 (``masks`` itself when nothing
+    changes).
+    """
+    from scipy import ndimage
+
+    m = np.asarray(masks) != 0
+    eight = np.ones((3, 3), bool)
+    labelled = [ndimage.label(m[k], structure=eight) for k in range(m.shape[0])]
+    if hull_faces is None or not len(hull_faces) or all(n < 2 for _, n in labelled):
+        return masks
+    from .ops import rasterize_masks
+
+    hull = rasterize_masks(np.asarray(hull_vertices, np.float32), np.asarray(hull_faces, np.int32), cameras,
+                           device=device)[:, : m.shape[1], : m.shape[2]] != 0
+    out, changed = np.asarray(masks, np.uint8).copy(), False
+    for k, (lab, n) in enumerate(labelled):
+        if n < 2:
+            continue
+        grown = ndimage.binary_dilation(hull[k], structure=eight, iterations=int(grow_px))
+        sizes = np.bincount(lab.ravel(), minlength=n + 1)
+        inside = np.bincount(lab.ravel(), weights=grown.ravel(), minlength=n + 1)
+        keep = inside[1:] >= min_support * sizes[1:]
+        if keep.any() and not keep.all():
+            out[k] = np.isin(lab, np.flatnonzero(keep) + 1)
+            changed = True
+    return out if changed else masks
+
+
 def stage_hull(masks, cameras, opts, device):
     """Visual hull of one frame: (VoxelGrid, vertices (N, 3) float64 metres, faces (M, 3) int64).
 
