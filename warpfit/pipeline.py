@@ -635,12 +635,11 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
             if skel is not None and lost:
                 # tracking lost (fast motion, a bad frame): start again from this frame's own skeleton with the
                 # sequence's shape, keep whichever explains the silhouettes better (by REINIT_GAIN)
-                e_tracked = float(res.eq5)
-                tried = {"eq5_tracked": e_tracked, "eq5_skeleton": None, "eq5_full": None}
                 p0, ik_info = stages.stage_ik(model, skel, masks, cameras, device, shape=state[0])
                 p0 = (state[0], p0[1], p0[2])
                 res2 = stages.stage_optimize(model, masks, cameras, p0, ("pose",), track_opts, device)
-                tried["eq5_skeleton"] = float(res2.eq5)
+                e_tracked = float(res.eq5)
+                tried = {"eq5_tracked": e_tracked, "eq5_skeleton": float(res2.eq5), "eq5_full": None}
                 if res2.eq5 < REINIT_GAIN * e_tracked:
                     best, best_obj = res2, {"track": {**stages.split_history(res2, {"pose": "track"})[0]["track"],
                                                       "reinitialised": True}}
