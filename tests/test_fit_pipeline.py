@@ -54,7 +54,7 @@ def standin(monkeypatch, synth_cap):
 
         return int(np.argmax([score(m) for m in synth_cap.masks]))
 
-    def ik(model, skel, masks, cameras, device, shape=None):
+    def ik(model, skel, masks, cameras, device, shape=None, fit_shape=True):
         g = gts[frame_of(masks)]
         calls["ik"].append(frame_of(masks))
         params = (np.zeros(20) if shape is None else np.asarray(shape), np.asarray(g["pose"]) * 0.9,
@@ -225,6 +225,74 @@ def test_tracking_starts_from_previous_frame_with_one_shape(standin, synth_cap):
         np.testing.assert_array_equal(res[i].shape, res[0].shape)  # one shape for the sequence
         assert res[i].metrics["tracking"] and "track" in res[i].metrics["timings_s"]
     assert not res[0].metrics["tracking"]
+
+
+def test_a_known_shape_is_held_and_only_the_pose_fitted(standin, synth_cap, cap_dir, tmp_path):
+    """Option shape (`--shape-from`): IK with that body (no stature fit), the pose alone at every level, no
+    shape window even when shape_frames asks for one; every frame keeps the shape exactly."""
+    known = np.linspace(-1.0, 1.0, 20)
+    res = warpfit.fit(cap_dir, device="cpu", out=tmp_path / "o", progress=False,
+                      **{**FAST, "shape_frames": 3, "shape": known})
+    assert standin["sequence"] == []  # no window
+    assert [s for _, s, _ in standin["opt"]] == [("pose",), ("pose",), ("pose",), ("pose",)]
+    np.testing.assert_array_equal(standin["opt"][0][2][0], known)  # the first fit starts from the known body
+    for r in res:
+        np.testing.assert_array_equal(r.shape, known)
+        assert "shape" not in r.metrics["objective"] and "sequence" not in r.metrics["objective"]
+    assert set(res[0].metrics["objective"]) >= {"ik", "pose", "refine"}
+    p = json.loads((tmp_path / "o" / "000000" / "params.json").read_text())
+    assert p["shape_source"] == "given" and p["shape"] == known.tolist()
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["shape"] == known.tolist() and summary["options"]["shape"] == known.tolist()
+    # the same run without it fits the shape (the stand-in moves it halfway to the truth)
+    standin["opt"].clear()
+    free = warpfit.fit(cap_dir, "0", device="cpu", progress=False, **FAST)
+    assert ("shape", "pose_shape") in [s for _, s, _ in standin["opt"]]
+    assert not np.allclose(free[0].shape, known)
+
+
+def test_a_known_shape_reaches_the_ik_unfitted(monkeypatch, synth_cap):
+    """stage_ik gets the known shape and fit_shape=False, on the first frame and in the restarts' legs start."""
+    seen = []
+    real = S.stage_ik
+
+    def spy(model, skel, masks, cameras, device, shape=None, fit_shape=True):
+        seen.append((None if shape is None else np.asarray(shape).copy(), fit_shape))
+        return real(model, skel, masks, cameras, device, shape=shape, fit_shape=fit_shape)
+
+    monkeypatch.setattr(S, "stage_ik", spy)
+    monkeypatch.setattr(S, "stage_optimize", lambda model, masks, cameras, params, stages, extra, device:
+                        types.SimpleNamespace(shape=np.asarray(params[0]), pose=np.asarray(params[1]),
+                                              translation=np.asarray(params[2]), eq5=0.1, iou=np.full(4, 0.5),
+                                              history=[]))
+    known = np.full(20, 0.25)
+    r = warpfit.fit(synth_cap, "0", device="cpu", progress=False, escape=True, **{**FAST, "shape": known})[0]
+    assert len(seen) >= 2 and all(f is False and np.array_equal(a, known) for a, f in seen)  # IK + legs start
+    np.testing.assert_array_equal(r.shape, known)
+
+
+@pytest.mark.parametrize("bad, match", [
+    (np.zeros(7), "option 'shape' has 7 coefficients but the body model has 20"),
+    ([0.0] * 19 + [float("nan")], "NaN/inf"),
+    ([[0.0] * 20], "shape \\(S,\\)"),
+    ("tall", "expects a list of shape coefficients"),
+])
+def test_a_bad_known_shape_is_refused(cap_dir, bad, match):
+    with pytest.raises(InputError, match=match):
+        warpfit.fit(cap_dir, "0", device="cpu", progress=False, shape=bad)
+
+
+def test_resume_refuses_a_folder_fitted_with_the_other_shape_source(standin, cap_dir, tmp_path):
+    out = tmp_path / "out"
+    warpfit.fit(cap_dir, "0", device="cpu", out=out, progress=False, **FAST)
+    with pytest.raises(InputError, match="shape_source = 'fitted' but this run uses 'given'"):
+        warpfit.fit(cap_dir, "0", device="cpu", out=out, progress=False, resume=True, shape=np.zeros(20), **FAST)
+    p = out / "000000" / "params.json"  # a folder from before the key existed counts as fitted
+    doc = json.loads(p.read_text())
+    del doc["shape_source"]
+    p.write_text(json.dumps(doc))
+    r = warpfit.fit(cap_dir, "0", device="cpu", out=out, progress=False, resume=True, **FAST)[0]
+    assert r.metrics["resumed"]
 
 
 @pytest.mark.parametrize("gain, kept", [(0.5, True), (2.0, False)])
@@ -551,7 +619,7 @@ def test_skeleton_recarve_both_fits_each_skeleton_and_keeps_the_better(standin, 
             raise InputError(f"visual hull ({tag}): found 3 extremities")
         return types.SimpleNamespace(joints=dict(synth_cap.gt[0].joints), tag=tag)
 
-    def ik(model, skel, masks, cameras, device, shape=None):
+    def ik(model, skel, masks, cameras, device, shape=None, fit_shape=True):
         p = winner[skel.tag]
         return p, {"candidate": 0, "candidates": 1, "scores": [0.1], "joints": None, "ranked": [(0, 0.1, p)]}
 
@@ -646,7 +714,7 @@ def test_close_ik_candidates_are_both_aligned_and_the_better_kept(standin, synth
     far = (np.zeros(20), np.asarray(g["pose"]) - 0.3, np.asarray(g["translation"]))
     ranked = [(4, 0.100, bad), (1, 0.120, good), (2, 0.5, far)]  # IK ranks the wrong one first, by a little
 
-    def ik(model, skel, masks, cameras, device, shape=None):
+    def ik(model, skel, masks, cameras, device, shape=None, fit_shape=True):
         return bad, {"candidate": 4, "candidates": 3, "scores": [0.1, 0.12, 0.5], "joints": None, "ranked": ranked}
 
     starts = []
@@ -800,6 +868,8 @@ def test_cli_fit_writes_report(standin, cap_dir, tmp_path, capsys, monkeypatch):
     ["fit", "{cap}", "--out", "{tmp}/o", "--device", "tpu"],
     ["fit", "{cap}", "--out", "{tmp}/o", "--escape-iou", "1.5"],
     ["fit", "{cap}", "--out", "{tmp}/o", "--shape-frames", "-1"],
+    ["fit", "{cap}", "--out", "{tmp}/o", "--shape-from", "{tmp}/missing.json"],
+    ["fit", "{cap}", "--out", "{tmp}/o", "--shape-from", "{cap}/cameras.json"],
 ])
 def test_cli_bad_input_exits_2_with_one_line(cap_dir, tmp_path, capsys, argv):
     from warpfit.cli import main
@@ -828,6 +898,37 @@ def test_cli_fit_passes_the_escape_and_window_options(tmp_path, monkeypatch, cap
     monkeypatch.setattr(P, "fit", lambda *a, **kw: seen.update(kw) or [])
     assert main(["fit", str(tmp_path), "--out", str(tmp_path / "o"), "--no-progress"] + argv) == 0
     assert {k: seen[k] for k in ("escape", "escape_iou", "shape_frames", "shape_stride") if k in seen} == expected
+
+
+def test_cli_fit_shape_from_a_summary_or_params_file(tmp_path, monkeypatch):
+    import warpfit.pipeline as P
+    from warpfit.cli import main
+
+    seen = {}
+    monkeypatch.setattr(P, "fit", lambda *a, **kw: seen.update(kw) or [])
+    shape = [0.5 * i for i in range(20)]
+    for name, doc in (("summary.json", {"mode": "tracking", "shape": shape}),
+                      ("params.json", {"frame": 3, "shape": shape, "pose": [[0, 0, 0]]})):
+        (tmp_path / name).write_text(json.dumps(doc))
+        seen.clear()
+        assert main(["fit", str(tmp_path), "--out", str(tmp_path / "o"), "--no-progress",
+                     "--shape-from", str(tmp_path / name)]) == 0
+        np.testing.assert_array_equal(seen["shape"], shape)
+
+
+@pytest.mark.parametrize("text, match", [
+    ('{"mode": "independent", "shape": null}', "an --independent fit has no sequence shape"),
+    ('{"frames": []}', 'no "shape" list'),
+    ('[1, 2]', 'no "shape" list'),
+    ("{not json", "not a JSON file"),
+    ('{"shape": [1, "x"]}', "expects a list of shape coefficients"),
+])
+def test_read_shape_names_the_file_and_the_problem(tmp_path, text, match):
+    f = tmp_path / "summary.json"
+    f.write_text(text)
+    with pytest.raises(InputError, match=match) as info:
+        outputs.read_shape(f)
+    assert str(f) in str(info.value)
 
 
 def test_fit_table_shows_the_final_eq5_when_a_restart_was_not_kept(capsys):
@@ -864,6 +965,21 @@ def test_real_pipeline_tiny_capture(tmp_path):
     g = r.metrics["ground_truth"]
     assert g["surface_mean_mm"] < 30.0  # 160 px images: about 1.5 cm per pixel
     assert (tmp_path / "real" / "report.html").is_file()
+
+
+def test_real_pipeline_with_a_known_shape(tmp_path):
+    """Every real stage with the subject's shape given (the truth's): the shape is not moved, the pose is fitted
+    coarse to fine (Eq. 5 down from the IK start) and the body lands on the truth."""
+    from warpfit.synth import make_capture
+
+    cap = make_capture(seed=11, cameras=4, size=160, pose="apose", device="cpu")
+    known = np.asarray(cap.gt[0].params["shape"], np.float64)
+    r = warpfit.fit(cap, device="cpu", progress=False, gt_samples=4000, shape=known, skeleton_recarve=False,
+                    hull_resolution=64, escape=False)[0]
+    np.testing.assert_array_equal(r.shape, known)
+    o = r.metrics["objective"]
+    assert "shape" not in o and o["refine"]["level"] == 1 and o["refine"]["eq5"] < o["ik"]["eq5"]
+    assert r.metrics["ground_truth"]["surface_mean_mm"] < 30.0 and r.metrics["mean_iou"] > 0.8
 
 
 def test_real_escape_restarts_never_raise_eq5(tmp_path):
@@ -935,7 +1051,7 @@ def test_escape_restarts_a_poor_first_frame_and_keeps_a_lower_eq5(standin, synth
     monkeypatch.setattr(S, "stage_optimize", _optimizer_preferring_rested_arms(fine_eq5, calls))
     rng = np.random.default_rng(3)
     pose0 = rng.normal(0.0, 0.2, (22, 3))
-    monkeypatch.setattr(S, "stage_ik", lambda model, skel, masks, cameras, device, shape=None: (
+    monkeypatch.setattr(S, "stage_ik", lambda model, skel, masks, cameras, device, shape=None, fit_shape=True: (
         (np.full(20, 0.5), pose0.copy(), np.zeros(3)), {"candidate": 0, "candidates": 1, "scores": [0.1],
                                                          "joints": None}))
     r = warpfit.fit(synth_cap, "0", device="cpu", progress=True, **FAST)[0]  # escape="auto", IoU 0.9 < 0.98

@@ -171,6 +171,15 @@ def test_choose_assignment_common_shape(model):
     # negative control: without the second pass the statures differ (tall vs short fitted their own)
     stature = [r.extra["shape_delta_sigma"] for r in r0]
     assert max(stature) - min(stature) > 0.3, stature
+    # fit_shape=False (a known shape): every candidate keeps the given body, no common-shape pass
+    known = np.linspace(-0.5, 0.5, model.num_shape)
+    ik, rk, sk = choose_assignment(model, cands, cams, masks, scale=1, common_shape=3, shape=known, fit_shape=False)
+    for r in rk:
+        np.testing.assert_array_equal(r.shape, known)
+        assert "common_shape_score" not in r.extra
+    assert ik == int(np.argmin(sk)) and ik != 3  # the mirror still loses
+    free = choose_assignment(model, cands, cams, masks, scale=1, common_shape=0, shape=known)[1]
+    assert any(not np.allclose(r.shape, known) for r in free)  # negative control: the stature moves
 
 
 def test_bad_inputs(model):

@@ -127,6 +127,19 @@ def check_fraction(name: str, value) -> float:
     return f
 
 
+def check_shape_coefficients(name: str, value) -> np.ndarray:
+    """Body shape coefficients (sigma units): a non-empty 1-D list of finite numbers -> (S,) float64."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} expects a list of shape coefficients (numbers) but got {value!r}") from None
+    if arr.ndim != 1 or arr.size == 0:
+        raise InputError(f"{name} expects a list of shape coefficients, shape (S,), but got shape {_fmt_shape(arr.shape)}")
+    if not np.all(np.isfinite(arr)):
+        raise InputError(f"{name} has NaN/inf shape coefficients")
+    return arr
+
+
 FULL_MASK_FRACTION = 0.98  # a silhouette covering this much of the image is a failed segmentation, not a person
 MIN_USABLE_CAMERAS = 3  # below this a visual hull and a silhouette fit are not constrained in depth
 

@@ -339,7 +339,7 @@ def make_score_fn(model, cameras, masks, *, shape=None, scale: int | None = None
 
 
 def choose_assignment(model, candidates, cameras, masks, *, shape=None, scale: int | None = None, device=None,
-                      common_shape: int = 4):
+                      common_shape: int = 4, fit_shape: bool = True):
     """Pick among candidate joint sets (e.g. a skeleton and its left/right mirror) by the silhouette cost.
 
     candidates: list of dicts canonical name -> (3,) metres (``SkeletonResult.candidates`` works: extra keys
@@ -353,17 +353,18 @@ def choose_assignment(model, candidates, cameras, masks, *, shape=None, scale: i
     ik_results are every candidate's own IK (its stature fitted: closer to the targets than the common
     shape's); the re-solved candidates' scores are their second (common-shape) scores, the others keep their
     first score raised by a constant so that they rank behind those (the ordering of ``scores`` is the
-    choice's).
+    choice's). fit_shape=False: every candidate keeps ``shape`` as it is (a subject's known shape; no stature
+    fit, so no common-shape step either).
     """
     if not candidates:
         raise InputError("argument 'candidates' must not be empty")
     results, scores = [], []
     scorer = SilhouetteScorer(model, cameras, masks, scale=scale, device=device)
     for c in candidates:
-        r = init_pose(model, c, shape=shape)
+        r = init_pose(model, c, shape=shape, fit_shape=fit_shape)
         results.append(r)
         scores.append(scorer(r))
-    k = min(int(common_shape), len(candidates))
+    k = min(int(common_shape), len(candidates)) if fit_shape else 0
     if k >= 2:
         top = [int(i) for i in np.argsort(scores, kind="stable")[:k]]
         a = float(np.median([results[i].extra["shape_delta_sigma"] for i in top]))

@@ -211,3 +211,23 @@ def read_ply(path) -> tuple[np.ndarray, np.ndarray]:
     if len(faces) and (faces.min() < 0 or faces.max() >= len(verts)):
         raise InputError(f"{path}: face indices outside 0..{len(verts) - 1}")
     return np.ascontiguousarray(verts), np.ascontiguousarray(faces)
+
+
+def read_shape(path) -> np.ndarray:
+    """The body shape of an earlier fit: the ``"shape"`` list of a ``summary.json`` (the sequence's shape) or of
+    a frame's ``params.json`` -> (S,) float64 sigma. Raises InputError naming the file when it has none."""
+    from .checks import check_shape_coefficients
+
+    try:
+        with open(path, encoding="utf-8") as f:
+            doc = json.load(f)
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    except ValueError as exc:
+        raise InputError(f"{path}: not a JSON file ({exc})") from None
+    shape = doc.get("shape") if isinstance(doc, dict) else None
+    if shape is None:
+        how = " (an --independent fit has no sequence shape: use one frame's params.json)" \
+            if isinstance(doc, dict) and doc.get("mode") == "independent" else ""
+        raise InputError(f"{path}: no \"shape\" list (expected a summary.json or params.json of warpfit fit){how}")
+    return check_shape_coefficients(f"{path}: \"shape\"", shape)

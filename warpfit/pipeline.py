@@ -164,6 +164,9 @@ DEFAULT_OPTIONS = {
     # after the joint fit, with its shape), for captures whose consecutive frames barely differ. 4-camera walks at
     # 100 fps (CPU, 1004 px, current tracking): seed 3 2.60 mm (stride 1) vs 2.64 (2); seed 1001 0.92 vs 0.96 (4);
     # with the earlier tracking 3.15 / 2.84 and 1.10 / 0.99 (README, bench/results/*100fps*_s13.json)
+    "shape": None,  # the subject's shape, known from an earlier fit ((S,) PCA coefficients, e.g. the "shape" of
+    # a summary.json or params.json: `warpfit fit --shape-from`): held fixed; every frame fits the pose alone
+    # (first frames: IK with that body, the pose coarse to fine, restarts from it) and no shape window is fitted
     "reinit_drop": 0.03,  # tracked frame whose mean IoU falls this far below the first frame's: re-initialise
     "reinit_full": True,  # ... from its own skeleton with the sequence's shape, and also by the whole first-frame
     # pipeline (shape included); the lowest Eq. 5 is kept and tracked on (a re-initialisation only below
@@ -270,6 +273,10 @@ def _check_options(options: dict) -> dict:
         if not is_whole(opts[k], low):
             raise InputError(f"fit: option '{k}' expects a whole number >= {low} but got {opts[k]!r}")
         opts[k] = int(opts[k])
+    if opts["shape"] is not None:
+        from .checks import check_shape_coefficients
+
+        opts["shape"] = check_shape_coefficients("fit: option 'shape'", opts["shape"])
     if opts["skeleton_recarve"] not in (False, True, "both"):
         raise InputError(f"fit: option 'skeleton_recarve' expects False, True or 'both' but got "
                          f"{opts['skeleton_recarve']!r}")
@@ -426,7 +433,10 @@ def _fit_first_frame(model, masks, cameras, skels, opts, device, st, up=None):
     Returns (the skeleton kept, its IK info, metrics["objective"], (shape, pose,
     translation))."""
     objective = {}
-    iks = st.run("ik", lambda: [stages.stage_ik(model, sk, masks, cameras, device) for sk in skels])
+    # option shape (a subject's known shape): IK with that body, the pose alone at every level, restarts too
+    known = opts["shape"]
+    iks = st.run("ik", lambda: [stages.stage_ik(model, sk, masks, cameras, device, shape=known,
+                                                fit_shape=known is None) for sk in skels])
     # pose alone at the coarsest level, from the best IK candidate and from close runners-up (a left/right or
     # labelling ambiguity the IK score cannot settle); the lowest Eq. 5 goes on to the shape fit (pose held,
     # the paper's Sec. 5) and the pose + shape refinement, coarse to fine. With two skeletons (the option
@@ -480,21 +490,22 @@ def _fit_first_frame(model, masks, cameras, skels, opts, device, st, up=None):
     def shape_fits(tried):
         out = []
         for e_pose, c, r in [x for x in tried if x[0] <= tried[0][0] * prune]:
-            r2 = shape_fit(stages.params_of(r))
+            r2 = r if known is not None else shape_fit(stages.params_of(r))
             out.append((float(r2.eq5), c, r, r2))
         out.sort(key=lambda x: x[0])
         return out
 
+    refine_stage = "pose_shape" if known is None else "pose"
     prune = opts["hypothesis_prune"]
     prune = float(prune) if prune is not None else (np.inf if len(skels) > 1 else 1.1)
-    refines = st.run("shape", lambda: [shape_fits(tried) for tried in tries])
+    refines = st.run("shape", lambda: [shape_fits(tried) for tried in tries])  # known shape: nothing to do
 
     def finish(res_coarse):  # pose + shape at the finer levels, from a coarse fit
         if len(levels) < 2:
             return res_coarse
         kw = {"pyramid": levels[1:], "step_reference": c0, "report_start": False}
         iters = {int(lv): FINE_ITERS.get(int(lv), 80) for lv in levels[1:]}
-        return stages.stage_optimize(model, masks, cameras, stages.params_of(res_coarse), ("pose_shape",),
+        return stages.stage_optimize(model, masks, cameras, stages.params_of(res_coarse), (refine_stage,),
                                      extra(iters, **kw), device)
 
     # with two skeletons both best starts are refined and the lower Eq. 5 at the finest level is kept: the
@@ -509,11 +520,15 @@ def _fit_first_frame(model, masks, cameras, skels, opts, device, st, up=None):
     _, cand, res_pose, res_coarse = refined[0]
 
     def coarse_fit(params0):  # a restart goes through the coarsest level as a hypothesis does: (pose, shape) fits
+        if known is not None:  # from the known shape, not the mean one
+            r_pose = pose_fit((np.asarray(known, np.float64).copy(), *params0[1:]), ESCAPE_RESELECT)
+            return r_pose, r_pose
         r_pose = pose_fit(params0, ESCAPE_RESELECT)
         return r_pose, shape_fit(stages.params_of(r_pose))
 
     def ik(joints):
-        return stages.stage_ik(model, types.SimpleNamespace(joints=joints), masks, cameras, device)[0]
+        return stages.stage_ik(model, types.SimpleNamespace(joints=joints), masks, cameras, device, shape=known,
+                               fit_shape=known is None)[0]
 
     def escape():  # rounds of restarts from the fit (warpfit.escape), then the finer levels from the best
         from .escape import escape_starts
@@ -556,10 +571,11 @@ def _fit_first_frame(model, masks, cameras, skels, opts, device, st, up=None):
                          "refined": [{"candidate": c, "eq5": e} for e, c, _, _ in refined]}
     if cand != ik_info.get("candidate"):
         ik_info = {**ik_info, "candidate": cand, "joints": None}
-    objective.update(stages.split_history(res_coarse, FIRST_FRAME_FIT)[0])
+    if known is None:
+        objective.update(stages.split_history(res_coarse, FIRST_FRAME_FIT)[0])
     objective["ik"]["assignment"] = {k: v for k, v in ik_info.items() if k not in ("joints", "ranked")}
     if res is not res_coarse:
-        objective.update(stages.split_history(res, {"pose_shape": "refine"})[0])
+        objective.update(stages.split_history(res, {refine_stage: "refine"})[0])
     if escape_info is not None:  # after the stages it follows (the report's columns keep the stage order)
         objective["escape"] = escape_info
     return skel, ik_info, objective, stages.params_of(res)
@@ -635,7 +651,8 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
             if skel is not None and lost:
                 # tracking lost (fast motion, a bad frame): start again from this frame's own skeleton with the
                 # sequence's shape, keep whichever explains the silhouettes better (by REINIT_GAIN)
-                p0, ik_info = stages.stage_ik(model, skel, masks, cameras, device, shape=state[0])
+                p0, ik_info = stages.stage_ik(model, skel, masks, cameras, device, shape=state[0],
+                                              fit_shape=opts["shape"] is None)
                 p0 = (state[0], p0[1], p0[2])
                 res2 = stages.stage_optimize(model, masks, cameras, p0, ("pose",), track_opts, device)
                 e_tracked = float(res.eq5)
@@ -808,8 +825,8 @@ def _load_frame(out: Path, frame: int, model, meta: dict) -> FrameResult:
     d = out / f"{frame:06d}"
     try:
         p = json.loads((d / "params.json").read_text())
-        for key in ("mode", "cameras"):
-            if key in meta and p.get(key) != meta[key]:
+        for key in ("mode", "cameras", "shape_source"):
+            if key in meta and p.get(key, "fitted" if key == "shape_source" else None) != meta[key]:
                 raise InputError(f"{d / 'params.json'}: written with {key} = {p.get(key)!r} but this run uses "
                                  f"{meta[key]!r}: rerun without --resume or use another --out")
         shape, pose, trans = (np.asarray(p[k], np.float64) for k in ("shape", "pose", "translation"))
@@ -853,11 +870,15 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
     out_dir = None if out is None else check_out_folder(out, capture)
     dev = resolve_device(device)
     model = BodyModel.load() if model is None else model
+    if opts["shape"] is not None and len(opts["shape"]) != int(model.num_shape):
+        raise InputError(f"fit: option 'shape' has {len(opts['shape'])} coefficients but the body model has "
+                         f"{int(model.num_shape)}")
     if out_dir is not None:
         sweep_temp_files(out_dir)  # a killed run's half-written files (never under a final name)
     cams = list(capture.cameras)
     mode = "independent" if independent else "tracking"
-    meta = {"mode": mode, "cameras": [c.name for c in cams], "device": device_name(dev), "warpfit": __version__}
+    meta = {"mode": mode, "cameras": [c.name for c in cams], "device": device_name(dev), "warpfit": __version__,
+            "shape_source": "fitted" if opts["shape"] is None else "given"}
 
     done = {f for f in frame_list if resume and _frame_complete(out_dir / f"{f:06d}")}
     # options shape_frames / shape_stride: the window's frames (every stride-th frame from the first) are fitted
@@ -865,7 +886,8 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
     # then the sequence goes in frame order from the first: the window's frames written as refitted, the frames
     # between them tracked from their predecessor with the new shape. A run stopped before every window frame
     # was written fits the window again on resume (the same results as a run that was never stopped).
-    window = [] if independent else frame_list[::int(opts["shape_stride"])][:int(opts["shape_frames"])]
+    window = [] if independent or opts["shape"] is not None else \
+        frame_list[::int(opts["shape_stride"])][:int(opts["shape_frames"])]
     hold = len(window) > 1 and not all(f in done for f in window)
     if hold:
         done -= set(window)

@@ -194,14 +194,16 @@ def skeleton_joints(skel) -> dict:
     return {k: np.asarray(v, np.float64).reshape(3) for k, v in dict(joints).items() if not k.startswith("_")}
 
 
-def stage_ik(model, skel, masks, cameras, device, shape=None):
+def stage_ik(model, skel, masks, cameras, device, shape=None, fit_shape: bool = True):
     """Pose initialisation from the hull skeleton: IK of every candidate joint set the skeleton offers (its
     labellings and their left/right mirrors), the one whose body explains the silhouettes best (exact Eq. 5,
-    :func:`warpfit.ik.choose_assignment`). Returns ((shape, pose, translation), info dict)."""
+    :func:`warpfit.ik.choose_assignment`; fit_shape=False keeps ``shape`` as given). Returns ((shape, pose,
+    translation), info dict)."""
     from .ik import choose_assignment
 
     candidates = list(getattr(skel, "candidates", None) or [skeleton_joints(skel)])
-    index, results, scores = choose_assignment(model, candidates, cameras, masks, shape=shape, device=device)
+    index, results, scores = choose_assignment(model, candidates, cameras, masks, shape=shape, device=device,
+                                               fit_shape=fit_shape)
     r = results[index]
     params = tuple(np.asarray(x, np.float64).copy() for x in (r.shape, r.pose, r.translation))
     order = [int(i) for i in np.argsort(scores)]

@@ -33,6 +33,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--shape-stride", type=int, default=None, metavar="S",
                    help="... taking every S-th frame for them (frames 0, S, 2S, ...; default 1), for captures "
                         "whose consecutive frames barely differ (on 100 fps walks 2-4 measured no better than 1)")
+    p.add_argument("--shape-from", default=None, metavar="FILE",
+                   help="the subject's shape from an earlier fit (its summary.json or a frame's params.json), held "
+                        "fixed: only the pose is fitted, no shape window")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -79,6 +82,10 @@ def run(args) -> int:
         options["shape_frames"] = args.shape_frames
     if args.shape_stride is not None:
         options["shape_stride"] = args.shape_stride
+    if args.shape_from is not None:
+        from ..outputs import read_shape
+
+        options["shape"] = read_shape(args.shape_from)
     results = fit(args.capture, args.frames, cameras=args.cameras, device=args.device, out=args.out,
                   resume=args.resume, independent=args.independent, progress=not args.no_progress, **options)
     print_table(results)
