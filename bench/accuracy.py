@@ -55,9 +55,11 @@ FRAME_SECONDS_TARGET = 60.0  # one 8 x 1004 frame on the 2-core CPU
 
 
 def evaluate(seed: int, condition: str, size: int, device=None, frames: int = 1, fps: float = 25.0,
-             **options) -> dict:
+             shape_from: str | None = None, **options) -> dict:
     """Fit one fresh synthetic capture of ``frames`` frames (a tracked sequence when > 1) and compare with its
-    ground truth; returns one table row (means over the frames; ``per_frame`` holds each frame's figures)."""
+    ground truth; returns one table row (means over the frames; ``per_frame`` holds each frame's figures).
+    shape_from: None, "truth" (the subject's true shape held fixed: the best a known shape can do) or a
+    summary.json / params.json whose shape is held fixed (``{seed}`` in the path is replaced by the seed)."""
     import warpfit
     from warpfit.pipeline import final_eq5
     from warpfit.synth import make_capture
@@ -67,6 +69,12 @@ def evaluate(seed: int, condition: str, size: int, device=None, frames: int = 1,
                        fps=fps, device=device)
     t0 = time.perf_counter()
     try:
+        if shape_from == "truth":
+            options["shape"] = np.asarray(cap.gt[0].params["shape"], np.float64)
+        elif shape_from is not None:
+            from warpfit.outputs import read_shape
+
+            options["shape"] = read_shape(shape_from.format(seed=seed))
         res = warpfit.fit(cap, device=device, progress=False, **options)
     except warpfit.WarpfitError as exc:
         return {"seed": seed, "condition": condition, "error": " ".join(str(exc).split())}
@@ -192,6 +200,9 @@ def main(argv=None) -> int:
     p.add_argument("--options", default=None, metavar="JSON",
                    help='keyword arguments of warpfit.fit, e.g. \'{"fit_options": {"rest_prior": 0}}\' (an A/B run '
                         'of one option from the same code)')
+    p.add_argument("--shape-from", default=None, metavar="FILE",
+                   help="hold the subject's shape fixed (warpfit fit --shape-from): a summary.json / params.json "
+                        "('{seed}' in the path is replaced by each seed), or 'truth' for the true shape")
     a = p.parse_args(argv)
     try:
         options = json.loads(a.options) if a.options else {}
@@ -214,7 +225,8 @@ def main(argv=None) -> int:
     rows = []
     for cond in conds:
         for seed in seeds:
-            r = evaluate(seed, cond, size, a.device, frames=a.frames, fps=a.fps, **options)
+            r = evaluate(seed, cond, size, a.device, frames=a.frames, fps=a.fps, shape_from=a.shape_from,
+                         **options)
             rows.append(r)
             print_rows([r] if len(rows) > 1 else [r], file=sys.stderr)
             sys.stderr.flush()
@@ -224,7 +236,8 @@ def main(argv=None) -> int:
     if a.json:
         from bench import _common
 
-        doc = {"metadata": {**_common.metadata(a.device or "cpu"), "options": options, "fps": a.fps}, "rows": rows,
+        doc = {"metadata": {**_common.metadata(a.device or "cpu"), "options": options, "fps": a.fps,
+                            "shape_from": a.shape_from}, "rows": rows,
                "summary": summary}
         with open(a.json + ".tmp", "w") as f:
             json.dump(doc, f, indent=1, default=float)

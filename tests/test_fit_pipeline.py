@@ -244,11 +244,14 @@ def test_a_known_shape_is_held_and_only_the_pose_fitted(standin, synth_cap, cap_
     assert p["shape_source"] == "given" and p["shape"] == known.tolist()
     summary = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert summary["shape"] == known.tolist() and summary["options"]["shape"] == known.tolist()
+    assert "Shape coefficients (units of sigma), given (held fixed)" in (tmp_path / "o" / "report.html").read_text()
     # the same run without it fits the shape (the stand-in moves it halfway to the truth)
     standin["opt"].clear()
-    free = warpfit.fit(cap_dir, "0", device="cpu", progress=False, **FAST)
+    free = warpfit.fit(cap_dir, "0", device="cpu", out=tmp_path / "free", progress=False, **FAST)
     assert ("shape", "pose_shape") in [s for _, s, _ in standin["opt"]]
     assert not np.allclose(free[0].shape, known)
+    html = (tmp_path / "free" / "report.html").read_text()
+    assert "Shape coefficients (units of sigma)</h2>" in html and "held fixed" not in html
 
 
 def test_a_known_shape_reaches_the_ik_unfitted(monkeypatch, synth_cap):

@@ -269,7 +269,8 @@ def render_html(summary: dict, overlay_files: dict) -> str:
     parts.append(_table(["frame"] + stages + ["total"], rows))
     # shape
     if summary.get("shape") is not None:
-        parts.append("<h2>Shape coefficients (units of sigma)</h2>")
+        given = (summary.get("options") or {}).get("shape") is not None
+        parts.append("<h2>Shape coefficients (units of sigma)" + (", given (held fixed)" if given else "") + "</h2>")
         parts.append("<p>" + ", ".join(f"{v:+.3f}" for v in summary["shape"]) + "</p>")
     # overlays
     parts.append("<h2>Overlays</h2><p class='key'>"

@@ -10,7 +10,7 @@ POSE_KINDS = "apose, arms_down, arm_raised, elbows_bent, stride, crouch"  # = wa
 def add_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("synth", help="write a synthetic capture (random body, camera ring, masks, ground truth)",
                        description="Draw a random body of the model in a random pose, place N cameras on a ring "
-                                   "around it (radius 3.5-4.5 m, height 1-2.5 m, the person filling 60-80 %% of "
+                                   "around it (radius 3.5-4.5 m, height 1-2.5 m, the person filling 60-80 % of "
                                    "the image height), rasterize its silhouettes and write a capture folder: "
                                    "cameras.json, intri.yml + extri.yml, masks/<cam>/<frame>.png and "
                                    "gt/<frame>/body.ply, joints.json, params.json. The same seed gives the same "
