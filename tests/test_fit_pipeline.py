@@ -873,6 +873,7 @@ def test_cli_fit_writes_report(standin, cap_dir, tmp_path, capsys, monkeypatch):
     ["fit", "{cap}", "--out", "{tmp}/o", "--shape-frames", "-1"],
     ["fit", "{cap}", "--out", "{tmp}/o", "--shape-from", "{tmp}/missing.json"],
     ["fit", "{cap}", "--out", "{tmp}/o", "--shape-from", "{cap}/cameras.json"],
+    ["fit", "{cap}", "--out", "{tmp}/o", "--shape-from", "{cap}"],
 ])
 def test_cli_bad_input_exits_2_with_one_line(cap_dir, tmp_path, capsys, argv):
     from warpfit.cli import main
@@ -917,6 +918,9 @@ def test_cli_fit_shape_from_a_summary_or_params_file(tmp_path, monkeypatch):
         assert main(["fit", str(tmp_path), "--out", str(tmp_path / "o"), "--no-progress",
                      "--shape-from", str(tmp_path / name)]) == 0
         np.testing.assert_array_equal(seen["shape"], shape)
+    seen.clear()  # an output folder: its summary.json
+    assert main(["fit", str(tmp_path), "--out", str(tmp_path / "o"), "--no-progress", "--shape-from", str(tmp_path)]) == 0
+    np.testing.assert_array_equal(seen["shape"], shape)
 
 
 @pytest.mark.parametrize("text, match", [

@@ -214,9 +214,13 @@ def read_ply(path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def read_shape(path) -> np.ndarray:
-    """The body shape of an earlier fit: the ``"shape"`` list of a ``summary.json`` (the sequence's shape) or of
-    a frame's ``params.json`` -> (S,) float64 sigma. Raises InputError naming the file when it has none."""
+    """The body shape of an earlier fit: the ``"shape"`` list of a ``summary.json`` (the sequence's shape; an
+    output folder stands for its summary.json) or of a frame's ``params.json`` -> (S,) float64 sigma. Raises
+    InputError naming the file when it has none."""
     from .checks import check_shape_coefficients
+
+    if os.path.isdir(path):
+        path = os.path.join(path, "summary.json")
 
     try:
         with open(path, encoding="utf-8") as f:

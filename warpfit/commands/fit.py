@@ -34,8 +34,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="... taking every S-th frame for them (frames 0, S, 2S, ...; default 1), for captures "
                         "whose consecutive frames barely differ (on 100 fps walks 2-4 measured no better than 1)")
     p.add_argument("--shape-from", default=None, metavar="FILE",
-                   help="the subject's shape from an earlier fit (its summary.json or a frame's params.json), held "
-                        "fixed: only the pose is fitted, no shape window")
+                   help="the subject's shape from an earlier fit (its output folder or summary.json, or a frame's "
+                        "params.json), held fixed: only the pose is fitted, no shape window")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
