@@ -37,6 +37,8 @@ silhouettes come out poorly explained (mean IoU more than ``reinit_drop`` below 
 re-initialised from its own hull skeleton with the sequence's shape and (``reinit_full``) by the whole
 first-frame pipeline, shape included; the lowest Eq. 5 is kept and tracked on, a re-initialisation only when
 its Eq. 5 is below ``REINIT_GAIN`` x the tracked fit's.
+A subject's known shape (option ``shape``, ``warpfit fit --shape-from``) is held through all of it: ``ik`` solves
+with that body, ``shape`` does nothing, ``refine`` and the restarts fit the pose alone, and no ``sequence`` runs.
 The stage functions live in :mod:`warpfit.stages`; this module orders them, carries state between frames,
 writes the outputs and resumes.
 
