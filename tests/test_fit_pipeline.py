@@ -24,7 +24,8 @@ REAL_STAGE_SEQUENCE = S.stage_sequence  # before any stand-in replaces it
 
 # the stand-in tests need neither gt errors nor a fine hull, and one skeleton per frame (the 4-camera capture's
 # hull would be carved again for a second one: test_skeleton_recarve_both_...)
-FAST = {"evaluate": False, "hull_resolution": 64, "skeleton_recarve": False, "shape_frames": 0}  # window: own tests
+FAST = {"evaluate": False, "hull_resolution": 64, "skeleton_recarve": False, "shape_frames": 0,  # window: own tests
+        "body_image": False}  # own test
 CANONICAL = {"head", "neck", "thorax", "pelvis", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow",
              "left_wrist", "right_wrist", "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle",
              "right_ankle"}
@@ -196,6 +197,20 @@ def test_overlays_lie_over_the_colour_images(standin, synth_cap, tmp_path):
     m = synth_cap.masks[0][0] > 0
     bg = over[~m]
     assert np.median(bg[:, 1]) == pytest.approx(200 * 0.55, abs=2) and np.median(bg[:, 0]) < 5
+
+
+@pytest.mark.parametrize("on", [True, False])
+def test_body_picture_is_written_and_shown_in_the_report(standin, cap_dir, tmp_path, on):
+    out = tmp_path / "o"
+    warpfit.fit(cap_dir, "0:2", device="cpu", out=out, progress=False, **{**FAST, "body_image": on})
+    html = (out / "report.html").read_text()
+    for f in ("000000", "000001"):
+        assert (out / f / "body.png").is_file() == on
+        assert (f"src='{f}/body.png'" in html) == on
+    if on:
+        img = _read_png_size(out / "000000" / "body.png")
+        assert img.shape[0] == 480 and img.shape[1] > 100 and img.shape[2] == 3
+    assert not list(out.rglob("*.tmp"))
 
 
 def test_without_out_nothing_is_written(standin, synth_cap, tmp_path, monkeypatch):

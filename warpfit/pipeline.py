@@ -180,6 +180,7 @@ DEFAULT_OPTIONS = {
     # (worst frame 1.77 vs 1.46) at the same time
     "overlays": True,  # write overlay/<cam>.png
     "overlay_size": 1004,  # longest side of an overlay, pixels
+    "body_image": True,  # write body.png: the fitted body shaded, from its front and its left (warpfit.render)
     "evaluate": True,  # compare with the capture's gt/ when it has one (metrics["ground_truth"])
     "gt_samples": 20000,  # surface samples per mesh for the ground-truth surface distance
 }
@@ -773,7 +774,8 @@ def _refit_shape(held, model, device):
         r.metrics["mean_iou"] = float(np.mean(ious))
 
 
-def _write_frame(out: Path, result: FrameResult, capture, cameras, masks, fitted, skeleton_doc, opts) -> None:
+def _write_frame(out: Path, result: FrameResult, capture, cameras, masks, fitted, skeleton_doc, opts,
+                 device=None) -> None:
     """OUT/<frame>/... except params.json (the caller writes it last: the frame's completion marker)."""
     from .outputs import write_json, write_ply, write_png
     from .report import overlay
@@ -787,6 +789,12 @@ def _write_frame(out: Path, result: FrameResult, capture, cameras, masks, fitted
     write_json(d / "hull_skeleton.json", skeleton_doc)
     write_ply(d / "body.ply", result.vertices, result.faces)
     write_json(d / "joints.json", stages.jsonable_joints(result.joints))
+    if opts["body_image"]:
+        from .render import body_picture
+
+        up = getattr(capture, "up", None)
+        write_png(d / "body.png", body_picture(result.vertices, result.faces, result.joints,
+                                               (0.0, 0.0, 1.0) if up is None else up, device=device))
     if opts["overlays"]:
         for k, cam in enumerate(cameras):
             img = capture.image(result.frame, cam.name) if getattr(capture, "has_images", False) else None
@@ -915,7 +923,7 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
         if out_dir is not None:
             from .outputs import write_json
 
-            st.run("outputs", _write_frame, out_dir, r, capture, used, masks, fitted, doc, opts)
+            st.run("outputs", _write_frame, out_dir, r, capture, used, masks, fitted, doc, opts, dev)
             r.metrics["total_s"] = float(sum(st.times.values()))
             write_json(out_dir / r.folder / "params.json", params_record(r, meta))  # last: frame complete
         elif bar is not None:

@@ -214,8 +214,9 @@ def _table(header, rows) -> str:
     return f"<table><tr>{th}</tr>{body}</table>"
 
 
-def render_html(summary: dict, overlay_files: dict) -> str:
-    """report.html text. overlay_files: {frame folder: [(camera, path relative to OUT)]}."""
+def render_html(summary: dict, overlay_files: dict, body_files: dict | None = None) -> str:
+    """report.html text. overlay_files: {frame folder: [(camera, path relative to OUT)]}; body_files: {frame
+    folder: path of its body.png relative to OUT}."""
     frames = summary["frames"]
     stages = list(summary["totals"]["stage_mean_s"])
     e = html.escape
@@ -278,9 +279,14 @@ def render_html(summary: dict, overlay_files: dict) -> str:
                  "<span style='background:rgb(235,30,45)'></span>observed only"
                  "<span style='background:rgb(0,215,230)'></span>model only</p>")
     iou_of = {f["folder"]: f["iou"] or {} for f in frames}
-    for folder, items in overlay_files.items():
+    body_files = body_files or {}
+    for folder in dict.fromkeys([*overlay_files, *body_files]):
         parts.append(f"<h3>frame {e(folder)}</h3><div class='grid'>")
-        for cam, rel in items:
+        if folder in body_files:
+            rel = body_files[folder]
+            parts.append(f"<figure><a href='{e(rel)}'><img src='{e(rel)}' alt='fitted body' loading='lazy'></a>"
+                         "<figcaption>fitted body, front and left side</figcaption></figure>")
+        for cam, rel in overlay_files.get(folder, []):
             v = iou_of.get(folder, {}).get(cam)
             parts.append(f"<figure><a href='{e(rel)}'><img src='{e(rel)}' alt='{e(cam)}' loading='lazy'></a>"
                          f"<figcaption>{e(cam)} IoU {_fmt(v)}</figcaption></figure>")
@@ -292,19 +298,21 @@ def render_html(summary: dict, overlay_files: dict) -> str:
 def write_report(out, summary: dict) -> Path:
     """Write OUT/summary.json and OUT/report.html (atomically); returns the report's path.
 
-    Overlays are linked relatively (``<frame>/overlay/<cam>.png``), so the page opens from disk without a
-    server and stays small for long sequences.
+    Overlays and body pictures are linked relatively (``<frame>/overlay/<cam>.png``, ``<frame>/body.png``), so
+    the page opens from disk without a server and stays small for long sequences.
     """
     from .outputs import atomic_write, write_json
 
     out = Path(out)
-    overlay_files = {}
+    overlay_files, body_files = {}, {}
     for f in summary["frames"]:
         d = out / f["folder"] / "overlay"
         cams = [c for c in summary["cameras"] if (d / f"{c}.png").is_file()]
         overlay_files[f["folder"]] = [(c, f"{f['folder']}/overlay/{c}.png") for c in cams]
+        if (out / f["folder"] / "body.png").is_file():
+            body_files[f["folder"]] = f"{f['folder']}/body.png"
     write_json(out / "summary.json", summary)
     path = out / "report.html"
     with atomic_write(path, "w") as fh:
-        fh.write(render_html(summary, overlay_files))
+        fh.write(render_html(summary, overlay_files, body_files))
     return path
