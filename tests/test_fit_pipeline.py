@@ -293,24 +293,28 @@ def test_a_known_shape_reaches_the_ik_unfitted(monkeypatch, synth_cap):
     (np.zeros(7), "option 'shape' has 7 coefficients but the body model has 20"),
     ([0.0] * 19 + [float("nan")], "NaN/inf"),
     ([[0.0] * 20], "shape \\(S,\\)"),
-    ("tall", "expects a list of shape coefficients"),
+    ({"tall": 1.0}, "expects a list of shape coefficients"),
+    ("tall", "tall: cannot read"),  # a path
 ])
 def test_a_bad_known_shape_is_refused(cap_dir, bad, match):
     with pytest.raises(InputError, match=match):
         warpfit.fit(cap_dir, "0", device="cpu", progress=False, shape=bad)
 
 
-def test_resume_refuses_a_folder_fitted_with_the_other_shape_source(standin, cap_dir, tmp_path):
+def test_resume_refuses_a_folder_of_the_other_shape_source_or_model(standin, cap_dir, tmp_path):
     out = tmp_path / "out"
     warpfit.fit(cap_dir, "0", device="cpu", out=out, progress=False, **FAST)
     with pytest.raises(InputError, match="shape_source = 'fitted' but this run uses 'given'"):
         warpfit.fit(cap_dir, "0", device="cpu", out=out, progress=False, resume=True, shape=np.zeros(20), **FAST)
-    p = out / "000000" / "params.json"  # a folder from before the key existed counts as fitted
+    p = out / "000000" / "params.json"  # a folder from before the keys existed counts as fitted, this model
     doc = json.loads(p.read_text())
-    del doc["shape_source"]
+    del doc["shape_source"], doc["model"]
     p.write_text(json.dumps(doc))
     r = warpfit.fit(cap_dir, "0", device="cpu", out=out, progress=False, resume=True, **FAST)[0]
     assert r.metrics["resumed"]
+    p.write_text(json.dumps(dict(doc, model="0123456789abcdef")))  # fitted with another body model
+    with pytest.raises(InputError, match="model = '0123456789abcdef'"):
+        warpfit.fit(cap_dir, "0", device="cpu", out=out, progress=False, resume=True, **FAST)
 
 
 @pytest.mark.parametrize("gain, kept", [(0.5, True), (2.0, False)])
@@ -919,23 +923,39 @@ def test_cli_fit_passes_the_escape_and_window_options(tmp_path, monkeypatch, cap
     assert {k: seen[k] for k in ("escape", "escape_iou", "shape_frames", "shape_stride") if k in seen} == expected
 
 
-def test_cli_fit_shape_from_a_summary_or_params_file(tmp_path, monkeypatch):
+def test_cli_fit_shape_from_passes_the_path(tmp_path, monkeypatch):
     import warpfit.pipeline as P
     from warpfit.cli import main
 
     seen = {}
     monkeypatch.setattr(P, "fit", lambda *a, **kw: seen.update(kw) or [])
-    shape = [0.5 * i for i in range(20)]
-    for name, doc in (("summary.json", {"mode": "tracking", "shape": shape}),
-                      ("params.json", {"frame": 3, "shape": shape, "pose": [[0, 0, 0]]})):
-        (tmp_path / name).write_text(json.dumps(doc))
-        seen.clear()
-        assert main(["fit", str(tmp_path), "--out", str(tmp_path / "o"), "--no-progress",
-                     "--shape-from", str(tmp_path / name)]) == 0
-        np.testing.assert_array_equal(seen["shape"], shape)
-    seen.clear()  # an output folder: its summary.json
-    assert main(["fit", str(tmp_path), "--out", str(tmp_path / "o"), "--no-progress", "--shape-from", str(tmp_path)]) == 0
-    np.testing.assert_array_equal(seen["shape"], shape)
+    assert main(["fit", str(tmp_path), "--out", str(tmp_path / "o"), "--no-progress",
+                 "--shape-from", str(tmp_path / "x.json")]) == 0
+    assert seen["shape"] == str(tmp_path / "x.json")
+
+
+def test_shape_from_a_summary_params_file_or_folder(standin, cap_dir, tmp_path):
+    """option shape as a path: an earlier fit's summary.json, a frame's params.json or its output folder, read
+    once the model is loaded; a file naming another body model is refused."""
+    first = tmp_path / "first"
+    warpfit.fit(cap_dir, "0:2", device="cpu", out=first, progress=False, **FAST)
+    summary = json.loads((first / "summary.json").read_text())
+    model = warpfit.BodyModel.load()
+    assert summary["model"] == model.fingerprint and len(model.fingerprint) == 16
+    p1 = json.loads((first / "000001" / "params.json").read_text())
+    assert p1["model"] == model.fingerprint
+    for src, want in ((first, summary["shape"]), (first / "summary.json", summary["shape"]),
+                      (str(first / "000001" / "params.json"), p1["shape"])):
+        r = warpfit.fit(cap_dir, "0", device="cpu", progress=False, shape=src, **FAST)[0]
+        np.testing.assert_array_equal(r.shape, want)
+    other = dict(summary, model="0123456789abcdef")
+    (tmp_path / "other.json").write_text(json.dumps(other))
+    with pytest.raises(InputError, match="other.json: its shape was fitted with body model 0123456789abcdef"):
+        warpfit.fit(cap_dir, "0", device="cpu", progress=False, shape=tmp_path / "other.json", **FAST)
+    del other["model"]  # a file from before the fingerprint: taken as it is
+    (tmp_path / "old.json").write_text(json.dumps(other))
+    r = warpfit.fit(cap_dir, "0", device="cpu", progress=False, shape=tmp_path / "old.json", **FAST)[0]
+    np.testing.assert_array_equal(r.shape, summary["shape"])
 
 
 @pytest.mark.parametrize("text, match", [

@@ -260,6 +260,22 @@ def test_model_file_errors(tmp_path):
         BodyModel.load(broken)
 
 
+def test_fingerprint_names_what_shape_coefficients_mean(model, tmp_path):
+    """The same arrays give the same fingerprint (a copy of the file, elsewhere); one component changed, or the
+    std that scales it, gives another; the skinning weights (not part of a shape's meaning) do not count."""
+    with np.load(DEFAULT_PATH) as z:
+        arrays = {k: z[k] for k in z.files}
+    assert BodyModel(arrays, "copy").fingerprint == model.fingerprint
+    for key, change in (("components", lambda a: a.__setitem__((3, 10, 0), a[3, 10, 0] + 1e-3)),
+                        ("std", lambda a: a.__setitem__(0, a[0] * 1.01))):
+        changed = {k: v.copy() for k, v in arrays.items()}
+        change(changed[key])
+        assert BodyModel(changed).fingerprint != model.fingerprint, key
+    reweighted = {k: v.copy() for k, v in arrays.items()}
+    reweighted["skin_weights"] = reweighted["skin_weights"] * 2.0
+    assert BodyModel(reweighted).fingerprint == model.fingerprint
+
+
 # --- the Warp path -----------------------------------------------------------------------------------
 def test_warp_forward_matches_numpy(model, device):
     rng = np.random.default_rng(5)

@@ -208,6 +208,20 @@ class BodyModel:
 
     # --- small helpers ----------------------------------------------------------------------------------
     @property
+    def fingerprint(self) -> str:
+        """16 hex digits of SHA-256 over what a shape coefficient means (the mean, the scaled components, the
+        faces): equal for the same model file, different after a rebuild that changes the basis. Recorded in
+        params.json and summary.json, so that a shape is never reused on another model (``--shape-from``)."""
+        if getattr(self, "_fingerprint", None) is None:
+            import hashlib
+
+            h = hashlib.sha256()
+            for a in (self._mean, self._comps_scaled, self.faces):
+                h.update(np.ascontiguousarray(a).tobytes())
+            self._fingerprint = h.hexdigest()[:16]
+        return self._fingerprint
+
+    @property
     def mean_vertices(self) -> np.ndarray:
         """(V, 3) rest vertices of the mean body, metres."""
         return self._mean[: self.num_vertices].copy()

@@ -213,10 +213,11 @@ def read_ply(path) -> tuple[np.ndarray, np.ndarray]:
     return np.ascontiguousarray(verts), np.ascontiguousarray(faces)
 
 
-def read_shape(path) -> np.ndarray:
+def read_shape(path, model=None) -> np.ndarray:
     """The body shape of an earlier fit: the ``"shape"`` list of a ``summary.json`` (the sequence's shape; an
     output folder stands for its summary.json) or of a frame's ``params.json`` -> (S,) float64 sigma. Raises
-    InputError naming the file when it has none."""
+    InputError naming the file when it has none, or, given the :class:`~warpfit.model.BodyModel` of this run,
+    when the file names another model (its ``"model"`` fingerprint; files without one are taken as they are)."""
     from .checks import check_shape_coefficients
 
     if os.path.isdir(path):
@@ -234,4 +235,8 @@ def read_shape(path) -> np.ndarray:
         how = " (an --independent fit has no sequence shape: use one frame's params.json)" \
             if isinstance(doc, dict) and doc.get("mode") == "independent" else ""
         raise InputError(f"{path}: no \"shape\" list (expected a summary.json or params.json of warpfit fit){how}")
+    fitted_with = doc.get("model")
+    if model is not None and fitted_with is not None and fitted_with != model.fingerprint:
+        raise InputError(f"{path}: its shape was fitted with body model {fitted_with} but this run uses "
+                         f"{model.fingerprint}; shape coefficients do not carry over to another model")
     return check_shape_coefficients(f"{path}: \"shape\"", shape)

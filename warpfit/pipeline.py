@@ -166,8 +166,9 @@ DEFAULT_OPTIONS = {
     # after the joint fit, with its shape), for captures whose consecutive frames barely differ. 4-camera walks at
     # 100 fps (CPU, 1004 px, current tracking): seed 3 2.60 mm (stride 1) vs 2.64 (2); seed 1001 0.92 vs 0.96 (4);
     # with the earlier tracking 3.15 / 2.84 and 1.10 / 0.99 (README, bench/results/*100fps*_s13.json)
-    "shape": None,  # the subject's shape, known from an earlier fit ((S,) PCA coefficients, e.g. the "shape" of
-    # a summary.json or params.json: `warpfit fit --shape-from`): held fixed; every frame fits the pose alone
+    "shape": None,  # the subject's shape, known from an earlier fit: (S,) PCA coefficients, or the path of that
+    # fit's output folder, summary.json or a frame's params.json (`warpfit fit --shape-from`; refused when it
+    # names another body model: warpfit.outputs.read_shape): held fixed; every frame fits the pose alone
     # (first frames: IK with that body, the pose coarse to fine, restarts from it) and no shape window is fitted
     "reinit_drop": 0.03,  # tracked frame whose mean IoU falls this far below the first frame's: re-initialise
     "reinit_full": True,  # ... from its own skeleton with the sequence's shape, and also by the whole first-frame
@@ -276,7 +277,9 @@ def _check_options(options: dict) -> dict:
         if not is_whole(opts[k], low):
             raise InputError(f"fit: option '{k}' expects a whole number >= {low} but got {opts[k]!r}")
         opts[k] = int(opts[k])
-    if opts["shape"] is not None:
+    if isinstance(opts["shape"], (str, os.PathLike)):  # read once the model is loaded (read_shape checks it)
+        opts["shape"] = Path(opts["shape"])
+    elif opts["shape"] is not None:
         from .checks import check_shape_coefficients
 
         opts["shape"] = check_shape_coefficients("fit: option 'shape'", opts["shape"])
@@ -835,8 +838,9 @@ def _load_frame(out: Path, frame: int, model, meta: dict) -> FrameResult:
     d = out / f"{frame:06d}"
     try:
         p = json.loads((d / "params.json").read_text())
-        for key in ("mode", "cameras", "shape_source"):
-            if key in meta and p.get(key, "fitted" if key == "shape_source" else None) != meta[key]:
+        for key in ("mode", "cameras", "shape_source", "model"):
+            default = {"shape_source": "fitted", "model": meta.get("model")}.get(key)  # files from before the keys
+            if key in meta and p.get(key, default) != meta[key]:
                 raise InputError(f"{d / 'params.json'}: written with {key} = {p.get(key)!r} but this run uses "
                                  f"{meta[key]!r}: rerun without --resume or use another --out")
         shape, pose, trans = (np.asarray(p[k], np.float64) for k in ("shape", "pose", "translation"))
@@ -880,6 +884,10 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
     out_dir = None if out is None else check_out_folder(out, capture)
     dev = resolve_device(device)
     model = BodyModel.load() if model is None else model
+    if isinstance(opts["shape"], Path):
+        from .outputs import read_shape
+
+        opts["shape"] = read_shape(opts["shape"], model)
     if opts["shape"] is not None and len(opts["shape"]) != int(model.num_shape):
         raise InputError(f"fit: option 'shape' has {len(opts['shape'])} coefficients but the body model has "
                          f"{int(model.num_shape)}")
@@ -888,7 +896,7 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
     cams = list(capture.cameras)
     mode = "independent" if independent else "tracking"
     meta = {"mode": mode, "cameras": [c.name for c in cams], "device": device_name(dev), "warpfit": __version__,
-            "shape_source": "fitted" if opts["shape"] is None else "given"}
+            "shape_source": "fitted" if opts["shape"] is None else "given", "model": model.fingerprint}
 
     done = {f for f in frame_list if resume and _frame_complete(out_dir / f"{f:06d}")}
     # options shape_frames / shape_stride: the window's frames (every stride-th frame from the first) are fitted
@@ -986,7 +994,8 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
             root = getattr(capture, "root", None)
             summary = build_summary(light, capture=str(Path(root).resolve()) if root is not None else "<memory>",
                                     out=str(out_dir), device=meta["device"], cameras=meta["cameras"], mode=mode,
-                                    options=dict(opts), sequence_shape=None if independent else first_shape)
+                                    options=dict(opts), sequence_shape=None if independent else first_shape,
+                                    model=meta["model"])
             write_report(out_dir, summary)
 
 

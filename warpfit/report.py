@@ -144,7 +144,7 @@ def fitted_by(objective, tracking) -> str:
 
 
 def build_summary(results, *, capture: str, out: str, device: str, cameras: list, mode: str,
-                  options: dict, sequence_shape=None) -> dict:
+                  options: dict, sequence_shape=None, model: str | None = None) -> dict:
     """summary.json: per-frame metrics and timings, device, versions, shape coefficients (FORMATS.md)."""
     frames = [frame_entry(r) for r in results]
     stages: dict = {}
@@ -164,6 +164,7 @@ def build_summary(results, *, capture: str, out: str, device: str, cameras: list
         "mode": mode,
         "cameras": list(cameras),
         "options": options,
+        "model": model,  # the body model's fingerprint (BodyModel.fingerprint)
         "shape": None if sequence_shape is None else np.asarray(sequence_shape).tolist(),
         "warnings": [w for f in frames for w in f["warnings"]],
         "frames": frames,

@@ -82,10 +82,8 @@ def run(args) -> int:
         options["shape_frames"] = args.shape_frames
     if args.shape_stride is not None:
         options["shape_stride"] = args.shape_stride
-    if args.shape_from is not None:
-        from ..outputs import read_shape
-
-        options["shape"] = read_shape(args.shape_from)
+    if args.shape_from is not None:  # read by fit() once the body model is loaded
+        options["shape"] = args.shape_from
     results = fit(args.capture, args.frames, cameras=args.cameras, device=args.device, out=args.out,
                   resume=args.resume, independent=args.independent, progress=not args.no_progress, **options)
     print_table(results)
