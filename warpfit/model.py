@@ -186,6 +186,7 @@ class BodyModel:
         self._device_cache: dict = {}
         self._lock = threading.Lock()
         self._presets = None
+        self._fingerprint = None
 
     # --- loading -----------------------------------------------------------------------------------------
     @classmethod
@@ -212,7 +213,7 @@ class BodyModel:
         """16 hex digits of SHA-256 over what a shape coefficient means (the mean, the scaled components, the
         faces): equal for the same model file, different after a rebuild that changes the basis. Recorded in
         params.json and summary.json, so that a shape is never reused on another model (``--shape-from``)."""
-        if getattr(self, "_fingerprint", None) is None:
+        if self._fingerprint is None:
             import hashlib
 
             h = hashlib.sha256()

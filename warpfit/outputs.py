@@ -222,7 +222,6 @@ def read_shape(path, model=None) -> np.ndarray:
 
     if os.path.isdir(path):
         path = os.path.join(path, "summary.json")
-
     try:
         with open(path, encoding="utf-8") as f:
             doc = json.load(f)
