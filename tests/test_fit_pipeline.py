@@ -294,6 +294,7 @@ def test_a_known_shape_reaches_the_ik_unfitted(monkeypatch, synth_cap):
     ([0.0] * 19 + [float("nan")], "NaN/inf"),
     ([[0.0] * 20], "shape \\(S,\\)"),
     ({"tall": 1.0}, "expects a list of shape coefficients"),
+    ([0.0] * 19 + [-12.5], "a coefficient of 12.5 sigma"),
     ("tall", "tall: cannot read"),  # a path
 ])
 def test_a_bad_known_shape_is_refused(cap_dir, bad, match):

@@ -127,8 +127,12 @@ def check_fraction(name: str, value) -> float:
     return f
 
 
+SHAPE_LIMIT_SIGMA = 10.0  # fits stay within +-3 sigma (optimize.fit_frame's shape_bound); far beyond: wrong units
+
+
 def check_shape_coefficients(name: str, value) -> np.ndarray:
-    """Body shape coefficients (sigma units): a non-empty 1-D list of finite numbers -> (S,) float64."""
+    """Body shape coefficients (sigma units): a non-empty 1-D list of finite numbers, none beyond
+    SHAPE_LIMIT_SIGMA -> (S,) float64."""
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
@@ -137,6 +141,10 @@ def check_shape_coefficients(name: str, value) -> np.ndarray:
         raise InputError(f"{name} expects a list of shape coefficients, shape (S,), but got shape {_fmt_shape(arr.shape)}")
     if not np.all(np.isfinite(arr)):
         raise InputError(f"{name} has NaN/inf shape coefficients")
+    worst = float(np.abs(arr).max())
+    if worst > SHAPE_LIMIT_SIGMA:
+        raise InputError(f"{name} has a coefficient of {worst:g} sigma (at most {SHAPE_LIMIT_SIGMA:g}; fits stay "
+                         "within 3): not shape coefficients in units of sigma")
     return arr
 
 
