@@ -1058,6 +1058,7 @@ def test_cli_demo_prints_errors_and_report(standin, tmp_path, capsys, monkeypatc
     text = capsys.readouterr().out
     assert "surface distance mean" in text and "joints mean" in text and "IoU" in text
     assert f"report: {out / 'fit' / 'report.html'}" in text
+    assert f"fitted body: {out / 'fit' / '000000' / 'body.png'}" in text and (out / "fit" / "000000" / "body.png").is_file()
     assert (out / "capture" / "cameras.json").is_file() and (out / "fit" / "000000" / "body.ply").is_file()
     # a second run into the same folder works (the capture is regenerated)
     assert main(["demo", "--out", str(out), "--size", "160", "--cameras", "4", "--device", "cpu", "--no-progress"]) == 0

@@ -12,7 +12,8 @@ def add_parser(subparsers):
         description="Synthesise a calibrated multi-camera capture of a random body of the model (warpfit synth), "
                     "fit it (warpfit fit) and print the error against the known ground truth: symmetric "
                     "surface distance (mean, 95th percentile), mean joint error, mean silhouette IoU. "
-                    "Writes DIR/capture (the input) and DIR/fit (meshes, overlays, report.html).")
+                    "Writes DIR/capture (the input) and DIR/fit (meshes, a picture of the body, overlays, "
+                    "report.html).")
     p.add_argument("--out", default="warpfit-demo", help="output folder (default ./warpfit-demo)")
     p.add_argument("--device", default=None, help="cpu, cuda, cuda:1 (default: CUDA when present)")
     p.add_argument("--seed", type=int, default=0, help="random body, pose and cameras (default 0)")
@@ -50,6 +51,7 @@ def run(args) -> int:
     print_table(results)
     print_errors(results[0])
     print(f"time: synthesis {t1 - t0:.1f} s, fit {t2 - t1:.1f} s (stages {results[0].metrics['total_s']:.1f} s)")
+    print(f"fitted body: {os.path.join(result, results[0].folder, 'body.png')}")
     print(f"report: {os.path.join(result, 'report.html')}")
     return 0
 
