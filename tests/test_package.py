@@ -121,3 +121,36 @@ def test_warpfit_error_is_the_root_of_every_error():
         obj = getattr(e, name)
         if isinstance(obj, type) and issubclass(obj, Exception) and obj.__module__ == e.__name__:
             assert issubclass(obj, e.WarpfitError), name
+
+
+def test_warp_init_drops_only_the_no_driver_notice(capfd):
+    """What Warp's native library prints at init goes to stderr (fd 2), except its "no CUDA driver" line."""
+    import os
+
+    from warpfit import runtime
+
+    class FakeWarp:
+        def init(self):
+            os.write(2, b"Warp CUDA warning: Could not find or load the NVIDIA CUDA driver. GPU execution will not "
+                        b"be available.\nWarp error: something else\n")
+
+    runtime._init_without_driver_notice(FakeWarp())
+    err = capfd.readouterr().err
+    assert "something else" in err and "NVIDIA CUDA driver" not in err
+
+
+def test_a_bad_input_run_prints_one_line_after_warp_starts(tmp_path):
+    """The whole process's stderr (native writes included) is one line: Warp is initialised (the device is
+    resolved) before the shape file is read and refused."""
+    from warpfit.synth import make_capture
+
+    cap = make_capture(seed=3, cameras=4, size=64, pose="apose", device="cpu").write(tmp_path / "cap")
+    bad = tmp_path / "shape.json"
+    bad.write_text('{"shape": [0.5]}')
+    out = subprocess.run([sys.executable, "-m", "warpfit", "fit", str(cap), "--out", str(tmp_path / "o"),
+                          "--device", "cpu", "--shape-from", str(bad), "--no-progress"],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 2, out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("warpfit: error:") and "1 coefficients" in lines[0], out.stderr
+    assert not (tmp_path / "o").exists()

@@ -19,9 +19,44 @@ def warp():
             wp.config.log_level = max(getattr(wp.config, "log_level", 0), wp.LOG_WARNING)
         else:
             wp.config.quiet = True
-        wp.init()
+        _init_without_driver_notice(wp)
         _initialised = True
     return wp
+
+
+# printed by Warp's native library on every machine without an NVIDIA driver, where the CPU is the expected
+# device (an absent --device cuda is a DeviceError that names the devices there are)
+_NO_DRIVER_NOTICE = "Could not find or load the NVIDIA CUDA driver"
+
+
+def _init_without_driver_notice(wp) -> None:
+    """wp.init() with the native "no CUDA driver" line dropped from stderr (fd 2); anything else it prints
+    goes through."""
+    import os
+    import sys
+    import tempfile
+
+    try:
+        saved = os.dup(2)
+    except OSError:  # no usable fd 2: nothing to filter
+        wp.init()
+        return
+    with tempfile.TemporaryFile() as tmp:
+        try:
+            sys.stderr.flush()
+        except (AttributeError, ValueError, OSError):
+            pass
+        os.dup2(tmp.fileno(), 2)
+        try:
+            wp.init()
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        tmp.seek(0)
+        text = tmp.read().decode("utf-8", errors="replace")
+    kept = [line for line in text.splitlines() if _NO_DRIVER_NOTICE not in line]
+    if kept:
+        sys.stderr.write("\n".join(kept) + "\n")
 
 
 def resolve_device(device=None):
@@ -35,6 +70,9 @@ def resolve_device(device=None):
         return wp.get_device()
     if not isinstance(device, str):
         return wp.get_device(device)
+    if device.startswith("cuda") and not wp.is_cuda_available():  # asking Warp would print native errors first
+        names = ", ".join(d.alias for d in wp.get_devices())
+        raise DeviceError(f"device '{device}' is not available (no CUDA device here; available: {names})")
     try:
         return wp.get_device(device)
     except Exception as exc:  # Warp raises RuntimeError/ValueError for unknown aliases
