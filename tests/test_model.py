@@ -328,6 +328,7 @@ def test_cli_info_export(tmp_path, capsys):
                 "provenance"):
         assert key in info
     assert info["canonical_joints"] == CANONICAL and len(info["explained_variance"]) == 20
+    assert info["fingerprint"] == BodyModel.load().fingerprint  # what params.json / summary.json record
     out = tmp_path / "body.ply"
     assert main(["model", "export", str(out), "--shape", "1.5,-1", "--pose", "tpose"]) == 0
     data = out.read_bytes()

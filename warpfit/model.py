@@ -506,6 +506,7 @@ class BodyModel:
         rest = self.mean_vertices
         return {
             "path": self.path,
+            "fingerprint": self.fingerprint,
             "num_shape": self.num_shape,
             "num_vertices": self.num_vertices,
             "num_faces": int(self.faces.shape[0]),

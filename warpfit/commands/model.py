@@ -77,7 +77,7 @@ def run(args) -> int:
             print(json.dumps(info, indent=2))
         else:
             ev = info["explained_variance_ratio"]
-            print(f"model: {info['path']}")
+            print(f"model: {info['path']} (fingerprint {info['fingerprint']})")
             print(f"  {info['num_vertices']} vertices, {info['num_faces']} faces, {info['num_joints']} joints, "
                   f"{info['num_shape']} shape components ({100 * sum(ev):.2f}% of the variance)")
             print(f"  explained variance ratio: {', '.join(f'{x:.4f}' for x in ev)}")
