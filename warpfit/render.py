@@ -79,7 +79,7 @@ def render_view(vertices, faces, axes, *, height: int = 480, margin: float = 0.0
     a, b, c = (v[f[:, i]] for i in range(3))
     n = np.cross(b - a, c - a)
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
-    light = -(R[2] - 0.5 * R[1] + 0.3 * R[0])  # from the viewer, over the right shoulder
+    light = -R[2] - 0.5 * R[1] + 0.3 * R[0]  # towards the light: the viewer's side, above, to the right
     light /= np.linalg.norm(light)
     shade = 0.3 + 0.7 * np.clip(n @ light, 0.0, 1.0)  # a face seen from behind: the ambient part only
     img = np.empty(ids.shape + (3,), np.float64)
