@@ -46,8 +46,9 @@ def test_a_sphere_covers_its_disc(device):
     band = np.abs(np.hypot(xx - w / 2.0, yy - h / 2.0) - r) < 1.5
     assert np.array_equal(got[~band], ref[~band])
     assert abs(got.sum() - ref.sum()) / ref.sum() < 0.03
-    # Lambert shading: the centre (facing the viewer) is brighter than the rim
+    # Lambert shading: the centre (facing the viewer) is brighter than the rim, the light comes from above
     assert img[h // 2, w // 2].mean() > img[h // 2, int(w / 2 - 0.9 * r)].mean()
+    assert img[int(h / 2 - 0.7 * r), w // 2].mean() > img[int(h / 2 + 0.7 * r), w // 2].mean() + 20
 
 
 def test_a_face_seen_from_behind_gets_the_ambient_shade(device):
