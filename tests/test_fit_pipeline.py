@@ -526,6 +526,43 @@ def test_lost_tracking_is_reinitialised_and_the_lowest_eq5_kept(standin, synth_c
         np.testing.assert_array_equal(res[1].shape, res[0].shape)
 
 
+@pytest.mark.parametrize("full, runs", [("auto", False), (True, True), (False, False)])
+def test_with_a_known_shape_a_lost_frame_skips_the_whole_pipeline_unless_asked(standin, synth_cap, monkeypatch,
+                                                                                full, runs):
+    stand_in = S.stage_optimize
+
+    def opt(model, masks, cameras, params, stages, extra, device):
+        r = stand_in(model, masks, cameras, params, stages, extra, device)
+        if standin["opt"][-1][0] == 1 and extra.get("normalize") is False:  # frame 1 tracked: lost
+            r.iou = np.full(len(cameras), 0.5)
+        return r
+
+    monkeypatch.setattr(S, "stage_optimize", opt)
+    known = np.full(20, 0.1)
+    res = warpfit.fit(synth_cap, "0:2", device="cpu", progress=False, **{**FAST, "reinit_full": full, "shape": known})
+    t = res[1].metrics["objective"]["track"]
+    assert "lost" in t and (t["lost"]["eq5_full"] is not None) == runs
+    assert standin["ik"] == ([0, 1, 1] if runs else [0, 1])  # the skeleton re-init always; the full IK if run
+    np.testing.assert_array_equal(res[1].shape, known)
+
+
+def test_reinit_full_auto_still_runs_the_whole_pipeline_when_the_shape_is_fitted(standin, synth_cap, monkeypatch):
+    stand_in = S.stage_optimize
+
+    def opt(model, masks, cameras, params, stages, extra, device):
+        r = stand_in(model, masks, cameras, params, stages, extra, device)
+        if standin["opt"][-1][0] == 1 and extra.get("normalize") is False:
+            r.iou = np.full(len(cameras), 0.5)
+        return r
+
+    monkeypatch.setattr(S, "stage_optimize", opt)
+    assert F.DEFAULT_OPTIONS["reinit_full"] == "auto"
+    res = warpfit.fit(synth_cap, "0:2", device="cpu", progress=False, **FAST)
+    assert res[1].metrics["objective"]["track"]["lost"]["eq5_full"] is not None
+    with pytest.raises(InputError, match="option 'reinit_full' expects False, True or 'auto'"):
+        warpfit.fit(synth_cap, "0", device="cpu", progress=False, reinit_full="yes")
+
+
 def test_a_reinitialisation_must_beat_the_tracked_fit_by_the_gain(standin, synth_cap, monkeypatch):
     # noisy masks: a re-initialised fit a few per cent lower in Eq. 5 is not evidence of a better body
     from warpfit.pipeline import REINIT_GAIN

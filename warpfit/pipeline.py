@@ -38,7 +38,8 @@ re-initialised from its own hull skeleton with the sequence's shape and (``reini
 first-frame pipeline, shape included; the lowest Eq. 5 is kept and tracked on, a re-initialisation only when
 its Eq. 5 is below ``REINIT_GAIN`` x the tracked fit's.
 A subject's known shape (option ``shape``, ``warpfit fit --shape-from``) is held through all of it: ``ik`` solves
-with that body, ``shape`` does nothing, ``refine`` and the restarts fit the pose alone, and no ``sequence`` runs.
+with that body, ``shape`` does nothing, ``refine`` and the restarts fit the pose alone, no ``sequence`` runs, and a
+lost frame is re-initialised from its skeleton only (``reinit_full="auto"``).
 The stage functions live in :mod:`warpfit.stages`; this module orders them, carries state between frames,
 writes the outputs and resumes.
 
@@ -171,9 +172,12 @@ DEFAULT_OPTIONS = {
     # names another body model: warpfit.outputs.read_shape): held fixed; every frame fits the pose alone
     # (first frames: IK with that body, the pose coarse to fine, restarts from it) and no shape window is fitted
     "reinit_drop": 0.03,  # tracked frame whose mean IoU falls this far below the first frame's: re-initialise
-    "reinit_full": True,  # ... from its own skeleton with the sequence's shape, and also by the whole first-frame
-    # pipeline (shape included); the lowest Eq. 5 is kept and tracked on (a re-initialisation only below
-    # REINIT_GAIN x the tracked fit's)
+    "reinit_full": "auto",  # ... from its own skeleton with the sequence's shape, and also by the whole
+    # first-frame pipeline (shape included); the lowest Eq. 5 is kept and tracked on (a re-initialisation only
+    # below REINIT_GAIN x the tracked fit's). "auto": the whole pipeline only when the shape is fitted, not with
+    # a known one (option shape), where it is not part of what went wrong: 7 lost frames over 11 runs with one
+    # (noisywalk4 1001-1005, noisy4 2001-2003; session 15), none kept it, 30-75 s each on the CPU; True / False:
+    # always / never
     "track_predict": False,  # also try the pose extrapolated from the last two frames (constant velocity) as the
     # tracking start; the one with the lower Eq. 5 at the coarsest level is fitted. Off: on 10-frame walks (8 x 1004,
     # CPU) it chose the prediction every time (start Eq. 5 ~50x lower) but the tracked fits stopped sooner and ended
@@ -283,6 +287,8 @@ def _check_options(options: dict) -> dict:
         from .checks import check_shape_coefficients
 
         opts["shape"] = check_shape_coefficients("fit: option 'shape'", opts["shape"])
+    if opts["reinit_full"] not in (False, True, "auto"):
+        raise InputError(f"fit: option 'reinit_full' expects False, True or 'auto' but got {opts['reinit_full']!r}")
     if opts["skeleton_recarve"] not in (False, True, "both"):
         raise InputError(f"fit: option 'skeleton_recarve' expects False, True or 'both' but got "
                          f"{opts['skeleton_recarve']!r}")
@@ -666,7 +672,7 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
                 if res2.eq5 < REINIT_GAIN * e_tracked:
                     best, best_obj = res2, {"track": {**stages.split_history(res2, {"pose": "track"})[0]["track"],
                                                       "reinitialised": True}}
-                if opts["reinit_full"]:
+                if opts["reinit_full"] is True or (opts["reinit_full"] == "auto" and opts["shape"] is None):
                     # and the whole first-frame pipeline on this frame, shape included: after a poor first frame
                     # the sequence's shape is part of what went wrong (4-camera walk seed 1002, frame 3: 5.2 mm
                     # re-initialised with it, 1.9 mm fitted on its own); the later frames track the one kept
