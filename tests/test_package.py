@@ -138,6 +138,15 @@ def test_warp_init_drops_only_the_no_driver_notice(capfd):
     err = capfd.readouterr().err
     assert "something else" in err and "NVIDIA CUDA driver" not in err
 
+    class FailingWarp:
+        def init(self):
+            os.write(2, b"Warp error: why it failed\n")
+            raise RuntimeError("init failed")
+
+    with pytest.raises(RuntimeError, match="init failed"):
+        runtime._init_without_driver_notice(FailingWarp())
+    assert "why it failed" in capfd.readouterr().err  # passed on before the exception
+
 
 def test_a_bad_input_run_prints_one_line_after_warp_starts(tmp_path):
     """The whole process's stderr (native writes included) is one line: Warp is initialised (the device is

@@ -49,14 +49,14 @@ def _init_without_driver_notice(wp) -> None:
         os.dup2(tmp.fileno(), 2)
         try:
             wp.init()
-        finally:
+        finally:  # also when init fails: what it printed before is passed on
             os.dup2(saved, 2)
             os.close(saved)
-        tmp.seek(0)
-        text = tmp.read().decode("utf-8", errors="replace")
-    kept = [line for line in text.splitlines() if _NO_DRIVER_NOTICE not in line]
-    if kept:
-        sys.stderr.write("\n".join(kept) + "\n")
+            tmp.seek(0)
+            kept = [line for line in tmp.read().decode("utf-8", errors="replace").splitlines()
+                    if _NO_DRIVER_NOTICE not in line]
+            if kept:
+                sys.stderr.write("\n".join(kept) + "\n")
 
 
 def resolve_device(device=None):
