@@ -215,6 +215,13 @@ def _table(header, rows) -> str:
     return f"<table><tr>{th}</tr>{body}</table>"
 
 
+def _figure(rel: str, alt: str, caption: str) -> str:
+    """A picture linked to itself, lazily loaded, with a caption (rel: path relative to OUT; text escaped)."""
+    e = html.escape
+    return (f"<figure><a href='{e(rel)}'><img src='{e(rel)}' alt='{e(alt)}' loading='lazy'></a>"
+            f"<figcaption>{e(caption)}</figcaption></figure>")
+
+
 def render_html(summary: dict, overlay_files: dict, body_files: dict | None = None) -> str:
     """report.html text. overlay_files: {frame folder: [(camera, path relative to OUT)]}; body_files: {frame
     folder: path of its body.png relative to OUT}."""
@@ -284,13 +291,9 @@ def render_html(summary: dict, overlay_files: dict, body_files: dict | None = No
     for folder in dict.fromkeys([*overlay_files, *body_files]):
         parts.append(f"<h3>frame {e(folder)}</h3><div class='grid'>")
         if folder in body_files:
-            rel = body_files[folder]
-            parts.append(f"<figure><a href='{e(rel)}'><img src='{e(rel)}' alt='fitted body' loading='lazy'></a>"
-                         "<figcaption>fitted body, front and left side</figcaption></figure>")
+            parts.append(_figure(body_files[folder], "fitted body", "fitted body, front and left side"))
         for cam, rel in overlay_files.get(folder, []):
-            v = iou_of.get(folder, {}).get(cam)
-            parts.append(f"<figure><a href='{e(rel)}'><img src='{e(rel)}' alt='{e(cam)}' loading='lazy'></a>"
-                         f"<figcaption>{e(cam)} IoU {_fmt(v)}</figcaption></figure>")
+            parts.append(_figure(rel, cam, f"{cam} IoU {_fmt(iou_of.get(folder, {}).get(cam))}"))
         parts.append("</div>")
     parts.append("</body></html>\n")
     return "\n".join(parts)

@@ -71,13 +71,14 @@ def resolve_device(device=None):
     if not isinstance(device, str):
         return wp.get_device(device)
     if device.startswith("cuda") and not wp.is_cuda_available():  # asking Warp would print native errors first
-        names = ", ".join(d.alias for d in wp.get_devices())
-        raise DeviceError(f"device '{device}' is not available (no CUDA device here; available: {names})")
-    try:
-        return wp.get_device(device)
-    except Exception as exc:  # Warp raises RuntimeError/ValueError for unknown aliases
-        names = ", ".join(d.alias for d in wp.get_devices())
-        raise DeviceError(f"device '{device}' is not available (available: {names})") from exc
+        cause, why = None, "no CUDA device here; "
+    else:
+        try:
+            return wp.get_device(device)
+        except Exception as exc:  # Warp raises RuntimeError/ValueError for unknown aliases
+            cause, why = exc, ""
+    names = ", ".join(d.alias for d in wp.get_devices())
+    raise DeviceError(f"device '{device}' is not available ({why}available: {names})") from cause
 
 
 def device_name(device) -> str:
