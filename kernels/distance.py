@@ -1028,16 +1028,17 @@ def edt_line_tile(
 # axis with no step whose cost grows with the distance found. Each line of the shared tile is cut into
 # PBA_BANDS bands of m <= PBA_DEPTH elements, one thread each: (1) the thread builds its band's lower
 # envelope (FH stack) in its own PBA_DEPTH slots of a shared tile; (2) neighbouring groups of bands merge their
-# envelopes pairwise in log2(32) = 5 rounds (the bridge of two lower hulls: dominated sites leave the left
+# envelopes pairwise in log2(PBA_BANDS) rounds (the bridge of two lower hulls: dominated sites leave the left
 # group's end and the right group's start, so each band keeps a contiguous range [lo, hi) of its stack);
 # (3) the survivors are compacted per line and each thread colours its band by walking the envelope from the
 # entry at its band start, found by binary search. Parabola ``f(p) + (q - p)^2`` <-> point (p, f(p) + p^2):
 # the envelope is the lower convex hull of those points.
-# Shared-memory banks: the band length m is odd (ceil(n / 32), plus 1 if even), so the 32 threads of a warp,
-# each at the same offset of its own band, hit distinct banks of the line tile; the stacks are stored
+# Shared-memory banks: the band length m is odd (ceil(n / PBA_BANDS), plus 1 if even), so the threads of a
+# line, each at the same offset of its own band, hit distinct banks of the line tile; the stacks are stored
 # slot-major (slot k of band g at k * PBA_LANES + g) so that they do too, whatever each stack's depth.
 
-PBA_BANDS = wp.constant(32)  # bands (threads) per line, a power of two (the constants below follow from it)
+# 16 bands: fastest of 8, 16 and 32 on an H100 (bench/results/h100_s16/pba_probe.json)
+PBA_BANDS = wp.constant(16)  # bands (threads) per line, a power of two (the constants below follow from it)
 PBA_DEPTH = wp.constant(TILE_LINE // PBA_BANDS + 1)  # longest band (odd m) on a TILE_LINE line: slots per band
 PBA_LANES = wp.constant(TILE_ROWS * PBA_BANDS)  # one thread per band of the block's lines
 PBA_SLOTS = wp.constant(PBA_LANES * PBA_DEPTH)  # stack slots; >= TILE_ELEMS (reused for the results)

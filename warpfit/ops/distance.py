@@ -27,12 +27,12 @@ band-start argmins by outward search in shared memory, handed between threads th
 FH with a global linked-list stack (``tiles``) or a direct monotone scan in shared memory (``tilescan``). In 2D
 the 1D pass hands over int16 distances instead of int32 squares. ``"pba"`` (the CUDA default, 2x faster than
 ``tiles`` on silhouettes): the 1D and middle passes of ``tiles``, then the last pass by parallel banding (Cao et
-al. 2010, phases 2-3) in shared memory, whose cost does not grow with the distances: 32 threads per line each
-build the lower envelope of their band (FH stack in shared memory), neighbouring bands merge envelopes pairwise in
-5 rounds (the bridge of two lower hulls), and each thread colours its band from the envelope entry at its start,
-found by binary search in the compacted envelope. Two untimed CUDA candidates (``COLUMN_WORDS``,
-``PBA_FROM_STACKS``, off by default): the first pass in one kernel (:func:`edt_column_words`) and a last step
-that colours from the merged band stacks into a float tile (:func:`edt_line_pba2`; with the kernel constant
+al. 2010, phases 2-3) in shared memory, whose cost does not grow with the distances: ``PBA_BANDS`` (16) threads per
+line each build the lower envelope of their band (FH stack in shared memory), neighbouring bands merge envelopes
+pairwise in log2(bands) rounds (the bridge of two lower hulls), and each thread colours its band from the envelope
+entry at its start, found by binary search in the compacted envelope; its 1D pass is one kernel
+(:func:`edt_column_words`, ``COLUMN_WORDS``). A slower option kept for measurement (``PBA_FROM_STACKS``, off): a
+last step that colours from the merged band stacks (:func:`edt_line_pba2`; with the kernel constant
 ``PBA_STRIDED``, element-strided straight to global memory). All methods give the same
 distances; ties between equidistant sites may pick different feature indices.
 """
@@ -58,16 +58,17 @@ METHODS = ("lines", "bands", "tiles", "tilescan", "pba")
 # with "tilescan"; on 20 % salt noise 0.322 ms with "pba", 0.299 with "tilescan" (its direct scan suits short
 # distances), 1.67 with "tiles". pba's row pass is 0.23 of its 0.29 ms; all exact against SciPy.
 CUDA_METHOD = "pba"
-# Two CUDA candidates, exact and tested on the CPU (all lanes of a block) but not yet timed on a GPU, so both are
-# off until a GPU run picks them (bench/gpu_profile_pba.sh times them against the session-3 kernels):
-# - PBA_FROM_STACKS: pba's last step colours from the merged band stacks and writes a float tile with one store
-#   (edt_line_pba2) instead of compacting the envelope and storing element by element (edt_line_pba, measured);
-#   the kernel constants PBA_BANDS and TILE_ROWS (the rest follow) and PBA_STRIDED pick its bands per line and
-#   whether it colours element-strided straight to global memory (no float tile); tests: test_pba_build_variants.
-# - COLUMN_WORDS: the tiles/pba first pass (lines <= 1024) as one kernel with the segment summaries in shared
-#   memory (edt_column_words) instead of chunk summaries in global memory + a fill kernel (measured).
+# Two CUDA options of pba, both exact and tested on the CPU (all lanes of a block); an H100 probe of 11 builds
+# (bench/results/h100_s16/pba_probe.json, session 16) picked the defaults:
+# - COLUMN_WORDS (on): the first pass (lines <= 1024) as one kernel with the segment summaries in shared memory
+#   (edt_column_words) instead of chunk summaries in global memory + a fill kernel: 0.054 ms against 0.077 on
+#   blobs, 0.047 against 0.152 on noise. With it and 16 bands per line (the kernel constant PBA_BANDS) the batch
+#   took 0.262 ms on blobs and 0.230 on noise, against 0.287 / 0.322 for the session-3 build on the same card.
+# - PBA_FROM_STACKS (off): pba's last step colours from the merged band stacks (edt_line_pba2; the constant
+#   PBA_STRIDED: element-strided straight to global memory) instead of compacting the envelope (edt_line_pba):
+#   slower in every build measured (0.32-0.56 ms on blobs); tests: test_pba_build_variants.
 PBA_FROM_STACKS = False
-COLUMN_WORDS = False
+COLUMN_WORDS = True
 
 
 def _is_warp_array(x) -> bool:
