@@ -87,6 +87,25 @@ def row(name: str, impl: str, median_ms: float, spread_ms: float, repeats: int, 
     return r
 
 
+def source_digest() -> str:
+    """First 12 hex digits of SHA-256 over the package and kernel sources (paths and bytes, sorted)."""
+    import hashlib
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    h = hashlib.sha256()
+    for sub in ("warpfit", "kernels"):
+        for dirpath, dirnames, files in sorted(os.walk(os.path.join(root, sub))):
+            # warpfit/kernels is a link to kernels/ in a bare copy (bench/gpu_env.sh): os.walk skips links
+            dirnames[:] = sorted(d for d in dirnames if d != "__pycache__")
+            for f in sorted(files):
+                if f.endswith(".py"):
+                    path = os.path.join(dirpath, f)
+                    h.update(os.path.relpath(path, root).encode())
+                    with open(path, "rb") as fh:
+                        h.update(fh.read())
+    return h.hexdigest()[:12]
+
+
 def metadata(device: str) -> dict:
     """Commit, versions and device name recorded with every JSON result."""
     meta = {"python": sys.version.split()[0], "platform": platform.platform(), "cpu_count": os.cpu_count(),
@@ -96,6 +115,8 @@ def metadata(device: str) -> dict:
                                         cwd=os.path.dirname(__file__), timeout=5).stdout.strip() or None
     except Exception:
         meta["commit"] = None
+    # what actually ran: a copy of the tree (the GPU machine's) can carry a stale or no git HEAD
+    meta["source_sha256"] = source_digest()
     try:
         import warp as wp
 

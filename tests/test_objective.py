@@ -325,5 +325,5 @@ def test_signed_distance_batch_equals_each_mask(device, rng):
     masks[2] = 1
     d = signed_distance(masks, device=device)
     assert d.shape == masks.shape and d.dtype == np.float32
-    for k in range(len(masks)):
-        np.testing.assert_allclose(d[k], signed_distance(masks[k], device="cpu"), atol=1e-5)
+    for k in range(len(masks)):  # each mask alone on the same device (a GPU build may have no CPU JIT)
+        np.testing.assert_allclose(d[k], signed_distance(masks[k], device=device), atol=1e-5)
