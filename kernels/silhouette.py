@@ -3,7 +3,8 @@
 The exact Eq. 5 cost of the paper is piecewise constant in the model parameters (binary rasterization), so the
 fit minimises a smooth contour form of it (``warpfit.objective`` has the definition). Per camera ``k``:
 
-* ``project_vertices``                    (differentiable)  vertices -> pixels ``uv[k * V + v]``
+* ``project_vertices``                    (differentiable)  vertices -> pixels ``uv[k * V + v]``; its
+                                                            hand-written adjoint ``project_vertices_adjoint_kernel``
 * ``classify_faces``                      (forward only)    front / back / invalid per face and camera
 * ``select_outline_edges``                (forward only)    mesh edges on the model's outer outline, compacted,
                                                             with the side the model's outside lies on
@@ -22,7 +23,7 @@ Forward-only kernels are marked ``enable_backward=False``; they are never record
 
 import warp as wp
 
-from warpfit.kernels.geometry import CameraArg, project_point
+from warpfit.kernels.geometry import CameraArg, project_point, world_to_camera
 
 ROBUST_L2 = wp.constant(0)
 ROBUST_HUBER = wp.constant(1)
@@ -94,6 +95,52 @@ def project_vertices(
     p = project_point(cameras[k], vertices[v])
     uv[tid] = wp.vec2(p[0], p[1])
     depth[tid] = p[2]
+
+
+@wp.kernel(enable_backward=False)
+def project_vertices_adjoint_kernel(
+    vertices: wp.array(dtype=wp.vec3),
+    cameras: wp.array(dtype=CameraArg),
+    adj_uv: wp.array(dtype=wp.vec2),
+    adj_depth: wp.array(dtype=float),
+    with_depth: int,
+    adj_vertices: wp.array(dtype=wp.vec3),
+):
+    """Hand-written adjoint of :func:`project_vertices`: ``adj_vertices[v] += sum_k J_kv^T (adj_uv[k * V + v],
+    adj_depth[k * V + v])`` (``adj_depth`` read only with ``with_depth``). One thread per vertex sums its
+    cameras in order: no atomics, so the same sum on every run (Warp's automatic adjoint adds K atomics per
+    vertex in whatever order the threads come). dim = V."""
+    v = wp.tid()
+    nv = vertices.shape[0]
+    x = vertices[v]
+    acc = wp.vec3(0.0)
+    for k in range(cameras.shape[0]):
+        cam = cameras[k]
+        i = k * nv + v
+        xc = world_to_camera(cam, x)
+        gc = wp.vec3(0.0)
+        if xc[2] > cam.near:  # as project_point: a point on or behind the near plane has constant (u, v)
+            inv_z = 1.0 / xc[2]
+            xn = xc[0] * inv_z
+            yn = xc[1] * inv_z
+            r2 = xn * xn + yn * yn
+            radial = 1.0 + r2 * (cam.k[0] + r2 * (cam.k[1] + r2 * cam.k[2]))
+            dradial = cam.k[0] + r2 * (2.0 * cam.k[1] + 3.0 * r2 * cam.k[2])  # d radial / d r2
+            # Jacobian of distort_normalized
+            dxd_dx = radial + 2.0 * xn * xn * dradial + 2.0 * cam.p[0] * yn + 6.0 * cam.p[1] * xn
+            dxd_dy = 2.0 * xn * yn * dradial + 2.0 * cam.p[0] * xn + 2.0 * cam.p[1] * yn
+            dyd_dx = 2.0 * xn * yn * dradial + 2.0 * cam.p[0] * xn + 2.0 * cam.p[1] * yn
+            dyd_dy = radial + 2.0 * yn * yn * dradial + 6.0 * cam.p[0] * yn + 2.0 * cam.p[1] * xn
+            g = adj_uv[i]
+            gxd = cam.f[0] * g[0]  # u = fx xd + skew yd + cx, v = fy yd + cy
+            gyd = cam.skew * g[0] + cam.f[1] * g[1]
+            gxn = gxd * dxd_dx + gyd * dyd_dx
+            gyn = gxd * dxd_dy + gyd * dyd_dy
+            gc = wp.vec3(gxn * inv_z, gyn * inv_z, -(gxn * xn + gyn * yn) * inv_z)
+        if with_depth != 0:
+            gc = gc + wp.vec3(0.0, 0.0, adj_depth[i])
+        acc = acc + wp.transpose(cam.R) * gc
+    adj_vertices[v] = adj_vertices[v] + acc
 
 
 @wp.kernel(enable_backward=False)

@@ -142,6 +142,62 @@ def test_project_and_classify_against_reference(device, rng):
     assert (facing[1] == 0).any() and (facing[0] != 0).all()
 
 
+@pytest.mark.parametrize("custom", [True, False])
+@pytest.mark.parametrize("with_depth", [False, True])
+def test_projection_adjoint_matches_float64_central_differences(device, rng, custom, with_depth, monkeypatch):
+    """project_vertices' backward (the hand-written adjoint, or Warp's automatic one) against float64 central
+    differences of the NumPy projection: radial + tangential distortion, skew, a vertex behind one camera; with
+    ``with_depth`` the camera depths carry a gradient too."""
+    import dataclasses
+
+    import warpfit.ops.silhouette as osil
+    from warpfit.cameras import camera_args
+
+    wp = _wp()
+    monkeypatch.setattr(osil, "CUSTOM_PROJECT_ADJOINT", custom)
+    V, _ = ref.ellipsoid_mesh(n_lat=5, n_lon=7)
+    cams = _ring(3, dist=[0.25, -0.05, 0.004, -0.006, 0.01])
+    K = cams[0].K.copy()
+    K[0, 1] = 2.5  # skew
+    cams[0] = dataclasses.replace(cams[0], K=K)
+    V = V.copy()
+    V[3] = cams[1].center + 0.5 * (cams[1].center - [0, 0, 1.0]) / np.linalg.norm(cams[1].center - [0, 0, 1.0])
+    w = rng.standard_normal((len(cams), len(V), 2))
+    wz = rng.standard_normal((len(cams), len(V))) if with_depth else np.zeros((len(cams), len(V)))
+    v = wp.array(V.astype(np.float32), dtype=wp.vec3, device=device, requires_grad=True)
+    ca = camera_args(cams, device)
+    depth = wp.zeros(len(cams) * len(V), dtype=float, device=device, requires_grad=with_depth)
+    tape = wp.Tape()
+    with tape:
+        uv, depth = osil.project_vertices(v, ca, depth=depth)
+    assert [callable(e) for e in tape.launches] == [custom]  # the hand-written backward, or the kernel's
+    grads = {uv: wp.array(w.reshape(-1, 2).astype(np.float32), dtype=wp.vec2, device=device)}
+    if with_depth:
+        grads[depth] = wp.array(wz.ravel().astype(np.float32), dtype=float, device=device)
+    tape.backward(grads=grads)
+    g = v.grad.numpy().astype(float)
+
+    def f(x):
+        total = 0.0
+        for k, c in enumerate(cams):
+            ruv, z = ref.project(c, x)
+            total += float((w[k] * ruv)[z > c.near].sum()) + float(wz[k] @ z)
+        return total
+
+    fd = ref.central_difference(f, V)
+    assert np.abs(fd[3]).sum() > 0 and np.abs(g[3]).sum() > 0  # seen by the other two cameras only
+    assert _grad_error(g, fd) < 1e-4, _grad_error(g, fd)
+    # negative controls: a gradient off by a factor 2, and one that drops the distortion's Jacobian
+    assert _grad_error(2 * g, fd) > 0.5
+    plain = [dataclasses.replace(c, dist=np.zeros(5)) for c in cams]
+
+    def f_plain(x):
+        return sum(float((w[k] * ref.project(c, x)[0])[ref.project(c, x)[1] > c.near].sum())
+                   + float(wz[k] @ ref.project(c, x)[1]) for k, c in enumerate(plain))
+
+    assert _grad_error(ref.central_difference(f_plain, V), fd) > 1e-2  # 100x the tolerance above
+
+
 def test_outline_selection_and_matching_against_reference(device):
     V, F, cams, obs, obj = _scene(device, n_cams=3)
     wp = _wp()

@@ -48,6 +48,12 @@ def _cameras(cameras):
     return cameras.shape[0]
 
 
+# project_vertices' backward: the hand-written adjoint (one thread per vertex, cameras summed in order: the same
+# gradient on every run, no atomics) or, False, Warp's automatic one (K atomic adds per vertex); the tests check
+# both against float64 central differences.
+CUSTOM_PROJECT_ADJOINT = True
+
+
 def project_vertices(vertices, cameras, *, uv=None, depth=None, record_tape=True):
     """Project every vertex into every camera (differentiable w.r.t. ``vertices``).
 
@@ -63,8 +69,20 @@ def project_vertices(vertices, cameras, *, uv=None, depth=None, record_tape=True
     dev = vertices.device
     uv = _out("uv", uv, wp.vec2, (n,), dev, requires_grad=vertices.requires_grad)
     depth = _out("depth", depth, wp.float32, (n,), dev)
+    tape = wp._src.context.runtime.tape if record_tape else None
+    custom = (CUSTOM_PROJECT_ADJOINT and tape is not None and vertices.requires_grad and uv.requires_grad
+              and not cameras.requires_grad)
     wp.launch(ks.project_vertices, dim=n, inputs=[vertices, cameras], outputs=[uv, depth], device=dev,
-              record_tape=record_tape)
+              record_tape=record_tape and not custom)
+    if custom:
+        with_depth = depth.requires_grad and depth.grad is not None
+
+        def backward():
+            wp.launch(ks.project_vertices_adjoint_kernel, dim=vertices.shape[0],
+                      inputs=[vertices, cameras, uv.grad, depth.grad if with_depth else depth, int(with_depth)],
+                      outputs=[vertices.grad], device=dev, record_tape=False)
+
+        tape.record_func(backward, [a for a in (uv, depth, vertices) if a.requires_grad])
     return uv, depth
 
 
