@@ -138,3 +138,73 @@ def test_cli_hull_writes_ply(device, tmp_path):
     m = trimesh.load(str(out / "000002" / "visual_hull.ply"))
     assert m.is_watertight and abs(m.volume - 4 / 3 * np.pi * 0.125) < 0.5 * 4 / 3 * np.pi * 0.125
     assert main(["hull", cap, "--out", str(out), "--frames", "5"]) == 2
+
+
+def _clean_masks_reference(masks, max_hole=0.005, min_blob=0.05):
+    """warpfit.stages.clean_masks written plainly: SciPy labels over the whole image."""
+    from scipy import ndimage
+
+    m = np.asarray(masks) != 0
+    out = np.zeros(m.shape, np.uint8)
+    for k in range(m.shape[0]):
+        fg = m[k]
+        area = int(fg.sum())
+        if area == 0:
+            continue
+        lab, n = ndimage.label(fg, structure=np.ones((3, 3), bool))
+        if n > 1:
+            sizes = np.bincount(lab.ravel())[1:]
+            fg = np.isin(lab, np.flatnonzero(sizes >= min_blob * sizes.max()) + 1)
+        bg, nb = ndimage.label(~fg)  # 4-connected
+        if nb > 1:
+            sizes = np.bincount(bg.ravel())
+            border = np.unique(np.concatenate([bg[0], bg[-1], bg[:, 0], bg[:, -1]]))
+            small = sizes <= max_hole * area
+            small[0] = False
+            small[border] = False
+            fg = fg | small[bg]
+        out[k] = fg
+    return out
+
+
+def test_clean_masks_fills_holes_and_drops_specks():
+    from warpfit.stages import clean_masks
+
+    m = np.zeros((5, 40, 50), np.uint8)
+    m[0, 5:35, 10:40] = 1
+    m[0, 20, 20] = 0  # a one-pixel hole: filled
+    m[0, 12:30, 25:32] = 0  # a gap as large as a limb's: kept
+    m[0, 37, 45] = 1  # a speck: dropped
+    m[1, 10:30, 10:30] = 1  # a square whose box edges are all person: its one background region is a hole
+    m[1, 20, 21] = 0
+    m[2] = 1  # full
+    m[2, 0, 7] = 0  # a notch on the image border is no hole
+    m[2, 20, 25] = 0
+    m[4, 0:6, 0:6] = 1  # touching the border, with a speck far off
+    m[4, 39, 49] = 1
+    got = clean_masks(m, max_hole=0.005, min_blob=0.05)
+    want = m.copy()
+    want[0, 20, 20] = 1
+    want[0, 37, 45] = 0
+    want[1, 20, 21] = 1
+    want[2, 20, 25] = 1
+    want[4, 39, 49] = 0
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(got, _clean_masks_reference(m))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_clean_masks_equals_the_whole_image_reference(seed):
+    # random blobs, holes and specks, some touching the image border, 8- vs 4-connectivity on diagonals
+    from scipy import ndimage
+
+    from warpfit.stages import clean_masks
+
+    rng = np.random.default_rng(seed)
+    m = ndimage.gaussian_filter(rng.random((4, 61, 47)), 2.0) > 0.5 + 0.02 * rng.standard_normal()
+    m |= rng.random(m.shape) < 0.004
+    m &= rng.random(m.shape) > 0.01
+    m[0] = False
+    for hole, blob in ((0.005, 0.05), (0.05, 0.3), (0.2, 0.01)):
+        np.testing.assert_array_equal(clean_masks(m, max_hole=hole, min_blob=blob),
+                                      _clean_masks_reference(m, hole, blob))

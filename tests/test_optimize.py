@@ -43,6 +43,16 @@ def _err_mm(a, b):
     return 1e3 * float(np.linalg.norm(a - b, axis=1).mean())
 
 
+def test_downsample_masks_counts_past_255():
+    # a 16 x 16 block holds 256 pixels: its count must not wrap (a full block is person, 128 of 256 is not)
+    m = np.zeros((1, 16, 32), np.uint8)
+    m[0, :, :16] = 1
+    m[0, :8, 16:] = 1
+    np.testing.assert_array_equal(downsample_masks(m, 16), [[[1, 0]]])
+    m[0, 8, 16] = 1
+    np.testing.assert_array_equal(downsample_masks(m, 16), [[[1, 1]]])
+
+
 @pytest.mark.parametrize("factor", [1, 2, 3, 4])
 def test_downsample_masks_block_average(factor, rng):
     m = (rng.random((2, 13, 10)) < 0.5).astype(np.uint8)

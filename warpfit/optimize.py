@@ -58,15 +58,26 @@ def downsample_masks(masks, factor: int) -> np.ndarray:
 
     masks: (K, H, W) 0/1 -> (K, ceil(H/f), ceil(W/f)) uint8 (the grid of ``Camera.scaled(factor)``; pixels
     beyond the image count as background)."""
-    m = (np.asarray(masks) != 0).astype(np.float32)
+    m = np.asarray(masks) != 0
     if factor == 1:
         return m.astype(np.uint8)
     K, H, W = m.shape
     h, w = -(-H // factor), -(-W // factor)
-    pad = np.zeros((K, h * factor, w * factor), np.float32)
-    pad[:, :H, :W] = m
-    avg = pad.reshape(K, h, factor, w, factor).mean(axis=(2, 4))
-    return (avg > 0.5).astype(np.uint8)
+    if (H, W) != (h * factor, w * factor):
+        pad = np.zeros((K, h * factor, w * factor), bool)
+        pad[:, :H, :W] = m
+        m = pad
+    # integer block counts, one axis at a time as ``factor`` strided adds (numpy's sum over a short axis is
+    # several times slower), then: average > 0.5 <=> 2 * count > factor^2
+    acc = np.uint8 if factor * factor <= 255 else np.uint32
+    m = m.view(np.uint8)
+    cols = m[:, :, 0::factor].astype(acc)
+    for i in range(1, factor):
+        cols += m[:, :, i::factor]
+    count = cols[:, 0::factor].copy()
+    for i in range(1, factor):
+        count += cols[:, i::factor]
+    return (count > (factor * factor) // 2).astype(np.uint8)
 
 
 @dataclass

@@ -28,30 +28,33 @@ def clean_masks(masks, *, max_hole: float = 0.005, min_blob: float = 0.05) -> np
     between an arm and the torso are far larger); foreground pieces smaller than ``min_blob`` x the largest
     piece are removed (a false-positive blob away from the person). 8-connected foreground.
     """
-    from scipy import ndimage
+    import cv2
 
     m = np.asarray(masks) != 0
     out = np.zeros(m.shape, np.uint8)
-    eight = np.ones((3, 3), bool)
     for k in range(m.shape[0]):
-        fg = m[k]
-        area = int(fg.sum())
-        if area == 0:
+        rows = np.flatnonzero(m[k].any(axis=1))
+        if not len(rows):
             continue
-        lab, n = ndimage.label(fg, structure=eight)
-        if n > 1:
-            sizes = np.bincount(lab.ravel())[1:]
-            keep = np.flatnonzero(sizes >= min_blob * sizes.max()) + 1
-            fg = np.isin(lab, keep)
-        bg, nb = ndimage.label(~fg)  # 4-connected background: a hole is a region not touching the border
-        if nb > 1:
-            sizes = np.bincount(bg.ravel())
-            border = np.unique(np.concatenate([bg[0], bg[-1], bg[:, 0], bg[:, -1]]))
-            small = sizes <= max_hole * area
+        cols = np.flatnonzero(m[k].any(axis=0))
+        # the person's bounding box holds every piece and every hole: the background outside it is one region
+        # with the image border, and a background pixel on the box's edge is 4-adjacent to it
+        y0, y1, x0, x1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+        fg = np.ascontiguousarray(m[k, y0:y1, x0:x1]).view(np.uint8)
+        area = int(fg.sum())
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=8)
+        if n > 2:  # label 0 is the background
+            sizes = stats[1:, cv2.CC_STAT_AREA]
+            keep = np.zeros(n, np.uint8)
+            keep[1:] = sizes >= min_blob * sizes.max()
+            fg = keep[lab]
+        nb, bg, bstats, _ = cv2.connectedComponentsWithStats(1 - fg, connectivity=4)
+        if nb > 1:  # label 0: the person; a hole is a background region not touching the box's edge
+            small = bstats[:, cv2.CC_STAT_AREA] <= max_hole * area
             small[0] = False
-            small[border] = False
-            fg = fg | small[bg]
-        out[k] = fg
+            small[np.concatenate([bg[0], bg[-1], bg[:, 0], bg[:, -1]])] = False
+            fg = fg | small[bg].astype(np.uint8)
+        out[k, y0:y1, x0:x1] = fg
     return out
 
 
