@@ -90,13 +90,17 @@ def signed_distance(mask, device=None) -> np.ndarray:
     m = np.asarray(mask) != 0
     batch = m[None] if m.ndim == 2 else m
     K, h, w = batch.shape
-    outside = distance_transform(batch, device=device) - 0.5  # +inf in an empty image
-    inside = distance_transform(batch, inside=True, device=device) - 0.5  # +inf in a full one
-    out = np.where(batch, -inside, outside).astype(np.float32)
+    # in place on the two float32 results (8 x 1004^2: 4 temporaries of 32 MB fewer than np.where + astype)
+    out = np.asarray(distance_transform(batch, device=device), dtype=np.float32)  # +inf in an empty image
+    inside = np.asarray(distance_transform(batch, inside=True, device=device), dtype=np.float32)  # +inf if full
+    out -= 0.5
+    np.subtract(0.5, inside, out=inside)
+    np.copyto(out, inside, where=batch)
+    count = np.count_nonzero(batch.reshape(K, -1), axis=1)
     for k in range(K):
-        if not batch[k].any():
+        if count[k] == 0:
             out[k] = float(h + w)
-        elif batch[k].all():
+        elif count[k] == h * w:
             yy, xx = np.mgrid[0:h, 0:w]
             out[k] = -(np.minimum(np.minimum(yy + 1, h - yy), np.minimum(xx + 1, w - xx)) - 0.5)
     return out[0] if m.ndim == 2 else out
