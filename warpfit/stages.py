@@ -70,27 +70,39 @@ def drop_unsupported_pieces(masks, cameras, hull_vertices, hull_faces, device=No
     view where no piece qualifies is left as it is. Returns (K, H, W) uint8 (``masks`` itself when nothing
     changes).
     """
+    import cv2
     from scipy import ndimage
 
     m = np.asarray(masks) != 0
-    eight = np.ones((3, 3), bool)
-    labelled = [ndimage.label(m[k], structure=eight) for k in range(m.shape[0])]
-    if hull_faces is None or not len(hull_faces) or all(n < 2 for _, n in labelled):
+    labelled = []  # per view: (labels of the person's bounding box, pieces, box), as in clean_masks
+    for k in range(m.shape[0]):
+        rows = np.flatnonzero(m[k].any(axis=1))
+        if not len(rows):
+            labelled.append((None, 0, None))
+            continue
+        cols = np.flatnonzero(m[k].any(axis=0))
+        box = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
+        n, lab = cv2.connectedComponents(np.ascontiguousarray(m[k][box]).view(np.uint8), connectivity=8)
+        labelled.append((lab, n - 1, box))  # label 0: the background
+    if hull_faces is None or not len(hull_faces) or all(n < 2 for _, n, _ in labelled):
         return masks
     from .ops import rasterize_masks
 
     hull = rasterize_masks(np.asarray(hull_vertices, np.float32), np.asarray(hull_faces, np.int32), cameras,
                            device=device)[:, : m.shape[1], : m.shape[2]] != 0
     out, changed = np.asarray(masks, np.uint8).copy(), False
-    for k, (lab, n) in enumerate(labelled):
+    for k, (lab, n, box) in enumerate(labelled):
         if n < 2:
             continue
-        grown = ndimage.binary_dilation(hull[k], structure=eight, iterations=int(grow_px))
+        grown = ndimage.binary_dilation(hull[k], structure=np.ones((3, 3), bool), iterations=int(grow_px))[box]
         sizes = np.bincount(lab.ravel(), minlength=n + 1)
         inside = np.bincount(lab.ravel(), weights=grown.ravel(), minlength=n + 1)
         keep = inside[1:] >= min_support * sizes[1:]
         if keep.any() and not keep.all():
-            out[k] = np.isin(lab, np.flatnonzero(keep) + 1)
+            piece = np.zeros(n + 1, np.uint8)
+            piece[1:] = keep
+            out[k] = 0
+            out[k][box] = piece[lab]
             changed = True
     return out if changed else masks
 
