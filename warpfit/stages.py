@@ -19,6 +19,14 @@ def jsonable_joints(joints: dict) -> dict:
     return {k: [float(x) for x in np.asarray(v, np.float64).reshape(3)] for k, v in joints.items()}
 
 
+def _foreground_box(mask: np.ndarray):
+    """(rows, cols) slices of the bounding box of a (H, W) bool mask's set pixels; None when it has none."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    if not len(rows):
+        return None
+    cols = np.flatnonzero(mask.any(axis=0))
+    return slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1)
+
 
 def clean_masks(masks, *, max_hole: float = 0.005, min_blob: float = 0.05) -> np.ndarray:
     """Segmentation clean-up before carving: holes and specks are what background subtraction adds.
@@ -33,14 +41,12 @@ def clean_masks(masks, *, max_hole: float = 0.005, min_blob: float = 0.05) -> np
     m = np.asarray(masks) != 0
     out = np.zeros(m.shape, np.uint8)
     for k in range(m.shape[0]):
-        rows = np.flatnonzero(m[k].any(axis=1))
-        if not len(rows):
-            continue
-        cols = np.flatnonzero(m[k].any(axis=0))
         # the person's bounding box holds every piece and every hole: the background outside it is one region
         # with the image border, and a background pixel on the box's edge is 4-adjacent to it
-        y0, y1, x0, x1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
-        fg = np.ascontiguousarray(m[k, y0:y1, x0:x1]).view(np.uint8)
+        box = _foreground_box(m[k])
+        if box is None:
+            continue
+        fg = np.ascontiguousarray(m[k][box]).view(np.uint8)
         area = int(fg.sum())
         n, lab, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=8)
         if n > 2:  # label 0 is the background
@@ -54,7 +60,7 @@ def clean_masks(masks, *, max_hole: float = 0.005, min_blob: float = 0.05) -> np
             small[0] = False
             small[np.concatenate([bg[0], bg[-1], bg[:, 0], bg[:, -1]])] = False
             fg = fg | small[bg].astype(np.uint8)
-        out[k, y0:y1, x0:x1] = fg
+        out[k][box] = fg
     return out
 
 
@@ -76,12 +82,10 @@ def drop_unsupported_pieces(masks, cameras, hull_vertices, hull_faces, device=No
     m = np.asarray(masks) != 0
     labelled = []  # per view: (labels of the person's bounding box, pieces, box), as in clean_masks
     for k in range(m.shape[0]):
-        rows = np.flatnonzero(m[k].any(axis=1))
-        if not len(rows):
+        box = _foreground_box(m[k])
+        if box is None:
             labelled.append((None, 0, None))
             continue
-        cols = np.flatnonzero(m[k].any(axis=0))
-        box = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
         n, lab = cv2.connectedComponents(np.ascontiguousarray(m[k][box]).view(np.uint8), connectivity=8)
         labelled.append((lab, n - 1, box))  # label 0: the background
     if hull_faces is None or not len(hull_faces) or all(n < 2 for _, n, _ in labelled):
