@@ -117,6 +117,10 @@ class _Skeleton:
         e = np.zeros(S)
         e[self.height_component] = 1.0
         self.dJ = np.asarray(model.rest_joints(self.base_shape + e), dtype=np.float64) - self.J0_base
+        # per tree level below the roots: the bones' rest offsets from their parents and the offsets' change per
+        # unit of the stature component (fk: offset = off0 + a * doff, no per-call J0 difference)
+        self.level_offsets = [(self.J0_base[js] - self.J0_base[ps], self.dJ[js] - self.dJ[ps])
+                              for js, ps in self.levels[1:]]
         self.fit_shape = fit_shape
         self.can_idx, self.can_w = (np.asarray(a) for a in model.canonical_regressor)
         self.canonical_names = list(model.canonical_names)
@@ -171,15 +175,16 @@ class _Skeleton:
         B, J = pose.shape[:2]
         trans = np.asarray(trans).reshape(B, 3)
         a = np.asarray(a, dtype=np.float64).reshape(B)
-        J0 = self.J0_base[None] + a[:, None, None] * self.dJ[None]  # (B, J, 3)
         R = _rodrigues(pose.reshape(-1, 3)).reshape(B, J, 3, 3)
         Rg = np.empty_like(R)
-        P = np.empty_like(J0)
+        P = np.empty((B, J, 3))
         roots = self.levels[0][0]
-        Rg[:, roots], P[:, roots] = R[:, roots], J0[:, roots] + trans[:, None]
-        for js, ps in self.levels[1:]:
-            Rg[:, js] = Rg[:, ps] @ R[:, js]
-            P[:, js] = P[:, ps] + np.einsum("bjik,bjk->bji", Rg[:, ps], J0[:, js] - J0[:, ps])
+        Rg[:, roots] = R[:, roots]
+        P[:, roots] = self.J0_base[roots] + a[:, None, None] * self.dJ[roots] + trans[:, None]
+        for (js, ps), (off0, doff) in zip(self.levels[1:], self.level_offsets):
+            G = Rg[:, ps]
+            Rg[:, js] = G @ R[:, js]
+            P[:, js] = P[:, ps] + (G @ (off0 + a[:, None, None] * doff)[..., None])[..., 0]
         can = np.einsum("ck,bcka->bca", self.can_w, P[:, self.can_idx])
         return (P, can) if batch else (P[0], can[0])
 
