@@ -8,8 +8,10 @@ Coordinates are voxel units in (x, y, z) order; x arrays are (21, 3) points in t
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -32,7 +34,7 @@ def label_costs(D: np.ndarray, heights: np.ndarray, branches: np.ndarray, templa
 
     D: (E, E) graph distances between extremities, voxels; heights: (E,) along up, voxels; branches: (E,)
     branch lengths, voxels (a long branch left unlabelled is a limb left unexplained); only: score just this
-    labelling. Returns a list of (cost, log_scale, (h, a1, a2, f1, f2)) sorted by cost.
+    labelling. Returns a :class:`RankedLabellings`: (cost, log_scale, (h, a1, a2, f1, f2)) sorted by cost.
     """
     T = np.array([[template.tree_distance(a, b) if a != b else 0.0 for b in TIP_LABELS] for a in TIP_LABELS])
     iu = np.triu_indices(5, 1)
@@ -40,17 +42,7 @@ def label_costs(D: np.ndarray, heights: np.ndarray, branches: np.ndarray, templa
     E = len(D)
     stature = template.height / vs
 
-    if only is not None:
-        labs = np.array([only], dtype=np.int64)
-    else:
-        labs = []
-        for h in range(E):
-            rest = [k for k in range(E) if k != h]
-            for a1, a2 in itertools.combinations(rest, 2):
-                rest2 = [k for k in rest if k not in (a1, a2)]
-                for f1, f2 in itertools.combinations(rest2, 2):
-                    labs.append((h, a1, a2, f1, f2))
-        labs = np.array(labs, dtype=np.int64).reshape(-1, 5)
+    labs = np.array([only], dtype=np.int64) if only is not None else _labellings(E)
     if len(labs) == 0:
         return []
     d = D[labs[:, iu[0]], labs[:, iu[1]]]  # (L, 10)
@@ -76,8 +68,52 @@ def label_costs(D: np.ndarray, heights: np.ndarray, branches: np.ndarray, templa
     sq = np.where(unused, branches[None] ** 2, 0.0).sum(1)
     cost += 7.0 * sq / (0.3 * stature * np.exp(ls)) ** 2
     order = np.argsort(cost, kind="stable")
-    # all of them (callers look further down the list); tolist() converts in one call per array
-    return [(c, s, tuple(lab)) for c, s, lab in zip(cost[order].tolist(), ls[order].tolist(), labs[order].tolist())]
+    # all of them, ranked (callers look further down the list), as tuples only where a caller looks
+    return RankedLabellings(cost[order], ls[order], labs[order])
+
+
+@functools.lru_cache(maxsize=32)
+def _labellings(E: int) -> np.ndarray:
+    """Every (head, hand, hand, foot, foot) of E extremities, hands and feet unordered: (L, 5) int64, read-only."""
+    labs = []
+    for h in range(E):
+        rest = [k for k in range(E) if k != h]
+        for a1, a2 in itertools.combinations(rest, 2):
+            rest2 = [k for k in rest if k not in (a1, a2)]
+            for f1, f2 in itertools.combinations(rest2, 2):
+                labs.append((h, a1, a2, f1, f2))
+    out = np.array(labs, dtype=np.int64).reshape(-1, 5)
+    out.setflags(write=False)
+    return out
+
+
+class RankedLabellings(Sequence):
+    """The result of :func:`label_costs`: a sequence of (cost, log_scale, (h, a1, a2, f1, f2)) sorted by cost,
+    made from the arrays on demand (up to ~30 000 labellings; callers read the first few and scan for one or
+    two more)."""
+
+    _CHUNK = 256
+
+    def __init__(self, cost: np.ndarray, log_scale: np.ndarray, labs: np.ndarray):
+        self._cost, self._ls, self._labs = cost, log_scale, labs
+
+    def __len__(self) -> int:
+        return len(self._cost)
+
+    def _items(self, lo: int, hi: int) -> list:
+        return [(c, s, tuple(lab)) for c, s, lab in zip(self._cost[lo:hi].tolist(), self._ls[lo:hi].tolist(),
+                                                       self._labs[lo:hi].tolist())]
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            lo, hi, step = i.indices(len(self))
+            return self._items(lo, hi)[::step] if step > 0 else [self[j] for j in range(lo, hi, step)]
+        j = range(len(self))[i]  # negative indices, IndexError
+        return self._items(j, j + 1)[0]
+
+    def __iter__(self):
+        for lo in range(0, len(self), self._CHUNK):
+            yield from self._items(lo, lo + self._CHUNK)
 
 
 def label_costs_no_hands(D: np.ndarray, heights: np.ndarray, branches: np.ndarray, template: Template,
