@@ -394,3 +394,36 @@ def test_figure_helper_is_posed():
     assert abs(L(a, "left_elbow", "left_wrist") - L(t, "left_elbow", "left_wrist")) < 1e-9
     assert np.allclose(rot((0, 0, 1), 90) @ [1, 0, 0], [0, 1, 0])
     assert set(POSES) >= {"apose", "tpose", "arms_down", "arm_raised", "elbows_bent", "walking", "crouch"}
+
+
+def test_label_costs_ranks_every_labelling_and_reads_like_a_list():
+    """label_costs over 9 extremities: every (head, hand pair, foot pair) once, costs ascending, each entry's
+    cost and scale as the 'only=' path scores that labelling alone; the ranked sequence indexes, slices and
+    iterates like the list it replaced."""
+    import math
+
+    from warpfit.embedding import _labellings, label_costs
+
+    rng = np.random.default_rng(3)
+    E = 9
+    P = rng.normal(0.0, 40.0, (E, 3))
+    D = np.linalg.norm(P[:, None] - P[None], axis=2) + 1.0
+    heights, branches = rng.uniform(0, 150, E), rng.uniform(0, 20, E)
+    t = default_template()
+    r = label_costs(D, heights, branches, t, 0.01, 160.0)
+    items = list(r)
+    assert len(r) == len(items) == E * math.comb(E - 1, 2) * math.comb(E - 3, 2)
+    labs = [lab for _, _, lab in items]
+    assert len(set((h, frozenset((a1, a2)), frozenset((f1, f2))) for h, a1, a2, f1, f2 in labs)) == len(labs)
+    costs = [c for c, _, _ in items]
+    assert costs == sorted(costs)
+    for i in (0, 17, -1):
+        c, s, lab = r[i]
+        assert (c, s, lab) == items[i]
+        alone = label_costs(D, heights, branches, t, 0.01, 160.0, only=lab)
+        assert len(alone) == 1 and alone[0][2] == lab
+        assert alone[0][0] == pytest.approx(c, rel=1e-12) and alone[0][1] == pytest.approx(s, rel=1e-12)
+    assert r[3:40] == items[3:40] and r[::-7] == items[::-7] and r[-5:] == items[-5:]
+    with pytest.raises(IndexError):
+        r[len(r)]
+    assert not _labellings(E).flags.writeable  # the cached table cannot be changed by a caller
