@@ -51,12 +51,12 @@ def main(argv=None) -> int:
     ap.add_argument("--band", type=int, default=32)
     ap.add_argument("--masks", type=int, default=2, help="masks of each kind (the bench uses 8)")
     a = ap.parse_args(argv)
+    lanes = 32  # a warp
     print(f"{'case':6s} {'lanes':18s} {'search/px':>10s} {'scan/px':>9s}")
     for name, masks in (("blob", body_masks(k=a.masks, size=a.size)), ("noise", noise_masks(k=a.masks, size=a.size))):
         tot = {"bands of one line": [0.0, 0.0], "adjacent lines": [0.0, 0.0]}
         for m in masks:
             search, per_band = steps(m, a.band)
-            lanes = 32
             # bands of one line in lock-step: the slowest band of the line, per search and per query index
             tot["bands of one line"][0] += search.max(1).sum() * lanes
             tot["bands of one line"][1] += per_band.max(1).sum() * lanes

@@ -59,6 +59,12 @@ def _init_without_driver_notice(wp) -> None:
                 sys.stderr.write("\n".join(kept) + "\n")
 
 
+def active_tape():
+    """The ``wp.Tape`` recording now, or None: a launcher with a hand-written adjoint records it on this tape
+    (``Tape.record_func``) instead of letting Warp record the forward kernel."""
+    return warp()._src.context.runtime.tape
+
+
 def resolve_device(device=None):
     """Turn ``None`` / ``"cpu"`` / ``"cuda"`` / ``"cuda:1"`` / a ``wp.context.Device`` into a Warp device.
 

@@ -9,7 +9,7 @@ hot loop never leaves the device). ``record_tape=False`` keeps forward-only sele
 from __future__ import annotations
 
 from ..errors import ShapeError
-from ..runtime import warp
+from ..runtime import active_tape, warp
 
 
 def _shape(a) -> str:
@@ -69,7 +69,7 @@ def project_vertices(vertices, cameras, *, uv=None, depth=None, record_tape=True
     dev = vertices.device
     uv = _out("uv", uv, wp.vec2, (n,), dev, requires_grad=vertices.requires_grad)
     depth = _out("depth", depth, wp.float32, (n,), dev)
-    tape = wp._src.context.runtime.tape if record_tape else None
+    tape = active_tape() if record_tape else None
     custom = (CUSTOM_PROJECT_ADJOINT and tape is not None and vertices.requires_grad and uv.requires_grad
               and not cameras.requires_grad)
     wp.launch(ks.project_vertices, dim=n, inputs=[vertices, cameras], outputs=[uv, depth], device=dev,

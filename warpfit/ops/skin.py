@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import InputError, ShapeError
-from ..runtime import resolve_device, warp
+from ..runtime import active_tape, resolve_device, warp
 
 
 # Hand-written adjoints for blend_shapes and skin (see kernels/skin.py: one atomic add per lane, not per vertex).
@@ -41,11 +41,6 @@ BODY_PATH = "fused"
 FUSED_MAX_SHAPE = 20  # = kernels.skin.SHAPE_SLOTS (not imported here: this module must not import Warp)
 ENTRY_PAD = 256  # skinning entries of each joint padded to a multiple of this (a block never spans 2 joints)
 ENTRY_BLOCK = 256  # threads per block of the fused backward's entry pass; must divide ENTRY_PAD
-
-
-def _active_tape():
-    wp = warp()
-    return wp._src.context.runtime.tape
 
 
 def _fmt(shape) -> str:
@@ -110,7 +105,7 @@ def blend_shapes(mean, components, shape, device=None):
     shape = _array("shape", shape, wp.float32, 2, dev, (None, components.shape[0]))
     out = wp.empty((shape.shape[0], mean.shape[0]), dtype=wp.vec3, device=dev,
                    requires_grad=_grad(mean, components, shape))
-    tape = _active_tape()
+    tape = active_tape()
     custom = CUSTOM_ADJOINTS and tape is not None and shape.requires_grad and not _grad(mean, components)
     wp.launch(k.blend_shapes_kernel, dim=out.shape, inputs=[mean, components, shape], outputs=[out], device=dev,
               record_tape=not custom)
@@ -221,7 +216,7 @@ def skin(rest, rest_joints, rotations, positions, skin_indices, skin_weights, de
     skin_indices, skin_weights, V = _skin_table(skin_indices, skin_weights, J, "rest", rest.shape[1], dev)
     out = wp.empty((B, V), dtype=wp.vec3, device=dev,
                    requires_grad=_grad(rest, rest_joints, rotations, positions, skin_weights))
-    tape = _active_tape()
+    tape = active_tape()
     custom = CUSTOM_ADJOINTS and tape is not None and out.requires_grad and not skin_weights.requires_grad
     wp.launch(k.skin_kernel, dim=(B, V), inputs=[rest, rest_joints, rotations, positions, skin_indices, skin_weights],
               outputs=[out], device=dev, record_tape=not custom)
@@ -363,7 +358,7 @@ def posed_body(shape, pose, translation, mean, components, joint_mean, joint_com
               inputs=[mean, components, shape, rest_joints, rotations, positions, skin_indices, skin_weights,
                       canonical_indices, canonical_weights],
               outputs=[verts, canonical], device=dev, record_tape=False)
-    tape = _active_tape()
+    tape = active_tape()
     if tape is None or not rg:
         return verts, positions, canonical
     if ENTRY_BLOCK < 1 or ENTRY_PAD % ENTRY_BLOCK:
