@@ -505,9 +505,9 @@ def edt_chunk_fill_bits(
 # on either side comes from the neighbours' summaries in shared memory, and every element is written once from
 # the words (next site by a bit scan). Cross-segment state never leaves the block.
 COL_LINES = wp.constant(32)  # lines per block
-COL_SEGS = wp.constant(8)  # segments (threads) per line
-COL_WORDS = wp.constant(4)  # 32-element site words per segment: lines <= COL_SEGS * COL_WORDS * 32 = 1024
-COL_LANES = wp.constant(256)  # COL_LINES * COL_SEGS (block_dim)
+COL_SEGS = wp.constant(16)  # segments (threads) per line (16: 0.234 ms a batch against 0.245 with 8, H200, s17)
+COL_WORDS = wp.constant(2)  # 32-element site words per segment: lines <= COL_SEGS * COL_WORDS * 32 = 1024
+COL_LANES = wp.constant(512)  # COL_LINES * COL_SEGS (block_dim)
 COL_SLOTS = wp.constant(1024)  # COL_LANES * COL_WORDS
 
 
@@ -830,6 +830,18 @@ def line_value(v: wp.int32):
 
 
 @wp.func
+def site_value(v: wp.int16):
+    """line_value of an element known to be a site (no EDT_INF test)."""
+    return int(v) * int(v)
+
+
+@wp.func
+def site_value(v: wp.int32):
+    """line_value of an element known to be a site."""
+    return int(v)
+
+
+@wp.func
 def argmin_update(fp: int, p: int, q: int, best: int, arg: int, ties_left: int):
     """Fold candidate site p (value fp, EDT_INF: none) for query q into (best, arg); ties go to the
     smaller position (``ties_left``: p is left of every position seen so far)."""
@@ -1136,7 +1148,8 @@ def edt_line_pba(
     line0 = blk * TILE_ROWS
     bd = wp.block_dim()
     f = wp.tile_load(sq_in, shape=TILE_ELEMS, offset=line0 * n, storage="shared")
-    stk = wp.tile_zeros(shape=PBA_SLOTS, dtype=wp.int16, storage="shared")  # site positions, per band
+    # band stacks, then the results; neither zero-filled: every element is written before it is read
+    stk = wp.tile_empty(shape=PBA_SLOTS, dtype=wp.int16, storage="shared")
     lo = wp.tile_zeros(shape=PBA_LANES, dtype=int, storage="shared")  # surviving range [lo, hi) of each stack
     hi = wp.tile_zeros(shape=PBA_LANES, dtype=int, storage="shared")
     cut_t = wp.tile_zeros(shape=PBA_LANES, dtype=int, storage="shared")  # per merged group: last kept left code
@@ -1154,8 +1167,10 @@ def edt_line_pba(
         t0 = r * n
         a = (g % PBA_BANDS) * m
         top = int(-1)
-        xt = int(0)  # the top entry's site and value, kept in registers
-        ft = int(0)
+        xt = int(0)  # the top two entries' sites and values, kept in registers: the first pop test of a
+        ft = int(0)  # step reads no shared memory, and a pop reads one entry
+        xl = int(0)
+        fl = int(0)
         for s in range(m):
             q = a + s
             push = False
@@ -1163,16 +1178,16 @@ def edt_line_pba(
                 fq = line_value(f[t0 + q])
                 if fq != EDT_INF:
                     push = True
-                    while top > 0:
-                        xl = int(stk[(top - 1) * PBA_LANES + g])
-                        fl = line_value(f[t0 + xl])
-                        if hull_hidden(xl, fl, xt, ft, q, fq):
-                            top -= 1
-                            xt = xl
-                            ft = fl
-                        else:
-                            break
+                    while top > 0 and hull_hidden(xl, fl, xt, ft, q, fq):
+                        top -= 1
+                        xt = xl
+                        ft = fl
+                        if top > 0:
+                            xl = int(stk[(top - 1) * PBA_LANES + g])
+                            fl = site_value(f[t0 + xl])
                     top += 1
+                    xl = xt
+                    fl = ft
                     xt = q
                     ft = fq
             wp.tile_scatter_masked(stk, wp.max(top, 0) * PBA_LANES + wp.min(g, PBA_LANES - 1), wp.int16(q), push)
@@ -1199,20 +1214,20 @@ def edt_line_pba(
                     pl = pba_prev(lo, hi, tl, g)
                     nr = pba_next(lo, hi, hr, ge)
                     xt = int(stk[pba_slot(tl)])
-                    ft = line_value(f[t0 + xt])
+                    ft = site_value(f[t0 + xt])
                     xh = int(stk[pba_slot(hr)])
-                    fh = line_value(f[t0 + xh])
+                    fh = site_value(f[t0 + xh])
                     # the neighbours pl / nr of the two ends, their sites and values cached while they stay
                     xp = int(0)
                     fp = int(0)
                     if pl >= 0:
                         xp = int(stk[pba_slot(pl)])
-                        fp = line_value(f[t0 + xp])
+                        fp = site_value(f[t0 + xp])
                     xn = int(0)
                     fn = int(0)
                     if nr >= 0:
                         xn = int(stk[pba_slot(nr)])
-                        fn = line_value(f[t0 + xn])
+                        fn = site_value(f[t0 + xn])
                     while True:
                         if pl >= 0 and hull_hidden(xp, fp, xt, ft, xh, fh):  # the left end is dominated: drop it
                             tl = pl
@@ -1221,7 +1236,7 @@ def edt_line_pba(
                             pl = pba_prev(lo, hi, tl, g)
                             if pl >= 0:
                                 xp = int(stk[pba_slot(pl)])
-                                fp = line_value(f[t0 + xp])
+                                fp = site_value(f[t0 + xp])
                             continue
                         if nr >= 0 and hull_hidden(xt, ft, xh, fh, xn, fn):  # the right start is dominated
                             hr = nr
@@ -1230,7 +1245,7 @@ def edt_line_pba(
                             nr = pba_next(lo, hi, hr, ge)
                             if nr >= 0:
                                 xn = int(stk[pba_slot(nr)])
-                                fn = line_value(f[t0 + xn])
+                                fn = site_value(f[t0 + xn])
                             continue
                         break
                     tc = tl
@@ -1259,7 +1274,7 @@ def edt_line_pba(
         half = gs
 
     # (3) compact each line's envelope: line r's sites at env[r * TILE_LINE + k], k < its total
-    env = wp.tile_zeros(shape=TILE_ELEMS, dtype=wp.int16, storage="shared")
+    env = wp.tile_empty(shape=TILE_ELEMS, dtype=wp.int16, storage="shared")
     pre_t = wp.tile_zeros(shape=PBA_LANES, dtype=int, storage="shared")  # survivors in the bands before g
     j0 = int(0)
     while j0 < PBA_LANES:
@@ -1301,45 +1316,66 @@ def edt_line_pba(
                 mid = (kl + kh) / 2
                 x0 = int(env[e0 + mid])
                 x1 = int(env[e0 + mid + 1])
-                if (line_value(f[t0 + x1]) - line_value(f[t0 + x0])) + (x1 - x0) * (x1 + x0) < 2 * a * (x1 - x0):
+                if (site_value(f[t0 + x1]) - site_value(f[t0 + x0])) + (x1 - x0) * (x1 + x0) < 2 * a * (x1 - x0):
                     kl = mid + 1
                 else:
                     kh = mid
             k = kl
         x0 = int(-1)
         f0 = int(0)
+        x1 = int(0)  # the next entry, and its test "entry k + 1 beats entry k at j" as num < j * den, in
+        f1 = int(0)  # registers: a step that does not advance reads no shared memory
+        num = int(1)
+        den = int(0)  # k is the last entry: never advance
         if ok and tot > 0:
             x0 = int(env[e0 + k])
-            f0 = line_value(f[t0 + x0])
+            f0 = site_value(f[t0 + x0])
+            if k < tot - 1:
+                x1 = int(env[e0 + k + 1])
+                f1 = site_value(f[t0 + x1])
+                num = (f1 - f0) + (x1 - x0) * (x1 + x0)
+                den = 2 * (x1 - x0)
         for s in range(m):
             j = a + s
             has = ok and j < n
-            if has and tot > 0:
-                while k < tot - 1:
-                    x1 = int(env[e0 + k + 1])
-                    f1 = line_value(f[t0 + x1])
-                    if (f1 - f0) + (x1 - x0) * (x1 + x0) < 2 * j * (x1 - x0):
-                        k += 1
-                        x0 = x1
-                        f0 = f1
-                    else:
-                        break
-            wp.tile_scatter_masked(stk, wp.min(t0 + j, TILE_ELEMS - 1), wp.int16(x0), has)
+            if has:
+                while num < j * den:
+                    k += 1
+                    x0 = x1
+                    f0 = f1
+                    num = 1
+                    den = 0
+                    if k < tot - 1:
+                        x1 = int(env[e0 + k + 1])
+                        f1 = site_value(f[t0 + x1])
+                        num = (f1 - f0) + (x1 - x0) * (x1 + x0)
+                        den = 2 * (x1 - x0)
+            # the nearest site as a tile index (-1: none), so the store below needs no line number
+            near = int(-1)
+            if x0 >= 0:
+                near = t0 + x0
+            wp.tile_scatter_masked(stk, wp.min(t0 + j, TILE_ELEMS - 1), wp.int16(near), has)
         j0 += bd
-    for r in range(wp.min(TILE_ROWS, nlines - line0)):
-        t0 = r * n
-        base = (line0 + r) * n
-        for j in range(lane, n, bd):
-            p = int(stk[t0 + j])
+    # coalesced stores of the block's lines as one flat range (tile index i = r * n + j)
+    base = line0 * n
+    count = wp.min(TILE_ROWS, nlines - line0) * n
+    if with_feat != 0:
+        for i in range(lane, count, bd):
+            p = int(stk[i])
+            val = float(wp.inf)
+            fi = int(-1)
+            if p >= 0:
+                val = wp.sqrt(float((i - p) * (i - p) + site_value(f[p])))
+                fi = feat_in[base + p]
+            dist_out[base + i] = val
+            feat_out[base + i] = fi
+    else:
+        for i in range(lane, count, bd):
+            p = int(stk[i])
             val = float(wp.inf)
             if p >= 0:
-                val = wp.sqrt(float((j - p) * (j - p) + line_value(f[t0 + p])))
-            dist_out[base + j] = val
-            if with_feat != 0:
-                if p >= 0:
-                    feat_out[base + j] = feat_in[base + p]
-                else:
-                    feat_out[base + j] = -1
+                val = wp.sqrt(float((i - p) * (i - p) + site_value(f[p])))
+            dist_out[base + i] = val
 
 
 @wp.func
@@ -1400,8 +1436,10 @@ def edt_line_pba2(
         t0 = r * n
         a = (g % PBA_BANDS) * m
         top = int(-1)
-        xt = int(0)  # the top entry's site and value, kept in registers
-        ft = int(0)
+        xt = int(0)  # the top two entries' sites and values, kept in registers: the first pop test of a
+        ft = int(0)  # step reads no shared memory, and a pop reads one entry
+        xl = int(0)
+        fl = int(0)
         for s in range(m):
             q = a + s
             push = False
@@ -1409,16 +1447,16 @@ def edt_line_pba2(
                 fq = line_value(f[t0 + q])
                 if fq != EDT_INF:
                     push = True
-                    while top > 0:
-                        xl = int(stk[(top - 1) * PBA_LANES + g])
-                        fl = line_value(f[t0 + xl])
-                        if hull_hidden(xl, fl, xt, ft, q, fq):
-                            top -= 1
-                            xt = xl
-                            ft = fl
-                        else:
-                            break
+                    while top > 0 and hull_hidden(xl, fl, xt, ft, q, fq):
+                        top -= 1
+                        xt = xl
+                        ft = fl
+                        if top > 0:
+                            xl = int(stk[(top - 1) * PBA_LANES + g])
+                            fl = site_value(f[t0 + xl])
                     top += 1
+                    xl = xt
+                    fl = ft
                     xt = q
                     ft = fq
             wp.tile_scatter_masked(stk, wp.max(top, 0) * PBA_LANES + wp.min(g, PBA_LANES - 1), wp.int16(q), push)

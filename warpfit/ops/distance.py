@@ -63,7 +63,9 @@ CUDA_METHOD = "pba"
 # - COLUMN_WORDS (on): the first pass (lines <= 1024) as one kernel with the segment summaries in shared memory
 #   (edt_column_words) instead of chunk summaries in global memory + a fill kernel: 0.054 ms against 0.077 on
 #   blobs, 0.047 against 0.152 on noise. With it and 16 bands per line (the kernel constant PBA_BANDS) the batch
-#   took 0.262 ms on blobs and 0.230 on noise, against 0.287 / 0.322 for the session-3 build on the same card.
+#   took 0.262 ms on blobs and 0.230 on noise, against 0.287 / 0.322 for the session-3 build on the same card;
+#   session 17 (16 segments a line in edt_column_words, leaner FH / colouring / store in edt_line_pba): 0.230 /
+#   0.202 ms against 0.262 / 0.229 on an H200 (bench/results/h200_s17/).
 # - PBA_FROM_STACKS (off): pba's last step colours from the merged band stacks (edt_line_pba2; the constant
 #   PBA_STRIDED: element-strided straight to global memory) instead of compacting the envelope (edt_line_pba):
 #   slower in every build measured (0.32-0.56 ms on blobs); tests: test_pba_build_variants.
