@@ -8,7 +8,8 @@
 #            thread, blas1 / omp1 / cv1 = only that one at one thread, tpc = BLAS
 #            at one thread through threadpoolctl at run time (its wheel in .whl/);
 #   profile: gpu_probe_fit.py --profile (cProfile of a fit on CUDA: where the host time goes), one run.
-# Session 17 (H100 host, 16 cores): pools 2.90 s, one_thread 2.28 s (IK 1.21 -> 0.91 s, refine 0.46 -> 0.36).
+# Session 17 (H200 host): pools 2.77, ..., one_thread 2.07, pools again 2.16 s: the first process on a fresh
+# machine is slow; put a pools run first and last (bench/RESULTS.md).
 # TESTS_S, FRAME_S, PROFILE_S: the limits (seconds). Compare the frame lines of host_frame.log.
 set -uo pipefail
 source "$(dirname "$0")/gpu_env.sh"
