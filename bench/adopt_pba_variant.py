@@ -1,6 +1,6 @@
 """Make the fastest exact variant of a pba probe run (``bench/gpu_probe_pba.py``'s JSON) the build default:
 rewrite its ``NAME = wp.constant(...)`` lines in ``kernels/distance.py`` and its plan switches
-(``plan._pba_stacks`` -> ``PBA_FROM_STACKS``, ``plan._column_words`` -> ``COLUMN_WORDS``) in
+(``plan._column_words`` -> ``COLUMN_WORDS``) in
 ``warpfit/ops/distance.py``, in place. Run on the GPU machine's copy after the probe, so the CUDA tests and
 ``python -m bench --only distance`` of the same call run the winner; run here with the JSON that came back to
 make the same edit in the repository.
@@ -28,7 +28,7 @@ from bench.gpu_probe_pba import rewrite_lines  # noqa: E402  (the probe's own co
 KERNELS = os.path.join(_ROOT, "kernels", "distance.py")
 HOST = os.path.join(_ROOT, "warpfit", "ops", "distance.py")
 # plan attribute -> the host module switch that sets it by default
-PLAN_SWITCHES = {"_pba_stacks": "PBA_FROM_STACKS", "_column_words": "COLUMN_WORDS"}
+PLAN_SWITCHES = {"_column_words": "COLUMN_WORDS"}
 
 
 def choose(rows: list[dict], label: str | None = None) -> dict:

@@ -5,7 +5,7 @@ A variant is ``LABEL=PATH[:NAME=VALUE,...]``: the file at PATH (relative to the 
 package's own kernels/distance.py) is loaded as its own Python module (so Warp builds it as its own module,
 with its own cache entry), each ``NAME = wp.constant(...)`` line named is rewritten to the value given, and the
 plan's kernel module is swapped for it; a name ``plan.ATTR`` sets that plan attribute instead (an int or bool,
-e.g. ``plan._pba_stacks=0``). Every variant is checked against SciPy on 2 of the 8 masks and timed as
+e.g. ``plan._column_words=0``). Every variant is checked against SciPy on 2 of the 8 masks and timed as
 CUDA-graph replays (median, IQR), with per-kernel GPU times, as in ``gpu_probe_distance.py``. ``--ncu`` runs
 each variant's plan a few times without timing, for ``ncu -k regex:edt_`` to profile warm launches. Writes
 ``$OUT/pba_probe.json``.

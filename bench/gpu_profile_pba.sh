@@ -6,18 +6,16 @@
 set -uo pipefail
 source "$(dirname "$0")/gpu_env.sh"
 quiet() { grep -v '^Module \|^Warp '; }
-# default: the session-3 kernels (s3) first (the same-machine baseline), then the candidates: the one-kernel
-# first pass (col, c), colouring from the band stacks (stk, s) or strided straight to global memory (t), 16 or 8
-# bands per line (b16, b8); the most promising first, as a time-limited run keeps only the rows it finished
-# (the other pba/tile constants follow from PBA_BANDS and TILE_ROWS in kernels/distance.py)
-B16=PBA_BANDS=16,TILE_ROWS=2
+# default: the package's kernels first (the same-machine baseline), then the candidates: 32 or 8 bands per line,
+# 1 or 4 lines a block, the first pass with 8 segments a line or without the one-kernel first pass; the most
+# promising first, as a time-limited run keeps only the rows it finished (the other pba/tile constants follow
+# from PBA_BANDS, TILE_ROWS and COL_SEGS in kernels/distance.py). Session 16's kernels, for a baseline of the
+# same call: copy them to .probe/ (git-excluded, carried) and add e.g. VARIANTS="s16=.probe/distance_s16.py ..."
+B32R1=PBA_BANDS=32,TILE_ROWS=1
+B16R4=PBA_BANDS=16,TILE_ROWS=4
 B8=PBA_BANDS=8,TILE_ROWS=4
-B4=PBA_BANDS=4,TILE_ROWS=8
-C=plan._column_words=1
-S=plan._pba_stacks=1
-T=PBA_STRIDED=1,plan._pba_stacks=1
-B32=PBA_BANDS=32,TILE_ROWS=2
-DEFAULT="s3=- b8t=-:$B8,$T,$C b16t=-:$B16,$T,$C col=-:$C s3t=-:$B32,$T,$C b4t=-:$B4,$T,$C b16s=-:$B16,$C,$S b8s=-:$B8,$C,$S colstk=-:$C,$S b16c=-:$B16,$C b8c=-:$B8,$C"
+COL8=COL_SEGS=8,COL_WORDS=4,COL_LANES=256
+DEFAULT="base=- b32r1=-:$B32R1 b16r4=-:$B16R4 col8=-:$COL8 nocol=-:plan._column_words=0 b8=-:$B8"
 args=(); for v in ${VARIANTS:-$DEFAULT}; do args+=(--variant "$v"); done
 [ "${PROBE:-1}" = 1 ] && timeout "${PROBE_S:-240}" python3 bench/gpu_probe_pba.py --device cuda:0 $([ "${INDICES:-1}" = 1 ] && echo --indices) "${args[@]}" 2>&1 | tee "$OUT/pba_probe.log" | quiet
 [ "${NCU:-1}" = 1 ] || exit 0

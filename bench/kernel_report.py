@@ -10,7 +10,7 @@ wheel unpacked anywhere), lists the loops (backward branches) of the kernels nam
 instruction counts and barriers. Counts are static (one pass over a loop body), not a profile.
 
     python bench/kernel_report.py --module distance --block-dim 64 \\
-        --overload edt_line_pba:sq_in=int16 --overload edt_line_pba2:sq_in=int16 --loops edt_line_pba
+        --overload edt_line_pba:sq_in=int16 --loops edt_line_pba
 """
 
 from __future__ import annotations

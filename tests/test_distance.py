@@ -397,11 +397,10 @@ def test_tiles_all_lanes(device, rng, method, candidates, monkeypatch):
     # The shared-memory pass splits each line between the threads of a block. On the CPU a block normally runs
     # one lane; wp.config.enable_cpu_blocks runs all 64 (fibers), so the cross-thread hand-off of the
     # band-start argmins (shared tile, cooperative scatter) is exercised here as on a GPU. ``candidates``:
-    # the same with the untimed CUDA candidates on (edt_column_words first pass, edt_line_pba2 last step).
+    # with the one-kernel first pass (edt_column_words) on or off.
     import warpfit.ops.distance as dist
 
     monkeypatch.setattr(dist, "COLUMN_WORDS", candidates)
-    monkeypatch.setattr(dist, "PBA_FROM_STACKS", candidates)
     wp = _wp()
     yy, xx = np.mgrid[:41, :45]
     ring = np.abs(np.hypot(yy - 20, xx - 22) - 15) < 0.6  # all sites near-equidistant: wide envelopes
@@ -441,11 +440,9 @@ def _pba_cases(rng, w):
 
 
 @pytest.mark.parametrize("w", [1, 2, 31, 32, 33, 65, 1023, 1024])
-@pytest.mark.parametrize("stacks", [True, False])
-def test_pba_all_lanes_edge_cases(device, rng, w, stacks):
-    # method="pba" on all 64 lanes of a block (see test_tiles_all_lanes): band lengths 1..32, bands past the
-    # line end, an odd number of lines (a half-empty last block), empty and full images, both directions;
-    # both last steps (colour from the band stacks: edt_line_pba2; from a compacted envelope: edt_line_pba)
+def test_pba_all_lanes_edge_cases(device, rng, w):
+    # method="pba" on all lanes of a block (see test_tiles_all_lanes): band lengths from 1 up, bands past the
+    # line end, an odd number of lines (a half-empty last block), empty and full images, both directions
     wp = _wp()
     m = _pba_cases(rng, w)[:7]  # 7 images x 5 lines = 35 lines: the last block holds one line
     old = wp.config.enable_cpu_blocks
@@ -453,7 +450,6 @@ def test_pba_all_lanes_edge_cases(device, rng, w, stacks):
     try:
         for inside in (False, True):
             plan = DistanceTransform(m.shape, inside=inside, return_indices=True, method="pba", device=device)
-            plan._pba_stacks = stacks
             assert plan._tile_last
             d, idx = plan.run(wp.array(m.astype(np.uint8), device=device))
             _close(d.numpy(), edt_ref(m, inside=inside))
@@ -467,15 +463,13 @@ def test_pba_all_lanes_edge_cases(device, rng, w, stacks):
 
 
 # build-time variants of the pba row pass (bench/gpu_profile_pba.sh times them on a GPU): 32, 16 or 8 bands per
-# line, colouring from the band stacks into a float tile (edt_line_pba2) or element-strided straight out
-# (every variant names all three independent constants, so it stays itself whatever the package defaults are)
-_B32 = dict(PBA_BANDS=32, TILE_ROWS=2)
-_B16 = dict(PBA_BANDS=16, TILE_ROWS=2)
-_B8 = dict(PBA_BANDS=8, TILE_ROWS=4)
-_TILE, _STRIDED = dict(PBA_STRIDED=0), dict(PBA_STRIDED=1)
-PBA_VARIANTS = {"b32": ({**_B32, **_TILE}, False), "b16": ({**_B16, **_TILE}, False),
-                "b8-stacks": ({**_B8, **_TILE}, True), "b8-strided": ({**_B8, **_STRIDED}, True),
-                "b16-strided": ({**_B16, **_STRIDED}, True), "b32-strided": ({**_B32, **_STRIDED}, True)}
+# line, 1, 2 or 4 lines a block (every variant names both constants, so it stays itself whatever the package
+# defaults are); the first pass's block shapes with them
+PBA_VARIANTS = {"b32": dict(PBA_BANDS=32, TILE_ROWS=2), "b32r1": dict(PBA_BANDS=32, TILE_ROWS=1),
+                "b16": dict(PBA_BANDS=16, TILE_ROWS=2), "b16r4": dict(PBA_BANDS=16, TILE_ROWS=4),
+                "b8": dict(PBA_BANDS=8, TILE_ROWS=4),
+                "b16-col8": dict(PBA_BANDS=16, TILE_ROWS=2, COL_SEGS=8, COL_WORDS=4, COL_LANES=256),
+                "b16-col16x16": dict(PBA_BANDS=16, TILE_ROWS=2, COL_LINES=16, COL_LANES=256, COL_SLOTS=512)}
 
 
 @pytest.mark.parametrize("variant", sorted(PBA_VARIANTS))
@@ -487,8 +481,7 @@ def test_pba_build_variants(device, rng, variant):
     from bench.gpu_probe_pba import _plan, load_variant
 
     wp = _wp()
-    consts, stacks = PBA_VARIANTS[variant]
-    mod = load_variant(variant, "-", {k: str(v) for k, v in consts.items()})
+    mod = load_variant(variant, "-", {k: str(v) for k, v in PBA_VARIANTS[variant].items()})
     old = wp.config.enable_cpu_blocks
     wp.config.enable_cpu_blocks = True
     try:
@@ -497,7 +490,6 @@ def test_pba_build_variants(device, rng, variant):
             for inside in (False, True):
                 plan = _plan(DistanceTransform, m.shape, True, device, mod)
                 plan.inside = inside
-                plan._pba_stacks = stacks
                 assert plan._tile_last
                 d, idx = plan.run(wp.array(m.astype(np.uint8), device=device))
                 _close(d.numpy(), edt_ref(m, inside=inside))
@@ -531,7 +523,7 @@ def test_adopt_pba_variant_picks_fastest_exact_and_rewrites(tmp_path):
 
     from bench import adopt_pba_variant as ad
 
-    b8t = {"PBA_BANDS": "8", "PBA_STRIDED": "1", "plan._pba_stacks": "1", "plan._column_words": "1"}
+    b8t = {"PBA_BANDS": "8", "TILE_ROWS": "4", "plan._column_words": "0"}
     rows = [
         {"case": "blob", "variant": "s3", "path": "-", "constants": {}, "indices": False, "graph_ms": 0.29, "exact": True},
         {"case": "blob", "variant": "fast_wrong", "path": "-", "constants": {"PBA_BANDS": "4"}, "indices": False,
@@ -553,11 +545,11 @@ def test_adopt_pba_variant_picks_fastest_exact_and_rewrites(tmp_path):
     shutil.copy(ad.KERNELS, kern)
     shutil.copy(ad.HOST, host)
     lines = ad.adopt(ad.choose(rows), kernels=str(kern), host_path=str(host))
-    assert len(lines) == 4
+    assert len(lines) == 3
     ks, hs = kern.read_text(), host.read_text()
     assert re.search(r"^PBA_BANDS = wp\.constant\(8\)  # bands", ks, re.M)
-    assert re.search(r"^PBA_STRIDED = wp\.constant\(1\)  #", ks, re.M)
-    assert re.search(r"^PBA_FROM_STACKS = True$", hs, re.M) and re.search(r"^COLUMN_WORDS = True$", hs, re.M)
+    assert re.search(r"^TILE_ROWS = wp\.constant\(4\)  # lines", ks, re.M)
+    assert re.search(r"^COLUMN_WORDS = False$", hs, re.M)
     assert ks.count("\n") == open(ad.KERNELS).read().count("\n")  # nothing else touched
     with pytest.raises(ValueError):
         ad.adopt({"constants": {"NO_SUCH_CONSTANT": "1"}}, kernels=str(kern), host_path=str(host))

@@ -31,10 +31,7 @@ al. 2010, phases 2-3) in shared memory, whose cost does not grow with the distan
 line each build the lower envelope of their band (FH stack in shared memory), neighbouring bands merge envelopes
 pairwise in log2(bands) rounds (the bridge of two lower hulls), and each thread colours its band from the envelope
 entry at its start, found by binary search in the compacted envelope; its 1D pass is one kernel
-(:func:`edt_column_words`, ``COLUMN_WORDS``). A slower option kept for measurement (``PBA_FROM_STACKS``, off): a
-last step that colours from the merged band stacks (:func:`edt_line_pba2`; with the kernel constant
-``PBA_STRIDED``, element-strided straight to global memory). All methods give the same
-distances; ties between equidistant sites may pick different feature indices.
+(:func:`edt_column_words`, ``COLUMN_WORDS``). All methods give the same distances; ties between equidistant sites may pick different feature indices.
 """
 
 from __future__ import annotations
@@ -58,18 +55,16 @@ METHODS = ("lines", "bands", "tiles", "tilescan", "pba")
 # with "tilescan"; on 20 % salt noise 0.322 ms with "pba", 0.299 with "tilescan" (its direct scan suits short
 # distances), 1.67 with "tiles". pba's row pass is 0.23 of its 0.29 ms; all exact against SciPy.
 CUDA_METHOD = "pba"
-# Two CUDA options of pba, both exact and tested on the CPU (all lanes of a block); an H100 probe of 11 builds
-# (bench/results/h100_s16/pba_probe.json, session 16) picked the defaults:
+# A CUDA option of pba, exact and tested on the CPU (all lanes of a block); an H100 probe of 11 builds
+# (bench/results/h100_s16/pba_probe.json, session 16) picked the default:
 # - COLUMN_WORDS (on): the first pass (lines <= 1024) as one kernel with the segment summaries in shared memory
 #   (edt_column_words) instead of chunk summaries in global memory + a fill kernel: 0.054 ms against 0.077 on
 #   blobs, 0.047 against 0.152 on noise. With it and 16 bands per line (the kernel constant PBA_BANDS) the batch
 #   took 0.262 ms on blobs and 0.230 on noise, against 0.287 / 0.322 for the session-3 build on the same card;
 #   session 17 (16 segments a line in edt_column_words, leaner FH / colouring / store in edt_line_pba): 0.230 /
 #   0.202 ms against 0.262 / 0.229 on an H200 (bench/results/h200_s17/).
-# - PBA_FROM_STACKS (off): pba's last step colours from the merged band stacks (edt_line_pba2; the constant
-#   PBA_STRIDED: element-strided straight to global memory) instead of compacting the envelope (edt_line_pba):
-#   slower in every build measured (0.32-0.56 ms on blobs); tests: test_pba_build_variants.
-PBA_FROM_STACKS = False
+# (A last step that coloured from the merged band stacks, edt_line_pba2, with an element-strided variant, was
+#   slower in every build measured, 0.32-0.56 ms on blobs in that probe; removed in session 17.)
 COLUMN_WORDS = True
 
 
@@ -197,9 +192,6 @@ class DistanceTransform:
         if self._tile_last:
             # about 31 bands per line: its 32 band-start searches fill one warp (a block holds TILE_ROWS lines)
             self._tile_band = max(4, -(-ls_last.length // 31))
-        self._pba_stacks = PBA_FROM_STACKS
-        if self._tile_last:  # the distances as (lines, length) rows, for the 2D tile store of edt_line_pba2
-            self._dist_lines = self._dist.reshape((self._passes[-1][1], ls_last.length))
         self._sq16 = None
         if self._tile_last and self.ndim == 2:
             # 2D: the 1D pass feeds the shared-memory pass directly, as int16 distances (half the traffic)
@@ -284,11 +276,7 @@ class DistanceTransform:
             if final and self._tile_last:
                 sq_in = self._sq16 if self._sq16 is not None else self._sq[src]
                 rows = int(k.TILE_ROWS)
-                if self.method == "pba" and self._pba_stacks:
-                    wp.launch_tiled(k.edt_line_pba2, dim=[-(-lines // rows)], block_dim=int(k.PBA_LANES), device=dev,
-                                    inputs=[sq_in, self._feat[src], ls.length, lines, wf, self._feat[dst],
-                                            self._dist_lines])
-                elif self.method == "pba":
+                if self.method == "pba":
                     wp.launch_tiled(k.edt_line_pba, dim=[-(-lines // rows)], block_dim=int(k.PBA_LANES), device=dev,
                                     inputs=[sq_in, self._feat[src], ls.length, lines, wf, self._feat[dst], self._dist])
                 else:
