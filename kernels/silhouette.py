@@ -129,7 +129,7 @@ def project_vertices_adjoint_kernel(
             # Jacobian of distort_normalized
             dxd_dx = radial + 2.0 * xn * xn * dradial + 2.0 * cam.p[0] * yn + 6.0 * cam.p[1] * xn
             dxd_dy = 2.0 * xn * yn * dradial + 2.0 * cam.p[0] * xn + 2.0 * cam.p[1] * yn
-            dyd_dx = 2.0 * xn * yn * dradial + 2.0 * cam.p[0] * xn + 2.0 * cam.p[1] * yn
+            dyd_dx = dxd_dy  # the radial and tangential terms are symmetric in (xn, yn) here
             dyd_dy = radial + 2.0 * yn * yn * dradial + 6.0 * cam.p[0] * yn + 2.0 * cam.p[1] * xn
             g = adj_uv[i]
             gxd = cam.f[0] * g[0]  # u = fx xd + skew yd + cx, v = fy yd + cy

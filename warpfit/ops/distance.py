@@ -31,7 +31,8 @@ al. 2010, phases 2-3) in shared memory, whose cost does not grow with the distan
 line each build the lower envelope of their band (FH stack in shared memory), neighbouring bands merge envelopes
 pairwise in log2(bands) rounds (the bridge of two lower hulls), and each thread colours its band from the envelope
 entry at its start, found by binary search in the compacted envelope; its 1D pass is one kernel
-(:func:`edt_column_words`, ``COLUMN_WORDS``). All methods give the same distances; ties between equidistant sites may pick different feature indices.
+(:func:`edt_column_words`, ``COLUMN_WORDS``). All methods give the same distances; ties between equidistant sites
+may pick different feature indices.
 """
 
 from __future__ import annotations
