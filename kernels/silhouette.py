@@ -6,19 +6,24 @@ fit minimises a smooth contour form of it (``warpfit.objective`` has the definit
 * ``project_vertices``                    (differentiable)  vertices -> pixels ``uv[k * V + v]``; its
                                                             hand-written adjoint ``project_vertices_adjoint_kernel``
 * ``classify_faces``                      (forward only)    front / back / invalid per face and camera
-* ``select_outline_edges``                (forward only)    mesh edges on the model's outer outline, compacted,
+* ``select_outline_edges``, ``compact_outline_edges`` (forward only) mesh edges on the model's outer outline
+                                                            (flags, exclusive scan, compaction in edge order),
                                                             with the side the model's outside lies on
 * ``count_outline_cells``, ``fill_outline_cells`` (forward only) bin outline edges into a grid (counting sort)
 * ``match_contour_points``                (forward only)    observed contour point -> nearest outline edge
                                                             (exact ring search over the grid)
-* ``accumulate_model_to_image``           (differentiable)  sum over outline samples of len * rho(D_obs(m)^2)
-* ``accumulate_image_to_model``           (differentiable)  sum over contour points of rho(dist(p, segment)^2)
+* ``model_to_image_values`` / ``_adjoint`` sum over outline samples of len * rho(D_obs(m)^2)
+* ``image_to_model_values`` / ``_adjoint`` sum over contour points of rho(dist(p, segment)^2)
 
-Sums go to float64 accumulators (atomics) so the value the optimiser sees does not depend on the order of
-thousands of float32 additions.
+Repeatable to the bit on a GPU: no floating-point atomics. Each outline edge and contour point writes its own
+float64 term, ``camera_sums_kernel`` adds them per camera in a fixed order (one block, a strided loop and a tile
+reduction), and the adjoints write per-edge / per-point gradients that ``scatter_edge_gradients_kernel`` adds
+into the vertices as 64-bit fixed point (integer addition does not depend on the order; the scale comes from the
+largest gradient of the camera, so nothing overflows and float32 precision is kept).
 
 Pixel centres at integer coordinates (FORMATS.md); image arrays are indexed ``[k, row (v), column (u)]``.
-Forward-only kernels are marked ``enable_backward=False``; they are never recorded on a tape.
+All kernels here are forward kernels with hand-written adjoints (``enable_backward=False``) except
+``project_vertices``, whose automatic adjoint the tests compare with the hand-written one.
 """
 
 import warp as wp
@@ -45,6 +50,20 @@ def robust_rho(d2: float, kind: int, scale: float):
 
 
 @wp.func
+def robust_rho_grad(d2: float, kind: int, scale: float):
+    """d rho / d d2 of :func:`robust_rho`."""
+    if kind == ROBUST_HUBER:
+        if d2 > scale * scale:
+            return scale / wp.sqrt(d2)
+        return 1.0
+    if kind == ROBUST_GEMAN_MCCLURE:
+        s2 = scale * scale
+        q = d2 + s2
+        return s2 * s2 / (q * q)
+    return 1.0
+
+
+@wp.func
 def sample_bilinear(img: wp.array3d(dtype=float), k: int, p: wp.vec2):
     """Bilinear sample of ``img[k]`` at pixel ``p = (u, v)`` (clamped to the border pixels)."""
     h = img.shape[1]
@@ -60,6 +79,32 @@ def sample_bilinear(img: wp.array3d(dtype=float), k: int, p: wp.vec2):
     top = img[k, y0, x0] * (1.0 - fx) + img[k, y0, x1] * fx
     bot = img[k, y1, x0] * (1.0 - fx) + img[k, y1, x1] * fx
     return top * (1.0 - fy) + bot * fy
+
+
+@wp.func
+def sample_bilinear_grad(img: wp.array3d(dtype=float), k: int, p: wp.vec2):
+    """d :func:`sample_bilinear` / d p (0 along an axis where ``p`` is clamped to the border)."""
+    h = img.shape[1]
+    w = img.shape[2]
+    u = wp.clamp(p[0], 0.0, float(w - 1))
+    v = wp.clamp(p[1], 0.0, float(h - 1))
+    x0 = wp.max(wp.min(int(wp.floor(u)), w - 2), 0)
+    y0 = wp.max(wp.min(int(wp.floor(v)), h - 2), 0)
+    x1 = wp.min(x0 + 1, w - 1)
+    y1 = wp.min(y0 + 1, h - 1)
+    fx = u - float(x0)
+    fy = v - float(y0)
+    i00 = img[k, y0, x0]
+    i01 = img[k, y0, x1]
+    i10 = img[k, y1, x0]
+    i11 = img[k, y1, x1]
+    gu = (1.0 - fy) * (i01 - i00) + fy * (i11 - i10)
+    gv = (i10 * (1.0 - fx) + i11 * fx) - (i00 * (1.0 - fx) + i01 * fx)
+    if p[0] < 0.0 or p[0] > float(w - 1):
+        gu = 0.0
+    if p[1] < 0.0 or p[1] > float(h - 1):
+        gv = 0.0
+    return wp.vec2(gu, gv)
 
 
 @wp.func
@@ -194,19 +239,19 @@ def select_outline_edges(
     model_mask: wp.array3d(dtype=wp.uint8),
     num_vertices: int,
     offset: float,
-    counts: wp.array(dtype=wp.int32),
-    outline: wp.array2d(dtype=wp.int32),
+    outline_flag: wp.array(dtype=wp.int32),
     edge_side: wp.array(dtype=wp.int8),
 ):
-    """Compact the outer-outline edges of each camera into ``outline[k, :counts[k]]``. dim = K * E.
+    """``outline_flag[k * E + e]`` = 1 when edge e is on the outer outline of camera k, else 0 (every entry
+    written). dim = K * E.
 
     An edge is on the outline when its two faces face opposite ways in camera k (or it is a mesh border edge
     with a visible face) and a point ``offset`` pixels beside its projected midpoint, along the 2D normal on
     either side, is background in the model mask (outline edges hidden inside the silhouette are dropped).
     ``edge_side[k * E + e]`` records which side is outside the model (+1: along ``perp(b - a)``, -1: against).
-    ``counts`` must be zeroed before the launch.
     """
     tid = wp.tid()
+    outline_flag[tid] = 0
     ne = edges.shape[0]
     nf = facing.shape[0] // model_mask.shape[0]
     k = tid // ne
@@ -234,9 +279,28 @@ def select_outline_edges(
             edge_side[tid] = wp.int8(1)
         else:
             edge_side[tid] = wp.int8(-1)
-        slot = wp.atomic_add(counts, k, 1)
-        if slot < outline.shape[1]:
-            outline[k, slot] = e
+        outline_flag[tid] = 1
+
+
+@wp.kernel(enable_backward=False)
+def compact_outline_edges(
+    outline_flag: wp.array(dtype=wp.int32),
+    flag_offsets: wp.array(dtype=wp.int32),
+    counts: wp.array(dtype=wp.int32),
+    outline: wp.array2d(dtype=wp.int32),
+):
+    """``outline[k, :counts[k]]``: the flagged edges of camera k in increasing id (``flag_offsets`` is the
+    exclusive scan of ``outline_flag`` over the flattened (K, E)), so the selection does not depend on thread
+    order; entries beyond the capacity are dropped (``counts`` still counts them). dim = K * E."""
+    tid = wp.tid()
+    ne = outline_flag.shape[0] // outline.shape[0]
+    k = tid // ne
+    e = tid - k * ne
+    slot = flag_offsets[tid] - flag_offsets[k * ne]
+    if outline_flag[tid] != 0 and slot < outline.shape[1]:
+        outline[k, slot] = e
+    if e == ne - 1:
+        counts[k] = slot + outline_flag[tid]
 
 
 @wp.func
@@ -374,8 +438,18 @@ def match_contour_points(
     match[k, i] = best_e
 
 
-@wp.kernel
-def accumulate_model_to_image(
+@wp.func
+def outline_sample(uv: wp.array(dtype=wp.vec2), edges: wp.array2d(dtype=wp.int32), base: int, e: int, s: int,
+                   samples: int):
+    """Sample s of ``samples`` (midpoint rule) along the projected edge e: its point and its parameter t."""
+    a = uv[base + edges[e, 0]]
+    b = uv[base + edges[e, 1]]
+    t = (float(s) + 0.5) / float(samples)
+    return a + t * (b - a), t
+
+
+@wp.kernel(enable_backward=False)
+def model_to_image_values(
     edges: wp.array2d(dtype=wp.int32),
     outline: wp.array2d(dtype=wp.int32),
     counts: wp.array(dtype=wp.int32),
@@ -387,40 +461,99 @@ def accumulate_model_to_image(
     robust: int,
     robust_scale: float,
     one_sided: int,
-    per_camera: wp.array(dtype=wp.float64),
-    total: wp.array(dtype=wp.float64),
+    slot_value: wp.array2d(dtype=wp.float64),
 ):
     """Model outline -> observed signed distance map (``one_sided``: only outline outside the observed
-    silhouette costs, as in Eq. 4, d(S_m, S) = sum over S_m of D(S)). Each outline edge is integrated with the midpoint rule
-    over ``samples`` points; one thread per point adds ``weights[k] * len / samples * rho(dist[k](m)^2)``.
-    dim = K * E_cap * samples."""
+    silhouette costs, as in Eq. 4, d(S_m, S) = sum over S_m of D(S)): each outline edge integrated with the
+    midpoint rule over ``samples`` points, ``slot_value[k, j] = sum_s weights[k] * len / samples *
+    rho(dist[k](m_s)^2)`` (samples off the image skipped). dim = K * cap."""
     tid = wp.tid()
     cap = outline.shape[1]
-    per_k = cap * samples
-    k = tid // per_k
-    r = tid - k * per_k
-    j = r // samples
-    s = r - j * samples
+    k = tid // cap
+    j = tid - k * cap
     if j >= wp.min(counts[k], cap):
         return
     e = outline[k, j]
-    a = uv[k * num_vertices + edges[e, 0]]
-    b = uv[k * num_vertices + edges[e, 1]]
-    ln = wp.length(b - a)
-    t = (float(s) + 0.5) / float(samples)
-    m = a + t * (b - a)
-    if not in_image(dist, m):
-        return  # Eq. 5 only counts pixels on the image
-    d = sample_bilinear(dist, k, m)
-    if one_sided != 0 and d <= 0.0:
+    base = k * num_vertices
+    ln = wp.length(uv[base + edges[e, 1]] - uv[base + edges[e, 0]])
+    acc = wp.float64(0.0)
+    for s in range(samples):
+        m, t = outline_sample(uv, edges, base, e, s, samples)
+        if in_image(dist, m):  # Eq. 5 only counts pixels on the image
+            d = sample_bilinear(dist, k, m)
+            if one_sided == 0 or d > 0.0:
+                acc += wp.float64(weights[k] * ln / float(samples) * robust_rho(d * d, robust, robust_scale))
+    slot_value[k, j] = acc
+
+
+@wp.kernel(enable_backward=False)
+def model_to_image_adjoint(
+    edges: wp.array2d(dtype=wp.int32),
+    outline: wp.array2d(dtype=wp.int32),
+    counts: wp.array(dtype=wp.int32),
+    uv: wp.array(dtype=wp.vec2),
+    dist: wp.array3d(dtype=float),
+    weights: wp.array(dtype=float),
+    num_vertices: int,
+    samples: int,
+    robust: int,
+    robust_scale: float,
+    one_sided: int,
+    adj_per_camera: wp.array(dtype=wp.float64),
+    adj_total: wp.array(dtype=wp.float64),
+    grad: wp.array(dtype=wp.vec4),
+    grad_edge: wp.array(dtype=wp.int32),
+    grad_max: wp.array(dtype=float),
+):
+    """Adjoint of :func:`model_to_image_values` per outline slot: ``grad[tid]`` = (d/d a, d/d b) of the slot's
+    term times its camera's output adjoint, a = uv of ``edges[e, 0]``, b of ``edges[e, 1]``; ``grad_edge[tid]``
+    = e (-1: nothing); the largest |component| goes into ``grad_max[k]`` (atomic max: exact). dim = K * cap."""
+    tid = wp.tid()
+    cap = outline.shape[1]
+    k = tid // cap
+    j = tid - k * cap
+    grad_edge[tid] = -1
+    if j >= wp.min(counts[k], cap):
         return
-    val = weights[k] * ln / float(samples) * robust_rho(d * d, robust, robust_scale)
-    wp.atomic_add(per_camera, k, wp.float64(val))
-    wp.atomic_add(total, 0, wp.float64(val))
+    e = outline[k, j]
+    base = k * num_vertices
+    ab = uv[base + edges[e, 1]] - uv[base + edges[e, 0]]
+    ln = wp.length(ab)
+    dln = wp.vec2(0.0, 0.0)  # d len / d b (= -d len / d a)
+    if ln > 0.0:
+        dln = ab / ln
+    adj = float(adj_total[0] + adj_per_camera[k]) * weights[k] / float(samples)
+    ga = wp.vec2(0.0, 0.0)
+    gb = wp.vec2(0.0, 0.0)
+    for s in range(samples):
+        m, t = outline_sample(uv, edges, base, e, s, samples)
+        if in_image(dist, m):
+            d = sample_bilinear(dist, k, m)
+            if one_sided == 0 or d > 0.0:
+                # val = adj * len * rho(d^2): d val = adj (rho d len + len rho' 2 d grad D . d m)
+                rho = robust_rho(d * d, robust, robust_scale)
+                gm = (ln * robust_rho_grad(d * d, robust, robust_scale) * 2.0 * d) * sample_bilinear_grad(dist, k, m)
+                ga = ga + adj * (-rho * dln + (1.0 - t) * gm)
+                gb = gb + adj * (rho * dln + t * gm)
+    grad[tid] = wp.vec4(ga[0], ga[1], gb[0], gb[1])
+    grad_edge[tid] = e
+    big = wp.max(wp.max(wp.abs(ga[0]), wp.abs(ga[1])), wp.max(wp.abs(gb[0]), wp.abs(gb[1])))
+    wp.atomic_max(grad_max, k, big)
 
 
-@wp.kernel
-def accumulate_image_to_model(
+@wp.func
+def image_to_model_counts(one_sided: int, side: float, a: wp.vec2, b: wp.vec2, p: wp.vec2):
+    """Does contour point p count against its matched edge a b? With ``one_sided`` only points on the edge's
+    outward side (Eq. 4's d(S, S_m) only counts observed pixels outside the model)."""
+    if one_sided != 0:
+        ab = b - a
+        if side * (ab[0] * (p[1] - a[1]) - ab[1] * (p[0] - a[0])) <= 0.0:
+            return False
+    return True
+
+
+@wp.kernel(enable_backward=False)
+def image_to_model_values(
     points: wp.array2d(dtype=wp.vec2),
     point_counts: wp.array(dtype=wp.int32),
     match: wp.array2d(dtype=wp.int32),
@@ -432,16 +565,58 @@ def accumulate_image_to_model(
     robust: int,
     robust_scale: float,
     one_sided: int,
-    per_camera: wp.array(dtype=wp.float64),
-    total: wp.array(dtype=wp.float64),
+    point_value: wp.array2d(dtype=wp.float64),
 ):
     """Observed contour -> model outline: per contour point (1 pixel of contour each),
-    ``weights[k] * rho(dist(p, matched segment)^2)``; with ``one_sided`` only points outside the model count
-    (Eq. 4's d(S, S_m) = sum over S of D(S_m)), judged by the matched edge's outward side. dim = K * P."""
+    ``point_value[k, i] = weights[k] * rho(dist(p, matched segment)^2)``, 0 for a point that does not count
+    (no match; with ``one_sided`` a point inside the model, judged by the matched edge's outward side).
+    dim = K * P."""
     tid = wp.tid()
     np_ = points.shape[1]
     k = tid // np_
     i = tid - k * np_
+    if i >= point_counts[k]:
+        return
+    point_value[k, i] = wp.float64(0.0)
+    e = match[k, i]
+    if e < 0:
+        return
+    base = k * num_vertices
+    a = uv[base + edges[e, 0]]
+    b = uv[base + edges[e, 1]]
+    p = points[k, i]
+    if image_to_model_counts(one_sided, float(edge_side[k * edges.shape[0] + e]), a, b, p):
+        d2 = point_segment_distance_sq(p, a, b)
+        point_value[k, i] = wp.float64(weights[k] * robust_rho(d2, robust, robust_scale))
+
+
+@wp.kernel(enable_backward=False)
+def image_to_model_adjoint(
+    points: wp.array2d(dtype=wp.vec2),
+    point_counts: wp.array(dtype=wp.int32),
+    match: wp.array2d(dtype=wp.int32),
+    edges: wp.array2d(dtype=wp.int32),
+    edge_side: wp.array(dtype=wp.int8),
+    uv: wp.array(dtype=wp.vec2),
+    weights: wp.array(dtype=float),
+    num_vertices: int,
+    robust: int,
+    robust_scale: float,
+    one_sided: int,
+    adj_per_camera: wp.array(dtype=wp.float64),
+    adj_total: wp.array(dtype=wp.float64),
+    grad: wp.array(dtype=wp.vec4),
+    grad_edge: wp.array(dtype=wp.int32),
+    grad_max: wp.array(dtype=float),
+):
+    """Adjoint of :func:`image_to_model_values` per contour point, laid out as :func:`model_to_image_adjoint`'s.
+    The nearest point of the segment is q = a + t (b - a) with t minimising |p - q|^2, so d|p - q|^2 / d t = 0
+    there (or t is clamped, constant): d/d a = -2 (p - q)(1 - t), d/d b = -2 (p - q) t. dim = K * P."""
+    tid = wp.tid()
+    np_ = points.shape[1]
+    k = tid // np_
+    i = tid - k * np_
+    grad_edge[tid] = -1
     if i >= point_counts[k]:
         return
     e = match[k, i]
@@ -451,12 +626,99 @@ def accumulate_image_to_model(
     a = uv[base + edges[e, 0]]
     b = uv[base + edges[e, 1]]
     p = points[k, i]
-    if one_sided != 0:
-        ab = b - a
-        side = float(edge_side[k * edges.shape[0] + e])
-        if side * (ab[0] * (p[1] - a[1]) - ab[1] * (p[0] - a[0])) <= 0.0:
-            return  # inside the model: d(S, S_m) only counts observed pixels outside it
-    d2 = point_segment_distance_sq(p, a, b)
-    val = weights[k] * robust_rho(d2, robust, robust_scale)
-    wp.atomic_add(per_camera, k, wp.float64(val))
-    wp.atomic_add(total, 0, wp.float64(val))
+    if not image_to_model_counts(one_sided, float(edge_side[k * edges.shape[0] + e]), a, b, p):
+        return
+    ab = b - a
+    l2 = wp.dot(ab, ab)
+    t = float(0.0)
+    if l2 > 1.0e-12:
+        t = wp.clamp(wp.dot(p - a, ab) / l2, 0.0, 1.0)
+    r = p - (a + t * ab)
+    c = float(adj_total[0] + adj_per_camera[k]) * weights[k] * robust_rho_grad(wp.dot(r, r), robust, robust_scale)
+    ga = (-2.0 * c * (1.0 - t)) * r
+    gb = (-2.0 * c * t) * r
+    grad[tid] = wp.vec4(ga[0], ga[1], gb[0], gb[1])
+    grad_edge[tid] = e
+    big = wp.max(wp.max(wp.abs(ga[0]), wp.abs(ga[1])), wp.max(wp.abs(gb[0]), wp.abs(gb[1])))
+    wp.atomic_max(grad_max, k, big)
+
+
+@wp.kernel(enable_backward=False)
+def camera_sums_kernel(
+    values: wp.array2d(dtype=wp.float64),
+    counts: wp.array(dtype=wp.int32),
+    per_camera: wp.array(dtype=wp.float64),
+    total: wp.array(dtype=wp.float64),
+):
+    """``per_camera[k] += sum(values[k, :counts[k]])``, ``total[0] +=`` their sum over k, every sum in a fixed
+    order: one block (launch_tiled, dim 1), each thread a strided partial, then a tile reduction per camera."""
+    _, lane = wp.tid()
+    bd = wp.block_dim()
+    grand = wp.tile_zeros(shape=1, dtype=wp.float64)
+    for k in range(values.shape[0]):
+        n = wp.min(counts[k], values.shape[1])
+        acc = wp.float64(0.0)
+        for q in range(lane, n, bd):
+            acc += values[k, q]
+        part = wp.tile_sum(wp.tile(acc))
+        wp.tile_atomic_add(per_camera, part, offset=k)  # the only add into this entry: exact, no race
+        grand = grand + part
+    wp.tile_atomic_add(total, grand, offset=0)
+
+
+@wp.func
+def fixed_point_scale(grad_max: float, bound: int):
+    """Scale that puts a gradient of the camera into 64-bit fixed point: ``bound`` additions of magnitude at
+    most ``grad_max`` stay below 2^62."""
+    if grad_max > 0.0:
+        return wp.float64(4.611686018427388e18) / (wp.float64(grad_max) * wp.float64(bound))
+    return wp.float64(1.0)
+
+
+@wp.kernel(enable_backward=False)
+def scatter_edge_gradients_kernel(
+    grad: wp.array(dtype=wp.vec4),
+    grad_edge: wp.array(dtype=wp.int32),
+    grad_max: wp.array(dtype=float),
+    edges: wp.array2d(dtype=wp.int32),
+    num_vertices: int,
+    acc: wp.array(dtype=wp.int64),
+):
+    """Add each entry's (d/d a, d/d b) to its edge's two vertices, ``acc[2 (k V + v) + c]``, as 64-bit fixed
+    point (integer atomics: the sum does not depend on the order). ``grad`` holds K equal runs, one per camera.
+    dim = len(grad)."""
+    tid = wp.tid()
+    e = grad_edge[tid]
+    if e < 0:
+        return
+    per_k = grad.shape[0] // grad_max.shape[0]
+    k = tid // per_k
+    sc = fixed_point_scale(grad_max[k], per_k)
+    g = grad[tid]
+    ia = 2 * (k * num_vertices + edges[e, 0])
+    ib = 2 * (k * num_vertices + edges[e, 1])
+    wp.atomic_add(acc, ia, wp.int64(wp.floor(wp.float64(g[0]) * sc + wp.float64(0.5))))
+    wp.atomic_add(acc, ia + 1, wp.int64(wp.floor(wp.float64(g[1]) * sc + wp.float64(0.5))))
+    wp.atomic_add(acc, ib, wp.int64(wp.floor(wp.float64(g[2]) * sc + wp.float64(0.5))))
+    wp.atomic_add(acc, ib + 1, wp.int64(wp.floor(wp.float64(g[3]) * sc + wp.float64(0.5))))
+
+
+@wp.kernel(enable_backward=False)
+def gather_vertex_gradients_kernel(
+    acc: wp.array(dtype=wp.int64),
+    grad_max: wp.array(dtype=float),
+    per_k: int,
+    adj_uv: wp.array(dtype=wp.vec2),
+):
+    """``adj_uv[k V + v] +=`` the fixed-point sums of :func:`scatter_edge_gradients_kernel` (same scale), and
+    clear them for the next backward. dim = K * V."""
+    tid = wp.tid()
+    nv = adj_uv.shape[0] // grad_max.shape[0]
+    k = tid // nv
+    x = acc[2 * tid]
+    y = acc[2 * tid + 1]
+    if x != wp.int64(0) or y != wp.int64(0):
+        sc = fixed_point_scale(grad_max[k], per_k)
+        adj_uv[tid] = adj_uv[tid] + wp.vec2(float(wp.float64(x) / sc), float(wp.float64(y) / sc))
+        acc[2 * tid] = wp.int64(0)
+        acc[2 * tid + 1] = wp.int64(0)

@@ -185,16 +185,18 @@ def skin_adjoint_joints_kernel(
     wp.atomic_add(adj_rest_joints, b, j, -(wp.transpose(rotations[b, j]) * a_pos))
 
 
-# --- fused path (warpfit.ops.skin.posed_body): 2 forward launches, 2 backward launches -----------------------
+# --- fused path (warpfit.ops.skin.posed_body): 2 forward launches, 4 backward launches -----------------------
 # The joints are linear in the shape coefficients, so they come from a pre-regressed mean and components
 # (J_j = joint_mean[j] + sum_s shape_s joint_components[s, j]) and need no pass over the vertices. Forward
 # kinematics runs one thread per (body, joint), each walking its own ancestor chain (depth <= 8 for the body
 # model) instead of one thread per body through the whole chain. The backward reduces per-(entry = vertex,
-# joint) adjoints in thread blocks (Warp tiles) before one atomic add per block, and the chain adjoint is in
-# closed form per joint (subtree sums), so neither backward kernel is serial.
+# joint) adjoints in thread blocks (Warp tiles) to one partial sum per block, sums each joint's blocks and then
+# each joint's subtree in a fixed order, and has the chain adjoint in closed form per joint (subtree sums). No
+# floating-point atomics: the gradient is the same on every run (a CUDA atomic add sums in arrival order).
 
-# per-joint backward accumulator: [0:9] sum w g x^T (x the vertex moved by the joint, row-major), [9:12] sum w g,
-# [12:32] shape-coefficient adjoint (only the root row's is used: every entry is in the root's subtree)
+# per-joint backward row: [0:9] sum w g x^T (x the vertex moved by the joint, row-major), [9:12] sum w g,
+# [12:32] shape-coefficient adjoint through the vertices (only the root's subtree sum is used: every entry is
+# in the root's subtree)
 vec32 = wp.types.vector(length=32, dtype=wp.float32)
 SHAPE_SLOTS = wp.constant(20)  # most shape coefficients the fused path handles (slots 12..31 of vec32)
 
@@ -260,7 +262,6 @@ def posed_joints_kernel(
     rest_joints: wp.array2d(dtype=wp.vec3),  # (B, J) out
     rotations: wp.array2d(dtype=wp.mat33),  # (B, J) out: global rotations
     positions: wp.array2d(dtype=wp.vec3),  # (B, J) out: posed joints, translation included
-    accum: wp.array(dtype=vec32),  # (B * J,) out: zeroed here for the backward's atomics
 ):
     # P_j - J_root - t = L_a0 ((J_a1 - J_a0) + L_a1 ((J_a2 - J_a1) + ...)) along root a0 .. j: evaluated
     # inside-out while walking up from j (Horner), no other thread's result needed
@@ -279,7 +280,6 @@ def posed_joints_kernel(
         p = parents[p]
     rotations[b, j] = m
     positions[b, j] = jc + translation[b] + x
-    accum[b * parents.shape[0] + j] = vec32()
 
 
 @wp.kernel(enable_backward=False)
@@ -328,12 +328,13 @@ def blend_skin_adjoint_kernel(
     has_adj_positions: int,
     adj_canonical: wp.array2d(dtype=wp.vec3),  # (B, C) (read when has_adj_canonical)
     has_adj_canonical: int,
-    accum: wp.array(dtype=vec32),  # (B * J,) accumulated into: subtree sums per joint
+    partials: wp.array(dtype=vec32),  # (B * E / block_dim,) out: one row per block of entries
 ):
     # One thread per entry: a skinning weight (w, vertex i, joint k) contributes g = w adj_out[i] at the point
     # x = Rg_k (v_i - J_k) + P_k; an outside adjoint of a posed joint (its own .grad, a canonical row's) has
-    # the same form with x = P_k. A block never straddles two joints (the padding), so its partial sum goes
-    # out with one atomic add per ancestor row instead of one per entry.
+    # the same form with x = P_k. A block never straddles two joints (the padding), so its sum (a fixed-order
+    # tile reduction) is one row of its joint; joint_entry_sums_kernel adds a joint's rows in order. On the CPU
+    # a block is one thread, and every entry has its own row.
     b, e = wp.tid()
     k = entry_joint[e]
     w = entry_weight[e]
@@ -371,11 +372,23 @@ def blend_skin_adjoint_kernel(
         c[10] = g[1]
         c[11] = g[2]
     total = wp.tile_sum(wp.tile(c, preserve_type=True))
-    nj = parents.shape[0]
-    a = k
-    while a >= 0:  # the block's joint and all its ancestors (uniform across the block)
-        wp.tile_atomic_add(accum, total, b * nj + a)
-        a = parents[a]
+    bd = wp.block_dim()
+    nblk = entry_joint.shape[0] / bd
+    wp.tile_store(partials, total, offset=b * nblk + e / bd)
+
+
+@wp.kernel(enable_backward=False)
+def joint_entry_sums_kernel(
+    partials: wp.array(dtype=vec32),  # (B * nblk,) from blend_skin_adjoint_kernel
+    joint_blocks: wp.array(dtype=wp.int32),  # (J + 1,) joint j's rows are [joint_blocks[j], joint_blocks[j + 1])
+    own: wp.array(dtype=vec32),  # (B * J,) out: each joint's own row (its entries only)
+):
+    b, j = wp.tid()
+    nblk = joint_blocks[joint_blocks.shape[0] - 1]
+    acc = vec32()
+    for q in range(joint_blocks[j], joint_blocks[j + 1]):
+        acc = acc + partials[b * nblk + q]
+    own[b * (joint_blocks.shape[0] - 1) + j] = acc
 
 
 @wp.func
@@ -409,11 +422,13 @@ def posed_joints_adjoint_kernel(
     joint_canonical_weights: wp.array(dtype=float),
     adj_canonical: wp.array2d(dtype=wp.vec3),  # (B, C) (read when has_adj_canonical)
     has_adj_canonical: int,
-    accum: wp.array(dtype=vec32),  # (B * J,) subtree sums from blend_skin_adjoint_kernel; zeroed again here
+    own: wp.array(dtype=vec32),  # (B * J,) each joint's own row, from joint_entry_sums_kernel
+    subtree_offsets: wp.array(dtype=wp.int32),  # (J + 1,) CSR: the joints of j's subtree (j included),
+    subtree_joints: wp.array(dtype=wp.int32),  # ascending
     want_shape: int,
     want_pose: int,
     want_translation: int,
-    adj_shape: wp.array2d(dtype=float),  # (B, S) accumulated into
+    shape_part: wp.array2d(dtype=float),  # (B * J, S) out: joint j's share of adj_shape (shape_adjoint_sums_kernel)
     adj_pose: wp.array2d(dtype=wp.vec3),  # (B, J) accumulated into
     adj_translation: wp.array(dtype=wp.vec3),  # (B,) accumulated into
 ):
@@ -423,8 +438,9 @@ def posed_joints_adjoint_kernel(
     #   adj J_j = (Rg_parent - Rg_j)^T psum_j + Rg_j^T pe_j,  adj translation = psum_root.
     b, j = wp.tid()
     nj = parents.shape[0]
-    row = accum[b * nj + j]
-    accum[b * nj + j] = vec32()  # each thread clears only its own row: a second backward starts from zero
+    row = vec32()
+    for q in range(subtree_offsets[j], subtree_offsets[j + 1]):  # in a fixed order: the same sum every run
+        row = row + own[b * nj + subtree_joints[q]]
     xs = wp.mat33(row[0], row[1], row[2], row[3], row[4], row[5], row[6], row[7], row[8])
     ps = wp.vec3(row[9], row[10], row[11])
     pe_j = external_joint_adjoint(adj_positions, has_adj_positions, joint_canonical_offsets, joint_canonical_rows,
@@ -444,6 +460,20 @@ def posed_joints_adjoint_kernel(
                 v = wp.dot(aj, joint_components[s, j])
                 if j == 0:
                     v += row[12 + s]
-                wp.atomic_add(adj_shape, b, s, v)
+                shape_part[b * nj + j, s] = v
     if want_translation != 0 and par < 0:
         adj_translation[b] = adj_translation[b] + ps
+
+
+@wp.kernel(enable_backward=False)
+def shape_adjoint_sums_kernel(
+    shape_part: wp.array2d(dtype=float),  # (B * J, S) from posed_joints_adjoint_kernel
+    adj_shape: wp.array2d(dtype=float),  # (B, S) accumulated into
+):
+    # the joints' shares summed in joint order (an atomic add per joint would sum in arrival order)
+    b, s = wp.tid()
+    nj = shape_part.shape[0] / adj_shape.shape[0]
+    acc = float(0.0)
+    for j in range(nj):
+        acc += shape_part[b * nj + j, s]
+    adj_shape[b, s] = adj_shape[b, s] + acc

@@ -213,6 +213,9 @@ def test_outline_selection_and_matching_against_reference(device):
         np.testing.assert_array_equal(sel["outline"][k], want)
         np.testing.assert_array_equal(sel["side"][k], side)
         assert len(want) > 10
+        # compacted in increasing edge id (a scan, not atomics): the same order on every run
+        raw = obj.outline.numpy()[k, : obj.counts.numpy()[k]]
+        np.testing.assert_array_equal(raw, want)
         # nearest edge: ties may pick either edge, so compare distances
         got = sel["match"][k]
         best = ref.match(sel["points"][k].astype(float), want, obj.edges_np, uv[k])
@@ -333,6 +336,19 @@ def test_vertex_gradient_matches_float64_central_differences(device, robust, dis
     assert _grad_error(g - 2 * fd_i2m, fd) > 0.1
     # frozen evaluation reproduces the value (the selection is what central differences hold fixed)
     assert obj.value(V, frozen=True) == pytest.approx(e, rel=1e-6)
+
+
+def test_value_and_gradient_repeat_to_the_bit(device):
+    """No floating-point atomics anywhere in the terms: two evaluations at the same vertices give the same bits
+    (on a GPU a float atomic add sums in arrival order, and the fit's optimiser then drifts apart)."""
+    V, F, cams, obs, obj = _scene(device, n_cams=3, robust="huber", robust_scale=1.0)
+    e1, g1 = obj.value_and_grad(V)
+    terms1 = obj.terms()
+    e2, g2 = obj.value_and_grad(V)
+    assert e1 == e2 and np.abs(g1).sum() > 0
+    np.testing.assert_array_equal(g2, g1)
+    for name, t in obj.terms().items():
+        np.testing.assert_array_equal(t, terms1[name])
 
 
 def test_gradient_through_the_body_model(device):

@@ -359,7 +359,7 @@ def test_fused_adjoints_match_central_differences(device, rng, batch):
     want = _fd_full(m, betas, pose, trans, cv, cj, cc, can)
     for name, g, w, g2 in zip(("shape", "pose", "translation"), got, want, again):
         assert _grad_ok(g, w), f"{name}: max err {np.abs(g - w).max():.3g} (scale {np.abs(w).max():.3g})"
-        np.testing.assert_allclose(g2, g, rtol=1e-5, atol=1e-6 * np.abs(g).max())
+        np.testing.assert_array_equal(g2, g)  # fixed-order sums, no float atomics: the same bits every run
     g_shape, g_pose, g_trans = got
     assert not _grad_ok(2.0 * g_shape, want[0])
     swapped = g_pose.copy()

@@ -215,6 +215,8 @@ class Objective:
         self.depth = wp.zeros(n, dtype=wp.float32, device=dev)
         self.facing = wp.zeros(K * len(f), dtype=wp.int8, device=dev)
         self.edge_side = wp.zeros(K * len(self.edges_np), dtype=wp.int8, device=dev)
+        self.outline_flags = wp.zeros(K * len(self.edges_np), dtype=wp.int32, device=dev)
+        self.outline_offsets = wp.zeros(K * len(self.edges_np), dtype=wp.int32, device=dev)
         self.counts = wp.zeros(K, dtype=wp.int32, device=dev)
         self.outline = wp.zeros((K, cap), dtype=wp.int32, device=dev)
         self.match = wp.zeros((K, P), dtype=wp.int32, device=dev)
@@ -224,6 +226,7 @@ class Objective:
         self._sel_uv = wp.zeros(n, dtype=wp.vec2, device=dev)
         self._sel_depth = wp.zeros(n, dtype=wp.float32, device=dev)
         self.grid = ops.OutlineGrid(K, H, W, cap, cell=grid_cell, device=dev)
+        self.buffers = ops.TermBuffers(K, self.num_vertices, cap, P, device=dev)
         self.raster = RasterPlan(self.cameras, f, self.num_vertices, device=dev)
         self._ops = ops
 
@@ -241,7 +244,8 @@ class Objective:
         model_mask = self.raster.run(vertices)
         ops.select_outline_edges(self.edges, self.edge_faces, self.facing, uv, model_mask,
                                  offset=self.outline_offset, counts=self.counts, outline=self.outline,
-                                 edge_side=self.edge_side)
+                                 edge_side=self.edge_side, flags=self.outline_flags,
+                                 flag_offsets=self.outline_offsets)
         ops.bin_outline_edges(self.edges, self.outline, self.counts, uv, self.grid)
         ops.match_contour_points(self.points, self.point_counts, self.edges, uv, self.grid, match=self.match)
 
@@ -273,10 +277,12 @@ class Objective:
         ops = self._ops
         ops.accumulate_model_to_image(self.edges, self.outline, self.counts, self.uv, self.dist, self.weights,
                                       samples=self.samples, robust=self.robust, robust_scale=self.robust_scale,
-                                      one_sided=self.one_sided, per_camera=self.per_camera_m2i, total=self.total)
+                                      one_sided=self.one_sided, per_camera=self.per_camera_m2i, total=self.total,
+                                      buffers=self.buffers)
         ops.accumulate_image_to_model(self.points, self.point_counts, self.match, self.edges, self.edge_side,
                                       self.uv, self.weights, robust=self.robust, robust_scale=self.robust_scale,
-                                      one_sided=self.one_sided, per_camera=self.per_camera_i2m, total=self.total)
+                                      one_sided=self.one_sided, per_camera=self.per_camera_i2m, total=self.total,
+                                      buffers=self.buffers)
 
     def grow_if_needed(self) -> bool:
         """After an evaluation: when a camera had more outline edges than the capacity (some were dropped),
@@ -289,6 +295,7 @@ class Objective:
         cap = min(len(self.edges_np), max(need + need // 4, 2 * cap))
         self.outline = wp.zeros((self.K, cap), dtype=wp.int32, device=self.device)
         self.grid = self._ops.OutlineGrid(self.K, self.H, self.W, cap, cell=self.grid.cell, device=self.device)
+        self.buffers = self._ops.TermBuffers(self.K, self.num_vertices, cap, self.points.shape[1], device=self.device)
         return True
 
     def zero_grad(self):

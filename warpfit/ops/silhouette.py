@@ -108,15 +108,16 @@ def classify_faces(faces, uv, depth, cameras, *, out=None):
 
 
 def select_outline_edges(edges, edge_faces, facing, uv, model_mask, *, offset=1.5, counts=None, outline=None,
-                         edge_side=None):
-    """Outer-outline edges per camera, compacted: ``outline[k, :counts[k]]`` are mesh edge ids.
+                         edge_side=None, flags=None, flag_offsets=None):
+    """Outer-outline edges per camera, compacted in increasing edge id: ``outline[k, :counts[k]]``.
 
     edges, edge_faces: wp.array2d (E, 2) int32 (``warpfit.objective.mesh_edges``; edge_faces[:, 1] = -1 on a
     mesh border); facing: (K*F,) int8 from :func:`classify_faces`; uv: (K*V,) vec2; model_mask: wp.array3d
     (K, H, W) uint8, the current model's silhouettes; offset: pixels beside the edge that must be background.
     outline: (K, cap) int32 (default cap = E); entries beyond cap are dropped (counts still counts them).
     edge_side: (K*E,) int8, written for outline edges: +1 when the model's outside is along perp(b - a)
-    (the 2D normal (-dy, dx)), -1 against. Returns (counts (K,) int32, outline, edge_side). Forward only.
+    (the 2D normal (-dy, dx)), -1 against. flags / flag_offsets: (K*E,) int32 work arrays (allocated when not
+    given). Returns (counts (K,) int32, outline, edge_side). Forward only; the same result on every run.
     """
     wp = warp()
     from ..kernels import silhouette as ks
@@ -130,12 +131,21 @@ def select_outline_edges(edges, edge_faces, facing, uv, model_mask, *, offset=1.
     if uv.shape[0] % k or facing.shape[0] % k:
         raise ShapeError(f"arguments 'uv' / 'facing' must hold K = {k} cameras but got {uv.shape[0]} / {facing.shape[0]}")
     dev = uv.device
-    counts = _out("counts", counts, wp.int32, (k,), dev, zero=True)
+    n = k * edges.shape[0]
+    counts = _out("counts", counts, wp.int32, (k,), dev)
     outline = _out("outline", outline, wp.int32, (k, outline.shape[1] if outline is not None else edges.shape[0]), dev)
-    edge_side = _out("edge_side", edge_side, wp.int8, (k * edges.shape[0],), dev)
-    wp.launch(ks.select_outline_edges, dim=k * edges.shape[0],
+    edge_side = _out("edge_side", edge_side, wp.int8, (n,), dev)
+    flags = _out("flags", flags, wp.int32, (n,), dev)
+    flag_offsets = _out("flag_offsets", flag_offsets, wp.int32, (n,), dev)
+    if n == 0:
+        counts.zero_()
+        return counts, outline, edge_side
+    wp.launch(ks.select_outline_edges, dim=n,
               inputs=[edges, edge_faces, facing, uv, model_mask, uv.shape[0] // k, float(offset)],
-              outputs=[counts, outline, edge_side], device=dev, record_tape=False)
+              outputs=[flags, edge_side], device=dev, record_tape=False)
+    wp.utils.array_scan(flags, flag_offsets, inclusive=False)
+    wp.launch(ks.compact_outline_edges, dim=n, inputs=[flags, flag_offsets], outputs=[counts, outline], device=dev,
+              record_tape=False)
     return counts, outline, edge_side
 
 
@@ -225,14 +235,85 @@ def _robust(robust):
     return ROBUST[robust]
 
 
+class TermBuffers:
+    """Work arrays of the two terms (:func:`accumulate_model_to_image`, :func:`accumulate_image_to_model`) for K
+    cameras of V vertices, ``cap`` outline slots and P contour points per camera: per-slot / per-point float64
+    terms and (d/d a, d/d b) gradients, the per-camera largest gradient and the fixed-point vertex sums. Made
+    once by the objective (so an evaluation allocates nothing, e.g. under a CUDA graph)."""
+
+    def __init__(self, K, V, cap, P, device=None):
+        wp = warp()
+        K, V, cap, P = int(K), int(V), int(cap), int(P)
+        self.shape = (K, V, cap, P)
+        self.slot_value = wp.zeros((K, cap), dtype=wp.float64, device=device)
+        self.point_value = wp.zeros((K, P), dtype=wp.float64, device=device)
+        self.slot_grad = wp.zeros(K * cap, dtype=wp.vec4, device=device)
+        self.slot_edge = wp.zeros(K * cap, dtype=wp.int32, device=device)
+        self.point_grad = wp.zeros(K * P, dtype=wp.vec4, device=device)
+        self.point_edge = wp.zeros(K * P, dtype=wp.int32, device=device)
+        self.grad_max = wp.zeros(K, dtype=wp.float32, device=device)
+        self.acc = wp.zeros(2 * K * V, dtype=wp.int64, device=device)  # cleared by every gather
+
+
+def _term_buffers(buffers, k, nv, cap, p, dev):
+    if buffers is None:
+        return TermBuffers(k, nv, cap or 1, p or 1, device=dev)
+    if not isinstance(buffers, TermBuffers):
+        raise ShapeError(f"argument 'buffers' expects a TermBuffers but got {type(buffers).__name__}")
+    K, V, bcap, bp = buffers.shape
+    if (K, V) != (k, nv) or (cap is not None and bcap != cap) or (p is not None and bp != p):
+        raise ShapeError(f"argument 'buffers' expects TermBuffers for K = {k}, V = {nv}"
+                         + (f", cap = {cap}" if cap is not None else "") + (f", P = {p}" if p is not None else "")
+                         + f" but got K = {K}, V = {V}, cap = {bcap}, P = {bp}")
+    return buffers
+
+
+def _sum_cameras(values, counts, per_camera, total, dev):
+    wp = warp()
+    from ..kernels import silhouette as ks
+
+    wp.launch_tiled(ks.camera_sums_kernel, dim=[1], inputs=[values, counts], outputs=[per_camera, total],
+                    block_dim=256, device=dev, record_tape=False)
+
+
+def _record_backward(uv, per_camera, total, adjoint, grad, grad_edge, buffers, edges, nv, per_k):
+    """Record on the active tape (if any, and ``uv`` wants a gradient) a backward that runs ``adjoint(adj_pc,
+    adj_total)`` (which fills ``grad``, ``grad_edge`` and ``buffers.grad_max``), then adds the result into
+    ``uv.grad`` through the fixed-point scatter and gather."""
+    wp = warp()
+    from ..kernels import silhouette as ks
+
+    tape = active_tape()
+    if tape is None or not uv.requires_grad:
+        return
+    dev = uv.device
+    k = per_camera.shape[0]
+    # outputs without a gradient contribute none (allocated now: the backward may run inside a CUDA graph)
+    zero_pc = wp.zeros(k, dtype=wp.float64, device=dev) if per_camera.grad is None else None
+    zero_t = wp.zeros(1, dtype=wp.float64, device=dev) if total.grad is None else None
+
+    def backward():
+        buffers.grad_max.zero_()
+        adjoint(per_camera.grad if zero_pc is None else zero_pc, total.grad if zero_t is None else zero_t)
+        wp.launch(ks.scatter_edge_gradients_kernel, dim=grad.shape[0],
+                  inputs=[grad, grad_edge, buffers.grad_max, edges, nv], outputs=[buffers.acc], device=dev,
+                  record_tape=False)
+        wp.launch(ks.gather_vertex_gradients_kernel, dim=k * nv, inputs=[buffers.acc, buffers.grad_max, per_k],
+                  outputs=[uv.grad], device=dev, record_tape=False)
+
+    tape.record_func(backward, [uv, per_camera, total])
+
+
 def accumulate_model_to_image(edges, outline, counts, uv, dist, weights, *, samples=2, robust="l2",
-                              robust_scale=1.0, one_sided=True, per_camera=None, total=None):
+                              robust_scale=1.0, one_sided=True, per_camera=None, total=None, buffers=None):
     """Add the model-to-image term: sum over outline samples m of ``weights[k] * len/samples * rho(dist[k](m)^2)``
     (``one_sided``: only samples outside the observed silhouette, dist > 0).
 
     dist: wp.array3d (K, H, W) float, the observed signed distance map (pixels); weights: (K,) float per-camera
-    normalisation; per_camera: (K,) float64, total: (1,) float64 (accumulated into; not zeroed here).
-    Differentiable w.r.t. ``uv``. Returns (per_camera, total).
+    normalisation; per_camera: (K,) float64, total: (1,) float64 (accumulated into; not zeroed here); buffers:
+    :class:`TermBuffers` (allocated when not given). Differentiable w.r.t. ``uv`` (a hand-written backward on
+    the active ``wp.Tape``). Every sum is in a fixed order: the same value and gradient on every run.
+    Returns (per_camera, total).
     """
     wp = warp()
     from ..kernels import silhouette as ks
@@ -248,24 +329,36 @@ def accumulate_model_to_image(edges, outline, counts, uv, dist, weights, *, samp
         raise ShapeError(f"argument 'samples' expects a positive integer but got {samples}")
     if dist.shape[1] < 2 or dist.shape[2] < 2:
         raise ShapeError(f"argument 'dist' expects images of at least 2 x 2 pixels but got {_shape(dist)}")
+    if uv.shape[0] % k:
+        raise ShapeError(f"argument 'uv' expects K*V = {k}*V entries but got {uv.shape[0]}")
     dev = uv.device
+    nv = uv.shape[0] // k
     per_camera = _out("per_camera", per_camera, wp.float64, (k,), dev, requires_grad=True)
     total = _out("total", total, wp.float64, (1,), dev, requires_grad=True)
-    wp.launch(ks.accumulate_model_to_image, dim=k * cap * int(samples),
-              inputs=[edges, outline, counts, uv, dist, weights, uv.shape[0] // k, int(samples), _robust(robust),
-                      float(robust_scale), int(bool(one_sided))],
-              outputs=[per_camera, total], device=dev)
+    b = _term_buffers(buffers, k, nv, cap, None, dev)
+    args = [edges, outline, counts, uv, dist, weights, nv, int(samples), _robust(robust), float(robust_scale),
+            int(bool(one_sided))]
+    wp.launch(ks.model_to_image_values, dim=k * cap, inputs=args, outputs=[b.slot_value], device=dev,
+              record_tape=False)
+    _sum_cameras(b.slot_value, counts, per_camera, total, dev)
+
+    def adjoint(adj_pc, adj_total):
+        wp.launch(ks.model_to_image_adjoint, dim=k * cap, inputs=args + [adj_pc, adj_total],
+                  outputs=[b.slot_grad, b.slot_edge, b.grad_max], device=dev, record_tape=False)
+
+    _record_backward(uv, per_camera, total, adjoint, b.slot_grad, b.slot_edge, b, edges, nv, cap)
     return per_camera, total
 
 
 def accumulate_image_to_model(points, point_counts, match, edges, edge_side, uv, weights, *, robust="l2",
-                              robust_scale=1.0, one_sided=True, per_camera=None, total=None):
+                              robust_scale=1.0, one_sided=True, per_camera=None, total=None, buffers=None):
     """Add the image-to-model term: sum over contour points of ``weights[k] * rho(dist(p, matched edge)^2)``
     (``one_sided``: only points outside the model, judged by the matched edge's ``edge_side``).
 
     points (K, P) vec2, point_counts (K,), match (K, P) from :func:`match_contour_points`; edge_side (K*E,)
-    int8 from :func:`select_outline_edges`. Differentiable w.r.t.
-    ``uv``. Returns (per_camera (K,) float64, total (1,) float64), accumulated into.
+    int8 from :func:`select_outline_edges`; buffers: :class:`TermBuffers`. Differentiable w.r.t. ``uv``, in a
+    fixed order as :func:`accumulate_model_to_image`. Returns (per_camera (K,) float64, total (1,) float64),
+    accumulated into.
     """
     wp = warp()
     from ..kernels import silhouette as ks
@@ -278,11 +371,22 @@ def accumulate_image_to_model(points, point_counts, match, edges, edge_side, uv,
     _check("uv", uv, wp.vec2, 1)
     _check("weights", weights, wp.float32, 1, (k,))
     _check("edge_side", edge_side, wp.int8, 1, (k * edges.shape[0],))
+    if uv.shape[0] % k:
+        raise ShapeError(f"argument 'uv' expects K*V = {k}*V entries but got {uv.shape[0]}")
     dev = uv.device
+    nv = uv.shape[0] // k
     per_camera = _out("per_camera", per_camera, wp.float64, (k,), dev, requires_grad=True)
     total = _out("total", total, wp.float64, (1,), dev, requires_grad=True)
-    wp.launch(ks.accumulate_image_to_model, dim=k * p,
-              inputs=[points, point_counts, match, edges, edge_side, uv, weights, uv.shape[0] // k,
-                      _robust(robust), float(robust_scale), int(bool(one_sided))],
-              outputs=[per_camera, total], device=dev)
+    b = _term_buffers(buffers, k, nv, None, p, dev)
+    args = [points, point_counts, match, edges, edge_side, uv, weights, nv, _robust(robust), float(robust_scale),
+            int(bool(one_sided))]
+    wp.launch(ks.image_to_model_values, dim=k * p, inputs=args, outputs=[b.point_value], device=dev,
+              record_tape=False)
+    _sum_cameras(b.point_value, point_counts, per_camera, total, dev)
+
+    def adjoint(adj_pc, adj_total):
+        wp.launch(ks.image_to_model_adjoint, dim=k * p, inputs=args + [adj_pc, adj_total],
+                  outputs=[b.point_grad, b.point_edge, b.grad_max], device=dev, record_tape=False)
+
+    _record_backward(uv, per_camera, total, adjoint, b.point_grad, b.point_edge, b, edges, nv, p)
     return per_camera, total

@@ -10,7 +10,7 @@ and returns the output. Batched over B bodies. Pipeline order:
     verts = skin(rest, joints, rot, pos, skin_indices, skin_weights)  # (B, V) vec3
     canonical = regress_points(pos, canonical_indices, canonical_weights)
 
-or all of it at once, 2 launches forward and 2 backward (``BODY_PATH = "fused"`` in ``BodyModel.forward_warp``):
+or all of it at once, 2 launches forward and 4 backward (``BODY_PATH = "fused"`` in ``BodyModel.forward_warp``):
 
     verts, pos, canonical = posed_body(shape, pose, translation, mean, components, *joint_regression(...), ...)
 """
@@ -32,7 +32,8 @@ LANES = 128  # threads sharing one (body, coefficient|joint) reduction
 #   "staged": blend_shapes -> regress_points -> forward_kinematics -> skin -> regress_points (5 forward
 #             launches; backward: 2 hand-written adjoint kernels + Warp's automatic ones for the other 3);
 #   "fused":  :func:`posed_body` (2 forward launches: per-joint forward kinematics, blend + skin + canonical;
-#             backward: 2 launches, block (tile) reductions, closed-form chain adjoint, no serial kernel).
+#             backward: 4 launches, block (tile) reductions, closed-form chain adjoint, no serial kernel, and
+#             no floating-point atomics, so its gradients repeat to the bit on a GPU too).
 # Both give the same values and gradients (tests/test_skin.py checks each against central differences).
 # "fused" is the default: on an H200 (bench/results/h200_s2/skin_probe.json) forward + backward as CUDA-graph
 # replays took 0.063 ms against 0.173 ms staged at batch 1 (forward 0.028 vs 0.036 ms). Models with more shape
@@ -293,7 +294,7 @@ def joint_regression(mean, components, joint_indices, joint_weights):
 
 def posed_body(shape, pose, translation, mean, components, joint_mean, joint_components, parents,
                skin_indices, skin_weights, canonical_indices=None, canonical_weights=None, device=None):
-    """The whole body model in 2 forward launches, with a hand-written backward of 2 launches (``wp.Tape``).
+    """The whole body model in 2 forward launches, with a hand-written backward of 4 launches (``wp.Tape``).
 
     shape: (B, S) float32 sigma (S <= 20); pose: (B, J) vec3 local axis-angle, radians; translation: (B,) vec3,
     metres; mean: (N, 3) / (N,) vec3 rest vertices of the mean body (the first V are skinned); components:
@@ -304,7 +305,8 @@ def posed_body(shape, pose, translation, mean, components, joint_mean, joint_com
     Returns (vertices (B, V) vec3, positions (B, J) vec3 posed joints, canonical (B, C) vec3), all metres,
     translation included; the same values as the staged launchers (blend_shapes ... skin, regress_points).
     Gradients reach ``shape``, ``pose``, ``translation`` (those with ``requires_grad``) from the ``.grad`` of
-    all three outputs.
+    all three outputs. The backward sums in a fixed order (no floating-point atomics): the same gradient on
+    every run.
     """
     wp = warp()
     from ..kernels import skin as k
@@ -341,7 +343,6 @@ def posed_body(shape, pose, translation, mean, components, joint_mean, joint_com
     rest_joints = wp.empty((B, J), dtype=wp.vec3, device=dev)
     rotations = wp.empty((B, J), dtype=wp.mat33, device=dev)
     positions = wp.empty((B, J), dtype=wp.vec3, device=dev)
-    accum = wp.empty(B * J, dtype=k.vec32, device=dev)
     verts = wp.empty((B, V), dtype=wp.vec3, device=dev)
     canonical = wp.empty((B, C), dtype=wp.vec3, device=dev)
     if rg:  # the three outputs' gradients are views of one zeroed buffer: one memset, not three
@@ -353,7 +354,7 @@ def posed_body(shape, pose, translation, mean, components, joint_mean, joint_com
         return verts, positions, canonical
     wp.launch(k.posed_joints_kernel, dim=(B, J),
               inputs=[shape, pose, translation, joint_mean, joint_components, parents],
-              outputs=[rest_joints, rotations, positions, accum], device=dev, record_tape=False)
+              outputs=[rest_joints, rotations, positions], device=dev, record_tape=False)
     wp.launch(k.blend_skin_kernel, dim=(B, max(V, C)),
               inputs=[mean, components, shape, rest_joints, rotations, positions, skin_indices, skin_weights,
                       canonical_indices, canonical_weights],
@@ -366,7 +367,13 @@ def posed_body(shape, pose, translation, mean, components, joint_mean, joint_com
                          "a block of the entry pass must not span two joints")
     ent_v, ent_j, ent_w = _entries_by_joint(skin_indices, skin_weights, canonical_indices, canonical_weights, J)
     jc_off, jc_rows, jc_w = _canonical_by_joint(canonical_indices, canonical_weights, J)
-    dummy_f = wp.empty((1, 1), dtype=wp.float32, device=dev)
+    block = ENTRY_BLOCK if dev.is_cuda else 1  # a CPU tile block is one thread
+    joint_blocks = _joint_blocks(ent_j, J, block)
+    sub_off, sub_joints = _subtrees(parents, J)
+    nblk = ent_v.shape[0] // block
+    partials = wp.empty(B * nblk, dtype=k.vec32, device=dev)
+    own = wp.empty(B * J, dtype=k.vec32, device=dev)
+    shape_part = wp.empty((B * J, S), dtype=wp.float32, device=dev)
     dummy_v = wp.empty((1, 1), dtype=wp.vec3, device=dev)
     dummy_t = wp.empty(1, dtype=wp.vec3, device=dev)
 
@@ -377,16 +384,20 @@ def posed_body(shape, pose, translation, mean, components, joint_mean, joint_com
         gc, has_gc = (canonical.grad, 1) if canonical.grad is not None and C else (dummy_v, 0)
         wp.launch(k.blend_skin_adjoint_kernel, dim=(B, ent_v.shape[0]),
                   inputs=[mean, components, shape, rest_joints, rotations, positions, parents, ent_v, ent_j,
-                          ent_w, gv, gp, has_gp, gc, has_gc], outputs=[accum], device=dev,
-                  block_dim=ENTRY_BLOCK, record_tape=False)
+                          ent_w, gv, gp, has_gp, gc, has_gc], outputs=[partials], device=dev,
+                  block_dim=block, record_tape=False)
+        wp.launch(k.joint_entry_sums_kernel, dim=(B, J), inputs=[partials, joint_blocks], outputs=[own],
+                  device=dev, record_tape=False)
         wp.launch(k.posed_joints_adjoint_kernel, dim=(B, J),
                   inputs=[pose, joint_components, parents, rotations, positions, gp, has_gp, jc_off, jc_rows,
-                          jc_w, gc, has_gc, accum,
+                          jc_w, gc, has_gc, own, sub_off, sub_joints,
                           int(shape.requires_grad), int(pose.requires_grad), int(translation.requires_grad)],
-                  outputs=[shape.grad if shape.requires_grad else dummy_f,
-                           pose.grad if pose.requires_grad else dummy_v,
+                  outputs=[shape_part, pose.grad if pose.requires_grad else dummy_v,
                            translation.grad if translation.requires_grad else dummy_t],
                   device=dev, record_tape=False)
+        if shape.requires_grad:
+            wp.launch(k.shape_adjoint_sums_kernel, dim=(B, S), inputs=[shape_part], outputs=[shape.grad],
+                      device=dev, record_tape=False)
 
     # Tape.zero clears the three output gradients through one alias of their shared buffer (one memset)
     owner = gbuf[:]
@@ -429,6 +440,44 @@ def _entries_by_joint(skin_indices, skin_weights, canonical_indices, canonical_w
            wp.array(np.concatenate(ej).astype(np.int32), dtype=wp.int32, device=dev),
            wp.array(np.concatenate(ew).astype(np.float32), dtype=wp.float32, device=dev))
     skin_weights._warpfit_entries = (key, (num_joints, ENTRY_PAD), out)
+    return out
+
+
+def _joint_blocks(entry_joint, num_joints, block):
+    """(J + 1,) int32 Warp array: joint j's entries fill blocks [out[j], out[j + 1]) of ``block`` entries (each
+    joint's run is a multiple of ``ENTRY_PAD``, so of ``block``). Cached on ``entry_joint``."""
+    wp = warp()
+    hit = getattr(entry_joint, "_warpfit_blocks", None)
+    if hit is not None and hit[0] == (num_joints, block):
+        return hit[1]
+    counts = np.bincount(entry_joint.numpy(), minlength=num_joints)
+    off = np.zeros(num_joints + 1, np.int32)
+    np.cumsum(counts // block, out=off[1:])
+    out = wp.array(off, dtype=wp.int32, device=entry_joint.device)
+    entry_joint._warpfit_blocks = ((num_joints, block), out)
+    return out
+
+
+def _subtrees(parents, num_joints):
+    """CSR of each joint's subtree, the joint itself included, ascending: (offsets (J + 1,), joints) int32
+    Warp arrays. Cached on ``parents``."""
+    wp = warp()
+    hit = getattr(parents, "_warpfit_subtrees", None)
+    if hit is not None and hit[0] == num_joints:
+        return hit[1]
+    par = parents.numpy().astype(np.int64)
+    members = [[] for _ in range(num_joints)]
+    for d in range(num_joints):  # d joins the subtree of itself and of every ancestor
+        a = d
+        while a >= 0:
+            members[a].append(d)
+            a = par[a]
+    off = np.zeros(num_joints + 1, np.int32)
+    np.cumsum([len(m) for m in members], out=off[1:])
+    flat = np.concatenate([np.asarray(m, np.int32) for m in members]) if num_joints else np.zeros(0, np.int32)
+    out = (wp.array(off, dtype=wp.int32, device=parents.device),
+           wp.array(flat.astype(np.int32), dtype=wp.int32, device=parents.device))
+    parents._warpfit_subtrees = (num_joints, out)
     return out
 
 
