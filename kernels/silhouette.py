@@ -12,18 +12,19 @@ fit minimises a smooth contour form of it (``warpfit.objective`` has the definit
 * ``count_outline_cells``, ``fill_outline_cells`` (forward only) bin outline edges into a grid (counting sort)
 * ``match_contour_points``                (forward only)    observed contour point -> nearest outline edge
                                                             (exact ring search over the grid)
-* ``model_to_image_values`` / ``_adjoint`` sum over outline samples of len * rho(D_obs(m)^2)
-* ``image_to_model_values`` / ``_adjoint`` sum over contour points of rho(dist(p, segment)^2)
+* ``model_to_image_terms``               (value and gradient) sum over outline samples of len * rho(D_obs(m)^2)
+* ``image_to_model_terms``               (value and gradient) sum over contour points of rho(dist(p, segment)^2)
 
 Repeatable to the bit on a GPU: no floating-point atomics. Each outline edge and contour point writes its own
-float64 term, ``camera_sums_kernel`` adds them per camera in a fixed order (one block, a strided loop and a tile
-reduction), and the adjoints write per-edge / per-point gradients that ``scatter_edge_gradients_kernel`` adds
-into the vertices as 64-bit fixed point (integer addition does not depend on the order; the scale comes from the
-largest gradient of the camera, so nothing overflows and float32 precision is kept).
+float64 term and its gradient w.r.t. its edge's two projected vertices; ``camera_sums_kernel`` adds the terms
+per camera in a fixed order (one block, a strided loop and a tile reduction), and the backward
+(``scatter_edge_gradients_kernel``, ``gather_vertex_gradients_kernel``) adds the gradients, times the output
+adjoint, into the vertices as 64-bit fixed point (integer addition does not depend on the order; the scale comes
+from the camera's largest gradient, so nothing overflows and float32 precision is kept).
 
 Pixel centres at integer coordinates (FORMATS.md); image arrays are indexed ``[k, row (v), column (u)]``.
-All kernels here are forward kernels with hand-written adjoints (``enable_backward=False``) except
-``project_vertices``, whose automatic adjoint the tests compare with the hand-written one.
+Every kernel is ``enable_backward=False`` (the gradients are hand-written) except ``project_vertices``, whose
+automatic adjoint the tests compare with the hand-written one.
 """
 
 import warp as wp
@@ -64,8 +65,9 @@ def robust_rho_grad(d2: float, kind: int, scale: float):
 
 
 @wp.func
-def sample_bilinear(img: wp.array3d(dtype=float), k: int, p: wp.vec2):
-    """Bilinear sample of ``img[k]`` at pixel ``p = (u, v)`` (clamped to the border pixels)."""
+def bilinear_cell(img: wp.array3d(dtype=float), k: int, p: wp.vec2):
+    """The four pixels of ``img[k]`` around ``p = (u, v)`` (clamped to the border pixels), row-major, and the
+    fractions (fx, fy) of ``p`` inside their cell."""
     h = img.shape[1]
     w = img.shape[2]
     u = wp.clamp(p[0], 0.0, float(w - 1))
@@ -74,35 +76,28 @@ def sample_bilinear(img: wp.array3d(dtype=float), k: int, p: wp.vec2):
     y0 = wp.max(wp.min(int(wp.floor(v)), h - 2), 0)
     x1 = wp.min(x0 + 1, w - 1)
     y1 = wp.min(y0 + 1, h - 1)
-    fx = u - float(x0)
-    fy = v - float(y0)
-    top = img[k, y0, x0] * (1.0 - fx) + img[k, y0, x1] * fx
-    bot = img[k, y1, x0] * (1.0 - fx) + img[k, y1, x1] * fx
-    return top * (1.0 - fy) + bot * fy
+    c = wp.vec4(img[k, y0, x0], img[k, y0, x1], img[k, y1, x0], img[k, y1, x1])
+    return c, wp.vec2(u - float(x0), v - float(y0))
+
+
+@wp.func
+def sample_bilinear(img: wp.array3d(dtype=float), k: int, p: wp.vec2):
+    """Bilinear sample of ``img[k]`` at pixel ``p = (u, v)`` (clamped to the border pixels)."""
+    c, f = bilinear_cell(img, k, p)
+    top = c[0] * (1.0 - f[0]) + c[1] * f[0]
+    bot = c[2] * (1.0 - f[0]) + c[3] * f[0]
+    return top * (1.0 - f[1]) + bot * f[1]
 
 
 @wp.func
 def sample_bilinear_grad(img: wp.array3d(dtype=float), k: int, p: wp.vec2):
     """d :func:`sample_bilinear` / d p (0 along an axis where ``p`` is clamped to the border)."""
-    h = img.shape[1]
-    w = img.shape[2]
-    u = wp.clamp(p[0], 0.0, float(w - 1))
-    v = wp.clamp(p[1], 0.0, float(h - 1))
-    x0 = wp.max(wp.min(int(wp.floor(u)), w - 2), 0)
-    y0 = wp.max(wp.min(int(wp.floor(v)), h - 2), 0)
-    x1 = wp.min(x0 + 1, w - 1)
-    y1 = wp.min(y0 + 1, h - 1)
-    fx = u - float(x0)
-    fy = v - float(y0)
-    i00 = img[k, y0, x0]
-    i01 = img[k, y0, x1]
-    i10 = img[k, y1, x0]
-    i11 = img[k, y1, x1]
-    gu = (1.0 - fy) * (i01 - i00) + fy * (i11 - i10)
-    gv = (i10 * (1.0 - fx) + i11 * fx) - (i00 * (1.0 - fx) + i01 * fx)
-    if p[0] < 0.0 or p[0] > float(w - 1):
+    c, f = bilinear_cell(img, k, p)
+    gu = (1.0 - f[1]) * (c[1] - c[0]) + f[1] * (c[3] - c[2])
+    gv = (c[2] * (1.0 - f[0]) + c[3] * f[0]) - (c[0] * (1.0 - f[0]) + c[1] * f[0])
+    if p[0] < 0.0 or p[0] > float(img.shape[2] - 1):
         gu = 0.0
-    if p[1] < 0.0 or p[1] > float(h - 1):
+    if p[1] < 0.0 or p[1] > float(img.shape[1] - 1):
         gv = 0.0
     return wp.vec2(gu, gv)
 
@@ -448,8 +443,13 @@ def outline_sample(uv: wp.array(dtype=wp.vec2), edges: wp.array2d(dtype=wp.int32
     return a + t * (b - a), t
 
 
+@wp.func
+def largest_component(ga: wp.vec2, gb: wp.vec2):
+    return wp.max(wp.max(wp.abs(ga[0]), wp.abs(ga[1])), wp.max(wp.abs(gb[0]), wp.abs(gb[1])))
+
+
 @wp.kernel(enable_backward=False)
-def model_to_image_values(
+def model_to_image_terms(
     edges: wp.array2d(dtype=wp.int32),
     outline: wp.array2d(dtype=wp.int32),
     counts: wp.array(dtype=wp.int32),
@@ -461,53 +461,17 @@ def model_to_image_values(
     robust: int,
     robust_scale: float,
     one_sided: int,
-    slot_value: wp.array2d(dtype=wp.float64),
-):
-    """Model outline -> observed signed distance map (``one_sided``: only outline outside the observed
-    silhouette costs, as in Eq. 4, d(S_m, S) = sum over S_m of D(S)): each outline edge integrated with the
-    midpoint rule over ``samples`` points, ``slot_value[k, j] = sum_s weights[k] * len / samples *
-    rho(dist[k](m_s)^2)`` (samples off the image skipped). dim = K * cap."""
-    tid = wp.tid()
-    cap = outline.shape[1]
-    k = tid // cap
-    j = tid - k * cap
-    if j >= wp.min(counts[k], cap):
-        return
-    e = outline[k, j]
-    base = k * num_vertices
-    ln = wp.length(uv[base + edges[e, 1]] - uv[base + edges[e, 0]])
-    acc = wp.float64(0.0)
-    for s in range(samples):
-        m, t = outline_sample(uv, edges, base, e, s, samples)
-        if in_image(dist, m):  # Eq. 5 only counts pixels on the image
-            d = sample_bilinear(dist, k, m)
-            if one_sided == 0 or d > 0.0:
-                acc += wp.float64(weights[k] * ln / float(samples) * robust_rho(d * d, robust, robust_scale))
-    slot_value[k, j] = acc
-
-
-@wp.kernel(enable_backward=False)
-def model_to_image_adjoint(
-    edges: wp.array2d(dtype=wp.int32),
-    outline: wp.array2d(dtype=wp.int32),
-    counts: wp.array(dtype=wp.int32),
-    uv: wp.array(dtype=wp.vec2),
-    dist: wp.array3d(dtype=float),
-    weights: wp.array(dtype=float),
-    num_vertices: int,
-    samples: int,
-    robust: int,
-    robust_scale: float,
-    one_sided: int,
-    adj_per_camera: wp.array(dtype=wp.float64),
-    adj_total: wp.array(dtype=wp.float64),
+    value: wp.array2d(dtype=wp.float64),
     grad: wp.array(dtype=wp.vec4),
     grad_edge: wp.array(dtype=wp.int32),
     grad_max: wp.array(dtype=float),
 ):
-    """Adjoint of :func:`model_to_image_values` per outline slot: ``grad[tid]`` = (d/d a, d/d b) of the slot's
-    term times its camera's output adjoint, a = uv of ``edges[e, 0]``, b of ``edges[e, 1]``; ``grad_edge[tid]``
-    = e (-1: nothing); the largest |component| goes into ``grad_max[k]`` (atomic max: exact). dim = K * cap."""
+    """Model outline -> observed signed distance map (``one_sided``: only outline outside the observed
+    silhouette costs, as in Eq. 4, d(S_m, S) = sum over S_m of D(S)), per outline slot j of camera k: the edge
+    integrated with the midpoint rule over ``samples`` points, ``value[k, j] = sum_s weights[k] * len / samples
+    * rho(dist[k](m_s)^2)`` (samples off the image skipped), and its gradient ``grad[k * cap + j]`` =
+    (d/d a, d/d b), a and b the uv of ``edges[e, 0]`` and ``edges[e, 1]``, ``grad_edge`` = e (-1: no entry),
+    the camera's largest |component| into ``grad_max[k]`` (atomic max: exact). dim = K * cap."""
     tid = wp.tid()
     cap = outline.shape[1]
     k = tid // cap
@@ -522,38 +486,29 @@ def model_to_image_adjoint(
     dln = wp.vec2(0.0, 0.0)  # d len / d b (= -d len / d a)
     if ln > 0.0:
         dln = ab / ln
-    adj = float(adj_total[0] + adj_per_camera[k]) * weights[k] / float(samples)
+    c = weights[k] / float(samples)
+    acc = wp.float64(0.0)
     ga = wp.vec2(0.0, 0.0)
     gb = wp.vec2(0.0, 0.0)
     for s in range(samples):
         m, t = outline_sample(uv, edges, base, e, s, samples)
-        if in_image(dist, m):
+        if in_image(dist, m):  # Eq. 5 only counts pixels on the image
             d = sample_bilinear(dist, k, m)
             if one_sided == 0 or d > 0.0:
-                # val = adj * len * rho(d^2): d val = adj (rho d len + len rho' 2 d grad D . d m)
                 rho = robust_rho(d * d, robust, robust_scale)
+                acc += wp.float64(weights[k] * ln / float(samples) * rho)
+                # d (c len rho(d^2)) = c (rho d len + len rho' 2 d grad D . d m), m = a + t (b - a)
                 gm = (ln * robust_rho_grad(d * d, robust, robust_scale) * 2.0 * d) * sample_bilinear_grad(dist, k, m)
-                ga = ga + adj * (-rho * dln + (1.0 - t) * gm)
-                gb = gb + adj * (rho * dln + t * gm)
+                ga = ga + c * (-rho * dln + (1.0 - t) * gm)
+                gb = gb + c * (rho * dln + t * gm)
+    value[k, j] = acc
     grad[tid] = wp.vec4(ga[0], ga[1], gb[0], gb[1])
     grad_edge[tid] = e
-    big = wp.max(wp.max(wp.abs(ga[0]), wp.abs(ga[1])), wp.max(wp.abs(gb[0]), wp.abs(gb[1])))
-    wp.atomic_max(grad_max, k, big)
-
-
-@wp.func
-def image_to_model_counts(one_sided: int, side: float, a: wp.vec2, b: wp.vec2, p: wp.vec2):
-    """Does contour point p count against its matched edge a b? With ``one_sided`` only points on the edge's
-    outward side (Eq. 4's d(S, S_m) only counts observed pixels outside the model)."""
-    if one_sided != 0:
-        ab = b - a
-        if side * (ab[0] * (p[1] - a[1]) - ab[1] * (p[0] - a[0])) <= 0.0:
-            return False
-    return True
+    wp.atomic_max(grad_max, k, largest_component(ga, gb))
 
 
 @wp.kernel(enable_backward=False)
-def image_to_model_values(
+def image_to_model_terms(
     points: wp.array2d(dtype=wp.vec2),
     point_counts: wp.array(dtype=wp.int32),
     match: wp.array2d(dtype=wp.int32),
@@ -565,51 +520,15 @@ def image_to_model_values(
     robust: int,
     robust_scale: float,
     one_sided: int,
-    point_value: wp.array2d(dtype=wp.float64),
-):
-    """Observed contour -> model outline: per contour point (1 pixel of contour each),
-    ``point_value[k, i] = weights[k] * rho(dist(p, matched segment)^2)``, 0 for a point that does not count
-    (no match; with ``one_sided`` a point inside the model, judged by the matched edge's outward side).
-    dim = K * P."""
-    tid = wp.tid()
-    np_ = points.shape[1]
-    k = tid // np_
-    i = tid - k * np_
-    if i >= point_counts[k]:
-        return
-    point_value[k, i] = wp.float64(0.0)
-    e = match[k, i]
-    if e < 0:
-        return
-    base = k * num_vertices
-    a = uv[base + edges[e, 0]]
-    b = uv[base + edges[e, 1]]
-    p = points[k, i]
-    if image_to_model_counts(one_sided, float(edge_side[k * edges.shape[0] + e]), a, b, p):
-        d2 = point_segment_distance_sq(p, a, b)
-        point_value[k, i] = wp.float64(weights[k] * robust_rho(d2, robust, robust_scale))
-
-
-@wp.kernel(enable_backward=False)
-def image_to_model_adjoint(
-    points: wp.array2d(dtype=wp.vec2),
-    point_counts: wp.array(dtype=wp.int32),
-    match: wp.array2d(dtype=wp.int32),
-    edges: wp.array2d(dtype=wp.int32),
-    edge_side: wp.array(dtype=wp.int8),
-    uv: wp.array(dtype=wp.vec2),
-    weights: wp.array(dtype=float),
-    num_vertices: int,
-    robust: int,
-    robust_scale: float,
-    one_sided: int,
-    adj_per_camera: wp.array(dtype=wp.float64),
-    adj_total: wp.array(dtype=wp.float64),
+    value: wp.array2d(dtype=wp.float64),
     grad: wp.array(dtype=wp.vec4),
     grad_edge: wp.array(dtype=wp.int32),
     grad_max: wp.array(dtype=float),
 ):
-    """Adjoint of :func:`image_to_model_values` per contour point, laid out as :func:`model_to_image_adjoint`'s.
+    """Observed contour -> model outline, per contour point i of camera k (1 pixel of contour each):
+    ``value[k, i] = weights[k] * rho(dist(p, matched segment)^2)``, 0 for a point that does not count (no match;
+    with ``one_sided`` a point inside the model, judged by the matched edge's outward side: Eq. 4's d(S, S_m)
+    only counts observed pixels outside the model); its gradient laid out as :func:`model_to_image_terms`'.
     The nearest point of the segment is q = a + t (b - a) with t minimising |p - q|^2, so d|p - q|^2 / d t = 0
     there (or t is clamped, constant): d/d a = -2 (p - q)(1 - t), d/d b = -2 (p - q) t. dim = K * P."""
     tid = wp.tid()
@@ -619,6 +538,7 @@ def image_to_model_adjoint(
     grad_edge[tid] = -1
     if i >= point_counts[k]:
         return
+    value[k, i] = wp.float64(0.0)
     e = match[k, i]
     if e < 0:
         return
@@ -626,21 +546,24 @@ def image_to_model_adjoint(
     a = uv[base + edges[e, 0]]
     b = uv[base + edges[e, 1]]
     p = points[k, i]
-    if not image_to_model_counts(one_sided, float(edge_side[k * edges.shape[0] + e]), a, b, p):
-        return
     ab = b - a
+    if one_sided != 0:
+        side = float(edge_side[k * edges.shape[0] + e])
+        if side * (ab[0] * (p[1] - a[1]) - ab[1] * (p[0] - a[0])) <= 0.0:
+            return
     l2 = wp.dot(ab, ab)
     t = float(0.0)
     if l2 > 1.0e-12:
         t = wp.clamp(wp.dot(p - a, ab) / l2, 0.0, 1.0)
     r = p - (a + t * ab)
-    c = float(adj_total[0] + adj_per_camera[k]) * weights[k] * robust_rho_grad(wp.dot(r, r), robust, robust_scale)
-    ga = (-2.0 * c * (1.0 - t)) * r
-    gb = (-2.0 * c * t) * r
+    d2 = wp.dot(r, r)
+    value[k, i] = wp.float64(weights[k] * robust_rho(d2, robust, robust_scale))
+    c = -2.0 * weights[k] * robust_rho_grad(d2, robust, robust_scale)
+    ga = (c * (1.0 - t)) * r
+    gb = (c * t) * r
     grad[tid] = wp.vec4(ga[0], ga[1], gb[0], gb[1])
     grad_edge[tid] = e
-    big = wp.max(wp.max(wp.abs(ga[0]), wp.abs(ga[1])), wp.max(wp.abs(gb[0]), wp.abs(gb[1])))
-    wp.atomic_max(grad_max, k, big)
+    wp.atomic_max(grad_max, k, largest_component(ga, gb))
 
 
 @wp.kernel(enable_backward=False)
@@ -667,12 +590,18 @@ def camera_sums_kernel(
 
 
 @wp.func
-def fixed_point_scale(grad_max: float, bound: int):
-    """Scale that puts a gradient of the camera into 64-bit fixed point: ``bound`` additions of magnitude at
-    most ``grad_max`` stay below 2^62."""
-    if grad_max > 0.0:
-        return wp.float64(4.611686018427388e18) / (wp.float64(grad_max) * wp.float64(bound))
+def fixed_point_scale(grad_max: float, adj: wp.float64, bound: int):
+    """Scale that puts a camera's gradients times its output adjoint ``adj`` into 64-bit fixed point: ``bound``
+    additions of magnitude at most ``grad_max * |adj|`` stay below 2^62."""
+    big = wp.float64(grad_max) * wp.abs(adj) * wp.float64(bound)
+    if big > wp.float64(0.0):
+        return wp.float64(4.611686018427388e18) / big
     return wp.float64(1.0)
+
+
+@wp.func
+def to_fixed_point(x: float, adj: wp.float64, scale: wp.float64):
+    return wp.int64(wp.floor(wp.float64(x) * adj * scale + wp.float64(0.5)))
 
 
 @wp.kernel(enable_backward=False)
@@ -680,12 +609,15 @@ def scatter_edge_gradients_kernel(
     grad: wp.array(dtype=wp.vec4),
     grad_edge: wp.array(dtype=wp.int32),
     grad_max: wp.array(dtype=float),
+    adj_per_camera: wp.array(dtype=wp.float64),
+    adj_total: wp.array(dtype=wp.float64),
     edges: wp.array2d(dtype=wp.int32),
     num_vertices: int,
     acc: wp.array(dtype=wp.int64),
 ):
-    """Add each entry's (d/d a, d/d b) to its edge's two vertices, ``acc[2 (k V + v) + c]``, as 64-bit fixed
-    point (integer atomics: the sum does not depend on the order). ``grad`` holds K equal runs, one per camera.
+    """Backward of a term: each entry's (d/d a, d/d b) times its camera's output adjoint (``adj_total[0] +
+    adj_per_camera[k]``) added to its edge's two vertices, ``acc[2 (k V + v) + c]``, in 64-bit fixed point
+    (integer atomics: the sum does not depend on the order). ``grad`` holds K equal runs, one per camera.
     dim = len(grad)."""
     tid = wp.tid()
     e = grad_edge[tid]
@@ -693,20 +625,23 @@ def scatter_edge_gradients_kernel(
         return
     per_k = grad.shape[0] // grad_max.shape[0]
     k = tid // per_k
-    sc = fixed_point_scale(grad_max[k], per_k)
+    adj = adj_total[0] + adj_per_camera[k]
+    sc = fixed_point_scale(grad_max[k], adj, per_k)
     g = grad[tid]
     ia = 2 * (k * num_vertices + edges[e, 0])
     ib = 2 * (k * num_vertices + edges[e, 1])
-    wp.atomic_add(acc, ia, wp.int64(wp.floor(wp.float64(g[0]) * sc + wp.float64(0.5))))
-    wp.atomic_add(acc, ia + 1, wp.int64(wp.floor(wp.float64(g[1]) * sc + wp.float64(0.5))))
-    wp.atomic_add(acc, ib, wp.int64(wp.floor(wp.float64(g[2]) * sc + wp.float64(0.5))))
-    wp.atomic_add(acc, ib + 1, wp.int64(wp.floor(wp.float64(g[3]) * sc + wp.float64(0.5))))
+    wp.atomic_add(acc, ia, to_fixed_point(g[0], adj, sc))
+    wp.atomic_add(acc, ia + 1, to_fixed_point(g[1], adj, sc))
+    wp.atomic_add(acc, ib, to_fixed_point(g[2], adj, sc))
+    wp.atomic_add(acc, ib + 1, to_fixed_point(g[3], adj, sc))
 
 
 @wp.kernel(enable_backward=False)
 def gather_vertex_gradients_kernel(
     acc: wp.array(dtype=wp.int64),
     grad_max: wp.array(dtype=float),
+    adj_per_camera: wp.array(dtype=wp.float64),
+    adj_total: wp.array(dtype=wp.float64),
     per_k: int,
     adj_uv: wp.array(dtype=wp.vec2),
 ):
@@ -718,7 +653,7 @@ def gather_vertex_gradients_kernel(
     x = acc[2 * tid]
     y = acc[2 * tid + 1]
     if x != wp.int64(0) or y != wp.int64(0):
-        sc = fixed_point_scale(grad_max[k], per_k)
+        sc = fixed_point_scale(grad_max[k], adj_total[0] + adj_per_camera[k], per_k)
         adj_uv[tid] = adj_uv[tid] + wp.vec2(float(wp.float64(x) / sc), float(wp.float64(y) / sc))
         acc[2 * tid] = wp.int64(0)
         acc[2 * tid + 1] = wp.int64(0)

@@ -238,20 +238,18 @@ def _robust(robust):
 class TermBuffers:
     """Work arrays of the two terms (:func:`accumulate_model_to_image`, :func:`accumulate_image_to_model`) for K
     cameras of V vertices, ``cap`` outline slots and P contour points per camera: per-slot / per-point float64
-    terms and (d/d a, d/d b) gradients, the per-camera largest gradient and the fixed-point vertex sums. Made
-    once by the objective (so an evaluation allocates nothing, e.g. under a CUDA graph)."""
+    terms and (d/d a, d/d b) gradients with their edge, each term's largest gradient per camera, and the
+    fixed-point vertex sums. Made once by the objective (so an evaluation allocates nothing, e.g. under a CUDA
+    graph)."""
 
     def __init__(self, K, V, cap, P, device=None):
         wp = warp()
         K, V, cap, P = int(K), int(V), int(cap), int(P)
         self.shape = (K, V, cap, P)
-        self.slot_value = wp.zeros((K, cap), dtype=wp.float64, device=device)
-        self.point_value = wp.zeros((K, P), dtype=wp.float64, device=device)
-        self.slot_grad = wp.zeros(K * cap, dtype=wp.vec4, device=device)
-        self.slot_edge = wp.zeros(K * cap, dtype=wp.int32, device=device)
-        self.point_grad = wp.zeros(K * P, dtype=wp.vec4, device=device)
-        self.point_edge = wp.zeros(K * P, dtype=wp.int32, device=device)
-        self.grad_max = wp.zeros(K, dtype=wp.float32, device=device)
+        self.slot = tuple(wp.zeros(*a, device=device) for a in
+                          (((K, cap), wp.float64), (K * cap, wp.vec4), (K * cap, wp.int32), (K, wp.float32)))
+        self.point = tuple(wp.zeros(*a, device=device) for a in
+                           (((K, P), wp.float64), (K * P, wp.vec4), (K * P, wp.int32), (K, wp.float32)))
         self.acc = wp.zeros(2 * K * V, dtype=wp.int64, device=device)  # cleared by every gather
 
 
@@ -268,37 +266,35 @@ def _term_buffers(buffers, k, nv, cap, p, dev):
     return buffers
 
 
-def _sum_cameras(values, counts, per_camera, total, dev):
+def _term(kernel, args, counts, work, acc, uv, edges, per_camera, total):
+    """One term: ``kernel`` writes each entry's float64 value into ``work[0]`` (K, n) (n outline slots or contour
+    points a camera), its (d/d a, d/d b) and edge into ``work[1]`` / ``work[2]`` and each camera's largest
+    gradient into ``work[3]``; ``camera_sums_kernel`` adds the values into ``per_camera`` and ``total`` in a fixed
+    order. When a tape is active and ``uv`` wants a gradient, a backward is recorded: the gradients times the
+    output adjoint go into ``uv.grad`` through ``acc`` (fixed point, the same sum in any order)."""
     wp = warp()
     from ..kernels import silhouette as ks
 
+    dev = uv.device
+    values, grad, grad_edge, grad_max = work
+    k, n = values.shape
+    nv = uv.shape[0] // k
+    grad_max.zero_()
+    wp.launch(kernel, dim=k * n, inputs=args, outputs=list(work), device=dev, record_tape=False)
     wp.launch_tiled(ks.camera_sums_kernel, dim=[1], inputs=[values, counts], outputs=[per_camera, total],
                     block_dim=256, device=dev, record_tape=False)
-
-
-def _record_backward(uv, per_camera, total, adjoint, grad, grad_edge, buffers, edges, nv, per_k):
-    """Record on the active tape (if any, and ``uv`` wants a gradient) a backward that runs ``adjoint(adj_pc,
-    adj_total)`` (which fills ``grad``, ``grad_edge`` and ``buffers.grad_max``), then adds the result into
-    ``uv.grad`` through the fixed-point scatter and gather."""
-    wp = warp()
-    from ..kernels import silhouette as ks
-
     tape = active_tape()
     if tape is None or not uv.requires_grad:
         return
-    dev = uv.device
-    k = per_camera.shape[0]
     # outputs without a gradient contribute none (allocated now: the backward may run inside a CUDA graph)
-    zero_pc = wp.zeros(k, dtype=wp.float64, device=dev) if per_camera.grad is None else None
-    zero_t = wp.zeros(1, dtype=wp.float64, device=dev) if total.grad is None else None
+    adj_pc = per_camera.grad if per_camera.grad is not None else wp.zeros(k, dtype=wp.float64, device=dev)
+    adj_total = total.grad if total.grad is not None else wp.zeros(1, dtype=wp.float64, device=dev)
 
     def backward():
-        buffers.grad_max.zero_()
-        adjoint(per_camera.grad if zero_pc is None else zero_pc, total.grad if zero_t is None else zero_t)
-        wp.launch(ks.scatter_edge_gradients_kernel, dim=grad.shape[0],
-                  inputs=[grad, grad_edge, buffers.grad_max, edges, nv], outputs=[buffers.acc], device=dev,
+        wp.launch(ks.scatter_edge_gradients_kernel, dim=k * n,
+                  inputs=[grad, grad_edge, grad_max, adj_pc, adj_total, edges, nv], outputs=[acc], device=dev,
                   record_tape=False)
-        wp.launch(ks.gather_vertex_gradients_kernel, dim=k * nv, inputs=[buffers.acc, buffers.grad_max, per_k],
+        wp.launch(ks.gather_vertex_gradients_kernel, dim=k * nv, inputs=[acc, grad_max, adj_pc, adj_total, n],
                   outputs=[uv.grad], device=dev, record_tape=False)
 
     tape.record_func(backward, [uv, per_camera, total])
@@ -338,15 +334,7 @@ def accumulate_model_to_image(edges, outline, counts, uv, dist, weights, *, samp
     b = _term_buffers(buffers, k, nv, cap, None, dev)
     args = [edges, outline, counts, uv, dist, weights, nv, int(samples), _robust(robust), float(robust_scale),
             int(bool(one_sided))]
-    wp.launch(ks.model_to_image_values, dim=k * cap, inputs=args, outputs=[b.slot_value], device=dev,
-              record_tape=False)
-    _sum_cameras(b.slot_value, counts, per_camera, total, dev)
-
-    def adjoint(adj_pc, adj_total):
-        wp.launch(ks.model_to_image_adjoint, dim=k * cap, inputs=args + [adj_pc, adj_total],
-                  outputs=[b.slot_grad, b.slot_edge, b.grad_max], device=dev, record_tape=False)
-
-    _record_backward(uv, per_camera, total, adjoint, b.slot_grad, b.slot_edge, b, edges, nv, cap)
+    _term(ks.model_to_image_terms, args, counts, b.slot, b.acc, uv, edges, per_camera, total)
     return per_camera, total
 
 
@@ -380,13 +368,5 @@ def accumulate_image_to_model(points, point_counts, match, edges, edge_side, uv,
     b = _term_buffers(buffers, k, nv, None, p, dev)
     args = [points, point_counts, match, edges, edge_side, uv, weights, nv, _robust(robust), float(robust_scale),
             int(bool(one_sided))]
-    wp.launch(ks.image_to_model_values, dim=k * p, inputs=args, outputs=[b.point_value], device=dev,
-              record_tape=False)
-    _sum_cameras(b.point_value, point_counts, per_camera, total, dev)
-
-    def adjoint(adj_pc, adj_total):
-        wp.launch(ks.image_to_model_adjoint, dim=k * p, inputs=args + [adj_pc, adj_total],
-                  outputs=[b.point_grad, b.point_edge, b.grad_max], device=dev, record_tape=False)
-
-    _record_backward(uv, per_camera, total, adjoint, b.point_grad, b.point_edge, b, edges, nv, p)
+    _term(ks.image_to_model_terms, args, point_counts, b.point, b.acc, uv, edges, per_camera, total)
     return per_camera, total
