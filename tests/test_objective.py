@@ -301,6 +301,77 @@ def test_outline_capacity_grows(device):
     assert e_small == pytest.approx(big.value(V), rel=1e-5)
 
 
+# --- the terms' fixed-order sums -----------------------------------------------------------------------
+
+def test_camera_sums_kernel_against_numpy(device, rng):
+    """Per-camera sums of the first counts[k] values (none, one, all, more than the row holds), accumulated."""
+    wp = _wp()
+    from warpfit.kernels import silhouette as ks
+
+    vals = rng.normal(size=(4, 37)) * 10.0 ** rng.integers(-8, 3, size=(4, 37))
+    counts = np.array([0, 1, 37, 50], np.int32)
+    pc0, t0 = rng.normal(size=4), rng.normal(size=1)
+    pc = wp.array(pc0, dtype=wp.float64, device=device)
+    tot = wp.array(t0, dtype=wp.float64, device=device)
+    wp.launch_tiled(ks.camera_sums_kernel, dim=[1], inputs=[wp.array(vals, dtype=wp.float64, device=device),
+                    wp.array(counts, dtype=wp.int32, device=device)], outputs=[pc, tot], block_dim=64, device=device)
+    want = np.array([vals[k, : min(c, 37)].sum() for k, c in enumerate(counts)])
+    np.testing.assert_allclose(pc.numpy(), pc0 + want, rtol=1e-12, atol=1e-12)
+    assert tot.numpy()[0] == pytest.approx(t0[0] + want.sum(), rel=1e-12)
+
+
+def test_fixed_point_scatter_gather_against_float64(device, rng):
+    """The backward's scatter (edge gradients x the camera's output adjoint, 64-bit fixed point) and gather
+    into (K * V,) vertex gradients, against float64 sums: magnitudes over 9 decades, entries without an edge,
+    a camera with no entry, a camera whose adjoint is zero; the sums are cleared for the next backward."""
+    wp = _wp()
+    from warpfit.kernels import silhouette as ks
+
+    K, V, n = 4, 11, 29
+    edges = np.array([(a, b) for a in range(V) for b in range(a + 1, V)], np.int32)[rng.permutation(55)[:15]]
+    g = rng.normal(size=(K * n, 4)) * 10.0 ** rng.integers(-6, 4, size=(K * n, 1))
+    ge = rng.integers(0, len(edges), size=K * n).astype(np.int32)
+    ge[rng.random(K * n) < 0.2] = -1
+    ge[2 * n: 3 * n] = -1  # camera 2: nothing
+    adj_pc = rng.normal(size=K)
+    adj_pc[3] = -0.7  # camera 3: total + per-camera adjoint = 0
+    adj_t = np.array([0.7])
+    gmax = np.zeros(K, np.float32)
+    for k in range(K):
+        sel = ge[k * n: (k + 1) * n] >= 0
+        gmax[k] = np.abs(g[k * n: (k + 1) * n][sel].astype(np.float32)).max(initial=0.0)
+    uv0 = rng.normal(size=(K * V, 2))
+    want = uv0.copy()
+    for i in np.flatnonzero(ge >= 0):
+        k = i // n
+        a, b = edges[ge[i]]
+        c = adj_t[0] + adj_pc[k]
+        want[k * V + a] += c * g[i, :2].astype(np.float32)
+        want[k * V + b] += c * g[i, 2:].astype(np.float32)
+    args = [wp.array(g.astype(np.float32), dtype=wp.vec4, device=device), wp.array(ge, dtype=wp.int32, device=device),
+            wp.array(gmax, dtype=wp.float32, device=device), wp.array(adj_pc, dtype=wp.float64, device=device),
+            wp.array(adj_t, dtype=wp.float64, device=device)]
+    acc = wp.zeros(2 * K * V, dtype=wp.int64, device=device)
+    uv = wp.array(uv0.astype(np.float32), dtype=wp.vec2, device=device)
+    wp.launch(ks.scatter_edge_gradients_kernel, dim=K * n,
+              inputs=args + [wp.array(edges, dtype=wp.int32, device=device), V], outputs=[acc], device=device)
+    wp.launch(ks.gather_vertex_gradients_kernel, dim=K * V, inputs=[acc] + args[2:] + [n], outputs=[uv],
+              device=device)
+    got = uv.numpy().astype(np.float64)
+    scale = np.abs(want - uv0).max()
+    assert scale > 1.0
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6 * np.abs(want).max())
+    np.testing.assert_array_equal(got[3 * V:], uv0[3 * V:].astype(np.float32))  # adjoint 0: untouched
+    assert not acc.numpy().any()
+    # negative control: a's and b's gradients swapped is far off
+    swap = uv0.copy()
+    for i in np.flatnonzero(ge >= 0):
+        k, (a, b) = i // n, edges[ge[i]]
+        swap[k * V + a] += (adj_t[0] + adj_pc[k]) * g[i, 2:]
+        swap[k * V + b] += (adj_t[0] + adj_pc[k]) * g[i, :2]
+    assert np.abs(got - swap).max() > 1e-2 * scale
+
+
 # --- adjoints ---------------------------------------------------------------------------------------------
 
 def _grad_error(g, fd):
@@ -308,7 +379,8 @@ def _grad_error(g, fd):
 
 
 @pytest.mark.parametrize("robust,dist,one_sided", [("l2", None, True), ("l2", None, False),
-                                                   ("huber", [0.08, -0.02, 0.001, 0.002, 0.0], True)])
+                                                   ("huber", [0.08, -0.02, 0.001, 0.002, 0.0], True),
+                                                   ("gm", None, False)])
 def test_vertex_gradient_matches_float64_central_differences(device, robust, dist, one_sided):
     V, F, cams, obs, obj = _scene(device, n_cams=2, robust=robust, robust_scale=1.0, dist=dist, one_sided=one_sided)
     e, g = obj.value_and_grad(V)
