@@ -17,7 +17,7 @@ fit minimises a smooth contour form of it (``warpfit.objective`` has the definit
 
 Repeatable to the bit on a GPU: no floating-point atomics. Each outline edge and contour point writes its own
 float64 term and its gradient w.r.t. its edge's two projected vertices; ``camera_sums_kernel`` adds the terms
-per camera in a fixed order (one block, a strided loop and a tile reduction), and the backward
+per camera in a fixed order (a block per camera: a strided loop and a tile reduction), and the backward
 (``scatter_edge_gradients_kernel``, ``gather_vertex_gradients_kernel``) adds the gradients, times the output
 adjoint, into the vertices as 64-bit fixed point (integer addition does not depend on the order; the scale comes
 from the camera's largest gradient, so nothing overflows and float32 precision is kept).
@@ -571,22 +571,28 @@ def camera_sums_kernel(
     values: wp.array2d(dtype=wp.float64),
     counts: wp.array(dtype=wp.int32),
     per_camera: wp.array(dtype=wp.float64),
-    total: wp.array(dtype=wp.float64),
+    parts: wp.array(dtype=wp.float64),
 ):
-    """``per_camera[k] += sum(values[k, :counts[k]])``, ``total[0] +=`` their sum over k, every sum in a fixed
-    order: one block (launch_tiled, dim 1), each thread a strided partial, then a tile reduction per camera."""
-    _, lane = wp.tid()
+    """``parts[k] = sum(values[k, :counts[k]])`` and ``per_camera[k] += parts[k]``, in a fixed order: a block per
+    camera (launch_tiled, dim K), each thread a strided partial, then a tile reduction."""
+    k, lane = wp.tid()
     bd = wp.block_dim()
-    grand = wp.tile_zeros(shape=1, dtype=wp.float64)
-    for k in range(values.shape[0]):
-        n = wp.min(counts[k], values.shape[1])
-        acc = wp.float64(0.0)
-        for q in range(lane, n, bd):
-            acc += values[k, q]
-        part = wp.tile_sum(wp.tile(acc))
-        wp.tile_atomic_add(per_camera, part, offset=k)  # the only add into this entry: exact, no race
-        grand = grand + part
-    wp.tile_atomic_add(total, grand, offset=0)
+    n = wp.min(counts[k], values.shape[1])
+    acc = wp.float64(0.0)
+    for q in range(lane, n, bd):
+        acc += values[k, q]
+    part = wp.tile_sum(wp.tile(acc))
+    wp.tile_store(parts, part, offset=k)
+    wp.tile_atomic_add(per_camera, part, offset=k)  # the only add into this entry: exact, no race
+
+
+@wp.kernel(enable_backward=False)
+def add_camera_parts_kernel(parts: wp.array(dtype=wp.float64), total: wp.array(dtype=wp.float64)):
+    """``total[0] += sum(parts)`` in camera order (one thread)."""
+    acc = wp.float64(0.0)
+    for k in range(parts.shape[0]):
+        acc += parts[k]
+    total[0] = total[0] + acc
 
 
 @wp.func

@@ -383,12 +383,34 @@ def joint_entry_sums_kernel(
     joint_blocks: wp.array(dtype=wp.int32),  # (J + 1,) joint j's rows are [joint_blocks[j], joint_blocks[j + 1])
     own: wp.array(dtype=vec32),  # (B * J,) out: each joint's own row (its entries only)
 ):
-    b, j = wp.tid()
-    nblk = joint_blocks[joint_blocks.shape[0] - 1]
+    # a block per (body, joint) (launch_tiled): each thread a strided partial of the joint's rows, then a tile
+    # reduction; fixed order either way
+    b, j, lane = wp.tid()
+    nj = joint_blocks.shape[0] - 1
+    nblk = joint_blocks[nj]
     acc = vec32()
-    for q in range(joint_blocks[j], joint_blocks[j + 1]):
+    for q in range(joint_blocks[j] + lane, joint_blocks[j + 1], wp.block_dim()):
         acc = acc + partials[b * nblk + q]
-    own[b * (joint_blocks.shape[0] - 1) + j] = acc
+    wp.tile_store(own, wp.tile_sum(wp.tile(acc, preserve_type=True)), offset=b * nj + j)
+
+
+@wp.func
+def subtree_row(own: wp.array(dtype=vec32), base: int, joints: wp.array(dtype=wp.int32), q0: int, q1: int):
+    """``sum own[base + joints[q]]`` for q in [q0, q1), in order; four loads issued together per step (the
+    chain waits on memory, not on the additions)."""
+    acc = vec32()
+    q = q0
+    while q + 4 <= q1:
+        r0 = own[base + joints[q]]
+        r1 = own[base + joints[q + 1]]
+        r2 = own[base + joints[q + 2]]
+        r3 = own[base + joints[q + 3]]
+        acc = (((acc + r0) + r1) + r2) + r3
+        q += 4
+    while q < q1:
+        acc = acc + own[base + joints[q]]
+        q += 1
+    return acc
 
 
 @wp.func
@@ -438,9 +460,7 @@ def posed_joints_adjoint_kernel(
     #   adj J_j = (Rg_parent - Rg_j)^T psum_j + Rg_j^T pe_j,  adj translation = psum_root.
     b, j = wp.tid()
     nj = parents.shape[0]
-    row = vec32()
-    for q in range(subtree_offsets[j], subtree_offsets[j + 1]):  # in a fixed order: the same sum every run
-        row = row + own[b * nj + subtree_joints[q]]
+    row = subtree_row(own, b * nj, subtree_joints, subtree_offsets[j], subtree_offsets[j + 1])  # fixed order
     xs = wp.mat33(row[0], row[1], row[2], row[3], row[4], row[5], row[6], row[7], row[8])
     ps = wp.vec3(row[9], row[10], row[11])
     pe_j = external_joint_adjoint(adj_positions, has_adj_positions, joint_canonical_offsets, joint_canonical_rows,
@@ -474,6 +494,15 @@ def shape_adjoint_sums_kernel(
     b, s = wp.tid()
     nj = shape_part.shape[0] / adj_shape.shape[0]
     acc = float(0.0)
-    for j in range(nj):
+    j = int(0)
+    while j + 4 <= nj:  # four loads issued together per step
+        r0 = shape_part[b * nj + j, s]
+        r1 = shape_part[b * nj + j + 1, s]
+        r2 = shape_part[b * nj + j + 2, s]
+        r3 = shape_part[b * nj + j + 3, s]
+        acc = (((acc + r0) + r1) + r2) + r3
+        j += 4
+    while j < nj:
         acc += shape_part[b * nj + j, s]
+        j += 1
     adj_shape[b, s] = adj_shape[b, s] + acc

@@ -313,8 +313,10 @@ def test_camera_sums_kernel_against_numpy(device, rng):
     pc0, t0 = rng.normal(size=4), rng.normal(size=1)
     pc = wp.array(pc0, dtype=wp.float64, device=device)
     tot = wp.array(t0, dtype=wp.float64, device=device)
-    wp.launch_tiled(ks.camera_sums_kernel, dim=[1], inputs=[wp.array(vals, dtype=wp.float64, device=device),
-                    wp.array(counts, dtype=wp.int32, device=device)], outputs=[pc, tot], block_dim=64, device=device)
+    parts = wp.zeros(4, dtype=wp.float64, device=device)
+    wp.launch_tiled(ks.camera_sums_kernel, dim=[4], inputs=[wp.array(vals, dtype=wp.float64, device=device),
+                    wp.array(counts, dtype=wp.int32, device=device)], outputs=[pc, parts], block_dim=64, device=device)
+    wp.launch(ks.add_camera_parts_kernel, dim=1, inputs=[parts], outputs=[tot], device=device)
     want = np.array([vals[k, : min(c, 37)].sum() for k, c in enumerate(counts)])
     np.testing.assert_allclose(pc.numpy(), pc0 + want, rtol=1e-12, atol=1e-12)
     assert tot.numpy()[0] == pytest.approx(t0[0] + want.sum(), rel=1e-12)

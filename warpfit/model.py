@@ -440,7 +440,7 @@ class BodyModel:
             raise ShapeError(f"forward_warp: batch sizes differ: shape {B}, pose {pose2.shape[0]}, "
                              f"translation {trans2.shape[0]}")
         d = self.device_arrays(dev)
-        if ops.BODY_PATH == "fused" and shape2.shape[1] <= ops.FUSED_MAX_SHAPE:  # 2 + 2 launches (posed_body)
+        if ops.BODY_PATH == "fused" and shape2.shape[1] <= ops.FUSED_MAX_SHAPE:  # 2 + 4 launches (posed_body)
             verts, pos, can = ops.posed_body(shape2, pose2, trans2, d["mean"], d["components"], d["joint_mean"],
                                              d["joint_components"], d["parents"], d["skin_indices"],
                                              d["skin_weights"], d["canonical_indices"], d["canonical_weights"],

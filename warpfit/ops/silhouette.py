@@ -246,10 +246,11 @@ class TermBuffers:
         wp = warp()
         K, V, cap, P = int(K), int(V), int(cap), int(P)
         self.shape = (K, V, cap, P)
-        self.slot = tuple(wp.zeros(*a, device=device) for a in
-                          (((K, cap), wp.float64), (K * cap, wp.vec4), (K * cap, wp.int32), (K, wp.float32)))
-        self.point = tuple(wp.zeros(*a, device=device) for a in
-                           (((K, P), wp.float64), (K * P, wp.vec4), (K * P, wp.int32), (K, wp.float32)))
+        # per term: values, gradients, their edges, largest gradient per camera, per-camera sums
+        self.slot = tuple(wp.zeros(*a, device=device) for a in (((K, cap), wp.float64), (K * cap, wp.vec4),
+                          (K * cap, wp.int32), (K, wp.float32), (K, wp.float64)))
+        self.point = tuple(wp.zeros(*a, device=device) for a in (((K, P), wp.float64), (K * P, wp.vec4),
+                           (K * P, wp.int32), (K, wp.float32), (K, wp.float64)))
         self.acc = wp.zeros(2 * K * V, dtype=wp.int64, device=device)  # cleared by every gather
 
 
@@ -269,20 +270,21 @@ def _term_buffers(buffers, k, nv, cap, p, dev):
 def _term(kernel, args, counts, work, acc, uv, edges, per_camera, total):
     """One term: ``kernel`` writes each entry's float64 value into ``work[0]`` (K, n) (n outline slots or contour
     points a camera), its (d/d a, d/d b) and edge into ``work[1]`` / ``work[2]`` and each camera's largest
-    gradient into ``work[3]``; ``camera_sums_kernel`` adds the values into ``per_camera`` and ``total`` in a fixed
-    order. When a tape is active and ``uv`` wants a gradient, a backward is recorded: the gradients times the
+    gradient into ``work[3]``; ``camera_sums_kernel`` adds the values into ``per_camera`` (and ``work[4]``),
+    then into ``total``, in a fixed order. When a tape is active and ``uv`` wants a gradient, a backward is recorded: the gradients times the
     output adjoint go into ``uv.grad`` through ``acc`` (fixed point, the same sum in any order)."""
     wp = warp()
     from ..kernels import silhouette as ks
 
     dev = uv.device
-    values, grad, grad_edge, grad_max = work
+    values, grad, grad_edge, grad_max, parts = work
     k, n = values.shape
     nv = uv.shape[0] // k
     grad_max.zero_()
-    wp.launch(kernel, dim=k * n, inputs=args, outputs=list(work), device=dev, record_tape=False)
-    wp.launch_tiled(ks.camera_sums_kernel, dim=[1], inputs=[values, counts], outputs=[per_camera, total],
+    wp.launch(kernel, dim=k * n, inputs=args, outputs=list(work[:4]), device=dev, record_tape=False)
+    wp.launch_tiled(ks.camera_sums_kernel, dim=[k], inputs=[values, counts], outputs=[per_camera, parts],
                     block_dim=256, device=dev, record_tape=False)
+    wp.launch(ks.add_camera_parts_kernel, dim=1, inputs=[parts], outputs=[total], device=dev, record_tape=False)
     tape = active_tape()
     if tape is None or not uv.requires_grad:
         return

@@ -386,8 +386,8 @@ def posed_body(shape, pose, translation, mean, components, joint_mean, joint_com
                   inputs=[mean, components, shape, rest_joints, rotations, positions, parents, ent_v, ent_j,
                           ent_w, gv, gp, has_gp, gc, has_gc], outputs=[partials], device=dev,
                   block_dim=block, record_tape=False)
-        wp.launch(k.joint_entry_sums_kernel, dim=(B, J), inputs=[partials, joint_blocks], outputs=[own],
-                  device=dev, record_tape=False)
+        wp.launch_tiled(k.joint_entry_sums_kernel, dim=[B, J], inputs=[partials, joint_blocks], outputs=[own],
+                        block_dim=32, device=dev, record_tape=False)
         wp.launch(k.posed_joints_adjoint_kernel, dim=(B, J),
                   inputs=[pose, joint_components, parents, rotations, positions, gp, has_gp, jc_off, jc_rows,
                           jc_w, gc, has_gc, own, sub_off, sub_joints,
