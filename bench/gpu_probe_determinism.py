@@ -7,7 +7,9 @@ mode builds its kernels first. Writes ``$OUT/determinism.json``.
 Session 17 (bench/results/h200_s17/determinism*.json): on an H100 and an H200, neither mode repeats: up to
 2.1-2.4 mm of vertex difference and 0.07-0.15 in a shape coefficient between runs; hull, skeleton and IK
 repeat to the bit, the first difference is the pose stage (the silhouette objective and its gradients), and
-Warp's deterministic mode (2.21 -> 2.75 s a fit) does not remove it.
+Warp's deterministic mode (2.21 -> 2.75 s a fit) does not remove it. Session 18 took every floating-point atomic
+off the fit's path (the silhouette terms and the skinning backward): three runs bit-identical on an H200
+(bench/results/h200_s18/), in the default mode; the deterministic mode is no longer needed.
 
     python3 bench/gpu_probe_determinism.py --device cuda:0 --runs 3
     python3 bench/gpu_probe_determinism.py --device cpu --size 96 --cameras 4 --runs 2 --modes default
