@@ -271,8 +271,10 @@ def _term(kernel, args, counts, work, acc, uv, edges, per_camera, total):
     """One term: ``kernel`` writes each entry's float64 value into ``work[0]`` (K, n) (n outline slots or contour
     points a camera), its (d/d a, d/d b) and edge into ``work[1]`` / ``work[2]`` and each camera's largest
     gradient into ``work[3]``; ``camera_sums_kernel`` adds the values into ``per_camera`` (and ``work[4]``),
-    then into ``total``, in a fixed order. When a tape is active and ``uv`` wants a gradient, a backward is recorded: the gradients times the
-    output adjoint go into ``uv.grad`` through ``acc`` (fixed point, the same sum in any order)."""
+    then into ``total``, in a fixed order. When a tape is active and ``uv`` wants a gradient, a backward is
+    recorded: the gradients times the output adjoint go into ``uv.grad`` through ``acc`` (fixed point, the same
+    sum in any order). That backward reads ``work`` as this forward left it: run it before the next forward
+    with the same buffers (the objective's evaluations do)."""
     wp = warp()
     from ..kernels import silhouette as ks
 
