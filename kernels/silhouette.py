@@ -445,6 +445,10 @@ def outline_sample(uv: wp.array(dtype=wp.vec2), edges: wp.array2d(dtype=wp.int32
 
 @wp.func
 def largest_component(ga: wp.vec2, gb: wp.vec2):
+    """max |component| of the two gradients, +inf when one is not finite (the gather then gives the camera's
+    vertices NaN gradients: a fixed-point sum cannot carry a NaN)."""
+    if not (wp.isfinite(ga) and wp.isfinite(gb)):
+        return float(wp.inf)
     return wp.max(wp.max(wp.abs(ga[0]), wp.abs(ga[1])), wp.max(wp.abs(gb[0]), wp.abs(gb[1])))
 
 
@@ -631,6 +635,8 @@ def scatter_edge_gradients_kernel(
         return
     per_k = grad.shape[0] // grad_max.shape[0]
     k = tid // per_k
+    if not wp.isfinite(grad_max[k]):
+        return  # the gather writes NaN
     adj = adj_total[0] + adj_per_camera[k]
     sc = fixed_point_scale(grad_max[k], adj, per_k)
     g = grad[tid]
@@ -652,10 +658,13 @@ def gather_vertex_gradients_kernel(
     adj_uv: wp.array(dtype=wp.vec2),
 ):
     """``adj_uv[k V + v] +=`` the fixed-point sums of :func:`scatter_edge_gradients_kernel` (same scale), and
-    clear them for the next backward. dim = K * V."""
+    clear them for the next backward; NaN for every vertex of a camera with a non-finite gradient. dim = K * V."""
     tid = wp.tid()
     nv = adj_uv.shape[0] // grad_max.shape[0]
     k = tid // nv
+    if not wp.isfinite(grad_max[k]):
+        adj_uv[tid] = wp.vec2(wp.nan, wp.nan)
+        return
     x = acc[2 * tid]
     y = acc[2 * tid + 1]
     if x != wp.int64(0) or y != wp.int64(0):

@@ -365,6 +365,25 @@ def test_fixed_point_scatter_gather_against_float64(device, rng):
     np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6 * np.abs(want).max())
     np.testing.assert_array_equal(got[3 * V:], uv0[3 * V:].astype(np.float32))  # adjoint 0: untouched
     assert not acc.numpy().any()
+    # a non-finite gradient in camera 1: all its vertices get NaN (a fixed-point sum cannot carry it), the other
+    # cameras are unaffected
+    g_bad = g.astype(np.float32)
+    first = n + int(np.flatnonzero(ge[n: 2 * n] >= 0)[0])
+    g_bad[first, 1] = np.nan
+    gmax_bad = gmax.copy()
+    gmax_bad[1] = np.inf  # what the term kernels record for it (largest_component)
+    uv_bad = wp.array(uv0.astype(np.float32), dtype=wp.vec2, device=device)
+    args_bad = [wp.array(g_bad, dtype=wp.vec4, device=device), args[1],
+                wp.array(gmax_bad, dtype=wp.float32, device=device)] + args[3:]
+    wp.launch(ks.scatter_edge_gradients_kernel, dim=K * n,
+              inputs=args_bad + [wp.array(edges, dtype=wp.int32, device=device), V], outputs=[acc], device=device)
+    wp.launch(ks.gather_vertex_gradients_kernel, dim=K * V, inputs=[acc] + args_bad[2:] + [n], outputs=[uv_bad],
+              device=device)
+    bad = uv_bad.numpy()
+    assert np.isnan(bad[V: 2 * V]).all()
+    np.testing.assert_array_equal(bad[:V], got[:V].astype(np.float32))
+    np.testing.assert_array_equal(bad[2 * V:], got[2 * V:].astype(np.float32))
+    assert not acc.numpy().any()
     # negative control: a's and b's gradients swapped is far off
     swap = uv0.copy()
     for i in np.flatnonzero(ge >= 0):
@@ -372,6 +391,25 @@ def test_fixed_point_scatter_gather_against_float64(device, rng):
         swap[k * V + a] += (adj_t[0] + adj_pc[k]) * g[i, 2:]
         swap[k * V + b] += (adj_t[0] + adj_pc[k]) * g[i, :2]
     assert np.abs(got - swap).max() > 1e-2 * scale
+
+
+def test_largest_component_flags_non_finite(device):
+    """The term kernels' per-camera maximum: max |component|, +inf for a NaN or inf component (np.maximum would
+    drop a NaN the way fmax does, and the fixed-point scatter could not carry it)."""
+    wp = _wp()
+    from warpfit.kernels import silhouette as ks
+
+    @wp.kernel
+    def largest(a: wp.array(dtype=wp.vec2), b: wp.array(dtype=wp.vec2), out: wp.array(dtype=float)):
+        i = wp.tid()
+        out[i] = ks.largest_component(a[i], b[i])
+
+    a = np.array([[1.0, -3.0], [0.0, 0.0], [np.nan, 1.0], [2.0, 1.0], [0.5, -0.25]], np.float32)
+    b = np.array([[2.0, 0.5], [-0.0, 0.0], [1.0, 1.0], [1.0, -np.inf], [-7.0, 1.0]], np.float32)
+    out = wp.zeros(len(a), dtype=float, device=device)
+    wp.launch(largest, dim=len(a), inputs=[wp.array(a, dtype=wp.vec2, device=device),
+                                           wp.array(b, dtype=wp.vec2, device=device)], outputs=[out], device=device)
+    np.testing.assert_array_equal(out.numpy(), [3.0, 0.0, np.inf, np.inf, 7.0])
 
 
 # --- adjoints ---------------------------------------------------------------------------------------------
