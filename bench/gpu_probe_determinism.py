@@ -1,8 +1,9 @@
 """Are CUDA fits repeatable? The same capture fitted several times in one process, with Warp's default atomics
 and with Warp's deterministic mode (``DeterministicMode.RUN_TO_RUN``) set on every warpfit kernel module: per
-mode, the largest difference between runs of the fitted vertices, shape and final Eq. 5, whether the runs are
-bit-identical, the first pipeline stage whose result differs, and the median time of a fit. A warm-up fit per
-mode builds its kernels first. Writes ``$OUT/determinism.json``.
+mode, the largest difference between runs of the fitted vertices, shape and final Eq. 5 (of every frame, with
+``--frames N``: a walk fitted as a tracked sequence), whether the runs are bit-identical, the first pipeline
+stage whose result differs, and the median time of a fit. A warm-up fit per mode builds its kernels first.
+Writes ``$OUT/determinism.json``.
 
 Session 17 (bench/results/h200_s17/determinism*.json): on an H100 and an H200, neither mode repeats: up to
 2.1-2.4 mm of vertex difference and 0.07-0.15 in a shape coefficient between runs; hull, skeleton and IK
@@ -11,7 +12,7 @@ Warp's deterministic mode (2.21 -> 2.75 s a fit) does not remove it. Session 18 
 off the fit's path (the silhouette terms and the skinning backward): three runs bit-identical on an H200
 (bench/results/h200_s18/), in the default mode; the deterministic mode is no longer needed.
 
-    python3 bench/gpu_probe_determinism.py --device cuda:0 --runs 3
+    python3 bench/gpu_probe_determinism.py --device cuda:0 --runs 3 [--modes default] [--frames 8]
     python3 bench/gpu_probe_determinism.py --device cpu --size 96 --cameras 4 --runs 2 --modes default
         # here: bit-identical; a fit takes minutes on a 2-core CPU (escape rounds at this size), and the
         # deterministic mode first builds every kernel module again
@@ -59,10 +60,11 @@ def fit_runs(cap, device: str, runs: int, deterministic: bool) -> dict:
     out, times, stages = [], [], []
     for _ in range(runs):
         t = time.perf_counter()
-        r = warpfit.fit(cap, None, **opts)[0]
+        rs = warpfit.fit(cap, None, **opts)  # every frame of the capture (a sequence: tracked)
         times.append(time.perf_counter() - t)
-        out.append((np.asarray(r.vertices), np.asarray(r.shape), final_eq5(r.metrics.get("objective") or {})))
-        stages.append(stage_record(r))
+        out.append((np.stack([np.asarray(r.vertices) for r in rs]), np.stack([np.asarray(r.shape) for r in rs]),
+                    sum(final_eq5(r.metrics.get("objective") or {}) for r in rs)))
+        stages.append(stage_record(rs[0]))
     v0, s0, e0 = out[0]
     dv = max(float(np.abs(v - v0).max()) for v, _, _ in out)
     ds = max(float(np.abs(s - s0).max()) for _, s, _ in out)
@@ -104,12 +106,15 @@ def main() -> int:
     ap.add_argument("--cameras", type=int, default=8)
     ap.add_argument("--seed", type=int, default=1001)
     ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--frames", type=int, default=1,
+                    help="> 1: a walk of this many frames, fitted as a sequence (tracking, the shape window)")
     ap.add_argument("--modes", choices=("both", "default", "deterministic"), default="both")
     ap.add_argument("--json", default=None, help="output path (default: $OUT/determinism.json)")
     a = ap.parse_args()
     from warpfit.synth import make_capture
 
-    cap = make_capture(seed=a.seed, cameras=a.cameras, size=a.size, frames=1, device=a.device)
+    cap = make_capture(seed=a.seed, cameras=a.cameras, size=a.size, frames=a.frames,
+                       motion="walk" if a.frames > 1 else "static", device=a.device)
     rows = []
     ap_modes = {"both": (False, True), "default": (False,), "deterministic": (True,)}[a.modes]
     for det in ap_modes:
@@ -121,8 +126,8 @@ def main() -> int:
               f"{row['first_difference']}", flush=True)
     path = a.json or os.path.join(os.environ.get("OUT", "."), "determinism.json")
     with open(path, "w") as f:
-        json.dump({"device": a.device, "size": a.size, "cameras": a.cameras, "seed": a.seed, "rows": rows}, f,
-                  indent=1)
+        json.dump({"device": a.device, "size": a.size, "cameras": a.cameras, "seed": a.seed, "frames": a.frames,
+                   "rows": rows}, f, indent=1)
     print("wrote", path)
     return 0
 
