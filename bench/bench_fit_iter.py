@@ -170,6 +170,26 @@ class NumpyObjective:
         return total, grad
 
 
+def vertex_step_fn(obj, v, select: bool = True):
+    """One vertex-level evaluation of ``obj`` (an ``Objective``) at ``v`` ((V,) vec3, requires_grad): the
+    selection (unless ``select`` is False: the frozen one), both terms on a tape and the adjoint."""
+    from warpfit.runtime import warp
+
+    wp = warp()
+
+    def step():
+        obj.zero_grad()
+        v.grad.zero_()
+        if select:
+            obj.select(v)
+        tape = wp.Tape()
+        with tape:
+            obj.record(v)
+        tape.backward(obj.total)
+
+    return step
+
+
 def run(device: str, quick: bool) -> list[dict]:
     from warpfit.optimize import ModelObjective
     from warpfit.runtime import resolve_device, warp
@@ -189,15 +209,7 @@ def run(device: str, quick: bool) -> list[dict]:
     counts = obj.counts.numpy()
     note_sel = f"outline edges/camera {int(counts.mean())}, contour points/camera {int(obj.point_counts_np.mean())}"
 
-    def vertex_step():
-        obj.zero_grad()
-        v.grad.zero_()
-        obj.select(v)
-        tape = wp.Tape()
-        with tape:
-            obj.record(v)
-        tape.backward(obj.total)
-
+    vertex_step = vertex_step_fn(obj, v)
     how = "single-threaded Warp CPU"
     if dev.is_cuda:
         try:

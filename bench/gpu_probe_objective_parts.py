@@ -21,7 +21,7 @@ from bench import _common  # noqa: E402
 
 
 def run(device: str, repeats: int = 30) -> list[dict]:
-    from bench.bench_fit_iter import SIZE, _scene
+    from bench.bench_fit_iter import SIZE, _scene, vertex_step_fn
     from warpfit.objective import Objective
     from warpfit.runtime import resolve_device, warp
 
@@ -39,23 +39,8 @@ def run(device: str, repeats: int = 30) -> list[dict]:
     def forward():
         obj.record(v)
 
-    def forward_backward():
-        obj.zero_grad()
-        v.grad.zero_()
-        tape = wp.Tape()
-        with tape:
-            obj.record(v)
-        tape.backward(obj.total)
-
-    def step():
-        obj.zero_grad()
-        v.grad.zero_()
-        obj.select(v)
-        tape = wp.Tape()
-        with tape:
-            obj.record(v)
-        tape.backward(obj.total)
-
+    forward_backward = vertex_step_fn(obj, v, select=False)
+    step = vertex_step_fn(obj, v)
     rows = []
     for name, fn in (("selection", select), ("terms forward", forward), ("terms forward + backward", forward_backward),
                      ("vertex step", step)):
