@@ -511,3 +511,63 @@ def test_signed_distance_batch_equals_each_mask(device, rng):
     assert d.shape == masks.shape and d.dtype == np.float32
     for k in range(len(masks)):  # each mask alone on the same device (a GPU build may have no CPU JIT)
         np.testing.assert_allclose(d[k], signed_distance(masks[k], device=device), atol=1e-5)
+
+
+def _float_atomics(kernels, single_writer=()):
+    """(atomic adds into float arrays as 'kernel: call(array: type)', number of atomic adds seen) in the source
+    of Warp ``kernels``; (kernel name, array) pairs in ``single_writer`` are allowed."""
+    import ast
+    import inspect
+    import textwrap
+
+    found, seen = [], 0
+    for kernel in kernels:
+        fn = ast.parse(textwrap.dedent(inspect.getsource(kernel.func))).body[0]
+        types = {a.arg: ast.unparse(a.annotation) for a in fn.args.args}
+        for node in ast.walk(fn):
+            if not (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)):
+                continue
+            if "atomic" not in node.func.attr or node.func.attr in ("atomic_max", "atomic_min"):
+                continue  # max / min are exact in any order
+            seen += 1
+            target = node.args[0].id
+            if any(t in types[target] for t in ("int32", "int64", "uint")):
+                continue
+            if (kernel.func.__name__, target) not in single_writer:
+                found.append(f"{kernel.func.__name__}: {node.func.attr}({target}: {types[target]})")
+    return found, seen
+
+
+def test_fit_path_kernels_add_no_floats_atomically():
+    """The fit repeats to the bit on a GPU only while no kernel on its path adds floating-point values
+    atomically (a CUDA atomic add sums in arrival order). A static check of every kernel the objective and the
+    fused body model launch: the target of each atomic add must be an integer array, or listed here as a
+    single-writer add (one tile add per entry per launch: exact). CI has no GPU; this keeps the guarantee there."""
+    import importlib
+
+    wp = _wp()
+    from warpfit.kernels import silhouette as ks
+    from warpfit.kernels import skin as kk
+
+    os_ = importlib.import_module("warpfit.ops.silhouette")
+    osk = importlib.import_module("warpfit.ops.skin")  # (warpfit.ops.skin, the attribute, is the launcher)
+    assert os_.CUSTOM_PROJECT_ADJOINT and osk.BODY_PATH == "fused"  # Warp's generated adjoints scatter atomically
+    fit_path = [ks.project_vertices_adjoint_kernel, ks.classify_faces, ks.select_outline_edges,
+                ks.compact_outline_edges, ks.count_outline_cells, ks.fill_outline_cells, ks.match_contour_points,
+                ks.model_to_image_terms, ks.image_to_model_terms, ks.camera_sums_kernel, ks.add_camera_parts_kernel,
+                ks.scatter_edge_gradients_kernel, ks.gather_vertex_gradients_kernel,
+                kk.posed_joints_kernel, kk.blend_skin_kernel, kk.blend_skin_adjoint_kernel, kk.joint_entry_sums_kernel,
+                kk.posed_joints_adjoint_kernel, kk.shape_adjoint_sums_kernel]
+    found, seen = _float_atomics(fit_path, {("camera_sums_kernel", "per_camera")})
+    assert seen >= 4  # the check does see the integer ones (counts, cell fills, the fixed-point sums)
+    assert not found, found
+
+    # negative control: session 17's kind of accumulation is caught
+    @wp.kernel
+    def float_sum(x: wp.array(dtype=float), counts: wp.array(dtype=wp.int32), total: wp.array(dtype=wp.float64)):
+        i = wp.tid()
+        wp.atomic_add(counts, 0, 1)
+        wp.atomic_add(total, 0, wp.float64(x[i]))
+
+    found, seen = _float_atomics([float_sum])
+    assert seen == 2 and found == ["float_sum: atomic_add(total: wp.array(dtype=wp.float64))"]
