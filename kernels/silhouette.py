@@ -109,14 +109,21 @@ def in_image(img: wp.array3d(dtype=float), p: wp.vec2):
 
 
 @wp.func
-def point_segment_distance_sq(p: wp.vec2, a: wp.vec2, b: wp.vec2):
-    """Squared distance from ``p`` to the segment ``a b`` (pixels^2); smooth in a, b away from the ends."""
+def nearest_on_segment(p: wp.vec2, a: wp.vec2, b: wp.vec2):
+    """The parameter t in [0, 1] of the point of segment ``a b`` nearest to ``p`` (0 for a degenerate segment)
+    and ``p`` minus that point."""
     ab = b - a
     l2 = wp.dot(ab, ab)
     t = float(0.0)
     if l2 > 1.0e-12:
         t = wp.clamp(wp.dot(p - a, ab) / l2, 0.0, 1.0)
-    d = p - (a + t * ab)
+    return t, p - (a + t * ab)
+
+
+@wp.func
+def point_segment_distance_sq(p: wp.vec2, a: wp.vec2, b: wp.vec2):
+    """Squared distance from ``p`` to the segment ``a b`` (pixels^2); smooth in a, b away from the ends."""
+    t, d = nearest_on_segment(p, a, b)
     return wp.dot(d, d)
 
 
@@ -452,6 +459,16 @@ def largest_component(ga: wp.vec2, gb: wp.vec2):
     return wp.max(wp.max(wp.abs(ga[0]), wp.abs(ga[1])), wp.max(wp.abs(gb[0]), wp.abs(gb[1])))
 
 
+@wp.func
+def store_edge_gradient(grad: wp.array(dtype=wp.vec4), grad_edge: wp.array(dtype=wp.int32),
+                        grad_max: wp.array(dtype=float), tid: int, k: int, e: int, ga: wp.vec2, gb: wp.vec2):
+    """Entry ``tid`` of camera k: its gradients w.r.t. edge e's two projected vertices, and the camera's largest
+    component so far (atomic max: exact in any order)."""
+    grad[tid] = wp.vec4(ga[0], ga[1], gb[0], gb[1])
+    grad_edge[tid] = e
+    wp.atomic_max(grad_max, k, largest_component(ga, gb))
+
+
 @wp.kernel(enable_backward=False)
 def model_to_image_terms(
     edges: wp.array2d(dtype=wp.int32),
@@ -506,9 +523,7 @@ def model_to_image_terms(
                 ga = ga + c * (-rho * dln + (1.0 - t) * gm)
                 gb = gb + c * (rho * dln + t * gm)
     value[k, j] = acc
-    grad[tid] = wp.vec4(ga[0], ga[1], gb[0], gb[1])
-    grad_edge[tid] = e
-    wp.atomic_max(grad_max, k, largest_component(ga, gb))
+    store_edge_gradient(grad, grad_edge, grad_max, tid, k, e, ga, gb)
 
 
 @wp.kernel(enable_backward=False)
@@ -555,46 +570,37 @@ def image_to_model_terms(
         side = float(edge_side[k * edges.shape[0] + e])
         if side * (ab[0] * (p[1] - a[1]) - ab[1] * (p[0] - a[0])) <= 0.0:
             return
-    l2 = wp.dot(ab, ab)
-    t = float(0.0)
-    if l2 > 1.0e-12:
-        t = wp.clamp(wp.dot(p - a, ab) / l2, 0.0, 1.0)
-    r = p - (a + t * ab)
+    t, r = nearest_on_segment(p, a, b)
     d2 = wp.dot(r, r)
     value[k, i] = wp.float64(weights[k] * robust_rho(d2, robust, robust_scale))
     c = -2.0 * weights[k] * robust_rho_grad(d2, robust, robust_scale)
-    ga = (c * (1.0 - t)) * r
-    gb = (c * t) * r
-    grad[tid] = wp.vec4(ga[0], ga[1], gb[0], gb[1])
-    grad_edge[tid] = e
-    wp.atomic_max(grad_max, k, largest_component(ga, gb))
+    store_edge_gradient(grad, grad_edge, grad_max, tid, k, e, (c * (1.0 - t)) * r, (c * t) * r)
 
 
 @wp.kernel(enable_backward=False)
 def camera_sums_kernel(
     values: wp.array2d(dtype=wp.float64),
     counts: wp.array(dtype=wp.int32),
-    per_camera: wp.array(dtype=wp.float64),
     parts: wp.array(dtype=wp.float64),
 ):
-    """``parts[k] = sum(values[k, :counts[k]])`` and ``per_camera[k] += parts[k]``, in a fixed order: a block per
-    camera (launch_tiled, dim K), each thread a strided partial, then a tile reduction."""
+    """``parts[k] = sum(values[k, :counts[k]])`` in a fixed order: a block per camera (launch_tiled, dim K), each
+    thread a strided partial, then a tile reduction."""
     k, lane = wp.tid()
     bd = wp.block_dim()
     n = wp.min(counts[k], values.shape[1])
     acc = wp.float64(0.0)
     for q in range(lane, n, bd):
         acc += values[k, q]
-    part = wp.tile_sum(wp.tile(acc))
-    wp.tile_store(parts, part, offset=k)
-    wp.tile_atomic_add(per_camera, part, offset=k)  # the only add into this entry: exact, no race
+    wp.tile_store(parts, wp.tile_sum(wp.tile(acc)), offset=k)
 
 
 @wp.kernel(enable_backward=False)
-def add_camera_parts_kernel(parts: wp.array(dtype=wp.float64), total: wp.array(dtype=wp.float64)):
-    """``total[0] += sum(parts)`` in camera order (one thread)."""
+def add_camera_parts_kernel(parts: wp.array(dtype=wp.float64), per_camera: wp.array(dtype=wp.float64),
+                            total: wp.array(dtype=wp.float64)):
+    """``per_camera[k] += parts[k]`` and ``total[0] += sum(parts)``, in camera order (one thread)."""
     acc = wp.float64(0.0)
     for k in range(parts.shape[0]):
+        per_camera[k] = per_camera[k] + parts[k]
         acc += parts[k]
     total[0] = total[0] + acc
 

@@ -315,8 +315,8 @@ def test_camera_sums_kernel_against_numpy(device, rng):
     tot = wp.array(t0, dtype=wp.float64, device=device)
     parts = wp.zeros(4, dtype=wp.float64, device=device)
     wp.launch_tiled(ks.camera_sums_kernel, dim=[4], inputs=[wp.array(vals, dtype=wp.float64, device=device),
-                    wp.array(counts, dtype=wp.int32, device=device)], outputs=[pc, parts], block_dim=64, device=device)
-    wp.launch(ks.add_camera_parts_kernel, dim=1, inputs=[parts], outputs=[tot], device=device)
+                    wp.array(counts, dtype=wp.int32, device=device)], outputs=[parts], block_dim=64, device=device)
+    wp.launch(ks.add_camera_parts_kernel, dim=1, inputs=[parts], outputs=[pc, tot], device=device)
     want = np.array([vals[k, : min(c, 37)].sum() for k, c in enumerate(counts)])
     np.testing.assert_allclose(pc.numpy(), pc0 + want, rtol=1e-12, atol=1e-12)
     assert tot.numpy()[0] == pytest.approx(t0[0] + want.sum(), rel=1e-12)
@@ -513,9 +513,9 @@ def test_signed_distance_batch_equals_each_mask(device, rng):
         np.testing.assert_allclose(d[k], signed_distance(masks[k], device=device), atol=1e-5)
 
 
-def _float_atomics(kernels, single_writer=()):
+def _float_atomics(kernels):
     """(atomic adds into float arrays as 'kernel: call(array: type)', number of atomic adds seen) in the source
-    of Warp ``kernels``; (kernel name, array) pairs in ``single_writer`` are allowed."""
+    of Warp ``kernels``."""
     import ast
     import inspect
     import textwrap
@@ -531,9 +531,7 @@ def _float_atomics(kernels, single_writer=()):
                 continue  # max / min are exact in any order
             seen += 1
             target = node.args[0].id
-            if any(t in types[target] for t in ("int32", "int64", "uint")):
-                continue
-            if (kernel.func.__name__, target) not in single_writer:
+            if not any(t in types[target] for t in ("int32", "int64", "uint")):
                 found.append(f"{kernel.func.__name__}: {node.func.attr}({target}: {types[target]})")
     return found, seen
 
@@ -541,8 +539,8 @@ def _float_atomics(kernels, single_writer=()):
 def test_fit_path_kernels_add_no_floats_atomically():
     """The fit repeats to the bit on a GPU only while no kernel on its path adds floating-point values
     atomically (a CUDA atomic add sums in arrival order). A static check of every kernel the objective and the
-    fused body model launch: the target of each atomic add must be an integer array, or listed here as a
-    single-writer add (one tile add per entry per launch: exact). CI has no GPU; this keeps the guarantee there."""
+    fused body model launch: the target of each atomic add must be an integer array. CI has no GPU; this keeps the
+    guarantee there."""
     import importlib
 
     wp = _wp()
@@ -558,7 +556,7 @@ def test_fit_path_kernels_add_no_floats_atomically():
                 ks.scatter_edge_gradients_kernel, ks.gather_vertex_gradients_kernel,
                 kk.posed_joints_kernel, kk.blend_skin_kernel, kk.blend_skin_adjoint_kernel, kk.joint_entry_sums_kernel,
                 kk.posed_joints_adjoint_kernel, kk.shape_adjoint_sums_kernel]
-    found, seen = _float_atomics(fit_path, {("camera_sums_kernel", "per_camera")})
+    found, seen = _float_atomics(fit_path)
     assert seen >= 4  # the check does see the integer ones (counts, cell fills, the fixed-point sums)
     assert not found, found
 

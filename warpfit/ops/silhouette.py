@@ -270,8 +270,8 @@ def _term_buffers(buffers, k, nv, cap, p, dev):
 def _term(kernel, args, counts, work, acc, uv, edges, per_camera, total):
     """One term: ``kernel`` writes each entry's float64 value into ``work[0]`` (K, n) (n outline slots or contour
     points a camera), its (d/d a, d/d b) and edge into ``work[1]`` / ``work[2]`` and each camera's largest
-    gradient into ``work[3]``; ``camera_sums_kernel`` adds the values into ``per_camera`` (and ``work[4]``),
-    then into ``total``, in a fixed order. When a tape is active and ``uv`` wants a gradient, a backward is
+    gradient into ``work[3]``; ``camera_sums_kernel`` sums them per camera into ``work[4]``, which is added into
+    ``per_camera`` and ``total``, in a fixed order. When a tape is active and ``uv`` wants a gradient, a backward is
     recorded: the gradients times the output adjoint go into ``uv.grad`` through ``acc`` (fixed point, the same
     sum in any order). That backward reads ``work`` as this forward left it: run it before the next forward
     with the same buffers (the objective's evaluations do)."""
@@ -284,9 +284,10 @@ def _term(kernel, args, counts, work, acc, uv, edges, per_camera, total):
     nv = uv.shape[0] // k
     grad_max.zero_()
     wp.launch(kernel, dim=k * n, inputs=args, outputs=list(work[:4]), device=dev, record_tape=False)
-    wp.launch_tiled(ks.camera_sums_kernel, dim=[k], inputs=[values, counts], outputs=[per_camera, parts],
-                    block_dim=256, device=dev, record_tape=False)
-    wp.launch(ks.add_camera_parts_kernel, dim=1, inputs=[parts], outputs=[total], device=dev, record_tape=False)
+    wp.launch_tiled(ks.camera_sums_kernel, dim=[k], inputs=[values, counts], outputs=[parts], block_dim=256,
+                    device=dev, record_tape=False)
+    wp.launch(ks.add_camera_parts_kernel, dim=1, inputs=[parts], outputs=[per_camera, total], device=dev,
+              record_tape=False)
     tape = active_tape()
     if tape is None or not uv.requires_grad:
         return
