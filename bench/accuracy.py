@@ -61,7 +61,7 @@ def evaluate(seed: int, condition: str, size: int, device=None, frames: int = 1,
     shape_from: None, "truth" (the subject's true shape held fixed: the best a known shape can do) or a
     summary.json / params.json whose shape is held fixed (``{seed}`` in the path is replaced by the seed)."""
     import warpfit
-    from warpfit.pipeline import final_eq5
+    from warpfit.pipeline.run import final_eq5
     from warpfit.synth import make_capture
 
     cams, noise, motion = CONDITIONS[condition]
@@ -72,7 +72,7 @@ def evaluate(seed: int, condition: str, size: int, device=None, frames: int = 1,
         if shape_from == "truth":
             options["shape"] = np.asarray(cap.gt[0].params["shape"], np.float64)
         elif shape_from is not None:
-            from warpfit.outputs import read_shape
+            from warpfit.fileio import read_shape
 
             options["shape"] = read_shape(shape_from.format(seed=seed))
         res = warpfit.fit(cap, device=device, progress=False, **options)

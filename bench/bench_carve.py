@@ -35,7 +35,7 @@ K = 8
 
 def scene(size=SIZE, k=K):
     """(cameras, masks (K, size, size) uint8)."""
-    from warpfit.cameras import look_at
+    from warpfit.capture.cameras import look_at
 
     cams = []
     for i in range(k):
@@ -102,7 +102,7 @@ def numpy_carve(masks, cams, origin, h, dims, chunk=1 << 18):
 def run(device: str, quick: bool) -> list[dict]:
     import warp as wp
 
-    from warpfit.cameras import camera_args
+    from warpfit.capture.cameras import camera_args
     from warpfit.ops.carve import (COARSE_FACTOR, VoxelGrid, auto_bounds, carve, carve_voxels, classify_cells,
                                    integral_images)
     from warpfit.runtime import resolve_device

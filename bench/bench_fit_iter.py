@@ -36,8 +36,8 @@ K = 8
 
 
 def _scene(size):
-    from warpfit.cameras import look_at
-    from warpfit.model import BodyModel
+    from warpfit.capture.cameras import look_at
+    from warpfit.body.model import BodyModel
     from warpfit.ops import rasterize_masks
 
     model = BodyModel.load()
@@ -191,7 +191,7 @@ def vertex_step_fn(obj, v, select: bool = True):
 
 
 def run(device: str, quick: bool) -> list[dict]:
-    from warpfit.optimize import ModelObjective
+    from warpfit.fitting.optimize import ModelObjective
     from warpfit.runtime import resolve_device, warp
 
     wp = warp()

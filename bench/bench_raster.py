@@ -1,6 +1,6 @@
 """Mesh silhouettes into 8 x 1004 x 1004 masks: Warp vs per-triangle cv2.fillConvexPoly, one run.
 
-Mesh: the body model (``warpfit.model.BodyModel``, ~27k triangles, A-pose when available) or, without it, a
+Mesh: the body model (``warpfit.body.model.BodyModel``, ~27k triangles, A-pose when available) or, without it, a
 body-like union of subdivided icospheres. Eight cameras on a ring at 3 m, slight lens distortion.
 Warp's timed region is ``RasterPlan.run`` on vertices already on the device (projection + clear + raster;
 a CUDA graph replay on CUDA); the ``+ids`` row adds the nearest-triangle id buffer. OpenCV gets the vertices
@@ -56,12 +56,12 @@ def _icosphere(sub):
 def body_mesh():
     """(vertices (V, 3) metres, faces (F, 3) int32, description)."""
     try:
-        from warpfit.model import BodyModel
+        from warpfit.body.model import BodyModel
 
         m = BodyModel.load()
         pose = None
         try:
-            from warpfit.model import pose_preset
+            from warpfit.body.model import pose_preset
 
             pose = pose_preset("apose")
         except Exception:
@@ -81,7 +81,7 @@ def body_mesh():
 
 
 def ring_cameras(size=SIZE, k=K):
-    from warpfit.cameras import look_at
+    from warpfit.capture.cameras import look_at
 
     return [look_at(f"cam{i}", [3.0 * np.cos(2 * np.pi * i / k), 3.0 * np.sin(2 * np.pi * i / k), 1.2],
                     [0.0, 0.0, 0.9], width=size, height=size, focal=1.05 * size,

@@ -7,7 +7,7 @@ Implementations in the same run:
   ``warpfit.ops.skin.BODY_PATH``; outputs allocated per call, as the fitter calls it); ``warp-graph`` (CUDA
   only): the same captured in a CUDA graph. ``warp-staged`` / ``warp-fused``: the other sequence of the two
   (staged: five launches; fused: ``ops.posed_body``, two), the same way.
-- ``warp`` fwd+bwd: one fitter evaluation's body-model part, as ``warpfit.optimize`` does it: the input gradients
+- ``warp`` fwd+bwd: one fitter evaluation's body-model part, as ``warpfit.fitting.optimize`` does it: the input gradients
   zeroed, a fresh ``wp.Tape`` around the forward, ``tape.backward`` seeded with a random vertex gradient
   (gradients w.r.t. shape, pose, translation); ``warp-autoadj``: the staged sequence with Warp's automatic
   adjoints instead of the hand-written ones (``warpfit.ops.skin.CUSTOM_ADJOINTS = False``).
@@ -263,7 +263,7 @@ def _torch_rows_on(torch, tdev, sync, model, dev, B, a, p, t, seed_np, repeats, 
 def run(device: str, quick: bool) -> list[dict]:
     import warp as wp
 
-    from warpfit.model import BodyModel
+    from warpfit.body.model import BodyModel
     from warpfit.runtime import resolve_device, warp
 
     warp()
@@ -333,7 +333,7 @@ def run(device: str, quick: bool) -> list[dict]:
         keep = {}
 
         def fwd_bwd():
-            # one fitter evaluation's body part (warpfit.optimize): zero the input gradients, fresh tape
+            # one fitter evaluation's body part (warpfit.fitting.optimize): zero the input gradients, fresh tape
             for x in (sh, po, tr):
                 x.grad.zero_()
             tape = wp.Tape()

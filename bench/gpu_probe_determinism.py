@@ -52,7 +52,7 @@ def set_kernel_determinism(enabled: bool) -> None:
 
 def fit_runs(cap, device: str, runs: int, deterministic: bool) -> dict:
     import warpfit
-    from warpfit.pipeline import final_eq5
+    from warpfit.pipeline.run import final_eq5
 
     set_kernel_determinism(deterministic)
     opts = dict(device=device, progress=False, evaluate=False)

@@ -31,7 +31,7 @@ def _selection(mo):
 
 
 def probe(name, model, cams, masks, params, device, repeats=5):
-    from warpfit.optimize import ModelObjective
+    from warpfit.fitting.optimize import ModelObjective
     from warpfit.runtime import warp
 
     wp = warp()
@@ -83,8 +83,8 @@ def main(argv=None):
     p.add_argument("--device", default="cuda:0")
     args = p.parse_args(argv)
     from bench.bench_fit_iter import _scene
-    from warpfit.cameras import look_at
-    from warpfit.model import BodyModel
+    from warpfit.capture.cameras import look_at
+    from warpfit.body.model import BodyModel
     from warpfit.ops import rasterize_masks
 
     model = BodyModel.load()

@@ -22,7 +22,7 @@ from bench import _common  # noqa: E402
 
 def run(device: str, repeats: int = 30) -> list[dict]:
     from bench.bench_fit_iter import SIZE, _scene, vertex_step_fn
-    from warpfit.objective import Objective
+    from warpfit.fitting.objective import Objective
     from warpfit.runtime import resolve_device, warp
 
     wp = warp()

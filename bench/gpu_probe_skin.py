@@ -168,7 +168,7 @@ def run_variant(name, model, ops, dev, B, repeats, inputs):
 
     keep = {}
 
-    def fwd_bwd():  # bench/bench_skin.py's protocol (as warpfit.optimize evaluates): zero inputs' grads, fresh tape
+    def fwd_bwd():  # bench/bench_skin.py's protocol (as warpfit.fitting.optimize evaluates): zero inputs' grads, fresh tape
         for x in (sh, po, tr):
             x.grad.zero_()
         tape = wp.Tape()
@@ -250,7 +250,7 @@ def main(argv=None) -> int:
     import warp as wp
 
     wp.config.quiet = True
-    from warpfit.model import BodyModel
+    from warpfit.body.model import BodyModel
     from warpfit.runtime import resolve_device, warp
 
     warp()

@@ -2,11 +2,11 @@
 
 For every pose (A-pose, T-pose, arms down, one arm raised, elbows bent, walking stride, slight crouch) and
 ``--seeds`` seeds: a synthetic capture (``warpfit.synth.make_capture``; the T-pose, which synth does not draw,
-is built the same way here), its masks cleaned as the pipeline does (``warpfit.stages.clean_masks``), a
+is built the same way here), its masks cleaned as the pipeline does (``warpfit.pipeline.stages.clean_masks``), a
 128^3 visual hull (``warpfit.ops.carve``, the pipeline's K - 1 views), ``extract_skeleton`` (hull joints;
 given the masks and cameras, so a coarse 4-camera hull is carved again around the body), then every
-candidate's IK (``warpfit.ik.init_pose``) scored by the exact Eq. 5 silhouette cost
-(``warpfit.ik.choose_assignment``) which picks one. Reported per pose and overall:
+candidate's IK (``warpfit.fitting.ik.init_pose``) scored by the exact Eq. 5 silhouette cost
+(``warpfit.fitting.ik.choose_assignment``) which picks one. Reported per pose and overall:
 
 - hull err: mean (and max) distance of the chosen candidate's 16 canonical joints to the ground truth, cm;
 - IK err: the same for the body model's canonical joints after IK of the chosen candidate;
@@ -48,7 +48,7 @@ def tpose_capture(model, seed: int, cameras: int, size: int, noise: str):
     """A synthetic capture in a T-pose, drawn as ``warpfit.synth`` draws its poses (same ranges for shape,
     yaw, placement, cameras and noise). Returns (cameras, masks (K, H, W), gt canonical joints dict)."""
     from warpfit.ops import rasterize_masks
-    from warpfit.poses import build_pose, rest_joints_of, with_yaw
+    from warpfit.body.poses import build_pose, rest_joints_of, with_yaw
     from warpfit.synth import OFFSET_M, SHAPE_CLIP, add_realistic_noise, place_cameras
 
     body_rng, pose_rng, cam_rng, noise_rng = (np.random.default_rng(s)
@@ -89,17 +89,17 @@ def _err(a: dict, b: dict, names) -> np.ndarray:
 
 def measure_one(model, template, pose, seed, cameras, size, noise, resolution, score_scale, tolerance=None,
                 clean=True):
-    from warpfit.ik import choose_assignment
+    from warpfit.fitting.ik import choose_assignment
     from warpfit.ops import carve
-    from warpfit.skeleton import extract_skeleton
-    from warpfit.stages import clean_masks
+    from warpfit.hull.skeleton import extract_skeleton
+    from warpfit.pipeline.stages import clean_masks
 
     cams, masks, gt = capture(model, pose, seed, cameras, size, noise)
     if clean:  # the pipeline's mask clean-up (holes filled, specks dropped) before it carves
         masks = clean_masks(masks)
     names = list(model.canonical_names)
     t0 = time.perf_counter()
-    # the pipeline's hull (warpfit.pipeline's hull stage): seen by >= K-1 cameras, tolerance 0 (1 keeps every
+    # the pipeline's hull (warpfit.pipeline.run's hull stage): seen by >= K-1 cameras, tolerance 0 (1 keeps every
     # region only one camera carves: far fatter hulls and ghost limbs on noisy masks)
     tol = 0 if tolerance is None else tolerance
     min_views = cameras - 1 if cameras >= 3 else cameras
@@ -210,8 +210,8 @@ def _meta():
 
 def run(device: str = "cpu", quick: bool = True) -> list[dict]:
     """``python -m bench`` entry: skeleton + IK time per capture (A-pose and arms down, 8 clean cameras)."""
-    from warpfit.model import BodyModel
-    from warpfit.template import template_from_model
+    from warpfit.body.model import BodyModel
+    from warpfit.hull.template import template_from_model
 
     model = BodyModel.load()
     tpl = template_from_model(model)
@@ -235,13 +235,13 @@ def main(argv=None) -> int:
     ap.add_argument("--tolerance", type=int, default=None,
                     help="carve tolerance (default 0, the pipeline's)")
     ap.add_argument("--no-clean-masks", dest="clean_masks", action="store_false",
-                    help="carve the raw masks (default: warpfit.stages.clean_masks first, as the pipeline does)")
+                    help="carve the raw masks (default: warpfit.pipeline.stages.clean_masks first, as the pipeline does)")
     ap.add_argument("--json", default=None, help="write rows and summaries here")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
 
-    from warpfit.model import BodyModel
-    from warpfit.template import template_from_model
+    from warpfit.body.model import BodyModel
+    from warpfit.hull.template import template_from_model
 
     model = BodyModel.load()
     tpl = template_from_model(model)

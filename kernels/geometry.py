@@ -10,7 +10,7 @@ import warp as wp
 
 @wp.struct
 class CameraArg:
-    """One camera as kernels see it (made by ``warpfit.cameras.Camera.arg``)."""
+    """One camera as kernels see it (made by ``warpfit.capture.cameras.Camera.arg``)."""
 
     R: wp.mat33  # world -> camera rotation
     t: wp.vec3  # world -> camera translation, metres

@@ -1,7 +1,7 @@
 """Smooth silhouette objective: projection, outline selection, contour correspondences and the two terms.
 
 The exact Eq. 5 cost of the paper is piecewise constant in the model parameters (binary rasterization), so the
-fit minimises a smooth contour form of it (``warpfit.objective`` has the definition). Per camera ``k``:
+fit minimises a smooth contour form of it (``warpfit.fitting.objective`` has the definition). Per camera ``k``:
 
 * ``project_vertices``                    (differentiable)  vertices -> pixels ``uv[k * V + v]``; its
                                                             hand-written adjoint ``project_vertices_adjoint_kernel``

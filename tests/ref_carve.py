@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from warpfit.cameras import look_at
+from warpfit.capture.cameras import look_at
 
 
 def integral_image(mask: np.ndarray) -> np.ndarray:
@@ -128,8 +128,8 @@ def masks_of(cameras, fn):
 
 def write_capture(folder, cameras, masks, frames=(0,)):
     """A capture folder (cameras.json + masks/<cam>/<frame>.png) for CLI tests."""
-    from warpfit.cameras import save_cameras_json
-    from warpfit.outputs import write_png
+    from warpfit.capture.cameras import save_cameras_json
+    from warpfit.fileio import write_png
 
     import os
 

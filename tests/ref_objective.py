@@ -1,4 +1,4 @@
-"""NumPy float64 references of the smooth silhouette objective (``warpfit.objective``) and its selection."""
+"""NumPy float64 references of the smooth silhouette objective (``warpfit.fitting.objective``) and its selection."""
 
 from __future__ import annotations
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from warpfit.template import NAMES, PARENT, default_template
+from warpfit.hull.template import NAMES, PARENT, default_template
 
 
 def rot(axis, deg):

@@ -1,6 +1,6 @@
 """NumPy float64 reference of the body model pipeline, in the numbered steps of ``smplx/lbs.py``.
 
-Written independently of ``warpfit.model`` (4x4 homogeneous transforms as smplx does, not the kernels'
+Written independently of ``warpfit.body.model`` (4x4 homogeneous transforms as smplx does, not the kernels'
 rotation + position form) so that the two can be compared.
 """
 

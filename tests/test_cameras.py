@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from warpfit.cameras import Camera, load_cameras, look_at, save_cameras_json, save_easymocap
+from warpfit.capture.cameras import Camera, load_cameras, look_at, save_cameras_json, save_easymocap
 from warpfit.errors import CalibrationError, InputError
 
 
@@ -34,7 +34,7 @@ def write_json(path, doc):
 
 def base_doc(rng, n=3):
     cams = make_cameras(rng, n)
-    from warpfit.cameras import cameras_to_json
+    from warpfit.capture.cameras import cameras_to_json
 
     return cameras_to_json(cams), cams
 

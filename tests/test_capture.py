@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from warpfit.cameras import look_at, save_cameras_json, save_easymocap
-from warpfit.capture import Capture, background_subtract, mask_to_binary
+from warpfit.capture.cameras import look_at, save_cameras_json, save_easymocap
+from warpfit.capture.folder import Capture, background_subtract, mask_to_binary
 from warpfit.errors import CalibrationError, InputError
 
 W, H = 40, 30

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from ref_carve import (box_mask, carve_reference, integral_image, masks_of, ring_cameras, sphere_mask)
 
-from warpfit.cameras import Camera, look_at
+from warpfit.capture.cameras import Camera, look_at
 from warpfit.errors import InputError, ShapeError
 from warpfit.ops import carve
 from warpfit.ops.carve import VoxelGrid, integral_images, splat_points
@@ -86,7 +86,7 @@ def test_carve_matches_bruteforce(device, rng, tolerance, coarse_to_fine, conser
 
 
 def test_centre_only_matches_bruteforce(device, rng):
-    from warpfit.cameras import camera_args
+    from warpfit.capture.cameras import camera_args
     from warpfit.runtime import warp
 
     wp = warp()
@@ -294,7 +294,7 @@ def test_synth_body_inside_hull(device, synth_capture, conservative):
     1.10-1.16x; the conservative one is 1.6-1.8x at this low image resolution, 1.3-1.4x at 1004 px / 256^3)."""
     from scipy import ndimage
 
-    from warpfit.hull import signed_volume
+    from warpfit.hull.carve import signed_volume
 
     cap = synth_capture
     gt = cap.gt[0]

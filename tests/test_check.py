@@ -7,8 +7,8 @@ import pytest
 from ref_carve import box_mask, masks_of, ring_cameras, sphere_mask
 from scipy.spatial.transform import Rotation
 
-from warpfit.calibcheck import (POOR_FIT, check_cameras, downsample_masks, format_table, iou, surface_voxels)
-from warpfit.cameras import Camera
+from warpfit.hull.camera_check import (POOR_FIT, check_cameras, downsample_masks, format_table, iou, surface_voxels)
+from warpfit.capture.cameras import Camera
 from warpfit.errors import InputError
 
 
@@ -94,7 +94,7 @@ def test_helpers():
 
 
 def test_cli_check_exit_codes(device, tmp_path, scene, capsys):
-    pytest.importorskip("warpfit.capture")
+    pytest.importorskip("warpfit.capture.folder")
     from ref_carve import write_capture
 
     from warpfit.cli import main

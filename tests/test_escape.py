@@ -1,15 +1,15 @@
-"""warpfit.escape: the restarts of a first-frame fit (what they change of the pose, what they keep)."""
+"""warpfit.fitting.escape: the restarts of a first-frame fit (what they change of the pose, what they keep)."""
 
 import numpy as np
 import pytest
 
-from warpfit import escape as E
-from warpfit.poses import with_yaw
+from warpfit.fitting import escape as E
+from warpfit.body.poses import with_yaw
 
 
 @pytest.fixture(scope="module")
 def model():
-    from warpfit.model import BodyModel
+    from warpfit.body.model import BodyModel
 
     return BodyModel.load()
 

@@ -1,4 +1,4 @@
-"""warpfit.pipeline (warpfit.fit): the pipeline's orchestration, its outputs (FORMATS.md), atomic writes, resume, the CLI.
+"""warpfit.pipeline.run (warpfit.fit): the pipeline's orchestration, its outputs (FORMATS.md), atomic writes, resume, the CLI.
 
 Most tests replace the two expensive stages (pose init, optimiser) by fast deterministic stand-ins computed
 from the synthetic ground truth, so they test what this module does (order of stages, state passed between
@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 import warpfit
-import warpfit.pipeline as F
-import warpfit.skeleton as SK
-import warpfit.stages as S
-from warpfit import outputs
+import warpfit.pipeline.run as F
+import warpfit.hull.skeleton as SK
+import warpfit.pipeline.stages as S
+from warpfit import fileio as outputs
 from warpfit.errors import InputError
 
 REAL_STAGE_SEQUENCE = S.stage_sequence  # before any stand-in replaces it
@@ -142,7 +142,7 @@ def _params_core(path):
 # --- outputs -------------------------------------------------------------------------------------------------
 
 def test_outputs_exist_and_follow_formats(standin, cap_dir, tmp_path):
-    from warpfit.model import BodyModel
+    from warpfit.body.model import BodyModel
 
     out = tmp_path / "out"
     res = warpfit.fit(cap_dir, "0:2", device="cpu", out=out, progress=False, hull_resolution=64, gt_samples=2000)
@@ -435,7 +435,7 @@ def test_shape_stride_resume_fits_the_window_again_and_keeps_frames_between(stan
 
 
 def test_shape_frames_real_joint_fit_after_stand_in_frames(standin, synth_cap, monkeypatch):
-    """The real joint fit (warpfit.optimize.fit_sequence) on the stand-in frames (each halfway to the truth,
+    """The real joint fit (warpfit.fitting.optimize.fit_sequence) on the stand-in frames (each halfway to the truth,
     160 px): kept, one shape, the summed Eq. 5 lower, and the frames' IoU measured again on the refitted
     bodies. (What it does to the surface error is measured at 1004 px by bench/accuracy.py --frames 6: at
     160 px, 1.5 cm a pixel, the shape is too loosely determined for a stable threshold.)"""
@@ -565,7 +565,7 @@ def test_reinit_full_auto_still_runs_the_whole_pipeline_when_the_shape_is_fitted
 
 def test_a_reinitialisation_must_beat_the_tracked_fit_by_the_gain(standin, synth_cap, monkeypatch):
     # noisy masks: a re-initialised fit a few per cent lower in Eq. 5 is not evidence of a better body
-    from warpfit.pipeline import REINIT_GAIN
+    from warpfit.pipeline.run import REINIT_GAIN
 
     stand_in = S.stage_optimize
     tracked = []
@@ -594,7 +594,7 @@ def test_a_reinitialisation_must_beat_the_tracked_fit_by_the_gain(standin, synth
 
 @pytest.mark.parametrize("predict", [True, False])
 def test_tracking_also_tries_the_extrapolated_pose(standin, synth_cap, predict):
-    from warpfit.pipeline import predict_state
+    from warpfit.pipeline.run import predict_state
 
     res = warpfit.fit(synth_cap, device="cpu", progress=False, track_predict=predict, **FAST)
     extras = standin["extra"][3:]  # the tracking calls of frames 1 and 2
@@ -623,7 +623,7 @@ def test_tracking_fits_in_reselect_rounds_unless_track_options_say_otherwise(sta
 
 
 def test_predict_state_extrapolates_evenly_spaced_frames():
-    from warpfit.pipeline import _PREDICT_MAX_STEP, predict_state
+    from warpfit.pipeline.run import _PREDICT_MAX_STEP, predict_state
 
     rng = np.random.default_rng(3)
     a = rng.normal(size=20)
@@ -952,7 +952,7 @@ def test_cli_bad_input_exits_2_with_one_line(cap_dir, tmp_path, capsys, argv):
     (["--shape-frames", "6", "--shape-stride", "3"], {"shape_frames": 6, "shape_stride": 3}),
 ])
 def test_cli_fit_passes_the_escape_and_window_options(tmp_path, monkeypatch, capsys, argv, expected):
-    import warpfit.pipeline as P
+    import warpfit.pipeline.run as P
     from warpfit.cli import main
 
     seen = {}
@@ -962,7 +962,7 @@ def test_cli_fit_passes_the_escape_and_window_options(tmp_path, monkeypatch, cap
 
 
 def test_cli_fit_shape_from_passes_the_path(tmp_path, monkeypatch):
-    import warpfit.pipeline as P
+    import warpfit.pipeline.run as P
     from warpfit.cli import main
 
     seen = {}
@@ -1065,7 +1065,7 @@ def test_real_pipeline_with_a_known_shape(tmp_path):
 def test_real_escape_restarts_never_raise_eq5(tmp_path):
     """The escape step with every real stage (the restarts' IK and coarse fits, the refinement): forced on a tiny
     capture, it records its rounds, and the frame's Eq. 5 is never above the fit it started from."""
-    from warpfit.pipeline import final_eq5
+    from warpfit.pipeline.run import final_eq5
     from warpfit.synth import make_capture
 
     cap = make_capture(seed=11, cameras=4, size=160, pose="apose", device="cpu")
@@ -1105,8 +1105,8 @@ def _optimizer_preferring_rested_arms(fine_eq5, calls):
     """Stand-in for stages.stage_optimize: parameters unchanged; Eq. 5 0.1 (IoU 0.9: a poor fit), except from a
     mean-shape start with both arms at rest, 0.01 at the coarsest level; ``fine_eq5`` at the finer levels for
     such a start (0.1 for any other). Appends (stages, pyramid, arms at rest) to ``calls``."""
-    from warpfit.escape import arms_at_rest
-    from warpfit.model import BodyModel
+    from warpfit.fitting.escape import arms_at_rest
+    from warpfit.body.model import BodyModel
 
     model = BodyModel.load()
 
@@ -1147,8 +1147,8 @@ def test_escape_restarts_a_poor_first_frame_and_keeps_a_lower_eq5(standin, synth
     assert e["kept"] is kept and e["eq5_before"] == 0.1 and e["eq5_after"] == fine_eq5
     assert e["eq5"] == (fine_eq5 if kept else None)
     assert "escape" in r.metrics["timings_s"]
-    from warpfit.escape import arms_at_rest
-    from warpfit.model import BodyModel
+    from warpfit.fitting.escape import arms_at_rest
+    from warpfit.body.model import BodyModel
 
     if kept:
         np.testing.assert_array_equal(r.pose, arms_at_rest(BodyModel.load(), pose0))
@@ -1164,7 +1164,7 @@ def test_escape_restarts_a_poor_first_frame_and_keeps_a_lower_eq5(standin, synth
         r = warpfit.fit(synth_cap, "0", device="cpu", progress=False, **{**FAST, **opt})[0]
         assert ("escape" in r.metrics["objective"]) is runs and len(calls) == (3 + 25 if runs else 3)
     # the gate is the lower of escape_iou and the IoU quantisation leaves a perfect fit (160 px: ~0.95)
-    from warpfit import escape as E
+    from warpfit.fitting import escape as E
 
     calls.clear()
     r = warpfit.fit(synth_cap, "0", device="cpu", progress=False, **FAST)[0]
@@ -1184,7 +1184,7 @@ def test_drop_unsupported_pieces_removes_a_one_view_blob_and_keeps_the_person(sy
     """The true body as the hull: a blob away from the person in one view is dropped; the person's own pieces
     (one view cut in two by a background line) stay; views with one piece come back untouched; with
     min_support=0 (negative control) the blob stays; a hull that explains nothing leaves the view as it is."""
-    from warpfit.stages import drop_unsupported_pieces
+    from warpfit.pipeline.stages import drop_unsupported_pieces
 
     g = synth_cap.gt[0]
     masks = np.asarray(synth_cap.masks[0]).copy()

@@ -7,8 +7,8 @@ import pytest
 from ref_carve import masks_of, ring_cameras, sphere_mask
 
 from warpfit.errors import InputError
-from warpfit.frames import parse_frames
-from warpfit.hull import hull_mesh, marching_cubes_grid, signed_volume, write_mesh_ply
+from warpfit.capture.frames import parse_frames
+from warpfit.hull.carve import hull_mesh, marching_cubes_grid, signed_volume, write_mesh_ply
 from warpfit.ops.carve import VoxelGrid, carve
 
 try:
@@ -124,7 +124,7 @@ def test_parse_frames_errors(spec):
 
 @needs_trimesh
 def test_cli_hull_writes_ply(device, tmp_path):
-    pytest.importorskip("warpfit.capture")
+    pytest.importorskip("warpfit.capture.folder")
     from ref_carve import write_capture
 
     from warpfit.cli import main
@@ -141,7 +141,7 @@ def test_cli_hull_writes_ply(device, tmp_path):
 
 
 def _clean_masks_reference(masks, max_hole=0.005, min_blob=0.05):
-    """warpfit.stages.clean_masks written plainly: SciPy labels over the whole image."""
+    """warpfit.pipeline.stages.clean_masks written plainly: SciPy labels over the whole image."""
     from scipy import ndimage
 
     m = np.asarray(masks) != 0
@@ -168,7 +168,7 @@ def _clean_masks_reference(masks, max_hole=0.005, min_blob=0.05):
 
 
 def test_clean_masks_fills_holes_and_drops_specks():
-    from warpfit.stages import clean_masks
+    from warpfit.pipeline.stages import clean_masks
 
     m = np.zeros((5, 40, 50), np.uint8)
     m[0, 5:35, 10:40] = 1
@@ -198,7 +198,7 @@ def test_clean_masks_equals_the_whole_image_reference(seed):
     # random blobs, holes and specks, some touching the image border, 8- vs 4-connectivity on diagonals
     from scipy import ndimage
 
-    from warpfit.stages import clean_masks
+    from warpfit.pipeline.stages import clean_masks
 
     rng = np.random.default_rng(seed)
     m = ndimage.gaussian_filter(rng.random((4, 61, 47)), 2.0) > 0.5 + 0.02 * rng.standard_normal()

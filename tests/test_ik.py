@@ -1,16 +1,16 @@
-"""Pose initialisation (warpfit.ik): IK recovers known poses of the body model from its own canonical joints,
+"""Pose initialisation (warpfit.fitting.ik): IK recovers known poses of the body model from its own canonical joints,
 elbows and knees bend the anatomical way, the silhouette cost tells an assignment from its mirror."""
 
 import numpy as np
 import pytest
 
 from warpfit.errors import InputError, ShapeError
-from warpfit.ik import _HINGES, _SOLVED_3DOF, _Skeleton, choose_assignment, init_pose, make_score_fn
+from warpfit.fitting.ik import _HINGES, _SOLVED_3DOF, _Skeleton, choose_assignment, init_pose, make_score_fn
 
 
 @pytest.fixture(scope="module")
 def model():
-    from warpfit.model import BodyModel
+    from warpfit.body.model import BodyModel
 
     return BodyModel.load()
 
@@ -71,7 +71,7 @@ def test_height_component(model):
 
 def test_elbows_and_knees_bend_the_right_way(model):
     """Bent elbows and knees from the synth pose builder (not IK's parameterisation), with 2 cm noise."""
-    from warpfit.poses import make_pose, with_yaw
+    from warpfit.body.poses import make_pose, with_yaw
 
     rng = np.random.default_rng(3)
     for kind in ("elbows_bent", "crouch"):
@@ -112,9 +112,9 @@ def _mirror(joints):
 
 def test_choose_assignment_tells_the_mirror(model):
     """The mirrored assignment (left/right swapped) explains the silhouettes worse; the true one is chosen."""
-    from warpfit.cameras import look_at
+    from warpfit.capture.cameras import look_at
     from warpfit.ops import rasterize_masks
-    from warpfit.poses import make_pose, with_yaw
+    from warpfit.body.poses import make_pose, with_yaw
 
     rng = np.random.default_rng(11)
     pose, _ = make_pose(model, "stride", rng)
@@ -139,7 +139,7 @@ def test_choose_assignment_tells_the_mirror(model):
 def test_choose_assignment_common_shape(model):
     """The best ``common_shape`` candidates are solved again with one body shape (the median of their
     stature components) and rank before the others; without it each keeps the stature it fitted."""
-    from warpfit.cameras import look_at
+    from warpfit.capture.cameras import look_at
     from warpfit.ops import rasterize_masks
 
     rng = np.random.default_rng(5)
@@ -199,10 +199,10 @@ def test_bad_inputs(model):
 def test_silhouette_scorer_equals_eq5_of_the_rendered_masks(model):
     """The reusable scorer (observed side made once) gives the exact Eq. 5 of the result's rasterized mesh
     against the downsampled masks, for several results in turn, as a fresh computation does."""
-    from warpfit.cameras import look_at
-    from warpfit.ik import SilhouetteScorer
+    from warpfit.capture.cameras import look_at
+    from warpfit.fitting.ik import SilhouetteScorer
     from warpfit.ops import rasterize_masks, silhouette_cost
-    from warpfit.optimize import downsample_masks
+    from warpfit.fitting.optimize import downsample_masks
 
     cams = [look_at(f"c{i}", [3.0 * np.cos(a), 3.0 * np.sin(a), 1.2], [0, 0, 0.9], width=90, height=70, focal=80.0)
             for i, a in enumerate(np.linspace(0, 2 * np.pi, 3, endpoint=False))]
@@ -229,7 +229,7 @@ def test_rodrigues_and_fk_match_references(model):
     # down the tree with SciPy rotations
     from scipy.spatial.transform import Rotation
 
-    from warpfit.ik import _rodrigues
+    from warpfit.fitting.ik import _rodrigues
 
     rng = np.random.default_rng(7)
     r = np.concatenate([rng.normal(0.0, 1.5, (50, 3)), rng.normal(0.0, 1e-6, (5, 3)), np.zeros((1, 3)),

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from warpfit.errors import ModelError, ShapeError
-from warpfit.model import DEFAULT_PATH, POSES, BodyModel
+from warpfit.body.model import DEFAULT_PATH, POSES, BodyModel
 
 CANONICAL = ["head", "neck", "thorax", "pelvis", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow",
              "left_wrist", "right_wrist", "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle",
@@ -348,7 +348,7 @@ def test_cli_info_export(tmp_path, capsys):
 # --- the recipe --------------------------------------------------------------------------------------
 @pytest.mark.skipif(not os.path.isfile(WHEEL), reason=f"anny wheel not found at {WHEEL} (set WARPFIT_ANNY_WHEEL)")
 def test_rebuild_small_model_matches_recipe(model, tmp_path):
-    from warpfit.model_build import build_model, save_model
+    from warpfit.body.build import build_model, save_model
 
     n = 60
     arrays = build_model(WHEEL, count=n, seed=1, num_components=20)
@@ -377,7 +377,7 @@ def test_rebuild_small_model_matches_recipe(model, tmp_path):
 def test_macro_weights_are_partitions_of_unity():
     """MakeHuman's hat weights: for any adult parameters, the universal targets' weights sum to one, and so do
     the ethnic ones; 18-25 year olds get no 'old' weight, 90 would be all 'old'."""
-    from warpfit.model_build import _macro_terms, _sample_params
+    from warpfit.body.build import _macro_terms, _sample_params
 
     rng = np.random.default_rng(0)
     p = _sample_params(rng, 200)

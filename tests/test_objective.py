@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 import ref_objective as ref
-from warpfit.cameras import Camera, look_at
+from warpfit.capture.cameras import Camera, look_at
 from warpfit.errors import ShapeError
-from warpfit.objective import Objective, contour_points, mask_iou, mesh_edges, signed_distance
+from warpfit.fitting.objective import Objective, contour_points, mask_iou, mesh_edges, signed_distance
 
 
 def _wp():
@@ -117,7 +117,7 @@ def test_mask_iou():
 
 def test_project_and_classify_against_reference(device, rng):
     wp = _wp()
-    from warpfit.cameras import camera_args
+    from warpfit.capture.cameras import camera_args
     from warpfit.ops import classify_faces, project_vertices
 
     V, F = ref.ellipsoid_mesh(n_lat=6, n_lon=9)
@@ -151,7 +151,7 @@ def test_projection_adjoint_matches_float64_central_differences(device, rng, cus
     import dataclasses
 
     import warpfit.ops.silhouette as osil
-    from warpfit.cameras import camera_args
+    from warpfit.capture.cameras import camera_args
 
     wp = _wp()
     monkeypatch.setattr(osil, "CUSTOM_PROJECT_ADJOINT", custom)
@@ -465,9 +465,9 @@ def test_value_and_gradient_repeat_to_the_bit(device):
 
 def test_gradient_through_the_body_model(device):
     """End to end: d E_smooth / d (shape, pose, translation) through blend shapes, skinning and projection."""
-    from warpfit.model import BodyModel
+    from warpfit.body.model import BodyModel
     from warpfit.ops import rasterize_masks
-    from warpfit.optimize import ModelObjective
+    from warpfit.fitting.optimize import ModelObjective
 
     model = BodyModel.load()
     cams = [look_at(f"c{i}", [3.2 * np.cos(a), 3.2 * np.sin(a), 1.2], [0, 0, 0.9], width=56, height=72, focal=60)

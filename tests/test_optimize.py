@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 
 from ref_objective import central_difference
-from warpfit.cameras import look_at
+from warpfit.capture.cameras import look_at
 from warpfit.errors import InputError, ShapeError
-from warpfit.optimize import REST_PRIOR_JOINTS, downsample_masks, fit_frame, fit_sequence, pose_priors, rest_weights
+from warpfit.fitting.optimize import REST_PRIOR_JOINTS, downsample_masks, fit_frame, fit_sequence, pose_priors, rest_weights
 
 
 @pytest.fixture(scope="module")
 def model():
-    from warpfit.model import BodyModel
+    from warpfit.body.model import BodyModel
 
     return BodyModel.load()
 
@@ -217,7 +217,7 @@ def test_rest_prior_pulls_only_its_joints_towards_rest(model):
 def test_graph_replay_matches_plain_launches(model, device):
     """The captured evaluation (model + selection + terms + adjoints) replays to the plain launches' values."""
     from warpfit.ops import rasterize_masks
-    from warpfit.optimize import ModelObjective
+    from warpfit.fitting.optimize import ModelObjective
 
     cams = _cameras(2, 64)
     shape, pose, trans = _truth(model)
@@ -262,7 +262,7 @@ def _two_frames(model, cams):
 def test_sequence_objective_sums_its_frames(model):
     """SequenceObjective = sum of the frames' ModelObjectives; pose / translation gradients stacked per frame
     (rows f * J .. f * J + J - 1), the shape gradient summed; frozen selections per frame too."""
-    from warpfit.optimize import ModelObjective, SequenceObjective
+    from warpfit.fitting.optimize import ModelObjective, SequenceObjective
 
     cams = _cameras(3, 64)
     frames = _two_frames(model, cams)

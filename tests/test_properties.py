@@ -9,8 +9,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from warpfit.cameras import load_cameras
-from warpfit.capture import Capture, mask_to_binary, read_image_file
+from warpfit.capture.cameras import load_cameras
+from warpfit.capture.folder import Capture, mask_to_binary, read_image_file
 from warpfit.errors import WarpfitError
 
 SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

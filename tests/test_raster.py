@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import ref_raster as ref
-from warpfit.cameras import Camera, look_at
+from warpfit.capture.cameras import Camera, look_at
 from warpfit.errors import ShapeError
 from warpfit.ops import project_points, rasterize_masks
 from warpfit.ops.raster import RasterPlan

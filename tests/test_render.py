@@ -1,14 +1,14 @@
-"""warpfit.render: the body pictures (body.png), against NumPy references of coverage, shading and draw order."""
+"""warpfit.output.render: the body pictures (body.png), against NumPy references of coverage, shading and draw order."""
 
 import numpy as np
 import pytest
 
 from warpfit.errors import ShapeError
-from warpfit.render import BACKGROUND_RGB, body_picture, render_view, view_axes
+from warpfit.output.render import BACKGROUND_RGB, body_picture, render_view, view_axes
 
 @pytest.fixture(scope="module")
 def model():
-    from warpfit.model import BodyModel
+    from warpfit.body.model import BodyModel
 
     return BodyModel.load()
 

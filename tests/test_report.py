@@ -1,4 +1,4 @@
-"""warpfit.report (overlays, summary.json, report.html) and the atomic writers of warpfit.outputs."""
+"""warpfit.output.report (overlays, summary.json, report.html) and the atomic writers of warpfit.fileio."""
 
 import json
 import os
@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from warpfit import outputs
+from warpfit import fileio as outputs
 from warpfit.errors import InputError, ShapeError
-from warpfit.report import (COLOUR_BOTH, COLOUR_MODEL_ONLY, COLOUR_OBSERVED_ONLY, build_summary, downscale,
+from warpfit.output.report import (COLOUR_BOTH, COLOUR_MODEL_ONLY, COLOUR_OBSERVED_ONLY, build_summary, downscale,
                             overlay, render_html, write_report)
 
 

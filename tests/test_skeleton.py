@@ -1,4 +1,4 @@
-"""Hull skeleton (warpfit.skeleton): voxelised stick figures with known joints, a small synthetic capture,
+"""Hull skeleton (warpfit.hull.skeleton): voxelised stick figures with known joints, a small synthetic capture,
 the candidate / mirror / score_fn contract, hull_skeleton.json and input errors. CPU, volumes <= 64^3."""
 
 import json
@@ -8,10 +8,10 @@ import pytest
 
 from ref_skeleton import POSES, Grid, posed_points, rot, voxelise
 from warpfit.errors import InputError, ShapeError
-from warpfit.skeleton import (
+from warpfit.hull.skeleton import (
     extract_skeleton, inside_distance, medial_spheres, skeleton_to_json, write_hull_skeleton,
 )
-from warpfit.template import CANONICAL, NAMES, default_template
+from warpfit.hull.template import CANONICAL, NAMES, default_template
 
 TPL = default_template()
 
@@ -116,7 +116,7 @@ def test_one_arm_against_the_torso():
 def test_candidates_are_distinct(figures):
     """Near-duplicate candidates (canonical joints within dedupe_m on average) are dropped, mirrors aside;
     dedupe_m=0 keeps them (the same labelling families then repeat)."""
-    from warpfit.template import CANONICAL as C
+    from warpfit.hull.template import CANONICAL as C
 
     grid, _gt, res = figures["arms_down"]
 
@@ -146,7 +146,7 @@ def test_refine_gradient(rng, fixed_arms):
     a negative control: dropping the shoulder-height term's gradient (or any one coordinate) fails."""
     from scipy import ndimage
 
-    from warpfit.embedding import IDX, refine_objective
+    from warpfit.hull.embedding import IDX, refine_objective
 
     dist = ndimage.gaussian_filter(rng.uniform(0.0, 6.0, (24, 24, 24)), 3.0) + 1.0
     vs = 0.1
@@ -180,7 +180,7 @@ def test_tight_hull_recarves_a_coarse_hull():
     """A 4-camera carve's automatic box spans the camera ring: tight_hull carves the body's box again
     (finer voxels, the body still inside); a hull already fine enough is returned as it is."""
     from warpfit.ops import carve
-    from warpfit.skeleton import tight_hull
+    from warpfit.hull.skeleton import tight_hull
     from warpfit.synth import make_capture
 
     cap = make_capture(seed=11, cameras=4, size=192, pose="apose")
@@ -260,7 +260,7 @@ def test_segment_distances_match_brute_force(rng):
     """embedding._seg_dist (expanded squares, two matrix products) against a per-segment projection:
     random points and segments, degenerate (zero-length) segments, points on a segment, its ends and
     beyond them; a negative control (unclamped projection) fails the same check."""
-    from warpfit.embedding import _seg_dist
+    from warpfit.hull.embedding import _seg_dist
 
     a = rng.uniform(0.0, 64.0, (37, 3))
     b = a + rng.normal(0.0, 8.0, a.shape)
@@ -285,7 +285,7 @@ def test_sample_field_matches_scipy_and_its_gradient(rng):
     gradient equals float64 central differences away from cell faces; a gradient with two axes swapped fails."""
     from scipy import ndimage
 
-    from warpfit.medial import sample_field
+    from warpfit.hull.medial import sample_field
 
     field = rng.normal(size=(5, 7, 9))
     pts = rng.uniform(-1.5, 10.5, (400, 3))  # x, y, z voxel; some beyond every face
@@ -309,7 +309,7 @@ def test_arm_coverage_drops_only_a_constant(rng):
     """embedding._arm_coverage leaves out medial spheres that no arm configuration can change: its cost
     differs from the brute-force sum over all spheres by one constant, so the chosen configuration is the
     same; a negative control (spheres dropped by a wrong rule) changes more than a constant."""
-    from warpfit.embedding import _arm_coverage, _seg_dist
+    from warpfit.hull.embedding import _arm_coverage, _seg_dist
 
     centres = rng.uniform(0.0, 60.0, (300, 3))
     radii = rng.uniform(0.5, 4.0, 300)
@@ -402,7 +402,7 @@ def test_label_costs_ranks_every_labelling_and_reads_like_a_list():
     iterates like the list it replaced."""
     import math
 
-    from warpfit.embedding import _labellings, label_costs
+    from warpfit.hull.embedding import _labellings, label_costs
 
     rng = np.random.default_rng(3)
     E = 9

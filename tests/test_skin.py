@@ -200,7 +200,7 @@ def test_real_model_directional_derivatives(device, adjoint_mode, monkeypatch):
 
 def _real_model_directional(device):
     wp = warp()
-    from warpfit.model import BodyModel
+    from warpfit.body.model import BodyModel
 
     model = BodyModel.load()
     rng = np.random.default_rng(7)
@@ -434,7 +434,7 @@ def test_fused_launcher_validation(device, rng):
 def test_real_model_fused_matches_staged(device, monkeypatch):
     """The packaged model through BodyModel.forward_warp: both paths, same values and gradients (1e-4)."""
     wp = warp()
-    from warpfit.model import BodyModel
+    from warpfit.body.model import BodyModel
 
     model = BodyModel.load()
     rng = np.random.default_rng(11)

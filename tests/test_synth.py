@@ -1,4 +1,4 @@
-"""Synthetic captures (warpfit.synth, warpfit.poses, `warpfit synth`): masks against an independent OpenCV
+"""Synthetic captures (warpfit.synth, warpfit.body.poses, `warpfit synth`): masks against an independent OpenCV
 re-rendering of the ground-truth mesh, determinism, camera ring, fill, ground truth, noise, walk, CLI."""
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ SIZE = 256
 
 @pytest.fixture(scope="module")
 def model():
-    from warpfit.model import BodyModel
+    from warpfit.body.model import BodyModel
 
     return BodyModel.load()
 
@@ -170,7 +170,7 @@ def test_ground_truth_files_match_the_model(tmp_path, model):
 def test_yml_pair_reads_back_equal_to_cameras_json(tmp_path, model):
     import cv2
 
-    from warpfit.cameras import load_cameras
+    from warpfit.capture.cameras import load_cameras
     from warpfit.synth import synthesize
 
     out = synthesize(tmp_path / "cap", cameras=4, size=96, seed=2, distortion=True, device="cpu", model=model)
@@ -191,7 +191,7 @@ def test_yml_pair_reads_back_equal_to_cameras_json(tmp_path, model):
 
 
 def test_capture_folder_round_trips_through_capture_open(tmp_path, model):
-    from warpfit.capture import Capture
+    from warpfit.capture.folder import Capture
     from warpfit.synth import make_capture
 
     cap = make_capture(seed=8, cameras=3, size=96, frames=2, motion="walk", noise="realistic", device="cpu",
@@ -225,7 +225,7 @@ def test_realistic_noise_is_bounded_and_one_camera_has_a_false_positive(model, s
 
 
 def test_noise_is_deterministic_and_changes_with_the_seed():
-    from warpfit.cameras import look_at
+    from warpfit.capture.cameras import look_at
     from warpfit.synth import add_realistic_noise
 
     cams = [look_at(f"c{k}", (4 * np.cos(k), 4 * np.sin(k), 1.5), (0, 0, 0.9), width=120, height=120, focal=150.0)
@@ -243,7 +243,7 @@ def test_noise_is_deterministic_and_changes_with_the_seed():
 
 # --- motion and poses ----------------------------------------------------------------------------------------
 def test_walk_translates_and_changes_pose_with_the_same_shape(model):
-    from warpfit.poses import rot_z
+    from warpfit.body.poses import rot_z
     from warpfit.synth import FPS, WALK_SPEED_M_S, make_capture
 
     cap = make_capture(seed=3, cameras=2, size=96, frames=4, motion="walk", device="cpu", model=model)
@@ -265,7 +265,7 @@ def test_walk_translates_and_changes_pose_with_the_same_shape(model):
 
 @pytest.mark.parametrize("fps", [100.0, 12.5])
 def test_walk_frame_rate_scales_the_motion_between_frames(model, fps):
-    from warpfit.poses import GAIT_CYCLE_S
+    from warpfit.body.poses import GAIT_CYCLE_S
     from warpfit.synth import FPS, WALK_SPEED_M_S, make_capture
 
     base = make_capture(seed=3, cameras=2, size=64, frames=3, motion="walk", device="cpu", model=model)
@@ -285,7 +285,7 @@ def test_walk_frame_rate_scales_the_motion_between_frames(model, fps):
 
 
 def test_long_walk_goes_round_a_circle_inside_the_ring(model):
-    from warpfit.poses import rot_z
+    from warpfit.body.poses import rot_z
     from warpfit.synth import FPS, WALK_CIRCLE_RADIUS_M, WALK_SPEED_M_S, make_capture
 
     cap = make_capture(seed=6, cameras=2, size=64, frames=44, motion="walk", device="cpu", model=model)
@@ -310,7 +310,7 @@ def test_long_walk_goes_round_a_circle_inside_the_ring(model):
 
 @pytest.mark.parametrize("kind", ["apose", "arms_down", "arm_raised", "elbows_bent", "stride", "crouch"])
 def test_every_pose_kind_stands_on_the_floor(model, kind):
-    from warpfit.poses import POSE_KINDS
+    from warpfit.body.poses import POSE_KINDS
     from warpfit.synth import make_capture
 
     assert kind in POSE_KINDS
@@ -333,7 +333,7 @@ def test_every_pose_kind_stands_on_the_floor(model, kind):
 
 
 def test_build_pose_aims_limbs_where_asked(model, rng):
-    from warpfit.poses import build_pose, limb_direction, rest_joints_of
+    from warpfit.body.poses import build_pose, limb_direction, rest_joints_of
 
     shape = np.clip(rng.standard_normal(model.num_shape), -2.5, 2.5)
     rest = rest_joints_of(model, shape)
@@ -399,6 +399,6 @@ def test_cli_bad_arguments_exit_2_with_one_line(tmp_path, capsys, argv):
 
 def test_cli_help_names_every_pose_kind():
     from warpfit.commands import synth as cmd
-    from warpfit.poses import POSE_KINDS
+    from warpfit.body.poses import POSE_KINDS
 
     assert [k.strip() for k in cmd.POSE_KINDS.split(",")] == list(POSE_KINDS)

@@ -17,12 +17,12 @@ from .errors import WarpfitError
 __version__ = "0.1.0"
 
 _EXPORTS = {
-    "BodyModel": "model",
-    "Camera": "cameras",
-    "load_cameras": "cameras",
-    "Capture": "capture",
-    "fit": "pipeline",
-    "fit_iter": "pipeline",
+    "BodyModel": "body.model",
+    "Camera": "capture.cameras",
+    "load_cameras": "capture.cameras",
+    "Capture": "capture.folder",
+    "fit": "pipeline.run",
+    "fit_iter": "pipeline.run",
     "ops": None,
 }
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .checks import as_float_array, check_mask_batch, check_ndim
+from .validate import as_float_array, check_mask_batch, check_ndim
 from .errors import ShapeError
 
 

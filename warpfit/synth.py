@@ -1,7 +1,7 @@
 """Synthetic multi-view captures with ground truth (the test bed of every later stage).
 
 A random body of the model (shape ~ N(0, 1) per component, clipped to +-2.5 sigma) in a random pose of
-:data:`warpfit.poses.POSE_KINDS` (or a walking sequence), turned by a random yaw about world z and placed
+:data:`warpfit.body.poses.POSE_KINDS` (or a walking sequence), turned by a random yaw about world z and placed
 within +-0.3 m of the origin with its lowest vertex on the floor (z = 0); N cameras on a ring (radius
 3.5-4.5 m, height 1.0-2.5 m, evenly spread azimuths with jitter) look at it, each with a focal length that
 makes the person fill 60-80 % of the image height (the MPI08 rig: square images). Masks come from
@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .checks import check_positive_int
+from .validate import check_positive_int
 from .errors import InputError
-from .poses import GAIT_CYCLE_S, POSE_KINDS, build_pose, gait_angles, make_pose, rest_joints_of, rot_z, with_yaw
+from .body.poses import GAIT_CYCLE_S, POSE_KINDS, build_pose, gait_angles, make_pose, rest_joints_of, rot_z, with_yaw
 
 SYNTH_VERSION = 1  # bump when the same seed would give a different capture
 
@@ -71,7 +71,7 @@ class GroundTruth:
 class SynthCapture:
     """A synthetic capture in memory.
 
-    cameras: K :class:`~warpfit.cameras.Camera` sorted by name; frames: [0, ..., N-1]; masks[frame]: (K, H, W)
+    cameras: K :class:`~warpfit.capture.cameras.Camera` sorted by name; frames: [0, ..., N-1]; masks[frame]: (K, H, W)
     uint8 0/1 as written to disk (noisy when ``noise="realistic"``); clean_masks[frame]: the exact
     rasterization; gt[frame]: :class:`GroundTruth`; up: (3,) world up; info: the noise draws
     (``false_positive_camera`` etc.) and the generator settings.
@@ -223,7 +223,7 @@ def place_cameras(points, count: int, size: int, rng: np.random.Generator, *, di
     principal point centres them. distortion: k1 = +-0.02 on a random half of the cameras (else zeros).
     Returns the cameras named ``cam00``, ``cam01``, ... .
     """
-    from .cameras import Camera, look_at
+    from .capture.cameras import Camera, look_at
 
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     target = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
@@ -259,7 +259,7 @@ def _plan(seed, cameras, size, frames, noise, motion, pose, distortion, model, f
         raise InputError(f"argument 'seed' expects a non-negative integer but got {seed!r}")
     cameras, size, frames = _check_args(cameras, size, frames, noise, motion, pose, fps)
     if model is None:
-        from .model import BodyModel
+        from .body.model import BodyModel
 
         model = BodyModel.load()
     body_rng, pose_rng, cam_rng, noise_rng = (np.random.default_rng(s)
@@ -435,7 +435,7 @@ def make_capture(seed: int = 0, cameras: int = 8, size: int = 1004, frames: int 
     (``static`` repeats one pose; ``walk`` advances a gait cycle (1.1 s) at 1.2 m/s along the facing direction,
     ``fps`` frames a second (default 25: 4.8 cm a frame): a straight line up to 2 m, round a 1 m circle beyond,
     so the person stays inside the ring);
-    noise: ``none`` | ``realistic``; pose: one of :data:`~warpfit.poses.POSE_KINDS` or None (random); distortion: k1 = +-0.02 on some cameras; model: a loaded BodyModel (default: the packaged one);
+    noise: ``none`` | ``realistic``; pose: one of :data:`~warpfit.body.poses.POSE_KINDS` or None (random); distortion: k1 = +-0.02 on some cameras; model: a loaded BodyModel (default: the packaged one);
     device: where the masks are rasterized (None = Warp's default).
     """
     plan = _plan(seed, cameras, size, frames, noise, motion, pose, distortion, model, fps)
@@ -517,7 +517,7 @@ def _prepare_folder(out, overwrite: bool) -> Path:
 def _write_png(path: Path, mask01: np.ndarray) -> None:
     import cv2
 
-    from .outputs import atomic_write
+    from .fileio import atomic_write
 
     ok, buf = cv2.imencode(".png", (np.asarray(mask01) > 0).astype(np.uint8) * 255)
     if not ok:
@@ -527,7 +527,7 @@ def _write_png(path: Path, mask01: np.ndarray) -> None:
 
 
 def _write_frame(root: Path, cameras, k: int, masks, gt: GroundTruth, bar) -> None:
-    from .outputs import write_json, write_ply
+    from .fileio import write_json, write_ply
 
     name = f"{k:06d}"
     for i, cam in enumerate(cameras):
@@ -540,7 +540,7 @@ def _write_frame(root: Path, cameras, k: int, masks, gt: GroundTruth, bar) -> No
 
 
 def _write_calibration(root: Path, cameras, up) -> None:
-    from .cameras import save_cameras_json, save_easymocap
+    from .capture.cameras import save_cameras_json, save_easymocap
 
     save_easymocap(root, cameras)
     save_cameras_json(root / "cameras.json", cameras, up=up)

@@ -23,8 +23,8 @@ def run(args) -> int:
     import json
     import sys
 
-    from ..calibcheck import check_cameras, format_table
-    from ..capture import Capture
+    from ..hull.camera_check import check_cameras, format_table
+    from ..capture.folder import Capture
     from ..errors import InputError
 
     cap = Capture.open(args.capture)

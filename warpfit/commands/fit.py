@@ -44,7 +44,7 @@ def print_table(results, file=None) -> None:
     """A short per-frame table: IoU, Eq. 5 after the last stage, time (and ground-truth error if known)."""
     import sys
 
-    from ..pipeline import final_eq5
+    from ..pipeline.run import final_eq5
 
     file = file or sys.stdout
     gt = any(r.metrics.get("ground_truth") for r in results)
@@ -69,7 +69,7 @@ def print_table(results, file=None) -> None:
 def run(args) -> int:
     import os
 
-    from ..pipeline import fit
+    from ..pipeline.run import fit
 
     options = {}
     if args.hull_resolution is not None:

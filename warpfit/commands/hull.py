@@ -27,9 +27,9 @@ def run(args) -> int:
     import sys
     import time
 
-    from ..capture import Capture
-    from ..frames import parse_frames
-    from ..hull import carve_hull, hull_mesh, write_mesh_ply
+    from ..capture.folder import Capture
+    from ..capture.frames import parse_frames
+    from ..hull.carve import carve_hull, hull_mesh, write_mesh_ply
 
     cap = Capture.open(args.capture)
     frames = parse_frames(args.frames, cap.frames)
@@ -41,7 +41,7 @@ def run(args) -> int:
         folder = os.path.join(args.out, f"{frame:06d}")
         write_mesh_ply(os.path.join(folder, "visual_hull.ply"), mesh)
         from ..errors import WarpfitError
-        from ..skeleton import extract_skeleton, write_hull_skeleton
+        from ..hull.skeleton import extract_skeleton, write_hull_skeleton
 
         try:  # a hull without a recognisable body keeps its mesh; the skeleton is skipped with a warning
             # masks + cameras: a hull too coarse for the limbs is carved again around the body (as warpfit fit does)

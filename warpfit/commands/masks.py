@@ -38,9 +38,9 @@ def run(args) -> int:
     import sys
     from pathlib import Path
 
-    from ..capture import Capture, background_subtract, read_image_file
+    from ..capture.folder import Capture, background_subtract, read_image_file
     from ..errors import InputError
-    from ..outputs import write_png
+    from ..fileio import write_png
 
     root = Path(args.capture)
     if (root / "masks").is_dir() and args.out is None:

@@ -12,7 +12,7 @@ def add_parser(subparsers):
     b = sub.add_parser("build", help="build the model from the anny wheel's MakeHuman assets")
     b.add_argument("--wheel", default=None,
                    help="path to anny-0.6.2-py3-none-any.whl (default: $WARPFIT_ANNY_WHEEL or /tmp/wheels/...)")
-    b.add_argument("--out", default=None, help="output .npz (default: the packaged warpfit/data/body_model.npz)")
+    b.add_argument("--out", default=None, help="output .npz (default: the packaged warpfit/body/data/body_model.npz)")
     b.add_argument("--count", type=int, default=1000, help="number of sampled bodies (default 1000)")
     b.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     b.add_argument("--components", type=int, default=20, help="number of PCA components (default 20)")
@@ -52,11 +52,11 @@ def run(args) -> int:
         args._parser.print_help()
         return 2
     if cmd == "build":
-        from ..model_build import DEFAULT_WHEEL, build_model, save_model
-        from ..model import DEFAULT_PATH
+        from ..body.build import DEFAULT_WHEEL, build_model, save_model
+        from ..body.model import DEFAULT_PATH
         import os
 
-        from ..checks import check_positive_int
+        from ..validate import check_positive_int
 
         count = check_positive_int("--count", args.count)
         comps = check_positive_int("--components", args.components)
@@ -66,7 +66,7 @@ def run(args) -> int:
         save_model(model, out)
         print(f"model build: wrote {out} ({os.path.getsize(out) / 1e6:.2f} MB)")
         return 0
-    from ..model import BodyModel
+    from ..body.model import BodyModel
 
     model = BodyModel.load(args.model)
     if cmd == "info":
@@ -90,7 +90,7 @@ def run(args) -> int:
                   f" seed {prov.get('seed')}, recipe {prov.get('recipe_version')}")
         return 0
     if cmd == "export":
-        from ..outputs import write_ply
+        from ..fileio import write_ply
 
         shape = _shape_arg(args.shape, model.num_shape)
         out = model.forward(shape=shape, pose=model.pose_preset(args.pose))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-POSE_KINDS = "apose, arms_down, arm_raised, elbows_bent, stride, crouch"  # = warpfit.poses.POSE_KINDS
+POSE_KINDS = "apose, arms_down, arm_raised, elbows_bent, stride, crouch"  # = warpfit.body.poses.POSE_KINDS
 
 
 def add_parser(sub) -> argparse.ArgumentParser:

@@ -1,4 +1,4 @@
-"""Host launchers, one per kernel: each validates its arguments (``warpfit.checks``), allocates, launches
+"""Host launchers, one per kernel: each validates its arguments (``warpfit.validate``), allocates, launches
 and returns. Pipeline code calls these and never ``wp.launch`` directly.
 
 Modules by kernel family: ``skin``, ``raster``, ``distance``, ``carve``, ``silhouette`` (objective terms).

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..checks import as_float_array, check_mask_batch, check_positive_int
+from ..validate import as_float_array, check_mask_batch, check_positive_int
 from ..errors import InputError, ShapeError
 from ..runtime import resolve_device, warp
 
@@ -269,7 +269,7 @@ def carve_voxels(cam_args, active, sat, grid: VoxelGrid, cells=None, factor: int
 def splat_points(points, camera, device=None, out=None):
     """Mark the nearest pixel of each projected point (kernel ``splat_points``).
 
-    points: (N, 3) float metres (NumPy or ``wp.array(vec3)``); camera: :class:`~warpfit.cameras.Camera`.
+    points: (N, 3) float metres (NumPy or ``wp.array(vec3)``); camera: :class:`~warpfit.capture.cameras.Camera`.
     Returns (H, W) uint8 0/1 NumPy array (a Warp array when ``out`` is a Warp array).
     """
     wp = warp()
@@ -350,7 +350,7 @@ def carve(masks, cameras, bounds=None, resolution: int = 128, tolerance: int = 0
     """Carve the visual hull of K silhouettes.
 
     masks: (K, H, W) uint8 0/1 (NumPy or Warp; nonzero = person), or a list of K (H_k, W_k) arrays;
-    cameras: K :class:`~warpfit.cameras.Camera` in the same order; bounds: (2, 3) [lower, upper] metres, or
+    cameras: K :class:`~warpfit.capture.cameras.Camera` in the same order; bounds: (2, 3) [lower, upper] metres, or
     None for automatic bounds; resolution: voxels along the longest axis of the box (dims are rounded up to
     multiples of 4); tolerance: keep voxels missed by at most this many cameras; coarse_to_fine: classify
     4^3-voxel cells first and carve only their boundary cells (same result as dense); min_views: a voxel
@@ -362,7 +362,7 @@ def carve(masks, cameras, bounds=None, resolution: int = 128, tolerance: int = 0
     Returns a :class:`VoxelGrid` (occupancy (nz, ny, nx) uint8 indexed [z, y, x]).
     """
     wp = warp()
-    from ..cameras import camera_args
+    from ..capture.cameras import camera_args
 
     device = resolve_device(device)
     cameras = list(cameras)

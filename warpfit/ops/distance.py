@@ -41,7 +41,7 @@ import math
 
 import numpy as np
 
-from ..checks import _fmt_shape, check_ndim
+from ..validate import _fmt_shape, check_ndim
 from ..errors import ShapeError
 from ..runtime import resolve_device, warp
 

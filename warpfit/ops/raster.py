@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..checks import check_ndim, check_positive_int, check_shape
+from ..validate import check_ndim, check_positive_int, check_shape
 from ..errors import ShapeError
 from ..runtime import resolve_device, warp
 
@@ -21,7 +21,7 @@ def _is_warp(x) -> bool:
 
 
 def _cameras(cameras, scale=1):
-    from ..cameras import Camera
+    from ..capture.cameras import Camera
 
     cams = list(cameras) if not isinstance(cameras, Camera) else [cameras]
     if not cams:
@@ -94,7 +94,7 @@ def project_points(points, cameras, *, device=None):
     """
     wp = warp()
     dev = resolve_device(device if device is not None or not _is_warp(points) else points.device)
-    from ..cameras import camera_args
+    from ..capture.cameras import camera_args
 
     cams = _cameras(cameras)
     pts = _points("points", points, dev)
@@ -119,7 +119,7 @@ class RasterPlan:
 
     def __init__(self, cameras, faces, num_vertices: int, *, return_triangle_ids: bool = False, device=None):
         wp = warp()
-        from ..cameras import camera_args
+        from ..capture.cameras import camera_args
 
         self.device = resolve_device(device)
         self.cameras = _cameras(cameras)

@@ -1,7 +1,7 @@
 """Launchers of the smooth silhouette objective's kernels (``warpfit.kernels.silhouette``).
 
 Each launcher validates, allocates what was not given (``out=``-style arguments let
-:class:`warpfit.objective.Objective` preallocate everything once and replay without allocations, e.g. under a
+:class:`warpfit.fitting.objective.Objective` preallocate everything once and replay without allocations, e.g. under a
 CUDA graph), launches on the arrays' device and returns its outputs. Inputs are Warp arrays (the objective's
 hot loop never leaves the device). ``record_tape=False`` keeps forward-only selection launches off a tape.
 """
@@ -57,7 +57,7 @@ CUSTOM_PROJECT_ADJOINT = True
 def project_vertices(vertices, cameras, *, uv=None, depth=None, record_tape=True):
     """Project every vertex into every camera (differentiable w.r.t. ``vertices``).
 
-    vertices: wp.array (V,) vec3, metres; cameras: wp.array (K,) CameraArg (``warpfit.cameras.camera_args``).
+    vertices: wp.array (V,) vec3, metres; cameras: wp.array (K,) CameraArg (``warpfit.capture.cameras.camera_args``).
     Returns (uv (K*V,) vec2 pixels, depth (K*V,) float camera z in metres; depth <= near: not projected).
     """
     wp = warp()
@@ -111,7 +111,7 @@ def select_outline_edges(edges, edge_faces, facing, uv, model_mask, *, offset=1.
                          edge_side=None, flags=None, flag_offsets=None):
     """Outer-outline edges per camera, compacted in increasing edge id: ``outline[k, :counts[k]]``.
 
-    edges, edge_faces: wp.array2d (E, 2) int32 (``warpfit.objective.mesh_edges``; edge_faces[:, 1] = -1 on a
+    edges, edge_faces: wp.array2d (E, 2) int32 (``warpfit.fitting.objective.mesh_edges``; edge_faces[:, 1] = -1 on a
     mesh border); facing: (K*F,) int8 from :func:`classify_faces`; uv: (K*V,) vec2; model_mask: wp.array3d
     (K, H, W) uint8, the current model's silhouettes; offset: pixels beside the edge that must be background.
     outline: (K, cap) int32 (default cap = E); entries beyond cap are dropped (counts still counts them).

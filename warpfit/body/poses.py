@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import InputError, ModelError
+from ..errors import InputError, ModelError
 
 POSE_KINDS = ("apose", "arms_down", "arm_raised", "elbows_bent", "stride", "crouch")
 
@@ -194,7 +194,7 @@ def _index(model) -> dict:
     names = list(model.joint_names)
     missing = [n for n in REQUIRED_JOINTS if n not in names]
     if missing:
-        raise ModelError(f"body model lacks joint(s) {', '.join(missing)} needed by warpfit.poses "
+        raise ModelError(f"body model lacks joint(s) {', '.join(missing)} needed by warpfit.body.poses "
                          f"(model joints: {', '.join(names)})")
     return {n: i for i, n in enumerate(names)}
 

@@ -12,7 +12,7 @@ import tempfile
 
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 
 
 def marching_cubes_grid(grid, device=None, blur: bool = False) -> tuple[np.ndarray, np.ndarray]:
@@ -23,7 +23,7 @@ def marching_cubes_grid(grid, device=None, blur: bool = False) -> tuple[np.ndarr
     so that normals point out (one vertex per crossed grid edge, shared by its faces).
     Raises InputError when the grid is empty.
     """
-    from .runtime import resolve_device, warp
+    from ..runtime import resolve_device, warp
 
     wp = warp()
     device = resolve_device(device)
@@ -82,7 +82,7 @@ def hull_mesh(grid, smooth: int = 0, largest_component: bool = True, device=None
 def write_mesh_ply(path, mesh) -> None:
     """Write ``mesh`` as binary PLY atomically (temporary file in the same folder, then ``os.replace``)."""
     try:
-        from .outputs import write_ply  # the shared atomic writer, when present
+        from ..fileio import write_ply  # the shared atomic writer, when present
     except ImportError:
         write_ply = None
     if write_ply is not None:
@@ -106,14 +106,14 @@ def write_mesh_ply(path, mesh) -> None:
 
 def carve_hull(capture, frame: int, resolution: int = 256, tolerance: int = 0, device=None, bounds=None,
                conservative: bool = False):
-    """Carve one frame of a :class:`~warpfit.capture.Capture` -> :class:`~warpfit.ops.carve.VoxelGrid`.
+    """Carve one frame of a :class:`~warpfit.capture.folder.Capture` -> :class:`~warpfit.ops.carve.VoxelGrid`.
 
     The default here is the classic visual hull (``conservative=False``: voxel centres tested), the tighter
     one that the skeleton and fit stages want: on synthetic 8-camera captures (1004 px, 256^3) it holds every
     ground-truth surface vertex within one voxel at 1.13-1.18x the body's volume, where the conservative
     footprint test gives 1.3-1.4x (see ``warpfit.ops.carve.carve``).
     """
-    from .ops.carve import carve
+    from ..ops.carve import carve
 
     masks = capture.masks(frame)
     return carve(masks, capture.cameras, bounds=bounds, resolution=resolution, tolerance=tolerance, device=device,

@@ -1,4 +1,4 @@
-"""The template human skeleton that :mod:`warpfit.skeleton` embeds into a visual hull.
+"""The template human skeleton that :mod:`warpfit.hull.skeleton` embeds into a visual hull.
 
 21 points in a tree rooted at the pelvis: the 16 canonical joints of ``FORMATS.md`` plus five *tips*
 (``head_top``, ``left/right_hand``, ``left/right_toe``), the ends of the body's extremities as a medial
@@ -60,7 +60,7 @@ _DEFAULT = {
 
 
 # Mean offset (m) of the embedded joints from the true ones, in the body frame (lateral towards the joint's
-# own side, forward, up), subtracted by warpfit.skeleton: a visual hull's medial axis sits off the joints in
+# own side, forward, up), subtracted by warpfit.hull.skeleton: a visual hull's medial axis sits off the joints in
 # consistent ways (the trunk's behind the spine, the wrists towards the hand tips). Measured on synthetic
 # 128^3 hulls of 8 cameras, clean and with realistic noise (seeds 1000-1001 and 3000-3001 of every pose of
 # bench/measure_skeleton.py; its acceptance seeds, 5000+, are others), for the chosen candidates within 8 cm.

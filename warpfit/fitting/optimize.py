@@ -9,7 +9,7 @@
 Default schedule: every stage at the coarsest level, then only the last stage at each finer level (most
 iterations run at the cheapest level). The cost minimised is
 
-    f = E_smooth (warpfit.objective) + shape_prior * |shape|^2 + pose_prior * |pose - pose_init|^2
+    f = E_smooth (warpfit.fitting.objective) + shape_prior * |shape|^2 + pose_prior * |pose - pose_init|^2
         + rest_prior * sum_{j in REST_PRIOR_JOINTS} |pose_j|^2        (at the coarsest level only)
 
 (divided by its value at the stage's start when ``normalize``: L-BFGS-B's ftol test is then relative)
@@ -28,8 +28,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .checks import check_mask_batch, check_max_iter, check_weight
-from .errors import InputError, ShapeError
+from ..validate import check_mask_batch, check_max_iter, check_weight
+from ..errors import InputError, ShapeError
 
 __all__ = ["fit_frame", "fit_sequence", "FitResult", "SequenceFit", "StageRecord", "downsample_masks",
            "ModelObjective", "SequenceObjective", "STAGES", "REST_PRIOR_JOINTS", "pose_priors", "rest_weights"]
@@ -126,7 +126,7 @@ class FitResult:
 class ModelObjective:
     """E_smooth of the body model's parameters at one pyramid level, with Warp adjoints.
 
-    model: :class:`~warpfit.model.BodyModel`; cameras/masks at this level (see :class:`~warpfit.objective.Objective`).
+    model: :class:`~warpfit.body.model.BodyModel`; cameras/masks at this level (see :class:`~warpfit.fitting.objective.Objective`).
     ``value_and_grad(shape (S,), pose (J, 3), translation (3,)) -> (E, (dshape (S,), dpose (J, 3), dtrans (3,)))``.
     use_graph: replay one evaluation (model + selection + terms + adjoints) as a captured graph (CUDA graph;
     Warp >= 1.19 also captures on CPU, where it saves little); None = on CUDA devices only. The graph is checked against a plain evaluation once and dropped (with a warning) if capture
@@ -135,7 +135,7 @@ class ModelObjective:
 
     def __init__(self, model, cameras, masks, *, device=None, use_graph=None, **objective_options):
         from .objective import Objective
-        from .runtime import resolve_device, warp
+        from ..runtime import resolve_device, warp
 
         wp = warp()
         self.model = model
@@ -164,7 +164,7 @@ class ModelObjective:
 
     def _step(self, frozen: bool):
         """Launch one evaluation (no host sync). Returns (tape, vertices)."""
-        from .runtime import warp
+        from ..runtime import warp
 
         wp = warp()
         for a in (self.shape, self.pose, self.translation):
@@ -189,7 +189,7 @@ class ModelObjective:
         replay reproduces ``e_ref``."""
         import warnings
 
-        from .runtime import warp
+        from ..runtime import warp
 
         wp = warp()
         try:
@@ -215,7 +215,7 @@ class ModelObjective:
     def value_and_grad(self, shape, pose, translation, *, frozen: bool = False):
         """E_smooth and its gradient; ``frozen`` keeps the previous evaluation's selection (ICP-style rounds,
         checks). With ``use_graph`` both kinds of evaluation replay their own captured graph."""
-        from .runtime import warp
+        from ..runtime import warp
 
         wp = warp()
         self._set(shape, pose, translation)
@@ -268,7 +268,7 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
     schedule: explicit [(stage, factor), ...] overriding stages x pyramid. max_iter: L-BFGS-B iterations per
     stage, an int or {factor: n} (default {4: 150, 2: 60, 1: 30}; a shape-only stage gets at most 50 unless
     max_iter is an int). robust/robust_scale (pixels of the full-size
-    image; divided by the factor at each level): see :class:`~warpfit.objective.Objective`.
+    image; divided by the factor at each level): see :class:`~warpfit.fitting.objective.Objective`.
     reselect_every: L-BFGS-B iterations between re-selections of the outline and correspondences (ICP-style;
     0 = reselect at every evaluation, with ``restarts``). callback(record: StageRecord) after every stage.
     objectives: a dict to reuse per-level :class:`ModelObjective` s between calls on the SAME cameras and

@@ -42,9 +42,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .checks import check_mask_batch
-from .errors import ShapeError
-from .runtime import resolve_device, warp
+from ..validate import check_mask_batch
+from ..errors import ShapeError
+from ..runtime import resolve_device, warp
 
 __all__ = ["Objective", "mesh_edges", "signed_distance", "contour_points", "mask_iou"]
 
@@ -85,7 +85,7 @@ def signed_distance(mask, device=None) -> np.ndarray:
     ``device``; None: Warp's default). An empty mask gives a large constant (the camera then has weight 0);
     a full one gives -(distance to the image border + 0.5).
     """
-    from .ops import distance_transform
+    from ..ops import distance_transform
 
     m = np.asarray(mask) != 0
     batch = m[None] if m.ndim == 2 else m
@@ -135,7 +135,7 @@ def mask_iou(a, b) -> np.ndarray:
 class Objective:
     """The smooth silhouette objective for fixed cameras, observed masks and mesh topology.
 
-    cameras: K :class:`~warpfit.cameras.Camera` (already scaled to the masks' resolution);
+    cameras: K :class:`~warpfit.capture.cameras.Camera` (already scaled to the masks' resolution);
     masks: (K, H, W) observed silhouettes, nonzero = person, H/W = the cameras' largest height/width;
     faces: (F, 3) int; num_vertices: V; robust: ``"l2" | "huber" | "gm"``; robust_scale: pixels at this
     resolution; samples: midpoint-rule points per outline edge; outline_offset: pixels (outline test);
@@ -160,9 +160,9 @@ class Objective:
                  robust_scale: float = 3.0, samples: int = 2, outline_offset: float = 1.5,
                  outline_capacity: int | None = None, grid_cell: float = 4.0, one_sided: bool = True):
         wp = warp()
-        from .cameras import camera_args
-        from .ops import silhouette as ops
-        from .ops.raster import RasterPlan
+        from ..capture.cameras import camera_args
+        from ..ops import silhouette as ops
+        from ..ops.raster import RasterPlan
 
         if robust not in ops.ROBUST:
             raise ShapeError(f"argument 'robust' expects one of {sorted(ops.ROBUST)} but got {robust!r}")
@@ -368,7 +368,7 @@ class Objective:
 
         Returns {"eq5": float, "eq5_per_camera": (K,), "iou": (K,), "model_masks": (K, H, W) uint8}."""
         wp = warp()
-        from .ops import silhouette_cost
+        from ..ops import silhouette_cost
 
         v = vertices
         if not isinstance(v, wp.array):

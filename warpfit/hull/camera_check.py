@@ -32,8 +32,8 @@ import math
 
 import numpy as np
 
-from .errors import InputError
-from .metrics import iou as mask_iou, outline
+from ..errors import InputError
+from ..metrics import iou as mask_iou, outline
 
 ABS_IOU = 0.6
 REL_DROP = 0.2
@@ -61,7 +61,7 @@ def surface_voxels(occ: np.ndarray) -> np.ndarray:
 
 def reproject_grid(grid, camera, device=None, spacing_px: float = 0.7) -> np.ndarray:
     """(H, W) uint8 0/1 silhouette of the occupied voxels of ``grid`` seen by ``camera`` (sub-point splats)."""
-    from .ops.carve import splat_points
+    from ..ops.carve import splat_points
 
     surf = surface_voxels(grid.occupancy)
     iz, iy, ix = np.nonzero(surf)
@@ -105,11 +105,11 @@ def check_cameras(cameras, masks=None, resolution: int = RESOLUTION, max_size: i
                   abs_iou: float = ABS_IOU, rel_drop: float = REL_DROP) -> dict:
     """Report per camera (FORMATS.md ``warpfit check`` JSON, with extra geometry keys per camera).
 
-    cameras: K :class:`~warpfit.cameras.Camera`; masks: (K, H, W) 0/1 of one frame, or None (geometry only).
+    cameras: K :class:`~warpfit.capture.cameras.Camera`; masks: (K, H, W) 0/1 of one frame, or None (geometry only).
     Returns ``{"ok": bool, "cameras": {name: {"ok", "hull_iou", "problems", ...}}, "median_iou", ...}``.
     """
-    from .ops.carve import VoxelGrid, active_cameras, auto_bounds, carve_voxels, integral_images, ring_box
-    from .runtime import resolve_device, warp
+    from ..ops.carve import VoxelGrid, active_cameras, auto_bounds, carve_voxels, integral_images, ring_box
+    from ..runtime import resolve_device, warp
 
     cameras = list(cameras)
     if not cameras:
@@ -133,7 +133,7 @@ def check_cameras(cameras, masks=None, resolution: int = RESOLUTION, max_size: i
     factor = max(1, math.ceil(max(masks.shape[1:]) / max_size))
     small = downsample_masks(masks, factor)
     scams = [c.scaled(factor) for c in cameras]
-    from .cameras import camera_args
+    from ..capture.cameras import camera_args
 
     sat = integral_images(small, scams, device)
     flags, empty = active_cameras(sat, scams)

@@ -11,8 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .checks import as_float_array, check_camera_name, check_rotation
-from .errors import CalibrationError
+from ..validate import as_float_array, check_camera_name, check_rotation
+from ..errors import CalibrationError
 
 DEFAULT_NEAR = 0.05  # metres: closer points are treated as behind the camera
 
@@ -113,10 +113,10 @@ class Camera:
     # --- kernels --------------------------------------------------------------------------------------
     def arg(self):
         """This camera as a ``warpfit.kernels.geometry.CameraArg`` struct (host value)."""
-        from .runtime import warp
+        from ..runtime import warp
 
         wp = warp()
-        from .kernels.geometry import CameraArg
+        from ..kernels.geometry import CameraArg
 
         a = CameraArg()
         a.R = wp.mat33(*self.R.astype(np.float32).ravel())
@@ -135,10 +135,10 @@ class Camera:
 
 def camera_args(cameras, device=None):
     """cameras: sequence of K :class:`Camera` -> ``wp.array`` of K ``CameraArg`` on ``device``."""
-    from .runtime import resolve_device, warp
+    from ..runtime import resolve_device, warp
 
     wp = warp()
-    from .kernels.geometry import CameraArg
+    from ..kernels.geometry import CameraArg
 
     return wp.array([c.arg() for c in cameras], dtype=CameraArg, device=resolve_device(device))
 
@@ -182,7 +182,7 @@ def load_cameras(path, *, image_size=None):
     """
     from pathlib import Path
 
-    from .errors import InputError
+    from ..errors import InputError
 
     p = Path(path)
     folder = None
@@ -445,7 +445,7 @@ def _check_units(p, cams, units: str) -> None:
 
 def _atomic_write_text(path, text: str) -> None:
     """Write ``text`` under a temporary name beside ``path``, then rename it (never a half-written file)."""
-    from .outputs import atomic_write
+    from ..fileio import atomic_write
 
     with atomic_write(path, "w") as fh:
         fh.write(text)

@@ -1,8 +1,8 @@
 """The stages of one frame, as :func:`warpfit.fit` calls them (each wraps the module that does the work).
 
-``clean_masks`` (segmentation clean-up) -> ``stage_hull`` (warpfit.ops.carve + warpfit.hull) ->
-``stage_skeleton`` (warpfit.skeleton) -> ``stage_ik`` (warpfit.ik: every skeleton candidate, chosen by the
-silhouette cost) -> ``stage_optimize`` (warpfit.optimize.fit_frame: shape, then pose + shape; or pose only
+``clean_masks`` (segmentation clean-up) -> ``stage_hull`` (warpfit.ops.carve + warpfit.hull.carve) ->
+``stage_skeleton`` (warpfit.hull.skeleton) -> ``stage_ik`` (warpfit.fitting.ik: every skeleton candidate, chosen by the
+silhouette cost) -> ``stage_optimize`` (warpfit.fitting.optimize.fit_frame: shape, then pose + shape; or pose only
 when tracking) -> ``evaluate_against`` (ground truth, when the capture has it).
 """
 
@@ -90,7 +90,7 @@ def drop_unsupported_pieces(masks, cameras, hull_vertices, hull_faces, device=No
         labelled.append((lab, n - 1, box))  # label 0: the background
     if hull_faces is None or not len(hull_faces) or all(n < 2 for _, n, _ in labelled):
         return masks
-    from .ops import rasterize_masks
+    from ..ops import rasterize_masks
 
     hull = rasterize_masks(np.asarray(hull_vertices, np.float32), np.asarray(hull_faces, np.int32), cameras,
                            device=device)[:, : m.shape[1], : m.shape[2]] != 0
@@ -117,7 +117,7 @@ def stage_hull(masks, cameras, opts, device):
     A voxel must be seen by K - 1 cameras (K for K < 3) unless ``opts["hull_min_views"]`` says otherwise: a
     ghost volume close to one camera, outside the others' fields of view, would otherwise survive.
     """
-    from .ops import carve
+    from ..ops import carve
 
     min_views = hull_min_views(opts, len(cameras))
     grid = carve(masks, cameras, resolution=int(opts["hull_resolution"]), tolerance=int(opts["hull_tolerance"]),
@@ -125,12 +125,12 @@ def stage_hull(masks, cameras, opts, device):
     try:
         import trimesh  # noqa: F401  (the GPU machine has none: then the raw marching-cubes mesh)
 
-        from .hull import hull_mesh
+        from ..hull.carve import hull_mesh
 
         mesh = hull_mesh(grid, device=device)
         v, f = mesh.vertices, mesh.faces
     except ImportError:
-        from .hull import marching_cubes_grid
+        from ..hull.carve import marching_cubes_grid
 
         v, f = marching_cubes_grid(grid, device=device)
     return grid, np.asarray(v, np.float64), np.asarray(f, np.int64)
@@ -142,12 +142,12 @@ def hull_min_views(opts, k: int) -> int:
 
 
 def stage_skeleton(grid, up, device, masks=None, cameras=None, opts=None, arm_grid=None):
-    """Template skeleton embedded in the hull (:class:`warpfit.skeleton.SkeletonResult`); up: (3,) or None.
+    """Template skeleton embedded in the hull (:class:`warpfit.hull.skeleton.SkeletonResult`); up: (3,) or None.
 
     With the frame's (cleaned) masks, cameras and options, a hull whose voxels are too coarse for the limbs (the
     automatic box of a 4-camera ring spans the ring) is carved again around the body first, with the hull's
-    own min_views and tolerance (:func:`warpfit.skeleton.tight_hull`). arm_grid: as extract_skeleton's."""
-    from .skeleton import extract_skeleton
+    own min_views and tolerance (:func:`warpfit.hull.skeleton.tight_hull`). arm_grid: as extract_skeleton's."""
+    from ..hull.skeleton import extract_skeleton
 
     up = (0.0, 0.0, 1.0) if up is None else up
     if masks is None or cameras is None or opts is None:
@@ -159,7 +159,7 @@ def stage_skeleton(grid, up, device, masks=None, cameras=None, opts=None, arm_gr
 def stage_skeletons(grid, up, device, masks, cameras, opts, first: bool = True, tracked_skeleton=None) -> list:
     """The skeletons a frame starts from, per ``opts["skeleton_recarve"]``: False, [the hull's]; True, [the
     re-carved tight hull's] (:func:`stage_skeleton` with masks); "both", on a first frame whose hull is coarse
-    enough to be carved again (:func:`warpfit.skeleton.tight_hull`), [the hull's, the tight hull's], else [the
+    enough to be carved again (:func:`warpfit.hull.skeleton.tight_hull`), [the hull's, the tight hull's], else [the
     hull's] (a tracked frame, ``first=False``, only uses the hull's). A skeleton that fails is left out when the
     other one is found; when every one fails, the hull's error is raised. tracked_skeleton: what this call
     gave with ``first=False`` on the same frame (a tracked frame fitted again from scratch), not extracted again.
@@ -171,8 +171,8 @@ def stage_skeletons(grid, up, device, masks, cameras, opts, first: bool = True, 
         return [stage_skeleton(grid, up, device, masks=masks, cameras=cameras, opts=opts)]
     if mode != "both" or not first:
         return [stage_skeleton(grid, up, device)]
-    from .errors import WarpfitError
-    from .skeleton import arm_grid_for, tight_hull
+    from ..errors import WarpfitError
+    from ..hull.skeleton import arm_grid_for, tight_hull
 
     tight = tight_hull(grid, masks, cameras, min_views=hull_min_views(opts, len(cameras)),
                        tolerance=int(opts["hull_tolerance"]), device=device)
@@ -200,7 +200,7 @@ def stage_skeletons(grid, up, device, masks, cameras, opts, first: bool = True, 
 def skeleton_doc(skel) -> dict:
     """hull_skeleton.json content: canonical joints (+ "_meta" when the skeleton module provides it)."""
     try:
-        from .skeleton import skeleton_to_json
+        from ..hull.skeleton import skeleton_to_json
 
         return skeleton_to_json(skel)
     except (ImportError, AttributeError, KeyError, TypeError):
@@ -216,9 +216,9 @@ def skeleton_joints(skel) -> dict:
 def stage_ik(model, skel, masks, cameras, device, shape=None, fit_shape: bool = True):
     """Pose initialisation from the hull skeleton: IK of every candidate joint set the skeleton offers (its
     labellings and their left/right mirrors), the one whose body explains the silhouettes best (exact Eq. 5,
-    :func:`warpfit.ik.choose_assignment`; fit_shape=False keeps ``shape`` as given). Returns ((shape, pose,
+    :func:`warpfit.fitting.ik.choose_assignment`; fit_shape=False keeps ``shape`` as given). Returns ((shape, pose,
     translation), info dict)."""
-    from .ik import choose_assignment
+    from ..fitting.ik import choose_assignment
 
     candidates = list(getattr(skel, "candidates", None) or [skeleton_joints(skel)])
     index, results, scores = choose_assignment(model, candidates, cameras, masks, shape=shape, device=device,
@@ -237,8 +237,8 @@ def stage_ik(model, skel, masks, cameras, device, shape=None, fit_shape: bool = 
 
 
 def stage_optimize(model, masks, cameras, params, stages, extra: dict, device):
-    """warpfit.optimize.fit_frame over ``stages`` from params = (shape, pose, translation) -> FitResult."""
-    from .optimize import fit_frame
+    """warpfit.fitting.optimize.fit_frame over ``stages`` from params = (shape, pose, translation) -> FitResult."""
+    from ..fitting.optimize import fit_frame
 
     kwargs = {"stages": stages, "device": device}
     kwargs.update(extra)
@@ -246,8 +246,8 @@ def stage_optimize(model, masks, cameras, params, stages, extra: dict, device):
 
 
 def stage_sequence(model, frames, pyramid, max_iter, device):
-    """warpfit.optimize.fit_sequence over frames [(cameras, masks, (shape, pose, translation))] -> SequenceFit."""
-    from .optimize import fit_sequence
+    """warpfit.fitting.optimize.fit_sequence over frames [(cameras, masks, (shape, pose, translation))] -> SequenceFit."""
+    from ..fitting.optimize import fit_sequence
 
     return fit_sequence(model, frames, pyramid=pyramid, max_iter=max_iter, device=device)
 
@@ -274,7 +274,7 @@ def read_gt(root: Path, frame: int):
     d = Path(root) / "gt" / f"{frame:06d}"
     if not (d / "body.ply").is_file():
         return None
-    from .outputs import read_ply
+    from ..fileio import read_ply
 
     v, f = read_ply(d / "body.ply")
     joints = None
@@ -286,7 +286,7 @@ def read_gt(root: Path, frame: int):
 
 def evaluate_against(vertices, faces, joints, hull_v, hull_f, gt, samples: int = 20000) -> dict:
     """Errors of a fit against ground truth gt = (vertices, faces, joints dict or None); millimetres."""
-    from .metrics import joint_errors, surface_distance, vertex_error
+    from ..metrics import joint_errors, surface_distance, vertex_error
 
     gv, gf, gj = gt
     sd = surface_distance(vertices, faces, gv, gf, samples=samples)

@@ -1,9 +1,9 @@
-"""Template embedding in a medial-sphere graph (steps 5-8 of :mod:`warpfit.skeleton`): labelling the
+"""Template embedding in a medial-sphere graph (steps 5-8 of :mod:`warpfit.hull.skeleton`): labelling the
 extremities, placing the joints along graph paths, the continuous refinement, the arm search for arms fused
 with the torso, coverage, and left/right orientation.
 
 Coordinates are voxel units in (x, y, z) order; x arrays are (21, 3) points in the order of
-:data:`warpfit.template.NAMES`.
+:data:`warpfit.hull.template.NAMES`.
 """
 
 from __future__ import annotations

@@ -216,9 +216,9 @@ def read_ply(path) -> tuple[np.ndarray, np.ndarray]:
 def read_shape(path, model=None) -> np.ndarray:
     """The body shape of an earlier fit: the ``"shape"`` list of a ``summary.json`` (the sequence's shape; an
     output folder stands for its summary.json) or of a frame's ``params.json`` -> (S,) float64 sigma. Raises
-    InputError naming the file when it has none, or, given the :class:`~warpfit.model.BodyModel` of this run,
+    InputError naming the file when it has none, or, given the :class:`~warpfit.body.model.BodyModel` of this run,
     when the file names another model (its ``"model"`` fingerprint; files without one are taken as they are)."""
-    from .checks import check_shape_coefficients
+    from .validate import check_shape_coefficients
 
     if os.path.isdir(path):
         path = os.path.join(path, "summary.json")

@@ -1,6 +1,6 @@
 """The open PCA body model: MakeHuman/MPFB2 bodies (CC0) reduced to 20 shape components, with a 22-joint skeleton.
 
-Built by :mod:`warpfit.model_build` (``warpfit model build``); the committed ``warpfit/data/body_model.npz``
+Built by :mod:`warpfit.body.build` (``warpfit model build``); the committed ``warpfit/body/data/body_model.npz``
 holds it. World frame: metres, z up, the body faces -y, its left is +x. The rest mean body stands with its feet
 on z = 0 and its pelvis joint above x = y = 0 (every PCA sample was placed that way before the PCA, so bodies
 of any shape stand on the floor too, up to the PCA's linearity).
@@ -70,7 +70,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ModelError, ShapeError
+from ..errors import ModelError, ShapeError
 
 DEFAULT_PATH = os.path.join(os.path.dirname(__file__), "data", "body_model.npz")
 
@@ -100,7 +100,7 @@ class BodyOutput:
 
 def rodrigues(r: np.ndarray, series_below: float = 1e-6) -> np.ndarray:
     """(N, 3) axis-angle -> (N, 3, 3) rotation matrices (float64): I + a [r]x + c [r]x^2 with a = sin t / t and
-    c = 2 sin^2(t/2) / t^2 (no cancellation), Taylor series for t < ``series_below`` rad (warpfit.ik takes 1e-4
+    c = 2 sin^2(t/2) / t^2 (no cancellation), Taylor series for t < ``series_below`` rad (warpfit.fitting.ik takes 1e-4
     so its finite differences stay smooth through zero). Uses [r]x^2 = r r^T - t^2 I: no 3 x 3 products."""
     r = np.asarray(r, dtype=np.float64)
     t2 = np.einsum("ij,ij->i", r, r)
@@ -191,7 +191,7 @@ class BodyModel:
     # --- loading -----------------------------------------------------------------------------------------
     @classmethod
     def load(cls, path=None) -> "BodyModel":
-        """Load the model file (default: the packaged ``warpfit/data/body_model.npz``)."""
+        """Load the model file (default: the packaged ``warpfit/body/data/body_model.npz``)."""
         path = os.fspath(path) if path is not None else DEFAULT_PATH
         if not os.path.isfile(path):
             raise ModelError(f"body model file '{path}' not found (build it with 'warpfit model build')")
@@ -389,7 +389,7 @@ class BodyModel:
     # --- Warp evaluation -----------------------------------------------------------------------------------
     def device_arrays(self, device=None) -> dict:
         """The model's constant arrays on ``device`` as Warp arrays (cached per device)."""
-        from .runtime import resolve_device, warp
+        from ..runtime import resolve_device, warp
 
         wp = warp()
         dev = resolve_device(device)
@@ -427,7 +427,7 @@ class BodyModel:
 
         # the family module itself (``warpfit.ops.skin`` may be bound to the launcher function)
         ops = importlib.import_module("warpfit.ops.skin")
-        from .runtime import resolve_device, warp
+        from ..runtime import resolve_device, warp
 
         wp = warp()
         dev = resolve_device(device) if device is not None else getattr(shape, "device", None)
@@ -458,7 +458,7 @@ class BodyModel:
     @staticmethod
     def _wp_batch(name, arr, dtype, n, dev):
         """Reshape an unbatched/batched Warp array to the kernels' batched layout (views keep ``.grad``)."""
-        from .runtime import warp
+        from ..runtime import warp
 
         wp = warp()
         if not isinstance(arr, wp.array):
@@ -483,7 +483,7 @@ class BodyModel:
         raise ShapeError(f"forward_warp: argument '{name}' expects shape ({n},) or (B, {n}) but got {arr.shape}")
 
     def _forward_warp_numpy(self, a, p, t, device, as_warp) -> BodyOutput:
-        from .runtime import resolve_device, warp
+        from ..runtime import resolve_device, warp
 
         wp = warp()
         dev = resolve_device(device)

@@ -33,7 +33,7 @@ Steps:
    each one of its arms searched instead (one arm raised, the other against the torso);
 8. candidates: those labellings, each with its mirror (left <-> right: the hull cannot tell front from back),
    near-duplicates dropped.
-   A caller's ``score_fn(joints) -> float`` (e.g. :func:`warpfit.ik.make_score_fn`: the model's silhouette
+   A caller's ``score_fn(joints) -> float`` (e.g. :func:`warpfit.fitting.ik.make_score_fn`: the model's silhouette
    cost after IK) picks among them; without it the ranking decides and, within a mirror pair, the toes
    (feet point forward). Finally the template's ``hull_bias`` (systematic offsets measured on synthetic
    hulls, e.g. knees and ankles sit low in a hull's medial axis) is subtracted.
@@ -49,7 +49,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import InputError, ShapeError, WarpfitError
+from ..errors import InputError, ShapeError, WarpfitError
 from .embedding import (
     IDX, TIP_LABELS, coverage, embed, label_costs, label_costs_no_hands, mirror_points, orient, refine,
     search_arms, unbias,
@@ -139,7 +139,7 @@ def tight_hull(grid, masks, cameras, *, min_voxels: int = 96, resolution: int | 
     lo_i, hi_i = zyx.min(0)[::-1], zyx.max(0)[::-1]  # x, y, z voxel indices
     if int((hi_i - lo_i).max()) + 1 >= int(min_voxels):
         return grid
-    from .ops import carve
+    from ..ops import carve
 
     cameras = list(cameras)
     k = len(cameras)
@@ -161,7 +161,7 @@ def model_template() -> Template:
     file cannot be loaded."""
     if not _MODEL_TEMPLATE:
         try:
-            from .model import BodyModel
+            from ..body.model import BodyModel
             from .template import template_from_model
 
             _MODEL_TEMPLATE.append(template_from_model(BodyModel.load()))
@@ -185,7 +185,7 @@ def extract_skeleton(grid, up=(0.0, 0.0, 1.0), template: Template | None = None,
 
     grid: VoxelGrid with ``occupancy`` (nz, ny, nx) (nonzero = inside, indexed [z, y, x]), ``origin`` (3,)
         world metres of voxel [0, 0, 0]'s centre and ``voxel_size`` (m).
-    up: (3,) world up direction. template: :class:`~warpfit.template.Template` (default: the packaged body
+    up: (3,) world up direction. template: :class:`~warpfit.hull.template.Template` (default: the packaged body
         model's mean body, :func:`model_template`).
     score_fn: optional ``score_fn(joints: dict name -> (3,) m) -> float`` (lower is better), called on every
         candidate (canonical joints); the lowest wins. Without it the embedding cost wins (a candidate and its
@@ -202,7 +202,7 @@ def extract_skeleton(grid, up=(0.0, 0.0, 1.0), template: Template | None = None,
     hull (a 4-camera carve's box spans the ring) is first carved again around the body (:func:`tight_hull`,
     with ``min_views`` (default K - 1) and ``tolerance``); ``diagnostics["recarved"]`` says whether it was.
     dedupe_m: a candidate whose canonical joints lie within this mean distance (m) of an earlier one's is
-    dropped (with its mirror). arm_grid: "fine" | "coarse" grid of the arm search (``warpfit.embedding``);
+    dropped (with its mirror). arm_grid: "fine" | "coarse" grid of the arm search (``warpfit.hull.embedding``);
     None: "coarse" when ``cameras`` are given and fewer than 6 (a fat hull), else "fine".
     Raises InputError when the hull is empty or has fewer than five extremities.
     """
@@ -426,7 +426,7 @@ def skeleton_to_json(result: SkeletonResult) -> dict:
 
 
 def write_hull_skeleton(path, result: SkeletonResult) -> None:
-    """Write ``hull_skeleton.json`` atomically (``warpfit.outputs.write_json``)."""
-    from .outputs import write_json
+    """Write ``hull_skeleton.json`` atomically (``warpfit.fileio.write_json``)."""
+    from ..fileio import write_json
 
     write_json(path, skeleton_to_json(result))

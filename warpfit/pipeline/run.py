@@ -2,11 +2,11 @@
 
 Stages of a frame (timed one by one, names as in ``metrics["timings_s"]``):
 
-``masks``     silhouettes of the frame (:meth:`Capture.masks`), cleaned (:func:`warpfit.stages.clean_masks`),
-              cameras with an empty mask dropped (:func:`warpfit.checks.check_usable_masks`)
-``hull``      visual hull: :func:`warpfit.ops.carve` + :func:`warpfit.hull.hull_mesh`; then the masks' pieces
-              the hull does not explain are dropped (:func:`warpfit.stages.drop_unsupported_pieces`)
-``skeleton``  joints embedded in the hull (:func:`warpfit.skeleton.extract_skeleton`); a first frame whose hull
+``masks``     silhouettes of the frame (:meth:`Capture.masks`), cleaned (:func:`warpfit.pipeline.stages.clean_masks`),
+              cameras with an empty mask dropped (:func:`warpfit.validate.check_usable_masks`)
+``hull``      visual hull: :func:`warpfit.ops.carve` + :func:`warpfit.hull.carve.hull_mesh`; then the masks' pieces
+              the hull does not explain are dropped (:func:`warpfit.pipeline.stages.drop_unsupported_pieces`)
+``skeleton``  joints embedded in the hull (:func:`warpfit.hull.skeleton.extract_skeleton`); a first frame whose hull
               is coarse (4 cameras) gets a second skeleton from the hull carved again around the body
               (``skeleton_recarve="both"``), and every stage below runs for each skeleton
 ``ik``        pose initialisation of the body model from the hull joints, left/right chosen by silhouette cost
@@ -15,17 +15,17 @@ Stages of a frame (timed one by one, names as in ``metrics["timings_s"]``):
 ``shape``     per surviving hypothesis (Eq. 5 after the pose within ``hypothesis_prune`` of the best; every one
               with two skeletons): shape fit with the pose held (the paper's Eq. 5 over the 20 PCA
               coefficients), then pose and shape together, both at the coarsest level; the lowest Eq. 5 is kept
-``refine``    pose and shape together at the finer levels (:func:`warpfit.optimize.fit_frame`); with two
+``refine``    pose and shape together at the finer levels (:func:`warpfit.fitting.optimize.fit_frame`); with two
               skeletons each one's best is refined and the lower Eq. 5 at full size kept
 ``escape``    (a first frame whose mean IoU is below ``escape_iou``, or below the IoU pixel quantisation leaves
               a perfect fit if that is lower (small silhouettes); option ``escape``) restarts from the mean
-              shape with both arms or one at rest, the trunk turned, the legs relabelled (:mod:`warpfit.escape`), in
+              shape with both arms or one at rest, the trunk turned, the legs relabelled (:mod:`warpfit.fitting.escape`), in
               rounds at the coarsest level, then refined; kept only when its Eq. 5 at full size is lower
 ``track``     (later frames of a sequence) pose only, from the previous frame, one shape for the sequence (a
               full re-initialisation may replace it)
 ``sequence``  (once, on the last of a sequence's first ``shape_frames`` frames, which are held until then) one
               shape fitted to all of them together, each frame with its own pose (pose + shape, coarse to fine:
-              :func:`warpfit.optimize.fit_sequence`), kept when their summed Eq. 5 is lower; the rest of the
+              :func:`warpfit.fitting.optimize.fit_sequence`), kept when their summed Eq. 5 is lower; the rest of the
               sequence is tracked with it
 ``outputs``   fitted silhouettes (IoU per camera), files, overlays
 
@@ -40,7 +40,7 @@ its Eq. 5 is below ``REINIT_GAIN`` x the tracked fit's.
 A subject's known shape (option ``shape``, ``warpfit fit --shape-from``) is held through all of it: ``ik`` solves
 with that body, ``shape`` does nothing, ``refine`` and the restarts fit the pose alone, no ``sequence`` runs, and a
 lost frame is re-initialised from its skeleton only (``reinit_full="auto"``).
-The stage functions live in :mod:`warpfit.stages`; this module orders them, carries state between frames,
+The stage functions live in :mod:`warpfit.pipeline.stages`; this module orders them, carries state between frames,
 writes the outputs and resumes.
 
 Outputs (FORMATS.md) are written only when ``out`` is given; each file atomically; ``params.json`` last, so
@@ -61,7 +61,7 @@ from pathlib import Path
 import numpy as np
 
 from . import stages
-from .errors import InputError, WarpfitError
+from ..errors import InputError, WarpfitError
 
 FULL_STAGES = ("masks", "hull", "skeleton", "ik", "pose", "shape", "refine", "outputs")
 # optimiser stages of a first (or independent) frame after the pose alone -> pipeline stage names. The pose
@@ -146,7 +146,7 @@ DEFAULT_OPTIONS = {
     # 0.0073). Measured, 4 cameras, 1.1 -> all: seeds 1001-1005 3.16 -> 2.51 mm, 2001-2005 2.24 -> 2.22, walk
     # first frames 1-6 3.38 -> 2.21 (no seed worse by more than 0.12 mm), shape stage ~2x; with 8 cameras all
     # cost 5x the shape stage for 1.20 -> 1.16 mm (1001-1005), so 1.1 stays there
-    "escape": "auto",  # restarts out of a wrong basin after a first frame (warpfit.escape: both arms or one
+    "escape": "auto",  # restarts out of a wrong basin after a first frame (warpfit.fitting.escape: both arms or one
     # at rest, the trunk turned +-0.4 rad, the knees and ankles relabelled, each from the mean shape, at the
     # coarsest level, up to ESCAPE_ROUNDS rounds while one lowers Eq. 5 by 10 %; the refined result is kept only
     # when its Eq. 5 is lower): "auto" when the fit's mean IoU is below escape_iou, True always, False never.
@@ -157,9 +157,9 @@ DEFAULT_OPTIONS = {
     # fits in a wrong arm basin at 0.968-0.979 (walk 3: 4.68 -> 1.30 mm, clean4 1004: 4.75 -> 1.93, clean4 2002:
     # 2.98 -> 2.69 with the restarts; session 11, bench/results/accuracy_cpu_*_s11_*.json); the good fits below
     # it (clean8 2005, 0.969) pay one round for nothing. The gate is the lower of this and
-    # warpfit.escape.quantisation_iou(masks) (a 4 x 160 px A-pose fitted to 3.7 mm: IoU 0.972, gate 0.954)
+    # warpfit.fitting.escape.quantisation_iou(masks) (a 4 x 160 px A-pose fitted to 3.7 mm: IoU 0.972, gate 0.954)
     "shape_frames": 6,  # tracking: the first this many frames are held, their shape fitted together (each frame
-    # with its own pose, pose + shape over all of them, coarse to fine: warpfit.optimize.fit_sequence), kept when
+    # with its own pose, pose + shape over all of them, coarse to fine: warpfit.fitting.optimize.fit_sequence), kept when
     # their summed Eq. 5 is lower, and the rest of the sequence is tracked with that shape; 0 or 1: the first
     # frame's shape. One frame's silhouettes leave the shape loosely determined (4 cameras above all); six walk
     # frames at 25 fps fix it better (SEQUENCE_SHAPE_NOTE)
@@ -169,7 +169,7 @@ DEFAULT_OPTIONS = {
     # with the earlier tracking 3.15 / 2.84 and 1.10 / 0.99 (README, bench/results/*100fps*_s13.json)
     "shape": None,  # the subject's shape, known from an earlier fit: (S,) PCA coefficients, or the path of that
     # fit's output folder, summary.json or a frame's params.json (`warpfit fit --shape-from`; refused when it
-    # names another body model: warpfit.outputs.read_shape): held fixed; every frame fits the pose alone
+    # names another body model: warpfit.fileio.read_shape): held fixed; every frame fits the pose alone
     # (first frames: IK with that body, the pose coarse to fine, restarts from it) and no shape window is fitted
     "reinit_drop": 0.03,  # tracked frame whose mean IoU falls this far below the first frame's: re-initialise
     "reinit_full": "auto",  # ... from its own skeleton with the sequence's shape, and also by the whole
@@ -185,7 +185,7 @@ DEFAULT_OPTIONS = {
     # (worst frame 1.77 vs 1.46) at the same time
     "overlays": True,  # write overlay/<cam>.png
     "overlay_size": 1004,  # longest side of an overlay, pixels
-    "body_image": True,  # write body.png: the fitted body shaded, from its front and its left (warpfit.render)
+    "body_image": True,  # write body.png: the fitted body shaded, from its front and its left (warpfit.output.render)
     "evaluate": True,  # compare with the capture's gt/ when it has one (metrics["ground_truth"])
     "gt_samples": 20000,  # surface samples per mesh for the ground-truth surface distance
 }
@@ -269,7 +269,7 @@ def _check_options(options: dict) -> dict:
             opts[k] = {}
         elif not isinstance(opts[k], dict):
             raise InputError(f"fit: option '{k}' expects a dict of fit_frame keyword arguments but got {opts[k]!r}")
-    from .checks import check_factor, check_fraction, is_whole
+    from ..validate import check_factor, check_fraction, is_whole
 
     for k in ("hypothesis_ratio", "hypothesis_prune"):
         if opts[k] is not None or k == "hypothesis_ratio":
@@ -284,7 +284,7 @@ def _check_options(options: dict) -> dict:
     if isinstance(opts["shape"], (str, os.PathLike)):  # read once the model is loaded (read_shape checks it)
         opts["shape"] = Path(opts["shape"])
     elif opts["shape"] is not None:
-        from .checks import check_shape_coefficients
+        from ..validate import check_shape_coefficients
 
         opts["shape"] = check_shape_coefficients("fit: option 'shape'", opts["shape"])
     if opts["reinit_full"] not in (False, True, "auto"):
@@ -299,7 +299,7 @@ def _frames_of(capture, frames) -> list[int]:
     if frames is None:
         return list(capture.frames)
     if isinstance(frames, str):
-        from .frames import parse_frames
+        from ..capture.frames import parse_frames
 
         wanted = list(parse_frames(frames, capture.frames))
     elif isinstance(frames, (int, np.integer)) and not isinstance(frames, bool):
@@ -322,7 +322,7 @@ def _frames_of(capture, frames) -> list[int]:
 class MemoryCapture:
     """An in-memory capture (e.g. :class:`warpfit.synth.SynthCapture`: ``.cameras``, ``.frames``,
     ``.masks[frame]`` (K, H, W), optional ``.gt[frame]`` with ``.vertices``, ``.faces``, ``.joints``) seen
-    through the :class:`~warpfit.capture.Capture` interface; ``cameras`` picks a subset by name."""
+    through the :class:`~warpfit.capture.folder.Capture` interface; ``cameras`` picks a subset by name."""
 
     has_images = False
     root = None
@@ -362,7 +362,7 @@ class MemoryCapture:
 
 
 def _open_capture(capture_or_path, cameras):
-    from .capture import Capture
+    from ..capture.folder import Capture
 
     if isinstance(cameras, str):
         cameras = [c.strip() for c in cameras.split(",") if c.strip()]
@@ -407,7 +407,7 @@ def check_out_folder(out, capture) -> Path:
 
 def sweep_temp_files(out: Path) -> int:
     """Remove temporary files an interrupted run left in ``out`` (``.NAME.XXXX.tmp`` of
-    :func:`warpfit.outputs.atomic_write`) in OUT/, OUT/<frame>/ and OUT/<frame>/overlay/. Returns the count."""
+    :func:`warpfit.fileio.atomic_write`) in OUT/, OUT/<frame>/ and OUT/<frame>/overlay/. Returns the count."""
     import re
 
     pattern = re.compile(r"^\..+\.tmp$")
@@ -542,8 +542,8 @@ def _fit_first_frame(model, masks, cameras, skels, opts, device, st, up=None):
         return stages.stage_ik(model, types.SimpleNamespace(joints=joints), masks, cameras, device, shape=known,
                                fit_shape=known is None)[0]
 
-    def escape():  # rounds of restarts from the fit (warpfit.escape), then the finer levels from the best
-        from .escape import escape_starts
+    def escape():  # rounds of restarts from the fit (warpfit.fitting.escape), then the finer levels from the best
+        from ..fitting.escape import escape_starts
 
         current, e_cur, found, rounds = stages.params_of(res), float(refined[0][0]), None, []
         for _ in range(ESCAPE_ROUNDS):
@@ -565,7 +565,7 @@ def _fit_first_frame(model, masks, cameras, skels, opts, device, st, up=None):
 
     escape_info, gate = None, None
     if opts["escape"] is not False:  # escape=False: no gate to compute
-        from .escape import quantisation_iou
+        from ..fitting.escape import quantisation_iou
 
         gate = min(float(opts["escape_iou"]), quantisation_iou(masks))  # small silhouettes: a lower IoU is good
     if opts["escape"] is True or (opts["escape"] == "auto" and float(np.mean(res.iou)) < gate):
@@ -600,9 +600,9 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
     silhouettes better at the coarsest level.
 
     Returns (FrameResult, cameras used, observed masks (K', H, W), fitted masks (K', H, W), skeleton document,
-    stage timer); cameras with an empty mask this frame are left out (warpfit.checks.check_usable_masks).
+    stage timer); cameras with an empty mask this frame are left out (warpfit.validate.check_usable_masks).
     """
-    from .checks import check_usable_masks
+    from ..validate import check_usable_masks
 
     st = _Stages(bar, frame)
 
@@ -736,8 +736,8 @@ def _fit_frame(capture, frame, model, cameras, device, opts, state, bar, ref_iou
 
 def _fitted_masks(body, model, cameras, masks, device):
     """The fitted body's silhouettes (K, H, W) uint8 on the frame of ``masks`` and their IoU (K,) with them."""
-    from .metrics import iou as mask_iou
-    from .ops import rasterize_masks
+    from ..metrics import iou as mask_iou
+    from ..ops import rasterize_masks
 
     fitted = rasterize_masks(body.vertices, model.faces, cameras, device=device)
     if fitted.shape != masks.shape:  # cameras of different sizes: compare on the padded frame
@@ -749,7 +749,7 @@ def _fitted_masks(body, model, cameras, masks, device):
 
 def _refit_shape(held, model, device):
     """The joint shape fit of option ``shape_frames`` over the held frames [(FrameResult, cameras, masks, fitted,
-    skeleton document, stage timer)]: pose + shape of all of them together (warpfit.optimize.fit_sequence), kept
+    skeleton document, stage timer)]: pose + shape of all of them together (warpfit.fitting.optimize.fit_sequence), kept
     when the frames' summed Eq. 5 at full size is lower. Updates the results (and their fitted masks) in place
     and records metrics["objective"]["sequence"] in each."""
     frames = [(used, masks, stages.params_of(r)) for r, used, masks, *_ in held]
@@ -786,8 +786,8 @@ def _refit_shape(held, model, device):
 def _write_frame(out: Path, result: FrameResult, capture, cameras, masks, fitted, skeleton_doc, opts,
                  device=None) -> None:
     """OUT/<frame>/... except params.json (the caller writes it last: the frame's completion marker)."""
-    from .outputs import write_json, write_ply, write_png
-    from .report import overlay
+    from ..fileio import write_json, write_ply, write_png
+    from ..output.report import overlay
 
     d = out / result.folder
     d.mkdir(parents=True, exist_ok=True)
@@ -799,7 +799,7 @@ def _write_frame(out: Path, result: FrameResult, capture, cameras, masks, fitted
     write_ply(d / "body.ply", result.vertices, result.faces)
     write_json(d / "joints.json", stages.jsonable_joints(result.joints))
     if opts["body_image"]:
-        from .render import body_picture
+        from ..output.render import body_picture
 
         up = getattr(capture, "up", None)
         write_png(d / "body.png", body_picture(result.vertices, result.faces, result.joints,
@@ -839,7 +839,7 @@ def _frame_complete(d: Path) -> bool:
 
 def _load_frame(out: Path, frame: int, model, meta: dict) -> FrameResult:
     """Rebuild a FrameResult from a complete frame folder (resume)."""
-    from .outputs import read_ply
+    from ..fileio import read_ply
 
     d = out / f"{frame:06d}"
     try:
@@ -878,9 +878,9 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
 
     Arguments are checked (and the capture opened) at the first ``next()``.
     """
-    from . import __version__
-    from .model import BodyModel
-    from .runtime import device_name, resolve_device
+    from .. import __version__
+    from ..body.model import BodyModel
+    from ..runtime import device_name, resolve_device
 
     opts = _check_options(options)
     capture = _open_capture(capture_or_path, cameras)
@@ -891,7 +891,7 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
     dev = resolve_device(device)
     model = BodyModel.load() if model is None else model
     if isinstance(opts["shape"], Path):
-        from .outputs import read_shape
+        from ..fileio import read_shape
 
         opts["shape"] = read_shape(opts["shape"], model)
     if opts["shape"] is not None and len(opts["shape"]) != int(model.num_shape):
@@ -935,7 +935,7 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
                                                                     r.hull_faces, gt, int(opts["gt_samples"]))
                 r.metrics["evaluate_s"] = time.perf_counter() - t0
         if out_dir is not None:
-            from .outputs import write_json
+            from ..fileio import write_json
 
             st.run("outputs", _write_frame, out_dir, r, capture, used, masks, fitted, doc, opts, dev)
             r.metrics["total_s"] = float(sum(st.times.values()))
@@ -976,7 +976,7 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
                 del item
                 # glibc keeps a frame's freed NumPy/Warp temporaries resident (RSS steps of
                 # ~45 MB over a sequence, malloc's bytes in use flat); malloc_trim(0) hands them back, ~ms/frame
-                from .memory import release_host_memory
+                from ..memory import release_host_memory
 
                 release_host_memory()
             if not independent:
@@ -995,7 +995,7 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
         if bar is not None:
             bar.close()
         if finished and out_dir is not None and light:
-            from .report import build_summary, write_report
+            from ..output.report import build_summary, write_report
 
             root = getattr(capture, "root", None)
             summary = build_summary(light, capture=str(Path(root).resolve()) if root is not None else "<memory>",
@@ -1043,13 +1043,13 @@ def fit(capture_or_path, frames=None, *, cameras=None, device=None, out=None, re
         independent: bool = False, progress: bool = True, model=None, **options) -> list[FrameResult]:
     """Fit the body model to the silhouettes of ``frames`` of a capture.
 
-    capture_or_path: a capture folder (FORMATS.md), an opened :class:`~warpfit.capture.Capture`, or an
+    capture_or_path: a capture folder (FORMATS.md), an opened :class:`~warpfit.capture.folder.Capture`, or an
     in-memory capture (:class:`warpfit.synth.SynthCapture`); frames: None (all), a spec like ``"0:10"`` /
     ``"0,5,9"``, an int, or a list of ints; cameras: subset of camera names (list or ``"cam00,cam01"``);
     device: ``"cpu"``, ``"cuda"``, ... (None: Warp's default); out: output folder (nothing is written without
     it); resume: skip frames whose folder in ``out`` is complete (tracking continues from the last complete
     frame's params.json); independent: fit each frame on its own (the paper) instead of tracking one shape
-    through the sequence; progress: a tqdm bar on stderr; model: a loaded :class:`~warpfit.model.BodyModel`
+    through the sequence; progress: a tqdm bar on stderr; model: a loaded :class:`~warpfit.body.model.BodyModel`
     (default: the bundled one); options: see ``DEFAULT_OPTIONS``.
 
     Returns one :class:`FrameResult` per frame, in frame order. :func:`fit_iter` yields them one by one.

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ShapeError
+from ..errors import ShapeError
 
 # RGB
 COLOUR_BOTH = np.array([225, 225, 225], np.float32)
@@ -71,7 +71,7 @@ def versions() -> dict:
     """Versions of warpfit and the libraries it runs on (None for one that is not installed)."""
     from importlib import metadata
 
-    from . import __version__
+    from .. import __version__
 
     out = {"warpfit": __version__}
     for key, dist in (("warp", "warp-lang"), ("numpy", "numpy"), ("scipy", "scipy"),
@@ -305,7 +305,7 @@ def write_report(out, summary: dict) -> Path:
     Overlays and body pictures are linked relatively (``<frame>/overlay/<cam>.png``, ``<frame>/body.png``), so
     the page opens from disk without a server and stays small for long sequences.
     """
-    from .outputs import atomic_write, write_json
+    from ..fileio import atomic_write, write_json
 
     out = Path(out)
     overlay_files, body_files = {}, {}

@@ -27,8 +27,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .metrics import outline
-from .poses import matrix_to_rotvec, rotvec_to_matrix
+from ..metrics import outline
+from ..body.poses import matrix_to_rotvec, rotvec_to_matrix
 
 ARM_JOINTS = ("collar", "shoulder", "elbow", "wrist")
 SPINE_JOINTS = ("spine1", "spine2", "spine3")

@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .checks import CAMERA_NAME_RE
-from .errors import InputError
+from ..validate import CAMERA_NAME_RE
+from ..errors import InputError
 
 FRAME_RE = re.compile(r"^(\d{6})$")
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

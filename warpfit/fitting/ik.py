@@ -24,8 +24,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import InputError, ShapeError
-from .model import rodrigues
+from ..errors import InputError, ShapeError
+from ..body.model import rodrigues
 
 # joints whose rotation moves at least one canonical joint (wrists, ankles, feet, head move only end points)
 _SOLVED_3DOF = ("pelvis", "spine1", "spine2", "spine3", "neck", "left_collar", "left_shoulder",
@@ -66,7 +66,7 @@ class IKResult:
 
 
 def _rodrigues(r: np.ndarray) -> np.ndarray:
-    """(N, 3) axis-angle -> (N, 3, 3) rotation matrices (:func:`warpfit.model.rodrigues`), with the series
+    """(N, 3) axis-angle -> (N, 3, 3) rotation matrices (:func:`warpfit.body.model.rodrigues`), with the series
     below 1e-4 rad so the finite-difference Jacobians stay smooth through zero."""
     return rodrigues(r, series_below=1e-4)
 
@@ -95,7 +95,7 @@ class _Skeleton:
         self.idx = {n: i for i, n in enumerate(self.names)}
         missing = [n for n in _SOLVED_3DOF + _HINGES if n not in self.idx]
         if missing:
-            raise InputError(f"body model lacks joint(s) {', '.join(missing)} needed by warpfit.ik")
+            raise InputError(f"body model lacks joint(s) {', '.join(missing)} needed by warpfit.fitting.ik")
         self.parents = np.asarray(model.parents, dtype=int)
         # joints grouped by depth in the tree (parents before children): fk composes a whole level at once
         depth = np.zeros(len(self.parents), dtype=int)
@@ -298,7 +298,7 @@ class SilhouetteScorer:
         import importlib
 
         from .optimize import downsample_masks
-        from .runtime import resolve_device
+        from ..runtime import resolve_device
 
         self.model, self.cameras = model, list(cameras)
         self.scale = _auto_scale(masks, scale)
@@ -308,8 +308,8 @@ class SilhouetteScorer:
         self._cost = importlib.import_module("warpfit.ops.distance").SilhouetteCost(self.observed, device=self.device)
 
     def __call__(self, result: IKResult) -> float:
-        from .ops import rasterize_masks
-        from .runtime import warp
+        from ..ops import rasterize_masks
+        from ..runtime import warp
 
         out = self.model.forward(shape=result.shape, pose=result.pose, translation=result.translation)
         rendered = rasterize_masks(out.vertices, self.model.faces, self.cameras, scale=self.scale, device=self.device)
@@ -329,7 +329,7 @@ def silhouette_score(model, result: IKResult, cameras, masks, *, scale: int | No
 
 
 def make_score_fn(model, cameras, masks, *, shape=None, scale: int | None = None, device=None):
-    """A ``score_fn(joints) -> float`` for :func:`warpfit.skeleton.extract_skeleton`: IK of the candidate,
+    """A ``score_fn(joints) -> float`` for :func:`warpfit.hull.skeleton.extract_skeleton`: IK of the candidate,
     then its Eq. 5 silhouette cost (lower is better). The IK results are kept in ``score_fn.results``."""
     results = []
     scorer = SilhouetteScorer(model, cameras, masks, scale=scale, device=device)
@@ -348,7 +348,7 @@ def choose_assignment(model, candidates, cameras, masks, *, shape=None, scale: i
     """Pick among candidate joint sets (e.g. a skeleton and its left/right mirror) by the silhouette cost.
 
     candidates: list of dicts canonical name -> (3,) metres (``SkeletonResult.candidates`` works: extra keys
-    are ignored); cameras: K :class:`~warpfit.cameras.Camera`; masks: (K, H, W) observed 0/1; scale: as in
+    are ignored); cameras: K :class:`~warpfit.capture.cameras.Camera`; masks: (K, H, W) observed 0/1; scale: as in
     :func:`silhouette_score`.
     common_shape: the best this many (by the first scores) are solved again with one common body shape (the
     median of their stature components, :func:`init_pose` with ``fit_shape=False``) and scored again: each

@@ -1,4 +1,4 @@
-"""Medial spheres of a voxel volume and the graph over them (steps 1-4 of :mod:`warpfit.skeleton`).
+"""Medial spheres of a voxel volume and the graph over them (steps 1-4 of :mod:`warpfit.hull.skeleton`).
 
 Coordinates are voxel units in (x, y, z) order; fields are indexed [z, y, x] like ``VoxelGrid.occupancy``.
 """
@@ -16,7 +16,7 @@ def inside_distance(occupancy: np.ndarray, device=None) -> np.ndarray:
     occupancy: (nz, ny, nx) bool, with an empty border (so the grid's edge counts as outside); returns
     (nz, ny, nx) float32 from ``warpfit.ops.distance_transform(..., ndim=3, inside=True)`` on ``device``.
     """
-    from .ops import distance_transform
+    from ..ops import distance_transform
 
     d = distance_transform(np.ascontiguousarray(occupancy, dtype=np.uint8), ndim=3, inside=True, device=device)
     return np.asarray(d, dtype=np.float32)

@@ -41,7 +41,7 @@ import zipfile
 
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 
 RECIPE_VERSION = "1"
 ASSET_ROOT = "anny/data/mpfb2/"
@@ -474,7 +474,7 @@ def build_model(wheel: str | None = None, count: int = 1000, seed: int = 0, num_
 
 def save_model(model: dict, path: str) -> None:
     """Write the model arrays atomically as a compressed npz."""
-    from .outputs import atomic_write
+    from ..fileio import atomic_write
 
     with atomic_write(path, "wb") as f:
         np.savez_compressed(f, **model)
