@@ -61,7 +61,7 @@ def evaluate(seed: int, condition: str, size: int, device=None, frames: int = 1,
     shape_from: None, "truth" (the subject's true shape held fixed: the best a known shape can do) or a
     summary.json / params.json whose shape is held fixed (``{seed}`` in the path is replaced by the seed)."""
     import warpfit
-    from warpfit.pipeline.run import final_eq5
+    from warpfit.pipeline import final_eq5
     from warpfit.synth import make_capture
 
     cams, noise, motion = CONDITIONS[condition]

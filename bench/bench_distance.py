@@ -3,7 +3,8 @@
 Cases: ``blob`` (a body-like union of ellipses, ~20% fill, slightly different per camera) and ``noise``
 (i.i.d. random pixels, 20% fill). Every implementation computes D(T): the distance of each pixel to the
 nearest set pixel. Warp's timed region is the plan's ``run`` on masks already on the device (a CUDA graph
-replay on CUDA); host peers get NumPy masks. Accuracy vs SciPy goes into each row's notes.
+replay on CUDA): the device's default method (``lines`` on a CPU, ``pba`` on CUDA), with and without the
+feature transform; host peers get NumPy masks. Accuracy vs SciPy goes into each row's notes.
 
 ``python bench/bench_distance.py --device cuda --json out.json``
 """
@@ -57,7 +58,7 @@ def _scipy_edt(masks):
 def run(device: str, quick: bool) -> list[dict]:
     import warp as wp
 
-    from warpfit.ops.distance import CUDA_METHOD, DistanceTransform
+    from warpfit.ops.distance import DistanceTransform
     from warpfit.runtime import resolve_device, warp
 
     warp()
@@ -73,15 +74,9 @@ def run(device: str, quick: bool) -> list[dict]:
         def err(d):
             return float(np.abs(np.asarray(d, np.float64) - ref).max())
 
-        # --- warp: the preallocated plan, masks already on the device (on CUDA also the candidate methods;
-        # bench/gpu_probe_distance.py compares them in more detail)
-        variants = [(None, False), (None, True)]
-        if dev.is_cuda:
-            variants += [(m, False) for m in ("bands", "tiles", "tilescan", "pba") if m != CUDA_METHOD]
-            if CUDA_METHOD != "pba":
-                variants.append(("pba", True))
-        for method, with_idx in variants:
-            plan = DistanceTransform(masks.shape, return_indices=with_idx, device=dev, method=method or "auto")
+        # --- warp: the preallocated plan (the device's default method), masks already on the device
+        for with_idx in (False, True):
+            plan = DistanceTransform(masks.shape, return_indices=with_idx, device=dev)
             wm = wp.array(masks, dtype=wp.uint8, device=dev)
             plan.run(wm)
             e = err(plan.distance.numpy())
@@ -92,7 +87,7 @@ def run(device: str, quick: bool) -> list[dict]:
             else:
                 med, iqr, n, _ = _common.time_fn(lambda: plan.run(wm), device=dev.alias, repeats=repeats)
                 how = "single-threaded Warp CPU"
-            impl = ("warp+indices" if with_idx else "warp") + (f" method={method}" if method else "")
+            impl = "warp+indices" if with_idx else "warp"
             rows.append(_common.row(name, impl, med, iqr, n,
                                     f"{how}; method {plan.method}; fill {fill:.2f}; max err vs scipy {e:.2e} px",
                                     device=dev.alias))

@@ -191,7 +191,7 @@ def vertex_step_fn(obj, v, select: bool = True):
 
 
 def run(device: str, quick: bool) -> list[dict]:
-    from warpfit.fitting.optimize import ModelObjective
+    from warpfit.fitting.model_objective import ModelObjective
     from warpfit.runtime import resolve_device, warp
 
     wp = warp()

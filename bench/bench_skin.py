@@ -3,18 +3,16 @@
 Cases: batch 1 and 64 bodies (13 380 vertices, 22 joints, 20 shape coefficients), random shapes and poses.
 Implementations in the same run:
 
-- ``warp``: ``BodyModel.forward_warp`` on Warp arrays already on the device (the default launch sequence,
-  ``warpfit.ops.skin.BODY_PATH``; outputs allocated per call, as the fitter calls it); ``warp-graph`` (CUDA
-  only): the same captured in a CUDA graph. ``warp-staged`` / ``warp-fused``: the other sequence of the two
-  (staged: five launches; fused: ``ops.posed_body``, two), the same way.
-- ``warp`` fwd+bwd: one fitter evaluation's body-model part, as ``warpfit.fitting.optimize`` does it: the input gradients
-  zeroed, a fresh ``wp.Tape`` around the forward, ``tape.backward`` seeded with a random vertex gradient
-  (gradients w.r.t. shape, pose, translation); ``warp-autoadj``: the staged sequence with Warp's automatic
-  adjoints instead of the hand-written ones (``warpfit.ops.skin.CUSTOM_ADJOINTS = False``).
-  Not one tape reused with ``tape.zero(); tape.reset()``: ``Tape.reset`` keeps ``tape.gradients``, so every call
-  added its new gradient buffers to the tape (kept alive) and every later ``zero``/``reset`` cleared all of
-  them: ~300 memset nodes in the captured graph by the time it was captured (what made the session-2 H200 rows
-  0.46-0.49 ms against the probe's 0.06-0.17 ms).
+- ``warp``: ``BodyModel.forward_warp`` on Warp arrays already on the device (the fused launch sequence,
+  ``warpfit.ops.skin.posed_body``, which it takes for the packaged model's 20 coefficients; outputs allocated
+  per call, as the fitter calls it); ``warp-graph`` (CUDA only): the same captured in a CUDA graph.
+  ``warp-staged``: ``warpfit.ops.skin.staged_body`` (five launches, the sequence for models with more shape
+  coefficients than the fused kernels hold) on the same model, the same way.
+- ``warp`` fwd+bwd: one fitter evaluation's body-model part, as ``warpfit.fitting.optimize`` does it: the input
+  gradients zeroed, a fresh ``wp.Tape`` around the forward, ``tape.backward`` seeded with a random vertex gradient
+  (gradients w.r.t. shape, pose, translation); ``warp-staged`` likewise. A fresh tape per call, not one tape
+  reused with ``tape.zero(); tape.reset()``: ``Tape.reset`` keeps ``tape.gradients``, so every call would add its
+  gradient buffers to the tape and every later ``zero`` clear all of them (memset nodes piling up in a capture).
 - ``torch`` / ``torch-graph`` (when torch is importable; a GPU peer on CUDA, on cpu a one-thread CPU peer like
   Warp's single-threaded CPU kernels): the same body model in torch float32 in ``smplx/lbs.py``'s step order
   (blend shapes, dense joint regressor, ``batch_rodrigues``, ``batch_rigid_transform`` along the chain with 4x4
@@ -278,9 +276,17 @@ def run(device: str, quick: bool) -> list[dict]:
     import importlib
 
     skin_ops = importlib.import_module("warpfit.ops.skin")  # the module, not the launcher
-    default_path = skin_ops.BODY_PATH
-    other = "fused" if default_path == "staged" else "staged"
-    paths = [(default_path, "warp"), (other, "warp-" + other)]
+    d = model.device_arrays(dev)
+
+    def staged(sh, po, tr):
+        return skin_ops.staged_body(sh, po, tr, d["mean"], d["components"], d["joint_indices"], d["joint_weights"],
+                                    d["parents"], d["skin_indices"], d["skin_weights"], d["canonical_indices"],
+                                    d["canonical_weights"], device=dev)
+
+    def fused(sh, po, tr):  # BodyModel.forward_warp: the fused path for this model
+        return model.forward_warp(sh, po, tr, dev)
+
+    paths = [(fused, "warp", "fused (posed_body)"), (staged, "warp-staged", "staged (staged_body)")]
     torch_jobs = []  # the torch peer runs after every Warp row (a failed torch capture cannot spoil them)
     for B in (1, 64):
         rng = np.random.default_rng(B)
@@ -295,19 +301,15 @@ def run(device: str, quick: bool) -> list[dict]:
         name = f"skin fwd B={B}"
         nb = f"V={V} J={J} S={S}"
 
-        def fwd():
-            model.forward_warp(sh, po, tr, dev)
+        for forward, impl, _ in paths:
+            def fwd():
+                forward(sh, po, tr)
 
-        for path, impl in paths:
-            skin_ops.BODY_PATH = path
-            try:
-                med, iqr, n, _ = _common.time_fn(fwd, device=dev, warmup=3, repeats=repeats)
-                rows.append(_common.row(name, impl, med, iqr, n, nb))
-                if dev.is_cuda:
-                    med, iqr, s = _common.time_cuda_graph(fwd, device=dev, repeats=repeats)
-                    rows.append(_common.row(name, impl + "-graph", med, iqr, len(s), nb))
-            finally:
-                skin_ops.BODY_PATH = default_path
+            med, iqr, n, _ = _common.time_fn(fwd, device=dev, warmup=3, repeats=repeats)
+            rows.append(_common.row(name, impl, med, iqr, n, nb))
+            if dev.is_cuda:
+                med, iqr, s = _common.time_cuda_graph(fwd, device=dev, repeats=repeats)
+                rows.append(_common.row(name, impl + "-graph", med, iqr, len(s), nb))
 
         # accuracy of the kernels vs the float64 reference, recorded in the notes
         v_ref, _ = ref.lbs(a, p, t, mean64, comps64, model._reg_idx, model._reg_w, model.parents,
@@ -332,41 +334,37 @@ def run(device: str, quick: bool) -> list[dict]:
         name = f"skin fwd+bwd B={B}"
         keep = {}
 
-        def fwd_bwd():
+        def fwd_bwd(forward=fused):
             # one fitter evaluation's body part (warpfit.fitting.optimize): zero the input gradients, fresh tape
             for x in (sh, po, tr):
                 x.grad.zero_()
             tape = wp.Tape()
             with tape:
-                verts, _, _ = model.forward_warp(sh, po, tr, dev)
+                verts, _, _ = forward(sh, po, tr)
             tape.backward(grads={verts: seed})
             keep["tape"] = tape  # the last call's buffers stay alive (those of a capture live with its graph)
 
         # the default path's gradients, for the torch peer's check
         fwd_bwd()
         warp_vals = (v_w, sh.grad.numpy().copy(), po.grad.numpy().copy(), tr.grad.numpy().copy())
-        for (path, impl), custom in [(pi, True) for pi in paths] + [(("staged", "warp-autoadj"), False)]:
-            skin_ops.CUSTOM_ADJOINTS = custom
-            skin_ops.BODY_PATH = path
-            try:
-                fwd_bwd()
-                tp = keep["tape"]
-                rec = (f"tape: {sum(not callable(x) for x in tp.launches)} kernels + "
-                       f"{sum(callable(x) for x in tp.launches)} adjoint functions")
-                note = (f"{path} launch sequence, hand-written adjoints" if custom
-                        else "staged, Warp's automatic adjoints (atomics per vertex)")
-                med, iqr, n, _ = _common.time_fn(fwd_bwd, device=dev, warmup=3, repeats=repeats)
-                rows.append(_common.row(name, impl, med, iqr, n,
-                                        f"{nb}; grads w.r.t. shape, pose, translation; {note}; {rec}"))
-                if dev.is_cuda:
-                    try:
-                        med, iqr, s_ = _common.time_cuda_graph(fwd_bwd, device=dev, repeats=repeats)
-                        rows.append(_common.row(name, impl + "-graph", med, iqr, len(s_), f"{nb}; {note}"))
-                    except Exception as exc:  # graph capture of a tape is best effort
-                        rows.append(_common.row(name, impl + "-graph", float("nan"), 0.0, 0, f"capture failed: {exc}"))
-            finally:
-                skin_ops.CUSTOM_ADJOINTS = True
-                skin_ops.BODY_PATH = default_path
+        for forward, impl, label in paths:
+            def step():
+                fwd_bwd(forward)
+
+            step()
+            tp = keep["tape"]
+            rec = (f"tape: {sum(not callable(x) for x in tp.launches)} kernels + "
+                   f"{sum(callable(x) for x in tp.launches)} adjoint functions")
+            note = f"{label} launch sequence, hand-written adjoints"
+            med, iqr, n, _ = _common.time_fn(step, device=dev, warmup=3, repeats=repeats)
+            rows.append(_common.row(name, impl, med, iqr, n,
+                                    f"{nb}; grads w.r.t. shape, pose, translation; {note}; {rec}"))
+            if dev.is_cuda:
+                try:
+                    med, iqr, s_ = _common.time_cuda_graph(step, device=dev, repeats=repeats)
+                    rows.append(_common.row(name, impl + "-graph", med, iqr, len(s_), f"{nb}; {note}"))
+                except Exception as exc:  # graph capture of a tape is best effort
+                    rows.append(_common.row(name, impl + "-graph", float("nan"), 0.0, 0, f"capture failed: {exc}"))
         keep.clear()
 
         torch_jobs.append((B, a.astype(np.float32), p.astype(np.float32), t.astype(np.float32), seed_np, warp_vals))

@@ -3,7 +3,7 @@
 # warpfit/kernels (the package mapping of an install, in this bare copy), set PYTHONPATH, name the card.
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
 [ -d "$HOME/wsite/warp" ] || bash .w2/unpack.sh >/dev/null || exit 3
-# once per machine (the scripts source this file again, e.g. gpu_issue4.sh -> gpu_profile_pba.sh)
+# once per machine (a script may source this file again through another one)
 [ -f /tmp/site/.warpfit_wheels ] || { python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site .whl/*.whl >/dev/null 2>&1 && touch /tmp/site/.warpfit_wheels; }
 [ -e warpfit/kernels ] || ln -s ../kernels warpfit/kernels
 export PYTHONPATH=$HOME/wsite:/tmp/site:$PWD PYTHONUNBUFFERED=1

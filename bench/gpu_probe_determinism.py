@@ -5,12 +5,8 @@ mode, the largest difference between runs of the fitted vertices, shape and fina
 stage whose result differs, and the median time of a fit. A warm-up fit per mode builds its kernels first.
 Writes ``$OUT/determinism.json``.
 
-Session 17 (bench/results/h200_s17/determinism*.json): on an H100 and an H200, neither mode repeats: up to
-2.1-2.4 mm of vertex difference and 0.07-0.15 in a shape coefficient between runs; hull, skeleton and IK
-repeat to the bit, the first difference is the pose stage (the silhouette objective and its gradients), and
-Warp's deterministic mode (2.21 -> 2.75 s a fit) does not remove it. Session 18 took every floating-point atomic
-off the fit's path (the silhouette terms and the skinning backward): three runs bit-identical on an H200
-(bench/results/h200_s18/), in the default mode; the deterministic mode is no longer needed.
+The fit's path has no floating-point atomics, so the default mode is expected to repeat to the bit; the
+deterministic mode is kept as the comparison.
 
     python3 bench/gpu_probe_determinism.py --device cuda:0 --runs 3 [--modes default] [--frames 8]
     python3 bench/gpu_probe_determinism.py --device cpu --size 96 --cameras 4 --runs 2 --modes default
@@ -52,7 +48,7 @@ def set_kernel_determinism(enabled: bool) -> None:
 
 def fit_runs(cap, device: str, runs: int, deterministic: bool) -> dict:
     import warpfit
-    from warpfit.pipeline.run import final_eq5
+    from warpfit.pipeline import final_eq5
 
     set_kernel_determinism(deterministic)
     opts = dict(device=device, progress=False, evaluate=False)

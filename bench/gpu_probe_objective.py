@@ -31,7 +31,7 @@ def _selection(mo):
 
 
 def probe(name, model, cams, masks, params, device, repeats=5):
-    from warpfit.fitting.optimize import ModelObjective
+    from warpfit.fitting.model_objective import ModelObjective
     from warpfit.runtime import warp
 
     wp = warp()

@@ -5,9 +5,9 @@
 set -uo pipefail
 source "$(dirname "$0")/gpu_env.sh"
 quiet() { grep -v '^Module \|^Warp '; }
-for p in ${PROBES:-distance skin objective fit}; do
+for p in ${PROBES:-objective fit}; do
   echo "== probe $p" | tee -a "$OUT/probes.log"
-  args_var="PROBE_ARGS_$p"  # e.g. PROBE_ARGS_distance="--only tiles,pba"
+  args_var="PROBE_ARGS_$p"  # e.g. PROBE_ARGS_fit="--runs 1"
   timeout "${PROBE_S:-60}" python3 bench/gpu_probe_$p.py --device cuda:0 ${!args_var:-} 2>&1 | quiet > /tmp/probe_$p.log
   cat /tmp/probe_$p.log >> "$OUT/probes.log"; tail -n 25 /tmp/probe_$p.log
 done

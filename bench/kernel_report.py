@@ -2,14 +2,14 @@
 dynamic shared memory per kernel, and (with ``cuobjdump``) the SASS size of each loop.
 
 Warp's CPU wheel carries NVRTC, so ``wp.compile_aot_module`` builds a kernel module for an sm_XX target on a
-machine with no CUDA driver. This compiles one module (``--module``: a warpfit.kernels module, or a
-``gpu_probe_pba.py`` variant ``LABEL=PATH[:NAME=VALUE,...]``) with the overloads named in ``--overload``, reads
-each kernel's register count, frame and shared memory from the cubin's ELF (``.nv.info`` attributes) and the
-module's metadata, and, where ``cuobjdump`` is found (``$CUOBJDUMP``, PATH, or the ``nvidia-cuda-cuobjdump``
-wheel unpacked anywhere), lists the loops (backward branches) of the kernels named in ``--loops``, their
-instruction counts and barriers. Counts are static (one pass over a loop body), not a profile.
+machine with no CUDA driver. This compiles one module (``--module``: a warpfit.kernels module) with the
+overloads named in ``--overload``, reads each kernel's register count, frame and shared memory from the cubin's
+ELF (``.nv.info`` attributes) and the module's metadata, and, where ``cuobjdump`` is found (``$CUOBJDUMP``,
+PATH, or the ``nvidia-cuda-cuobjdump`` wheel unpacked anywhere), lists the loops (backward branches) of the
+kernels named in ``--loops``, their instruction counts and barriers. Counts are static (one pass over a loop
+body), not a profile.
 
-    python bench/kernel_report.py --module distance --block-dim 64 \\
+    python bench/kernel_report.py --module distance --block-dim 32 \\
         --overload edt_line_pba:sq_in=int16 --loops edt_line_pba
 """
 
@@ -130,9 +130,22 @@ def sass_loops(sass: str, kernel: str):
     return loops, len(ins)
 
 
+def _import_warpfit():
+    """warpfit with warpfit.kernels: an install maps kernels/ there; a bare checkout gets an alias."""
+    try:
+        import warpfit.kernels  # noqa: F401
+    except ImportError:
+        import kernels
+
+        sys.modules["warpfit.kernels"] = kernels
+        import warpfit
+
+        warpfit.kernels = kernels
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--module", default="distance", help="warpfit.kernels module, or LABEL=PATH[:NAME=VALUE,...]")
+    ap.add_argument("--module", default="distance", help="warpfit.kernels module")
     ap.add_argument("--arch", type=int, default=90)
     ap.add_argument("--block-dim", type=int, default=256, help="the module's block_dim (tile kernels: launch_tiled's)")
     ap.add_argument("--overload", action="append", default=[],
@@ -143,20 +156,13 @@ def main(argv=None) -> int:
     ap.add_argument("--sass", default=None, help="also write the module's full SASS listing here")
     a = ap.parse_args(argv)
 
-    from bench.gpu_probe_distance import _import_warpfit
-
     _import_warpfit()
     import importlib
 
     import warp as wp
 
     wp.config.quiet = True
-    if "=" in a.module:
-        from bench.gpu_probe_pba import load_variant, parse_variant
-
-        mod = load_variant(*parse_variant(a.module))
-    else:
-        mod = importlib.import_module("warpfit.kernels." + a.module)
+    mod = importlib.import_module("warpfit.kernels." + a.module)
     wp.set_module_options({"block_dim": a.block_dim}, module=mod)
     for spec in a.overload:
         name, _, args = spec.partition(":")

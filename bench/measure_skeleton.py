@@ -2,7 +2,7 @@
 
 For every pose (A-pose, T-pose, arms down, one arm raised, elbows bent, walking stride, slight crouch) and
 ``--seeds`` seeds: a synthetic capture (``warpfit.synth.make_capture``; the T-pose, which synth does not draw,
-is built the same way here), its masks cleaned as the pipeline does (``warpfit.pipeline.stages.clean_masks``), a
+is built the same way here), its masks cleaned as the pipeline does (``warpfit.capture.masks.clean_masks``), a
 128^3 visual hull (``warpfit.ops.carve``, the pipeline's K - 1 views), ``extract_skeleton`` (hull joints;
 given the masks and cameras, so a coarse 4-camera hull is carved again around the body), then every
 candidate's IK (``warpfit.fitting.ik.init_pose``) scored by the exact Eq. 5 silhouette cost
@@ -92,14 +92,14 @@ def measure_one(model, template, pose, seed, cameras, size, noise, resolution, s
     from warpfit.fitting.ik import choose_assignment
     from warpfit.ops import carve
     from warpfit.hull.skeleton import extract_skeleton
-    from warpfit.pipeline.stages import clean_masks
+    from warpfit.capture.masks import clean_masks
 
     cams, masks, gt = capture(model, pose, seed, cameras, size, noise)
     if clean:  # the pipeline's mask clean-up (holes filled, specks dropped) before it carves
         masks = clean_masks(masks)
     names = list(model.canonical_names)
     t0 = time.perf_counter()
-    # the pipeline's hull (warpfit.pipeline.run's hull stage): seen by >= K-1 cameras, tolerance 0 (1 keeps every
+    # the pipeline's hull (warpfit.pipeline.frame's hull stage): seen by >= K-1 cameras, tolerance 0 (1 keeps every
     # region only one camera carves: far fatter hulls and ghost limbs on noisy masks)
     tol = 0 if tolerance is None else tolerance
     min_views = cameras - 1 if cameras >= 3 else cameras
@@ -235,7 +235,7 @@ def main(argv=None) -> int:
     ap.add_argument("--tolerance", type=int, default=None,
                     help="carve tolerance (default 0, the pipeline's)")
     ap.add_argument("--no-clean-masks", dest="clean_masks", action="store_false",
-                    help="carve the raw masks (default: warpfit.pipeline.stages.clean_masks first, as the pipeline does)")
+                    help="carve the raw masks (default: warpfit.capture.masks.clean_masks first, as the pipeline does)")
     ap.add_argument("--json", default=None, help="write rows and summaries here")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)

@@ -1,19 +1,21 @@
 """Exact Euclidean distance transform (separable, linear time) and the silhouette-cost reduction.
 
-Method (Felzenszwalb & Huttenlocher 2012, "Distance Transforms of Sampled Functions"): a 1D pass along the
-last axis gives each element the squared distance to the nearest site on its own line; then, per remaining
-axis, a pass computes ``d(q) = min_p f(p) + (q - p)^2`` as the lower envelope of parabolas. Each thread owns
-one line; a line is ``base + i * stride`` with ``base`` from :func:`line_base`, so one kernel serves every
-axis of a contiguous (batch, *spatial) buffer.
+Method (Felzenszwalb & Huttenlocher 2012, "Distance Transforms of Sampled Functions"): a 1D pass along one
+axis gives each element the squared distance to the nearest site on its own line; then, per remaining axis, a
+pass computes ``d(q) = min_p f(p) + (q - p)^2`` as the lower envelope of parabolas. A line is
+``base + i * stride`` with ``base`` from :func:`line_base`, so one kernel serves every axis of a contiguous
+(batch, *spatial) buffer.
 
 Exactness: squared distances are int32 (at most 3 * 4096^2 < 2^31). The envelope's breakpoints are kept as
 rationals ``zn / zd`` and compared by int64 cross-multiplication, so no float rounding ever picks a wrong
 parabola. ``EDT_INF`` marks "no site on this line (yet)".
 
-GPU variants further down: banded passes (a thread per band of a line), a one-kernel first pass with the
-segment summaries in shared memory (:func:`edt_column_words`), a shared-memory last pass (:func:`edt_line_tile`)
-and a parallel-banding last pass (:func:`edt_line_pba`; Cao et al. 2010). Warp issues a
-block barrier after every shared-tile write, so per-thread writes sit in block-uniform loops.
+Two launch sequences (``warpfit.ops.distance``): ``lines`` (one thread per line: :func:`edt_first_pass` /
+:func:`edt_first_pass_sweep`, :func:`edt_parabola_pass`) and ``pba`` for GPUs: the 1D pass in one kernel with
+shared-memory segment summaries (:func:`edt_column_words`), the last pass by parallel banding in shared memory
+(:func:`edt_line_pba`; Cao et al. 2010), and banded kernels (a thread per band of a line) for the middle pass
+in 3D and for lines longer than ``TILE_LINE``. Warp issues a block barrier after every shared-tile write, so
+per-thread writes sit in block-uniform loops.
 """
 
 from typing import Any
@@ -273,17 +275,8 @@ def silhouette_row_sums(
 
 
 # ---------------------------------------------------------------------------------------------------------
-# Banded variants (the CUDA default): a thread per line leaves a GPU nearly idle (8 x 1004 lines for 8 masks)
-# and latency-bound, so each line is cut into bands of ``band`` elements, one thread per (band, line).
-
-
-@wp.func
-def chunk_slot(line: int, c: int, nlines: int, nchunks: int, line_fastest: int):
-    """Index of (line, chunk) in the chunk summaries and the thread grid: line-major, or chunk-major when
-    ``line_fastest`` (adjacent threads on adjacent lines: coalesced along a strided axis)."""
-    if line_fastest != 0:
-        return c * nlines + line
-    return line * nchunks + c
+# Banded kernels (pba's middle pass in 3D and its lines longer than TILE_LINE): one thread per line leaves a GPU
+# nearly idle and latency-bound, so each line is cut into bands of ``band`` elements, one thread per (band, line).
 
 
 @wp.func
@@ -323,22 +316,17 @@ def edt_chunk_sites(
     ls: LineSet,
     inside: int,
     chunk: int,
-    nchunks: int,
     nlines: int,
-    line_fastest: int,
     first: wp.array(dtype=wp.int32),
     last: wp.array(dtype=wp.int32),
-    with_bits: int,
     bits: wp.array(dtype=wp.uint32),
 ):
-    """Per (line, chunk): positions of the first and last site inside the chunk (-1 if none), at
-    ``chunk_slot``; with ``with_bits`` (chunk <= 32) also the chunk's sites as a bit mask (bit q - q0)."""
+    """Per (line, chunk of ``chunk <= 32`` elements), chunk-major (thread ``c * nlines + line``: adjacent threads
+    on adjacent lines, coalesced along a strided axis): the first and last site inside the chunk (-1 if none)
+    and the chunk's sites as a bit mask (bit q - q0)."""
     t = wp.tid()
-    line = t / nchunks
-    c = t % nchunks
-    if line_fastest != 0:
-        line = t % nlines
-        c = t / nlines
+    line = t % nlines
+    c = t / nlines
     base = line_base(ls, line)
     zero = mask.dtype(0)
     q0 = c * chunk
@@ -346,8 +334,7 @@ def edt_chunk_sites(
     f, l, bm = line_sites(mask, base, ls.stride, q0, q1, zero, inside)
     first[t] = f
     last[t] = l
-    if with_bits != 0:
-        bits[t] = bm
+    bits[t] = bm
 
 
 @wp.func
@@ -366,73 +353,6 @@ def store_line_dist(a: wp.array(dtype=wp.int16), i: int, q: int, best: int, src:
 
 
 @wp.kernel
-def edt_chunk_fill(
-    mask: wp.array(dtype=Any),
-    ls: LineSet,
-    inside: int,
-    chunk: int,
-    nchunks: int,
-    nlines: int,
-    line_fastest: int,
-    first: wp.array(dtype=wp.int32),
-    last: wp.array(dtype=wp.int32),
-    sq_out: wp.array(dtype=Any),
-    feat_out: wp.array(dtype=wp.int32),
-    with_feat: int,
-):
-    """1D pass, banded: the nearest site left/right of the chunk comes from the chunk summaries. ``sq_out``
-    int32 gets squared distances, int16 the distances (:func:`store_line_dist`)."""
-    t = wp.tid()
-    line = t / nchunks
-    c = t % nchunks
-    if line_fastest != 0:
-        line = t % nlines
-        c = t / nlines
-    base = line_base(ls, line)
-    st = ls.stride
-    zero = mask.dtype(0)
-    q0 = c * chunk
-    q1 = wp.min(q0 + chunk, ls.length)
-    left = int(-1)
-    cc = c - 1
-    while cc >= 0:
-        l = last[chunk_slot(line, cc, nlines, nchunks, line_fastest)]
-        if l >= 0:
-            left = l
-            break
-        cc -= 1
-    right = int(-1)
-    cc = c + 1
-    while cc < nchunks:
-        f = first[chunk_slot(line, cc, nlines, nchunks, line_fastest)]
-        if f >= 0:
-            right = f
-            break
-        cc += 1
-    # backward: the next site at or after q, parked in sq_out as a position (fits int16 too)
-    nxt = right
-    for r in range(q1 - q0):
-        q = q1 - 1 - r
-        i = base + q * st
-        if is_site(mask[i], zero, inside):
-            nxt = q
-        sq_out[i] = sq_out.dtype(nxt)
-    prv = left
-    for q in range(q0, q1):
-        i = base + q * st
-        if is_site(mask[i], zero, inside):
-            prv = q
-        near = nearer_site(q, prv, int(sq_out[i]))
-        src = near[1]
-        store_line_dist(sq_out, i, q, near[0], src)
-        if with_feat != 0:
-            if src >= 0:
-                feat_out[i] = base + src * st
-            else:
-                feat_out[i] = -1
-
-
-@wp.kernel
 def edt_chunk_fill_bits(
     ls: LineSet,
     chunk: int,
@@ -445,7 +365,7 @@ def edt_chunk_fill_bits(
     feat_out: wp.array(dtype=wp.int32),
     with_feat: int,
 ):
-    """1D pass from the chunk summaries alone (chunk <= 32, chunk-major threads as ``line_fastest``): the
+    """1D pass from the chunk summaries alone (chunk-major threads, as :func:`edt_chunk_sites`): the
     sites come from the chunk's bit mask, so the mask is not read again and each output is stored once, with
     no read-back (a gap between two sites is filled when its right site is reached)."""
     t = wp.tid()
@@ -498,14 +418,14 @@ def edt_chunk_fill_bits(
                 gap = q + 1
 
 
-# One-kernel 1D pass for lines up to COL_SEGS * COL_WORDS * 32 elements along a strided axis (the first pass of
-# tiles/pba): a block holds COL_LINES adjacent lines (a warp's lanes: adjacent addresses, so every load and store
-# is coalesced) times COL_SEGS segments, one thread each. Each thread packs its segment's sites into 32-bit words
-# in a shared tile and publishes its first and last site; after one barrier the nearest site beyond the segment
-# on either side comes from the neighbours' summaries in shared memory, and every element is written once from
-# the words (next site by a bit scan). Cross-segment state never leaves the block.
+# One-kernel 1D pass for lines up to COL_SEGS * COL_WORDS * 32 elements along a strided axis (pba's first pass):
+# a block holds COL_LINES adjacent lines (a warp's lanes: adjacent addresses, so every load and store is
+# coalesced) times COL_SEGS segments, one thread each. Each thread packs its segment's sites into 32-bit words in
+# a shared tile and publishes its first and last site; after one barrier the nearest site beyond the segment on
+# either side comes from the neighbours' summaries in shared memory, and every element is written once from the
+# words (next site by a bit scan). Cross-segment state never leaves the block.
 COL_LINES = wp.constant(32)  # lines per block
-COL_SEGS = wp.constant(16)  # segments (threads) per line (16: 0.234 ms a batch against 0.245 with 8, H200, s17)
+COL_SEGS = wp.constant(16)  # segments (threads) per line
 COL_WORDS = wp.constant(2)  # 32-element site words per segment: lines <= COL_SEGS * COL_WORDS * 32 = 1024
 COL_LANES = wp.constant(512)  # COL_LINES * COL_SEGS (block_dim)
 COL_SLOTS = wp.constant(1024)  # COL_LANES * COL_WORDS
@@ -802,17 +722,12 @@ def edt_first_pass_sweep(
                     feat_out[i] = -1
 
 
-
 # ---------------------------------------------------------------------------------------------------------
-# Shared-memory line pass ("tiles"): the last parabola pass, along the contiguous axis, with the whole line of
-# previous-pass values in a shared-memory tile and one thread block per line. The band-start searches and the
-# per-band envelopes then read shared memory instead of walking global memory serially.
+# Shared-memory tiles of the last pass (edt_line_pba): TILE_ROWS consecutive contiguous lines per block.
 
-TILE_LINE = wp.constant(1024)  # longest line edt_line_tile holds (a tile shape is compile-time)
-TILE_ROWS = wp.constant(2)  # lines per block (edt_line_tile: 32 threads a line; pba: PBA_BANDS a line)
+TILE_LINE = wp.constant(1024)  # longest line a tile holds (a tile shape is compile-time)
+TILE_ROWS = wp.constant(2)  # lines per block (PBA_BANDS threads a line)
 TILE_ELEMS = wp.constant(TILE_ROWS * TILE_LINE)  # the block's line tile
-TILE_KSLOTS = wp.constant(257)  # band-start argmins per line: bands of >= 4 elements on a 1024 line, + 1
-TILE_KALL = wp.constant(TILE_ROWS * TILE_KSLOTS)
 
 
 @wp.func
@@ -841,202 +756,8 @@ def site_value(v: wp.int32):
     return int(v)
 
 
-@wp.func
-def argmin_update(fp: int, p: int, q: int, best: int, arg: int, ties_left: int):
-    """Fold candidate site p (value fp, EDT_INF: none) for query q into (best, arg); ties go to the
-    smaller position (``ties_left``: p is left of every position seen so far)."""
-    if fp != EDT_INF:
-        val = fp + (q - p) * (q - p)
-        if arg < 0 or val < best or (ties_left != 0 and val == best):
-            return wp.vec2i(val, p)
-    return wp.vec2i(best, arg)
-
-
-@wp.kernel
-def edt_line_tile(
-    sq_in: wp.array(dtype=Any),
-    feat_in: wp.array(dtype=wp.int32),
-    n: int,
-    nlines: int,
-    band: int,
-    scan: int,
-    with_feat: int,
-    prev: wp.array(dtype=wp.int32),
-    zn: wp.array(dtype=wp.int32),
-    zd: wp.array(dtype=wp.int32),
-    feat_out: wp.array(dtype=wp.int32),
-    dist_out: wp.array(dtype=wp.float32),
-):
-    """Final parabola pass over contiguous lines of ``n <= TILE_LINE`` elements (launch_tiled; a block holds
-    TILE_ROWS consecutive lines in one shared tile). ``sq_in``: int32 squared distances or int16 distances of
-    the previous pass (:func:`line_value`).
-
-    Phase 1: the leftmost argmin at every band start ``b * band`` and at ``n - 1`` by an outward search in
-    shared memory (as :func:`edt_band_argmin`, 4 distances per step for memory-level parallelism), gathered in a
-    shared tile. Phase 2, per band ``[a, e)``, over the sites between its two boundary argmins (the leftmost
-    argmin is monotone): ``scan == 0``: FH with the linked-list stack in global scratch ``prev, zn, zd``
-    (as :func:`edt_band_fill`; disjoint per band); ``scan == 1``: a direct scan per query from the previous
-    query's argmin, stopped once ``(p - j)^2`` exceeds the best value (shared memory only, no stack).
-    Writes ``dist_out`` (float32, inf if no site) and the feature ``feat_in[argmin]``."""
-    blk, lane = wp.tid()
-    line0 = blk * TILE_ROWS
-    f = wp.tile_load(sq_in, shape=TILE_ELEMS, offset=line0 * n, storage="shared")
-    ks = wp.tile_full(shape=TILE_KALL, value=int(-1), dtype=int, storage="shared")
-    nb = (n + band - 1) / band
-    bd = wp.block_dim()
-    nk = TILE_ROWS * (nb + 1)
-    j0 = int(0)
-    while j0 < nk:  # block-uniform loop: every thread reaches the cooperative scatter
-        item = j0 + lane
-        r = item / (nb + 1)
-        b = item % (nb + 1)
-        arg = int(-1)
-        ok = item < nk and line0 + r < nlines
-        if ok:
-            t0 = r * n  # this line inside the tile
-            a = wp.min(b * band, n - 1)
-            best = EDT_INF
-            d = int(0)
-            while True:
-                if arg >= 0 and d * d > best:
-                    break
-                if a - d < 0 and a + d >= n:
-                    break
-                pl0 = a - d
-                pl1 = a - d - 1
-                pl2 = a - d - 2
-                pl3 = a - d - 3
-                pr0 = a + d
-                pr1 = a + d + 1
-                pr2 = a + d + 2
-                pr3 = a + d + 3
-                # all loads first (independent), then the folds in order: distance d left, d right, d+1 ...
-                vl0 = line_value(f[t0 + wp.max(pl0, 0)])
-                vl1 = line_value(f[t0 + wp.max(pl1, 0)])
-                vl2 = line_value(f[t0 + wp.max(pl2, 0)])
-                vl3 = line_value(f[t0 + wp.max(pl3, 0)])
-                vr0 = line_value(f[t0 + wp.min(pr0, n - 1)])
-                vr1 = line_value(f[t0 + wp.min(pr1, n - 1)])
-                vr2 = line_value(f[t0 + wp.min(pr2, n - 1)])
-                vr3 = line_value(f[t0 + wp.min(pr3, n - 1)])
-                if pl0 < 0:
-                    vl0 = EDT_INF
-                if pl1 < 0:
-                    vl1 = EDT_INF
-                if pl2 < 0:
-                    vl2 = EDT_INF
-                if pl3 < 0:
-                    vl3 = EDT_INF
-                if pr0 >= n or d == 0:
-                    vr0 = EDT_INF
-                if pr1 >= n:
-                    vr1 = EDT_INF
-                if pr2 >= n:
-                    vr2 = EDT_INF
-                if pr3 >= n:
-                    vr3 = EDT_INF
-                u = argmin_update(vl0, pl0, a, best, arg, 1)
-                u = argmin_update(vr0, pr0, a, u[0], u[1], 0)
-                u = argmin_update(vl1, pl1, a, u[0], u[1], 1)
-                u = argmin_update(vr1, pr1, a, u[0], u[1], 0)
-                u = argmin_update(vl2, pl2, a, u[0], u[1], 1)
-                u = argmin_update(vr2, pr2, a, u[0], u[1], 0)
-                u = argmin_update(vl3, pl3, a, u[0], u[1], 1)
-                u = argmin_update(vr3, pr3, a, u[0], u[1], 0)
-                best = u[0]
-                arg = u[1]
-                d += 4
-        wp.tile_scatter_masked(ks, r * TILE_KSLOTS + b, arg, ok)
-        j0 += bd
-    # phase 2 in lock-step over the queries of a band (block-uniform loops): each result goes through the
-    # shared tile ``out`` so the distances leave the block as coalesced stores, not one line per thread
-    out = wp.tile_empty(shape=TILE_ELEMS, dtype=float, storage="shared")
-    nq = TILE_ROWS * nb
-    j0 = int(0)
-    while j0 < nq:
-        item = j0 + lane
-        r = item / nb
-        b = item % nb
-        valid = item < nq and line0 + r < nlines
-        t0 = r * n
-        base = (line0 + r) * n
-        a = b * band
-        e = wp.min(a + band, n)
-        lo = int(-1)
-        hi = int(-1)
-        if valid:
-            lo = ks[r * TILE_KSLOTS + b]
-            hi = ks[r * TILE_KSLOTS + b + 1]
-        bottom = lo
-        top = int(lo)
-        cur = int(lo)
-        if valid and lo >= 0 and scan == 0:
-            # FH over the sites (lo, hi]: linked-list stack at the sites' own slots of prev / zn / zd
-            for q in range(lo + 1, hi + 1):
-                fq = line_value(f[t0 + q])
-                if fq == EDT_INF:
-                    continue
-                num = int(0)
-                den = int(0)
-                while True:
-                    p = top
-                    sp = base + p
-                    num = (fq - line_value(f[t0 + p])) + (q - p) * (q + p)
-                    den = 2 * (q - p)
-                    pop = False
-                    if p != bottom:
-                        if wp.int64(num) * wp.int64(zd[sp]) <= wp.int64(zn[sp]) * wp.int64(den):
-                            pop = True
-                    if pop:
-                        top = prev[sp]
-                    else:
-                        break
-                sq_ = base + q
-                prev[sq_] = top
-                zn[sq_] = num
-                zd[sq_] = den
-                top = q
-        for s in range(band):
-            has = valid and s < e - a
-            j = a + s  # scan: left to right from the previous argmin
-            if scan == 0:
-                j = e - 1 - s  # FH: right to left, popping the stack
-            val = float(wp.inf)
-            arg = int(-1)
-            if has and lo >= 0:
-                if scan != 0:
-                    best = EDT_INF
-                    for p in range(cur, hi + 1):
-                        if arg >= 0 and p > j and (p - j) * (p - j) > best:
-                            break
-                        u = argmin_update(line_value(f[t0 + p]), p, j, best, arg, 0)
-                        best = u[0]
-                        arg = u[1]
-                    cur = arg
-                    val = wp.sqrt(float(best))
-                else:
-                    while top != bottom:
-                        sp = base + top
-                        if wp.int64(zn[sp]) > wp.int64(j) * wp.int64(zd[sp]):
-                            top = prev[sp]
-                        else:
-                            break
-                    arg = top
-                    val = wp.sqrt(float((j - top) * (j - top) + line_value(f[t0 + top])))
-            wp.tile_scatter_masked(out, t0 + j, val, has)
-            if has and with_feat != 0:
-                if arg >= 0:
-                    feat_out[base + j] = feat_in[base + arg]
-                else:
-                    feat_out[base + j] = -1
-        j0 += bd
-    count = wp.min(TILE_ROWS, nlines - line0) * n
-    for i in range(lane, count, bd):
-        dist_out[line0 * n + i] = out[i]
-
-
 # ---------------------------------------------------------------------------------------------------------
-# Parallel-banding line pass ("pba", Cao et al. 2010 phase 2-3): the last parabola pass along the contiguous
+# Parallel-banding line pass (Cao et al. 2010, phases 2-3): the last parabola pass along the contiguous
 # axis with no step whose cost grows with the distance found. Each line of the shared tile is cut into
 # PBA_BANDS bands of m <= PBA_DEPTH elements, one thread each: (1) the thread builds its band's lower
 # envelope (FH stack) in its own PBA_DEPTH slots of a shared tile; (2) neighbouring groups of bands merge their
@@ -1049,7 +770,6 @@ def edt_line_tile(
 # line, each at the same offset of its own band, hit distinct banks of the line tile; the stacks are stored
 # slot-major (slot k of band g at k * PBA_LANES + g) so that they do too, whatever each stack's depth.
 
-# 16 bands: fastest of 8, 16 and 32 on an H100 (bench/results/h100_s16/pba_probe.json)
 PBA_BANDS = wp.constant(16)  # bands (threads) per line, a power of two (the constants below follow from it)
 PBA_DEPTH = wp.constant(TILE_LINE // PBA_BANDS + 1)  # longest band (odd m) on a TILE_LINE line: slots per band
 PBA_LANES = wp.constant(TILE_ROWS * PBA_BANDS)  # one thread per band of the block's lines
@@ -1130,7 +850,7 @@ def edt_line_pba(
     (launch_tiled, block_dim = PBA_LANES; a block holds TILE_ROWS consecutive lines). ``sq_in``: int32 squared
     distances or int16 distances of the previous pass (:func:`line_value`). All state is in shared tiles, and
     every loop that holds a cooperative call is block-uniform; virtual lanes ``g = j0 + lane`` step by
-    ``block_dim`` so a CPU block of one lane does all 64 bands. Writes ``dist_out`` (float32 pixels, inf if the
+    ``block_dim`` so a CPU block of one lane does all PBA_LANES bands. Writes ``dist_out`` (float32 pixels, inf if the
     line has no site) and, with ``with_feat``, ``feat_out = feat_in[nearest site]`` (-1 if none)."""
     blk, lane = wp.tid()
     line0 = blk * TILE_ROWS

@@ -250,7 +250,15 @@ def test_yaml_names_differ(tmp_path, rng):
     intri = (tmp_path / "intri.yml").read_text()
     save_easymocap(tmp_path, cams[:2])
     (tmp_path / "intri.yml").write_text(intri)
-    with pytest.raises(CalibrationError, match=r"list different cameras \(only in intri.yml: \['cam02'\]"):
+    # intri.yml lists a camera extri.yml lacks: the cameras in both are used, with a warning
+    with pytest.warns(UserWarning, match=r"list different cameras \(only in intri.yml: \['cam02'\].*using the 2 in both"):
+        got, _ = load_cameras(tmp_path)
+    assert_same(cams[:2], got, atol=1e-9)
+    # no camera in both: nothing to use
+    other = [Camera(f"x{c.name}", c.width, c.height, c.K, c.R, c.t, c.dist) for c in cams[:2]]
+    save_easymocap(tmp_path / "x", other)
+    (tmp_path / "extri.yml").write_text((tmp_path / "x" / "extri.yml").read_text())
+    with pytest.raises(CalibrationError, match=r"list different cameras \(only in intri.yml: \['cam00', 'cam01', 'cam02'\]"):
         load_cameras(tmp_path)
 
 
@@ -280,3 +288,23 @@ def test_unknown_format(tmp_path):
     (tmp_path / "cams.txt").write_text("hi")
     with pytest.raises(InputError, match="unknown calibration format"):
         load_cameras(tmp_path / "cams.txt")
+
+
+def test_units_option_for_json_and_yaml(tmp_path, rng):
+    """--units gives the unit where the file does not say it; a cameras.json that says another is refused."""
+    doc, cams = base_doc(rng)
+    del doc["units"]
+    for c in doc["cameras"].values():
+        c["t"] = [1000 * x for x in c["t"]]
+    p = write_json(tmp_path / "cameras.json", doc)
+    got, meta = load_cameras(p, units="mm")
+    assert meta["units"] == "mm"
+    assert_same(cams, got, atol=1e-12)
+    doc["units"] = "m"
+    write_json(p, doc)
+    with pytest.raises(CalibrationError, match=r'"units" is "m" but --units mm was given: drop one'):
+        load_cameras(p, units="mm")
+    save_easymocap(tmp_path / "yml", [Camera(c.name, c.width, c.height, c.K, c.R, c.t * 100, c.dist) for c in cams])
+    got, meta = load_cameras(tmp_path / "yml", units="cm")
+    assert meta["units"] == "cm" and meta["format"] == "easymocap"
+    assert_same(cams, got, atol=1e-9)

@@ -7,7 +7,9 @@ import pytest
 from ref_carve import box_mask, masks_of, ring_cameras, sphere_mask
 from scipy.spatial.transform import Rotation
 
-from warpfit.hull.camera_check import (POOR_FIT, check_cameras, downsample_masks, format_table, iou, surface_voxels)
+from warpfit.capture.masks import downsample_masks
+from warpfit.hull.camera_check import POOR_FIT, check_cameras, format_table, surface_voxels
+from warpfit.metrics import iou
 from warpfit.capture.cameras import Camera
 from warpfit.errors import InputError
 
@@ -85,8 +87,8 @@ def test_helpers():
     m[0, 4, 4] = 1
     d = downsample_masks(m, 2)
     np.testing.assert_array_equal(d[0], [[1, 0, 0], [0, 0, 0], [0, 0, 0]])
-    assert iou(m[0], m[0]) == 1.0 and iou(np.zeros((2, 2)), np.zeros((2, 2))) == 1.0
-    assert iou(np.eye(3), np.ones((3, 3))) == pytest.approx(1 / 3)
+    assert iou(m[0], m[0])[0] == 1.0 and iou(np.zeros((2, 2)), np.zeros((2, 2)))[0] == 1.0
+    assert iou(np.eye(3), np.ones((3, 3)))[0] == pytest.approx(1 / 3)
     o = np.zeros((5, 5, 5), np.uint8)
     o[1:4, 1:4, 1:4] = 1
     s = surface_voxels(o)

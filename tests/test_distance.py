@@ -1,7 +1,6 @@
 """Distance family: exact EDT (2D batch, 3D), feature transform, plan reuse / capture, silhouette cost."""
 
 import math
-import re
 
 import numpy as np
 import pytest
@@ -239,6 +238,8 @@ def test_bad_inputs(device):
         distance_transform(np.zeros((1, 4097), np.uint8), device=device)
     with pytest.raises(WarpfitError, match="dtype"):
         distance_transform(np.array([["a", "b"]]), device=device)
+    with pytest.raises(ShapeError, match="method"):
+        DistanceTransform((2, 8, 9), method="bands", device=device)
     plan = DistanceTransform((2, 8, 9), device=device)
     with pytest.raises(ShapeError, match=r"expects shape \(2, 8, 9\) but got \(2, 9, 8\)"):
         plan.run(wp.zeros((2, 9, 8), dtype=wp.uint8, device=device))
@@ -290,9 +291,8 @@ def test_silhouette_cost_warp_arrays_and_2d(device, rng):
     assert per.shape == (1,) and total == pytest.approx(want, rel=1e-5)
 
 
-@pytest.mark.parametrize("band", [1, 3, 32, 40])
-def test_methods_agree(device, rng, band):
-    # the banded and shared-memory-tile kernels (CUDA candidates) and the per-line kernels (CPU default)
+def test_methods_agree(device, rng):
+    # the pba kernels (CUDA default) and the per-line kernels (CPU default), on any device
     wp = _wp()
     for trial in range(12):
         nd = 2 if trial % 3 else 3
@@ -300,30 +300,44 @@ def test_methods_agree(device, rng, band):
         m = rng.random(shape) < rng.choice([0.002, 0.03, 0.3])
         inside = bool(trial % 2)
         want = edt_ref(m, ndim=nd, inside=inside)
-        for method in ("lines", "bands", "tiles", "tilescan", "pba"):
-            plan = DistanceTransform(shape, ndim=nd, inside=inside, return_indices=True, method=method, band=band,
+        for method in ("lines", "pba"):
+            plan = DistanceTransform(shape, ndim=nd, inside=inside, return_indices=True, method=method,
                                      device=device)
             d, idx = plan.run(wp.array(m.astype(np.uint8), device=device))
             _close(d.numpy(), want)
             _check_indices(m, d.numpy(), idx.numpy().reshape(shape + (nd,)), nd, inside=inside)
 
 
-@pytest.mark.parametrize("method", ["bands", "tiles", "tilescan", "pba"])
-def test_bands_long_lines(device, rng, method):
+def test_auto_method_by_device(device):
+    wp = _wp()
+    plan = DistanceTransform((2, 8, 9), device=device)
+    assert plan.method == ("pba" if wp.get_device(device).is_cuda else "lines")
+
+
+def test_pba_long_lines(device, rng):
+    # lines longer than a band (BAND = 32): the banded 3D middle pass (a part-filled last band) and a
+    # 4096-element last pass (beyond TILE_LINE: banded too)
     wp = _wp()
     m = np.zeros((3, 300, 200), np.uint8)
     m[0, rng.integers(0, 300, 4), rng.integers(0, 200, 4)] = 1
     m[1, 150:160, 20:25] = 1
     m[2] = rng.random((300, 200)) < 0.4
-    plan = DistanceTransform(m.shape, method=method, device=device)
+    plan = DistanceTransform(m.shape, method="pba", device=device)
     _close(plan.run(wp.array(m, device=device)).numpy(), edt_ref(m))
     row = np.zeros((1, 4096), np.uint8)
     row[0, 4000] = 1
-    plan = DistanceTransform(row.shape, method=method, device=device)
+    plan = DistanceTransform(row.shape, method="pba", device=device)
     _close(plan.run(wp.array(row, device=device)).numpy(), edt_ref(row))
+    vol = rng.random((2, 9, 70, 45)) < 0.01
+    vol[1, :, :40] = False  # the first bands of the middle pass with no site: the argmin comes from beyond
+    for inside in (False, True):
+        plan = DistanceTransform(vol.shape, ndim=3, inside=inside, return_indices=True, method="pba", device=device)
+        d, idx = plan.run(wp.array(vol.astype(np.uint8), device=device))
+        _close(d.numpy(), edt_ref(vol, ndim=3, inside=inside))
+        _check_indices(vol, d.numpy(), idx.numpy().reshape(vol.shape + (3,)), 3, inside=inside)
 
 
-def test_tiles_line_limit(device, rng):
+def test_pba_line_limit(device, rng):
     # the shared-memory pass holds lines up to TILE_LINE; longer lines fall back to the banded pass
     from warpfit.kernels.distance import TILE_LINE
 
@@ -331,8 +345,8 @@ def test_tiles_line_limit(device, rng):
     for w, tiled in ((TILE_LINE, True), (TILE_LINE + 1, False), (1, True)):
         m = rng.random((2, 5, w)) < 0.01
         m[0, 0, -1] = True  # a site on the last column: the band-start search at n - 1
-        for inside, method in ((False, "tiles"), (True, "tilescan"), (w % 2 == 1, "pba")):
-            plan = DistanceTransform(m.shape, inside=inside, return_indices=True, method=method, device=device)
+        for inside in (False, True):
+            plan = DistanceTransform(m.shape, inside=inside, return_indices=True, method="pba", device=device)
             assert plan._tile_last == tiled
             d, idx = plan.run(wp.array(m.astype(np.uint8), device=device))
             _close(d.numpy(), edt_ref(m, inside=inside))
@@ -340,15 +354,12 @@ def test_tiles_line_limit(device, rng):
 
 
 @pytest.mark.parametrize("h", [1, 7, 255, 1023, 1024, 1025, 1100])
-def test_column_words_line_limit(device, rng, h, monkeypatch):
-    # tiles/pba: the first pass (along the outermost spatial axis) runs in one kernel for lines of up to 1024
-    # (edt_column_words: 8 segments of 4 words of 32 per line), longer ones on the chunk kernels; all 256
-    # lanes of a block (32 lines x 8 segments) run on the CPU too (enable_cpu_blocks)
+def test_column_words_line_limit(device, rng, h):
+    # pba: the first pass (along the outermost spatial axis) runs in one kernel for lines of up to 1024
+    # (edt_column_words), longer ones on the chunk kernels; all lanes of a block run on the CPU too
+    # (enable_cpu_blocks)
     from warpfit.kernels.distance import COL_SEGS, COL_WORDS
 
-    import warpfit.ops.distance as dist
-
-    monkeypatch.setattr(dist, "COLUMN_WORDS", True)
     wp = _wp()
     m = rng.random((2, h, 37)) < 0.004  # 74 lines: the last block of 32 is part-filled
     m[0, :, 3] = False  # a column with no site
@@ -357,8 +368,8 @@ def test_column_words_line_limit(device, rng, h, monkeypatch):
     old = wp.config.enable_cpu_blocks
     wp.config.enable_cpu_blocks = True
     try:
-        for inside, method in ((False, "pba"), (True, "tiles")):
-            plan = DistanceTransform(m.shape, inside=inside, return_indices=True, method=method, device=device)
+        for inside in (False, True):
+            plan = DistanceTransform(m.shape, inside=inside, return_indices=True, method="pba", device=device)
             assert plan._column_words == (h <= COL_SEGS * COL_WORDS * 32)
             d, idx = plan.run(wp.array(m.astype(np.uint8), device=device))
             _close(d.numpy(), edt_ref(m, inside=inside))
@@ -391,16 +402,10 @@ def test_silhouette_cost_plan_reuse_and_capture(device, rng):
         np.testing.assert_allclose(cost.result()[1], silhouette_cost_ref(mm, om)[1], rtol=1e-5)
 
 
-@pytest.mark.parametrize("candidates", [False, True])
-@pytest.mark.parametrize("method", ["tiles", "tilescan", "pba"])
-def test_tiles_all_lanes(device, rng, method, candidates, monkeypatch):
-    # The shared-memory pass splits each line between the threads of a block. On the CPU a block normally runs
-    # one lane; wp.config.enable_cpu_blocks runs all 64 (fibers), so the cross-thread hand-off of the
-    # band-start argmins (shared tile, cooperative scatter) is exercised here as on a GPU. ``candidates``:
-    # with the one-kernel first pass (edt_column_words) on or off.
-    import warpfit.ops.distance as dist
-
-    monkeypatch.setattr(dist, "COLUMN_WORDS", candidates)
+def test_pba_all_lanes(device, rng):
+    # The shared-memory passes split each line between the threads of a block. On the CPU a block normally runs
+    # one lane; wp.config.enable_cpu_blocks runs all of them (fibers), so the cross-thread hand-offs (shared
+    # tiles, cooperative scatters) are exercised here as on a GPU.
     wp = _wp()
     yy, xx = np.mgrid[:41, :45]
     ring = np.abs(np.hypot(yy - 20, xx - 22) - 15) < 0.6  # all sites near-equidistant: wide envelopes
@@ -412,7 +417,7 @@ def test_tiles_all_lanes(device, rng, method, candidates, monkeypatch):
         for i, m in enumerate(cases):
             nd = 3 if m.ndim == 4 else 2
             inside = bool(i % 2)
-            plan = DistanceTransform(m.shape, ndim=nd, inside=inside, return_indices=True, method=method,
+            plan = DistanceTransform(m.shape, ndim=nd, inside=inside, return_indices=True, method="pba",
                                      device=device)
             assert plan._tile_last
             d, idx = plan.run(wp.array(m.astype(np.uint8), device=device))
@@ -441,7 +446,7 @@ def _pba_cases(rng, w):
 
 @pytest.mark.parametrize("w", [1, 2, 31, 32, 33, 65, 1023, 1024])
 def test_pba_all_lanes_edge_cases(device, rng, w):
-    # method="pba" on all lanes of a block (see test_tiles_all_lanes): band lengths from 1 up, bands past the
+    # method="pba" on all lanes of a block (see test_pba_all_lanes): band lengths from 1 up, bands past the
     # line end, an odd number of lines (a half-empty last block), empty and full images, both directions
     wp = _wp()
     m = _pba_cases(rng, w)[:7]  # 7 images x 5 lines = 35 lines: the last block holds one line
@@ -462,42 +467,6 @@ def test_pba_all_lanes_edge_cases(device, rng, w):
         wp.config.enable_cpu_blocks = old
 
 
-# build-time variants of the pba row pass (bench/gpu_profile_pba.sh times them on a GPU): 32, 16 or 8 bands per
-# line, 1, 2 or 4 lines a block (every variant names both constants, so it stays itself whatever the package
-# defaults are); the first pass's block shapes with them
-PBA_VARIANTS = {"b32": dict(PBA_BANDS=32, TILE_ROWS=2), "b32r1": dict(PBA_BANDS=32, TILE_ROWS=1),
-                "b16": dict(PBA_BANDS=16, TILE_ROWS=2), "b16r4": dict(PBA_BANDS=16, TILE_ROWS=4),
-                "b8": dict(PBA_BANDS=8, TILE_ROWS=4),
-                "b16-col8": dict(PBA_BANDS=16, TILE_ROWS=2, COL_SEGS=8, COL_WORDS=4, COL_LANES=256),
-                "b16-col16x16": dict(PBA_BANDS=16, TILE_ROWS=2, COL_LINES=16, COL_LANES=256, COL_SLOTS=512)}
-
-
-@pytest.mark.parametrize("variant", sorted(PBA_VARIANTS))
-def test_pba_build_variants(device, rng, variant):
-    # each variant's kernel module (constants rewritten, bench/gpu_probe_pba.py) on all lanes of its blocks:
-    # band lengths from 1 up, bands past the line end, a half-empty last block, both directions, the
-    # feature transform; lines of 1 and 2 (fewer elements than bands), 33 and 1023 (odd), 1024 (the longest a
-    # tile holds)
-    from bench.gpu_probe_pba import _plan, load_variant
-
-    wp = _wp()
-    mod = load_variant(variant, "-", {k: str(v) for k, v in PBA_VARIANTS[variant].items()})
-    old = wp.config.enable_cpu_blocks
-    wp.config.enable_cpu_blocks = True
-    try:
-        for w in (1, 2, 33, 1023, 1024):
-            m = _pba_cases(rng, w)[:7]
-            for inside in (False, True):
-                plan = _plan(DistanceTransform, m.shape, True, device, mod)
-                plan.inside = inside
-                assert plan._tile_last
-                d, idx = plan.run(wp.array(m.astype(np.uint8), device=device))
-                _close(d.numpy(), edt_ref(m, inside=inside))
-                _check_indices(m, d.numpy(), idx.numpy(), 2, inside=inside)
-    finally:
-        wp.config.enable_cpu_blocks = old
-
-
 def test_pba_brute_force_and_1x1(device, rng):
     wp = _wp()
     old = wp.config.enable_cpu_blocks
@@ -513,45 +482,3 @@ def test_pba_brute_force_and_1x1(device, rng):
             assert d.numpy()[0, 0] == (0.0 if v else np.inf)
     finally:
         wp.config.enable_cpu_blocks = old
-
-
-def test_adopt_pba_variant_picks_fastest_exact_and_rewrites(tmp_path):
-    # bench/adopt_pba_variant.py: the fastest variant exact on every case wins (a faster one that is wrong on
-    # one case, or a foreign kernel file, does not); its constants and plan switches land in copies of the two
-    # source files, comments kept
-    import shutil
-
-    from bench import adopt_pba_variant as ad
-
-    b8t = {"PBA_BANDS": "8", "TILE_ROWS": "4", "plan._column_words": "0"}
-    rows = [
-        {"case": "blob", "variant": "s3", "path": "-", "constants": {}, "indices": False, "graph_ms": 0.29, "exact": True},
-        {"case": "blob", "variant": "fast_wrong", "path": "-", "constants": {"PBA_BANDS": "4"}, "indices": False,
-         "graph_ms": 0.01, "exact": True},
-        {"case": "noise", "variant": "fast_wrong", "path": "-", "constants": {}, "indices": False, "graph_ms": 0.02,
-         "exact": False},
-        {"case": "blob", "variant": "other_file", "path": "x.py", "constants": {}, "indices": False, "graph_ms": 0.02,
-         "exact": True},
-        {"case": "blob", "variant": "b8t", "path": "-", "constants": b8t, "indices": True, "graph_ms": 0.05, "exact": True},
-        {"case": "blob", "variant": "b8t", "path": "-", "constants": b8t, "indices": False, "graph_ms": 0.08, "exact": True},
-    ]
-    assert ad.choose(rows)["variant"] == "b8t"
-    assert ad.choose(rows[:1])["variant"] == "s3"
-    with pytest.raises(ValueError):
-        ad.choose(rows, "fast_wrong")
-    with pytest.raises(ValueError):
-        ad.choose([r for r in rows if r["variant"] in ("fast_wrong", "other_file")])
-    kern, host = tmp_path / "distance.py", tmp_path / "host.py"
-    shutil.copy(ad.KERNELS, kern)
-    shutil.copy(ad.HOST, host)
-    lines = ad.adopt(ad.choose(rows), kernels=str(kern), host_path=str(host))
-    assert len(lines) == 3
-    ks, hs = kern.read_text(), host.read_text()
-    assert re.search(r"^PBA_BANDS = wp\.constant\(8\)  # bands", ks, re.M)
-    assert re.search(r"^TILE_ROWS = wp\.constant\(4\)  # lines", ks, re.M)
-    assert re.search(r"^COLUMN_WORDS = False$", hs, re.M)
-    assert ks.count("\n") == open(ad.KERNELS).read().count("\n")  # nothing else touched
-    with pytest.raises(ValueError):
-        ad.adopt({"constants": {"NO_SUCH_CONSTANT": "1"}}, kernels=str(kern), host_path=str(host))
-    with pytest.raises(ValueError):
-        ad.edits({"plan._no_switch": "1"})

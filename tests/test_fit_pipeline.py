@@ -1,4 +1,4 @@
-"""warpfit.pipeline.run (warpfit.fit): the pipeline's orchestration, its outputs (FORMATS.md), atomic writes, resume, the CLI.
+"""warpfit.pipeline (warpfit.fit): the pipeline's orchestration, its outputs (FORMATS.md), atomic writes, resume, the CLI.
 
 Most tests replace the two expensive stages (pose init, optimiser) by fast deterministic stand-ins computed
 from the synthetic ground truth, so they test what this module does (order of stages, state passed between
@@ -14,13 +14,21 @@ import numpy as np
 import pytest
 
 import warpfit
-import warpfit.pipeline.run as F
+import warpfit.fitting.optimize as OPT
+import warpfit.fitting.sequence as SEQ
+import warpfit.fitting.skeleton_ik as IK
+import warpfit.hull.frame_skeletons as FS
 import warpfit.hull.skeleton as SK
-import warpfit.pipeline.stages as S
+import warpfit.pipeline.first_frame as FF
+import warpfit.pipeline.tracking as T
+from warpfit.capture.masks import clean_masks
+from warpfit.capture.views import Views
+from warpfit.pipeline import FitOptions, final_eq5
+from warpfit.pipeline.timer import FIRST_FRAME_STAGES
 from warpfit import fileio as outputs
 from warpfit.errors import InputError
 
-REAL_STAGE_SEQUENCE = S.stage_sequence  # before any stand-in replaces it
+REAL_FIT_SEQUENCE = SEQ.fit_sequence  # before any stand-in replaces it
 
 # the stand-in tests need neither gt errors nor a fine hull, and one skeleton per frame (the 4-camera capture's
 # hull would be carved again for a second one: test_skeleton_recarve_both_...)
@@ -55,14 +63,16 @@ def standin(monkeypatch, synth_cap):
 
         return int(np.argmax([score(m) for m in synth_cap.masks]))
 
-    def ik(model, skel, masks, cameras, device, shape=None, fit_shape=True):
+    def ik(model, skel, views, *, shape=None, fit_shape=True, device=None):
+        masks, cameras = views.masks, views.cameras
         g = gts[frame_of(masks)]
         calls["ik"].append(frame_of(masks))
         params = (np.zeros(20) if shape is None else np.asarray(shape), np.asarray(g["pose"]) * 0.9,
                   np.asarray(g["translation"]) + 0.01)
         return params, {"candidate": 0, "candidates": 1, "scores": [0.1], "joints": dict(synth_cap.gt[0].joints)}
 
-    def opt(model, masks, cameras, params, stages, extra, device):
+    def opt(model, views, init=None, *, stages, device=None, **extra):
+        masks, cameras, params = views.masks, views.cameras, init
         k = frame_of(masks)
         g = gts[k]
         calls["opt"].append((k, stages, tuple(np.asarray(x).copy() for x in params)))
@@ -77,12 +87,13 @@ def standin(monkeypatch, synth_cap):
         return types.SimpleNamespace(shape=a, pose=p, translation=t, eq5=0.1, iou=np.full(len(cameras), 0.99),
                                      history=rec)
 
-    def skeleton(grid, up, device, **kwargs):  # the skeleton stage runs for real in test_real_pipeline_tiny_capture
+    def skeleton(grid, *, up=None, device=None, **kwargs):
         assert grid.occupancy.any()
         calls["skeleton"].append(sorted(kwargs))
         return types.SimpleNamespace(joints=dict(synth_cap.gt[0].joints))
 
-    def sequence(model, frames, pyramid, max_iter, device):  # one shape halfway to the truth, poses likewise
+    def sequence(model, frames, *, pyramid, max_iter, device=None):
+        frames = [(v.cameras, v.masks, p) for v, p in frames]
         ks = [frame_of(m) for _, m, _ in frames]
         calls["sequence"].append(ks)
         a = 0.5 * (np.asarray(frames[-1][2][0]) + np.asarray(gts[ks[0]]["shape"]))
@@ -94,11 +105,17 @@ def standin(monkeypatch, synth_cap):
                                      eq5=eq5_start * calls["sequence_gain"])
 
     calls["sequence"], calls["sequence_gain"] = [], 0.5
-    monkeypatch.setattr(S, "stage_skeleton", skeleton)
-    monkeypatch.setattr(S, "stage_ik", ik)
-    monkeypatch.setattr(S, "stage_optimize", opt)
-    monkeypatch.setattr(S, "stage_sequence", sequence)
+    monkeypatch.setattr(FS, "frame_skeleton", skeleton)
+    monkeypatch.setattr(IK, "skeleton_ik", ik)
+    monkeypatch.setattr(OPT, "fit_frame", opt)
+    monkeypatch.setattr(SEQ, "fit_sequence", sequence)
     return calls
+
+
+def _defaults(monkeypatch, **defaults):
+    """Run the CLI (which passes no such options) with other FitOptions defaults."""
+    build = FitOptions.from_kwargs
+    monkeypatch.setattr(FitOptions, "from_kwargs", classmethod(lambda cls, options: build({**defaults, **options})))
 
 
 def _no_temp_files(root: Path):
@@ -272,16 +289,17 @@ def test_a_known_shape_is_held_and_only_the_pose_fitted(standin, synth_cap, cap_
 def test_a_known_shape_reaches_the_ik_unfitted(monkeypatch, synth_cap):
     """stage_ik gets the known shape and fit_shape=False, on the first frame and in the restarts' legs start."""
     seen = []
-    real = S.stage_ik
+    real = IK.skeleton_ik
 
-    def spy(model, skel, masks, cameras, device, shape=None, fit_shape=True):
+    def spy(model, skel, views, *, shape=None, fit_shape=True, device=None):
+        masks, cameras = views.masks, views.cameras
         seen.append((None if shape is None else np.asarray(shape).copy(), fit_shape))
-        return real(model, skel, masks, cameras, device, shape=shape, fit_shape=fit_shape)
+        return real(model, skel, views, shape=shape, fit_shape=fit_shape, device=device)
 
-    monkeypatch.setattr(S, "stage_ik", spy)
-    monkeypatch.setattr(S, "stage_optimize", lambda model, masks, cameras, params, stages, extra, device:
-                        types.SimpleNamespace(shape=np.asarray(params[0]), pose=np.asarray(params[1]),
-                                              translation=np.asarray(params[2]), eq5=0.1, iou=np.full(4, 0.5),
+    monkeypatch.setattr(IK, "skeleton_ik", spy)
+    monkeypatch.setattr(OPT, "fit_frame", lambda model, views, init=None, *, stages, device=None, **extra:
+                        types.SimpleNamespace(shape=np.asarray(init[0]), pose=np.asarray(init[1]),
+                                              translation=np.asarray(init[2]), eq5=0.1, iou=np.full(4, 0.5),
                                               history=[]))
     known = np.full(20, 0.25)
     r = warpfit.fit(synth_cap, "0", device="cpu", progress=False, escape=True, **{**FAST, "shape": known})[0]
@@ -335,13 +353,13 @@ def test_shape_frames_fits_one_shape_to_the_first_frames(standin, synth_cap, gai
         seq = r.metrics["objective"]["sequence"]
         assert seq["frames"] == [0, 1, 2] and seq["kept"] is kept and seq["eq5_before"] == pytest.approx(0.1)
         if kept:
-            assert seq["eq5"] == pytest.approx(0.05) and F.final_eq5(r.metrics["objective"]) == pytest.approx(0.05)
+            assert seq["eq5"] == pytest.approx(0.05) and final_eq5(r.metrics["objective"]) == pytest.approx(0.05)
             np.testing.assert_array_equal(r.shape, res[0].shape)  # one shape for the window
             assert not np.allclose(r.pose, p.pose)
             body = warpfit.BodyModel.load().forward(r.shape, r.pose, r.translation)
             np.testing.assert_allclose(r.vertices, body.vertices, atol=1e-9)
         else:
-            assert seq["eq5"] is None and F.final_eq5(r.metrics["objective"]) == pytest.approx(0.1)
+            assert seq["eq5"] is None and final_eq5(r.metrics["objective"]) == pytest.approx(0.1)
             np.testing.assert_array_equal(r.pose, p.pose)
             np.testing.assert_array_equal(r.shape, p.shape)
     assert "sequence" in res[2].metrics["timings_s"] and "sequence" not in res[0].metrics["timings_s"]
@@ -354,9 +372,9 @@ def test_shape_frames_fits_one_shape_to_the_first_frames(standin, synth_cap, gai
 
 def test_shape_frames_joint_fit_failure_keeps_the_tracked_frames(standin, synth_cap, monkeypatch):
     def failing(*args, **kwargs):
-        raise F.WarpfitError("optimiser: line search failed")
+        raise warpfit.WarpfitError("optimiser: line search failed")
 
-    monkeypatch.setattr(S, "stage_sequence", failing)
+    monkeypatch.setattr(SEQ, "fit_sequence", failing)
     with pytest.warns(UserWarning, match="joint shape fit failed"):
         res = warpfit.fit(synth_cap, device="cpu", progress=False, **{**FAST, "shape_frames": 3})
     plain = warpfit.fit(synth_cap, device="cpu", progress=False, **FAST)
@@ -442,7 +460,7 @@ def test_shape_frames_real_joint_fit_after_stand_in_frames(standin, synth_cap, m
     from warpfit.metrics import iou
     from warpfit.ops import rasterize_masks
 
-    monkeypatch.setattr(S, "stage_sequence", REAL_STAGE_SEQUENCE)
+    monkeypatch.setattr(SEQ, "fit_sequence", REAL_FIT_SEQUENCE)
     res = warpfit.fit(synth_cap, device="cpu", progress=False, **{**FAST, "shape_frames": 3})
     model = warpfit.BodyModel.load()
     seqs = [r.metrics["objective"]["sequence"] for r in res]
@@ -451,7 +469,7 @@ def test_shape_frames_real_joint_fit_after_stand_in_frames(standin, synth_cap, m
     for k, r in enumerate(res):
         np.testing.assert_array_equal(r.shape, res[0].shape)
         got = iou(rasterize_masks(r.vertices, model.faces, synth_cap.cameras, device="cpu"),
-                  F.stages.clean_masks(synth_cap.masks[k]))
+                  clean_masks(synth_cap.masks[k]))
         assert r.metrics["mean_iou"] == pytest.approx(float(np.mean(got)), abs=1e-9)
 
 
@@ -488,11 +506,12 @@ def test_shape_frames_are_written_after_the_joint_fit_and_resume_fits_them_again
 
 @pytest.mark.parametrize("full, recarve", [(True, False), (False, False), (True, "both")])
 def test_lost_tracking_is_reinitialised_and_the_lowest_eq5_kept(standin, synth_cap, monkeypatch, full, recarve):
-    stand_in = S.stage_optimize
+    stand_in = OPT.fit_frame
     tracked = []  # frame 1's tracking calls: the tracking itself, then the re-initialisation from its skeleton
 
-    def opt(model, masks, cameras, params, stages, extra, device):
-        r = stand_in(model, masks, cameras, params, stages, extra, device)
+    def opt(model, views, init=None, *, stages, device=None, **extra):
+        masks, cameras, params = views.masks, views.cameras, init
+        r = stand_in(model, views, params, stages=stages, device=device, **extra)
         k = standin["opt"][-1][0]
         if k == 1 and extra.get("normalize") is False:  # frame 1 tracked: lost (IoU 0.5), then a better re-init
             tracked.append(stages)
@@ -503,7 +522,7 @@ def test_lost_tracking_is_reinitialised_and_the_lowest_eq5_kept(standin, synth_c
                 rec.eq5_end = 0.05
         return r
 
-    monkeypatch.setattr(S, "stage_optimize", opt)
+    monkeypatch.setattr(OPT, "fit_frame", opt)
     res = warpfit.fit(synth_cap, device="cpu", progress=False,
                       **{**FAST, "reinit_full": full, "skeleton_recarve": recarve})
     assert tracked == [("pose",), ("pose",)]
@@ -529,15 +548,16 @@ def test_lost_tracking_is_reinitialised_and_the_lowest_eq5_kept(standin, synth_c
 @pytest.mark.parametrize("full, runs", [("auto", False), (True, True), (False, False)])
 def test_with_a_known_shape_a_lost_frame_skips_the_whole_pipeline_unless_asked(standin, synth_cap, monkeypatch,
                                                                                 full, runs):
-    stand_in = S.stage_optimize
+    stand_in = OPT.fit_frame
 
-    def opt(model, masks, cameras, params, stages, extra, device):
-        r = stand_in(model, masks, cameras, params, stages, extra, device)
+    def opt(model, views, init=None, *, stages, device=None, **extra):
+        masks, cameras, params = views.masks, views.cameras, init
+        r = stand_in(model, views, params, stages=stages, device=device, **extra)
         if standin["opt"][-1][0] == 1 and extra.get("normalize") is False:  # frame 1 tracked: lost
             r.iou = np.full(len(cameras), 0.5)
         return r
 
-    monkeypatch.setattr(S, "stage_optimize", opt)
+    monkeypatch.setattr(OPT, "fit_frame", opt)
     known = np.full(20, 0.1)
     res = warpfit.fit(synth_cap, "0:2", device="cpu", progress=False, **{**FAST, "reinit_full": full, "shape": known})
     t = res[1].metrics["objective"]["track"]
@@ -547,16 +567,17 @@ def test_with_a_known_shape_a_lost_frame_skips_the_whole_pipeline_unless_asked(s
 
 
 def test_reinit_full_auto_still_runs_the_whole_pipeline_when_the_shape_is_fitted(standin, synth_cap, monkeypatch):
-    stand_in = S.stage_optimize
+    stand_in = OPT.fit_frame
 
-    def opt(model, masks, cameras, params, stages, extra, device):
-        r = stand_in(model, masks, cameras, params, stages, extra, device)
+    def opt(model, views, init=None, *, stages, device=None, **extra):
+        masks, cameras, params = views.masks, views.cameras, init
+        r = stand_in(model, views, params, stages=stages, device=device, **extra)
         if standin["opt"][-1][0] == 1 and extra.get("normalize") is False:
             r.iou = np.full(len(cameras), 0.5)
         return r
 
-    monkeypatch.setattr(S, "stage_optimize", opt)
-    assert F.DEFAULT_OPTIONS["reinit_full"] == "auto"
+    monkeypatch.setattr(OPT, "fit_frame", opt)
+    assert FitOptions().reinit_full == "auto"
     res = warpfit.fit(synth_cap, "0:2", device="cpu", progress=False, **FAST)
     assert res[1].metrics["objective"]["track"]["lost"]["eq5_full"] is not None
     with pytest.raises(InputError, match="option 'reinit_full' expects False, True or 'auto'"):
@@ -565,13 +586,14 @@ def test_reinit_full_auto_still_runs_the_whole_pipeline_when_the_shape_is_fitted
 
 def test_a_reinitialisation_must_beat_the_tracked_fit_by_the_gain(standin, synth_cap, monkeypatch):
     # noisy masks: a re-initialised fit a few per cent lower in Eq. 5 is not evidence of a better body
-    from warpfit.pipeline.run import REINIT_GAIN
+    from warpfit.pipeline.tracking import REINIT_GAIN
 
-    stand_in = S.stage_optimize
+    stand_in = OPT.fit_frame
     tracked = []
 
-    def opt(model, masks, cameras, params, stages, extra, device):
-        r = stand_in(model, masks, cameras, params, stages, extra, device)
+    def opt(model, views, init=None, *, stages, device=None, **extra):
+        masks, cameras, params = views.masks, views.cameras, init
+        r = stand_in(model, views, params, stages=stages, device=device, **extra)
         k = standin["opt"][-1][0]
         if k == 1 and extra.get("normalize") is False:  # tracked 0.5 (lost), from the skeleton just above 0.9 x
             tracked.append(stages)
@@ -582,7 +604,7 @@ def test_a_reinitialisation_must_beat_the_tracked_fit_by_the_gain(standin, synth
                 rec.eq5_end = 0.5 * REINIT_GAIN + 0.005
         return r
 
-    monkeypatch.setattr(S, "stage_optimize", opt)
+    monkeypatch.setattr(OPT, "fit_frame", opt)
     res = warpfit.fit(synth_cap, device="cpu", progress=False, **FAST)
     assert tracked == [("pose",), ("pose",)]
     t = res[1].metrics["objective"]["track"]
@@ -594,7 +616,7 @@ def test_a_reinitialisation_must_beat_the_tracked_fit_by_the_gain(standin, synth
 
 @pytest.mark.parametrize("predict", [True, False])
 def test_tracking_also_tries_the_extrapolated_pose(standin, synth_cap, predict):
-    from warpfit.pipeline.run import predict_state
+    from warpfit.pipeline.tracking import predict_state
 
     res = warpfit.fit(synth_cap, device="cpu", progress=False, track_predict=predict, **FAST)
     extras = standin["extra"][3:]  # the tracking calls of frames 1 and 2
@@ -613,7 +635,7 @@ def test_tracking_also_tries_the_extrapolated_pose(standin, synth_cap, predict):
 def test_tracking_fits_in_reselect_rounds_unless_track_options_say_otherwise(standin, synth_cap):
     warpfit.fit(synth_cap, device="cpu", progress=False, **FAST)
     for e in standin["extra"][3:]:  # frames 1 and 2, tracked
-        assert e["reselect_every"] == F.TRACK_RESELECT and e["max_iter"] == F.TRACK_ITERS
+        assert e["reselect_every"] == T.TRACK_RESELECT and e["max_iter"] == T.TRACK_ITERS
         assert e["normalize"] is False and e["eval_factor"] is None
     standin["extra"].clear()
     warpfit.fit(synth_cap, device="cpu", progress=False, track_options={"reselect_every": 0, "max_iter": {1: 5}},
@@ -623,13 +645,13 @@ def test_tracking_fits_in_reselect_rounds_unless_track_options_say_otherwise(sta
 
 
 def test_predict_state_extrapolates_evenly_spaced_frames():
-    from warpfit.pipeline.run import _PREDICT_MAX_STEP, predict_state
+    from warpfit.pipeline.tracking import PREDICT_MAX_STEP, predict_state
 
     rng = np.random.default_rng(3)
     a = rng.normal(size=20)
     p0, t0 = rng.normal(0.0, 0.3, (22, 3)), rng.normal(size=3)
     p1, t1 = p0 + rng.normal(0.0, 0.05, (22, 3)), t0 + [0.02, -0.01, 0.0]
-    p1[5] = p0[5] + [_PREDICT_MAX_STEP + 0.1, 0.0, 0.0]  # a joint that jumped: held, not extrapolated
+    p1[5] = p0[5] + [PREDICT_MAX_STEP + 0.1, 0.0, 0.0]  # a joint that jumped: held, not extrapolated
     hist = [(4, (a * 0, p0, t0)), (6, (a, p1, t1))]
     shape, pose, trans = predict_state(hist, 8)
     np.testing.assert_array_equal(shape, a)
@@ -645,14 +667,15 @@ def test_predict_state_extrapolates_evenly_spaced_frames():
 @pytest.mark.parametrize("recarve", [False, True])
 def test_skeleton_recarve_option_passes_masks_and_cameras(standin, synth_cap, recarve):
     warpfit.fit(synth_cap, "0", device="cpu", progress=False, **{**FAST, "skeleton_recarve": recarve})
-    assert standin["skeleton"] == [["cameras", "masks", "opts"] if recarve else []]
+    assert standin["skeleton"] == [["min_views", "tolerance", "views"] if recarve else []]
 
 
 def _optimizer_scoring_the_start(true_pose, starts, coarse_misleads=lambda: False):
     """Stand-in for stages.stage_optimize that leaves the parameters where they are and scores them by their
     distance from ``true_pose`` (closer: lower Eq. 5; inverted at the coarsest level while ``coarse_misleads()``);
     appends (stages, start pose, pyramid) to ``starts``."""
-    def opt(model, masks, cameras, params, stages, extra, device):
+    def opt(model, views, init=None, *, stages, device=None, **extra):
+        masks, cameras, params = views.masks, views.cameras, init
         pyramid = tuple(extra.get("pyramid", ()))
         starts.append((stages, np.asarray(params[1]).copy(), pyramid))
         err = 0.1 + float(np.abs(np.asarray(params[1]) - np.asarray(true_pose)).mean())
@@ -672,21 +695,22 @@ def test_skeleton_recarve_both_fits_each_skeleton_and_keeps_the_better(standin, 
     bad = (np.zeros(20), np.asarray(g["pose"]) + 0.3, np.asarray(g["translation"]))
     winner = {"recarved": good, "hull": bad}
 
-    def skeleton(grid, up, device, **kwargs):
+    def skeleton(grid, *, up=None, device=None, **kwargs):
         standin["skeleton"].append(sorted(kwargs))
         tag = "recarved" if kwargs else "hull"
         if winner[tag] is None:
             raise InputError(f"visual hull ({tag}): found 3 extremities")
         return types.SimpleNamespace(joints=dict(synth_cap.gt[0].joints), tag=tag)
 
-    def ik(model, skel, masks, cameras, device, shape=None, fit_shape=True):
+    def ik(model, skel, views, *, shape=None, fit_shape=True, device=None):
+        masks, cameras = views.masks, views.cameras
         p = winner[skel.tag]
         return p, {"candidate": 0, "candidates": 1, "scores": [0.1], "joints": None, "ranked": [(0, 0.1, p)]}
 
     starts = []
-    monkeypatch.setattr(S, "stage_skeleton", skeleton)
-    monkeypatch.setattr(S, "stage_ik", ik)
-    monkeypatch.setattr(S, "stage_optimize",
+    monkeypatch.setattr(FS, "frame_skeleton", skeleton)
+    monkeypatch.setattr(IK, "skeleton_ik", ik)
+    monkeypatch.setattr(OPT, "fit_frame",
                         _optimizer_scoring_the_start(g["pose"], starts, lambda: winner.get("coarse_misleads")))
     # 4 cameras, a 64-voxel hull: coarse enough to be carved again, so two skeletons, each fitted through every
     # level; the re-carved one's fits better and is kept
@@ -738,13 +762,13 @@ def test_skeleton_recarve_both_fits_each_skeleton_and_keeps_the_better(standin, 
 def test_stage_skeletons_marks_only_the_recarved_skeleton(monkeypatch, recarve):
     grid, tight = types.SimpleNamespace(name="hull"), types.SimpleNamespace(name="tight")
     monkeypatch.setattr(SK, "tight_hull", lambda g, *a, **k: tight if recarve else g)
-    monkeypatch.setattr(S, "stage_skeleton", lambda g, up, device, **kw: types.SimpleNamespace(
+    monkeypatch.setattr(FS, "frame_skeleton", lambda g, up, device, **kw: types.SimpleNamespace(
         grid=g.name, diagnostics={"recarved": False}))
-    opts = {**F.DEFAULT_OPTIONS, "skeleton_recarve": "both"}
-    sks = S.stage_skeletons(grid, None, "cpu", np.zeros((4, 2, 2)), [None] * 4, opts)
+    views = Views((None,) * 4, np.zeros((4, 2, 2), np.uint8))
+    sks = FS.skeletons_for_frame(grid, views, recarve="both", device="cpu")
     assert [(sk.grid, sk.diagnostics["recarved"]) for sk in sks] == (
         [("hull", False), ("tight", True)] if recarve else [("hull", False)])
-    assert len(S.stage_skeletons(grid, None, "cpu", None, None, opts, first=False)) == 1
+    assert len(FS.skeletons_for_frame(grid, views, recarve="both", device="cpu", first=False)) == 1
 
 
 def test_independent_fits_each_frame_on_its_own(standin, synth_cap):
@@ -756,7 +780,7 @@ def test_independent_fits_each_frame_on_its_own(standin, synth_cap):
 
 def test_fit_iter_streams_and_reports_on_early_stop(standin, cap_dir, tmp_path):
     out = tmp_path / "it"
-    it = F.fit_iter(cap_dir, device="cpu", out=out, progress=False, **FAST)
+    it = warpfit.fit_iter(cap_dir, device="cpu", out=out, progress=False, **FAST)
     first = next(it)
     assert first.frame == 0 and (out / "000000" / "params.json").is_file()
     assert not (out / "000001").exists()  # nothing ahead of the consumer
@@ -774,12 +798,13 @@ def test_close_ik_candidates_are_both_aligned_and_the_better_kept(standin, synth
     far = (np.zeros(20), np.asarray(g["pose"]) - 0.3, np.asarray(g["translation"]))
     ranked = [(4, 0.100, bad), (1, 0.120, good), (2, 0.5, far)]  # IK ranks the wrong one first, by a little
 
-    def ik(model, skel, masks, cameras, device, shape=None, fit_shape=True):
+    def ik(model, skel, views, *, shape=None, fit_shape=True, device=None):
+        masks, cameras = views.masks, views.cameras
         return bad, {"candidate": 4, "candidates": 3, "scores": [0.1, 0.12, 0.5], "joints": None, "ranked": ranked}
 
     starts = []
-    monkeypatch.setattr(S, "stage_ik", ik)
-    monkeypatch.setattr(S, "stage_optimize", _optimizer_scoring_the_start(g["pose"], starts))
+    monkeypatch.setattr(IK, "skeleton_ik", ik)
+    monkeypatch.setattr(OPT, "fit_frame", _optimizer_scoring_the_start(g["pose"], starts))
     r = warpfit.fit(synth_cap, "0", device="cpu", progress=False, **FAST)[0]
     # 'far' is not tried; 'bad' aligns much worse than 'good' and gets no shape fit
     assert [st for st, _, _ in starts] == [("pose",), ("pose",), ("shape", "pose_shape"), ("pose_shape",)]
@@ -906,7 +931,7 @@ def test_camera_subset(standin, synth_cap, cap_dir):
 def test_cli_fit_writes_report(standin, cap_dir, tmp_path, capsys, monkeypatch):
     from warpfit.cli import main
 
-    monkeypatch.setitem(F.DEFAULT_OPTIONS, "evaluate", False)
+    _defaults(monkeypatch, evaluate=False)
 
     out = tmp_path / "cli"
     rc = main(["fit", str(cap_dir), "--out", str(out), "--frames", "0:2", "--device", "cpu", "--no-progress",
@@ -952,7 +977,7 @@ def test_cli_bad_input_exits_2_with_one_line(cap_dir, tmp_path, capsys, argv):
     (["--shape-frames", "6", "--shape-stride", "3"], {"shape_frames": 6, "shape_stride": 3}),
 ])
 def test_cli_fit_passes_the_escape_and_window_options(tmp_path, monkeypatch, capsys, argv, expected):
-    import warpfit.pipeline.run as P
+    import warpfit.pipeline as P
     from warpfit.cli import main
 
     seen = {}
@@ -962,7 +987,7 @@ def test_cli_fit_passes_the_escape_and_window_options(tmp_path, monkeypatch, cap
 
 
 def test_cli_fit_shape_from_passes_the_path(tmp_path, monkeypatch):
-    import warpfit.pipeline.run as P
+    import warpfit.pipeline as P
     from warpfit.cli import main
 
     seen = {}
@@ -1065,7 +1090,7 @@ def test_real_pipeline_with_a_known_shape(tmp_path):
 def test_real_escape_restarts_never_raise_eq5(tmp_path):
     """The escape step with every real stage (the restarts' IK and coarse fits, the refinement): forced on a tiny
     capture, it records its rounds, and the frame's Eq. 5 is never above the fit it started from."""
-    from warpfit.pipeline.run import final_eq5
+    from warpfit.pipeline import final_eq5
     from warpfit.synth import make_capture
 
     cap = make_capture(seed=11, cameras=4, size=160, pose="apose", device="cpu")
@@ -1074,7 +1099,7 @@ def test_real_escape_restarts_never_raise_eq5(tmp_path):
     e = r.metrics["objective"]["escape"]
     assert set(e["rounds"][0]["tried"]) == {"arms", "left-arm", "right-arm", "yaw-", "yaw+", "legs"}
     assert all(np.isfinite(v) for rnd in e["rounds"] for v in rnd["tried"].values())
-    assert 1 <= len(e["rounds"]) <= F.ESCAPE_ROUNDS and len(e["taken"]) <= len(e["rounds"])
+    assert 1 <= len(e["rounds"]) <= FF.ESCAPE_ROUNDS and len(e["taken"]) <= len(e["rounds"])
     assert final_eq5(r.metrics["objective"]) <= e["eq5_before"]
     assert (e["eq5"] is not None) == e["kept"]
     assert "escape" in r.metrics["timings_s"] and (tmp_path / "esc" / "report.html").is_file()
@@ -1083,8 +1108,7 @@ def test_real_escape_restarts_never_raise_eq5(tmp_path):
 
 
 def test_cli_demo_prints_errors_and_report(standin, tmp_path, capsys, monkeypatch):
-    monkeypatch.setitem(F.DEFAULT_OPTIONS, "gt_samples", 1000)  # stand-in fits are far from the truth: slow
-    monkeypatch.setitem(F.DEFAULT_OPTIONS, "hull_resolution", 64)
+    _defaults(monkeypatch, gt_samples=1000, hull_resolution=64)  # stand-in fits are far from the truth: slow
 
     from warpfit.cli import main
 
@@ -1110,7 +1134,8 @@ def _optimizer_preferring_rested_arms(fine_eq5, calls):
 
     model = BodyModel.load()
 
-    def opt(model_, masks, cameras, params, stages, extra, device):
+    def opt(model_, views, init=None, *, stages, device=None, **extra):
+        masks, cameras, params = views.masks, views.cameras, init
         pyramid = tuple(extra.get("pyramid", ()))
         rested = bool(np.all(np.asarray(params[0]) == 0)
                       and np.array_equal(arms_at_rest(model, params[1]), np.asarray(params[1])))
@@ -1129,14 +1154,14 @@ def _optimizer_preferring_rested_arms(fine_eq5, calls):
 def test_escape_restarts_a_poor_first_frame_and_keeps_a_lower_eq5(standin, synth_cap, monkeypatch, capsys, fine_eq5,
                                                                   kept):
     calls = []
-    monkeypatch.setattr(S, "stage_optimize", _optimizer_preferring_rested_arms(fine_eq5, calls))
+    monkeypatch.setattr(OPT, "fit_frame", _optimizer_preferring_rested_arms(fine_eq5, calls))
     rng = np.random.default_rng(3)
     pose0 = rng.normal(0.0, 0.2, (22, 3))
-    monkeypatch.setattr(S, "stage_ik", lambda model, skel, masks, cameras, device, shape=None, fit_shape=True: (
+    monkeypatch.setattr(IK, "skeleton_ik", lambda model, skel, views, *, shape=None, fit_shape=True, device=None: (
         (np.full(20, 0.5), pose0.copy(), np.zeros(3)), {"candidate": 0, "candidates": 1, "scores": [0.1],
                                                          "joints": None}))
     r = warpfit.fit(synth_cap, "0", device="cpu", progress=True, **FAST)[0]  # escape="auto", IoU 0.9 < 0.98
-    assert f"{len(F.FULL_STAGES) + 1}/{len(F.FULL_STAGES) + 1}" in capsys.readouterr().err  # the bar counts it
+    assert f"{len(FIRST_FRAME_STAGES) + 1}/{len(FIRST_FRAME_STAGES) + 1}" in capsys.readouterr().err  # the bar counts it
     e = r.metrics["objective"]["escape"]
     # round 1: six starts (arms, left-arm, right-arm, yaw-, yaw+, legs), each the pose alone then shape + pose +
     # shape (coarsest); "arms" lowers Eq. 5 from 0.1 to 0.01 and is taken; round 2 finds nothing 10 % lower; then
@@ -1184,7 +1209,7 @@ def test_drop_unsupported_pieces_removes_a_one_view_blob_and_keeps_the_person(sy
     """The true body as the hull: a blob away from the person in one view is dropped; the person's own pieces
     (one view cut in two by a background line) stay; views with one piece come back untouched; with
     min_support=0 (negative control) the blob stays; a hull that explains nothing leaves the view as it is."""
-    from warpfit.pipeline.stages import drop_unsupported_pieces
+    from warpfit.hull.visual_hull import drop_unsupported_pieces
 
     g = synth_cap.gt[0]
     masks = np.asarray(synth_cap.masks[0]).copy()
@@ -1193,30 +1218,31 @@ def test_drop_unsupported_pieces_removes_a_one_view_blob_and_keeps_the_person(sy
     masks[1, 2:10, 2:10] = 1  # a blob in a corner, away from the person
     row = int(np.median(np.nonzero(masks[2])[0]))  # view 2: the person in two pieces (a background row through it)
     masks[2, row, :] = 0
-    out = drop_unsupported_pieces(masks, synth_cap.cameras, g.vertices, g.faces, "cpu")
+    out = drop_unsupported_pieces(Views(synth_cap.cameras, masks), g.vertices, g.faces, "cpu")
     np.testing.assert_array_equal(out[1], clean[1])
     np.testing.assert_array_equal(out[2], masks[2])
     np.testing.assert_array_equal(out[[0, 3]], masks[[0, 3]])
-    kept = drop_unsupported_pieces(masks, synth_cap.cameras, g.vertices, g.faces, "cpu", min_support=0.0)
+    kept = drop_unsupported_pieces(Views(synth_cap.cameras, masks), g.vertices, g.faces, "cpu", min_support=0.0)
     assert kept is masks
-    assert drop_unsupported_pieces(clean, synth_cap.cameras, g.vertices, g.faces, "cpu") is clean  # one piece each
+    assert drop_unsupported_pieces(Views(synth_cap.cameras, clean), g.vertices, g.faces, "cpu") is clean  # one piece each
     far = g.vertices + np.array([50.0, 0.0, 0.0])  # a hull far outside every view: no piece supported
-    np.testing.assert_array_equal(drop_unsupported_pieces(masks, synth_cap.cameras, far, g.faces, "cpu"), masks)
+    np.testing.assert_array_equal(drop_unsupported_pieces(Views(synth_cap.cameras, masks), far, g.faces, "cpu"), masks)
     empty = np.zeros((0, 3), np.int32)
-    assert drop_unsupported_pieces(masks, synth_cap.cameras, g.vertices, empty, "cpu") is masks
+    assert drop_unsupported_pieces(Views(synth_cap.cameras, masks), g.vertices, empty, "cpu") is masks
 
 
 def test_fit_drops_a_blob_the_hull_does_not_explain(standin, synth_cap, monkeypatch):
     """In the pipeline (clean_masks on): frame 0's masks as fitted lose a one-view blob larger than
     clean_masks' size test; with clean_masks=False the blob reaches the fit."""
     seen = []
-    stand_in = S.stage_optimize
+    stand_in = OPT.fit_frame
 
-    def opt(model, masks, cameras, params, stages, extra, device):
+    def opt(model, views, init=None, *, stages, device=None, **extra):
+        masks, cameras, params = views.masks, views.cameras, init
         seen.append(np.asarray(masks).copy())
-        return stand_in(model, masks, cameras, params, stages, extra, device)
+        return stand_in(model, views, params, stages=stages, device=device, **extra)
 
-    monkeypatch.setattr(S, "stage_optimize", opt)
+    monkeypatch.setattr(OPT, "fit_frame", opt)
     frames = [np.asarray(m).copy() for m in synth_cap.masks]
     area = int(frames[0][1].sum())
     side = int(np.ceil(np.sqrt(0.1 * area)))  # 10 % of the person: kept by clean_masks (5 %)

@@ -141,7 +141,7 @@ def test_cli_hull_writes_ply(device, tmp_path):
 
 
 def _clean_masks_reference(masks, max_hole=0.005, min_blob=0.05):
-    """warpfit.pipeline.stages.clean_masks written plainly: SciPy labels over the whole image."""
+    """warpfit.capture.masks.clean_masks written plainly: SciPy labels over the whole image."""
     from scipy import ndimage
 
     m = np.asarray(masks) != 0
@@ -168,7 +168,7 @@ def _clean_masks_reference(masks, max_hole=0.005, min_blob=0.05):
 
 
 def test_clean_masks_fills_holes_and_drops_specks():
-    from warpfit.pipeline.stages import clean_masks
+    from warpfit.capture.masks import clean_masks
 
     m = np.zeros((5, 40, 50), np.uint8)
     m[0, 5:35, 10:40] = 1
@@ -198,7 +198,7 @@ def test_clean_masks_equals_the_whole_image_reference(seed):
     # random blobs, holes and specks, some touching the image border, 8- vs 4-connectivity on diagonals
     from scipy import ndimage
 
-    from warpfit.pipeline.stages import clean_masks
+    from warpfit.capture.masks import clean_masks
 
     rng = np.random.default_rng(seed)
     m = ndimage.gaussian_filter(rng.random((4, 61, 47)), 2.0) > 0.5 + 0.02 * rng.standard_normal()

@@ -202,7 +202,7 @@ def test_silhouette_scorer_equals_eq5_of_the_rendered_masks(model):
     from warpfit.capture.cameras import look_at
     from warpfit.fitting.ik import SilhouetteScorer
     from warpfit.ops import rasterize_masks, silhouette_cost
-    from warpfit.fitting.optimize import downsample_masks
+    from warpfit.capture.masks import downsample_masks
 
     cams = [look_at(f"c{i}", [3.0 * np.cos(a), 3.0 * np.sin(a), 1.2], [0, 0, 0.9], width=90, height=70, focal=80.0)
             for i, a in enumerate(np.linspace(0, 2 * np.pi, 3, endpoint=False))]
@@ -225,16 +225,17 @@ def test_silhouette_scorer_equals_eq5_of_the_rendered_masks(model):
 
 
 def test_rodrigues_and_fk_match_references(model):
-    # ik._rodrigues (closed form, series near zero) against SciPy, and the level-wise fk against a plain walk
-    # down the tree with SciPy rotations
+    # rodrigues with the IK's series threshold (closed form, series near zero) against SciPy, and the level-wise
+    # fk against a plain walk down the tree with SciPy rotations
     from scipy.spatial.transform import Rotation
 
-    from warpfit.fitting.ik import _rodrigues
+    from warpfit.body.rotations import rodrigues
+    from warpfit.fitting.ik import SERIES_BELOW
 
     rng = np.random.default_rng(7)
     r = np.concatenate([rng.normal(0.0, 1.5, (50, 3)), rng.normal(0.0, 1e-6, (5, 3)), np.zeros((1, 3)),
                         [[np.pi - 1e-3, 0.0, 0.0]]])
-    R = _rodrigues(r)
+    R = rodrigues(r, series_below=SERIES_BELOW)
     np.testing.assert_allclose(R, Rotation.from_rotvec(r).as_matrix(), atol=1e-12)
     sk = _Skeleton(model, None, True)
     B, J = 3, len(sk.names)

@@ -467,7 +467,7 @@ def test_gradient_through_the_body_model(device):
     """End to end: d E_smooth / d (shape, pose, translation) through blend shapes, skinning and projection."""
     from warpfit.body.model import BodyModel
     from warpfit.ops import rasterize_masks
-    from warpfit.fitting.optimize import ModelObjective
+    from warpfit.fitting.model_objective import ModelObjective
 
     model = BodyModel.load()
     cams = [look_at(f"c{i}", [3.2 * np.cos(a), 3.2 * np.sin(a), 1.2], [0, 0, 0.9], width=56, height=72, focal=60)
@@ -549,7 +549,11 @@ def test_fit_path_kernels_add_no_floats_atomically():
 
     os_ = importlib.import_module("warpfit.ops.silhouette")
     osk = importlib.import_module("warpfit.ops.skin")  # (warpfit.ops.skin, the attribute, is the launcher)
-    assert os_.CUSTOM_PROJECT_ADJOINT and osk.BODY_PATH == "fused"  # Warp's generated adjoints scatter atomically
+    from warpfit.body.model import BodyModel
+
+    # the hand-written adjoints and the fused body path (the packaged model's shape count fits it): Warp's generated
+    # adjoints scatter atomically
+    assert os_.CUSTOM_PROJECT_ADJOINT and BodyModel.load().num_shape <= osk.FUSED_MAX_SHAPE
     fit_path = [ks.project_vertices_adjoint_kernel, ks.classify_faces, ks.select_outline_edges,
                 ks.compact_outline_edges, ks.count_outline_cells, ks.fill_outline_cells, ks.match_contour_points,
                 ks.model_to_image_terms, ks.image_to_model_terms, ks.camera_sums_kernel, ks.add_camera_parts_kernel,
@@ -560,7 +564,7 @@ def test_fit_path_kernels_add_no_floats_atomically():
     assert seen >= 4  # the check does see the integer ones (counts, cell fills, the fixed-point sums)
     assert not found, found
 
-    # negative control: session 17's kind of accumulation is caught
+    # negative control: a float accumulation by atomic add is caught
     @wp.kernel
     def float_sum(x: wp.array(dtype=float), counts: wp.array(dtype=wp.int32), total: wp.array(dtype=wp.float64)):
         i = wp.tid()

@@ -8,7 +8,10 @@ import pytest
 from ref_objective import central_difference
 from warpfit.capture.cameras import look_at
 from warpfit.errors import InputError, ShapeError
-from warpfit.fitting.optimize import REST_PRIOR_JOINTS, downsample_masks, fit_frame, fit_sequence, pose_priors, rest_weights
+from warpfit.capture.masks import downsample_masks
+from warpfit.capture.views import Views
+from warpfit.fitting.optimize import REST_PRIOR_JOINTS, fit_frame, pose_priors, rest_weights
+from warpfit.fitting.sequence import fit_sequence
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +85,7 @@ def test_fit_recovers_shape_and_pose(model):
     p0, t0 = _perturbed_pose(model, pose, trans)
     start = model.forward(None, p0, t0).vertices
     records = []
-    res = fit_frame(model, cams, masks, (np.zeros(model.num_shape), p0, t0), pyramid=(2, 1),
+    res = fit_frame(model, Views(cams, masks), (np.zeros(model.num_shape), p0, t0), pyramid=(2, 1),
                     max_iter={2: 30, 1: 40}, device="cpu", callback=records.append)
     assert [(r.stage, r.level) for r in records] == [("shape", 2), ("pose_shape", 2), ("pose_shape", 1)]
     assert len(res.history) == 3
@@ -113,7 +116,7 @@ def test_pose_only_tracking_keeps_shape(model, reselect_every):
     p0[0] += [0.0, 0.0, 0.06]
     t0 = trans + [0.03, -0.02, 0.0]
     start = model.forward(shape, p0, t0).vertices
-    res = fit_frame(model, cams, masks, shape=shape, pose=p0, translation=t0, optimize="pose", pyramid=(1,),
+    res = fit_frame(model, Views(cams, masks), shape=shape, pose=p0, translation=t0, optimize="pose", pyramid=(1,),
                     max_iter=30, device="cpu", reselect_every=reselect_every)
     np.testing.assert_array_equal(res.shape, shape)
     assert [r.stage for r in res.history] == ["pose"]
@@ -131,33 +134,35 @@ def test_fit_frame_fits_the_best_of_several_starts(model):
     near = (shape, pose, trans + [0.01, 0.0, 0.0])
     far = (shape, pose, trans + [0.15, -0.1, 0.0])
     kw = dict(optimize="pose", pyramid=(1,), max_iter=2, device="cpu")
-    res = fit_frame(model, cams, masks, far, alternatives=[near], **kw)
+    res = fit_frame(model, Views(cams, masks), far, alternatives=[near], **kw)
     assert res.start == 1
-    assert res.history[0].eq5_start < 0.5 * fit_frame(model, cams, masks, far, **kw).history[0].eq5_start
-    assert fit_frame(model, cams, masks, near, alternatives=[far], **kw).start == 0
+    assert res.history[0].eq5_start < 0.5 * fit_frame(model, Views(cams, masks), far, **kw).history[0].eq5_start
+    assert fit_frame(model, Views(cams, masks), near, alternatives=[far], **kw).start == 0
     with pytest.raises(InputError):
-        fit_frame(model, cams, masks, near, alternatives=[(shape, pose)], **kw)
+        fit_frame(model, Views(cams, masks), near, alternatives=[(shape, pose)], **kw)
 
 
 def test_fit_frame_rejects_bad_arguments(model):
     cams = _cameras(2, 32)
     masks = np.zeros((2, 32, 32), np.uint8)
     with pytest.raises(ShapeError):
-        fit_frame(model, cams, masks[:1], device="cpu")
+        fit_frame(model, Views(cams, masks[:1]), device="cpu")
+    with pytest.raises(InputError, match="expects a Views"):
+        fit_frame(model, masks, device="cpu")
     with pytest.raises(InputError):
-        fit_frame(model, cams, masks, stages=("wiggle",), device="cpu")
+        fit_frame(model, Views(cams, masks), stages=("wiggle",), device="cpu")
     with pytest.raises(InputError):
-        fit_frame(model, cams, masks, optimize="everything", device="cpu")
+        fit_frame(model, Views(cams, masks), optimize="everything", device="cpu")
     with pytest.raises(ShapeError):
-        fit_frame(model, cams, masks, shape=np.zeros(3), device="cpu")
+        fit_frame(model, Views(cams, masks), shape=np.zeros(3), device="cpu")
     for bad in (-1e-3, float("nan"), "strong", {4: -1.0}, {"coarse": 1e-2}):
         with pytest.raises(InputError, match="rest_prior"):
-            fit_frame(model, cams, masks, rest_prior=bad, device="cpu")
+            fit_frame(model, Views(cams, masks), rest_prior=bad, device="cpu")
     # iteration budgets: a key that names no pyramid level (a JSON string "1") or a bad count is refused
     for bad, word in (({"1": 60}, "pyramid factors"), ({0: 5}, "pyramid factors"), ({("wiggle", 1): 5}, "(stage"),
                       ({1: 0}, "whole number"), ({1: 2.5}, "whole number"), ({("pose", 1): True}, "whole number")):
         with pytest.raises(InputError, match=rf"max_iter.*{re.escape(word)}"):
-            fit_frame(model, cams, masks, max_iter=bad, device="cpu")
+            fit_frame(model, Views(cams, masks), max_iter=bad, device="cpu")
 
 
 def test_pose_priors_gradient_matches_central_differences(rng):
@@ -204,8 +209,8 @@ def test_rest_prior_pulls_only_its_joints_towards_rest(model):
     pose[bent] += [0.15, 0.0, 0.1]
     masks = rasterize_masks(model.forward(shape, pose, trans).vertices, model.faces, cams)
     kw = dict(shape=shape, pose=pose, translation=trans, optimize="pose", pyramid=(1,), max_iter=15, device="cpu")
-    free = fit_frame(model, cams, masks, rest_prior=0.0, **kw)
-    held = fit_frame(model, cams, masks, rest_prior=10.0, **kw)
+    free = fit_frame(model, Views(cams, masks), rest_prior=0.0, **kw)
+    held = fit_frame(model, Views(cams, masks), rest_prior=10.0, **kw)
     norm = lambda p, js: float(np.linalg.norm(p[js]))  # noqa: E731
     assert norm(free.pose, bent) > 0.8 * norm(pose, bent)
     assert norm(held.pose, bent) < 0.6 * norm(pose, bent)
@@ -217,7 +222,7 @@ def test_rest_prior_pulls_only_its_joints_towards_rest(model):
 def test_graph_replay_matches_plain_launches(model, device):
     """The captured evaluation (model + selection + terms + adjoints) replays to the plain launches' values."""
     from warpfit.ops import rasterize_masks
-    from warpfit.fitting.optimize import ModelObjective
+    from warpfit.fitting.model_objective import ModelObjective
 
     cams = _cameras(2, 64)
     shape, pose, trans = _truth(model)
@@ -262,7 +267,8 @@ def _two_frames(model, cams):
 def test_sequence_objective_sums_its_frames(model):
     """SequenceObjective = sum of the frames' ModelObjectives; pose / translation gradients stacked per frame
     (rows f * J .. f * J + J - 1), the shape gradient summed; frozen selections per frame too."""
-    from warpfit.fitting.optimize import ModelObjective, SequenceObjective
+    from warpfit.fitting.model_objective import ModelObjective
+    from warpfit.fitting.sequence import SequenceObjective
 
     cams = _cameras(3, 64)
     frames = _two_frames(model, cams)
@@ -298,7 +304,7 @@ def test_fit_sequence_recovers_the_shared_shape(model):
     starts = []
     for m, (_, p, t) in frames:
         p0, t0 = _perturbed_pose(model, p, t)
-        starts.append((cams, m, (np.zeros(model.num_shape), p0, t0)))
+        starts.append((Views(cams, m), (np.zeros(model.num_shape), p0, t0)))
     records = []
     res = fit_sequence(model, starts, pyramid=(2, 1), max_iter=30, device="cpu", callback=records.append)
     assert [(r.stage, r.level) for r in records] == [("sequence", 2), ("sequence", 1)]
@@ -310,7 +316,7 @@ def test_fit_sequence_recovers_the_shared_shape(model):
     for f, (_, (_, p, t)) in enumerate(frames):  # each frame's own pose, not the other's
         truth = model.forward(shape, p, t).vertices
         got = model.forward(res.shape, res.poses[f], res.translations[f]).vertices
-        start = model.forward(None, *starts[f][2][1:]).vertices
+        start = model.forward(None, *starts[f][1][1:]).vertices
         assert _err_mm(got, truth) < 0.5 * _err_mm(start, truth), (f, _err_mm(got, truth), _err_mm(start, truth))
     assert all(i.mean() > 0.9 for i in res.iou), res.iou
 
@@ -322,8 +328,8 @@ def test_fit_sequence_rejects_bad_arguments(model):
     with pytest.raises(InputError):
         fit_sequence(model, [], device="cpu")
     with pytest.raises(InputError, match="frame 0"):
-        fit_sequence(model, [(cams, masks)], device="cpu")
+        fit_sequence(model, [(cams, masks, None)], device="cpu")
     with pytest.raises(ShapeError, match="one mask per camera"):
-        fit_sequence(model, [(cams, masks[:1], start)], device="cpu")
+        fit_sequence(model, [(Views(cams, masks[:1]), start)], device="cpu")
     with pytest.raises(InputError, match="pyramid"):
-        fit_sequence(model, [(cams, masks, start)], pyramid=(0,), device="cpu")
+        fit_sequence(model, [(Views(cams, masks), start)], pyramid=(0,), device="cpu")

@@ -93,7 +93,7 @@ def _loss_and_grads(m, betas, pose, trans, cv, cj, device):
     with tape:
         verts, joints, inputs, _ = _pipeline(m, betas, pose, trans, device, grad=True)
     # the hand-written adjoints are recorded as functions, Warp's automatic ones as kernel launches
-    assert any(callable(entry) for entry in tape.launches) == ops.CUSTOM_ADJOINTS
+    assert any(callable(entry) for entry in tape.launches)
     verts.grad = wp.array(cv.astype(np.float32), dtype=wp.vec3, device=device)
     joints.grad = wp.array(cj.astype(np.float32), dtype=wp.vec3, device=device)
     tape.backward()
@@ -124,15 +124,8 @@ def _grad_ok(g, g_ref, rtol=2e-3):
     return bool(np.all(np.abs(g - g_ref) <= rtol * scale + rtol * np.abs(g_ref)))
 
 
-@pytest.fixture(params=[True, False], ids=["custom-adjoint", "warp-adjoint"])
-def adjoint_mode(request, monkeypatch):
-    """Both the hand-written adjoints (blend_shapes, skin) and Warp's automatic ones must be right."""
-    monkeypatch.setattr(ops, "CUSTOM_ADJOINTS", request.param)
-    return request.param
-
-
 @pytest.mark.parametrize("batch", [1, 2])
-def test_adjoints_match_central_differences(device, rng, batch, adjoint_mode):
+def test_adjoints_match_central_differences(device, rng, batch):
     m = ref.random_model(rng, n_vertices=24, n_hidden=6, n_joints=5, n_shape=3)
     S, J, V = m["components"].shape[0], len(m["parents"]), m["skin_indices"].shape[0]
     betas = rng.normal(size=(batch, S))
@@ -153,7 +146,7 @@ def test_adjoints_match_central_differences(device, rng, batch, adjoint_mode):
     assert not _grad_ok(g_trans + 0.05 * np.abs(want[2]).max(), want[2])  # small bias
 
 
-def test_adjoint_at_zero_pose(device, rng, adjoint_mode):
+def test_adjoint_at_zero_pose(device, rng):
     """The rest pose is where fitting starts: the Taylor branch of Rodrigues must give the right gradient."""
     m = ref.random_model(rng, n_vertices=16, n_hidden=4, n_joints=4, n_shape=2)
     S, J, V = m["components"].shape[0], len(m["parents"]), m["skin_indices"].shape[0]
@@ -192,17 +185,28 @@ def test_launcher_validation(device, rng):
         ops.skin(rest, J0, rot, pos, m["skin_indices"], np.ones((2, 4)), device=device)
 
 
-def test_real_model_directional_derivatives(device, adjoint_mode, monkeypatch):
-    """The packaged model: tape directional derivatives vs float64 central differences of BodyModel.forward."""
-    monkeypatch.setattr(ops, "BODY_PATH", "staged")
-    _real_model_directional(device)
+def _wide_model(extra=2):
+    """The packaged model with ``extra`` more shape components (copies of its first ones) than the fused kernels
+    hold: ``BodyModel.forward_warp`` takes the staged launchers for it."""
+    from warpfit.body.model import DEFAULT_PATH, BodyModel
+
+    with np.load(DEFAULT_PATH, allow_pickle=False) as z:
+        arrays = {key: z[key] for key in z.files}
+    for key in ("components", "std", "explained_variance", "explained_variance_ratio"):
+        arrays[key] = np.concatenate([arrays[key], arrays[key][:extra]])
+    model = BodyModel(arrays, "<wide>")
+    assert model.num_shape > ops.FUSED_MAX_SHAPE
+    return model
 
 
-def _real_model_directional(device):
+def test_real_model_directional_derivatives_staged(device):
+    """A model wider than the fused kernels (staged path): tape directional derivatives vs float64 central
+    differences of BodyModel.forward."""
+    _real_model_directional(device, _wide_model(), fused=False)
+
+
+def _real_model_directional(device, model, fused):
     wp = warp()
-    from warpfit.body.model import BodyModel
-
-    model = BodyModel.load()
     rng = np.random.default_rng(7)
     a = rng.normal(size=model.num_shape)
     p = model.pose_preset("apose") + rng.normal(scale=0.2, size=(model.num_joints, 3))
@@ -215,6 +219,8 @@ def _real_model_directional(device):
     tape = wp.Tape()
     with tape:
         verts, joints, can = model.forward_warp(sh, po, tr, device)
+    # the path forward_warp took: the fused one records its backward as one function, the staged one kernels too
+    assert (len(tape.launches) == 1 and callable(tape.launches[0])) == fused
     # seed in place: the outputs are views of batched arrays, so assign into .grad rather than replacing it
     verts.grad.assign(wp.array(cv.astype(np.float32), dtype=wp.vec3, device=device))
     can.grad.assign(wp.array(cc.astype(np.float32), dtype=wp.vec3, device=device))
@@ -237,7 +243,7 @@ def _real_model_directional(device):
             assert abs(1.1 * an - fd) > 2e-3 * abs(fd) + 1e-3  # negative control: 10% off must fail
 
 
-def test_adjoint_pose_only(device, rng, adjoint_mode):
+def test_adjoint_pose_only(device, rng):
     """Shape held fixed (no gradient buffers upstream of the skeleton): pose and translation grads still right."""
     wp = warp()
     m = ref.random_model(rng, n_vertices=16, n_hidden=4, n_joints=4, n_shape=2)
@@ -253,6 +259,53 @@ def test_adjoint_pose_only(device, rng, adjoint_mode):
     assert _grad_ok(po.grad.numpy().reshape(pose.shape), want[1])
     assert _grad_ok(tr.grad.numpy().reshape(trans.shape), want[2])
     assert not _grad_ok(po.grad.numpy().reshape(pose.shape)[:, ::-1], want[1])
+
+
+def test_model_array_gradients(device, rng):
+    """Gradients w.r.t. the model's own arrays (mean, components, skinning weights), which the hand-written
+    adjoints do not cover, take Warp's generated adjoints: float64 central differences of the reference."""
+    wp = warp()
+    m = ref.random_model(rng, n_vertices=10, n_hidden=3, n_joints=4, n_shape=2)
+    S, J, V = m["components"].shape[0], len(m["parents"]), m["skin_indices"].shape[0]
+    # no translation: the kernels add it with every weight, the reference once (the same for rows summing to one,
+    # not for their derivatives w.r.t. a single weight)
+    betas, pose, trans = rng.normal(size=(1, S)), rng.normal(size=(1, J, 3)), np.zeros((1, 3))
+    cv = rng.normal(size=(1, V, 3))
+    arrays = [wp.array(m[key].astype(np.float32), dtype=dt, device=device, requires_grad=True)
+              for key, dt in (("mean", wp.vec3), ("components", wp.vec3), ("skin_weights", wp.float32))]
+    tape = wp.Tape()
+    with tape:
+        sh = wp.array(betas.astype(np.float32), dtype=wp.float32, device=device)
+        po = wp.array(pose.astype(np.float32), dtype=wp.vec3, device=device)
+        tr = wp.array(trans.astype(np.float32), dtype=wp.vec3, device=device)
+        rest = ops.blend_shapes(arrays[0], arrays[1], sh, device=device)
+        J0 = ops.regress_points(rest, m["joint_indices"], m["joint_weights"], device=device)
+        rot, pos = ops.forward_kinematics(po, J0, m["parents"], tr, device=device)
+        verts = ops.skin(rest, J0, rot, pos, m["skin_indices"], arrays[2], device=device)
+    assert not any(callable(entry) for entry in tape.launches)  # no hand-written adjoint recorded
+    tape.backward(grads={verts: wp.array(cv.astype(np.float32), dtype=wp.vec3, device=device)})
+
+    def L(mean, comps, sw):
+        v, _ = ref.lbs(betas, pose, trans, mean, comps, m["joint_indices"], m["joint_weights"], m["parents"],
+                       m["skin_indices"], sw)
+        return float((cv * v).sum())
+
+    x0 = [m["mean"], m["components"], m["skin_weights"]]
+    eps = 1e-6
+    for k, arr in enumerate(arrays):
+        want = np.zeros_like(x0[k])
+        for idx in np.ndindex(want.shape):
+            xp = [x.copy() for x in x0]
+            xm = [x.copy() for x in x0]
+            xp[k][idx] += eps
+            xm[k][idx] -= eps
+            want[idx] = (L(*xp) - L(*xm)) / (2 * eps)
+        got = arr.grad.numpy().astype(np.float64).reshape(want.shape)
+        if k == 2:  # a zero weight is no influence in the kernel (skipped): its gradient is left at 0
+            keep = x0[2] != 0
+            got, want = got[keep], want[keep]
+        assert _grad_ok(got, want), f"array {k}: max err {np.abs(got - want).max():.3g}"
+        assert not _grad_ok(1.1 * got, want)  # negative control
 
 
 # --- fused path (ops.posed_body) -----------------------------------------------------------------------------
@@ -431,26 +484,34 @@ def test_fused_launcher_validation(device, rng):
         ops.posed_body(*z, **{**args, "joint_components": jc[:, :-1]})
 
 
-def test_real_model_fused_matches_staged(device, monkeypatch):
-    """The packaged model through BodyModel.forward_warp: both paths, same values and gradients (1e-4)."""
+def test_real_model_fused_matches_staged(device):
+    """The packaged model: BodyModel.forward_warp (fused, its shape count fits) against ops.staged_body on the
+    same device arrays, same values and gradients (1e-4)."""
     wp = warp()
     from warpfit.body.model import BodyModel
 
     model = BodyModel.load()
+    assert model.num_shape <= ops.FUSED_MAX_SHAPE
     rng = np.random.default_rng(11)
     B = 2
     a = rng.normal(size=(B, model.num_shape))
     p = model.pose_preset("apose")[None] + rng.normal(scale=0.3, size=(B, model.num_joints, 3))
     t = rng.normal(size=(B, 3))
     seeds = [rng.normal(size=(B, n, 3)).astype(np.float32) for n in (model.num_vertices, model.num_joints, 16)]
+    d = model.device_arrays(device)
+
+    def staged(sh, po, tr, device):
+        return ops.staged_body(sh, po, tr, d["mean"], d["components"], d["joint_indices"], d["joint_weights"],
+                               d["parents"], d["skin_indices"], d["skin_weights"], d["canonical_indices"],
+                               d["canonical_weights"], device=device)
+
     res = {}
-    for path in ("staged", "fused"):
-        monkeypatch.setattr(ops, "BODY_PATH", path)
+    for path, forward in (("staged", staged), ("fused", model.forward_warp)):
         ins = [wp.array(x.astype(np.float32), dtype=dt, device=device, requires_grad=True)
                for x, dt in ((a, wp.float32), (p, wp.vec3), (t, wp.vec3))]
         tape = wp.Tape()
         with tape:
-            outs = model.forward_warp(*ins, device=device)
+            outs = forward(*ins, device=device)
         for o, s in zip(outs, seeds):
             o.grad.assign(wp.array(s, dtype=wp.vec3, device=device))
         tape.backward()
@@ -481,10 +542,11 @@ def test_fused_tape_zero_clears_every_gradient(device, rng):
         np.testing.assert_allclose(g1, g0, rtol=1e-5, atol=1e-7)
 
 
-def test_real_model_directional_derivatives_fused(device, monkeypatch):
-    """The same float64 central-difference check on the packaged model through the fused path."""
-    monkeypatch.setattr(ops, "BODY_PATH", "fused")
-    _real_model_directional(device)
+def test_real_model_directional_derivatives_fused(device):
+    """The same float64 central-difference check on the packaged model, whose shape count fits the fused path."""
+    from warpfit.body.model import BodyModel
+
+    _real_model_directional(device, BodyModel.load(), fused=True)
 
 
 def test_fused_shape_limit_matches_the_kernels():

@@ -21,8 +21,12 @@ _EXPORTS = {
     "Camera": "capture.cameras",
     "load_cameras": "capture.cameras",
     "Capture": "capture.folder",
-    "fit": "pipeline.run",
-    "fit_iter": "pipeline.run",
+    "fit": "pipeline",
+    "fit_iter": "pipeline",
+    "FitOptions": "pipeline",
+    "FrameResult": "pipeline",
+    "Views": "capture.views",
+    "BodyParams": "body.params",
     "ops": None,
 }
 

@@ -10,12 +10,13 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import warnings
 
 from . import __version__
 from .errors import WarpfitError
 
 # order shown in --help: the pipeline's order
-COMMANDS = ["demo", "model", "synth", "masks", "check", "hull", "fit"]
+COMMANDS = ["demo", "model", "synth", "cameras", "masks", "check", "hull", "fit"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -44,7 +45,10 @@ def main(argv=None) -> int:
         parser.print_help()
         return 2
     try:
-        return int(args._run(args) or 0)
+        with warnings.catch_warnings():
+            _show_warning.default = warnings.showwarning
+            warnings.showwarning = _show_warning
+            return int(args._run(args) or 0)
     except WarpfitError as exc:
         msg = " ".join(str(exc).split())  # one line, always
         print(f"warpfit: error: {msg}", file=sys.stderr)
@@ -52,6 +56,17 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("warpfit: interrupted", file=sys.stderr)
         return 130
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """warpfit's warnings as one line each, ``warpfit: warning: <message>``; others as Python shows them."""
+    if "warpfit" not in str(filename):
+        return _show_warning.default(message, category, filename, lineno, file, line)
+    msg = " ".join(str(message).split())
+    print(f"warpfit: warning: {msg}", file=file or sys.stderr)
+
+
+_show_warning.default = warnings.showwarning
 
 
 if __name__ == "__main__":

@@ -80,7 +80,7 @@ def write_ply(path, vertices, faces=None) -> None:
             out.write(rec.tobytes())
 
 
-# --- appended by the pipeline helper (issue 7/9): PNG out, PLY in ------------------------------------------
+# --- PNG out, PLY in -------------------------------------------------------------------------------------
 
 def encode_png(image) -> bytes:
     """(H, W) grey, (H, W, 3) RGB or (H, W, 4) RGBA uint8 -> PNG file bytes (zlib only, no OpenCV needed)."""

@@ -1,19 +1,11 @@
-"""Host memory housekeeping for long runs (issue 9: resident memory flat over a 200-frame sequence).
+"""Host memory housekeeping for long runs: the resident set stays flat over a long tracked sequence.
 
-Why this exists (measured, bench/longrun_memory.py and its notes): over a tracked sequence the bytes that
-malloc hands out stay constant from frame to frame (glibc ``mallinfo2().uordblks`` ~57.5 MB after every frame at
-4 x 128 px), yet the resident set grew by ~45 MB in steps, because glibc kept the freed memory. Each frame
-makes large short-lived NumPy temporaries (the point-to-triangle distances of the ground-truth evaluation, the
-hull and skeleton volumes: 1-5 MB arrays, ~120 MB at the evaluation's peak). glibc serves a block above
-``M_MMAP_THRESHOLD`` with mmap and returns it on free, but freeing such a block raises the threshold (dynamic
-adjustment, up to 32 MB), so from then on those temporaries come from the main heap; a small long-lived block
-allocated above them pins the heap top, ``free()`` cannot trim it, and the freed space stays resident (mallinfo2's
-``fordblks`` rose 22 -> 61 MB in 8 frames while ``uordblks`` stayed flat). ``malloc_trim(0)`` hands every whole
-free page of the heap back to the kernel (``MADV_DONTNEED``), whatever sits above it.
-
-:func:`release_host_memory` is called by :func:`warpfit.fit_iter` after every frame; it costs milliseconds
-(page faults when the heap is reused) against seconds per frame. Elsewhere than glibc (macOS, musl, Windows)
-it does nothing.
+glibc keeps freed heap memory resident: once its dynamic mmap threshold has risen (up to 32 MB), each frame's
+large short-lived NumPy temporaries (the ground-truth evaluation's distances, the hull and skeleton volumes) come
+from the main heap, and a small long-lived block above them pins the heap top, so ``free()`` cannot trim it.
+``malloc_trim(0)`` hands every whole free page of the heap back to the kernel, whatever sits above it.
+:func:`release_host_memory` runs after every frame of a fit (milliseconds against seconds a frame); elsewhere
+than glibc (macOS, musl, Windows) it does nothing. Measurements: docs/DECISIONS.md.
 """
 
 from __future__ import annotations

@@ -112,8 +112,7 @@ def point_mesh_distance(points, vertices, faces, *, chunk: int = 50_000) -> np.n
     Candidates come from a cKDTree over triangle centroids; a point's answer is accepted only once the
     farthest candidate centroid is farther than (best distance + largest triangle radius), which proves no
     other triangle can be closer; otherwise the candidate set grows (up to all triangles).
-    chunk: point-triangle pairs per vectorised pass (200 000 kept ~30 (chunk, 3) float64 temporaries alive,
-    +60-130 MB resident per call; 50 000 gives the same distances no slower).
+    chunk: point-triangle pairs per vectorised pass (bounds the ~30 (chunk, 3) float64 temporaries alive at once).
     """
     from scipy.spatial import cKDTree
 

@@ -288,7 +288,7 @@ def _render(plan: _Plan, k: int, device=None):
     if plan.noise == "realistic":
         feet = 0.5 * (body.canonical_joints["left_ankle"] + body.canonical_joints["right_ankle"])
         masks, noise_rec = add_realistic_noise(clean, plan.cameras, plan.noise_rng, feet_xy=feet[:2],
-                                               fp_camera=plan.fp_camera)
+                                               fp_camera=plan.fp_camera, device=device)
     joints = {n: np.asarray(p, dtype=np.float64) for n, p in body.canonical_joints.items()}
     params = {
         "frame": k,
@@ -318,15 +318,6 @@ def _jsonable(obj):
 
 
 # --- noise: what background subtraction does to a silhouette ----------------------------------------------
-def _signed_distance(mask: np.ndarray) -> np.ndarray:
-    """(H, W) float32: > 0 inside (distance to the outline, pixels), < 0 outside; the outline is at 0."""
-    import cv2
-
-    inside = cv2.distanceTransform(mask, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    outside = cv2.distanceTransform((1 - mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    return np.where(mask > 0, inside - 0.5, 0.5 - outside).astype(np.float32)
-
-
 def _floor_ellipse(centre_xy, a, b, angle, n=48):
     t = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
     c, s = np.cos(angle), np.sin(angle)
@@ -334,16 +325,19 @@ def _floor_ellipse(centre_xy, a, b, angle, n=48):
     return np.stack([centre_xy[0] + c * x - s * y, centre_xy[1] + s * x + c * y, np.zeros(n)], axis=1)
 
 
-def add_realistic_noise(masks, cameras, rng: np.random.Generator, *, feet_xy=None, fp_camera=None):
+def add_realistic_noise(masks, cameras, rng: np.random.Generator, *, feet_xy=None, fp_camera=None, device=None):
     """Imitate background subtraction on clean masks (K, H, W) uint8 0/1; returns (noisy masks, record).
 
     Per camera: a shadow on the floor (one flattened ellipse around ``feet_xy`` (2,) metres, the same 3D
     blob projected into every camera), a false-positive blob (only camera index ``fp_camera``, 2-5 % of the
     person's area, away from the person), then dilation or erosion by 1-2 px with a ragged outline (smooth
     random noise of 0.5-1 px on the signed distance) and 2-6 small holes inside. Pixel amounts are at a 1004-pixel image
-    and scale with the image size. Deterministic for the state of ``rng``.
+    and scale with the image size. Deterministic for the state of ``rng``; ``device``: where the signed distances
+    are computed (exact on every device; None: Warp's default).
     """
     import cv2
+
+    from .fitting.objective import signed_distance  # + outside: negated below, so + inside (pixels into the person)
 
     masks = np.asarray(masks, dtype=np.uint8)
     out = np.empty_like(masks)
@@ -380,12 +374,13 @@ def add_realistic_noise(masks, cameras, rng: np.random.Generator, *, feet_xy=Non
             crop = m[y0:y1, x0:x1]
             ragged = cv2.GaussianBlur(rng.standard_normal(crop.shape).astype(np.float32), (0, 0), sigma)
             ragged *= amp / max(float(ragged.std()), 1e-6)
-            crop = ((_signed_distance(crop) + offset + ragged) > 0).astype(np.uint8)
+            depth = -signed_distance(crop, device=device)
+            crop = ((depth + offset + ragged) > 0).astype(np.uint8)
             # small holes well inside the person
-            sd = _signed_distance(crop)
+            depth = -signed_distance(crop, device=device)
             holes = int(rng.integers(2, 7))
             radii = np.maximum(rng.uniform(1.5, 4.0, holes) * s, 1.0)
-            cy, cx = np.nonzero(sd > radii.max() + 2.0)
+            cy, cx = np.nonzero(depth > radii.max() + 2.0)
             for r in radii if len(cy) else ():
                 j = int(rng.integers(len(cy)))
                 axes = (int(round(r)), max(1, int(round(r * rng.uniform(0.5, 1.0)))))

@@ -71,6 +71,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ModelError, ShapeError
+from .rotations import rodrigues, rotation_between
 
 DEFAULT_PATH = os.path.join(os.path.dirname(__file__), "data", "body_model.npz")
 
@@ -96,41 +97,6 @@ class BodyOutput:
     canonical: np.ndarray
     canonical_joints: dict
     rest_joints: np.ndarray | None = None
-
-
-def rodrigues(r: np.ndarray, series_below: float = 1e-6) -> np.ndarray:
-    """(N, 3) axis-angle -> (N, 3, 3) rotation matrices (float64): I + a [r]x + c [r]x^2 with a = sin t / t and
-    c = 2 sin^2(t/2) / t^2 (no cancellation), Taylor series for t < ``series_below`` rad (warpfit.fitting.ik takes 1e-4
-    so its finite differences stay smooth through zero). Uses [r]x^2 = r r^T - t^2 I: no 3 x 3 products."""
-    r = np.asarray(r, dtype=np.float64)
-    t2 = np.einsum("ij,ij->i", r, r)
-    t = np.sqrt(t2)
-    small = t < series_below
-    ts = np.where(small, 1.0, t)
-    a = np.where(small, 1.0 - t2 / 6.0, np.sin(ts) / ts)
-    c = np.where(small, 0.5 - t2 / 24.0, 2.0 * np.sin(0.5 * ts) ** 2 / np.where(small, 1.0, t2))
-    R = c[:, None, None] * (r[:, :, None] * r[:, None, :])
-    diag = 1.0 - c * t2
-    ar = a[:, None] * r
-    for i in range(3):
-        R[:, i, i] += diag
-    R[:, 0, 1] -= ar[:, 2]
-    R[:, 1, 0] += ar[:, 2]
-    R[:, 0, 2] += ar[:, 1]
-    R[:, 2, 0] -= ar[:, 1]
-    R[:, 1, 2] -= ar[:, 0]
-    R[:, 2, 1] += ar[:, 0]
-    return R
-
-
-def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Axis-angle (3,) of the smallest rotation taking direction ``a`` onto ``b``."""
-    a = a / np.linalg.norm(a)
-    b = b / np.linalg.norm(b)
-    axis = np.cross(a, b)
-    s = np.linalg.norm(axis)
-    ang = np.arctan2(s, float(np.dot(a, b)))
-    return np.zeros(3) if s < 1e-12 else axis / s * ang
 
 
 class BodyModel:
@@ -277,10 +243,10 @@ class BodyModel:
             for side, sx in (("left", 1.0), ("right", -1.0)):
                 s, e, w = (self.joint_index(f"{side}_{p}") for p in ("shoulder", "elbow", "wrist"))
                 target = np.array([sx * np.cos(below), 0.0, -np.sin(below)])
-                rs = _rotation_between(J0[e] - J0[s], target)
+                rs = rotation_between(J0[e] - J0[s], target)
                 Rs = rodrigues(rs[None])[0]
                 # elbow: straighten the forearm along the same target direction (local = in the rest frame)
-                re = _rotation_between(J0[w] - J0[e], Rs.T @ target)
+                re = rotation_between(J0[w] - J0[e], Rs.T @ target)
                 pose[s], pose[e] = rs, re
             presets[name] = pose
         return presets
@@ -440,17 +406,17 @@ class BodyModel:
             raise ShapeError(f"forward_warp: batch sizes differ: shape {B}, pose {pose2.shape[0]}, "
                              f"translation {trans2.shape[0]}")
         d = self.device_arrays(dev)
-        if ops.BODY_PATH == "fused" and shape2.shape[1] <= ops.FUSED_MAX_SHAPE:  # 2 + 4 launches (posed_body)
+        # the fused kernels (2 + 4 launches) when the model's shape count fits them, else the 5 staged launches
+        if shape2.shape[1] <= ops.FUSED_MAX_SHAPE:
             verts, pos, can = ops.posed_body(shape2, pose2, trans2, d["mean"], d["components"], d["joint_mean"],
                                              d["joint_components"], d["parents"], d["skin_indices"],
                                              d["skin_weights"], d["canonical_indices"], d["canonical_weights"],
                                              device=dev)
         else:
-            rest = ops.blend_shapes(d["mean"], d["components"], shape2, device=dev)
-            J0 = ops.regress_points(rest, d["joint_indices"], d["joint_weights"], device=dev)
-            rot, pos = ops.forward_kinematics(pose2, J0, d["parents"], trans2, device=dev)
-            verts = ops.skin(rest, J0, rot, pos, d["skin_indices"], d["skin_weights"], device=dev)
-            can = ops.regress_points(pos, d["canonical_indices"], d["canonical_weights"], device=dev)
+            verts, pos, can = ops.staged_body(shape2, pose2, trans2, d["mean"], d["components"], d["joint_indices"],
+                                              d["joint_weights"], d["parents"], d["skin_indices"],
+                                              d["skin_weights"], d["canonical_indices"], d["canonical_weights"],
+                                              device=dev)
         if not batched:
             verts, pos, can = verts.reshape((self.num_vertices,)), pos.reshape((self.num_joints,)), can.reshape((16,))
         return verts, pos, can

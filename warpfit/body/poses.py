@@ -26,10 +26,11 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import InputError, ModelError
+from .rotations import align, matrix_to_rotvec, rot_x, rot_z, rotvec_to_matrix
 
 POSE_KINDS = ("apose", "arms_down", "arm_raised", "elbows_bent", "stride", "crouch")
 
-# joints this module drives, by the model's joint names (warpfit/model_build.py JOINTS)
+# joints this module drives, by the model's joint names (warpfit/body/build.py JOINTS)
 REQUIRED_JOINTS = (
     "pelvis", "spine1", "spine2", "spine3", "neck", "head",
     "left_collar", "left_shoulder", "left_elbow", "left_wrist",
@@ -45,49 +46,6 @@ BACKWARD = -FORWARD
 UP = np.array([0.0, 0.0, 1.0])
 
 GAIT_CYCLE_S = 1.1  # seconds per gait cycle (two steps) at ~1.2 m/s
-
-
-# --- small rotation helpers (NumPy, float64) --------------------------------------------------------------
-def rotvec_to_matrix(r) -> np.ndarray:
-    """r: (3,) axis-angle, radians -> (3, 3) rotation (Rodrigues)."""
-    r = np.asarray(r, dtype=np.float64)
-    t = float(np.linalg.norm(r))
-    if t < 1e-12:
-        return np.eye(3)
-    k = r / t
-    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + np.sin(t) * K + (1.0 - np.cos(t)) * (K @ K)
-
-
-def matrix_to_rotvec(R) -> np.ndarray:
-    """R: (3, 3) or (N, 3, 3) rotations -> (3,) or (N, 3) axis-angle, radians (angle in [0, pi])."""
-    from scipy.spatial.transform import Rotation
-
-    return Rotation.from_matrix(np.asarray(R, dtype=np.float64)).as_rotvec()
-
-
-def rot_x(deg: float) -> np.ndarray:
-    """Rotation about x by ``deg`` degrees (positive tips +z towards -y: a forward lean of the trunk)."""
-    return rotvec_to_matrix([np.radians(deg), 0.0, 0.0])
-
-
-def rot_z(rad: float) -> np.ndarray:
-    return rotvec_to_matrix([0.0, 0.0, rad])
-
-
-def align(a, b) -> np.ndarray:
-    """The smallest rotation taking direction ``a`` onto direction ``b`` (both (3,), any length)."""
-    a = np.asarray(a, float) / np.linalg.norm(a)
-    b = np.asarray(b, float) / np.linalg.norm(b)
-    axis = np.cross(a, b)
-    s, c = float(np.linalg.norm(axis)), float(np.dot(a, b))
-    if s < 1e-12:
-        if c > 0:
-            return np.eye(3)
-        # opposite: half a turn about any axis perpendicular to a
-        perp = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
-        return rotvec_to_matrix(np.pi * perp / np.linalg.norm(perp))
-    return rotvec_to_matrix(axis / s * np.arctan2(s, c))
 
 
 def limb_direction(side: float, abduction_deg: float, flexion_deg: float) -> np.ndarray:

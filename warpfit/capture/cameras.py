@@ -161,79 +161,59 @@ def look_at(name: str, eye, target, up=(0.0, 0.0, 1.0), *, width: int, height: i
 
 
 # ==================================================================================================
-# Calibration files: cameras.json and EasyMocap intri.yml + extri.yml (FORMATS.md is the contract)
+# Calibration files: cameras.json and EasyMocap intri.yml + extri.yml (FORMATS.md is the contract). The other
+# formats, the search of a capture folder and the dispatch are in warpfit.capture.calibration
 # ==================================================================================================
 
 RING_RADIUS_LIMIT_M = 50.0  # camera centres further than this from their centroid: almost surely millimetres
 RING_RADIUS_MIN_MM = 0.05  # with "units": "mm", a ring smaller than 5 cm means the file was in metres
 
 
-def load_cameras(path, *, image_size=None):
-    """Read a calibration: a capture folder, ``cameras.json`` or ``intri.yml`` (with ``extri.yml`` beside it).
+def load_cameras(path, *, image_size=None, units=None):
+    """Read a calibration: a capture folder (found by name, FORMATS.md) or a calibration file of any supported
+    format (cameras.json, intri.yml + extri.yml, *.qca.txt, anipose TOML, CMU Panoptic, AIST++).
 
-    path: a capture folder (``cameras.json`` is preferred, else ``intri.yml`` + ``extri.yml``), or a file.
-    image_size: optional ``callable(name) -> (width, height) | None`` used when the file gives no size for a
-    camera (EasyMocap files without ``H_``/``W_``). For a folder, the first mask (or image) of that camera
-    is read when no hook is given.
+    path: a capture folder or a file. image_size: optional ``callable(name) -> (width, height) | None`` used
+    when the file gives no size for a camera (EasyMocap files without ``H_``/``W_``). For a folder, the first
+    mask (or image, or video frame) of that camera is read when no hook is given. units: ``"m"``, ``"cm"``,
+    ``"mm"`` or None: the unit of the translations where the file does not say it (detected for TOML).
 
     Returns ``(cameras, meta)``: cameras sorted by name, translations in metres; ``meta`` = ``{"up": (3,)
-    unit np.ndarray or None, "source": Path of the file read, "units": "m" | "mm"}``.
+    unit np.ndarray or None, "source": Path of the file read, "units": the file's unit, "format": its
+    format, "partial": whether a capture may use a subset}``.
     Raises :class:`~warpfit.errors.CalibrationError` (one line, naming the file and the fix).
     """
+    from .calibration import read_calibration
+
+    return read_calibration(path, image_size=image_size, units=units)
+
+
+def _size_from_capture(folder):
+    """A hook for :func:`load_cameras`: the size of the first mask (else image, else video) of a camera, or None."""
     from pathlib import Path
 
     from ..errors import InputError
 
-    p = Path(path)
-    folder = None
-    if p.is_dir():
-        folder = p
-        if (p / "cameras.json").is_file():
-            p = p / "cameras.json"
-        elif (p / "intri.yml").is_file():
-            p = p / "intri.yml"
-        elif (p / "extri.yml").is_file():
-            raise CalibrationError(f"{p / 'extri.yml'}: extrinsics without intrinsics: intri.yml is missing beside it")
-        else:
-            raise CalibrationError(
-                f"{p}: no calibration found: expected cameras.json (or intri.yml + extri.yml) in this folder"
-            )
-    elif not p.exists():
-        raise CalibrationError(f"{p}: calibration file does not exist")
-    if image_size is None and folder is not None:
-        image_size = _size_from_capture(folder)
-
-    if p.suffix.lower() == ".json":
-        cams, up, units = _read_cameras_json(p, image_size)
-    elif p.suffix.lower() in (".yml", ".yaml"):
-        if p.name.startswith("extri"):
-            intri = p.with_name(p.name.replace("extri", "intri", 1))
-            if not intri.is_file():
-                raise CalibrationError(f"{p}: extrinsics without intrinsics: {intri.name} is missing beside it")
-            p = intri
-        cams, up, units = _read_easymocap(p, image_size), None, "m"
-    else:
-        raise InputError(f"{p}: unknown calibration format (expected cameras.json or intri.yml + extri.yml)")
-    _check_units(p, cams, units)
-    cams = sorted(cams, key=lambda c: c.name)
-    return cams, {"up": up, "source": p, "units": units}
-
-
-def _size_from_capture(folder):
-    """A hook for :func:`load_cameras`: the size of the first mask (else image) of a camera, or None."""
-    from pathlib import Path
-
     def size(name):
+        import cv2
+
         for sub in ("masks", "images"):
             d = Path(folder) / sub / name
             if d.is_dir():
                 files = sorted(f for f in d.iterdir() if f.suffix.lower() in (".png", ".jpg", ".jpeg"))
                 if files:
-                    import cv2
-
                     img = cv2.imread(str(files[0]), cv2.IMREAD_UNCHANGED)
                     if img is not None:
                         return int(img.shape[1]), int(img.shape[0])
+        for ext in (".mp4", ".avi", ".mov"):
+            video = Path(folder) / "videos" / f"{name}{ext}"
+            if video.is_file():
+                from .frames import VideoReader
+
+                try:
+                    return VideoReader(video).size
+                except InputError:
+                    return None
         return None
 
     return size
@@ -247,8 +227,11 @@ def _make_camera(where: str, name, width, height, K, R, t, dist) -> Camera:
         raise CalibrationError(f"{where}: {exc}") from None
 
 
-def _read_cameras_json(p, image_size):
+def _read_cameras_json(p, image_size, units_option=None):
+    """cameras.json -> (cameras in metres, up, units). units_option: the unit when the file has no "units"."""
     import json
+
+    from .calibration.common import UNIT_SCALE
 
     fname = p.name
     try:
@@ -259,9 +242,12 @@ def _read_cameras_json(p, image_size):
         raise CalibrationError(f"{p}: cannot read calibration: {exc}") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("cameras"), dict):
         raise CalibrationError(f'{fname}: expected an object with "cameras": {{"<name>": {{...}}}} (see FORMATS.md)')
-    units = doc.get("units", "m")
-    if units not in ("m", "mm"):
+    units = doc.get("units")
+    if units is not None and units not in ("m", "mm"):
         raise CalibrationError(f'{fname}: "units" must be "m" or "mm" but got {units!r}')
+    if units is not None and units_option is not None and units != units_option:
+        raise CalibrationError(f'{fname}: "units" is "{units}" but --units {units_option} was given: drop one')
+    units = units or units_option or "m"
     up = doc.get("up")
     if up is not None:
         try:
@@ -304,7 +290,7 @@ def _read_cameras_json(p, image_size):
             if not np.all(np.isfinite(a)):
                 raise CalibrationError(f"{where}: {key} has NaN or infinite values")
             arrays[key] = a
-        t = arrays["t"] / 1000.0 if units == "mm" else arrays["t"]
+        t = arrays["t"] * UNIT_SCALE[units]
         w, h = c.get("width"), c.get("height")
         if w is None or h is None:
             size = image_size(name) if image_size else None
@@ -384,7 +370,16 @@ def _read_easymocap(intri_path, image_size):
     if sorted(names) != sorted(names_e):
         only_i = sorted(set(names) - set(names_e))
         only_e = sorted(set(names_e) - set(names))
-        raise CalibrationError(f"{ni} and {ne} list different cameras (only in {ni}: {only_i}; only in {ne}: {only_e})")
+        both = [n for n in names if n in set(names_e)]
+        detail = f"only in {ni}: {only_i}; only in {ne}: {only_e}"
+        if not both:
+            raise CalibrationError(f"{ni} and {ne} list different cameras ({detail})")
+        import warnings
+
+        # a camera without extrinsics (or intrinsics) cannot be used; the ones in both files can
+        warnings.warn(f"{ni} and {ne} list different cameras ({detail}): using the {len(both)} in both",
+                      stacklevel=4)
+        names = both
     cams = []
     for name in names:
         K = _fs_mat(fi, f"K_{name}", ni, name)
@@ -426,29 +421,30 @@ def _read_easymocap(intri_path, image_size):
     return cams
 
 
-def _check_units(p, cams, units: str) -> None:
-    """Catch millimetres written as metres (and the reverse) from the size of the camera ring."""
-    centres = np.stack([c.center for c in cams])
-    ref = centres.mean(axis=0) if len(cams) > 1 else np.zeros(3)
-    radius = float(np.linalg.norm(centres - ref, axis=1).max())
-    if units == "m" and radius > RING_RADIUS_LIMIT_M:
+def _check_units(p, cams, units: str, option=False) -> None:
+    """Catch millimetres read as metres (and the reverse) from the size of the camera ring (in metres).
+
+    option: where the unit came from, for the hint: False (a cameras.json "units" field), True (``--units``,
+    the format's default or detection) or "fixed" (the format defines it: the file itself is wrong).
+    """
+    from .calibration.common import ring_radius
+
+    radius = ring_radius(cams)
+    if radius > RING_RADIUS_LIMIT_M:
+        fix = ("check the file's translations" if option == "fixed" else
+               "pass --units mm (or the unit the file is in)" if option else
+               'set "units": "mm" in cameras.json, or convert T to metres')
         raise CalibrationError(
-            f"{p.name}: cameras are ~{radius / 1000:.3g} km from their centre: is 'units' really 'm'? "
-            f'(translations look like millimetres: set "units": "mm" in cameras.json, or convert T to metres)'
+            f"{p.name}: cameras are ~{radius / 1000:.3g} km from their centre: is 'units' really '{units}'? "
+            f"(translations look like millimetres: {fix})"
         )
-    if units == "mm" and len(cams) > 1 and radius < RING_RADIUS_MIN_MM:
+    if units != "m" and len(cams) > 1 and radius < RING_RADIUS_MIN_MM:
+        fix = ("check the file's translations" if option == "fixed" else "pass --units m" if option else
+               'set "units": "m"')
         raise CalibrationError(
-            f"{p.name}: with \"units\": \"mm\" the cameras are only {radius * 1000:.3g} mm from their centre: "
-            f'the translations look like metres already (set "units": "m")'
+            f"{p.name}: with \"units\": \"{units}\" the cameras are only {radius * 1000:.3g} mm from their "
+            f"centre: the translations look like metres already ({fix})"
         )
-
-
-def _atomic_write_text(path, text: str) -> None:
-    """Write ``text`` under a temporary name beside ``path``, then rename it (never a half-written file)."""
-    from ..fileio import atomic_write
-
-    with atomic_write(path, "w") as fh:
-        fh.write(text)
 
 
 def cameras_to_json(cameras, up=None) -> dict:
@@ -478,10 +474,13 @@ def save_cameras_json(path, cameras, up=None) -> None:
     import json
     from pathlib import Path
 
+    from ..fileio import atomic_write
+
     path = Path(path)
     if path.is_dir():
         path = path / "cameras.json"
-    _atomic_write_text(path, json.dumps(cameras_to_json(cameras, up), indent=1) + "\n")
+    with atomic_write(path, "w") as fh:
+        fh.write(json.dumps(cameras_to_json(cameras, up), indent=1) + "\n")
 
 
 def _yml_matrix(key: str, m) -> str:
@@ -512,7 +511,10 @@ def save_easymocap(folder, cameras) -> tuple:
         extri.append(_yml_matrix(f"R_{c.name}", rvec.reshape(3, 1)))
         extri.append(_yml_matrix(f"Rot_{c.name}", c.R))
         extri.append(_yml_matrix(f"T_{c.name}", c.t.reshape(3, 1)))
+    from ..fileio import atomic_write
+
     folder.mkdir(parents=True, exist_ok=True)
-    _atomic_write_text(folder / "intri.yml", "".join(intri))
-    _atomic_write_text(folder / "extri.yml", "".join(extri))
+    for name, text in (("intri.yml", intri), ("extri.yml", extri)):
+        with atomic_write(folder / name, "w") as fh:
+            fh.write("".join(text))
     return folder / "intri.yml", folder / "extri.yml"

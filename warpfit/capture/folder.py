@@ -2,34 +2,40 @@
 
 ::
 
-    CAPTURE/cameras.json | intri.yml + extri.yml
-    CAPTURE/masks/<cam>/<frame>.png        silhouettes (pixel > half range = person)
+    CAPTURE/cameras.json | intri.yml + extri.yml | *.qca.txt | calibration.toml ... (warpfit.capture.calibration)
+    CAPTURE/masks/<cam>/<frame>.png|jpg    silhouettes (pixel > half range = person)
     CAPTURE/images/<cam>/<frame>.jpg|png   optional colour frames
+    CAPTURE/videos/<cam>.mp4|avi|mov       optional colour frames as videos (frame = video frame number, from 0)
     CAPTURE/background/<cam>.jpg|png       optional empty-scene plates (used when masks/ is absent)
 
 Decisions taken here (documented because a user meets them):
 
-- Frame files are ``NNNNNN.png`` (six digits). A ``.png`` with another name in a mask folder is an error
-  (a different naming scheme would otherwise silently give "no frames"); other files (``.txt``, ``.DS_Store``)
-  are ignored.
+- Frame files are ``NNNNNN.png`` (six digits; ``.jpg`` too). A ``.png`` with another name in a mask folder is
+  an error (a different naming scheme would otherwise silently give "no frames"); other files (``.txt``,
+  ``.DS_Store``) are ignored.
 - Mask pixels: 8-bit > 127, 16-bit > 32767 (half range). Colour masks: a pixel is person when its brightest
   colour channel is above half range. RGBA: the colour channels decide; only when they carry no contrast
   (all equal) is the alpha channel used instead.
-- Masks must be exactly the size in the calibration. When cameras differ in size, :meth:`Capture.masks`
-  pads each to the largest width and height with 0 at the right/bottom (pixel (0, 0) stays pixel (0, 0), so
-  the calibration stays valid); ``Capture.sizes`` tells each camera's own size.
+- Masks (or images, or videos) must be exactly the size in the calibration, unless the user says how they
+  were resized (``resized="letterbox"`` or ``"scale"``): then K is adapted to their size. When cameras differ
+  in size, :meth:`Capture.masks` pads each to the largest width and height with 0 at the right/bottom (pixel
+  (0, 0) stays pixel (0, 0), so the calibration stays valid); ``Capture.sizes`` tells each camera's own size.
+- Calibration names and folder/video names are paired by
+  :func:`~warpfit.capture.calibration.match_names` (``int_cam01_img`` -> ``cam01``); cameras take the
+  folder name.
 """
 
 from __future__ import annotations
 
 import re
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ..validate import CAMERA_NAME_RE
-from ..errors import InputError
+from ..errors import CalibrationError, InputError
+from .frames import VIDEO_EXTS, VideoReader
 
 FRAME_RE = re.compile(r"^(\d{6})$")
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -166,12 +172,119 @@ def _frame_files(folder: Path, exts, what: str) -> dict[int, Path]:
     return out
 
 
+def _warn(msg: str) -> None:
+    warnings.warn(msg, stacklevel=3)
+
+
+def _subdirs(folder: Path) -> dict:
+    if not folder.is_dir():
+        return {}
+    return {d.name: d for d in sorted(folder.iterdir()) if d.is_dir() and not d.name.startswith(".")}
+
+
+@dataclass
+class Media:
+    """What a capture folder holds per camera name: mask and image folders, video files."""
+
+    masks: dict  # name -> masks/<name>/
+    images: dict  # name -> images/<name>/
+    videos: dict  # name -> videos/<name>.<ext>
+
+    @classmethod
+    def scan(cls, root: Path) -> "Media":
+        videos = {}
+        vdir = root / "videos"
+        if vdir.is_dir():
+            for f in sorted(vdir.iterdir()):
+                if f.is_file() and f.suffix.lower() in VIDEO_EXTS and not f.name.startswith("."):
+                    if f.stem in videos:
+                        raise InputError(f"{vdir}: camera '{f.stem}' has two videos ({videos[f.stem].name}, {f.name})")
+                    videos[f.stem] = f
+        return cls(_subdirs(root / "masks"), _subdirs(root / "images"), videos)
+
+    def names(self) -> list:
+        return sorted(set(self.masks) | set(self.images) | set(self.videos))
+
+    def first_size(self, name: str, readers: dict):
+        """(path, what, (width, height)) of the camera's first silhouette source (mask, else image, else
+        video), or None."""
+        for kind, exts in (("mask", IMAGE_EXTS), ("image", IMAGE_EXTS)):
+            d = (self.masks if kind == "mask" else self.images).get(name)
+            if d is not None:
+                files = _frame_files(d, exts, kind)
+                if files:
+                    f = files[min(files)]
+                    img = read_image_file(f, png_only=kind == "mask" and f.suffix.lower() == ".png")
+                    return f, kind, (int(img.shape[1]), int(img.shape[0]))
+        if name in self.videos:
+            if name not in readers:
+                readers[name] = VideoReader(self.videos[name])
+            return readers[name].path, "video", readers[name].size
+        return None
+
+
+def _calibration_file(root: Path, calibration):
+    """``--calibration FILE`` as given, else relative to the capture folder; None: search the folder."""
+    if calibration is None:
+        return root
+    p = Path(calibration)
+    if not p.exists() and not p.is_absolute() and (root / p).exists():
+        p = root / p
+    if not p.exists():
+        raise CalibrationError(f"argument '--calibration': {p} does not exist")
+    return p
+
+
+def calibrated_cameras(root, *, calibration=None, units=None, resized=None, readers=None):
+    """The calibration of a capture folder as its images need it: ``(cameras, meta, media)``.
+
+    Reads the calibration (``calibration``: a file, else found by name), names the cameras after the
+    folders/videos they pair with, and checks each camera's image size against its first mask, image or
+    video: a different size is a CalibrationError unless ``resized`` ("letterbox" or "scale") says how the
+    images were resized, then K is adapted. Cameras without media are returned as calibrated.
+    """
+    from .calibration import RESIZE_MODES, adapt_to_size, match_names, rename
+    from .cameras import _size_from_capture, load_cameras
+
+    root = Path(root)
+    if resized is not None and resized not in RESIZE_MODES:
+        raise InputError(f"argument '--resized' must be letterbox or scale but got {resized!r}")
+    readers = {} if readers is None else readers
+    cams, meta = load_cameras(_calibration_file(root, calibration), image_size=_size_from_capture(root), units=units)
+    media = Media.scan(root)
+    mapping = match_names([c.name for c in cams], media.names())
+    moved = [f"{c} -> {m}" for c, m in mapping.items() if c != m]
+    if moved:
+        _warn(f"{meta['source'].name}: cameras named after the capture's folders/videos: {', '.join(moved)}")
+    cams = sorted((rename(c, mapping.get(c.name, c.name)) for c in cams), key=lambda c: c.name)
+    out = []
+    for c in cams:
+        got = media.first_size(c.name, readers)
+        if got is not None and got[2] != (c.width, c.height):
+            path, what, (w, h) = got
+            if resized is None:
+                raise CalibrationError(
+                    f"{path}: camera '{c.name}' expects {c.width}x{c.height} (calibration {meta['source'].name}) but "
+                    f"the {what} is {w}x{h}: if the images were resized after calibration pass --resized letterbox "
+                    f"or --resized scale (FORMATS.md), else use the calibration made for these images")
+            new = adapt_to_size(c, w, h, resized)
+            _warn(f"camera '{c.name}': calibrated at {c.width}x{c.height}, images {w}x{h}: K adapted ({resized}: "
+                  f"f {c.K[0, 0]:.1f} -> {new.K[0, 0]:.1f}, c ({c.K[0, 2]:.1f}, {c.K[1, 2]:.1f}) -> "
+                  f"({new.K[0, 2]:.1f}, {new.K[1, 2]:.1f}))")
+            c = new
+        out.append(c)
+    return out, meta, media
+
+
 @dataclass
 class Capture:
     """An opened capture folder. Build with :meth:`Capture.open`.
 
     root: the folder; cameras: list of Camera sorted by name; frames: sorted list of int (present for every
-    camera); up: (3,) world up from cameras.json or None; source: "masks" or "background".
+    camera; video frame numbers for videos); up: (3,) world up from cameras.json or None; source: "masks"
+    or "background"; fps: frames per second of the videos (None without videos); calibration: the file read;
+    open_options: the calibration keywords it was opened with (``Capture.open(root, cameras=...,
+    **cap.open_options)`` opens the same capture with other cameras).
     """
 
     root: Path
@@ -182,88 +295,151 @@ class Capture:
     _files: dict = field(repr=False)  # cam -> {frame: path} of masks (or images when source == "background")
     _images: dict = field(repr=False)  # cam -> {frame: path} of colour images ({} if none)
     _backgrounds: dict = field(repr=False)  # cam -> path of the plate
+    _videos: dict = field(default_factory=dict, repr=False)  # cam -> VideoReader of its colour frames
+    fps: float | None = None
+    calibration: Path | None = None
+    open_options: dict = field(default_factory=dict, repr=False)
+    _plates: dict = field(default_factory=dict, repr=False)  # cam -> plate image, read once
 
     @classmethod
-    def open(cls, path, cameras=None, frames=None) -> "Capture":
+    def open(cls, path, cameras=None, frames=None, *, calibration=None, units=None, resized=None) -> "Capture":
         """Open ``path`` (a capture folder). cameras: optional subset of camera names; frames: optional
-        iterable of frame numbers to use (each must exist for every camera). Raises InputError naming the
-        file or folder at fault."""
-        from .cameras import load_cameras
-
+        iterable of frame numbers to use (each must exist for every camera); calibration: a calibration file
+        (default: found in the folder by name, FORMATS.md); units: "m", "cm" or "mm" for a calibration that
+        does not say its unit (default: detected); resized: "letterbox" or "scale" when the images were
+        resized after calibration (K is adapted). Raises InputError / CalibrationError naming the file or
+        folder at fault."""
         root = Path(path)
         if not root.exists():
             raise InputError(f"{root}: capture folder does not exist")
         if not root.is_dir():
             raise InputError(f"{root}: is a file, expected a capture folder (with cameras.json and masks/)")
-        cams, meta = load_cameras(root)
-        calibrated = {c.name for c in cams}
+        readers = {}
+        cams, meta, media = calibrated_cameras(root, calibration=calibration, units=units, resized=resized,
+                                               readers=readers)
+        masks_dir, images_dir, bg_dir = root / "masks", root / "images", root / "background"
+        has_colour = bool(media.images) or bool(media.videos)
+        if masks_dir.is_dir():
+            source, kind = "masks", "mask"
+        elif has_colour and bg_dir.is_dir():
+            source, kind = "background", "image"
+        elif has_colour:
+            source, kind = None, "image"
+        else:
+            raise InputError(f"{root}: no masks/ folder (and no images/ + background/ to subtract the background)")
+
+        # which calibrated cameras have the media this source needs
+        def has(n):
+            return n in media.masks if source == "masks" else (n in media.images or n in media.videos)
+
+        calibrated = [c.name for c in cams]
+        if meta.get("partial"):  # a calibration of a whole studio: the cameras with media
+            used = [c for c in cams if has(c.name)]
+            if len(used) < len(cams):
+                _warn(f"{meta['source'].name}: {len(used)} of its {len(cams)} cameras have "
+                      f"{'masks' if source == 'masks' else 'images or videos'} here: using those")
+            cams = used or cams
+        extra = sorted(set(media.masks if source == "masks" else set(media.images) | set(media.videos))
+                       - set(calibrated))
+        if extra:
+            n = extra[0]
+            where = (masks_dir / n if source == "masks" else images_dir / n if n in media.images else media.videos[n])
+            what = "mask folder" if source == "masks" else "image folder" if n in media.images else "video"
+            raise InputError(f"{where}: {what} of a camera that is not in the calibration "
+                             f"(calibrated: {', '.join(calibrated)})")
         if cameras is not None:
             wanted = [cameras] if isinstance(cameras, str) else list(cameras)
-            unknown = sorted(set(wanted) - calibrated)
+            unknown = sorted(set(wanted) - set(calibrated))
             if unknown:
                 raise InputError(f"{meta['source']}: no camera named {', '.join(map(repr, unknown))} "
-                                 f"(calibrated: {', '.join(sorted(calibrated))})")
+                                 f"(calibrated: {', '.join(calibrated)})")
             cams = [c for c in cams if c.name in set(wanted)]
         names = [c.name for c in cams]
+        for n in names:
+            if not has(n):
+                d = masks_dir / n if source == "masks" else images_dir / n
+                raise InputError(f"{d}: camera '{n}' has no {kind} folder" + ("" if source == "masks" else
+                                                                               f" (nor videos/{n}.mp4)"))
+        if source is None:
+            raise InputError(
+                f"{root}: no masks/ folder and no background/ plates: masks are needed for the "
+                f"{'videos' if media.videos else 'images'} (write masks/<cam>/<frame>.png, or put an empty-scene "
+                f"plate per camera in background/<cam>.png to subtract it)")
 
-        masks_dir, images_dir, bg_dir = root / "masks", root / "images", root / "background"
-        backgrounds = {}
-        if masks_dir.is_dir():
-            source = "masks"
-            files = cls._scan(masks_dir, names, calibrated, "mask", (".png",))
-            # colour frames are only for overlays here: take what is there, never refuse the capture for it
-            images = {}
-            for n in names:
-                if (images_dir / n).is_dir():
+        backgrounds, videos, images, files, frame_sets = {}, {}, {}, {}, {}
+        for n in names:
+            if source == "masks":
+                files[n] = _frame_files(media.masks[n], IMAGE_EXTS, "mask")
+                frame_sets[n] = set(files[n])
+                if n in media.images:  # colour frames are only for overlays: never refuse the capture for them
                     try:
-                        images[n] = _frame_files(images_dir / n, IMAGE_EXTS, "image")
+                        images[n] = _frame_files(media.images[n], IMAGE_EXTS, "image")
                     except InputError:
                         pass
-        elif images_dir.is_dir() and bg_dir.is_dir():
-            images = cls._scan(images_dir, names, calibrated, "image", IMAGE_EXTS)
-            source = "background"
-            files = images
-            for n in names:
+                elif n in media.videos:
+                    try:
+                        videos[n] = readers.get(n) or VideoReader(media.videos[n])
+                    except InputError as exc:
+                        _warn(f"overlays of camera '{n}' without images: {exc}")
+            else:
+                if n in media.images:
+                    images[n] = files[n] = _frame_files(media.images[n], IMAGE_EXTS, "image")
+                    frame_sets[n] = set(files[n])
+                else:
+                    videos[n] = readers.get(n) or VideoReader(media.videos[n])
+                    files[n] = {}
+                    frame_sets[n] = set(range(videos[n].count))
                 plates = [bg_dir / f"{n}{e}" for e in IMAGE_EXTS if (bg_dir / f"{n}{e}").is_file()]
                 if not plates:
                     raise InputError(f"{bg_dir}: no background plate for camera '{n}' (expected {n}.png or {n}.jpg)")
                 backgrounds[n] = plates[0]
-        else:
-            raise InputError(f"{root}: no masks/ folder (and no images/ + background/ to subtract the background)")
+        if source == "masks":  # overlay images of another size than the masks are left out
+            for c in cams:
+                if c.name in images and images[c.name]:
+                    first = images[c.name][min(images[c.name])]
+                    try:
+                        img = read_image_file(first)
+                    except InputError:
+                        img = None
+                    size = None if img is None else (img.shape[1], img.shape[0])
+                elif c.name in videos:
+                    first, size = videos[c.name].path, videos[c.name].size
+                else:
+                    continue
+                if size != (c.width, c.height):
+                    _warn(f"{first}: camera '{c.name}' images are not the size of its masks "
+                          f"({c.width}x{c.height}): overlays without images")
+                    images.pop(c.name, None)
+                    videos.pop(c.name, None)
 
-        # frames: every camera must have each frame used
         if frames is None:
-            all_frames = sorted(set().union(*(set(f) for f in files.values())))
+            sets = [frame_sets[n] for n in names]
+            if any(n in videos and source != "masks" for n in names):
+                all_frames = sorted(set.intersection(*sets)) if sets else []
+                if sets and any(s != sets[0] for s in sets):
+                    _warn(f"{root}: the cameras have different numbers of frames: using the "
+                          f"{len(all_frames)} they all have")
+            else:
+                all_frames = sorted(set().union(*sets))
         else:
             all_frames = sorted({int(f) for f in frames})
-        kind = "mask" if source == "masks" else "image"
         for n in names:
             for fr in all_frames:
-                if fr not in files[n]:
+                if fr not in frame_sets[n]:
+                    if source != "masks" and n in videos:
+                        raise InputError(f"{videos[n].path}: frame {fr} is not in the video of camera '{n}' "
+                                         f"({videos[n].count} frames, 0..{videos[n].count - 1})")
                     base = (masks_dir if source == "masks" else images_dir) / n
                     raise InputError(f"{base / f'{fr:06d}.png'}: missing {kind} of camera '{n}' for frame {fr:06d}")
         if not all_frames:
             raise InputError(f"{masks_dir if source == 'masks' else images_dir}: no frames (files like 000000.png)")
-        cap = cls(root, cams, all_frames, meta["up"], source, files, images, backgrounds)
-        return cap
-
-    @staticmethod
-    def _scan(folder: Path, names, calibrated, what, exts):
-        """Camera folders under ``folder``: every camera needs one; a folder without a camera is an error."""
-        present = {d.name for d in folder.iterdir() if d.is_dir() and not d.name.startswith(".")}
-        extra = sorted(present - set(calibrated))
-        if extra:
-            raise InputError(
-                f"{folder / extra[0]}: {what} folder of a camera that is not in the calibration "
-                f"(calibrated: {', '.join(sorted(calibrated))})"
-            )
-        out = {}
-        for n in names:
-            d = folder / n
-            if not d.is_dir():
-                raise InputError(f"{d}: camera '{n}' has no {what} folder")
-            out[n] = _frame_files(d, exts, what)
-        return out
+        rates = sorted({round(v.fps, 3) for v in videos.values() if v.fps})
+        if len(rates) > 1:
+            _warn(f"{root}: the videos have different frame rates ({', '.join(f'{r:g}' for r in rates)} fps)")
+        fps = float(next(v.fps for v in videos.values() if v.fps)) if rates else None
+        options = {"calibration": calibration, "units": units, "resized": resized}
+        return cls(root, cams, all_frames, meta["up"], source, files, images, backgrounds, videos, fps,
+                   meta["source"], options)
 
     # --- access -----------------------------------------------------------------------------------
     @property
@@ -277,7 +453,7 @@ class Capture:
 
     @property
     def has_images(self) -> bool:
-        return bool(self._images)
+        return bool(self._images) or bool(self._videos)
 
     def _check_frame(self, frame) -> int:
         if int(frame) not in set(self.frames):
@@ -285,33 +461,54 @@ class Capture:
                              f"(frames {self.frames[0]:06d}..{self.frames[-1]:06d}, {len(self.frames)} in all)")
         return int(frame)
 
+    def _cam(self, cam):
+        return self.cameras[cam] if isinstance(cam, int) else self._camera(cam)
+
     def mask_paths(self, frame) -> list:
-        """Paths of the mask files (or colour images, for background subtraction) of ``frame``, .cameras order."""
+        """Paths of the mask files (or colour images, for background subtraction) of ``frame``, .cameras order.
+
+        Cameras whose frames come from a video have no file: InputError."""
         frame = self._check_frame(frame)
-        return [self._files[c.name][frame] for c in self.cameras]
+        out = []
+        for c in self.cameras:
+            path = self._files[c.name].get(frame)
+            if path is None:
+                raise InputError(f"camera '{c.name}': frame {frame} comes from {self._videos[c.name].path}, not a file")
+            out.append(path)
+        return out
 
     def background_path(self, cam):
         """Path of the empty-scene plate of camera ``cam`` (name or index), or None without background/."""
-        c = self.cameras[cam] if isinstance(cam, int) else self._camera(cam)
-        return self._backgrounds.get(c.name)
+        return self._backgrounds.get(self._cam(cam).name)
+
+    def background_image(self, cam) -> np.ndarray | None:
+        """The empty-scene plate of camera ``cam`` as read (read once), or None without background/."""
+        c = self._cam(cam)
+        if c.name not in self._backgrounds:
+            return None
+        if c.name not in self._plates:
+            self._plates[c.name] = read_image_file(self._backgrounds[c.name])
+        return self._plates[c.name]
 
     def mask(self, frame, cam) -> np.ndarray:
         """(height, width) uint8 0/1 silhouette of camera ``cam`` (name or index) at ``frame``."""
         frame = self._check_frame(frame)
-        c = self.cameras[cam] if isinstance(cam, int) else self._camera(cam)
-        path = self._files[c.name][frame]
+        c = self._cam(cam)
         if self.source == "masks":
-            m = mask_to_binary(read_image_file(path, png_only=True), str(path))
+            path = self._files[c.name][frame]
+            m = mask_to_binary(read_image_file(path, png_only=path.suffix.lower() == ".png"), str(path))
         else:
-            img = read_image_file(path)
-            bg = read_image_file(self._backgrounds[c.name])
+            path = self._files[c.name].get(frame) or self._videos[c.name].path
+            img = self._colour(c.name, frame)
+            bg = self.background_image(c.name)
             if bg.shape[:2] != img.shape[:2]:
                 raise InputError(f"{self._backgrounds[c.name]}: plate is {bg.shape[1]}x{bg.shape[0]} "
                                  f"but camera '{c.name}' images are {img.shape[1]}x{img.shape[0]}")
             m = background_subtract(img, bg)
         if m.shape != (c.height, c.width):
             raise InputError(f"{path}: camera '{c.name}' expects {c.width}x{c.height} "
-                             f"but the {'mask' if self.source == 'masks' else 'image'} is {m.shape[1]}x{m.shape[0]}")
+                             f"but the {'mask' if self.source == 'masks' else 'image'} is {m.shape[1]}x{m.shape[0]}"
+                             f" (all of a camera's images must have one size)")
         return m
 
     def masks(self, frame) -> np.ndarray:
@@ -324,16 +521,24 @@ class Capture:
             out[k, : m.shape[0], : m.shape[1]] = m
         return out
 
+    def _colour(self, name: str, frame: int):
+        """The colour frame of camera ``name`` as read (file or video), or None."""
+        path = self._images.get(name, {}).get(frame)
+        if path is not None:
+            return read_image_file(path)
+        video = self._videos.get(name)
+        if video is not None and 0 <= frame < video.count:
+            return video.read(frame)
+        return None
+
     def image(self, frame, cam) -> np.ndarray | None:
-        """(H, W, 3) uint8 BGR colour frame of camera ``cam`` (name or index), or None without images/."""
-        if not self._images:
+        """(H, W, 3) uint8 BGR colour frame of camera ``cam`` (name or index), or None without images/videos."""
+        if not self.has_images:
             return None
         frame = self._check_frame(frame)
-        c = self.cameras[cam] if isinstance(cam, int) else self._camera(cam)
-        path = self._images.get(c.name, {}).get(frame)
-        if path is None:
+        img = self._colour(self._cam(cam).name, frame)
+        if img is None:
             return None
-        img = read_image_file(path)
         if img.dtype == np.uint16:
             img = (img >> 8).astype(np.uint8)
         if img.ndim == 2:

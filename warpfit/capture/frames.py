@@ -1,8 +1,16 @@
-"""Frame selection: ``--frames`` specs such as ``"0:10"``, ``"3"``, ``"0,2,5"``, ``"10:"``, ``"0:100:10"``."""
+"""Frames: ``--frames`` specs such as ``"0:10"``, ``"3"``, ``"0,2,5"``, ``"10:"``, ``"0:100:10"``, and video
+files decoded one frame at a time (:class:`VideoReader`)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import numpy as np
+
 from ..errors import InputError
+
+VIDEO_EXTS = (".mp4", ".avi", ".mov")
+SKIP_MAX = 48  # a forward jump of up to this many frames decodes through them; further ones seek
 
 
 def parse_frames(spec, available) -> list[int]:
@@ -45,3 +53,62 @@ def _span(frames) -> str:
     if not frames:
         return "no frames"
     return f"{len(frames)} frames, {frames[0]}..{frames[-1]}"
+
+
+class VideoReader:
+    """One video file, decoded on demand with OpenCV: frame ``i`` is the ``i``-th decoded frame (from 0).
+
+    Only the last decoded frame is kept. Reading the next frame, or a few ahead, decodes forward; any other
+    frame seeks (``CAP_PROP_POS_FRAMES``). ``size`` (width, height), ``count`` and ``fps`` come from the
+    container; the size is checked against the first decoded frame when the file is opened.
+    """
+
+    def __init__(self, path):
+        import cv2
+
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise InputError(f"{self.path}: video file does not exist")
+        self._cap = cv2.VideoCapture(str(self.path))
+        if not self._cap.isOpened():
+            raise InputError(f"{self.path}: cannot open the video (unsupported or corrupt; OpenCV reads mp4, avi, "
+                             f"mov with FFmpeg)")
+        self.count = int(self._cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        fps = float(self._cap.get(cv2.CAP_PROP_FPS))
+        self.fps = fps if np.isfinite(fps) and fps > 0 else None
+        self._next = 0  # the frame the next read() returns
+        self._last = None  # (frame, image) of the last decoded frame
+        first = self.read(0)
+        self.size = (int(first.shape[1]), int(first.shape[0]))
+        if self.count <= 0:
+            raise InputError(f"{self.path}: the video reports no frame count; re-encode it (e.g. ffmpeg -i IN OUT.mp4)")
+
+    def read(self, frame: int) -> np.ndarray:
+        """(H, W, 3) uint8 BGR image of ``frame``."""
+        import cv2
+
+        frame = int(frame)
+        if self._last is not None and self._last[0] == frame:
+            return self._last[1]
+        if frame < 0 or (self.count > 0 and frame >= self.count):
+            raise InputError(f"{self.path}: frame {frame} is not in the video ({self.count} frames, 0..{self.count - 1})")
+        if not (0 <= frame - self._next <= SKIP_MAX):
+            self._cap.set(cv2.CAP_PROP_POS_FRAMES, frame)
+            self._next = frame
+        while self._next < frame:
+            if not self._cap.grab():
+                break
+            self._next += 1
+        ok, img = self._cap.read() if self._next == frame else (False, None)
+        if not ok or img is None:
+            self._next = -SKIP_MAX - 1  # unknown position: the next read seeks
+            raise InputError(f"{self.path}: cannot decode frame {frame} (the video says it has {self.count} frames)")
+        self._next = frame + 1
+        if img.ndim == 2:
+            img = np.repeat(img[..., None], 3, axis=2)
+        img = np.ascontiguousarray(img[..., :3])
+        self._last = (frame, img)
+        return img
+
+    def close(self) -> None:
+        self._cap.release()

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from . import add_capture_options, capture_options
+
 
 def add_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("check", help="check every camera against the others (exit 1 when one looks wrong)",
@@ -16,6 +18,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--frame", type=int, default=None, help="frame to check (default: the first)")
     p.add_argument("--resolution", type=int, default=96, help="hull resolution of the leave-one-out carves")
     p.add_argument("--device", default=None, help="cpu, cuda, cuda:1 (default: CUDA when present)")
+    add_capture_options(p)
     return p
 
 
@@ -27,7 +30,7 @@ def run(args) -> int:
     from ..capture.folder import Capture
     from ..errors import InputError
 
-    cap = Capture.open(args.capture)
+    cap = Capture.open(args.capture, **capture_options(args))
     masks = None
     if cap.frames:
         frame = cap.frames[0] if args.frame is None else args.frame

@@ -30,7 +30,7 @@ def run(args) -> int:
     import time
 
     from ..errors import InputError
-    from ..pipeline.run import fit
+    from ..pipeline import fit
     from ..synth import synthesize
     from .fit import print_table
 

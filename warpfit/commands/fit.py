@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import argparse
 
+from . import add_capture_options, capture_options
+
 
 def add_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("fit", help="fit the body model to the silhouettes (OUT/<frame>/..., report.html)",
@@ -13,9 +15,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
                                    "refinement. Later frames track from the previous one with one shape for the "
                                    "sequence; a frame where tracking is lost is fitted again from scratch "
                                    "(--independent fits each frame on its own).")
-    p.add_argument("capture", help="capture folder (cameras.json or intri/extri.yml, masks/)")
+    p.add_argument("capture", help="capture folder (a calibration, masks/ or videos/ + background/; FORMATS.md)")
     p.add_argument("--out", required=True, help="output folder (must not lie inside the capture's masks/)")
-    p.add_argument("--frames", default=None, help="frames: '3', '0:10', '0,2,5' (default: all)")
+    p.add_argument("--frames", default=None,
+                   help="frames: '3', '0:10', '0:100:10', '0,2,5' (default: all; video frame numbers for videos)")
     p.add_argument("--cameras", default=None, help="comma-separated camera names to use (default: all)")
     p.add_argument("--device", default=None, help="cpu, cuda, cuda:1 (default: CUDA when present)")
     p.add_argument("--resume", action="store_true", help="skip frames whose output folder is complete")
@@ -37,6 +40,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="the subject's shape from an earlier fit (its output folder or summary.json, or a frame's "
                         "params.json), held fixed: only the pose is fitted, no shape window")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_capture_options(p)
     return p
 
 
@@ -44,7 +48,7 @@ def print_table(results, file=None) -> None:
     """A short per-frame table: IoU, Eq. 5 after the last stage, time (and ground-truth error if known)."""
     import sys
 
-    from ..pipeline.run import final_eq5
+    from ..pipeline import final_eq5
 
     file = file or sys.stdout
     gt = any(r.metrics.get("ground_truth") for r in results)
@@ -69,7 +73,7 @@ def print_table(results, file=None) -> None:
 def run(args) -> int:
     import os
 
-    from ..pipeline.run import fit
+    from ..pipeline import fit
 
     options = {}
     if args.hull_resolution is not None:
@@ -85,7 +89,8 @@ def run(args) -> int:
     if args.shape_from is not None:  # read by fit() once the body model is loaded
         options["shape"] = args.shape_from
     results = fit(args.capture, args.frames, cameras=args.cameras, device=args.device, out=args.out,
-                  resume=args.resume, independent=args.independent, progress=not args.no_progress, **options)
+                  resume=args.resume, independent=args.independent, progress=not args.no_progress,
+                  **capture_options(args), **options)
     print_table(results)
     print(f"report: {os.path.join(os.path.abspath(args.out), 'report.html')}")
     return 0

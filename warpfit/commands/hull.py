@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import argparse
 
+from . import add_capture_options, capture_options
+
 
 def add_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("hull", help="carve the visual hull of each frame (OUT/<frame>/visual_hull.ply)",
                        description="Carve the visual hull of each selected frame from the masks and write "
                                    "OUT/<frame>/visual_hull.ply (binary PLY, metres, world frame).")
-    p.add_argument("capture", help="capture folder (cameras.json or intri/extri.yml, masks/)")
+    p.add_argument("capture", help="capture folder (a calibration, masks/ or videos/ + background/; FORMATS.md)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--frames", default=None, help="frames: '3', '0:10', '0,2,5' (default: all)")
     p.add_argument("--resolution", type=int, default=256, help="voxels along the hull box's longest axis")
@@ -19,6 +21,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="keep every voxel whose footprint touches a silhouette (contains all the masks show, "
                         "~1 voxel fatter) instead of testing voxel centres")
     p.add_argument("--device", default=None, help="cpu, cuda, cuda:1 (default: CUDA when present)")
+    add_capture_options(p)
     return p
 
 
@@ -31,7 +34,7 @@ def run(args) -> int:
     from ..capture.frames import parse_frames
     from ..hull.carve import carve_hull, hull_mesh, write_mesh_ply
 
-    cap = Capture.open(args.capture)
+    cap = Capture.open(args.capture, **capture_options(args))
     frames = parse_frames(args.frames, cap.frames)
     for frame in frames:
         t0 = time.perf_counter()

@@ -2,15 +2,13 @@
 
 A fit from a poor skeleton can settle where the silhouettes are explained by the wrong limbs: an upper arm
 folded across the chest, legs crossed into each other's places, the trunk turned 20-40 degrees with the hips
-compensating. The shape then adapts to that pose and locks it in, so restarting the pose alone does not get out
-(4-camera walk seeds 1001/1002: 14.3 / 14.6 mm surface error; from the fitted shape with the arms at rest, still
-13 mm). Each start here therefore goes back to the **mean shape** and changes one group of joints of the fitted
-pose (:func:`escape_starts`):
+compensating. The shape then adapts to that pose and locks it in, so restarting the pose alone does not get out.
+Each start here therefore goes back to the **mean shape** and changes one group of joints of the fitted pose
+(:func:`escape_starts`):
 
 ``arms``   both arms at rest (collars, shoulders, elbows, wrists zero);
 ``left-arm`` / ``right-arm``   that arm alone at rest, the other kept: for one forearm folded the wrong way while
-           the other arm is right (4-camera walk seed 7: the left elbow 3 rad off; from both arms at rest the
-           coarse Eq. 5 came to 0.0116, from the left one alone 0.0060, against 0.0076 for the fit);
+           the other arm is right (both arms at rest would lose the right one too);
 ``yaw-`` / ``yaw+``   the trunk turned by -/+ ``yaw`` radians about the world up axis through the pelvis, the hips
            counter-rotated so the legs keep their world orientation, the spine straight and the arms at rest;
 ``legs``   the fitted body's knees and ankles relabelled left <-> right and solved again by IK (the caller's
@@ -18,9 +16,7 @@ pose (:func:`escape_starts`):
 
 The pipeline fits each start at the coarsest pyramid level (pose alone, reselecting the correspondences at every
 evaluation, then shape and pose + shape), takes the lowest Eq. 5 when it is clearly lower than the fit's, and
-repeats from there for a few rounds (single first frames of the 4-camera walks 1001 / 1002: 14.3 / 14.6 -> 1.3 /
-2.25 mm, taking "yaw-", "arms" / "yaw-", "legs", "left-arm"; walk 7: 6.85 -> 5.1 mm, "yaw+" twice then
-"left-arm"; the first frames of the 1001 / 1002 6-frame sequences 20.1 / 17.3 -> 1.5 / 1.55 mm).
+repeats from there for a few rounds (what it gained: docs/DECISIONS.md).
 """
 
 from __future__ import annotations
@@ -28,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..metrics import outline
-from ..body.poses import matrix_to_rotvec, rotvec_to_matrix
+from ..body.rotations import matrix_to_rotvec, rotvec_to_matrix
 
 ARM_JOINTS = ("collar", "shoulder", "elbow", "wrist")
 SPINE_JOINTS = ("spine1", "spine2", "spine3")

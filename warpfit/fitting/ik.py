@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError, ShapeError
-from ..body.model import rodrigues
+from ..body.rotations import matrix_to_rotvec, rodrigues
 
 # joints whose rotation moves at least one canonical joint (wrists, ankles, feet, head move only end points)
 _SOLVED_3DOF = ("pelvis", "spine1", "spine2", "spine3", "neck", "left_collar", "left_shoulder",
@@ -40,6 +40,7 @@ _TWIST_LIMIT = (0.8, 0.5)  # past 0.8 rad of twist: 0.5 m per radian (a thigh tu
 _HINGE_LIMIT = 0.5  # metres per radian of hinge angle past straight (the wrong way) or past full flexion
 _HINGE_MAX = 2.6  # radians (150 degrees): full flexion of an elbow or a knee
 _SHAPE_PRIOR = 0.01  # metres per sigma
+SERIES_BELOW = 1e-4  # rad: rotations below this by their Taylor series, so finite differences stay smooth
 
 
 @dataclass
@@ -65,12 +66,6 @@ class IKResult:
     extra: dict = field(default_factory=dict)
 
 
-def _rodrigues(r: np.ndarray) -> np.ndarray:
-    """(N, 3) axis-angle -> (N, 3, 3) rotation matrices (:func:`warpfit.body.model.rodrigues`), with the series
-    below 1e-4 rad so the finite-difference Jacobians stay smooth through zero."""
-    return rodrigues(r, series_below=1e-4)
-
-
 def _kabsch(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     """Rotation R (3, 3) minimising |R (src - mean) - (dst - mean)|; src, dst (N, 3)."""
     a = src - src.mean(0)
@@ -78,12 +73,6 @@ def _kabsch(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     U, _, Vt = np.linalg.svd(a.T @ b)
     d = np.sign(np.linalg.det(Vt.T @ U.T))
     return Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
-
-
-def _matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
-    return Rotation.from_matrix(R).as_rotvec()
 
 
 class _Skeleton:
@@ -175,7 +164,7 @@ class _Skeleton:
         B, J = pose.shape[:2]
         trans = np.asarray(trans).reshape(B, 3)
         a = np.asarray(a, dtype=np.float64).reshape(B)
-        R = _rodrigues(pose.reshape(-1, 3)).reshape(B, J, 3, 3)
+        R = rodrigues(pose.reshape(-1, 3), series_below=SERIES_BELOW).reshape(B, J, 3, 3)
         Rg = np.empty_like(R)
         P = np.empty((B, J, 3))
         roots = self.levels[0][0]
@@ -222,7 +211,7 @@ def init_pose(model, hull_joints: dict, shape=None, *, fit_shape: bool = True, w
     src, dst = can0[rows[trunk]], target[trunk]
     R0 = _kabsch(src, dst)
     v0 = np.zeros(sk.n_params)
-    v0[0:3] = _matrix_to_rotvec(R0)
+    v0[0:3] = matrix_to_rotvec(R0)
     pelvis0 = sk.J0_base[0]
     k_trans = 3 * len(_SOLVED_3DOF) + len(_HINGES)
     v0[k_trans:k_trans + 3] = dst.mean(0) - R0 @ (src.mean(0) - pelvis0) - pelvis0
@@ -297,7 +286,7 @@ class SilhouetteScorer:
     def __init__(self, model, cameras, masks, *, scale: int | None = None, device=None):
         import importlib
 
-        from .optimize import downsample_masks
+        from ..capture.masks import downsample_masks
         from ..runtime import resolve_device
 
         self.model, self.cameras = model, list(cameras)

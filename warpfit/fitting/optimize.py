@@ -28,11 +28,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..validate import check_mask_batch, check_max_iter, check_weight
-from ..errors import InputError, ShapeError
+from ..capture.masks import downsample_masks
+from ..capture.views import Views
+from .model_objective import ModelObjective
+from ..errors import InputError
+from ..validate import check_max_iter, check_weight
 
-__all__ = ["fit_frame", "fit_sequence", "FitResult", "SequenceFit", "StageRecord", "downsample_masks",
-           "ModelObjective", "SequenceObjective", "STAGES", "REST_PRIOR_JOINTS", "pose_priors", "rest_weights"]
+__all__ = ["fit_frame", "FitResult", "StageRecord", "ModelObjective", "STAGES", "REST_PRIOR_JOINTS", "pose_priors",
+           "rest_weights"]
 
 STAGES = {"shape": ("shape",), "pose": ("pose", "translation"), "pose_shape": ("shape", "pose", "translation")}
 _OPTIMIZE_ALIASES = {"shape": ("shape",), "pose": ("pose",), "both": ("pose_shape",), "pose_shape": ("pose_shape",)}
@@ -51,33 +54,6 @@ _SCALE = {"shape": 1.0, "pose": 0.1, "translation": 0.05}
 # 2.37 -> 2.25, 4 cameras 2.68 -> 2.35; seeds 1001-1005 clean 1.46 -> 1.20.
 REST_PRIOR_JOINTS = ("spine1", "spine2", "spine3", "neck", "head", "left_collar", "right_collar", "left_wrist",
                      "right_wrist", "left_foot", "right_foot")
-
-
-def downsample_masks(masks, factor: int) -> np.ndarray:
-    """Block-average ``factor`` x ``factor`` pixels, person where the average > 0.5.
-
-    masks: (K, H, W) 0/1 -> (K, ceil(H/f), ceil(W/f)) uint8 (the grid of ``Camera.scaled(factor)``; pixels
-    beyond the image count as background)."""
-    m = np.asarray(masks) != 0
-    if factor == 1:
-        return m.astype(np.uint8)
-    K, H, W = m.shape
-    h, w = -(-H // factor), -(-W // factor)
-    if (H, W) != (h * factor, w * factor):
-        pad = np.zeros((K, h * factor, w * factor), bool)
-        pad[:, :H, :W] = m
-        m = pad
-    # integer block counts, one axis at a time as ``factor`` strided adds (numpy's sum over a short axis is
-    # several times slower), then: average > 0.5 <=> 2 * count > factor^2
-    acc = np.uint8 if factor * factor <= 255 else np.uint32
-    m = m.view(np.uint8)
-    cols = m[:, :, 0::factor].astype(acc)
-    for i in range(1, factor):
-        cols += m[:, :, i::factor]
-    count = cols[:, 0::factor].copy()
-    for i in range(1, factor):
-        count += cols[:, i::factor]
-    return (count > (factor * factor) // 2).astype(np.uint8)
 
 
 @dataclass
@@ -123,123 +99,14 @@ class FitResult:
     start: int = 0  # which start was fitted: 0 = init, i = alternatives[i - 1] (see fit_frame)
 
 
-class ModelObjective:
-    """E_smooth of the body model's parameters at one pyramid level, with Warp adjoints.
-
-    model: :class:`~warpfit.body.model.BodyModel`; cameras/masks at this level (see :class:`~warpfit.fitting.objective.Objective`).
-    ``value_and_grad(shape (S,), pose (J, 3), translation (3,)) -> (E, (dshape (S,), dpose (J, 3), dtrans (3,)))``.
-    use_graph: replay one evaluation (model + selection + terms + adjoints) as a captured graph (CUDA graph;
-    Warp >= 1.19 also captures on CPU, where it saves little); None = on CUDA devices only. The graph is checked against a plain evaluation once and dropped (with a warning) if capture
-    fails or the values differ.
-    """
-
-    def __init__(self, model, cameras, masks, *, device=None, use_graph=None, **objective_options):
-        from .objective import Objective
-        from ..runtime import resolve_device, warp
-
-        wp = warp()
-        self.model = model
-        self.device = resolve_device(device)
-        self.objective = Objective(cameras, masks, model.faces, model.num_vertices, device=self.device,
-                                   **objective_options)
-        dev = self.device
-        self.shape = wp.zeros(model.num_shape, dtype=wp.float32, device=dev, requires_grad=True)
-        self.pose = wp.zeros(model.num_joints, dtype=wp.vec3, device=dev, requires_grad=True)
-        self.translation = wp.zeros(1, dtype=wp.vec3, device=dev, requires_grad=True)
-        self.evaluations = 0
-        self.use_graph = bool(self.device.is_cuda if use_graph is None else use_graph)
-        self._graph = self._graph_keep = None  # selecting evaluation
-        self._graph_frozen = self._graph_frozen_keep = None  # evaluation on the frozen selection
-
-    def _set(self, shape, pose, translation):
-        self.shape.assign(np.asarray(shape, np.float32))
-        self.pose.assign(np.asarray(pose, np.float32).reshape(-1, 3))
-        self.translation.assign(np.asarray(translation, np.float32).reshape(1, 3))
-
-    def vertices(self, shape, pose, translation):
-        """(V,) wp.array vec3 of the posed model (not recorded)."""
-        self._set(shape, pose, translation)
-        verts, _, _ = self.model.forward_warp(self.shape, self.pose, self.translation, device=self.device)
-        return verts
-
-    def _step(self, frozen: bool):
-        """Launch one evaluation (no host sync). Returns (tape, vertices)."""
-        from ..runtime import warp
-
-        wp = warp()
-        for a in (self.shape, self.pose, self.translation):
-            a.grad.zero_()
-        self.objective.zero_grad()
-        tape = wp.Tape()
-        with tape:
-            verts, _, _ = self.model.forward_warp(self.shape, self.pose, self.translation, device=self.device)
-        # one projection for the selection (not recorded) and the terms (recorded)
-        self.objective.record_selecting(verts, tape, select=not frozen)
-        tape.backward(self.objective.total)
-        return tape, verts
-
-    def _read(self):
-        e = float(self.objective.total.numpy()[0])
-        g = (self.shape.grad.numpy().astype(np.float64), self.pose.grad.numpy().astype(np.float64),
-             self.translation.grad.numpy().astype(np.float64).reshape(3))
-        return e, g
-
-    def _capture(self, e_ref, frozen: bool = False):
-        """Capture an evaluation (selecting, or on the frozen selection) as a CUDA graph; keep it only if its
-        replay reproduces ``e_ref``."""
-        import warnings
-
-        from ..runtime import warp
-
-        wp = warp()
-        try:
-            with wp.ScopedCapture(device=self.device) as cap:
-                keep = self._step(frozen=frozen)
-            # arrays made in the capture live with the graph
-            if frozen:
-                self._graph_frozen, self._graph_frozen_keep = cap.graph, keep
-            else:
-                self._graph, self._graph_keep = cap.graph, keep
-            wp.capture_launch(cap.graph)
-            e = float(self.objective.total.numpy()[0])
-            if not abs(e - e_ref) <= 1e-4 * abs(e_ref) + 1e-12:
-                raise RuntimeError(f"graph replay gave {e} but plain launches {e_ref}")
-        except Exception as exc:  # capture unsupported here: plain launches from now on
-            warnings.warn(f"ModelObjective: CUDA graph disabled ({exc})", RuntimeWarning, stacklevel=3)
-            self._drop_graphs()
-            self.use_graph = False
-
-    def _drop_graphs(self):
-        self._graph = self._graph_keep = self._graph_frozen = self._graph_frozen_keep = None
-
-    def value_and_grad(self, shape, pose, translation, *, frozen: bool = False):
-        """E_smooth and its gradient; ``frozen`` keeps the previous evaluation's selection (ICP-style rounds,
-        checks). With ``use_graph`` both kinds of evaluation replay their own captured graph."""
-        from ..runtime import warp
-
-        wp = warp()
-        self._set(shape, pose, translation)
-        self.evaluations += 1
-        graph = self._graph_frozen if frozen else self._graph
-        if graph is not None:
-            wp.capture_launch(graph)
-            if frozen or not self.objective.grow_if_needed():
-                return self._read()
-            self._drop_graphs()  # buffers were reallocated: capture again below
-        tape, verts = self._step(frozen=frozen)
-        if not frozen and self.objective.grow_if_needed():  # outline overflowed: redo with larger buffers
-            tape.reset()
-            self._drop_graphs()
-            tape, verts = self._step(frozen=False)
-        out = self._read()
-        tape.reset()
-        if self.use_graph and (self._graph_frozen if frozen else self._graph) is None:
-            self._capture(out[0], frozen=frozen)
-        return out
-
-    def exact(self, shape, pose, translation) -> dict:
-        """Exact Eq. 5 and IoU at this level (see :meth:`Objective.exact`)."""
-        return self.objective.exact(self.vertices(shape, pose, translation))
+def stage_objectives(history, names: dict) -> dict:
+    """{name: {"smooth", "eq5", "level"}} at each optimiser stage's last level from a fit's ``history``
+    (:class:`StageRecord` s), renamed by ``names`` (optimiser stage -> the caller's name; others keep theirs)."""
+    out = {}
+    for rec in history:
+        out[names.get(rec.stage, rec.stage)] = {"smooth": float(rec.smooth_end), "eq5": float(rec.eq5_end),
+                                                "level": int(rec.level)}
+    return out
 
 
 def _schedule(stages, pyramid):
@@ -249,7 +116,7 @@ def _schedule(stages, pyramid):
     return out
 
 
-def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, translation=None, stages=None,
+def fit_frame(model, views, init=None, *, shape=None, pose=None, translation=None, stages=None,
               optimize=None, pyramid=(4, 2, 1), schedule=None, device=None, max_iter=None,
               shape_prior: float = 1e-5, pose_prior: float = 1e-4, rest_prior: float | dict = 1e-2,
               shape_bound: float = 3.0, pose_bound: float = 0.8, root_bound: float = np.pi,
@@ -260,8 +127,9 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
               report_start: bool = True, objectives: dict | None = None, alternatives=None) -> FitResult:
     """Fit shape and/or pose of ``model`` to K observed silhouettes.
 
-    model: BodyModel; cameras: K Camera (full resolution); masks: (K, H, W) uint8 0/1 observed silhouettes;
-    init: (shape (S,), pose (J, 3), translation (3,)), or give ``shape=``, ``pose=``, ``translation=``
+    model: BodyModel; views: :class:`~warpfit.capture.views.Views`, K cameras (full resolution) with their observed
+    silhouettes (K, H, W) 0/1; init: :class:`~warpfit.body.params.BodyParams` (shape (S,), pose (J, 3),
+    translation (3,)), or give ``shape=``, ``pose=``, ``translation=``
     (missing ones: mean shape, rest pose, zero translation).
     stages: sequence of ``"shape" | "pose" | "pose_shape"`` (default ``("shape", "pose_shape")``);
     optimize: alias for stages: ``"shape" | "pose" | "both"``. pyramid: downsampling factors, coarse to fine.
@@ -291,10 +159,9 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
     Returns :class:`FitResult`.
     """
     t_all = time.perf_counter()
-    cameras = list(cameras)
-    m = check_mask_batch("masks", masks, allow_2d=False)
-    if m.shape[0] != len(cameras):
-        raise ShapeError(f"argument 'masks' expects one mask per camera ({len(cameras)}) but got {m.shape[0]}")
+    if not isinstance(views, Views):
+        raise InputError(f"argument 'views' expects a Views (cameras with their masks) but got {type(views).__name__}")
+    cameras, m = list(views.cameras), views.masks
     if isinstance(rest_prior, dict):
         try:
             rest_prior = {int(k): v for k, v in rest_prior.items()}
@@ -395,141 +262,6 @@ def fit_frame(model, cameras, masks, init=None, *, shape=None, pose=None, transl
     return FitResult(shape=a, pose=p, translation=t, vertices=verts, objective=smooth, eq5=float(end["eq5"]),
                      iou=np.asarray(end["iou"]), history=history, seconds=time.perf_counter() - t_all,
                      objectives=objectives, start=chosen)
-
-
-class SequenceObjective:
-    """E_smooth summed over N frames that share one shape, each with its own pose and translation: the
-    parameters of :meth:`value_and_grad` are the shape (S,), the N poses stacked (N * J, 3) and the N
-    translations stacked (3 N,), so :func:`_run_stage` optimises them as one body's (frame f's pose rows are
-    f * J .. f * J + J - 1). objectives: N :class:`ModelObjective` of one pyramid level (each frame's own
-    cameras and masks)."""
-
-    def __init__(self, objectives):
-        self.objectives = list(objectives)
-        self.num_joints = self.objectives[0].model.num_joints
-
-    def split(self, pose, translation):
-        """(N * J, 3), (3 N,) -> [(J, 3)] * N, [(3,)] * N."""
-        J, n = self.num_joints, len(self.objectives)
-        p = np.asarray(pose, np.float64).reshape(n, J, 3)
-        t = np.asarray(translation, np.float64).reshape(n, 3)
-        return list(p), list(t)
-
-    def value_and_grad(self, shape, pose, translation, *, frozen: bool = False):
-        ps, ts = self.split(pose, translation)
-        e, ga, gp, gt = 0.0, np.zeros(np.size(shape)), [], []
-        for mo, p, t in zip(self.objectives, ps, ts):
-            ef, (gaf, gpf, gtf) = mo.value_and_grad(shape, p, t, frozen=frozen)
-            e += ef
-            ga += gaf
-            gp.append(gpf)
-            gt.append(gtf)
-        return e, (ga, np.concatenate(gp), np.concatenate(gt))
-
-
-@dataclass
-class SequenceFit:
-    """The result of :func:`fit_sequence`: shape (S,) shared; poses (N, J, 3), translations (N, 3); eq5 (N,)
-    exact Eq. 5 of each frame at the last level (eq5_start: at the start, same level); iou: N arrays (K_f,);
-    history: one :class:`StageRecord` per level (Eq. 5 and IoU summed / pooled over the frames)."""
-
-    shape: np.ndarray
-    poses: np.ndarray
-    translations: np.ndarray
-    eq5: np.ndarray
-    eq5_start: np.ndarray
-    iou: list
-    history: list = field(default_factory=list)
-    seconds: float = 0.0
-
-
-def fit_sequence(model, frames, *, pyramid=(4, 2, 1), max_iter=60, device=None, shape_prior: float = 1e-5,
-                 pose_prior: float = 1e-4, shape_bound: float = 3.0, pose_bound: float = 0.8,
-                 translation_bound: float = 0.5, robust: str = "huber", robust_scale: float = 4.0,
-                 samples: int = 2, reselect_every: int = 25, eval_factor: float | None = 3.0,
-                 callback=None) -> SequenceFit:
-    """Fit one shape to several frames of a sequence together, each frame's pose and translation with it
-    (pose + shape over all frames at once, coarse to fine).
-
-    A single frame leaves the shape under-determined where its silhouettes cannot tell a thicker limb from one
-    turned a little (4-camera rigs above all); several poses of the same body constrain it from more sides.
-    frames: N >= 1 of (cameras (K_f Camera), masks (K_f, H, W) 0/1, (shape (S,), pose (J, 3), translation (3,)))
-    -- the start of each frame; the shared start shape is the last frame's. pyramid: factors, coarse to fine;
-    max_iter: L-BFGS-B iterations per level (an int or {factor: n}); reselect_every: iterations per frozen
-    selection (ICP-style rounds, as in :func:`fit_frame`, but a level ends at the first round that a fresh
-    selection does not improve: the second such round never helped, walk 1001, 8 x 1004, 6 frames: 36 -> 30 s on
-    the CPU, the same result); priors and bounds as in :func:`fit_frame` (bounds around each frame's start, the
-    root's too; no rest prior: the frames are fitted already). callback(StageRecord) per level.
-    Returns :class:`SequenceFit`.
-    """
-    t_all = time.perf_counter()
-    frames = list(frames)
-    if not frames:
-        raise InputError("fit_sequence: expects at least one frame")
-    starts = []
-    for i, fr in enumerate(frames):
-        try:
-            cams, masks, (a, p, t) = fr
-        except (TypeError, ValueError):
-            raise InputError(f"fit_sequence: frame {i} expects (cameras, masks, (shape, pose, translation))") from None
-        m = check_mask_batch(f"frames[{i}] masks", masks, allow_2d=False)
-        if m.shape[0] != len(cams):
-            raise ShapeError(f"argument 'frames'[{i}] expects one mask per camera ({len(cams)}) but got {m.shape[0]}")
-        starts.append((list(cams), m, model._check_shape(a).copy(), model._check_pose(p).copy(),
-                       model._check_translation(t).copy()))
-    check_weight("shape_prior", shape_prior)
-    check_weight("pose_prior", pose_prior)
-    levels = [int(lv) for lv in pyramid]
-    if not levels or min(levels) < 1:
-        raise InputError(f"fit_sequence: argument 'pyramid' expects factors >= 1 but got {pyramid!r}")
-    a = starts[-1][2].copy()
-    p = np.concatenate([s[3] for s in starts])  # (N * J, 3)
-    t = np.concatenate([s[4] for s in starts])  # (3 N,)
-    pose0 = p.copy()
-    coarsest = max(levels)
-    objectives = {}
-
-    def at(level):  # the frames' objectives at one pyramid level (built once)
-        if level not in objectives:
-            objectives[level] = SequenceObjective([
-                ModelObjective(model, [c.scaled(level) for c in cams], downsample_masks(m, level), device=device,
-                               robust=robust, robust_scale=robust_scale / level, samples=samples)
-                for cams, m, *_ in starts])
-        return objectives[level]
-
-    def exact(seq, a, p, t):
-        ps, ts = seq.split(p, t)
-        return [mo.exact(a, pf, tf) for mo, pf, tf in zip(seq.objectives, ps, ts)]
-
-    # the start's Eq. 5 at the finest level: what the result is compared with
-    eq5_start = [float(e["eq5"]) for e in exact(at(levels[-1]), a, p, t)]
-    history = []
-    for level in levels:
-        t0 = time.perf_counter()
-        seq = at(level)
-        n_iter = int(max_iter.get(level, 60) if isinstance(max_iter, dict) else max_iter)
-        a, p, t, info = _run_stage(seq, "pose_shape", a, p, t, pose0, n_iter, shape_prior=shape_prior,
-                                   pose_prior=pose_prior, rest_w=None, shape_bound=shape_bound,
-                                   pose_bound=pose_bound, root_bound=pose_bound,
-                                   translation_bound=translation_bound, step=level / coarsest,
-                                   reselect_every=reselect_every, normalize=True, patience=1,
-                                   max_evals=None if eval_factor is None else max(4, int(eval_factor * n_iter)))
-        ends = exact(seq, a, p, t)
-        rec = StageRecord(stage="sequence", level=level, iterations=info["nit"], evaluations=info["nfev"],
-                          smooth_start=info["f0"], smooth_end=info["f"], eq5_start=float("nan"),
-                          eq5_end=float(sum(e["eq5"] for e in ends)),
-                          iou=np.concatenate([np.asarray(e["iou"]) for e in ends]),
-                          seconds=time.perf_counter() - t0, message=info["message"])
-        history.append(rec)
-        if callback is not None:
-            callback(rec)
-        if level != levels[-1]:
-            del objectives[level]  # not needed again (the finest level, built first, is kept for the result)
-    ps, ts = seq.split(p, t)
-    return SequenceFit(shape=np.asarray(a, np.float64), poses=np.stack(ps), translations=np.stack(ts),
-                       eq5=np.array([float(e["eq5"]) for e in ends]), eq5_start=np.array(eq5_start, np.float64),
-                       iou=[np.asarray(e["iou"]) for e in ends], history=history,
-                       seconds=time.perf_counter() - t_all)
 
 
 def rest_weights(joint_names, rest_prior, level: int, coarsest: int):

@@ -32,26 +32,15 @@ import math
 
 import numpy as np
 
+from ..capture.masks import downsample_masks
 from ..errors import InputError
-from ..metrics import iou as mask_iou, outline
+from ..metrics import iou, outline
 
 ABS_IOU = 0.6
 REL_DROP = 0.2
 MAX_SIZE = 256
 RESOLUTION = 96
 POOR_FIT = "silhouette poorly explained by the other cameras' hull"
-
-
-def downsample_masks(masks: np.ndarray, factor: int) -> np.ndarray:
-    """(K, H, W) 0/1 -> (K, ceil(H/f), ceil(W/f)): a pixel is person when at least half its block is."""
-    if factor == 1:
-        return (np.asarray(masks) != 0).astype(np.uint8)
-    K, H, W = masks.shape
-    Hp, Wp = -(-H // factor) * factor, -(-W // factor) * factor
-    m = np.zeros((K, Hp, Wp), np.float32)
-    m[:, :H, :W] = masks != 0
-    block = m.reshape(K, Hp // factor, factor, Wp // factor, factor).mean(axis=(2, 4))
-    return (block >= 0.5).astype(np.uint8)
 
 
 def surface_voxels(occ: np.ndarray) -> np.ndarray:
@@ -78,11 +67,6 @@ def reproject_grid(grid, camera, device=None, spacing_px: float = 0.7) -> np.nda
     offs = np.stack(np.meshgrid(o, o, o, indexing="ij"), -1).reshape(-1, 3) * grid.voxel_size
     pts = (centres[:, None, :] + offs[None]).reshape(-1, 3)
     return splat_points(pts, camera, device=device)
-
-
-def iou(a: np.ndarray, b: np.ndarray) -> float:
-    """IoU of two (H, W) 0/1 masks (1 when both are empty)."""
-    return float(mask_iou(a, b)[0])
 
 
 def camera_geometry(cam, target) -> dict:
@@ -160,7 +144,7 @@ def check_cameras(cameras, masks=None, resolution: int = RESOLUTION, max_size: i
             grid = VoxelGrid.from_bounds(bounds[0], bounds[1], resolution)
             occ = carve_voxels(cams, wp.array(others, dtype=wp.int32, device=device), sat, grid, centre_only=True)
             grid.occupancy = occ.numpy()
-            out[j] = iou(reproject_grid(grid, scams[j], device), small[j])
+            out[j] = float(iou(reproject_grid(grid, scams[j], device), small[j])[0])
         return out
 
     # Greedy robust pass: a bad camera also spoils the hulls of the others, so once the worst camera is

@@ -7,12 +7,10 @@ world frame. Optional Taubin smoothing (trimesh) keeps the volume nearly unchang
 
 from __future__ import annotations
 
-import os
-import tempfile
-
 import numpy as np
 
 from ..errors import InputError
+from ..fileio import write_ply
 
 
 def marching_cubes_grid(grid, device=None, blur: bool = False) -> tuple[np.ndarray, np.ndarray]:
@@ -80,28 +78,8 @@ def hull_mesh(grid, smooth: int = 0, largest_component: bool = True, device=None
 
 
 def write_mesh_ply(path, mesh) -> None:
-    """Write ``mesh`` as binary PLY atomically (temporary file in the same folder, then ``os.replace``)."""
-    try:
-        from ..fileio import write_ply  # the shared atomic writer, when present
-    except ImportError:
-        write_ply = None
-    if write_ply is not None:
-        try:
-            write_ply(path, np.asarray(mesh.vertices), np.asarray(mesh.faces))
-            return
-        except TypeError:
-            pass  # another signature: fall back to our own writer
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".ply", dir=folder)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(mesh.export(file_type="ply", encoding="binary"))
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """Write ``mesh`` (a ``trimesh.Trimesh``) as binary PLY, atomically (:func:`warpfit.fileio.write_ply`)."""
+    write_ply(path, np.asarray(mesh.vertices), np.asarray(mesh.faces))
 
 
 def carve_hull(capture, frame: int, resolution: int = 256, tolerance: int = 0, device=None, bounds=None,
@@ -109,9 +87,8 @@ def carve_hull(capture, frame: int, resolution: int = 256, tolerance: int = 0, d
     """Carve one frame of a :class:`~warpfit.capture.folder.Capture` -> :class:`~warpfit.ops.carve.VoxelGrid`.
 
     The default here is the classic visual hull (``conservative=False``: voxel centres tested), the tighter
-    one that the skeleton and fit stages want: on synthetic 8-camera captures (1004 px, 256^3) it holds every
-    ground-truth surface vertex within one voxel at 1.13-1.18x the body's volume, where the conservative
-    footprint test gives 1.3-1.4x (see ``warpfit.ops.carve.carve``).
+    one that the skeleton and fit stages want: about 1.15x the body's volume against 1.3-1.4x for the
+    conservative footprint test, every true surface vertex still within one voxel (``warpfit.ops.carve.carve``).
     """
     from ..ops.carve import carve
 

@@ -15,24 +15,18 @@ Conventions: distances in pixels (voxels), pixel centres at integer coordinates,
 
 Algorithm (``warpfit.kernels.distance``): exact separable EDT, a 1D pass then one lower-envelope-of-parabolas pass
 (Felzenszwalb-Huttenlocher) per further axis, integer-exact (int32 squared distances, breakpoints compared by
-int64 cross-multiplication). ``method="lines"`` (CPU default) runs one thread per line, O(N). ``"bands"`` (session
-1's CUDA kernels) cuts lines into bands of ``band`` elements, one thread each: the 1D pass from per-chunk site
-summaries; the parabola pass finds the exact nearest site at each band start by an outward search (stops at the
-distance found), then runs FH per band over only the sites between its two boundary argmins (the argmin is
-monotone along a line). ``"tiles"`` / ``"tilescan"`` (CUDA alternatives, see ``CUDA_METHOD``): the 1D pass along
-the outermost spatial axis with chunk-major threads (coalesced; the chunk summaries carry a site bit mask, so the
-mask is read once), then, for the last pass along the contiguous axis (lines up to ``TILE_LINE`` = 1024; longer
-lines use the banded pass), two lines per 64-thread block held in a shared-memory tile (``wp.tile_load``):
-band-start argmins by outward search in shared memory, handed between threads through a shared tile, then per band
-FH with a global linked-list stack (``tiles``) or a direct monotone scan in shared memory (``tilescan``). In 2D
-the 1D pass hands over int16 distances instead of int32 squares. ``"pba"`` (the CUDA default, 2x faster than
-``tiles`` on silhouettes): the 1D and middle passes of ``tiles``, then the last pass by parallel banding (Cao et
-al. 2010, phases 2-3) in shared memory, whose cost does not grow with the distances: ``PBA_BANDS`` (16) threads per
-line each build the lower envelope of their band (FH stack in shared memory), neighbouring bands merge envelopes
-pairwise in log2(bands) rounds (the bridge of two lower hulls), and each thread colours its band from the envelope
-entry at its start, found by binary search in the compacted envelope; its 1D pass is one kernel
-(:func:`edt_column_words`, ``COLUMN_WORDS``). All methods give the same distances; ties between equidistant sites
-may pick different feature indices.
+int64 cross-multiplication). Two launch sequences, the same distances (ties between equidistant sites may pick
+different feature indices):
+
+- ``method="lines"`` (the CPU default): one thread per line, O(N); the last pass walks contiguous memory.
+- ``method="pba"`` (the CUDA default): the 1D pass along the outermost spatial axis in one kernel with the
+  segment summaries in shared memory (lines up to 1024; longer ones use chunk summaries with a site bit mask),
+  then the last pass along the contiguous axis by parallel banding (Cao et al. 2010) in shared memory, whose
+  cost does not grow with the distances: ``PBA_BANDS`` threads per line build the lower envelopes of their
+  bands, merge them pairwise in log2(bands) rounds, and colour their band from the merged envelope. The middle
+  pass in 3D, and last-pass lines longer than ``TILE_LINE`` (1024, e.g. 1920 px video rows), use banded
+  kernels: ``BAND``-element bands, the nearest site at each band start found by an outward search, then FH per
+  band over the sites between its two boundary argmins.
 """
 
 from __future__ import annotations
@@ -50,23 +44,8 @@ __all__ = ["DistanceTransform", "SilhouetteCost", "distance_transform", "silhoue
 _MAX_SIDE = 4096  # keeps squared distances (<= 3 * 4096^2) and breakpoint numerators inside int32
 _MAX_ELEMENTS = 2**31 - 1  # feature indices are flat int32
 
-METHODS = ("lines", "bands", "tiles", "tilescan", "pba")
-# The kernels ``method="auto"`` picks on CUDA: "pba". On an H200 (bench/results/h200_s3/bench_cuda.json, one run of
-# the suite) 8 x 1004^2 body-like blobs took 0.288 ms with "pba", 0.588 with "tiles", 0.800 with "bands" and 1.30
-# with "tilescan"; on 20 % salt noise 0.322 ms with "pba", 0.299 with "tilescan" (its direct scan suits short
-# distances), 1.67 with "tiles". pba's row pass is 0.23 of its 0.29 ms; all exact against SciPy.
-CUDA_METHOD = "pba"
-# A CUDA option of pba, exact and tested on the CPU (all lanes of a block); an H100 probe of 11 builds
-# (bench/results/h100_s16/pba_probe.json, session 16) picked the default:
-# - COLUMN_WORDS (on): the first pass (lines <= 1024) as one kernel with the segment summaries in shared memory
-#   (edt_column_words) instead of chunk summaries in global memory + a fill kernel: 0.054 ms against 0.077 on
-#   blobs, 0.047 against 0.152 on noise. With it and 16 bands per line (the kernel constant PBA_BANDS) the batch
-#   took 0.262 ms on blobs and 0.230 on noise, against 0.287 / 0.322 for the session-3 build on the same card;
-#   session 17 (16 segments a line in edt_column_words, leaner FH / colouring / store in edt_line_pba): 0.230 /
-#   0.202 ms against 0.262 / 0.229 on an H200 (bench/results/h200_s17/).
-# (A last step that coloured from the merged band stacks, edt_line_pba2, with an element-strided variant, was
-#   slower in every build measured, 0.32-0.56 ms on blobs in that probe; removed in session 17.)
-COLUMN_WORDS = True
+_METHODS = ("auto", "lines", "pba")  # see the module docstring
+BAND = 32  # elements per band of the banded pba passes; <= 32 so each chunk's sites fit one bit-mask word
 
 
 def _is_warp_array(x) -> bool:
@@ -119,17 +98,16 @@ class DistanceTransform:
     """A distance-transform plan for masks of one fixed ``shape`` on one device.
 
     shape: (H, W) or (K, H, W) for ``ndim=2``; (D, H, W) or (B, D, H, W) for ``ndim=3``.
-    After construction ``run(masks)`` launches a fixed sequence of kernels (2 to 7 by method and ``ndim``, plus
-    one when ``return_indices``) into preallocated buffers and returns them:
+    After construction ``run(masks)`` launches a fixed sequence of kernels (2 to 7 by method, shape and
+    ``ndim``, plus one when ``return_indices``) into preallocated buffers and returns them:
 
     - ``distance``: Warp float32 array of ``shape``, pixels; ``+inf`` where the image has no site.
     - ``indices`` (only with ``return_indices``): Warp int32 array ``shape + (ndim,)``, the (row, col) --
       (z, y, x) in 3D -- of a nearest site inside the same image/volume, ``-1`` where there is none.
       For a (B, D, H, W) batch it is (B * D, H, W, 3) (Warp arrays have at most 4 dimensions).
 
-    method: ``"auto"`` (``"lines"`` on a CPU, ``CUDA_METHOD`` on CUDA), ``"lines"``, ``"bands"``, ``"tiles"``,
-    ``"tilescan"`` or ``"pba"`` (see the module docstring); band: chunk/band length of the banded passes
-    (elements; the tiles/pba last pass picks its own).
+    method: ``"auto"`` (``"lines"`` on a CPU, ``"pba"`` on CUDA), ``"lines"`` or ``"pba"`` (see the module
+    docstring); either runs on any device and gives the same distances.
 
     ``run`` allocates nothing and never synchronises, so it can be recorded with ``wp.ScopedCapture``
     (call it once before capturing, so each mask dtype's kernel overload is compiled). The returned arrays
@@ -137,7 +115,7 @@ class DistanceTransform:
     """
 
     def __init__(self, shape, *, ndim: int = 2, inside: bool = False, return_indices: bool = False, device=None,
-                 method: str = "auto", band: int = 32):
+                 method: str = "auto"):
         wp = warp()
         from ..kernels import distance as kernels
 
@@ -148,26 +126,18 @@ class DistanceTransform:
         self.inside = bool(inside)
         self.return_indices = bool(return_indices)
         self.device = resolve_device(device)
-        if method not in ("auto",) + METHODS:
-            raise ShapeError(f"argument 'method' expects 'auto' or one of {METHODS} but got {method!r}")
+        if method not in _METHODS:
+            raise ShapeError(f"argument 'method' expects one of {_METHODS} but got {method!r}")
         # one thread per line suits a single-threaded CPU; a GPU needs the banded kernels' parallelism
-        self.method = (CUDA_METHOD if self.device.is_cuda else "lines") if method == "auto" else method
-        self.band = int(band)
-        if self.band < 1:
-            raise ShapeError(f"argument 'band' expects a positive integer but got {band!r}")
+        self.method = ("pba" if self.device.is_cuda else "lines") if method == "auto" else method
         full = self.shape if len(self.shape) == self.ndim + 1 else (1,) + self.shape
         self._full = full
         n = int(np.prod(full, dtype=np.int64))
         self.size = n
         dev = self.device
-        # bands (GPU): the 1D pass along the contiguous last axis, then the parabola passes along strided axes,
-        # where adjacent threads are adjacent lines (coalesced). lines (CPU): the reverse, so the parabola pass
-        # that ends the transform walks contiguous memory (about 2x faster single-threaded).
-        # tiles (GPU): the 1D pass along the outermost spatial axis (coalesced, line_fastest), the last pass
-        # along the contiguous axis with each line in shared memory (edt_line_tile), so the lines order.
-        axes = list(range(len(full) - 1, len(full) - 1 - self.ndim, -1))
-        if self.method in ("lines", "tiles", "tilescan", "pba"):
-            axes = axes[::-1]
+        # the 1D pass along the outermost spatial axis, the last pass along the contiguous one: lines walks
+        # contiguous memory in its final pass, pba holds each final line in a shared-memory tile
+        axes = list(range(len(full) - self.ndim, len(full)))
         self._passes = [_line_set(kernels, full, a) for a in axes]
         self._sq = [wp.empty(n, dtype=wp.int32, device=dev) for _ in range(2 if self.ndim == 3 else 1)]
         self._v = wp.empty(n, dtype=wp.int32, device=dev)
@@ -187,33 +157,26 @@ class DistanceTransform:
             self._feat = [dummy, dummy]
             self._coords = None
             self.indices = None
+        pba = self.method == "pba"
         ls_last = self._passes[-1][0]
-        self._tiles = self.method in ("tiles", "tilescan", "pba")
-        self._tile_last = self._tiles and ls_last.stride == 1 and ls_last.length <= kernels.TILE_LINE
-        if self._tile_last:
-            # about 31 bands per line: its 32 band-start searches fill one warp (a block holds TILE_ROWS lines)
-            self._tile_band = max(4, -(-ls_last.length // 31))
+        self._tile_last = pba and ls_last.length <= kernels.TILE_LINE  # the last pass in edt_line_pba
         self._sq16 = None
         if self._tile_last and self.ndim == 2:
             # 2D: the 1D pass feeds the shared-memory pass directly, as int16 distances (half the traffic)
             self._sq16 = wp.empty(n, dtype=wp.int16, device=dev)
-        if self.method != "lines":
-            # per pass: chunk/band summaries (first/last site per chunk; argmin per band start)
+        col_max = int(kernels.COL_SEGS) * int(kernels.COL_WORDS) * 32
+        self._column_words = pba and self._passes[0][0].length <= col_max  # the 1D pass in edt_column_words
+        if pba:
+            # per pass: chunk summaries of the 1D pass (first/last site and site bits per chunk), band-start
+            # argmins of the banded parabola passes
             ls0, lines0 = self._passes[0]
-            self._nchunks = -(-ls0.length // self.band)
+            self._nchunks = -(-ls0.length // BAND)
             self._first = wp.empty(lines0 * self._nchunks, dtype=wp.int32, device=dev)
             self._last = wp.empty(lines0 * self._nchunks, dtype=wp.int32, device=dev)
-            self._nbands = [-(-ls.length // self.band) for ls, _ in self._passes]
+            self._bits = wp.empty(lines0 * self._nchunks, dtype=wp.uint32, device=dev)
+            self._nbands = [-(-ls.length // BAND) for ls, _ in self._passes]
             self._karg = wp.empty(max(lines * (nb + 1) for (_, lines), nb in zip(self._passes, self._nbands)),
                                   dtype=wp.int32, device=dev)
-        self._dummy_u = wp.empty(1, dtype=wp.uint32, device=dev)
-        # tiles/pba, lines of <= 1024 along the first (strided) axis: the one-kernel 1D pass (edt_column_words)
-        col_max = int(kernels.COL_SEGS) * int(kernels.COL_WORDS) * 32
-        self._column_words = COLUMN_WORDS and self._tiles and self._passes[0][0].length <= col_max
-        # tiles with chunks of <= 32: the chunk summaries carry a site bit mask, and the 1D fill reads no mask
-        self._bits = None
-        if self._tiles and self.band <= 32:
-            self._bits = wp.empty(self._first.shape[0], dtype=wp.uint32, device=dev)
         self._dummy_f = wp.empty(1, dtype=wp.float32, device=dev)
         self._dummy_i = wp.empty(1, dtype=wp.int32, device=dev)
 
@@ -242,27 +205,18 @@ class DistanceTransform:
         wf = 1 if self.return_indices else 0
         dev = self.device
         inside = 1 if self.inside else 0
-        bands = self.method != "lines"
+        pba = self.method == "pba"
         ls, lines = self._passes[0]
+        sq0 = self._sq16 if self._sq16 is not None else self._sq[0]
         if self._column_words:  # one kernel, the cross-segment hand-off in shared memory
-            sq0 = self._sq16 if self._sq16 is not None else self._sq[0]
             wp.launch_tiled(k.edt_column_words, dim=[-(-lines // int(k.COL_LINES))], block_dim=int(k.COL_LANES),
                             device=dev, inputs=[flat, ls, inside, lines, wf, sq0, self._feat[0]])
-        elif bands:
-            nc, band = self._nchunks, self.band
-            lf = 1 if self._tiles else 0  # tiles: chunk-major threads, coalesced on a strided axis
-            sq0 = self._sq16 if self._sq16 is not None else self._sq[0]
-            use_bits = self._bits is not None
+        elif pba:  # chunk summaries (the mask is read once), then the fill from their bit masks
+            nc = self._nchunks
             wp.launch(k.edt_chunk_sites, dim=lines * nc, device=dev,
-                      inputs=[flat, ls, inside, band, nc, lines, lf, self._first, self._last,
-                              1 if use_bits else 0, self._bits if use_bits else self._dummy_u])
-            if use_bits:  # the mask is read once: the fill works from the chunk bit masks
-                wp.launch(k.edt_chunk_fill_bits, dim=lines * nc, device=dev,
-                          inputs=[ls, band, nc, lines, self._first, self._last, self._bits, sq0, self._feat[0], wf])
-            else:
-                wp.launch(k.edt_chunk_fill, dim=lines * nc, device=dev,
-                          inputs=[flat, ls, inside, band, nc, lines, lf, self._first, self._last, sq0,
-                                  self._feat[0], wf])
+                      inputs=[flat, ls, inside, BAND, lines, self._first, self._last, self._bits])
+            wp.launch(k.edt_chunk_fill_bits, dim=lines * nc, device=dev,
+                      inputs=[ls, BAND, nc, lines, self._first, self._last, self._bits, sq0, self._feat[0], wf])
         elif ls.stride > 1 and not dev.is_cuda:  # one thread per outer block: only for a (serial) CPU
             wp.launch(k.edt_first_pass_sweep, dim=self.size // ls.outer_stride, device=dev,
                       inputs=[flat, ls, inside, self._v, self._sq[0], self._feat[0], wf])
@@ -276,21 +230,15 @@ class DistanceTransform:
             outs = [self._dummy_i if final else self._sq[dst], self._feat[dst], self._dist if final else self._dummy_f]
             if final and self._tile_last:
                 sq_in = self._sq16 if self._sq16 is not None else self._sq[src]
-                rows = int(k.TILE_ROWS)
-                if self.method == "pba":
-                    wp.launch_tiled(k.edt_line_pba, dim=[-(-lines // rows)], block_dim=int(k.PBA_LANES), device=dev,
-                                    inputs=[sq_in, self._feat[src], ls.length, lines, wf, self._feat[dst], self._dist])
-                else:
-                    wp.launch_tiled(k.edt_line_tile, dim=[-(-lines // rows)], block_dim=32 * rows, device=dev,
-                                    inputs=[sq_in, self._feat[src], ls.length, lines, self._tile_band,
-                                            1 if self.method == "tilescan" else 0, wf,
-                                            self._v, self._zn, self._zd, self._feat[dst], self._dist])
-            elif bands:
+                wp.launch_tiled(k.edt_line_pba, dim=[-(-lines // int(k.TILE_ROWS))], block_dim=int(k.PBA_LANES),
+                                device=dev,
+                                inputs=[sq_in, self._feat[src], ls.length, lines, wf, self._feat[dst], self._dist])
+            elif pba:
                 nb = self._nbands[j]
                 wp.launch(k.edt_band_argmin, dim=lines * (nb + 1), device=dev,
-                          inputs=[self._sq[src], ls, lines, self.band, nb, self._karg])
+                          inputs=[self._sq[src], ls, lines, BAND, nb, self._karg])
                 wp.launch(k.edt_band_fill, dim=lines * nb, device=dev,
-                          inputs=[self._sq[src], self._feat[src], ls, lines, self.band, nb, self._karg,
+                          inputs=[self._sq[src], self._feat[src], ls, lines, BAND, nb, self._karg,
                                   self._v, self._zn, self._zd, wf, final, *outs])
             else:
                 wp.launch(k.edt_parabola_pass, dim=lines, device=dev,

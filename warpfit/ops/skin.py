@@ -2,7 +2,7 @@
 
 Each takes Warp arrays (or NumPy arrays, copied to ``device``), checks shapes and dtypes, allocates its output
 (with ``requires_grad`` when any differentiable input has it, so the call records on a ``wp.Tape``), launches
-and returns the output. Batched over B bodies. Pipeline order:
+and returns the output. Batched over B bodies. Pipeline order (:func:`staged_body`, 5 forward launches):
 
     rest = blend_shapes(mean, components, shape)                      # (B, N) vec3
     joints = regress_points(rest, joint_indices, joint_weights)       # (B, J) vec3
@@ -10,9 +10,13 @@ and returns the output. Batched over B bodies. Pipeline order:
     verts = skin(rest, joints, rot, pos, skin_indices, skin_weights)  # (B, V) vec3
     canonical = regress_points(pos, canonical_indices, canonical_weights)
 
-or all of it at once, 2 launches forward and 4 backward (``BODY_PATH = "fused"`` in ``BodyModel.forward_warp``):
+or all of it at once, 2 launches forward and 4 backward, for models of at most ``FUSED_MAX_SHAPE`` shape
+coefficients:
 
     verts, pos, canonical = posed_body(shape, pose, translation, mean, components, *joint_regression(...), ...)
+
+``BodyModel.forward_warp`` takes :func:`posed_body` when the model's shape count fits and :func:`staged_body`
+otherwise; both give the same values and gradients.
 """
 
 from __future__ import annotations
@@ -23,23 +27,10 @@ from ..errors import InputError, ShapeError
 from ..runtime import active_tape, resolve_device, warp
 
 
-# Hand-written adjoints for blend_shapes and skin (see kernels/skin.py: one atomic add per lane, not per vertex).
-# False falls back to Warp's automatic adjoints (same results, slower on GPUs); the tests check both.
-CUSTOM_ADJOINTS = True
-LANES = 128  # threads sharing one (body, coefficient|joint) reduction
-
-# Which launch sequence ``BodyModel.forward_warp`` uses:
-#   "staged": blend_shapes -> regress_points -> forward_kinematics -> skin -> regress_points (5 forward
-#             launches; backward: 2 hand-written adjoint kernels + Warp's automatic ones for the other 3);
-#   "fused":  :func:`posed_body` (2 forward launches: per-joint forward kinematics, blend + skin + canonical;
-#             backward: 4 launches, block (tile) reductions, closed-form chain adjoint, no serial kernel, and
-#             no floating-point atomics, so its gradients repeat to the bit on a GPU too).
-# Both give the same values and gradients (tests/test_skin.py checks each against central differences).
-# "fused" is the default: on an H200 (bench/results/h200_s2/skin_probe.json) forward + backward as CUDA-graph
-# replays took 0.063 ms against 0.173 ms staged at batch 1 (forward 0.028 vs 0.036 ms). Models with more shape
-# coefficients than the fused kernels hold (FUSED_MAX_SHAPE) take the staged path.
-BODY_PATH = "fused"
-FUSED_MAX_SHAPE = 20  # = kernels.skin.SHAPE_SLOTS (not imported here: this module must not import Warp)
+LANES = 128  # threads sharing one (body, coefficient|joint) reduction of the hand-written adjoints
+# posed_body holds at most this many shape coefficients (slots of its per-joint backward row); wider models take
+# staged_body. = kernels.skin.SHAPE_SLOTS (not imported here: this module must not import Warp)
+FUSED_MAX_SHAPE = 20
 ENTRY_PAD = 256  # skinning entries of each joint padded to a multiple of this (a block never spans 2 joints)
 ENTRY_BLOCK = 256  # threads per block of the fused backward's entry pass; must divide ENTRY_PAD
 
@@ -107,7 +98,8 @@ def blend_shapes(mean, components, shape, device=None):
     out = wp.empty((shape.shape[0], mean.shape[0]), dtype=wp.vec3, device=dev,
                    requires_grad=_grad(mean, components, shape))
     tape = active_tape()
-    custom = CUSTOM_ADJOINTS and tape is not None and shape.requires_grad and not _grad(mean, components)
+    # the hand-written adjoint (shape only); gradients w.r.t. the model's own arrays take Warp's generated one
+    custom = tape is not None and shape.requires_grad and not _grad(mean, components)
     wp.launch(k.blend_shapes_kernel, dim=out.shape, inputs=[mean, components, shape], outputs=[out], device=dev,
               record_tape=not custom)
     if custom:
@@ -218,7 +210,8 @@ def skin(rest, rest_joints, rotations, positions, skin_indices, skin_weights, de
     out = wp.empty((B, V), dtype=wp.vec3, device=dev,
                    requires_grad=_grad(rest, rest_joints, rotations, positions, skin_weights))
     tape = active_tape()
-    custom = CUSTOM_ADJOINTS and tape is not None and out.requires_grad and not skin_weights.requires_grad
+    # the hand-written adjoints; a gradient w.r.t. the skinning weights takes Warp's generated one
+    custom = tape is not None and out.requires_grad and not skin_weights.requires_grad
     wp.launch(k.skin_kernel, dim=(B, V), inputs=[rest, rest_joints, rotations, positions, skin_indices, skin_weights],
               outputs=[out], device=dev, record_tape=not custom)
     if custom:
@@ -273,6 +266,26 @@ def _joint_csr(skin_indices, skin_weights, num_joints):
     return _by_joint(skin_indices, skin_weights, num_joints, "_warpfit_csr")
 
 
+def staged_body(shape, pose, translation, mean, components, joint_indices, joint_weights, parents, skin_indices,
+                skin_weights, canonical_indices, canonical_weights, device=None):
+    """The whole body model as the five staged launches, for any number of shape coefficients.
+
+    shape: (B, S) float32 sigma; pose: (B, J) vec3 local axis-angle, radians; translation: (B,) vec3, metres;
+    mean: (N,) vec3; components: (S, N) vec3 pre-scaled, metres per sigma; joint_indices / joint_weights: (J, K)
+    the joints as combinations of the blended vertices; parents, skin_indices, skin_weights as in
+    :func:`posed_body`; canonical_indices / canonical_weights: (C, K) rows of the posed joints.
+    Returns (vertices (B, V), positions (B, J), canonical (B, C)) vec3, metres, translation included: the values
+    of :func:`posed_body`. Gradients through ``wp.Tape``: the hand-written adjoints of :func:`blend_shapes` and
+    :func:`skin`, Warp's generated ones of the other launches.
+    """
+    rest = blend_shapes(mean, components, shape, device=device)
+    joints = regress_points(rest, joint_indices, joint_weights, device=device)
+    rotations, positions = forward_kinematics(pose, joints, parents, translation, device=device)
+    verts = skin(rest, joints, rotations, positions, skin_indices, skin_weights, device=device)
+    canonical = regress_points(positions, canonical_indices, canonical_weights, device=device)
+    return verts, positions, canonical
+
+
 # --- fused path ---------------------------------------------------------------------------------------------
 def joint_regression(mean, components, joint_indices, joint_weights):
     """The joints' regression applied to the mean and to each component (the joints are linear in the shape).
@@ -316,7 +329,7 @@ def posed_body(shape, pose, translation, mean, components, joint_mean, joint_com
     B, S = shape.shape
     if S > k.SHAPE_SLOTS:
         raise ShapeError(f"argument 'shape' expects at most {k.SHAPE_SLOTS} coefficients on the fused path "
-                         f"but got {S} (use BODY_PATH = 'staged')")
+                         f"but got {S} (staged_body takes any number)")
     pose = _array("pose", pose, wp.vec3, 2, dev, (B, None))
     J = pose.shape[1]
     translation = _array("translation", translation, wp.vec3, 1, dev, (B,))

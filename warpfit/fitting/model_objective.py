@@ -1,0 +1,119 @@
+"""The smooth silhouette objective as a function of the body model's parameters, with Warp adjoints."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from ..runtime import resolve_device, warp
+from .objective import Objective
+
+
+class ModelObjective:
+    """E_smooth of the body model's parameters at one pyramid level, with Warp adjoints.
+
+    model: :class:`~warpfit.body.model.BodyModel`; cameras/masks at this level (see
+    :class:`~warpfit.fitting.objective.Objective`).
+    ``value_and_grad(shape (S,), pose (J, 3), translation (3,)) -> (E, (dshape (S,), dpose (J, 3), dtrans (3,)))``.
+    use_graph: replay one evaluation (model + selection + terms + adjoints) as a captured graph (CUDA graph;
+    Warp >= 1.19 also captures on CPU, where it saves little); None = on CUDA devices only. The graph is checked
+    against a plain evaluation once and dropped (with a warning) if capture fails or the values differ.
+    """
+
+    def __init__(self, model, cameras, masks, *, device=None, use_graph=None, **objective_options):
+        wp = warp()
+        self.model = model
+        self.device = resolve_device(device)
+        self.objective = Objective(cameras, masks, model.faces, model.num_vertices, device=self.device,
+                                   **objective_options)
+        dev = self.device
+        self.shape = wp.zeros(model.num_shape, dtype=wp.float32, device=dev, requires_grad=True)
+        self.pose = wp.zeros(model.num_joints, dtype=wp.vec3, device=dev, requires_grad=True)
+        self.translation = wp.zeros(1, dtype=wp.vec3, device=dev, requires_grad=True)
+        self.evaluations = 0
+        self.use_graph = bool(self.device.is_cuda if use_graph is None else use_graph)
+        self._graph = self._graph_keep = None  # selecting evaluation
+        self._graph_frozen = self._graph_frozen_keep = None  # evaluation on the frozen selection
+
+    def _set(self, shape, pose, translation):
+        self.shape.assign(np.asarray(shape, np.float32))
+        self.pose.assign(np.asarray(pose, np.float32).reshape(-1, 3))
+        self.translation.assign(np.asarray(translation, np.float32).reshape(1, 3))
+
+    def vertices(self, shape, pose, translation):
+        """(V,) wp.array vec3 of the posed model (not recorded)."""
+        self._set(shape, pose, translation)
+        verts, _, _ = self.model.forward_warp(self.shape, self.pose, self.translation, device=self.device)
+        return verts
+
+    def _step(self, frozen: bool):
+        """Launch one evaluation (no host sync). Returns (tape, vertices)."""
+        wp = warp()
+        for a in (self.shape, self.pose, self.translation):
+            a.grad.zero_()
+        self.objective.zero_grad()
+        tape = wp.Tape()
+        with tape:
+            verts, _, _ = self.model.forward_warp(self.shape, self.pose, self.translation, device=self.device)
+        # one projection for the selection (not recorded) and the terms (recorded)
+        self.objective.record_selecting(verts, tape, select=not frozen)
+        tape.backward(self.objective.total)
+        return tape, verts
+
+    def _read(self):
+        e = float(self.objective.total.numpy()[0])
+        g = (self.shape.grad.numpy().astype(np.float64), self.pose.grad.numpy().astype(np.float64),
+             self.translation.grad.numpy().astype(np.float64).reshape(3))
+        return e, g
+
+    def _capture(self, e_ref, frozen: bool = False):
+        """Capture an evaluation (selecting, or on the frozen selection) as a CUDA graph; keep it only if its
+        replay reproduces ``e_ref``."""
+        wp = warp()
+        try:
+            with wp.ScopedCapture(device=self.device) as cap:
+                keep = self._step(frozen=frozen)
+            # arrays made in the capture live with the graph
+            if frozen:
+                self._graph_frozen, self._graph_frozen_keep = cap.graph, keep
+            else:
+                self._graph, self._graph_keep = cap.graph, keep
+            wp.capture_launch(cap.graph)
+            e = float(self.objective.total.numpy()[0])
+            if not abs(e - e_ref) <= 1e-4 * abs(e_ref) + 1e-12:
+                raise RuntimeError(f"graph replay gave {e} but plain launches {e_ref}")
+        except Exception as exc:  # capture unsupported here: plain launches from now on
+            warnings.warn(f"ModelObjective: CUDA graph disabled ({exc})", RuntimeWarning, stacklevel=3)
+            self._drop_graphs()
+            self.use_graph = False
+
+    def _drop_graphs(self):
+        self._graph = self._graph_keep = self._graph_frozen = self._graph_frozen_keep = None
+
+    def value_and_grad(self, shape, pose, translation, *, frozen: bool = False):
+        """E_smooth and its gradient; ``frozen`` keeps the previous evaluation's selection (ICP-style rounds,
+        checks). With ``use_graph`` both kinds of evaluation replay their own captured graph."""
+        wp = warp()
+        self._set(shape, pose, translation)
+        self.evaluations += 1
+        graph = self._graph_frozen if frozen else self._graph
+        if graph is not None:
+            wp.capture_launch(graph)
+            if frozen or not self.objective.grow_if_needed():
+                return self._read()
+            self._drop_graphs()  # buffers were reallocated: capture again below
+        tape, verts = self._step(frozen=frozen)
+        if not frozen and self.objective.grow_if_needed():  # outline overflowed: redo with larger buffers
+            tape.reset()
+            self._drop_graphs()
+            tape, verts = self._step(frozen=False)
+        out = self._read()
+        tape.reset()
+        if self.use_graph and (self._graph_frozen if frozen else self._graph) is None:
+            self._capture(out[0], frozen=frozen)
+        return out
+
+    def exact(self, shape, pose, translation) -> dict:
+        """Exact Eq. 5 and IoU at this level (see :meth:`Objective.exact`)."""
+        return self.objective.exact(self.vertices(shape, pose, translation))

@@ -1,0 +1,118 @@
+"""A later frame of a sequence: the pose fitted from the previous frame's, the shape held; re-initialised from
+the frame's own skeleton (and the whole first-frame pipeline) when tracking is lost."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from ..body.params import BodyParams
+from ..capture.views import Views
+from ..errors import WarpfitError
+from ..fitting import optimize, skeleton_ik
+from ..hull.frame_skeletons import skeletons_for_frame
+from .first_frame import FirstFrameFit
+from .options import FitOptions
+from .records import final_eq5
+from .timer import StageTimer
+
+# a tracked frame's pose fit: outline and correspondences frozen for rounds of up to TRACK_RESELECT iterations
+# (as a first frame's stages), up to TRACK_ITERS at full size: reselected at every evaluation, it stopped early
+TRACK_RESELECT, TRACK_ITERS = 25, {1: 60}
+# a re-initialisation replaces the tracked fit only below this x its Eq. 5: on noisy masks a few per cent of
+# Eq. 5 is noise, and a free shape explains noise better than the right body does
+REINIT_GAIN = 0.9
+# per-joint change (radians of axis-angle) between two frames above which that joint is not extrapolated:
+# axis-angle differences stop being rotation rates near the pi wrap and for large motions
+PREDICT_MAX_STEP = 0.5
+
+
+def track_options(opts: FitOptions) -> dict:
+    """fit_frame keywords of a tracked frame: it starts next to the answer, so the absolute ftol test and no
+    evaluation cap; option track_options on top."""
+    return {"normalize": False, "eval_factor": None, "reselect_every": TRACK_RESELECT, "max_iter": dict(TRACK_ITERS),
+            **opts.track_options}
+
+
+def _pose_fit(model, views, start, kwargs, device):
+    return optimize.fit_frame(model, views, init=tuple(start), stages=("pose",), device=device, **kwargs)
+
+
+def track_frame(model, views: Views, state: BodyParams, opts: FitOptions, device=None, *, frame: int,
+                ref_iou=None, predicted=None, skeleton=None, grid=None, up=None):
+    """Fit the pose of one tracked frame from ``state`` (the previous frame's parameters).
+
+    ref_iou: the sequence's first mean IoU; a fit more than ``opts.reinit_drop`` below it is lost, and is fitted
+    again from ``skeleton`` (this frame's hull skeleton, or None) with the sequence's shape and (option
+    reinit_full) by the whole first-frame pipeline; the lowest Eq. 5 is kept, a re-initialisation only below
+    REINIT_GAIN x the tracked one's. predicted: None or a second start (:func:`predict_state`), fitted instead
+    when it explains the silhouettes better at the coarsest level. grid: the frame's VoxelGrid (the whole
+    pipeline's skeletons). Returns (fit with .shape/.pose/.translation/.eq5, metrics["objective"] entries).
+    """
+    kwargs = track_options(opts)
+    first_kwargs = dict(kwargs)
+    if predicted is not None:
+        first_kwargs["alternatives"] = [predicted]
+    res = _pose_fit(model, views, state, first_kwargs, device)
+    obj = optimize.stage_objectives(getattr(res, "history", []), {"pose": "track"})
+    if predicted is not None:
+        obj["track"]["start"] = "predicted" if getattr(res, "start", 0) == 1 else "previous"
+    best, best_obj = res, obj
+    lost = ref_iou is not None and float(np.mean(res.iou)) < ref_iou - opts.reinit_drop
+    if skeleton is None or not lost:
+        return best, best_obj
+    # tracking lost (fast motion, a bad frame): start again from this frame's own skeleton with the sequence's
+    # shape, and keep whichever explains the silhouettes better (by REINIT_GAIN)
+    p0, _ = skeleton_ik.skeleton_ik(model, skeleton, views, shape=state[0], fit_shape=opts.shape is None,
+                                    device=device)
+    res2 = _pose_fit(model, views, (state[0], p0[1], p0[2]), kwargs, device)
+    e_tracked = float(res.eq5)
+    tried = {"eq5_tracked": e_tracked, "eq5_skeleton": float(res2.eq5), "eq5_full": None}
+    if res2.eq5 < REINIT_GAIN * e_tracked:
+        track2 = optimize.stage_objectives(getattr(res2, "history", []), {"pose": "track"})["track"]
+        best, best_obj = res2, {"track": {**track2, "reinitialised": True}}
+    if opts.reinit_full is True or (opts.reinit_full == "auto" and opts.shape is None):
+        # the whole first-frame pipeline, shape included: after a poor first frame the sequence's shape is part
+        # of what went wrong; this frame's masks, hull and skeleton as they are (the re-carved one too)
+        try:
+            skels = skeletons_for_frame(grid, views, recarve=opts.skeleton_recarve, up=up, device=device,
+                                        min_views=opts.hull_min_views, tolerance=opts.hull_tolerance, first=True,
+                                        tracked_skeleton=skeleton)
+            full = FirstFrameFit(model, views, opts, device, up).run(skels, StageTimer(None, frame))
+            e = final_eq5(full.objective)
+        except WarpfitError as exc:  # e.g. an optimiser failure: keep the tracked fit
+            warnings.warn(f"frame {frame:06d}: full re-initialisation failed ({exc})", stacklevel=3)
+            e = None
+        tried["eq5_full"] = e
+        if e is not None and e < min(float(best.eq5), REINIT_GAIN * e_tracked):
+            best = _Fit(*full.params, eq5=e)
+            best_obj = {"track": {**(full.objective.get("refine") or {}), "eq5": e, "reinitialised": "full"}}
+    best_obj["track"]["lost"] = tried  # what the re-initialisations reached (kept or not)
+    return best, best_obj
+
+
+class _Fit:
+    """A fit's parameters and Eq. 5 (the whole pipeline's result, kept in place of a tracked one)."""
+
+    def __init__(self, shape, pose, translation, *, eq5):
+        self.shape, self.pose, self.translation, self.eq5 = shape, pose, translation, eq5
+
+
+def predict_state(history, frame):
+    """Constant-velocity prediction of the body at ``frame`` from the last two tracked frames.
+
+    history: [(frame, (shape (S,), pose (J, 3), translation (3,))), ...] (the last two used). Returns (shape,
+    pose, translation) with pose and translation extrapolated linearly in the frame number (the shape kept), or
+    None when there are fewer than two frames or the frames are not evenly spaced (a gap, a restart).
+    Joints whose axis-angle moved more than ``PREDICT_MAX_STEP`` rad keep their last value."""
+    if len(history) < 2:
+        return None
+    (f0, (_, p0, t0)), (f1, (a1, p1, t1)) = history[-2], history[-1]
+    if not f1 - f0 > 0 or frame - f1 != f1 - f0:
+        return None
+    p0, p1 = np.asarray(p0, np.float64), np.asarray(p1, np.float64)
+    dp = p1 - p0
+    dp[np.linalg.norm(dp, axis=1) > PREDICT_MAX_STEP] = 0.0
+    t1 = np.asarray(t1, np.float64)
+    return BodyParams(np.asarray(a1, np.float64).copy(), p1 + dp, t1 + (t1 - np.asarray(t0, np.float64)))
