@@ -95,7 +95,7 @@ def source_digest() -> str:
     h = hashlib.sha256()
     for sub in ("warpfit", "kernels"):
         for dirpath, dirnames, files in sorted(os.walk(os.path.join(root, sub))):
-            # warpfit/kernels is a link to kernels/ in a bare copy (bench/gpu_env.sh): os.walk skips links
+            # warpfit/kernels is a link to kernels/ in a bare copy (bench/gpu/gpu_env.sh): os.walk skips links
             dirnames[:] = sorted(d for d in dirnames if d != "__pycache__")
             for f in sorted(files):
                 if f.endswith(".py"):
@@ -104,6 +104,18 @@ def source_digest() -> str:
                     with open(path, "rb") as fh:
                         h.update(fh.read())
     return h.hexdigest()[:12]
+
+
+def _cpu_model() -> str | None:
+    """The host CPU's model name (Linux), for the device name of CPU runs."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return None
 
 
 def metadata(device: str) -> dict:
@@ -126,7 +138,7 @@ def metadata(device: str) -> dict:
         dev = wp.get_device(device)
         meta["warp"] = wp.__version__
         meta["device"] = dev.alias
-        meta["device_name"] = dev.name if dev.is_cuda else (platform.processor() or "cpu")
+        meta["device_name"] = dev.name if dev.is_cuda else (_cpu_model() or platform.processor() or "cpu")
     except Exception as exc:  # a peer-only run still reports
         meta["warp_error"] = str(exc)
     for mod in ("scipy", "cv2", "cupy", "torch"):

@@ -1,14 +1,14 @@
-"""Accuracy of ``warpfit.fit`` on fresh synthetic captures against their ground truth (issue 7's acceptance).
+"""Accuracy of ``warpfit.fit`` on fresh synthetic captures against their ground truth.
 
-Seeds 1001-1005 by default (tuning seeds since session 2; the session-2 acceptance ran once on 2001-2005), three
-conditions by default: 8 cameras clean, 8 cameras with realistic mask noise, 4 cameras clean (and on request
-``walk8`` / ``walk4``: the first frame of a synthetic walk, 8 / 4 cameras clean; ``noisy4``: 4 cameras with
-realistic mask noise; ``noisywalk4``: a 4-camera walk with it); one frame each at 1004 x 1004. Per seed and
-condition: symmetric surface distance fitted vs ground truth (mean and 95th percentile, exact point-to-triangle
-over 20000 samples per surface), mean IoU of the fitted silhouettes with the *observed* masks, mean canonical
-joint error, time per frame (the pipeline's stages, without this evaluation), and the bare visual hull's surface
-distance for comparison. Then the mean per condition against the targets. ``--options`` passes keyword
-arguments to ``warpfit.fit`` (recorded in the JSON's metadata): an A/B run of one option from the same code.
+Seeds 1001-1005 and three conditions by default: 8 cameras clean, 8 cameras with realistic mask noise, 4
+cameras clean (on request also ``walk8`` / ``walk4``: the first frame of a synthetic walk, 8 / 4 cameras clean;
+``noisy4``: 4 cameras with realistic mask noise; ``noisywalk4``: a 4-camera walk with it); one frame each at
+1004 x 1004. Per seed and condition: symmetric surface distance fitted vs ground truth (mean and 95th
+percentile, exact point-to-triangle over 20000 samples per surface), mean IoU of the fitted silhouettes with the
+*observed* masks, mean canonical joint error, time per frame (the pipeline's stages, without this evaluation),
+and the bare visual hull's surface distance for comparison. Then the mean per condition against the targets.
+``--options`` passes keyword arguments to ``warpfit.fit`` (recorded in the JSON's metadata): an A/B run of one
+option from the same code.
 
 ``python bench/accuracy.py [--device cuda] [--seeds 1001-1005]
 [--conditions clean8,noisy8,clean4,walk8,walk4,noisy4,noisywalk4] [--size 1004] [--frames N] [--fps 25] [--json OUT] [--quick]
@@ -33,15 +33,14 @@ CONDITIONS = {  # name: (cameras, noise, motion)
     "clean8": (8, "none", "static"),
     "noisy8": (8, "realistic", "static"),
     "clean4": (4, "none", "static"),
-    # the first frame of a synthetic walk (a gait pose, arms swinging): where the trunk and hips traded off
-    # before the fitter's rest prior (session 8)
+    # the first frame of a synthetic walk (a gait pose, arms swinging): the trunk and hips can trade off
     "walk8": (8, "none", "walk"),
-    "walk4": (4, "none", "walk"),  # the same with 4 cameras (session 9)
+    "walk4": (4, "none", "walk"),  # the same with 4 cameras
     "noisy4": (4, "realistic", "static"),
-    "noisywalk4": (4, "realistic", "walk"),  # a walk through realistic mask noise (session 13: tracking check)
+    "noisywalk4": (4, "realistic", "walk"),  # a walk through realistic mask noise (with --frames: tracking)
 }
 DEFAULT_CONDITIONS = ("clean8", "noisy8", "clean4")
-# targets of issue 7 (mm, IoU, seconds)
+# acceptance targets (mm, IoU, seconds)
 TARGETS = {
     "clean8": {"surface_mean_mm": 4.0, "surface_p95_mm": 12.0, "mean_iou": 0.98},
     "noisy8": {"surface_mean_mm": 7.0},

@@ -7,8 +7,8 @@ Rows (same scene, one run):
   one CUDA graph replay.
 * ``warp`` model level: the same plus the body model (blend shapes, skinning) under the tape and the adjoint
   w.r.t. shape, pose and translation, including the host copies of the parameters in and of the value and
-  gradients out (what one L-BFGS-B evaluation costs; ``ModelObjective.value_and_grad``), and a CUDA-graph
-  variant of it.
+  gradients out (what one L-BFGS-B evaluation costs; ``ModelObjective.value_and_grad``), with plain launches
+  and, on CUDA, as the fitter runs it: its captured graph replayed.
 * ``numpy+scipy+cv2`` peer: the same objective and vertex gradient written with NumPy (projection, facing,
   outline test), OpenCV ``fillConvexPoly`` per triangle for the model mask, ``scipy.spatial.cKDTree`` for the
   contour matching (8 nearest edge midpoints, then exact point-to-segment) and analytic NumPy adjoints.
@@ -199,8 +199,7 @@ def run(device: str, quick: bool) -> list[dict]:
     size = 256 if quick else SIZE
     repeats = 3 if quick else (30 if dev.is_cuda else 5)
     model, cams, masks, shape, pose, trans = _scene(size)
-    mo = ModelObjective(model, cams, masks, device=dev)
-    obj = mo.objective
+    obj = ModelObjective(model, cams, masks, device=dev, use_graph=False).objective
     name = f"fit iteration {K}x{size}x{size}"
     verts_np = model.forward(shape, pose, trans).vertices
     v = wp.array(verts_np.astype(np.float32), dtype=wp.vec3, device=dev, requires_grad=True)
@@ -224,46 +223,20 @@ def run(device: str, quick: bool) -> list[dict]:
     rows.append(_common.row(name + " (vertices)", "warp", med, iqr, n, f"{how}; {note_sel}; E={e_warp:.5g}",
                             device=dev.alias))
 
-    # model level: what one L-BFGS-B evaluation costs (parameters in, value + gradients out)
-    med, iqr, n, _ = _common.time_fn(lambda: mo.value_and_grad(shape, pose, trans), device=dev.alias,
-                                     repeats=repeats)
-    rows.append(_common.row(name + " (model, one L-BFGS-B evaluation)", "warp", med, iqr, n,
-                            "plain launches; body model + objective + adjoints; host copies in/out included",
-                            device=dev.alias))
+    # model level: what one L-BFGS-B evaluation costs (parameters in, value + gradients out); plain launches,
+    # then on CUDA the fitter's captured graph (``use_graph``, replayed from the second evaluation on)
+    variants = [("warp", False, "plain launches")]
     if dev.is_cuda:
-        keep = []
-
-        def model_step():
-            for a in (mo.shape, mo.pose, mo.translation):
-                a.grad.zero_()
-            obj.zero_grad()
-            tape = wp.Tape()
-            with tape:
-                verts, _, _ = model.forward_warp(mo.shape, mo.pose, mo.translation, device=dev)
-            obj.select(verts)
-            with tape:
-                obj.record(verts)
-            tape.backward(obj.total)
-            keep.append((tape, verts))  # arrays made during capture (held by the tape) must outlive the graph
-
-        try:
-            mo._set(shape, pose, trans)
-            model_step()
-            with wp.ScopedCapture(device=dev) as cap:
-                model_step()
-            graph = cap.graph
-
-            def replay():
-                mo._set(shape, pose, trans)
-                wp.capture_launch(graph)
-                _ = obj.total.numpy(), mo.shape.grad.numpy(), mo.pose.grad.numpy(), mo.translation.grad.numpy()
-
-            med, iqr, n, _ = _common.time_fn(replay, device=dev.alias, repeats=repeats)
-            rows.append(_common.row(name + " (model, one L-BFGS-B evaluation)", "warp graph", med, iqr, n,
-                                    "CUDA graph replay of model + objective + adjoints; host copies in/out included",
-                                    device=dev.alias))
-        except Exception as exc:
-            print(f"bench_fit_iter: model-level graph capture failed ({exc})", file=sys.stderr)
+        variants.append(("warp graph", True, "CUDA graph replay"))
+    for impl, use_graph, how in variants:
+        m = ModelObjective(model, cams, masks, device=dev, use_graph=use_graph)
+        med, iqr, n, _ = _common.time_fn(lambda: m.value_and_grad(shape, pose, trans), device=dev.alias,
+                                         repeats=repeats)
+        if use_graph and not m.use_graph:  # the capture failed (ModelObjective warned): plain launches ran
+            how = "plain launches (graph capture failed)"
+        rows.append(_common.row(name + " (model, one L-BFGS-B evaluation)", impl, med, iqr, n,
+                                f"{how}; body model + objective + adjoints; host copies in/out included",
+                                device=dev.alias))
 
     try:
         peer = NumpyObjective(obj)

@@ -1,7 +1,7 @@
 """Mesh silhouettes into 8 x 1004 x 1004 masks: Warp vs per-triangle cv2.fillConvexPoly, one run.
 
-Mesh: the body model (``warpfit.body.model.BodyModel``, ~27k triangles, A-pose when available) or, without it, a
-body-like union of subdivided icospheres. Eight cameras on a ring at 3 m, slight lens distortion.
+Mesh: the packaged body model (``warpfit.body.model.BodyModel``, 26 756 triangles, mean shape, rest pose).
+Eight cameras on a ring at 3 m, slight lens distortion.
 Warp's timed region is ``RasterPlan.run`` on vertices already on the device (projection + clear + raster;
 a CUDA graph replay on CUDA); the ``+ids`` row adds the nearest-triangle id buffer. OpenCV gets the vertices
 projected by ``cv2.projectPoints`` and fills each triangle with ``fillConvexPoly`` (sub-pixel shift 8; one
@@ -27,57 +27,12 @@ SIZE = 1004
 K = 8
 
 
-def _icosphere(sub):
-    t = (1.0 + 5 ** 0.5) / 2.0
-    v = [[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t], [0, -1, -t], [0, 1, -t],
-         [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]]
-    f = [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4], [11, 10, 2],
-         [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5], [2, 4, 11],
-         [6, 2, 10], [8, 6, 7], [9, 8, 1]]
-    verts = [np.asarray(x, float) / np.linalg.norm(x) for x in v]
-    for _ in range(sub):
-        cache, new = {}, []
-
-        def mid(i, j):
-            key = (min(i, j), max(i, j))
-            if key not in cache:
-                m = verts[i] + verts[j]
-                verts.append(m / np.linalg.norm(m))
-                cache[key] = len(verts) - 1
-            return cache[key]
-
-        for a, b, c in f:
-            ab, bc, ca = mid(a, b), mid(b, c), mid(c, a)
-            new += [[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]
-        f = new
-    return np.asarray(verts), np.asarray(f, np.int32)
-
-
 def body_mesh():
-    """(vertices (V, 3) metres, faces (F, 3) int32, description)."""
-    try:
-        from warpfit.body.model import BodyModel
+    """(vertices (V, 3) metres, faces (F, 3) int32, description): the packaged body model, mean shape, rest pose."""
+    from warpfit.body.model import BodyModel
 
-        m = BodyModel.load()
-        pose = None
-        try:
-            from warpfit.body.model import pose_preset
-
-            pose = pose_preset("apose")
-        except Exception:
-            pass
-        out = m.forward(pose=pose)
-        return np.asarray(out.vertices), np.asarray(m.faces, np.int32), f"BodyModel {m.num_vertices} verts"
-    except Exception:
-        sv, sf = _icosphere(4)  # 5120 triangles each
-        parts = [((0, 0, 1.62), (0.10, 0.11, 0.12)), ((0, 0, 1.2), (0.18, 0.12, 0.30)),
-                 ((-0.1, 0, 0.45), (0.07, 0.07, 0.45)), ((0.1, 0, 0.45), (0.07, 0.07, 0.45)),
-                 ((-0.3, 0, 1.15), (0.05, 0.05, 0.3)), ((0.3, 0, 1.15), (0.05, 0.05, 0.3))]
-        vs, fs = [], []
-        for c, r in parts:
-            fs.append(sf + sum(len(v) for v in vs))
-            vs.append(sv * r + c)
-        return np.concatenate(vs), np.concatenate(fs).astype(np.int32), "ellipsoid union (no body model)"
+    m = BodyModel.load()
+    return np.asarray(m.forward().vertices), np.asarray(m.faces, np.int32), f"BodyModel {m.num_vertices} verts"
 
 
 def ring_cameras(size=SIZE, k=K):

@@ -190,7 +190,7 @@ def _torch_rows(model, dev, B, a, p, t, seed_np, repeats, warp_vals):
 
     threads = torch.get_num_threads()
     if not dev.is_cuda:  # one thread, as Warp's CPU kernels: on a loaded host torch's OpenMP barriers starve
-        torch.set_num_threads(1)  # (2 threads on 2 busy cores: 160 ms a B=1 forward, 1 thread 1.8 ms)
+        torch.set_num_threads(1)
     try:
         return _torch_rows_on(torch, tdev, sync, model, dev, B, a, p, t, seed_np, repeats, warp_vals)
     finally:

@@ -1,4 +1,4 @@
-"""Long-run memory check (issue 9): a synthetic walk fitted in tracking mode (``warpfit.fit_iter``, outputs written)
+"""Long-run memory check: a synthetic walk fitted in tracking mode (``warpfit.fit_iter``, outputs written)
 at reduced resolution; resident memory, glibc's heap counters and live Warp allocations sampled after every frame.
 
 ``python bench/longrun_memory.py [--frames 200] [--size 128] [--cameras 4] [--device cpu] [--json OUT]
@@ -8,7 +8,7 @@ Verdict (printed as JSON, written with ``--json`` together with every frame's sa
 
 * baseline: median RSS of the 20 frames after the ``--warmup-frames`` first ones (kernel loading, first-frame
   fit, caches filling); ``rss_median_last20_mb``: median of the last 20 frames; growth % between the two
-  (issue 9: at most 5 %); the peak after the warm-up (and over the last 20 frames) is reported beside it;
+  (the acceptance: at most 5 %); the peak after the warm-up (and over the last 20 frames) is reported beside it;
 * ``malloc_in_use``: bytes glibc's malloc has handed out and not got back (``mallinfo2``), the number a leak in
   C/NumPy allocations grows, next to ``malloc_free`` (freed but kept by the allocator);
 * live ``wp.array`` objects and their bytes after each frame (must not grow);

@@ -128,7 +128,7 @@ def masks_of(cameras, fn):
 
 def write_capture(folder, cameras, masks, frames=(0,)):
     """A capture folder (cameras.json + masks/<cam>/<frame>.png) for CLI tests."""
-    from warpfit.capture.cameras import save_cameras_json
+    from warpfit.capture.calibration.warpfit_json import save_cameras_json
     from warpfit.fileio import write_png
 
     import os

@@ -14,7 +14,9 @@ import pytest
 
 from warpfit.capture.calibration import (adapt_to_size, export_format, find_calibration, match_names,
                                          read_calibration, write_calibration)
-from warpfit.capture.cameras import Camera, load_cameras, look_at, save_cameras_json
+from warpfit.capture.cameras import Camera, look_at
+from warpfit.capture.calibration import load_cameras
+from warpfit.capture.calibration.warpfit_json import save_cameras_json
 from warpfit.capture.folder import Capture
 from warpfit.errors import CalibrationError, InputError
 
@@ -483,9 +485,9 @@ def test_demo_size_mismatch_is_one_line_through_the_cli(tmp_path, capsys):
     line = one_error_line(main, ["fit", str(DEMO), "--out", str(tmp_path / "o"), "--calibration",
                                  "calibration/Calib_scene.toml", "--no-progress"], capsys)
     assert re.search(r"camera 'cam01' expects 1088x1920 \(calibration Calib_scene.toml\) but the video is 1080x1920", line)
-    # told how the videos were resized, the next missing piece is the masks
-    line = one_error_line(main, ["check", str(DEMO), "--resized", "letterbox"], capsys)
-    assert "masks are needed" in line
+    # told how the videos were resized, the next missing piece is a plate for --masks plate
+    line = one_error_line(main, ["check", str(DEMO), "--resized", "letterbox", "--masks", "plate"], capsys)
+    assert "'--masks plate' needs an empty-scene plate" in line
     assert not (tmp_path / "o").exists()
 
 

@@ -5,7 +5,10 @@ import json
 import numpy as np
 import pytest
 
-from warpfit.capture.cameras import Camera, load_cameras, look_at, save_cameras_json, save_easymocap
+from warpfit.capture.cameras import Camera, look_at
+from warpfit.capture.calibration import load_cameras
+from warpfit.capture.calibration.warpfit_json import save_cameras_json
+from warpfit.capture.calibration.easymocap import save_easymocap
 from warpfit.errors import CalibrationError, InputError
 
 
@@ -34,7 +37,7 @@ def write_json(path, doc):
 
 def base_doc(rng, n=3):
     cams = make_cameras(rng, n)
-    from warpfit.capture.cameras import cameras_to_json
+    from warpfit.capture.calibration.warpfit_json import cameras_to_json
 
     return cameras_to_json(cams), cams
 

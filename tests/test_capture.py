@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 
-from warpfit.capture.cameras import look_at, save_cameras_json, save_easymocap
+from warpfit.capture.cameras import look_at
+from warpfit.capture.calibration.warpfit_json import save_cameras_json
+from warpfit.capture.calibration.easymocap import save_easymocap
 from warpfit.capture.folder import Capture, background_subtract, mask_to_binary
 from warpfit.errors import CalibrationError, InputError
 

@@ -144,17 +144,16 @@ def test_project_and_classify_against_reference(device, rng):
 
 @pytest.mark.parametrize("custom", [True, False])
 @pytest.mark.parametrize("with_depth", [False, True])
-def test_projection_adjoint_matches_float64_central_differences(device, rng, custom, with_depth, monkeypatch):
-    """project_vertices' backward (the hand-written adjoint, or Warp's automatic one) against float64 central
-    differences of the NumPy projection: radial + tangential distortion, skew, a vertex behind one camera; with
-    ``with_depth`` the camera depths carry a gradient too."""
+def test_projection_adjoint_matches_float64_central_differences(device, rng, custom, with_depth):
+    """project_vertices' backward (the hand-written adjoint; cameras that require gradients: Warp's generated one)
+    against float64 central differences of the NumPy projection: radial + tangential distortion, skew, a vertex
+    behind one camera; with ``with_depth`` the camera depths carry a gradient too."""
     import dataclasses
 
     import warpfit.ops.silhouette as osil
     from warpfit.capture.cameras import camera_args
 
     wp = _wp()
-    monkeypatch.setattr(osil, "CUSTOM_PROJECT_ADJOINT", custom)
     V, _ = ref.ellipsoid_mesh(n_lat=5, n_lon=7)
     cams = _ring(3, dist=[0.25, -0.05, 0.004, -0.006, 0.01])
     K = cams[0].K.copy()
@@ -166,6 +165,8 @@ def test_projection_adjoint_matches_float64_central_differences(device, rng, cus
     wz = rng.standard_normal((len(cams), len(V))) if with_depth else np.zeros((len(cams), len(V)))
     v = wp.array(V.astype(np.float32), dtype=wp.vec3, device=device, requires_grad=True)
     ca = camera_args(cams, device)
+    if not custom:
+        ca.requires_grad = True
     depth = wp.zeros(len(cams) * len(V), dtype=float, device=device, requires_grad=with_depth)
     tape = wp.Tape()
     with tape:
@@ -547,13 +548,12 @@ def test_fit_path_kernels_add_no_floats_atomically():
     from warpfit.kernels import silhouette as ks
     from warpfit.kernels import skin as kk
 
-    os_ = importlib.import_module("warpfit.ops.silhouette")
     osk = importlib.import_module("warpfit.ops.skin")  # (warpfit.ops.skin, the attribute, is the launcher)
     from warpfit.body.model import BodyModel
 
-    # the hand-written adjoints and the fused body path (the packaged model's shape count fits it): Warp's generated
-    # adjoints scatter atomically
-    assert os_.CUSTOM_PROJECT_ADJOINT and BodyModel.load().num_shape <= osk.FUSED_MAX_SHAPE
+    # the fused body path (the packaged model's shape count fits it): the staged path's generated adjoints scatter
+    # atomically
+    assert BodyModel.load().num_shape <= osk.FUSED_MAX_SHAPE
     fit_path = [ks.project_vertices_adjoint_kernel, ks.classify_faces, ks.select_outline_edges,
                 ks.compact_outline_edges, ks.count_outline_cells, ks.fill_outline_cells, ks.match_contour_points,
                 ks.model_to_image_terms, ks.image_to_model_terms, ks.camera_sums_kernel, ks.add_camera_parts_kernel,

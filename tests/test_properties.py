@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from warpfit.capture.cameras import load_cameras
+from warpfit.capture.calibration import load_cameras
 from warpfit.capture.folder import Capture, mask_to_binary, read_image_file
 from warpfit.errors import WarpfitError
 

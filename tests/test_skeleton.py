@@ -257,10 +257,10 @@ def _seg_dist_reference(p, a, b):
 
 
 def test_segment_distances_match_brute_force(rng):
-    """embedding._seg_dist (expanded squares, two matrix products) against a per-segment projection:
+    """arm_search._seg_dist (expanded squares, two matrix products) against a per-segment projection:
     random points and segments, degenerate (zero-length) segments, points on a segment, its ends and
     beyond them; a negative control (unclamped projection) fails the same check."""
-    from warpfit.hull.embedding import _seg_dist
+    from warpfit.hull.arm_search import _seg_dist
 
     a = rng.uniform(0.0, 64.0, (37, 3))
     b = a + rng.normal(0.0, 8.0, a.shape)
@@ -306,10 +306,10 @@ def test_sample_field_matches_scipy_and_its_gradient(rng):
 
 
 def test_arm_coverage_drops_only_a_constant(rng):
-    """embedding._arm_coverage leaves out medial spheres that no arm configuration can change: its cost
+    """arm_search._arm_coverage leaves out medial spheres that no arm configuration can change: its cost
     differs from the brute-force sum over all spheres by one constant, so the chosen configuration is the
     same; a negative control (spheres dropped by a wrong rule) changes more than a constant."""
-    from warpfit.hull.embedding import _arm_coverage, _seg_dist
+    from warpfit.hull.arm_search import _arm_coverage, _seg_dist
 
     centres = rng.uniform(0.0, 60.0, (300, 3))
     radii = rng.uniform(0.5, 4.0, 300)

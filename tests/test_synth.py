@@ -170,7 +170,7 @@ def test_ground_truth_files_match_the_model(tmp_path, model):
 def test_yml_pair_reads_back_equal_to_cameras_json(tmp_path, model):
     import cv2
 
-    from warpfit.capture.cameras import load_cameras
+    from warpfit.capture.calibration import load_cameras
     from warpfit.synth import synthesize
 
     out = synthesize(tmp_path / "cap", cameras=4, size=96, seed=2, distortion=True, device="cpu", model=model)

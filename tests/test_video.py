@@ -1,5 +1,5 @@
 """Video input: videos/<cam>.mp4|avi|mov decoded on demand (seek or decode forward), frames numbered by video
-frame, fps from the container; with masks, background plates, or alone (masks needed). Synthetic videos written
+frame, fps from the container; with masks, background plates, or alone (masks made by segment or median). Synthetic videos written
 with cv2.VideoWriter, and the real four-camera recording when it is present."""
 
 from pathlib import Path
@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from warpfit.capture.cameras import look_at, save_cameras_json
+from warpfit.capture.cameras import look_at
+from warpfit.capture.calibration.warpfit_json import save_cameras_json
 from warpfit.capture.folder import Capture
 from warpfit.capture.frames import SKIP_MAX, VideoReader
 from warpfit.errors import CalibrationError, InputError
@@ -152,15 +153,22 @@ def test_videos_with_background_plates(tmp_path):
     assert cap.source == "masks" and cap.frames == [2, 5, 8] and cap.has_images
 
 
-def test_videos_alone_need_masks(tmp_path, capsys):
+def test_videos_alone_make_their_masks(tmp_path, capsys):
+    """Videos without masks/ or background/: masks made by segment when MediaPipe is there, else median, and
+    said; a method the capture cannot serve is one line."""
+    from warpfit.capture import segmentation
     from warpfit.cli import main
 
     video_capture(tmp_path)
-    with pytest.raises(InputError, match=r"no masks/ folder and no background/ plates: masks are needed for the videos"):
-        Capture.open(tmp_path)
-    assert main(["check", str(tmp_path)]) == 2
+    expected = "segment" if segmentation.available()[0] else "median"
+    with pytest.warns(UserWarning, match=f"no masks/.*masks made from the videos by {expected}"):
+        cap = Capture.open(tmp_path)
+    assert cap.mask_method == expected and cap.source == expected
+    with pytest.raises(InputError, match=r"background: argument '--masks plate' needs an empty-scene plate"):
+        Capture.open(tmp_path, masks="plate")
+    assert main(["check", str(tmp_path), "--masks", "plate"]) == 2
     lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("warpfit: error:")]
-    assert len(lines) == 1 and "masks are needed" in lines[0]
+    assert len(lines) == 1 and "needs an empty-scene plate" in lines[0]
 
 
 def test_video_size_against_calibration(tmp_path):

@@ -19,7 +19,7 @@ __version__ = "0.1.0"
 _EXPORTS = {
     "BodyModel": "body.model",
     "Camera": "capture.cameras",
-    "load_cameras": "capture.cameras",
+    "load_cameras": "capture.calibration",
     "Capture": "capture.folder",
     "fit": "pipeline",
     "fit_iter": "pipeline",

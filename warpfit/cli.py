@@ -16,7 +16,7 @@ from . import __version__
 from .errors import WarpfitError
 
 # order shown in --help: the pipeline's order
-COMMANDS = ["demo", "model", "synth", "cameras", "masks", "check", "hull", "fit"]
+COMMANDS = ["demo", "model", "synth", "cameras", "masks", "check", "hull", "fit", "export"]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -7,11 +7,14 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import struct
 import tempfile
+import zlib
 
 import numpy as np
 
 from .errors import InputError
+from .validate import check_shape_coefficients
 
 
 @contextlib.contextmanager
@@ -84,9 +87,6 @@ def write_ply(path, vertices, faces=None) -> None:
 
 def encode_png(image) -> bytes:
     """(H, W) grey, (H, W, 3) RGB or (H, W, 4) RGBA uint8 -> PNG file bytes (zlib only, no OpenCV needed)."""
-    import struct
-    import zlib
-
     a = np.ascontiguousarray(np.asarray(image))
     if a.dtype != np.uint8 or a.ndim not in (2, 3) or (a.ndim == 3 and a.shape[2] not in (1, 3, 4)) or a.size == 0:
         raise InputError(f"encode_png: expects a non-empty uint8 (H, W), (H, W, 3) or (H, W, 4) image but got "
@@ -218,8 +218,6 @@ def read_shape(path, model=None) -> np.ndarray:
     output folder stands for its summary.json) or of a frame's ``params.json`` -> (S,) float64 sigma. Raises
     InputError naming the file when it has none, or, given the :class:`~warpfit.body.model.BodyModel` of this run,
     when the file names another model (its ``"model"`` fingerprint; files without one are taken as they are)."""
-    from .validate import check_shape_coefficients
-
     if os.path.isdir(path):
         path = os.path.join(path, "summary.json")
     try:

@@ -8,9 +8,10 @@ the surfaces, well below 0.5 mm for the default sample count on a body-sized mes
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
-from .validate import as_float_array, check_mask_batch, check_ndim
 from .errors import ShapeError
+from .validate import as_float_array, check_mask_batch, check_ndim
 
 
 def _mesh(name: str, vertices, faces) -> tuple[np.ndarray, np.ndarray]:
@@ -114,8 +115,6 @@ def point_mesh_distance(points, vertices, faces, *, chunk: int = 50_000) -> np.n
     other triangle can be closer; otherwise the candidate set grows (up to all triangles).
     chunk: point-triangle pairs per vectorised pass (bounds the ~30 (chunk, 3) float64 temporaries alive at once).
     """
-    from scipy.spatial import cKDTree
-
     p = as_float_array("points", points)
     check_ndim("points", p, (2,), "(N, 3)")
     v, f = _mesh("mesh", vertices, faces)

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import importlib.util
+import sys
+
 from .errors import DeviceError
 
 _initialised = False
@@ -22,6 +25,22 @@ def warp():
         _init_without_driver_notice(wp)
         _initialised = True
     return wp
+
+
+def kernels(family: str):
+    """The kernel module ``warpfit.kernels.<family>``, loaded at its first attribute access: the launchers in
+    :mod:`warpfit.ops` name their kernels at module level without importing Warp when they are imported (the
+    one place where imports stay lazy below the CLI, which itself imports each command's modules on use)."""
+    name = f"{__package__}.kernels.{family}"
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.find_spec(name)
+    loader = importlib.util.LazyLoader(spec.loader)
+    spec.loader = loader
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    loader.exec_module(module)
+    return module
 
 
 # printed by Warp's native library on every machine without an NVIDIA driver, where the CPU is the expected

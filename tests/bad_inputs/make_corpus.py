@@ -63,7 +63,8 @@ def _edit(key):
 
 def _rerender_shifted(case: Path, base_gt_body) -> None:
     """cam00 looks to the side so the person is cut by the image's left border (a legal, partial view)."""
-    from warpfit.capture.cameras import Camera, load_cameras
+    from warpfit.capture.cameras import Camera
+    from warpfit.capture.calibration import load_cameras
     from warpfit.ops import rasterize_masks
 
     cams, _ = load_cameras(case)

@@ -42,6 +42,7 @@ import zipfile
 import numpy as np
 
 from ..errors import InputError
+from ..fileio import atomic_write
 
 RECIPE_VERSION = "1"
 ASSET_ROOT = "anny/data/mpfb2/"
@@ -474,7 +475,5 @@ def build_model(wheel: str | None = None, count: int = 1000, seed: int = 0, num_
 
 def save_model(model: dict, path: str) -> None:
     """Write the model arrays atomically as a compressed npz."""
-    from ..fileio import atomic_write
-
     with atomic_write(path, "wb") as f:
         np.savez_compressed(f, **model)

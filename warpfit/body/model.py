@@ -71,6 +71,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ModelError, ShapeError
+from ..runtime import resolve_device, warp
 from .rotations import rodrigues, rotation_between
 
 DEFAULT_PATH = os.path.join(os.path.dirname(__file__), "data", "body_model.npz")
@@ -91,7 +92,6 @@ _REQUIRED = ("mean", "components", "std", "explained_variance", "explained_varia
 class BodyOutput:
     """One posed body. vertices: (V, 3) float64 metres; joints: (J, 3) posed skeleton joints; canonical:
     (16, 3) FORMATS.md joints ordered as ``BodyModel.canonical_names``; canonical_joints: name -> (3,)."""
-
     vertices: np.ndarray
     joints: np.ndarray
     canonical: np.ndarray
@@ -108,7 +108,6 @@ class BodyModel:
     explained_variance (S,), explained_variance_ratio (S,), provenance (dict), mean_vertices (V, 3) rest mean,
     skin_indices (V, 4), skin_weights (V, 4).
     """
-
     def __init__(self, arrays: dict, path: str = "<memory>"):
         self.path = path
         try:
@@ -355,7 +354,6 @@ class BodyModel:
     # --- Warp evaluation -----------------------------------------------------------------------------------
     def device_arrays(self, device=None) -> dict:
         """The model's constant arrays on ``device`` as Warp arrays (cached per device)."""
-        from ..runtime import resolve_device, warp
 
         wp = warp()
         dev = resolve_device(device)
@@ -393,7 +391,6 @@ class BodyModel:
 
         # the family module itself (``warpfit.ops.skin`` may be bound to the launcher function)
         ops = importlib.import_module("warpfit.ops.skin")
-        from ..runtime import resolve_device, warp
 
         wp = warp()
         dev = resolve_device(device) if device is not None else getattr(shape, "device", None)
@@ -424,7 +421,6 @@ class BodyModel:
     @staticmethod
     def _wp_batch(name, arr, dtype, n, dev):
         """Reshape an unbatched/batched Warp array to the kernels' batched layout (views keep ``.grad``)."""
-        from ..runtime import warp
 
         wp = warp()
         if not isinstance(arr, wp.array):
@@ -449,7 +445,6 @@ class BodyModel:
         raise ShapeError(f"forward_warp: argument '{name}' expects shape ({n},) or (B, {n}) but got {arr.shape}")
 
     def _forward_warp_numpy(self, a, p, t, device, as_warp) -> BodyOutput:
-        from ..runtime import resolve_device, warp
 
         wp = warp()
         dev = resolve_device(device)

@@ -7,6 +7,7 @@ turns one into a matrix or back uses these functions (two forms of Rodrigues' fo
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 
 def rodrigues(r, series_below: float = 1e-6) -> np.ndarray:
@@ -50,8 +51,6 @@ def rotvec_to_matrix(r) -> np.ndarray:
 
 def matrix_to_rotvec(R) -> np.ndarray:
     """(3, 3) or (N, 3, 3) rotations -> (3,) or (N, 3) axis-angle, radians (angle in [0, pi])."""
-    from scipy.spatial.transform import Rotation
-
     return Rotation.from_matrix(np.asarray(R, dtype=np.float64)).as_rotvec()
 
 

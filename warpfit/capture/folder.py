@@ -8,6 +8,12 @@
     CAPTURE/videos/<cam>.mp4|avi|mov       optional colour frames as videos (frame = video frame number, from 0)
     CAPTURE/background/<cam>.jpg|png       optional empty-scene plates (used when masks/ is absent)
 
+Without masks/ the silhouettes are made from the colour frames (``masks=`` / ``--masks``, FORMATS.md "Masks from
+colour frames"): ``plate`` (subtract background/), ``segment`` (person segmentation, :mod:`.segmentation`),
+``median`` (subtract a per-camera temporal-median plate, :mod:`.plates`); by default plate when background/
+exists, else segment when MediaPipe is installed, else median. The world's up comes from ``--up``, the
+calibration, or the cameras (:mod:`.up`).
+
 Decisions taken here (documented because a user meets them):
 
 - Frame files are ``NNNNNN.png`` (six digits; ``.jpg`` too). A ``.png`` with another name in a mask folder is
@@ -36,6 +42,10 @@ import numpy as np
 
 from ..errors import CalibrationError, InputError
 from .frames import VIDEO_EXTS, VideoReader
+from .up import find_up
+
+MASK_METHODS = ("segment", "plate", "median")
+SOURCES = {"segment": "segment", "plate": "background", "median": "median"}  # method -> Capture.source
 
 FRAME_RE = re.compile(r"^(\d{6})$")
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -244,13 +254,14 @@ def calibrated_cameras(root, *, calibration=None, units=None, resized=None, read
     images were resized, then K is adapted. Cameras without media are returned as calibrated.
     """
     from .calibration import RESIZE_MODES, adapt_to_size, match_names, rename
-    from .cameras import _size_from_capture, load_cameras
+    from .calibration import load_cameras
+    from .calibration.common import size_from_capture
 
     root = Path(root)
     if resized is not None and resized not in RESIZE_MODES:
         raise InputError(f"argument '--resized' must be letterbox or scale but got {resized!r}")
     readers = {} if readers is None else readers
-    cams, meta = load_cameras(_calibration_file(root, calibration), image_size=_size_from_capture(root), units=units)
+    cams, meta = load_cameras(_calibration_file(root, calibration), image_size=size_from_capture(root), units=units)
     media = Media.scan(root)
     mapping = match_names([c.name for c in cams], media.names())
     moved = [f"{c} -> {m}" for c, m in mapping.items() if c != m]
@@ -276,15 +287,60 @@ def calibrated_cameras(root, *, calibration=None, units=None, resized=None, read
     return out, meta, media
 
 
+def _mask_source(root: Path, masks, has_masks: bool, has_colour: bool, has_plates: bool, media) -> tuple[str, str]:
+    """(Capture.source, a note saying how the masks are made, "" for mask files) for ``masks=`` (a method or
+    None/"auto") and what the folder holds."""
+    from . import segmentation
+
+    method = None if masks is None or str(masks).lower() == "auto" else str(masks).lower()
+    if method is not None and method not in MASK_METHODS:
+        raise InputError(f"argument '--masks' expects segment, plate, median or auto but got {masks!r}")
+    what = "videos" if media.videos and not media.images else "images"
+    if method is None:
+        if has_masks:
+            return "masks", ""
+        if not has_colour:
+            raise InputError(f"{root}: no masks/ folder (and no images/ or videos/ to make masks from)")
+        if has_plates:
+            return "background", ""
+        ok, why = segmentation.available()
+        if ok:
+            return "segment", (f"no masks/: masks made from the {what} by segment ({why}); --masks "
+                               f"plate|median|segment chooses another")
+        return "median", (f"no masks/ and no background/ plates: masks made from the {what} by median (a "
+                          f"temporal-median plate per camera; segment is not available: {why})")
+    if not has_colour:
+        raise InputError(f"{root}: argument '--masks {method}' makes masks from colour frames but the capture has "
+                         f"no images/ or videos/")
+    if method == "plate" and not has_plates:
+        raise InputError(f"{root / 'background'}: argument '--masks plate' needs an empty-scene plate per camera "
+                         f"(background/<cam>.png); without one use --masks segment or --masks median")
+    if method == "segment":
+        segmentation._solutions()  # MediaPipe installed and with its bundled model, else one line saying how
+    note = f"masks made from the {what} by {method}" + (" (mask files in masks/ not used)" if has_masks else "")
+    return SOURCES[method], note
+
+
+def _bgr8(img) -> np.ndarray:
+    """A colour frame as read -> (H, W, 3) uint8 (16-bit scaled down, grey repeated, alpha dropped)."""
+    if img.dtype == np.uint16:
+        img = (img >> 8).astype(np.uint8)
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, axis=2)
+    return img[..., :3]
+
+
 @dataclass
 class Capture:
     """An opened capture folder. Build with :meth:`Capture.open`.
 
     root: the folder; cameras: list of Camera sorted by name; frames: sorted list of int (present for every
-    camera; video frame numbers for videos); up: (3,) world up from cameras.json or None; source: "masks"
-    or "background"; fps: frames per second of the videos (None without videos); calibration: the file read;
-    open_options: the calibration keywords it was opened with (``Capture.open(root, cameras=...,
-    **cap.open_options)`` opens the same capture with other cameras).
+    camera; video frame numbers for videos); up: (3,) unit world up the fit uses (:func:`warpfit.capture.up.
+    find_up`), up_source: where it came from, in words; source: where the silhouettes come from, "masks"
+    (files), "background" (plate subtraction), "segment" or "median" (``mask_method`` names the method,
+    ``masks_note`` says why it was chosen); fps: frames per second of the videos (None without videos);
+    calibration: the file read; open_options: the keywords it was opened with (``Capture.open(root,
+    cameras=..., **cap.open_options)`` opens the same capture with other cameras).
     """
 
     root: Path
@@ -299,16 +355,26 @@ class Capture:
     fps: float | None = None
     calibration: Path | None = None
     open_options: dict = field(default_factory=dict, repr=False)
-    _plates: dict = field(default_factory=dict, repr=False)  # cam -> plate image, read once
+    _plates: dict = field(default_factory=dict, repr=False)  # cam -> plate image, read (or made) once
+    up_source: str = ""
+    masks_note: str = ""
+    camera_frames: dict = field(default_factory=dict, repr=False)  # cam -> every frame it has (median plates)
+    plate_frames: dict = field(default_factory=dict, repr=False)  # cam -> frames its median plate is made of
+    _made: dict = field(default_factory=dict, repr=False)  # (frame, cam) -> mask made from colour, last frame
+    _segmenter: object = field(default=None, repr=False)
 
     @classmethod
-    def open(cls, path, cameras=None, frames=None, *, calibration=None, units=None, resized=None) -> "Capture":
+    def open(cls, path, cameras=None, frames=None, *, calibration=None, units=None, resized=None, up=None,
+             masks=None) -> "Capture":
         """Open ``path`` (a capture folder). cameras: optional subset of camera names; frames: optional
         iterable of frame numbers to use (each must exist for every camera); calibration: a calibration file
         (default: found in the folder by name, FORMATS.md); units: "m", "cm" or "mm" for a calibration that
         does not say its unit (default: detected); resized: "letterbox" or "scale" when the images were
-        resized after calibration (K is adapted). Raises InputError / CalibrationError naming the file or
-        folder at fault."""
+        resized after calibration (K is adapted); up: the world's up axis ("+z", "-y", ... or 3 numbers;
+        default: the calibration's, else found from the cameras, :mod:`warpfit.capture.up`); masks: how the
+        silhouettes are made from colour frames, "segment", "plate" or "median" (default "auto": masks/ when
+        present, else plate with background/, else segment when available, else median). Raises InputError /
+        CalibrationError naming the file or folder at fault."""
         root = Path(path)
         if not root.exists():
             raise InputError(f"{root}: capture folder does not exist")
@@ -319,20 +385,15 @@ class Capture:
                                                readers=readers)
         masks_dir, images_dir, bg_dir = root / "masks", root / "images", root / "background"
         has_colour = bool(media.images) or bool(media.videos)
-        if masks_dir.is_dir():
-            source, kind = "masks", "mask"
-        elif has_colour and bg_dir.is_dir():
-            source, kind = "background", "image"
-        elif has_colour:
-            source, kind = None, "image"
-        else:
-            raise InputError(f"{root}: no masks/ folder (and no images/ + background/ to subtract the background)")
+        source, note = _mask_source(root, masks, masks_dir.is_dir(), has_colour, bg_dir.is_dir(), media)
+        kind = "mask" if source == "masks" else "image"
 
         # which calibrated cameras have the media this source needs
         def has(n):
             return n in media.masks if source == "masks" else (n in media.images or n in media.videos)
 
         calibrated = [c.name for c in cams]
+        calibrated_all = list(cams)
         if meta.get("partial"):  # a calibration of a whole studio: the cameras with media
             used = [c for c in cams if has(c.name)]
             if len(used) < len(cams):
@@ -360,11 +421,6 @@ class Capture:
                 d = masks_dir / n if source == "masks" else images_dir / n
                 raise InputError(f"{d}: camera '{n}' has no {kind} folder" + ("" if source == "masks" else
                                                                                f" (nor videos/{n}.mp4)"))
-        if source is None:
-            raise InputError(
-                f"{root}: no masks/ folder and no background/ plates: masks are needed for the "
-                f"{'videos' if media.videos else 'images'} (write masks/<cam>/<frame>.png, or put an empty-scene "
-                f"plate per camera in background/<cam>.png to subtract it)")
 
         backgrounds, videos, images, files, frame_sets = {}, {}, {}, {}, {}
         for n in names:
@@ -389,6 +445,8 @@ class Capture:
                     videos[n] = readers.get(n) or VideoReader(media.videos[n])
                     files[n] = {}
                     frame_sets[n] = set(range(videos[n].count))
+                if source != "background":
+                    continue
                 plates = [bg_dir / f"{n}{e}" for e in IMAGE_EXTS if (bg_dir / f"{n}{e}").is_file()]
                 if not plates:
                     raise InputError(f"{bg_dir}: no background plate for camera '{n}' (expected {n}.png or {n}.jpg)")
@@ -437,9 +495,16 @@ class Capture:
         if len(rates) > 1:
             _warn(f"{root}: the videos have different frame rates ({', '.join(f'{r:g}' for r in rates)} fps)")
         fps = float(next(v.fps for v in videos.values() if v.fps)) if rates else None
-        options = {"calibration": calibration, "units": units, "resized": resized}
-        return cls(root, cams, all_frames, meta["up"], source, files, images, backgrounds, videos, fps,
-                   meta["source"], options)
+        up_vec, up_source = find_up(calibrated_all, given=up, calibration_up=meta["up"],
+                                    calibration_name=meta["source"].name)
+        if up is None and meta["up"] is None:
+            _warn(f"up axis: {up_source}")
+        if note:
+            _warn(note)
+        options = {"calibration": calibration, "units": units, "resized": resized, "up": up, "masks": masks}
+        return cls(root, cams, all_frames, up_vec, source, files, images, backgrounds, videos, fps,
+                   meta["source"], options, up_source=up_source, masks_note=note,
+                   camera_frames={n: sorted(frame_sets[n]) for n in names})
 
     # --- access -----------------------------------------------------------------------------------
     @property
@@ -490,6 +555,11 @@ class Capture:
             self._plates[c.name] = read_image_file(self._backgrounds[c.name])
         return self._plates[c.name]
 
+    @property
+    def mask_method(self) -> str:
+        """How the silhouettes are made: "files" (masks/), "plate", "segment" or "median"."""
+        return {"masks": "files", "background": "plate"}.get(self.source, self.source)
+
     def mask(self, frame, cam) -> np.ndarray:
         """(height, width) uint8 0/1 silhouette of camera ``cam`` (name or index) at ``frame``."""
         frame = self._check_frame(frame)
@@ -497,6 +567,9 @@ class Capture:
         if self.source == "masks":
             path = self._files[c.name][frame]
             m = mask_to_binary(read_image_file(path, png_only=path.suffix.lower() == ".png"), str(path))
+        elif self.source in ("segment", "median"):
+            m = self._made_mask(frame, c)
+            path = self._files[c.name].get(frame) or self._videos[c.name].path
         else:
             path = self._files[c.name].get(frame) or self._videos[c.name].path
             img = self._colour(c.name, frame)
@@ -521,6 +594,47 @@ class Capture:
             out[k, : m.shape[0], : m.shape[1]] = m
         return out
 
+    def _made_mask(self, frame: int, c) -> np.ndarray:
+        """A mask made from the colour frame by segment or median, cleaned (:func:`~warpfit.capture.masks.
+        clean_person`); the last frame's are kept (the fit and the hull read a frame's masks more than once)."""
+        from .masks import clean_person
+        from .plates import subtract_plate
+
+        key = (frame, c.name)
+        if key in self._made:
+            return self._made[key]
+        img = self.image(frame, c.name)
+        if self.source == "segment":
+            from .segmentation import EXTREMITY_BONES, PersonSegmenter
+
+            if self._segmenter is None:
+                self._segmenter = PersonSegmenter()
+            raw, marks = self._segmenter(img)
+            m = clean_person(raw, marks, bones=EXTREMITY_BONES)
+        else:
+            plate = self.median_plate(c.name)
+            if plate.shape[:2] != img.shape[:2]:
+                raise InputError(f"camera '{c.name}': frame {frame} is {img.shape[1]}x{img.shape[0]} but its "
+                                 f"other frames are {plate.shape[1]}x{plate.shape[0]}")
+            m = subtract_plate(img, plate)
+        if any(k[0] != frame for k in self._made):
+            self._made.clear()
+        self._made[key] = m
+        return m
+
+    def median_plate(self, cam) -> np.ndarray:
+        """(H, W, 3) uint8 BGR temporal-median plate of camera ``cam`` (name or index) from the frames where the
+        person moved most (:mod:`warpfit.capture.plates`), made once; ``plate_frames[name]`` lists them."""
+        from .plates import plate_for_camera
+
+        c = self._cam(cam)
+        if c.name not in self._plates:
+            frames = self.camera_frames.get(c.name) or self.frames
+            where = str(self._videos[c.name].path if c.name in self._videos else self.root / "images" / c.name)
+            plate, used = plate_for_camera(lambda f: _bgr8(self._colour(c.name, f)), frames, where=where)
+            self._plates[c.name], self.plate_frames[c.name] = plate, used
+        return self._plates[c.name]
+
     def _colour(self, name: str, frame: int):
         """The colour frame of camera ``name`` as read (file or video), or None."""
         path = self._images.get(name, {}).get(frame)
@@ -537,13 +651,7 @@ class Capture:
             return None
         frame = self._check_frame(frame)
         img = self._colour(self._cam(cam).name, frame)
-        if img is None:
-            return None
-        if img.dtype == np.uint16:
-            img = (img >> 8).astype(np.uint8)
-        if img.ndim == 2:
-            img = np.repeat(img[..., None], 3, axis=2)
-        return img[..., :3]
+        return None if img is None else _bgr8(img)
 
     def _camera(self, name):
         for c in self.cameras:

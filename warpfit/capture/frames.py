@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from ..errors import InputError
@@ -62,9 +63,7 @@ class VideoReader:
     frame seeks (``CAP_PROP_POS_FRAMES``). ``size`` (width, height), ``count`` and ``fps`` come from the
     container; the size is checked against the first decoded frame when the file is opened.
     """
-
     def __init__(self, path):
-        import cv2
 
         self.path = Path(path)
         if not self.path.is_file():
@@ -85,7 +84,6 @@ class VideoReader:
 
     def read(self, frame: int) -> np.ndarray:
         """(H, W, 3) uint8 BGR image of ``frame``."""
-        import cv2
 
         frame = int(frame)
         if self._last is not None and self._last[0] == frame:

@@ -74,3 +74,63 @@ def downsample_masks(masks, factor: int) -> np.ndarray:
     for i in range(1, factor):
         count += cols[:, i::factor]
     return (count > (factor * factor) // 2).astype(np.uint8)
+
+
+def clean_person(mask, landmarks=None, *, max_hole: float = 0.01, near: float = 0.05, min_piece: float = 0.002,
+                 bones=None, min_visibility: float = 0.5) -> np.ndarray:
+    """Clean-up of one person's mask made from a colour frame (segmentation or plate subtraction).
+
+    mask: (H, W) 0/1 -> (H, W) uint8 0/1. Kept: the largest 8-connected piece (the person), and pieces of at
+    least ``min_piece`` x its area within ``near`` x its height of it (a hand or foot parted from the body by a
+    thin wrist or ankle), or holding a visible landmark. Holes smaller than ``max_hole`` x the person's area are
+    filled (real gaps, between the legs or an arm and the torso, are larger). landmarks: optional (N, 3)
+    [x px, y px, visibility] and ``bones`` (parent, tip) index pairs (the hands and feet,
+    :data:`warpfit.capture.segmentation.EXTREMITY_BONES`): a visible tip outside the mask whose parent is inside
+    is joined to it by a stroke as wide as the limb there (a hand or foot the segmentation cut off).
+    """
+    m = (np.asarray(mask) != 0).astype(np.uint8)
+    h, w = m.shape
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    if n <= 1:
+        return m
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    best = 1 + int(np.argmax(areas))
+    body = (lab == best).astype(np.uint8)
+    height = int(stats[best, cv2.CC_STAT_HEIGHT])
+    reach = max(1, int(round(near * height)))
+    around = cv2.dilate(body, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * reach + 1, 2 * reach + 1)))
+    keep = np.zeros(n, bool)
+    keep[np.unique(lab[around != 0])] = True
+    keep[1:] &= areas >= min_piece * areas[best - 1]
+    keep[0], keep[best] = False, True
+    vis = None
+    if landmarks is not None:
+        lm = np.asarray(landmarks, np.float64).reshape(-1, 3)
+        vis = lm[:, 2] >= min_visibility
+        inside = (lm[:, 0] >= 0) & (lm[:, 0] < w) & (lm[:, 1] >= 0) & (lm[:, 1] < h) & vis
+        for x, y in lm[inside, :2]:
+            i = lab[int(y), int(x)]
+            if i:
+                keep[i] = True
+    out = keep[lab].astype(np.uint8)
+    if landmarks is not None and bones:
+        dist = cv2.distanceTransform(out, cv2.DIST_L2, 3)
+        for a, b in bones:
+            pa, pb = lm[a], lm[b]
+            if not (vis[a] and vis[b]):
+                continue
+            ia = (int(round(pa[1])), int(round(pa[0])))
+            ib = (int(round(pb[1])), int(round(pb[0])))
+            if not (0 <= ia[0] < h and 0 <= ia[1] < w and 0 <= ib[0] < h and 0 <= ib[1] < w):
+                continue
+            if out[ia] and not out[ib]:
+                r = max(1, int(round(0.7 * dist[ia])))  # the limb's half-width at the parent, a little less
+                cv2.line(out, (ia[1], ia[0]), (ib[1], ib[0]), 1, thickness=2 * r)
+    area = int(out.sum())
+    nb, bg, bstats, _ = cv2.connectedComponentsWithStats(1 - out, connectivity=4)
+    if nb > 1:
+        small = bstats[:, cv2.CC_STAT_AREA] <= max_hole * area
+        small[0] = False  # label 0: the person
+        small[np.concatenate([bg[0], bg[-1], bg[:, 0], bg[:, -1]])] = False  # the outside touches the border
+        out = out | small[bg].astype(np.uint8)
+    return out

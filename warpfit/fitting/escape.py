@@ -23,8 +23,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..metrics import outline
 from ..body.rotations import matrix_to_rotvec, rotvec_to_matrix
+from ..metrics import outline
 
 ARM_JOINTS = ("collar", "shoulder", "elbow", "wrist")
 SPINE_JOINTS = ("spine1", "spine2", "spine3")

@@ -23,9 +23,13 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.optimize import least_squares
 
-from ..errors import InputError, ShapeError
 from ..body.rotations import matrix_to_rotvec, rodrigues
+from ..capture.masks import downsample_masks
+from ..errors import InputError, ShapeError
+from ..ops import rasterize_masks
+from ..runtime import resolve_device, warp
 
 # joints whose rotation moves at least one canonical joint (wrists, ankles, feet, head move only end points)
 _SOLVED_3DOF = ("pelvis", "spine1", "spine2", "spine3", "neck", "left_collar", "left_shoulder",
@@ -52,7 +56,6 @@ class IKResult:
     to the target joints (m); per_joint_error_m: name -> m; hinge_angles: elbow/knee flexion (radians,
     positive = the anatomical way); cost: final least-squares cost; nfev; seconds.
     """
-
     shape: np.ndarray
     pose: np.ndarray
     translation: np.ndarray
@@ -77,7 +80,6 @@ def _kabsch(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
 
 class _Skeleton:
     """Forward kinematics of the model's joints (no skinning), with the IK parameterisation."""
-
     def __init__(self, model, shape, fit_shape: bool):
         self.model = model
         self.names = list(model.joint_names)
@@ -188,7 +190,6 @@ def init_pose(model, hull_joints: dict, shape=None, *, fit_shape: bool = True, w
     each joint's residual (default 1).
     """
     t0 = time.perf_counter()
-    from scipy.optimize import least_squares
 
     if not isinstance(hull_joints, dict):
         raise InputError(f"argument 'hull_joints' expects a dict name -> (3,) but got {type(hull_joints).__name__}")
@@ -282,12 +283,9 @@ class SilhouetteScorer:
     (block average; None: about 250 pixels on the short side, 4 for 1004 x 1004 views). The observed side (the
     downsampled masks and their distance field) is made once: a frame scores 10-20 candidates.
     ``scorer(result) -> float`` rasterizes the result's mesh into ``cameras`` and returns the cost."""
-
     def __init__(self, model, cameras, masks, *, scale: int | None = None, device=None):
         import importlib
 
-        from ..capture.masks import downsample_masks
-        from ..runtime import resolve_device
 
         self.model, self.cameras = model, list(cameras)
         self.scale = _auto_scale(masks, scale)
@@ -297,8 +295,6 @@ class SilhouetteScorer:
         self._cost = importlib.import_module("warpfit.ops.distance").SilhouetteCost(self.observed, device=self.device)
 
     def __call__(self, result: IKResult) -> float:
-        from ..ops import rasterize_masks
-        from ..runtime import warp
 
         out = self.model.forward(shape=result.shape, pose=result.pose, translation=result.translation)
         rendered = rasterize_masks(out.vertices, self.model.faces, self.cameras, scale=self.scale, device=self.device)

@@ -42,9 +42,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..validate import check_mask_batch
+from ..capture.cameras import camera_args
 from ..errors import ShapeError
+from ..ops import distance_transform, silhouette_cost
+from ..ops import silhouette as ops
+from ..ops.raster import RasterPlan
 from ..runtime import resolve_device, warp
+from ..validate import check_mask_batch
 
 __all__ = ["Objective", "mesh_edges", "signed_distance", "contour_points", "mask_iou"]
 
@@ -85,8 +89,6 @@ def signed_distance(mask, device=None) -> np.ndarray:
     ``device``; None: Warp's default). An empty mask gives a large constant (the camera then has weight 0);
     a full one gives -(distance to the image border + 0.5).
     """
-    from ..ops import distance_transform
-
     m = np.asarray(mask) != 0
     batch = m[None] if m.ndim == 2 else m
     K, h, w = batch.shape
@@ -155,14 +157,10 @@ class Objective:
     >>> obj.evaluate(verts, tape)                     # selection (not recorded) + terms (recorded)
     >>> tape.backward(obj.total)                      # obj.total: (1,) float64
     """
-
     def __init__(self, cameras, masks, faces, num_vertices: int, *, device=None, robust: str = "l2",
                  robust_scale: float = 3.0, samples: int = 2, outline_offset: float = 1.5,
                  outline_capacity: int | None = None, grid_cell: float = 4.0, one_sided: bool = True):
         wp = warp()
-        from ..capture.cameras import camera_args
-        from ..ops import silhouette as ops
-        from ..ops.raster import RasterPlan
 
         if robust not in ops.ROBUST:
             raise ShapeError(f"argument 'robust' expects one of {sorted(ops.ROBUST)} but got {robust!r}")
@@ -368,7 +366,6 @@ class Objective:
 
         Returns {"eq5": float, "eq5_per_camera": (K,), "iou": (K,), "model_masks": (K, H, W) uint8}."""
         wp = warp()
-        from ..ops import silhouette_cost
 
         v = vertices
         if not isinstance(v, wp.array):

@@ -27,12 +27,13 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.optimize import minimize
 
 from ..capture.masks import downsample_masks
 from ..capture.views import Views
-from .model_objective import ModelObjective
 from ..errors import InputError
 from ..validate import check_max_iter, check_weight
+from .model_objective import ModelObjective
 
 __all__ = ["fit_frame", "FitResult", "StageRecord", "ModelObjective", "STAGES", "REST_PRIOR_JOINTS", "pose_priors",
            "rest_weights"]
@@ -43,15 +44,9 @@ DEFAULT_MAX_ITER = {4: 150, 2: 60, 1: 30}
 SHAPE_STAGE_MAX_ITER = 50  # the shape-only stage (pose held, often still wrong) gains little beyond this
 # variable scaling for L-BFGS-B: one unit of x is about this much of each block
 _SCALE = {"shape": 1.0, "pose": 0.1, "translation": 0.05}
-# joints pulled towards their rest rotation by ``rest_prior`` at the coarsest pyramid level: the spine, neck,
-# head, collars, wrists and feet, which the silhouettes constrain least. Without it the trunk trades off against
-# the hips at the coarse level (pelvis and spine1 turn against each other, the thighs follow) and the fit ends
-# in a basin with the hips 3-5 cm off and Eq. 5 ten times the truth's (8 x 1004 walk frames, seeds 6 and 7:
-# spine1 25 deg where the truth has 1). Held at every level it biased real bends (a 45 deg forward lean fitted
-# at 14-19 deg, surface error 0.8-1.3 -> 2.6-2.8 mm), so the finer levels let go (lean fitted at 27-35 deg,
-# 1.0-1.4 mm). Session 8, 2-core CPU, 8 x 1004 (bench/results/accuracy_cpu_*_s8*.json), mean surface error
-# without -> with: walk frames (seeds 1-9) 1.98 -> 1.24 mm; seeds 2001-2005 clean 1.42 -> 1.31, noisy
-# 2.37 -> 2.25, 4 cameras 2.68 -> 2.35; seeds 1001-1005 clean 1.46 -> 1.20.
+# joints pulled towards their rest rotation by ``rest_prior`` at the coarsest pyramid level, those the silhouettes
+# constrain least: without it the trunk trades off against the hips there; held at every level it biases real
+# bends, so the finer levels let go (docs/DECISIONS.md)
 REST_PRIOR_JOINTS = ("spine1", "spine2", "spine3", "neck", "head", "left_collar", "right_collar", "left_wrist",
                      "right_wrist", "left_foot", "right_foot")
 
@@ -60,7 +55,6 @@ REST_PRIOR_JOINTS = ("spine1", "spine2", "spine3", "neck", "head", "left_collar"
 class StageRecord:
     """One stage at one pyramid level. smooth_*: E_smooth (no priors) at start/end; eq5_*: exact Eq. 5 on
     rasterized masks at that level; iou: (K,) at the end; seconds: wall time including the reports."""
-
     stage: str
     level: int
     iterations: int
@@ -85,7 +79,6 @@ class FitResult:
     objective: E_smooth at the last level; eq5 / iou: exact Eq. 5 and per-camera IoU at the last level;
     history: one :class:`StageRecord` per stage and level; objectives: {factor: ModelObjective} (reusable for
     the same cameras and masks)."""
-
     shape: np.ndarray
     pose: np.ndarray
     translation: np.ndarray
@@ -307,8 +300,6 @@ def _run_stage(mo: ModelObjective, stage, a, p, t, pose0, max_iter, *, shape_pri
     step: size of one unit of the optimiser's variables relative to ``_SCALE`` (L-BFGS-B's first step after
     each (re)start has unit length, so finer levels use smaller units and waste fewer line-search evaluations).
     """
-    from scipy.optimize import minimize
-
     scale = {b: v * float(step) for b, v in _SCALE.items()}
     blocks = STAGES[stage]
     S, J = a.size, p.shape[0]

@@ -1,200 +1,340 @@
-"""``warpfit check``: is every camera consistent with the others?
+"""``warpfit check``: which camera of a rig disagrees with the others, and what to fix.
 
-Per camera: image size, principal-point offset from the image centre, viewing direction, and whether the
-capture volume (the hull's box; the camera ring's centre without masks) is in view. With masks, a
-leave-one-out test: the hull carved from all the OTHER cameras is reprojected into this camera and compared
-with its mask (IoU). A miscalibrated or mislabelled camera explains its own silhouette poorly, and its
-leave-one-out IoU drops far below the others'.
+Per camera, from the calibration alone: the principal point (outside the image: intrinsics for another image
+size), whether the person (the capture volume without masks) is in view, the pixel aspect. With masks, the
+silhouette consistency of :mod:`warpfit.hull.consistency`, pooled over the frames checked:
 
-Method: masks are block-downsampled to at most ``max_size`` pixels (the carve only needs the silhouette
-outline at hull resolution); one set of integral images serves all K carves (the left-out camera is just
-switched off); the common bounds come from a carve that tolerates one missing camera (so a bad camera does
-not shrink the box). The reprojection splats the surface voxels of the hull, each sampled by s^3 sub-points
-(s chosen so sub-points land < 0.7 px apart), into the camera: the silhouette of a closed solid is the
-projection of its surface, so no interior voxel is needed.
+- ``unexplained``: the share of the camera's silhouette that the hull of the other cameras does not explain
+  (its leave-one-out prediction);
+- ``cuts``: the share of the other cameras' silhouettes that the camera's cone cuts away (how much less of
+  them the full hull explains than the hull without this camera).
 
-The leave-one-out hull uses the classic voxel-centre test (``centre_only``), not the conservative footprint,
-so that it is not dilated by a voxel.
+Decisions are relative to the rig. The rig's inconsistency is the share of all silhouette pixels the full
+hull leaves unexplained; the camera whose removal leaves the rest consistent (and no other does) is flagged,
+left out, and the rest is measured again, so that a second bad camera is found too (greedy, while at least 2
+cameras stay trusted). A rig whose inconsistency no single camera explains has every camera marked suspect.
+Figures are fractions of working-scale silhouette pixels; thresholds (``THRESHOLDS``) were set on synthetic
+rigs of 3-10 cameras (docs/DECISIONS.md).
 
-Thresholds (from data, synthetic 8-camera ring, 200 px, a body-like union of boxes and a sphere): clean
-cameras give leave-one-out IoUs 0.79-0.96 (median ~0.92; the lowest are the views along a limb that the
-other ring cameras cannot carve), a camera rotated by 2 degrees ~0.54, by 5 degrees ~0.18. A camera is
-flagged when its IoU is below ``ABS_IOU`` (0.6) or more than ``REL_DROP`` (0.2) below the median. A bad
-camera also spoils the others' hulls (their IoUs fell to ~0.45 with a 5 degree error), so the test is
-greedy: the worst flagged camera is left out of every hull and the others are measured again; the
-reported ``hull_iou`` is the first-round value, ``hull_iou_without_flagged`` the value without the
-flagged cameras.
+What to fix follows from the two figures: a displaced camera (rotation, translation) shows both; a camera
+whose cone is too narrow (focal length too long, nearer than calibrated, parts missing from its masks) only
+cuts; one whose cone is too wide (focal length too short, farther than calibrated, extra foreground) only
+has unexplained pixels.
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from ..capture.masks import downsample_masks
-from ..errors import InputError
-from ..metrics import iou, outline
+from ..capture.masks import clean_masks
+from ..errors import InputError, WarpfitError
+from ..ops.carve import ring_box
+from .consistency import PERSON_PX, TOLERANCE_PX, measure_frame
 
-ABS_IOU = 0.6
-REL_DROP = 0.2
-MAX_SIZE = 256
-RESOLUTION = 96
-POOR_FIT = "silhouette poorly explained by the other cameras' hull"
-
-
-def surface_voxels(occ: np.ndarray) -> np.ndarray:
-    """(nz, ny, nx) 0/1 -> bool mask of occupied voxels with an empty (or outside) 6-neighbour."""
-    return outline(occ)
-
-
-def reproject_grid(grid, camera, device=None, spacing_px: float = 0.7) -> np.ndarray:
-    """(H, W) uint8 0/1 silhouette of the occupied voxels of ``grid`` seen by ``camera`` (sub-point splats)."""
-    from ..ops.carve import splat_points
-
-    surf = surface_voxels(grid.occupancy)
-    iz, iy, ix = np.nonzero(surf)
-    if len(iz) == 0:
-        return np.zeros((camera.height, camera.width), np.uint8)
-    centres = grid.origin + np.stack([ix, iy, iz], 1) * grid.voxel_size
-    depth = camera.to_camera(centres)[:, 2]
-    front = depth > camera.near
-    if not front.any():
-        return np.zeros((camera.height, camera.width), np.uint8)
-    foot = grid.voxel_size * max(camera.K[0, 0], camera.K[1, 1]) / float(depth[front].min())
-    s = int(min(8, max(1, math.ceil(foot / spacing_px))))
-    o = (np.arange(s) + 0.5) / s - 0.5
-    offs = np.stack(np.meshgrid(o, o, o, indexing="ij"), -1).reshape(-1, 3) * grid.voxel_size
-    pts = (centres[:, None, :] + offs[None]).reshape(-1, 3)
-    return splat_points(pts, camera, device=device)
+THRESHOLDS = {
+    "drop": 0.003,  # the rig's inconsistency a flagged camera must explain (share of all silhouette pixels)
+    "unique": 3.0,  # ... and the next best camera must leave this many times more of it unexplained
+    "suspect": 0.003,  # a flagged camera's figure (max of unexplained, cuts): suspect from here ...
+    "bad": 0.01,  # ... bad from here
+    "signature": 0.25,  # min/max of the two figures above which the error is called extrinsic
+}
+PRINCIPAL_OUTSIDE = 0.1  # principal point beyond the image border by this fraction of its size: bad
+ASPECT_RANGE = (0.9, 1.1)  # fx / fy outside: suspect
+MAX_FRAMES = 3  # frames a capture is checked on by default, spread over it
+STATUSES = ("ok", "suspect", "bad")
 
 
-def camera_geometry(cam, target) -> dict:
-    """Size, principal point offset, viewing direction and whether ``target`` (3,) metres is in view."""
+# ---------------------------------------------------------------------------------------------- geometry
+def camera_geometry(cam, target) -> tuple[dict, list]:
+    """The calibration's own figures of one camera and its problems [(status, problem, fix)].
+
+    target: (3,) metres, a point that must be in view (the person's box centre, or the camera ring's)."""
     uv, z = cam.project(np.asarray(target, float)[None])
-    in_view = bool(z[0] > cam.near and 0 <= uv[0, 0] <= cam.width - 1 and 0 <= uv[0, 1] <= cam.height - 1)
+    in_view = bool(z[0] > cam.near and np.all(np.isfinite(uv))
+                   and 0 <= uv[0, 0] <= cam.width - 1 and 0 <= uv[0, 1] <= cam.height - 1)
+    cx, cy = float(cam.K[0, 2]), float(cam.K[1, 2])
     centre = np.array([(cam.width - 1) / 2, (cam.height - 1) / 2])
-    return {
+    geo = {
         "width": cam.width,
         "height": cam.height,
-        "principal_point": [round(float(cam.K[0, 2]), 2), round(float(cam.K[1, 2]), 2)],
+        "principal_point": [round(cx, 2), round(cy, 2)],
         "principal_offset_px": round(float(np.linalg.norm(cam.K[:2, 2] - centre)), 2),
         "position": [round(float(x), 4) for x in cam.center],
         "forward": [round(float(x), 4) for x in cam.forward],
         "volume_in_view": in_view,
     }
+    problems = []
+    mx, my = PRINCIPAL_OUTSIDE * cam.width, PRINCIPAL_OUTSIDE * cam.height
+    if not (-mx <= cx <= cam.width - 1 + mx and -my <= cy <= cam.height - 1 + my):
+        problems.append(("bad", f"principal point ({cx:.0f}, {cy:.0f}) lies outside its {cam.width} x {cam.height} "
+                                "image", f"intrinsics for another image size (pass --resized) or wrong: re-run the "
+                                         f"intrinsic calibration of {cam.name}"))
+    if not in_view:
+        problems.append(("bad", "the person (the capture volume) is not in its view",
+                         f"its rotation is wrong (transposed or inverted?): re-run the extrinsic calibration of "
+                         f"{cam.name}"))
+    aspect = float(cam.K[0, 0] / cam.K[1, 1])
+    if not ASPECT_RANGE[0] <= aspect <= ASPECT_RANGE[1]:
+        problems.append(("suspect", f"fx / fy = {aspect:.3f}: pixels are rarely that far from square",
+                         f"check the intrinsic calibration of {cam.name}"))
+    return geo, problems
 
 
-def check_cameras(cameras, masks=None, resolution: int = RESOLUTION, max_size: int = MAX_SIZE, device=None,
-                  abs_iou: float = ABS_IOU, rel_drop: float = REL_DROP) -> dict:
-    """Report per camera (FORMATS.md ``warpfit check`` JSON, with extra geometry keys per camera).
+# ---------------------------------------------------------------------------------------------- rig statistics
+def rig_figures(unexplained, pixels, trusted) -> dict:
+    """Figures of one measurement (pooled counts) for the cameras ``trusted`` (K,) bool.
 
-    cameras: K :class:`~warpfit.capture.cameras.Camera`; masks: (K, H, W) 0/1 of one frame, or None (geometry only).
-    Returns ``{"ok": bool, "cameras": {name: {"ok", "hull_iou", "problems", ...}}, "median_iou", ...}``.
+    Returns inconsistency (share of the trusted silhouettes the full hull leaves unexplained), without[j]
+    (the same for the trusted cameras but j, with j left out of the hull), unexplained[j] (share of camera j's
+    silhouette the hull of the trusted others leaves unexplained; the trusted hull for a camera not trusted),
+    cuts[j] (share of the other trusted silhouettes camera j's cone cuts away; 0 for a camera not trusted)."""
+    U, N = np.asarray(unexplained, float), np.asarray(pixels, float)
+    K = len(N)
+    T = np.asarray(trusted, bool) & (N > 0)
+    total = max(N[T].sum(), 1.0)
+    full = U[K]
+    inconsistency = full[T].sum() / total
+    without = np.full(K, np.nan)
+    cuts = np.zeros(K)
+    own = np.zeros(K)
+    for j in range(K):
+        rest = T.copy()
+        rest[j] = False
+        denom = max(N[rest].sum(), 1.0)
+        if T[j]:
+            without[j] = U[j][rest].sum() / denom
+            cuts[j] = max(0.0, (full[rest].sum() - U[j][rest].sum()) / denom)
+            own[j] = U[j, j] / N[j]
+        elif N[j] > 0:
+            own[j] = full[j] / N[j]
+    return {"inconsistency": float(inconsistency), "without": without, "unexplained": own, "cuts": cuts}
+
+
+def culprit(fig, trusted, thresholds=THRESHOLDS):
+    """The one trusted camera whose removal leaves the rest consistent, or None: it must explain at least
+    ``drop`` of the rig's inconsistency and leave ``unique`` times less unexplained than any other removal."""
+    idx = np.flatnonzero(trusted)
+    if len(idx) < 3:
+        return None
+    w = fig["without"][idx]
+    order = np.argsort(w)
+    best, second = w[order[0]], w[order[1]]
+    if fig["inconsistency"] - best < thresholds["drop"]:
+        return None
+    if second - best < 0.5 * thresholds["drop"] or second < thresholds["unique"] * best:
+        return None
+    return int(idx[order[0]])
+
+
+def diagnosis(name: str, unexplained: float, cuts: float, thresholds=THRESHOLDS) -> tuple[str, str]:
+    """(problem, fix) of a flagged camera from its two figures."""
+    lo, hi = min(unexplained, cuts), max(unexplained, cuts)
+    figures = f"{100 * unexplained:.1f} % of its silhouette is outside the other cameras' hull; it cuts " \
+              f"{100 * cuts:.1f} % off theirs"
+    if lo >= thresholds["signature"] * hi:
+        return figures, f"rotated or translated: re-run the extrinsic calibration of {name}"
+    if cuts > unexplained:
+        return figures, (f"its view is too narrow (focal length too long, camera nearer than calibrated) or parts "
+                         f"are missing from its masks: check the intrinsic calibration and the masks of {name}")
+    return figures, (f"its view is too wide (focal length too short, camera farther than calibrated) or its masks "
+                     f"hold extra foreground: check the intrinsic calibration and the masks of {name}")
+
+
+# ---------------------------------------------------------------------------------------------- the check
+def _frames_of(masks) -> list:
+    """masks: (K, H, W), (F, K, H, W) or a sequence of (K, H, W) -> list of (K, H, W) arrays."""
+    if isinstance(masks, (list, tuple)):
+        return [np.asarray(m) for m in masks]
+    m = np.asarray(masks)
+    if m.ndim == 4:
+        return list(m)
+    return [m]
+
+
+def _pool(counts):
+    U = sum(c.unexplained for c in counts)
+    N = sum(c.pixels for c in counts)
+    return U, N, sum(c.overlap for c in counts), sum(c.union for c in counts)
+
+
+def check_cameras(cameras, masks=None, *, device=None, clean: bool = True, person_px: int = PERSON_PX,
+                  tolerance_px: int = TOLERANCE_PX, thresholds=None, frames=None) -> dict:
+    """Check every camera against the others (module docstring; FORMATS.md ``warpfit check`` JSON).
+
+    cameras: K :class:`~warpfit.capture.cameras.Camera`; masks: None (the calibration only), (K, H, W) 0/1 of
+    one frame, or several frames as (F, K, H, W) or a list of (K, H, W) (cameras of different sizes use the
+    top-left width x height of each view); clean: clean the masks as the fit does
+    (:func:`~warpfit.capture.masks.clean_masks`); person_px: the working scale (masks downsampled so the person
+    is about this tall); frames: the frame numbers of ``masks``, for the report.
+    Returns ``{"ok", "status", "cameras": {name: {"ok", "status", "figure", "unexplained", "cuts", "hull_iou",
+    "problems", "fix", ...geometry}}, "rig": {...}, ...}``.
     """
-    from ..ops.carve import VoxelGrid, active_cameras, auto_bounds, carve_voxels, integral_images, ring_box
-    from ..runtime import resolve_device, warp
-
+    th = dict(THRESHOLDS, **(thresholds or {}))
     cameras = list(cameras)
     if not cameras:
-        raise InputError("no cameras to check")
-    report = {name: {"ok": True, "hull_iou": None, "problems": []} for name in (c.name for c in cameras)}
-    target = ring_box(cameras).mean(0)
-    result = {"ok": True, "cameras": report, "median_iou": None, "thresholds": {"abs_iou": abs_iou, "rel_drop": rel_drop}}
-    if masks is None:
-        for cam in cameras:
-            report[cam.name].update(camera_geometry(cam, target))
-            if not report[cam.name]["volume_in_view"]:
-                report[cam.name]["problems"].append("the camera ring's centre is not in view")
-        _finish(result)
-        return result
+        raise InputError("check: no cameras to check")
+    names = [c.name for c in cameras]
+    entries = {n: {"ok": True, "status": "ok", "figure": None, "unexplained": None, "cuts": None, "hull_iou": None,
+                   "problems": [], "fix": None} for n in names}
+    result = {"ok": True, "status": "ok", "cameras": entries, "rig": {}, "thresholds": th}
+    found = {n: [] for n in names}  # (status, problem, fix)
 
-    wp = warp()
-    device = resolve_device(device)
-    masks = np.asarray(masks)
-    if masks.ndim != 3 or masks.shape[0] != len(cameras):
-        raise InputError(f"masks expect shape ({len(cameras)}, H, W) but got {masks.shape}")
-    factor = max(1, math.ceil(max(masks.shape[1:]) / max_size))
-    small = downsample_masks(masks, factor)
-    scams = [c.scaled(factor) for c in cameras]
-    from ..capture.cameras import camera_args
+    views = None if masks is None else _frames_of(masks)
+    if views is not None:
+        for v in views:
+            if v.ndim != 3 or v.shape[0] != len(cameras):
+                raise InputError(f"check: masks expect shape ({len(cameras)}, H, W) per frame but got {v.shape}")
+        if clean:
+            views = [clean_masks(v) for v in views]
+    result["frames"] = None if views is None else (list(frames) if frames is not None else list(range(len(views))))
 
-    sat = integral_images(small, scams, device)
-    flags, empty = active_cameras(sat, scams)
-    cams = camera_args(scams, device)
-    active = wp.array(flags, dtype=wp.int32, device=device)
-    n_active = int(flags.sum())
-    if n_active < 3:
-        raise InputError(f"check needs at least 3 cameras with a non-empty mask but {n_active} have one")
-    bounds = auto_bounds(cams, active, sat, scams, tolerance=1)
-    target = bounds.mean(0)
-    for j, cam in enumerate(scams):
-        entry = report[cam.name]
-        entry.update(camera_geometry(cameras[j], target))
-        if not entry["volume_in_view"]:
-            entry["problems"].append("the capture volume (hull box centre) is not in view")
-        if cam.name in empty:
-            entry["problems"].append("mask is empty")
+    contexts = [{} for _ in views or []]
+    counts = []
+    if views is not None:
+        present = np.array([[bool(v[k, : c.height, : c.width].any()) for k, c in enumerate(cameras)] for v in views])
+        usable = present.any(0)
+        for k in np.flatnonzero(~usable):
+            found[names[k]].append(("bad", "its mask is empty in every frame checked",
+                                    f"segment the frames of {names[k]} again (or leave it out with --cameras)"))
+        if usable.sum() < 3:
+            raise InputError(f"check: at least 3 cameras with a non-empty mask are needed but {int(usable.sum())} "
+                             "have one")
+        counts = [measure_frame(cameras, v, usable, device=device, person_px=person_px, tolerance_px=tolerance_px,
+                                context=ctx) for v, ctx in zip(views, contexts)]
+        boxes = [ctx.get("bounds") for ctx in contexts]
+        target = np.mean([b.mean(0) for b in boxes if b is not None], 0) if any(b is not None for b in boxes) \
+            else ring_box(cameras).mean(0)
+    else:
+        target = ring_box(cameras).mean(0)
+    for cam in cameras:
+        geo, problems = camera_geometry(cam, target)
+        entries[cam.name].update(geo)
+        found[cam.name].extend(problems)
 
-    def loo_ious(flags_now, which):
-        out = {}
-        for j in which:
-            others = flags_now.copy()
-            others[j] = 0
-            grid = VoxelGrid.from_bounds(bounds[0], bounds[1], resolution)
-            occ = carve_voxels(cams, wp.array(others, dtype=wp.int32, device=device), sat, grid, centre_only=True)
-            grid.occupancy = occ.numpy()
-            out[j] = float(iou(reproject_grid(grid, scams[j], device), small[j])[0])
-        return out
-
-    # Greedy robust pass: a bad camera also spoils the hulls of the others, so once the worst camera is
-    # flagged it is left out of every hull and the rest are measured again (at most K - 3 rounds).
-    usable = [j for j in range(len(scams)) if flags[j]]
-    ious = loo_ious(flags, usable)
-    first = dict(ious)
-    bad = []
-    flags_now = flags.copy()
-    while True:
-        rest = {j: v for j, v in ious.items() if j not in bad}
-        med = float(np.median(list(rest.values())))
-        worst = min(rest, key=rest.get)
-        if not (rest[worst] < abs_iou or rest[worst] < med - rel_drop) or len(rest) - 1 < 3:
-            break
-        bad.append(worst)
-        flags_now[worst] = 0
-        ious.update(loo_ious(flags_now, [j for j in rest if j != worst]))
-    for j in usable:
-        name = scams[j].name
-        report[name]["hull_iou"] = float(round(first[j], 4))
-        if j not in bad and ious[j] != first[j]:
-            report[name]["hull_iou_without_flagged"] = float(round(ious[j], 4))
-        if j in bad:
-            report[name]["problems"].append(POOR_FIT)
-    rest = [ious[j] for j in usable if j not in bad]
-    result["median_iou"] = round(float(np.median(rest)), 4) if rest else None
-    result["downsample"] = factor
-    result["bounds"] = [[round(float(x), 4) for x in row] for row in bounds]
-    _finish(result)
+    if views is not None:
+        _consistency(result, cameras, views, contexts, counts, usable, found, device, person_px, tolerance_px, th)
+    for n in names:
+        e = entries[n]
+        for status, problem, fix in found[n]:
+            e["problems"].append(problem)
+            if e["fix"] is None or STATUSES.index(status) > STATUSES.index(e["status"]):
+                e["fix"] = fix
+            e["status"] = max(e["status"], status, key=STATUSES.index)
+        e["ok"] = e["status"] == "ok"
+    result["status"] = max((e["status"] for e in entries.values()), key=STATUSES.index)
+    result["ok"] = result["status"] == "ok"
     return result
 
 
-def _finish(result):
-    for entry in result["cameras"].values():
-        entry["ok"] = not entry["problems"]
-    result["ok"] = all(e["ok"] for e in result["cameras"].values())
+def _consistency(result, cameras, views, contexts, counts, usable, found, device, person_px, tolerance_px, th):
+    """The silhouette part of :func:`check_cameras`: the greedy search for cameras the rest does not agree with."""
+    names = [c.name for c in cameras]
+    entries = result["cameras"]
+    if any(c is None for c in counts):
+        for n in names:
+            found[n].append(("suspect", "the silhouettes carve to an empty volume",
+                             "the calibration is wrong for several cameras, or the masks are not of one moment"))
+        result["rig"] = {"inconsistency": None}
+        return
+    factor = counts[0].factor
+    trusted = usable.copy()
+    flagged = []  # (camera index, figures when it was flagged)
+    first = None
+    while True:
+        U, N, overlap, union = _pool(counts)
+        fig = rig_figures(U, N, trusted)
+        first = fig if first is None else first
+        b = culprit(fig, trusted, th) if trusted.sum() > 2 else None
+        if b is None:
+            break
+        flagged.append((b, fig))
+        trusted[b] = False
+        counts = [measure_frame(cameras, v, trusted, device=device, person_px=person_px,
+                                tolerance_px=tolerance_px, context=ctx) for v, ctx in zip(views, contexts)]
+        if any(c is None for c in counts):
+            counts = None
+            break
+    final = fig if counts is None else rig_figures(*_pool(counts)[:2], trusted)
+    if counts is not None:
+        U, N, overlap, union = _pool(counts)
+    unresolved = final["inconsistency"] - np.nanmin(final["without"][trusted]) >= th["drop"] \
+        if trusted.sum() > 2 else False
+    for k, n in enumerate(names):
+        if not usable[k]:
+            continue
+        e = entries[n]
+        e["unexplained"] = round(float(final["unexplained"][k]), 5)
+        e["cuts"] = round(float(final["cuts"][k]), 5)
+        e["hull_iou"] = round(float(overlap[k] / union[k]), 4) if union[k] > 0 else None
+    for b, fig in flagged:
+        e = entries[names[b]]
+        unexplained, cuts = float(final["unexplained"][b]), float(fig["cuts"][b])
+        e["unexplained"], e["cuts"] = round(unexplained, 5), round(cuts, 5)
+        figure = max(unexplained, cuts)
+        problem, fix = diagnosis(names[b], unexplained, cuts, th)
+        found[names[b]].append(("bad" if figure >= th["bad"] else "suspect", problem, fix))
+    if unresolved:
+        for k in np.flatnonzero(trusted):
+            found[names[k]].append(("suspect", "the cameras disagree and no single camera explains it",
+                                    "several cameras are off, or the masks are noisy: check them one by one"))
+    for k, n in enumerate(names):
+        e = entries[n]
+        if e["unexplained"] is not None:
+            e["figure"] = round(max(e["unexplained"], e["cuts"]), 5)
+    result["rig"] = {"inconsistency": round(first["inconsistency"], 5),
+                     "inconsistency_without_flagged": round(final["inconsistency"], 5),
+                     "flagged": [names[b] for b, _ in flagged], "trusted": [names[k] for k in np.flatnonzero(trusted)]}
+    result["downsample"] = factor
 
 
+# ---------------------------------------------------------------------------------------------- reports
 def format_table(result) -> str:
-    """A plain-text table of a :func:`check_cameras` result."""
-    lines = [f"{'camera':<16} {'ok':<4} {'hull_iou':>8} {'size':>11} {'pp_off':>7}  problems"]
+    """A plain-text report of a :func:`check_cameras` result: one line per camera, then what to fix."""
+    lines = [f"{'camera':<16} {'status':<8} {'unexpl %':>8} {'cuts %':>7} {'size':>11} {'pp_off':>7}  problems"]
     for name, e in result["cameras"].items():
-        iou_s = "-" if e.get("hull_iou") is None else f"{e['hull_iou']:.3f}"
+        un = "-" if e.get("unexplained") is None else f"{100 * e['unexplained']:.2f}"
+        cu = "-" if e.get("cuts") is None else f"{100 * e['cuts']:.2f}"
         size = f"{e.get('width', '?')}x{e.get('height', '?')}"
         pp = e.get("principal_offset_px")
         pp_s = "-" if pp is None else f"{pp:.1f}"
-        lines.append(f"{name:<16} {'yes' if e['ok'] else 'NO':<4} {iou_s:>8} {size:>11} {pp_s:>7}  "
-                     + "; ".join(e["problems"]))
-    med = result.get("median_iou")
-    lines.append(f"median IoU {med:.3f}" if med is not None else "no masks: geometry only")
-    lines.append("all cameras look consistent" if result["ok"] else "some cameras look wrong")
+        lines.append(f"{name:<16} {e['status']:<8} {un:>8} {cu:>7} {size:>11} {pp_s:>7}  " + "; ".join(e["problems"]))
+    rig = result.get("rig") or {}
+    if result.get("frames") is None:
+        lines.append("no masks: calibration only")
+    elif rig.get("inconsistency") is not None:
+        lines.append(f"rig: {100 * rig['inconsistency']:.2f} % of the silhouette pixels unexplained"
+                     + (f", {100 * rig['inconsistency_without_flagged']:.2f} % without "
+                        f"{', '.join(rig['flagged'])}" if rig.get("flagged") else "")
+                     + f" (frames {', '.join(str(f) for f in result['frames'])})")
+    fixes = [f"{name}: {e['fix']}" for name, e in result["cameras"].items() if e.get("fix")]
+    lines.extend(["to fix:"] + [f"  {f}" for f in fixes] if fixes else ["all cameras look consistent"])
     return "\n".join(lines)
+
+
+def precheck(capture_or_views, frame=None, *, device=None, person_px: int = PERSON_PX) -> list[str]:
+    """The check's cheap part, for the fit to warn before it starts: the calibration figures of every camera and
+    the silhouette consistency of one frame. Returns one warning string per camera that is not ok (none: [])).
+
+    capture_or_views: a :class:`~warpfit.capture.views.Views` (one frame's cameras and masks, used as they are)
+    or a capture (an opened folder, or an in-memory synthetic capture: its masks are cleaned as the fit cleans
+    them); frame: the frame of a capture (default: its first). About 1 s for 8 views of 1004 x 1004 on a CPU.
+    """
+    if hasattr(capture_or_views, "masks") and not hasattr(capture_or_views, "frames"):  # Views
+        cameras, masks, clean, label = list(capture_or_views.cameras), capture_or_views.masks, False, None
+    else:
+        cap = capture_or_views
+        frame = cap.frames[0] if frame is None else frame
+        cameras = list(cap.cameras)
+        masks = cap.masks(frame) if callable(cap.masks) else cap.masks[list(cap.frames).index(frame)]
+        clean, label = True, frame
+    try:
+        result = check_cameras(cameras, masks, device=device, clean=clean, person_px=person_px,
+                               frames=None if label is None else [label])
+    except WarpfitError as exc:
+        return [f"camera check skipped: {' '.join(str(exc).split())}"]
+    out = []
+    for name, e in result["cameras"].items():
+        if not e["ok"]:
+            out.append(f"camera '{name}' looks {e['status']}: {'; '.join(e['problems'])}: {e['fix']} "
+                       "(warpfit check CAPTURE for the full report)")
+    return out

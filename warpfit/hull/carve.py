@@ -11,6 +11,8 @@ import numpy as np
 
 from ..errors import InputError
 from ..fileio import write_ply
+from ..ops.carve import carve
+from ..runtime import resolve_device, warp
 
 
 def marching_cubes_grid(grid, device=None, blur: bool = False) -> tuple[np.ndarray, np.ndarray]:
@@ -21,8 +23,6 @@ def marching_cubes_grid(grid, device=None, blur: bool = False) -> tuple[np.ndarr
     so that normals point out (one vertex per crossed grid edge, shared by its faces).
     Raises InputError when the grid is empty.
     """
-    from ..runtime import resolve_device, warp
-
     wp = warp()
     device = resolve_device(device)
     occ = np.asarray(grid.occupancy)
@@ -90,8 +90,6 @@ def carve_hull(capture, frame: int, resolution: int = 256, tolerance: int = 0, d
     one that the skeleton and fit stages want: about 1.15x the body's volume against 1.3-1.4x for the
     conservative footprint test, every true surface vertex still within one voxel (``warpfit.ops.carve.carve``).
     """
-    from ..ops.carve import carve
-
     masks = capture.masks(frame)
     return carve(masks, capture.cameras, bounds=bounds, resolution=resolution, tolerance=tolerance, device=device,
                  conservative=conservative)

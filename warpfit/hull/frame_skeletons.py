@@ -6,7 +6,9 @@ import numpy as np
 
 from ..capture.views import Views
 from ..errors import WarpfitError
-from . import skeleton as skeleton_module  # called through the module, so a test can stand in for the search
+from . import (
+    skeleton as skeleton_module,  # called through the module, so a test can stand in for the search
+)
 from .visual_hull import default_min_views
 
 RECARVE_CHOICES = (False, True, "both")

@@ -8,6 +8,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy import ndimage, sparse
+from scipy.sparse.csgraph import connected_components, dijkstra
+from scipy.spatial import cKDTree
+
+from ..ops import distance_transform
 
 
 def inside_distance(occupancy: np.ndarray, device=None) -> np.ndarray:
@@ -16,8 +21,6 @@ def inside_distance(occupancy: np.ndarray, device=None) -> np.ndarray:
     occupancy: (nz, ny, nx) bool, with an empty border (so the grid's edge counts as outside); returns
     (nz, ny, nx) float32 from ``warpfit.ops.distance_transform(..., ndim=3, inside=True)`` on ``device``.
     """
-    from ..ops import distance_transform
-
     d = distance_transform(np.ascontiguousarray(occupancy, dtype=np.uint8), ndim=3, inside=True, device=device)
     return np.asarray(d, dtype=np.float32)
 
@@ -63,8 +66,6 @@ def medial_spheres(dist: np.ndarray, min_radius: float = 1.0, cover: float = 1.0
     voxels, by decreasing radius. A ridge voxel is within 0.5 voxel of the largest value in its 3^3
     neighbourhood; it becomes a sphere unless it lies within ``cover`` x the radius of an earlier sphere.
     """
-    from scipy import ndimage
-
     ridge = (dist >= min_radius) & (dist >= ndimage.maximum_filter(dist, size=3) - 0.5)
     zyx = np.argwhere(ridge)
     r = dist[ridge]
@@ -96,9 +97,6 @@ def sphere_graph(centres: np.ndarray, radii: np.ndarray, dist: np.ndarray, slack
     matrix (M, M) of edge lengths (voxels). ``slack`` voxels of gap are tolerated between spheres; every
     sample of the segment must have distance > ``min_inside`` voxels.
     """
-    from scipy import sparse
-    from scipy.spatial import cKDTree
-
     tree = cKDTree(centres)
     pairs = tree.query_pairs(r=2.0 * float(radii.max()) + slack, output_type="ndarray")
     if len(pairs) == 0:
@@ -124,10 +122,6 @@ def sphere_graph(centres: np.ndarray, radii: np.ndarray, dist: np.ndarray, slack
 def connect_components(graph, centres):
     """Join the graph's components by their closest pair of centres (the voxel blob is connected, so a thin
     limb whose spheres failed the inside test still belongs to the body). Returns (graph, n_components)."""
-    from scipy import sparse
-    from scipy.sparse.csgraph import connected_components
-    from scipy.spatial import cKDTree
-
     ncomp, comp = connected_components(graph, directed=False)
     if ncomp == 1:
         return graph, 1
@@ -158,8 +152,6 @@ def find_extremities(graph, root: int, min_branch: float, max_count: int, radii=
     """Tips of the longest branches: farthest node from the root, then repeatedly the farthest node from the
     tree of paths found so far. A branch reaches its graph length plus the radius of its tip sphere (a head is
     one big sphere on a short neck). Returns a list of (node, reach) while reach >= min_branch (voxels)."""
-    from scipy.sparse.csgraph import dijkstra
-
     tree = [root]
     out = []
     for _ in range(max_count):

@@ -48,13 +48,31 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy import ndimage
+from scipy.sparse.csgraph import dijkstra
 
 from ..errors import InputError, ShapeError, WarpfitError
+from ..fileio import write_json
+from ..ops import carve
+from .arm_search import coverage, search_arms
 from .embedding import (
-    IDX, TIP_LABELS, coverage, embed, label_costs, label_costs_no_hands, mirror_points, orient, refine,
-    search_arms, unbias,
+    IDX,
+    TIP_LABELS,
+    embed,
+    label_costs,
+    label_costs_no_hands,
+    mirror_points,
+    orient,
+    refine,
+    unbias,
 )
-from .medial import connect_components, find_extremities, inside_distance, medial_spheres, sphere_graph
+from .medial import (
+    connect_components,
+    find_extremities,
+    inside_distance,
+    medial_spheres,
+    sphere_graph,
+)
 from .template import CANONICAL, NAMES, TIPS, Template, default_template
 
 __all__ = ["SkeletonResult", "extract_skeleton", "model_template", "skeleton_to_json", "write_hull_skeleton",
@@ -75,7 +93,6 @@ class SkeletonResult:
     chosen: index into ``candidates``; chosen_by: ``"score_fn"`` or ``"embedding"``;
     diagnostics: counts and timings (seconds).
     """
-
     joints: dict
     points: dict
     candidates: list
@@ -109,8 +126,6 @@ def _grid_arrays(grid):
 
 def _largest_blob(occ: np.ndarray) -> np.ndarray:
     """The largest 26-connected component of a bool volume (ghost fragments of a carve carry no skeleton)."""
-    from scipy import ndimage
-
     lab, n = ndimage.label(occ, structure=np.ones((3, 3, 3), bool))
     if n <= 1:
         return occ
@@ -139,7 +154,6 @@ def tight_hull(grid, masks, cameras, *, min_voxels: int = 96, resolution: int | 
     lo_i, hi_i = zyx.min(0)[::-1], zyx.max(0)[::-1]  # x, y, z voxel indices
     if int((hi_i - lo_i).max()) + 1 >= int(min_voxels):
         return grid
-    from ..ops import carve
 
     cameras = list(cameras)
     k = len(cameras)
@@ -154,6 +168,9 @@ def tight_hull(grid, masks, cameras, *, min_voxels: int = 96, resolution: int | 
 
 
 _MODEL_TEMPLATE = []
+# the deepest slab under ``floor`` the floor cut removes: silhouette cones reach a few cm below a floor, while a
+# hull reaching far lower means the world's zero height is not the floor (a calibration in a camera's frame)
+FLOOR_SLAB_MAX = 0.25
 
 
 def model_template() -> Template:
@@ -197,7 +214,8 @@ def extract_skeleton(grid, up=(0.0, 0.0, 1.0), template: Template | None = None,
     instead of hand tips (arms touching the torso; ``candidate_info[i]["arms"] == "searched_arms"``).
     floor: height (m, along ``up``) of the floor; voxels below ``floor + floor_clearance`` are dropped
     (silhouette cones reach below the floor where no camera looks from beneath, and a shadow segmented with
-    the person is a flat plate on the floor); None keeps everything.
+    the person is a flat plate on the floor), unless the hull reaches more than ``FLOOR_SLAB_MAX`` below that
+    cut (the world's zero height is not the floor, :mod:`warpfit.capture.up`); None keeps everything.
     masks, cameras: optional (K, H, W) 0/1 masks and K cameras the grid was carved from; with both, a coarse
     hull (a 4-camera carve's box spans the ring) is first carved again around the body (:func:`tight_hull`,
     with ``min_views`` (default K - 1) and ``tolerance``); ``diagnostics["recarved"]`` says whether it was.
@@ -222,12 +240,13 @@ def extract_skeleton(grid, up=(0.0, 0.0, 1.0), template: Template | None = None,
     up = up / np.linalg.norm(up)
     if not occ.any():
         raise InputError("argument 'grid' has an empty occupancy: no visual hull to extract a skeleton from")
-    from scipy import ndimage
 
     if floor is not None:
         iz, iy, ix = np.indices(occ.shape, sparse=True)
         h = (origin[0] + ix * vs) * up[0] + (origin[1] + iy * vs) * up[1] + (origin[2] + iz * vs) * up[2]
-        occ = occ & (h >= floor + floor_clearance)
+        below = float(np.broadcast_to(h, occ.shape)[occ].min())
+        if floor + floor_clearance - below <= FLOOR_SLAB_MAX:  # else the zero height is not the floor: no cut
+            occ = occ & (h >= floor + floor_clearance)
         if not occ.any():
             raise InputError(f"argument 'grid' has no occupied voxel above the floor (height {floor} m)")
     # keep the largest blob (ghost fragments of a carve carry no skeleton), pad so borders count as outside
@@ -257,7 +276,6 @@ def extract_skeleton(grid, up=(0.0, 0.0, 1.0), template: Template | None = None,
             f"visual hull: found {len(exts)} extremities (head, hands, feet need 5); "
             "limbs may be merged with the torso or the hull is too coarse"
         )
-    from scipy.sparse.csgraph import dijkstra
 
     ext_nodes = [e for e, _ in exts]
     D = dijkstra(graph, directed=False, indices=ext_nodes)[:, ext_nodes]
@@ -427,6 +445,4 @@ def skeleton_to_json(result: SkeletonResult) -> dict:
 
 def write_hull_skeleton(path, result: SkeletonResult) -> None:
     """Write ``hull_skeleton.json`` atomically (``warpfit.fileio.write_json``)."""
-    from ..fileio import write_json
-
     write_json(path, skeleton_to_json(result))

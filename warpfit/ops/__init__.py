@@ -9,7 +9,12 @@ None of them imports Warp at import time (``warpfit.runtime.warp()`` does, on th
 """
 
 from .carve import VoxelGrid, carve
-from .distance import DistanceTransform, SilhouetteCost, distance_transform, silhouette_cost
+from .distance import (
+    DistanceTransform,
+    SilhouetteCost,
+    distance_transform,
+    silhouette_cost,
+)
 from .raster import project_points, rasterize_masks
 from .silhouette import (
     accumulate_image_to_model,

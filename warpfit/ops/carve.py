@@ -26,10 +26,14 @@ import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy import ndimage
 
-from ..validate import as_float_array, check_mask_batch, check_positive_int
+from ..capture.cameras import camera_args
 from ..errors import InputError, ShapeError
-from ..runtime import resolve_device, warp
+from ..runtime import kernels, resolve_device, warp
+from ..validate import as_float_array, check_mask_batch, check_positive_int
+
+carve_kernels = kernels("carve")
 
 COARSE_FACTOR = 4  # fine voxels per coarse cell edge
 BOUNDS_RESOLUTION = 32  # voxels along the longest axis of the automatic-bounds pass
@@ -46,7 +50,6 @@ class VoxelGrid:
     ``origin + (ix, iy, iz) * voxel_size``. skipped: names of cameras left out (empty masks).
     device_occupancy: the same occupancy as a ``wp.array3d(uint8)`` on the carving device (or None).
     """
-
     occupancy: np.ndarray
     origin: np.ndarray
     voxel_size: float
@@ -107,9 +110,8 @@ class VoxelGrid:
     def arg(self):
         """This grid as a ``warpfit.kernels.carve.VoxelGridArg`` struct (host value)."""
         wp = warp()
-        from ..kernels.carve import VoxelGridArg
 
-        a = VoxelGridArg()
+        a = carve_kernels.VoxelGridArg()
         a.origin = wp.vec3(*self.origin.astype(np.float32))
         a.voxel_size = float(self.voxel_size)
         a.dims = wp.vec3i(*self.dims)
@@ -167,8 +169,8 @@ def _as_mask_batch(masks, cameras, device):
 
 
 def integral_images(masks, cameras=None, device=None, segment: int | None = None):
-    """Summed-area tables of a mask batch (kernels ``integral_rows``, ``integral_rows_offsets``,
-    ``integral_cols``).
+    """Summed-area tables of a mask batch (kernels ``carve_kernels.integral_rows``, ``carve_kernels.integral_rows_offsets``,
+    ``carve_kernels.integral_cols``).
 
     masks: (K, H, W) uint8 (NumPy or Warp; nonzero = person) or a list of (H_k, W_k) arrays.
     Returns a ``wp.array3d(int32)`` (K, H + 1, W + 1) with ``sat[k, y, x]`` = number of person pixels in
@@ -185,12 +187,11 @@ def integral_images(masks, cameras=None, device=None, segment: int | None = None
     seg = check_positive_int("segment", seg)
     nseg = -(-W // seg)
     seg_total = wp.empty((K, H, nseg), dtype=wp.int32, device=device)
-    from ..kernels.carve import integral_cols, integral_rows, integral_rows_offsets
 
-    wp.launch(integral_rows, dim=(K, H, nseg), inputs=[m, seg, sat, seg_total], device=device)
+    wp.launch(carve_kernels.integral_rows, dim=(K, H, nseg), inputs=[m, seg, sat, seg_total], device=device)
     if nseg > 1:
-        wp.launch(integral_rows_offsets, dim=(K, H, W), inputs=[seg, seg_total, sat], device=device)
-    wp.launch(integral_cols, dim=(K, W + 1), inputs=[sat], device=device)
+        wp.launch(carve_kernels.integral_rows_offsets, dim=(K, H, W), inputs=[seg, seg_total, sat], device=device)
+    wp.launch(carve_kernels.integral_cols, dim=(K, W + 1), inputs=[sat], device=device)
     return sat
 
 
@@ -214,7 +215,6 @@ def classify_cells(cam_args, active, sat, grid: VoxelGrid, factor: int = COARSE_
     sat: ``integral_images`` output on the same device. Grid dims must be multiples of ``factor``.
     """
     wp = warp()
-    from ..kernels.carve import classify_cells as kernel
 
     _check_common(cam_args, active, sat, tolerance, min_views)
     check_positive_int("factor", factor)
@@ -226,7 +226,8 @@ def classify_cells(cam_args, active, sat, grid: VoxelGrid, factor: int = COARSE_
         out = wp.empty(shape, dtype=wp.uint8, device=sat.device)
     elif tuple(out.shape) != shape:
         raise ShapeError(f"argument 'out' expects shape {shape} but got {out.shape}")
-    wp.launch(kernel, dim=shape, inputs=[cam_args, active, sat, grid.arg(), factor, int(tolerance), int(min_views), out],
+    wp.launch(carve_kernels.classify_cells, dim=shape,
+              inputs=[cam_args, active, sat, grid.arg(), factor, int(tolerance), int(min_views), out],
               device=sat.device)
     return out
 
@@ -240,7 +241,6 @@ def carve_voxels(cam_args, active, sat, grid: VoxelGrid, cells=None, factor: int
     centre instead of the conservative footprint (``warpfit check`` uses it: no dilation).
     """
     wp = warp()
-    from ..kernels.carve import carve_voxels as kernel
 
     _check_common(cam_args, active, sat, tolerance, min_views)
     nx, ny, nz = grid.dims
@@ -259,7 +259,7 @@ def carve_voxels(cam_args, active, sat, grid: VoxelGrid, cells=None, factor: int
         out = wp.empty((nz, ny, nx), dtype=wp.uint8, device=sat.device)
     elif tuple(out.shape) != (nz, ny, nx):
         raise ShapeError(f"argument 'out' expects shape {(nz, ny, nx)} but got {out.shape}")
-    wp.launch(kernel, dim=(nz, ny, nx),
+    wp.launch(carve_kernels.carve_voxels, dim=(nz, ny, nx),
               inputs=[cam_args, active, sat, grid.arg(), cells, int(factor), int(tolerance), int(min_views),
                                                  int(bool(centre_only)), out],
               device=sat.device)
@@ -273,7 +273,6 @@ def splat_points(points, camera, device=None, out=None):
     Returns (H, W) uint8 0/1 NumPy array (a Warp array when ``out`` is a Warp array).
     """
     wp = warp()
-    from ..kernels.carve import splat_points as kernel
 
     device = resolve_device(device)
     if not isinstance(points, wp.array):
@@ -283,7 +282,8 @@ def splat_points(points, camera, device=None, out=None):
     if tuple(image.shape) != (camera.height, camera.width):
         raise ShapeError(f"argument 'out' expects shape {(camera.height, camera.width)} but got {image.shape}")
     if points.shape[0] > 0:
-        wp.launch(kernel, dim=points.shape[0], inputs=[points, camera.arg(), image], device=device)
+        wp.launch(carve_kernels.splat_points, dim=points.shape[0], inputs=[points, camera.arg(), image],
+                  device=device)
     return image if out is not None else image.numpy()
 
 
@@ -321,8 +321,6 @@ def auto_bounds(cam_args, active, sat, cameras, tolerance: int = 0, margin: floa
     cones of the one or two cameras that alone see the space near the ring do not stretch the box, and
     connected pieces smaller than a tenth of the largest are dropped. Raises InputError when nothing is left.
     """
-    from scipy import ndimage
-
     box = ring_box(cameras)
     n_active = int(active.numpy().sum())
     for _ in range(2):  # the second pass, inside the first box, has ~4x smaller voxels
@@ -362,7 +360,6 @@ def carve(masks, cameras, bounds=None, resolution: int = 128, tolerance: int = 0
     Returns a :class:`VoxelGrid` (occupancy (nz, ny, nx) uint8 indexed [z, y, x]).
     """
     wp = warp()
-    from ..capture.cameras import camera_args
 
     device = resolve_device(device)
     cameras = list(cameras)

@@ -35,9 +35,11 @@ import math
 
 import numpy as np
 
-from ..validate import _fmt_shape, check_ndim
 from ..errors import ShapeError
-from ..runtime import resolve_device, warp
+from ..runtime import kernels, resolve_device, warp
+from ..validate import _fmt_shape, check_ndim
+
+distance_kernels = kernels("distance")
 
 __all__ = ["DistanceTransform", "SilhouetteCost", "distance_transform", "silhouette_cost"]
 
@@ -81,11 +83,11 @@ def _check_spatial(name: str, shape, ndim: int):
     return spatial
 
 
-def _line_set(kernels, full_shape, axis: int):
+def _line_set(full_shape, axis: int):
     """Lines along ``axis`` of a contiguous buffer of ``full_shape``; returns (LineSet, number of lines)."""
     stride = int(np.prod(full_shape[axis + 1 :], dtype=np.int64))
     length = int(full_shape[axis])
-    ls = kernels.LineSet()
+    ls = distance_kernels.LineSet()
     ls.length = length
     ls.stride = stride
     ls.inner_count = stride
@@ -113,13 +115,11 @@ class DistanceTransform:
     (call it once before capturing, so each mask dtype's kernel overload is compiled). The returned arrays
     are the plan's own buffers: the next ``run`` overwrites them.
     """
-
     def __init__(self, shape, *, ndim: int = 2, inside: bool = False, return_indices: bool = False, device=None,
                  method: str = "auto"):
         wp = warp()
-        from ..kernels import distance as kernels
 
-        self._k = kernels
+        self._k = distance_kernels
         self.shape = tuple(int(d) for d in shape)
         self.ndim = int(ndim)
         self.spatial = _check_spatial("shape", self.shape, self.ndim)
@@ -138,7 +138,7 @@ class DistanceTransform:
         # the 1D pass along the outermost spatial axis, the last pass along the contiguous one: lines walks
         # contiguous memory in its final pass, pba holds each final line in a shared-memory tile
         axes = list(range(len(full) - self.ndim, len(full)))
-        self._passes = [_line_set(kernels, full, a) for a in axes]
+        self._passes = [_line_set(full, a) for a in axes]
         self._sq = [wp.empty(n, dtype=wp.int32, device=dev) for _ in range(2 if self.ndim == 3 else 1)]
         self._v = wp.empty(n, dtype=wp.int32, device=dev)
         self._zn = wp.empty(n, dtype=wp.int32, device=dev)
@@ -159,12 +159,12 @@ class DistanceTransform:
             self.indices = None
         pba = self.method == "pba"
         ls_last = self._passes[-1][0]
-        self._tile_last = pba and ls_last.length <= kernels.TILE_LINE  # the last pass in edt_line_pba
+        self._tile_last = pba and ls_last.length <= distance_kernels.TILE_LINE  # the last pass in edt_line_pba
         self._sq16 = None
         if self._tile_last and self.ndim == 2:
             # 2D: the 1D pass feeds the shared-memory pass directly, as int16 distances (half the traffic)
             self._sq16 = wp.empty(n, dtype=wp.int16, device=dev)
-        col_max = int(kernels.COL_SEGS) * int(kernels.COL_WORDS) * 32
+        col_max = int(distance_kernels.COL_SEGS) * int(distance_kernels.COL_WORDS) * 32
         self._column_words = pba and self._passes[0][0].length <= col_max  # the 1D pass in edt_column_words
         if pba:
             # per pass: chunk summaries of the 1D pass (first/last site and site bits per chunk), band-start
@@ -325,12 +325,10 @@ class SilhouetteCost:
     model's distance transform and the per-row reduction into preallocated buffers -- no allocation, no host
     sync, so it can be graph-captured; ``result()`` then syncs and returns (total, per_camera (K,) float64).
     """
-
     def __init__(self, observed_masks, delta: float = 1.5, *, device=None):
         wp = warp()
-        from ..kernels import distance as kernels
 
-        self._k = kernels
+        self._k = distance_kernels
         try:
             self.delta = float(delta)
         except (TypeError, ValueError):
@@ -376,7 +374,7 @@ def silhouette_cost(model_masks, observed_masks, delta: float = 1.5, *, device=N
 
     Returns (total: float, per_camera: (K,) float64 ndarray).
     """
-    wp = warp()
+    warp()  # initialised before the first launch
     if device is None:
         for m in (model_masks, observed_masks):
             if _is_warp_array(m):

@@ -9,9 +9,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..validate import check_ndim, check_positive_int, check_shape
+from ..capture.cameras import Camera, camera_args
 from ..errors import ShapeError
-from ..runtime import resolve_device, warp
+from ..runtime import kernels, resolve_device, warp
+from ..validate import check_ndim, check_positive_int, check_shape
+
+raster_kernels = kernels("raster")
 
 MAX_SIZE = 4096  # largest mask width/height supported (tested)
 
@@ -21,7 +24,6 @@ def _is_warp(x) -> bool:
 
 
 def _cameras(cameras, scale=1):
-    from ..capture.cameras import Camera
 
     cams = list(cameras) if not isinstance(cameras, Camera) else [cameras]
     if not cams:
@@ -79,9 +81,8 @@ def _faces(faces, num_vertices, device):
 
 def _launch_project(points_wp, cams_wp, out_wp, device):
     wp = warp()
-    from ..kernels.raster import project_vertices
 
-    wp.launch(project_vertices, dim=(out_wp.shape[0], out_wp.shape[1]), inputs=[points_wp, cams_wp],
+    wp.launch(raster_kernels.project_vertices, dim=(out_wp.shape[0], out_wp.shape[1]), inputs=[points_wp, cams_wp],
               outputs=[out_wp], device=device)
 
 
@@ -94,7 +95,6 @@ def project_points(points, cameras, *, device=None):
     """
     wp = warp()
     dev = resolve_device(device if device is not None or not _is_warp(points) else points.device)
-    from ..capture.cameras import camera_args
 
     cams = _cameras(cameras)
     pts = _points("points", points, dev)
@@ -116,10 +116,8 @@ class RasterPlan:
     each camera drawn in its own width x height); faces: (F, 3) int; num_vertices: V.
     ``run(vertices)`` with (V, 3) Warp vec3 on ``device`` launches only: no allocation, graph-capturable.
     """
-
     def __init__(self, cameras, faces, num_vertices: int, *, return_triangle_ids: bool = False, device=None):
         wp = warp()
-        from ..capture.cameras import camera_args
 
         self.device = resolve_device(device)
         self.cameras = _cameras(cameras)
@@ -141,21 +139,20 @@ class RasterPlan:
         uint8 0/1 (and ``ids`` (K, H, W) int32, -1 for background, when the plan has triangle ids).
         The returned arrays are overwritten by the next run."""
         wp = warp()
-        from ..kernels.raster import fill_keys, keys_to_ids, rasterize_triangles
 
         if vertices.shape[0] != self.num_vertices:
             raise ShapeError(f"argument 'vertices' expects ({self.num_vertices}, 3) but got ({vertices.shape[0]}, 3)")
         K, F = len(self.cameras), self.faces.shape[0]
         self.masks.zero_()
         if self.return_triangle_ids:
-            wp.launch(fill_keys, dim=self.keys.shape, inputs=[self.keys], device=self.device)
+            wp.launch(raster_kernels.fill_keys, dim=self.keys.shape, inputs=[self.keys], device=self.device)
         if F and self.num_vertices:
             _launch_project(vertices, self.cams, self.uvz, self.device)
-            wp.launch(rasterize_triangles, dim=(K, F),
+            wp.launch(raster_kernels.rasterize_triangles, dim=(K, F),
                       inputs=[self.uvz, self.faces, self.cams, int(self.return_triangle_ids)],
                       outputs=[self.masks, self.keys], device=self.device)
         if self.return_triangle_ids:
-            wp.launch(keys_to_ids, dim=self.keys.shape, inputs=[self.keys], outputs=[self.ids], device=self.device)
+            wp.launch(raster_kernels.keys_to_ids, dim=self.keys.shape, inputs=[self.keys], outputs=[self.ids], device=self.device)
             return self.masks, self.ids
         return self.masks
 

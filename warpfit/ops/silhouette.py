@@ -9,7 +9,10 @@ hot loop never leaves the device). ``record_tape=False`` keeps forward-only sele
 from __future__ import annotations
 
 from ..errors import ShapeError
-from ..runtime import active_tape, warp
+from ..runtime import active_tape, kernels, warp
+
+ks = kernels("silhouette")
+geometry = kernels("geometry")
 
 
 def _shape(a) -> str:
@@ -42,26 +45,21 @@ def _out(name, arr, dtype, shape, device, requires_grad=False, zero=False):
 
 
 def _cameras(cameras):
-    from ..kernels.geometry import CameraArg
 
-    _check("cameras", cameras, CameraArg, 1)
+    _check("cameras", cameras, geometry.CameraArg, 1)
     return cameras.shape[0]
-
-
-# project_vertices' backward: the hand-written adjoint (one thread per vertex, cameras summed in order: the same
-# gradient on every run, no atomics) or, False, Warp's automatic one (K atomic adds per vertex); the tests check
-# both against float64 central differences.
-CUSTOM_PROJECT_ADJOINT = True
 
 
 def project_vertices(vertices, cameras, *, uv=None, depth=None, record_tape=True):
     """Project every vertex into every camera (differentiable w.r.t. ``vertices``).
 
-    vertices: wp.array (V,) vec3, metres; cameras: wp.array (K,) CameraArg (``warpfit.capture.cameras.camera_args``).
+    vertices: wp.array (V,) vec3, metres; cameras: wp.array (K,) geometry.CameraArg (``warpfit.capture.cameras.camera_args``).
     Returns (uv (K*V,) vec2 pixels, depth (K*V,) float camera z in metres; depth <= near: not projected).
+    The backward into ``vertices`` is hand-written (one thread per vertex, cameras summed in order: the same
+    gradient on every run, no atomics); cameras that require gradients get Warp's generated adjoint instead (it
+    reaches the camera parameters too, with atomic adds).
     """
     wp = warp()
-    from ..kernels import silhouette as ks
 
     _check("vertices", vertices, wp.vec3, 1)
     k = _cameras(cameras)
@@ -70,8 +68,7 @@ def project_vertices(vertices, cameras, *, uv=None, depth=None, record_tape=True
     uv = _out("uv", uv, wp.vec2, (n,), dev, requires_grad=vertices.requires_grad)
     depth = _out("depth", depth, wp.float32, (n,), dev)
     tape = active_tape() if record_tape else None
-    custom = (CUSTOM_PROJECT_ADJOINT and tape is not None and vertices.requires_grad and uv.requires_grad
-              and not cameras.requires_grad)
+    custom = tape is not None and vertices.requires_grad and uv.requires_grad and not cameras.requires_grad
     wp.launch(ks.project_vertices, dim=n, inputs=[vertices, cameras], outputs=[uv, depth], device=dev,
               record_tape=record_tape and not custom)
     if custom:
@@ -92,7 +89,6 @@ def classify_faces(faces, uv, depth, cameras, *, out=None):
     faces: wp.array2d (F, 3) int32; uv, depth: from :func:`project_vertices`. Returns (K*F,) int8. Forward only.
     """
     wp = warp()
-    from ..kernels import silhouette as ks
 
     _check("faces", faces, wp.int32, 2, (None, 3))
     k = _cameras(cameras)
@@ -120,7 +116,6 @@ def select_outline_edges(edges, edge_faces, facing, uv, model_mask, *, offset=1.
     given). Returns (counts (K,) int32, outline, edge_side). Forward only; the same result on every run.
     """
     wp = warp()
-    from ..kernels import silhouette as ks
 
     _check("edges", edges, wp.int32, 2, (None, 2))
     _check("edge_faces", edge_faces, wp.int32, 2, (edges.shape[0], 2))
@@ -156,7 +151,6 @@ class OutlineGrid:
     edge ids, half_length: (K,) float32 pixels. Made once by the objective, refilled by
     :func:`bin_outline_edges` each evaluation.
     """
-
     def __init__(self, K, H, W, cap, cell=4.0, device=None):
         wp = warp()
         self.cell = float(cell)
@@ -178,7 +172,6 @@ def bin_outline_edges(edges, outline, counts, uv, grid: OutlineGrid):
     """Bin the compacted outline edges of each camera by projected midpoint into ``grid`` (counting pass,
     exclusive scan, scatter). Returns ``grid``. Forward only."""
     wp = warp()
-    from ..kernels import silhouette as ks
 
     _check("edges", edges, wp.int32, 2, (None, 2))
     _check("outline", outline, wp.int32, 2)
@@ -208,7 +201,6 @@ def match_contour_points(points, point_counts, edges, uv, grid: OutlineGrid, *, 
     :func:`bin_outline_edges`. Returns match (K, P) int32 mesh edge ids (-1: no outline). Forward only.
     """
     wp = warp()
-    from ..kernels import silhouette as ks
 
     _check("points", points, wp.vec2, 2)
     k, p = points.shape
@@ -241,7 +233,6 @@ class TermBuffers:
     terms and (d/d a, d/d b) gradients with their edge, each term's largest gradient per camera, and the
     fixed-point vertex sums. Made once by the objective (so an evaluation allocates nothing, e.g. under a CUDA
     graph)."""
-
     def __init__(self, K, V, cap, P, device=None):
         wp = warp()
         K, V, cap, P = int(K), int(V), int(cap), int(P)
@@ -276,7 +267,6 @@ def _term(kernel, args, counts, work, acc, uv, edges, per_camera, total):
     sum in any order). That backward reads ``work`` as this forward left it: run it before the next forward
     with the same buffers (the objective's evaluations do)."""
     wp = warp()
-    from ..kernels import silhouette as ks
 
     dev = uv.device
     values, grad, grad_edge, grad_max, parts = work
@@ -317,7 +307,6 @@ def accumulate_model_to_image(edges, outline, counts, uv, dist, weights, *, samp
     Returns (per_camera, total).
     """
     wp = warp()
-    from ..kernels import silhouette as ks
 
     _check("edges", edges, wp.int32, 2, (None, 2))
     _check("outline", outline, wp.int32, 2)
@@ -354,7 +343,6 @@ def accumulate_image_to_model(points, point_counts, match, edges, edge_side, uv,
     accumulated into.
     """
     wp = warp()
-    from ..kernels import silhouette as ks
 
     _check("points", points, wp.vec2, 2)
     k, p = points.shape

@@ -24,8 +24,9 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import InputError, ShapeError
-from ..runtime import active_tape, resolve_device, warp
+from ..runtime import active_tape, kernels, resolve_device, warp
 
+k = kernels("skin")
 
 LANES = 128  # threads sharing one (body, coefficient|joint) reduction of the hand-written adjoints
 # posed_body holds at most this many shape coefficients (slots of its per-joint backward row); wider models take
@@ -89,7 +90,6 @@ def blend_shapes(mean, components, shape, device=None):
     shape: (B, S) float32 coefficients. Returns (B, N) vec3.
     """
     wp = warp()
-    from ..kernels import skin as k
 
     dev = _device_of(device, shape, mean, components)
     mean = _array("mean", mean, wp.vec3, 1, dev)
@@ -118,7 +118,6 @@ def regress_points(src, indices, weights, device=None):
     Used for the joints (joint-cube means of the blended vertices) and the canonical joints (of posed joints).
     """
     wp = warp()
-    from ..kernels import skin as k
 
     dev = _device_of(device, src)
     src = _array("src", src, wp.vec3, 2, dev)
@@ -143,7 +142,6 @@ def forward_kinematics(pose, rest_joints, parents, translation, device=None):
     Returns (rotations (B, J) mat33 global, positions (B, J) vec3 posed joints, translation included).
     """
     wp = warp()
-    from ..kernels import skin as k
 
     dev = _device_of(device, pose, rest_joints, translation)
     pose = _array("pose", pose, wp.vec3, 2, dev)
@@ -197,7 +195,6 @@ def skin(rest, rest_joints, rotations, positions, skin_indices, skin_weights, de
     Returns (B, V) vec3: ``sum_k w_k (R_k (v - J_k) + P_k)``.
     """
     wp = warp()
-    from ..kernels import skin as k
 
     dev = _device_of(device, rest, rotations)
     rest = _array("rest", rest, wp.vec3, 2, dev)
@@ -322,7 +319,6 @@ def posed_body(shape, pose, translation, mean, components, joint_mean, joint_com
     every run.
     """
     wp = warp()
-    from ..kernels import skin as k
 
     dev = _device_of(device, shape, pose, translation)
     shape = _array("shape", shape, wp.float32, 2, dev)

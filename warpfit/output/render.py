@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..validate import as_float_array
+from ..capture.cameras import Camera
 from ..errors import ShapeError
+from ..ops import rasterize_masks
+from ..validate import as_float_array
 
 SUPERSAMPLE = 2  # drawn at this many times the size, then averaged down
 BODY_RGB = np.array([196.0, 170.0, 150.0])  # a neutral skin tone
@@ -48,9 +50,6 @@ def render_view(vertices, faces, axes, *, height: int = 480, margin: float = 0.0
     vertices: (V, 3) metres; faces: (F, 3) int, counter-clockwise seen from outside; axes: (right, down, depth)
     unit vectors (:func:`view_axes`). The mesh is scaled to fill ``height`` less ``margin`` on each side; the
     width follows its extent. An empty mesh gives a blank square."""
-    from ..capture.cameras import Camera
-    from ..ops import rasterize_masks
-
     v = as_float_array("vertices", vertices)
     f = np.asarray(faces)
     if v.ndim != 2 or v.shape[1] != 3:

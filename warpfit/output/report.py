@@ -10,11 +10,14 @@ from __future__ import annotations
 import datetime as _dt
 import html
 import os
+import subprocess
 from pathlib import Path
 
 import numpy as np
 
+from .. import __version__
 from ..errors import ShapeError
+from ..fileio import atomic_write, write_json
 
 # RGB
 COLOUR_BOTH = np.array([225, 225, 225], np.float32)
@@ -71,7 +74,6 @@ def versions() -> dict:
     """Versions of warpfit and the libraries it runs on (None for one that is not installed)."""
     from importlib import metadata
 
-    from .. import __version__
 
     out = {"warpfit": __version__}
     for key, dist in (("warp", "warp-lang"), ("numpy", "numpy"), ("scipy", "scipy"),
@@ -98,8 +100,6 @@ def versions() -> dict:
 
 def git_commit() -> str | None:
     """The commit warpfit runs from, or None outside a git checkout."""
-    import subprocess
-
     try:
         r = subprocess.run(["git", "rev-parse", "HEAD"], cwd=os.path.dirname(os.path.abspath(__file__)),
                            capture_output=True, text=True, timeout=5)
@@ -305,8 +305,6 @@ def write_report(out, summary: dict) -> Path:
     Overlays and body pictures are linked relatively (``<frame>/overlay/<cam>.png``, ``<frame>/body.png``), so
     the page opens from disk without a server and stays small for long sequences.
     """
-    from ..fileio import atomic_write, write_json
-
     out = Path(out)
     overlay_files, body_files = {}, {}
     for f in summary["frames"]:

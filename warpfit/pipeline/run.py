@@ -31,6 +31,7 @@ from ..fileio import read_shape, write_json
 from ..memory import release_host_memory
 from ..output import files
 from ..output.report import build_summary, write_report
+from ..output.motion import write_run_motion
 from ..runtime import device_name, resolve_device
 from . import frame as frame_stages
 from .options import FitOptions
@@ -43,7 +44,7 @@ from .tracking import predict_state
 
 def fit(capture_or_path, frames=None, *, cameras=None, device=None, out=None, resume: bool = False,
         independent: bool = False, progress: bool = True, model=None, calibration=None, units=None, resized=None,
-        **options) -> list[FrameResult]:
+        up=None, masks=None, **options) -> list[FrameResult]:
     """Fit the body model to the silhouettes of ``frames`` of a capture.
 
     capture_or_path: a capture folder (FORMATS.md), an opened :class:`~warpfit.capture.folder.Capture`, or an
@@ -53,19 +54,19 @@ def fit(capture_or_path, frames=None, *, cameras=None, device=None, out=None, re
     it); resume: skip frames whose folder in ``out`` is complete (tracking continues from the last complete
     frame's params.json); independent: fit each frame on its own (the paper) instead of tracking one shape
     through the sequence; progress: a tqdm bar on stderr; model: a loaded :class:`~warpfit.body.model.BodyModel`
-    (default: the bundled one); calibration / units / resized: how a capture folder's calibration is read
-    (:meth:`warpfit.capture.folder.Capture.open`); options: the fields of :class:`~warpfit.pipeline.options.FitOptions`.
+    (default: the bundled one); calibration / units / resized / up / masks: how a capture folder's calibration,
+    up axis and masks are read (:meth:`warpfit.capture.folder.Capture.open`); options: the fields of :class:`~warpfit.pipeline.options.FitOptions`.
 
     Returns one :class:`FrameResult` per frame, in frame order. :func:`fit_iter` yields them one by one.
     """
     return list(fit_iter(capture_or_path, frames, cameras=cameras, device=device, out=out, resume=resume,
                          independent=independent, progress=progress, model=model, calibration=calibration,
-                         units=units, resized=resized, **options))
+                         units=units, resized=resized, up=up, masks=masks, **options))
 
 
 def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=None, resume: bool = False,
              independent: bool = False, progress: bool = True, model=None, calibration=None, units=None,
-             resized=None, **options):
+             resized=None, up=None, masks=None, **options):
     """Like :func:`fit`, but a generator: yields each frame's :class:`FrameResult` as soon as it is done, so a
     long sequence never holds every frame's meshes. Only the per-frame metrics are kept for summary.json and
     report.html, written (with ``out``) when the iteration ends, or stops early (``break``/``close()``: the
@@ -74,7 +75,8 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
     Arguments are checked (and the capture opened) at the first ``next()``.
     """
     opts = FitOptions.from_kwargs(options)
-    capture = open_capture(capture_or_path, cameras, calibration=calibration, units=units, resized=resized)
+    capture = open_capture(capture_or_path, cameras, calibration=calibration, units=units, resized=resized, up=up,
+                           masks=masks)
     frame_list = frames_of(capture, frames)
     if resume and out is None:
         raise InputError("fit: resume=True needs an output folder (out=...)")
@@ -102,6 +104,9 @@ class _Run:
         self.meta = {"mode": self.mode, "cameras": [c.name for c in cameras], "device": device_name(device),
                      "warpfit": __version__, "shape_source": "fitted" if opts.shape is None else "given",
                      "model": model.fingerprint}
+        if getattr(capture, "up", None) is not None:  # the frame the fit ran in (FORMATS.md "Up axis and floor")
+            self.meta["up"] = [float(x) for x in np.ravel(capture.up)]
+            self.meta["up_source"] = getattr(capture, "up_source", "") or "from the capture"
         self.bar = None
         # tracking state: the last frame's parameters, the last two (frame, params) for the motion prediction,
         # the sequence's first mean IoU (the lost test's reference)
@@ -209,6 +214,7 @@ class _Run:
                                         sequence_shape=None if self.independent else first_shape,
                                         model=self.meta["model"])
                 write_report(out_dir, summary)
+                write_run_motion(out_dir, self.capture, self.model, [s.frame for s in summaries])
 
 
 def open_capture(capture_or_path, cameras, **calibration_options):

@@ -6,7 +6,7 @@ Readers (all give :class:`~warpfit.capture.cameras.Camera` in metres, OpenCV con
 =============  ==========================================  ================================  ==========
 format         file                                        module                            units
 =============  ==========================================  ================================  ==========
-json           ``cameras.json``                            :mod:`warpfit.capture.cameras`    its "units"
+json           ``cameras.json``                            :mod:`.warpfit_json`             its "units"
 easymocap      ``intri.yml`` + ``extri.yml``               :mod:`warpfit.capture.cameras`    m
 qualisys       ``*.qca.txt``                               :mod:`.qualisys`                  mm
 toml           ``calibration.toml``, ``Calib*.toml``       :mod:`.anipose`                   m or mm: detected
@@ -19,12 +19,15 @@ Every format but qualisys has a writer (:func:`write_calibration`), so ``warpfit
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import re
 import warnings
 from pathlib import Path
 
 from ...errors import CalibrationError, InputError
-from . import common
+from . import common, easymocap, warpfit_json
+from .panoptic import write_panoptic
 
 # Search order of a capture folder (FORMATS.md): warpfit's own files first, then a measuring system's own
 # export, then the converted formats. Each is looked for in the folder, then in its calibration/ subfolder.
@@ -39,6 +42,24 @@ SEARCH = (
 SEARCH_DIRS = (".", "calibration")
 FORMAT_NAMES = ("json", "easymocap", "toml", "aist", "panoptic")  # formats with a writer
 DEFAULT_UNITS = {"json": "m", "easymocap": "m", "qualisys": "mm", "panoptic": "cm", "aist": "cm"}
+
+
+def load_cameras(path, *, image_size=None, units=None):
+    """Read a calibration: a capture folder (found by name, FORMATS.md) or a calibration file of any supported
+    format (cameras.json, intri.yml + extri.yml, *.qca.txt, anipose TOML, CMU Panoptic, AIST++).
+
+    path: a capture folder or a file. image_size: optional ``callable(name) -> (width, height) | None`` used
+    when the file gives no size for a camera (EasyMocap files without ``H_``/``W_``). For a folder, the first
+    mask (or image, or video frame) of that camera is read when no hook is given. units: ``"m"``, ``"cm"``,
+    ``"mm"`` or None: the unit of the translations where the file does not say it (detected for TOML).
+
+    Returns ``(cameras, meta)``: cameras sorted by name, translations in metres; ``meta`` = ``{"up": (3,)
+    unit np.ndarray or None, "source": Path of the file read, "units": the file's unit, "format": its
+    format, "partial": whether a capture may use a subset}``.
+    Raises :class:`~warpfit.errors.CalibrationError` (one line, naming the file and the fix).
+    """
+    return read_calibration(path, image_size=image_size, units=units)
+
 
 
 def searched() -> str:
@@ -123,21 +144,19 @@ def read_calibration(path, *, image_size=None, units=None):
     "format": str, "partial": bool}`` (partial: the file describes more cameras than a capture uses, as CMU
     Panoptic's, so cameras without images are left out instead of refused).
     """
-    from .. import cameras as cm
-
     common.check_units_option(units)
     p = Path(path)
     if p.is_dir():
         folder = p
         p = find_calibration(p)
         if image_size is None:
-            image_size = cm._size_from_capture(folder)
+            image_size = common.size_from_capture(folder)
     elif not p.exists():
         raise CalibrationError(f"{p}: calibration file does not exist")
     fmt, doc = format_of(p)
     up = None
     if fmt == "json":
-        cams, up, used = cm._read_cameras_json(p, image_size, units)
+        cams, up, used = warpfit_json.read_cameras_json(p, image_size, units)
         option = False
     elif fmt == "easymocap":
         if p.name.startswith("extri"):
@@ -146,7 +165,7 @@ def read_calibration(path, *, image_size=None, units=None):
                 raise CalibrationError(f"{p}: extrinsics without intrinsics: {intri.name} is missing beside it")
             p = intri
         used = units or "m"
-        cams, option = common.in_metres(cm._read_easymocap(p, image_size), used), True
+        cams, option = common.in_metres(easymocap.read_easymocap(p, image_size), used), True
     elif fmt == "qualisys":
         from .qualisys import read_qca
 
@@ -167,7 +186,7 @@ def read_calibration(path, *, image_size=None, units=None):
         raw = read_panoptic(p, doc) if fmt == "panoptic" else read_aist(p, doc)
         used = units or DEFAULT_UNITS[fmt]
         cams, option = common.in_metres(raw, used), True
-    cm._check_units(p, cams, used, option=option)
+    common.check_units(p, cams, used, option=option)
     cams = sorted(cams, key=lambda c: c.name)
     return cams, {"up": up, "source": p, "units": used, "format": fmt, "partial": fmt == "panoptic"}
 
@@ -198,20 +217,18 @@ def write_calibration(path, cameras, fmt=None, *, up=None) -> list:
     toml: Pose2Sim / Anipose TOML in metres; aist: AIST++ list in cm; panoptic: CMU Panoptic in cm.
     Returns the paths written.
     """
-    from .. import cameras as cm
-
     path = Path(path)
     fmt = fmt or export_format(path)
     if fmt not in FORMAT_NAMES:
         raise InputError(f"argument '--format' must be one of {', '.join(FORMAT_NAMES)} but got {fmt!r}")
     if fmt == "json":
-        cm.save_cameras_json(path, cameras, up=up)
+        warpfit_json.save_cameras_json(path, cameras, up=up)
         return [path / "cameras.json" if path.is_dir() else path]
     if fmt == "easymocap":
         if path.suffix.lower() in (".yml", ".yaml") and not path.name.startswith(("intri", "extri")):
             raise InputError(f"{path}: an EasyMocap calibration is intri.yml + extri.yml: export to "
                              f"{path.with_name('intri.yml')}")
-        return list(cm.save_easymocap(path.parent if path.suffix else path, cameras))
+        return list(easymocap.save_easymocap(path.parent if path.suffix else path, cameras))
     if fmt == "toml":
         from .anipose import write_toml
 
@@ -220,7 +237,6 @@ def write_calibration(path, cameras, fmt=None, *, up=None) -> list:
         from .anipose import write_aist
 
         return write_aist(path, cameras)
-    from .panoptic import write_panoptic
 
     return write_panoptic(path, cameras)
 
@@ -238,8 +254,6 @@ def adapt_to_size(camera, width: int, height: int, mode: str):
     Pixel centres at integer coordinates: a calibrated pixel u lands at s (u + 1/2) - 1/2 + offset.
     Distortion acts on normalised coordinates and is unchanged.
     """
-    import dataclasses
-
     if mode not in RESIZE_MODES:
         raise InputError(f"argument '--resized' must be letterbox or scale but got {mode!r}")
     W, H = camera.width, camera.height
@@ -265,7 +279,6 @@ def _norm(name: str) -> str:
 
 
 def _number(name: str):
-    import re
 
     nums = re.findall(r"\d+", name)
     return int(nums[0]) if len(nums) == 1 else None
@@ -300,7 +313,6 @@ def match_names(calibrated, media) -> dict:
 
 
 def rename(camera, name: str):
-    import dataclasses
 
     return camera if camera.name == name else dataclasses.replace(camera, name=name)
 

@@ -14,7 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from ...errors import CalibrationError
+from ...fileio import atomic_write, write_json
 from . import common
+from .common import make_camera
 
 # Tables of a Pose2Sim / Anipose TOML that are not cameras
 NON_CAMERA_TABLES = ("metadata", "capture_volume", "charuco", "checkerboard")
@@ -22,8 +24,6 @@ NON_CAMERA_TABLES = ("metadata", "capture_volume", "charuco", "checkerboard")
 
 def camera_from_dict(where: str, key: str, d: dict):
     """One anipose camera dictionary -> Camera, translation in the file's unit."""
-    from ..cameras import _make_camera
-
     here = f"{where}: camera '{key}'"
     if d.get("fisheye", False):
         raise CalibrationError(f"{here}: fisheye = true: the fisheye lens model is not supported "
@@ -40,7 +40,7 @@ def camera_from_dict(where: str, key: str, d: dict):
     dist = common.distortion(here, "distortions", d.get("distortions"))
     R = common.rotation(here, "rotation", d["rotation"])
     t = common.array(here, "translation", d["translation"], (3,))
-    return _make_camera(where, name, w, h, K, R, t, dist)
+    return make_camera(where, name, w, h, K, R, t, dist)
 
 
 def camera_to_dict(c, scale: float = 1.0) -> dict:
@@ -118,7 +118,6 @@ def toml_text(cameras, units: str = "m") -> str:
 
 
 def write_toml(path, cameras, units: str = "m") -> list:
-    from ...fileio import atomic_write
 
     with atomic_write(path, "w") as fh:
         fh.write(toml_text(cameras, units))
@@ -142,7 +141,6 @@ def read_aist(p: Path, doc) -> list:
 
 
 def write_aist(path, cameras, units: str = "cm") -> list:
-    from ...fileio import write_json
 
     scale = 1.0 / common.UNIT_SCALE[units]
     write_json(path, [camera_to_dict(c, scale) for c in sorted(cameras, key=lambda c: c.name)], indent=1)

@@ -3,12 +3,17 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
+import cv2
 import numpy as np
 
-from ...errors import CalibrationError
+from ...errors import CalibrationError, InputError
+from ..cameras import Camera
 
 UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001}  # metres per unit
+RING_RADIUS_LIMIT_M = 50.0  # camera centres further than this from their centroid: almost surely millimetres
+RING_RADIUS_MIN_MM = 0.05  # with "units": "mm", a ring smaller than 5 cm means the file was in metres
 
 
 def array(where: str, key: str, value, shape) -> np.ndarray:
@@ -61,8 +66,6 @@ def size(where: str, key: str, value) -> tuple[int, int]:
 
 def rotation(where: str, key: str, value) -> np.ndarray:
     """A Rodrigues vector (3 values) or a 3x3 matrix -> (3, 3)."""
-    import cv2
-
     try:
         a = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
@@ -75,8 +78,6 @@ def rotation(where: str, key: str, value) -> np.ndarray:
 
 def rodrigues(R) -> np.ndarray:
     """(3, 3) rotation -> (3,) Rodrigues vector."""
-    import cv2
-
     return cv2.Rodrigues(np.ascontiguousarray(R, dtype=np.float64))[0].ravel()
 
 
@@ -103,8 +104,6 @@ def ring_radius(cameras) -> float:
 
 def detect_units(cameras) -> str:
     """Metres or millimetres from the camera ring read in metres: a ring over 50 m is millimetres."""
-    from ..cameras import RING_RADIUS_LIMIT_M
-
     return "mm" if ring_radius(cameras) > RING_RADIUS_LIMIT_M else "m"
 
 
@@ -114,3 +113,61 @@ def unique_names(where: str, names) -> None:
         if n in seen:
             raise CalibrationError(f"{where}: camera '{n}' appears twice")
         seen.add(n)
+
+
+def make_camera(where: str, name, width, height, K, R, t, dist) -> Camera:
+    """Build a Camera, prefixing its validation messages with the file."""
+    try:
+        return Camera(name, width, height, K, R, t, np.zeros(5) if dist is None else dist)
+    except CalibrationError as exc:
+        raise CalibrationError(f"{where}: {exc}") from None
+
+
+def check_units(p, cams, units: str, option=False) -> None:
+    """Catch millimetres read as metres (and the reverse) from the size of the camera ring (in metres).
+
+    option: where the unit came from, for the hint: False (a cameras.json "units" field), True (``--units``,
+    the format's default or detection) or "fixed" (the format defines it: the file itself is wrong).
+    """
+    radius = ring_radius(cams)
+    if radius > RING_RADIUS_LIMIT_M:
+        fix = ("check the file's translations" if option == "fixed" else
+               "pass --units mm (or the unit the file is in)" if option else
+               'set "units": "mm" in cameras.json, or convert T to metres')
+        raise CalibrationError(
+            f"{p.name}: cameras are ~{radius / 1000:.3g} km from their centre: is 'units' really '{units}'? "
+            f"(translations look like millimetres: {fix})"
+        )
+    if units != "m" and len(cams) > 1 and radius < RING_RADIUS_MIN_MM:
+        fix = ("check the file's translations" if option == "fixed" else "pass --units m" if option else
+               'set "units": "m"')
+        raise CalibrationError(
+            f"{p.name}: with \"units\": \"{units}\" the cameras are only {radius * 1000:.3g} mm from their "
+            f"centre: the translations look like metres already ({fix})"
+        )
+
+
+def size_from_capture(folder):
+    """A hook for :func:`warpfit.capture.calibration.load_cameras`: the size of the first mask (else image, else video) of a camera, or None."""
+    def size(name):
+
+        for sub in ("masks", "images"):
+            d = Path(folder) / sub / name
+            if d.is_dir():
+                files = sorted(f for f in d.iterdir() if f.suffix.lower() in (".png", ".jpg", ".jpeg"))
+                if files:
+                    img = cv2.imread(str(files[0]), cv2.IMREAD_UNCHANGED)
+                    if img is not None:
+                        return int(img.shape[1]), int(img.shape[0])
+        for ext in (".mp4", ".avi", ".mov"):
+            video = Path(folder) / "videos" / f"{name}{ext}"
+            if video.is_file():
+                from ..frames import VideoReader
+
+                try:
+                    return VideoReader(video).size
+                except InputError:
+                    return None
+        return None
+
+    return size

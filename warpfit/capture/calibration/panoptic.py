@@ -12,13 +12,13 @@ import re
 from pathlib import Path
 
 from ...errors import CalibrationError
+from ...fileio import write_json
 from . import common
+from .common import make_camera
 
 
 def read_panoptic(p: Path, doc) -> list:
     """Cameras of a Panoptic calibration, translations as written (centimetres)."""
-    from ..cameras import _make_camera
-
     if not isinstance(doc, dict) or not isinstance(doc.get("cameras"), list) or not doc["cameras"]:
         raise CalibrationError(f'{p}: expected {{"cameras": [{{"name", "resolution", "K", "distCoef", "R", "t"}}, '
                                f'...]}} (CMU Panoptic calibration)')
@@ -37,13 +37,12 @@ def read_panoptic(p: Path, doc) -> list:
         dist = common.distortion(where, "distCoef", d.get("distCoef"))
         R = common.array(where, "R", d["R"], (3, 3))
         t = common.array(where, "t", d["t"], (3,))
-        cams.append(_make_camera(p.name, name, w, h, K, R, t, dist))
+        cams.append(make_camera(p.name, name, w, h, K, R, t, dist))
     common.unique_names(p.name, [c.name for c in cams])
     return cams
 
 
 def write_panoptic(path, cameras, units: str = "cm") -> list:
-    from ...fileio import write_json
 
     scale = 1.0 / common.UNIT_SCALE[units]
     out = []

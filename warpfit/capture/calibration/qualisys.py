@@ -14,11 +14,13 @@ Per ``<camera>`` whose ``model`` contains video, hybrid or none (marker-only cam
 
 from __future__ import annotations
 
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
 
 from ...errors import CalibrationError
+from .common import make_camera, unique_names
 
 SUBPIXEL = 64.0
 VIDEO_MODELS = ("video", "hybrid", "none")
@@ -47,9 +49,7 @@ def _child(where: str, cam, tag: str):
 
 def read_qca(p: Path) -> list:
     """Cameras of a Qualisys export, translations in millimetres (the caller converts)."""
-    import xml.etree.ElementTree as ET
 
-    from ..cameras import _make_camera
 
     try:
         root = ET.parse(p).getroot()
@@ -86,10 +86,9 @@ def read_qca(p: Path) -> list:
         c = np.array([_float(where, tr, k) for k in ("x", "y", "z")])
         R = FLIP_X @ M
         t = -R @ c
-        cams.append(_make_camera(p.name, name, int(w), int(h), K, R, t, dist))
+        cams.append(make_camera(p.name, name, int(w), int(h), K, R, t, dist))
     if not cams:
         raise CalibrationError(f"{p}: no video camera (model video, hybrid or none): marker cameras give no images")
-    from .common import unique_names
 
     unique_names(p.name, [c.name for c in cams])
     return cams
