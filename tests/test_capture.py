@@ -326,3 +326,20 @@ def test_images_beside_masks_are_optional(tmp_path):
     assert cap.has_images
     np.testing.assert_array_equal(cap.image(1, "cam1"), img)
     assert cap.image(0, "cam1") is None and cap.image(1, "cam0") is None
+
+
+def test_mask_method_and_up_of_a_capture(tmp_path, rng):
+    make_capture(tmp_path / "cap")
+    cap = Capture.open(tmp_path / "cap")
+    assert cap.mask_method == "files" and cap.masks_note == "" and cap.up_source == "+z from cameras.json"
+    root, truths = background_capture(tmp_path / "b", rng, "000000.png")
+    with pytest.warns(UserWarning, match=r"up axis: \+z found from the image-up of 2 cameras"):
+        cap = Capture.open(root)
+    assert cap.mask_method == "plate" and cap.source == "background" and cap.masks_note == ""
+    # masks/ beside the images: used by default; a method given makes them from the images instead, and says so
+    write_png(root / "masks" / "cam0" / "000000.png", np.zeros((120, 160), np.uint8))
+    write_png(root / "masks" / "cam1" / "000000.png", np.zeros((120, 160), np.uint8))
+    assert Capture.open(root).mask_method == "files"
+    with pytest.warns(UserWarning, match=r"masks made from the images by plate \(mask files in masks/ not used\)"):
+        cap = Capture.open(root, masks="plate")
+    assert iou(cap.mask(0, "cam1").astype(bool), truths["cam1"]) > 0.95

@@ -398,6 +398,19 @@ def test_an_unknown_frame_rate_is_said_in_the_files(walk_out):
     assert seq["fps"] == 50.0 and seq["fps_known"] is True
 
 
+def test_a_run_takes_the_captures_rate_and_up_or_warns(walk_out, model):
+    """What fit passes on: Capture.fps (videos), a synthetic capture's info["fps"], none (an image folder)."""
+    from types import SimpleNamespace
+
+    M.write_run_motion(walk_out, SimpleNamespace(fps=50.0, up=np.array([0.0, 0.0, 1.0])), model, [0, 1])
+    assert json.loads((walk_out / "sequence.json").read_text())["times_s"] == [0.0, 0.02]
+    M.write_run_motion(walk_out, SimpleNamespace(info={"fps": 10.0}, up=None), model, [0, 1])
+    assert json.loads((walk_out / "sequence.json").read_text())["fps"] == 10.0
+    with pytest.warns(UserWarning, match="frame rate is unknown"):
+        M.write_run_motion(walk_out, SimpleNamespace(fps=None, up=None), model, [0, 1])
+    assert json.loads((walk_out / "sequence.json").read_text())["fps_known"] is False
+
+
 # --- the command and the fit -----------------------------------------------------------------------------------
 def test_export_command_selects_frames_and_formats(walk_out, capsys):
     export(walk_out, "--format", "trc,npz", "--frames", "2:8:2", "--fps", "25")

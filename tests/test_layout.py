@@ -134,7 +134,8 @@ def test_modules_stay_small():
     assert big == []
 
 
-DEVELOPMENT_ROUND = re.compile(r"(?i)\bsessions?[ -]\d+|_s\d{1,2}(?:[_.]|\b)|\bs\d{1,2}\b(?=[_/ ]|\.json)")
+# "session 12", and the short forms of result files and folders ("..._s18.json", "h200_s17/")
+DEVELOPMENT_ROUND = re.compile(r"(?i)\bsessions?[ -]\d+|_s\d{1,2}(?=[_./]|\b)")
 
 
 def _tracked_text_files():
@@ -170,5 +171,5 @@ def test_the_project_speaks_of_itself_not_of_development_rounds():
     for text in ("measured in session 12", "Session 8, 2-core CPU", "accuracy_cpu_clean8_s18.json",
                  "bench/results/h200_s17/", "before session-13 tracking"):
         assert DEVELOPMENT_ROUND.search(text), text
-    for text in ("seeds 1001-1005", "8 x 1004", "s = 0.5", "--shape-stride S", "sessions of capture"):
+    for text in ("seeds 1001-1005", "8 x 1004", "s = 0.5", "s0 = is_site(q)", "--shape-stride S", "sessions of capture"):
         assert not DEVELOPMENT_ROUND.search(text), text

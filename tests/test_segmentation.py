@@ -13,7 +13,12 @@ from warpfit.capture.calibration.warpfit_json import save_cameras_json
 from warpfit.capture.cameras import look_at
 from warpfit.capture.folder import Capture
 from warpfit.capture.masks import clean_person
-from warpfit.capture.plates import median_plate, moving_frames, plate_for_camera, subtract_plate
+from warpfit.capture.plates import (
+    median_plate,
+    moving_frames,
+    plate_for_camera,
+    subtract_plate,
+)
 from warpfit.capture.sheets import contact_sheet, person_box, tile
 from warpfit.errors import InputError
 

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from warpfit.body.rotations import rotvec_to_matrix
-from warpfit.capture.cameras import Camera, look_at
 from warpfit.capture.calibration.warpfit_json import save_cameras_json
+from warpfit.capture.cameras import Camera, look_at
 from warpfit.capture.folder import Capture
 from warpfit.capture.up import find_up, floor_from_hull, parse_up, snap, up_from_cameras
 from warpfit.errors import InputError

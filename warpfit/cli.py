@@ -1,8 +1,13 @@
 """The ``warpfit`` command line: argparse subcommands, one line per error, exit 2 on bad input.
 
 Each subcommand lives in ``warpfit/commands/<name>.py`` and provides ``add_parser(subparsers)`` (argparse
-only, no heavy imports) and ``run(args) -> int``. Warp is imported only inside ``run``, so ``--help`` is
-instant.
+only, no heavy imports) and ``run(args) -> int``.
+
+Where imports are lazy, and why (the one place that says so): a command's ``run`` imports the package modules it
+needs, so ``warpfit --help`` and ``warpfit COMMAND --help`` never load NumPy, OpenCV or Warp; ``import warpfit``
+exports its names lazily (``warpfit/__init__.py``); the launchers in ``warpfit.ops`` load their kernel modules at
+first use (``warpfit.runtime.kernels``), so importing the package never imports Warp. Everywhere else imports are
+at the top of the module.
 """
 
 from __future__ import annotations

@@ -33,7 +33,6 @@ Decisions taken here (documented because a user meets them):
 
 from __future__ import annotations
 
-import re
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,196 +40,19 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import CalibrationError, InputError
-from .frames import VIDEO_EXTS, VideoReader
+from .frames import VideoReader
+from .media import IMAGE_EXTS, Media, frame_files, mask_to_binary, read_image_file
+from .plates import background_subtract
 from .up import find_up
+
+__all__ = ["IMAGE_EXTS", "Capture", "background_subtract", "calibrated_cameras", "mask_to_binary", "read_image_file"]
 
 MASK_METHODS = ("segment", "plate", "median")
 SOURCES = {"segment": "segment", "plate": "background", "median": "median"}  # method -> Capture.source
 
-FRAME_RE = re.compile(r"^(\d{6})$")
-PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-PNG_END = b"IEND\xaeB`\x82"
-IMAGE_EXTS = (".png", ".jpg", ".jpeg")
-
-
-def read_image_file(path, *, png_only: bool = False) -> np.ndarray:
-    """Read an image with ``cv2.IMREAD_UNCHANGED``; unreadable, truncated or mislabelled files raise InputError.
-
-    png_only: the file must really be a complete PNG (signature and IEND chunk), as masks must be lossless.
-    """
-    import cv2
-
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    if png_only or path.suffix.lower() == ".png":
-        if not data.startswith(PNG_SIGNATURE):
-            raise InputError(f"{path}: not a PNG file (named .png but its content is something else)")
-        if PNG_END not in data[-64:]:
-            raise InputError(f"{path}: truncated PNG (no IEND chunk at the end): rewrite the file")
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
-    if img is None:
-        raise InputError(f"{path}: unreadable image (corrupt or unsupported format)")
-    return img
-
-
-def mask_to_binary(img: np.ndarray, where: str = "mask") -> np.ndarray:
-    """An image from ``cv2.imread(IMREAD_UNCHANGED)`` -> (H, W) uint8 0/1 (see the module notes for the rule)."""
-    if img.dtype == np.uint8:
-        half = 127
-    elif img.dtype == np.uint16:
-        half = 32767
-    elif img.dtype == np.bool_:
-        img, half = img.astype(np.uint8), 0
-    else:
-        raise InputError(f"{where}: masks must be 8- or 16-bit but got {img.dtype}")
-    if img.ndim == 3:
-        c = img.shape[2]
-        if c == 1:
-            img = img[..., 0]
-        elif c == 2:  # grey + alpha
-            img = img[..., 0] if np.ptp(img[..., 0]) > 0 else img[..., 1]
-        else:
-            colour = img[..., :3].max(axis=2)
-            img = colour if (c == 3 or np.ptp(colour) > 0) else img[..., 3]
-    return (img > half).astype(np.uint8)
-
-
-def _background_maps(image: np.ndarray, background: np.ndarray):
-    img = image.astype(np.float32)
-    bg = background.astype(np.float32)
-    # brightness-normalised chromaticity: a shadow scales r, g, b alike, so chromaticity barely moves;
-    # the offset keeps dark, noisy pixels from producing large chroma differences.
-    offset = 24.0
-    s_img = img.sum(axis=2, keepdims=True) + offset
-    s_bg = bg.sum(axis=2, keepdims=True) + offset
-    chroma = np.abs(img / s_img - bg / s_bg).sum(axis=2) * 255.0
-    ratio = (s_img / s_bg)[..., 0]
-    return chroma, ratio
-
-
-def background_subtract(image, background, *, chroma_threshold: float = 24.0, shadow_min: float = 0.35,
-                        bright_max: float = 1.4, kernel: int | None = None, largest_component: bool = True,
-                        fill_holes: bool = True) -> np.ndarray:
-    """Silhouette of what is in ``image`` but not in the empty-scene ``background`` plate.
-
-    image, background: (H, W, 3) uint8 BGR (grey (H, W) accepted). Returns (H, W) uint8 0/1.
-
-    A pixel is foreground when its chromaticity (rgb / (r + g + b)) differs from the plate's by more than
-    ``chroma_threshold`` (x 255), or when its brightness ratio to the plate is below ``shadow_min`` (darker than
-    a cast shadow gets) or above ``bright_max``. Shadows and soft lighting changes only scale brightness, so
-    they stay background. Then: median filter, morphological open + close (``kernel`` px, default ~1/200
-    of the image size), the largest connected component, holes filled.
-    """
-    import cv2
-
-    image = np.asarray(image)
-    background = np.asarray(background)
-    if image.ndim == 2:
-        image = np.repeat(image[..., None], 3, axis=2)
-    if background.ndim == 2:
-        background = np.repeat(background[..., None], 3, axis=2)
-    if image.shape[:2] != background.shape[:2]:
-        raise InputError(
-            f"background plate is {background.shape[1]}x{background.shape[0]} but the image is "
-            f"{image.shape[1]}x{image.shape[0]}"
-        )
-    image, background = image[..., :3], background[..., :3]
-    if image.dtype == np.uint16:
-        image = (image >> 8).astype(np.uint8)
-    if background.dtype == np.uint16:
-        background = (background >> 8).astype(np.uint8)
-    chroma, ratio = _background_maps(image, background)
-    fg = ((chroma > chroma_threshold) | (ratio < shadow_min) | (ratio > bright_max)).astype(np.uint8)
-    h, w = fg.shape
-    k = kernel if kernel is not None else max(3, int(round(min(h, w) / 200)) | 1)
-    if min(h, w) >= 5:  # speckle noise of the sensor
-        fg = (cv2.medianBlur(fg * 255, 5) > 127).astype(np.uint8)
-    se = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
-    fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, se)
-    fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, se)
-    if largest_component:
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=8)
-        if n > 1:
-            best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-            fg = (labels == best).astype(np.uint8)
-    if fill_holes and fg.any():
-        contours, _ = cv2.findContours(fg, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-        filled = np.zeros_like(fg)
-        cv2.drawContours(filled, contours, -1, 1, thickness=cv2.FILLED)
-        fg = filled
-    return fg.astype(np.uint8)
-
-
-def _frame_files(folder: Path, exts, what: str) -> dict[int, Path]:
-    """``{frame: path}`` of a camera folder; a ``.png``/``.jpg`` not named ``NNNNNN`` is refused."""
-    out: dict[int, Path] = {}
-    for f in sorted(folder.iterdir()):
-        if f.suffix.lower() not in exts or f.name.startswith("."):
-            continue
-        m = FRAME_RE.match(f.stem)
-        if not m:
-            raise InputError(
-                f"{f}: {what} files must be named by six-digit frame number, e.g. 000000{f.suffix.lower()}"
-            )
-        frame = int(m.group(1))
-        if frame in out:
-            raise InputError(f"{folder}: frame {frame:06d} appears twice ({out[frame].name}, {f.name})")
-        out[frame] = f
-    return out
-
 
 def _warn(msg: str) -> None:
     warnings.warn(msg, stacklevel=3)
-
-
-def _subdirs(folder: Path) -> dict:
-    if not folder.is_dir():
-        return {}
-    return {d.name: d for d in sorted(folder.iterdir()) if d.is_dir() and not d.name.startswith(".")}
-
-
-@dataclass
-class Media:
-    """What a capture folder holds per camera name: mask and image folders, video files."""
-
-    masks: dict  # name -> masks/<name>/
-    images: dict  # name -> images/<name>/
-    videos: dict  # name -> videos/<name>.<ext>
-
-    @classmethod
-    def scan(cls, root: Path) -> "Media":
-        videos = {}
-        vdir = root / "videos"
-        if vdir.is_dir():
-            for f in sorted(vdir.iterdir()):
-                if f.is_file() and f.suffix.lower() in VIDEO_EXTS and not f.name.startswith("."):
-                    if f.stem in videos:
-                        raise InputError(f"{vdir}: camera '{f.stem}' has two videos ({videos[f.stem].name}, {f.name})")
-                    videos[f.stem] = f
-        return cls(_subdirs(root / "masks"), _subdirs(root / "images"), videos)
-
-    def names(self) -> list:
-        return sorted(set(self.masks) | set(self.images) | set(self.videos))
-
-    def first_size(self, name: str, readers: dict):
-        """(path, what, (width, height)) of the camera's first silhouette source (mask, else image, else
-        video), or None."""
-        for kind, exts in (("mask", IMAGE_EXTS), ("image", IMAGE_EXTS)):
-            d = (self.masks if kind == "mask" else self.images).get(name)
-            if d is not None:
-                files = _frame_files(d, exts, kind)
-                if files:
-                    f = files[min(files)]
-                    img = read_image_file(f, png_only=kind == "mask" and f.suffix.lower() == ".png")
-                    return f, kind, (int(img.shape[1]), int(img.shape[0]))
-        if name in self.videos:
-            if name not in readers:
-                readers[name] = VideoReader(self.videos[name])
-            return readers[name].path, "video", readers[name].size
-        return None
 
 
 def _calibration_file(root: Path, calibration):
@@ -253,8 +75,13 @@ def calibrated_cameras(root, *, calibration=None, units=None, resized=None, read
     video: a different size is a CalibrationError unless ``resized`` ("letterbox" or "scale") says how the
     images were resized, then K is adapted. Cameras without media are returned as calibrated.
     """
-    from .calibration import RESIZE_MODES, adapt_to_size, match_names, rename
-    from .calibration import load_cameras
+    from .calibration import (
+        RESIZE_MODES,
+        adapt_to_size,
+        load_cameras,
+        match_names,
+        rename,
+    )
     from .calibration.common import size_from_capture
 
     root = Path(root)
@@ -365,7 +192,7 @@ class Capture:
 
     @classmethod
     def open(cls, path, cameras=None, frames=None, *, calibration=None, units=None, resized=None, up=None,
-             masks=None) -> "Capture":
+             masks=None) -> Capture:
         """Open ``path`` (a capture folder). cameras: optional subset of camera names; frames: optional
         iterable of frame numbers to use (each must exist for every camera); calibration: a calibration file
         (default: found in the folder by name, FORMATS.md); units: "m", "cm" or "mm" for a calibration that
@@ -425,11 +252,11 @@ class Capture:
         backgrounds, videos, images, files, frame_sets = {}, {}, {}, {}, {}
         for n in names:
             if source == "masks":
-                files[n] = _frame_files(media.masks[n], IMAGE_EXTS, "mask")
+                files[n] = frame_files(media.masks[n], IMAGE_EXTS, "mask")
                 frame_sets[n] = set(files[n])
                 if n in media.images:  # colour frames are only for overlays: never refuse the capture for them
                     try:
-                        images[n] = _frame_files(media.images[n], IMAGE_EXTS, "image")
+                        images[n] = frame_files(media.images[n], IMAGE_EXTS, "image")
                     except InputError:
                         pass
                 elif n in media.videos:
@@ -439,7 +266,7 @@ class Capture:
                         _warn(f"overlays of camera '{n}' without images: {exc}")
             else:
                 if n in media.images:
-                    images[n] = files[n] = _frame_files(media.images[n], IMAGE_EXTS, "image")
+                    images[n] = files[n] = frame_files(media.images[n], IMAGE_EXTS, "image")
                     frame_sets[n] = set(files[n])
                 else:
                     videos[n] = readers.get(n) or VideoReader(media.videos[n])
@@ -453,7 +280,7 @@ class Capture:
                 backgrounds[n] = plates[0]
         if source == "masks":  # overlay images of another size than the masks are left out
             for c in cams:
-                if c.name in images and images[c.name]:
+                if images.get(c.name):
                     first = images[c.name][min(images[c.name])]
                     try:
                         img = read_image_file(first)

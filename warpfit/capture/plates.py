@@ -13,6 +13,73 @@ import numpy as np
 
 from ..errors import InputError
 
+
+def _background_maps(image: np.ndarray, background: np.ndarray):
+    img = image.astype(np.float32)
+    bg = background.astype(np.float32)
+    # brightness-normalised chromaticity: a shadow scales r, g, b alike, so chromaticity barely moves;
+    # the offset keeps dark, noisy pixels from producing large chroma differences.
+    offset = 24.0
+    s_img = img.sum(axis=2, keepdims=True) + offset
+    s_bg = bg.sum(axis=2, keepdims=True) + offset
+    chroma = np.abs(img / s_img - bg / s_bg).sum(axis=2) * 255.0
+    ratio = (s_img / s_bg)[..., 0]
+    return chroma, ratio
+
+
+def background_subtract(image, background, *, chroma_threshold: float = 24.0, shadow_min: float = 0.35,
+                        bright_max: float = 1.4, kernel: int | None = None, largest_component: bool = True,
+                        fill_holes: bool = True) -> np.ndarray:
+    """Silhouette of what is in ``image`` but not in the empty-scene ``background`` plate.
+
+    image, background: (H, W, 3) uint8 BGR (grey (H, W) accepted). Returns (H, W) uint8 0/1.
+
+    A pixel is foreground when its chromaticity (rgb / (r + g + b)) differs from the plate's by more than
+    ``chroma_threshold`` (x 255), or when its brightness ratio to the plate is below ``shadow_min`` (darker than
+    a cast shadow gets) or above ``bright_max``. Shadows and soft lighting changes only scale brightness, so
+    they stay background. Then: median filter, morphological open + close (``kernel`` px, default ~1/200
+    of the image size), the largest connected component, holes filled.
+    """
+    import cv2
+
+    image = np.asarray(image)
+    background = np.asarray(background)
+    if image.ndim == 2:
+        image = np.repeat(image[..., None], 3, axis=2)
+    if background.ndim == 2:
+        background = np.repeat(background[..., None], 3, axis=2)
+    if image.shape[:2] != background.shape[:2]:
+        raise InputError(
+            f"background plate is {background.shape[1]}x{background.shape[0]} but the image is "
+            f"{image.shape[1]}x{image.shape[0]}"
+        )
+    image, background = image[..., :3], background[..., :3]
+    if image.dtype == np.uint16:
+        image = (image >> 8).astype(np.uint8)
+    if background.dtype == np.uint16:
+        background = (background >> 8).astype(np.uint8)
+    chroma, ratio = _background_maps(image, background)
+    fg = ((chroma > chroma_threshold) | (ratio < shadow_min) | (ratio > bright_max)).astype(np.uint8)
+    h, w = fg.shape
+    k = kernel if kernel is not None else max(3, int(round(min(h, w) / 200)) | 1)
+    if min(h, w) >= 5:  # speckle noise of the sensor
+        fg = (cv2.medianBlur(fg * 255, 5) > 127).astype(np.uint8)
+    se = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+    fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, se)
+    fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, se)
+    if largest_component:
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=8)
+        if n > 1:
+            best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+            fg = (labels == best).astype(np.uint8)
+    if fill_holes and fg.any():
+        contours, _ = cv2.findContours(fg, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        filled = np.zeros_like(fg)
+        cv2.drawContours(filled, contours, -1, 1, thickness=cv2.FILLED)
+        fg = filled
+    return fg.astype(np.uint8)
+
+
 PLATE_FRAMES = 15  # frames the median is taken over (odd: the median is one of them)
 CANDIDATES = 120  # frames looked at to choose them, spread over the recording
 THUMB = 64  # thumbnail width for choosing
@@ -81,9 +148,8 @@ def plate_for_camera(read, frames, n: int = PLATE_FRAMES, where: str = "camera")
 
 def subtract_plate(image, plate, *, threshold: float = 24.0) -> np.ndarray:
     """The person in ``image`` against a median ``plate``: plate subtraction
-    (:func:`~warpfit.capture.folder.background_subtract`, every piece and hole kept) then the person's clean-up
+    (:func:`background_subtract`, every piece and hole kept) then the person's clean-up
     (:func:`~warpfit.capture.masks.clean_person`). Returns (H, W) uint8 0/1."""
-    from .folder import background_subtract
     from .masks import clean_person
 
     return clean_person(background_subtract(image, plate, chroma_threshold=threshold, largest_component=False,

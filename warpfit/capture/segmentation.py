@@ -57,7 +57,7 @@ def available() -> tuple[bool, str]:
         _solutions()
     except InputError as exc:
         return False, str(exc)
-    except Exception as exc:  # a broken install (e.g. a protobuf mismatch) must not stop the other methods
+    except Exception as exc:  # noqa: BLE001 (a broken install, e.g. a protobuf mismatch, must not stop the others)
         return False, f"--masks segment: MediaPipe does not load ({type(exc).__name__}: {exc}): {INSTALL_HINT}"
     return True, MODEL_NAME
 

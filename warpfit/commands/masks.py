@@ -67,7 +67,7 @@ def run(args) -> int:
     out = Path(args.out) if args.out else root / "masks"
     print(f"warpfit masks: method {method} ({why}); up {cap.up_source}", file=sys.stderr)
     on_sheet = set(sheet_frames(frames, args.sheet_frames)) if args.sheet_frames else set()
-    kept = {}
+    kept, shares = {}, {}
     written = skipped = 0
     for frame in frames:
         for cam in cap.cameras:
@@ -87,10 +87,19 @@ def run(args) -> int:
                                  f"but the image is {mask.shape[1]}x{mask.shape[0]}")
             write_png(dst, mask * 255)
             written += 1
+            shares.setdefault(cam.name, []).append(100.0 * float(mask.mean()))
             if frame in on_sheet:
                 kept[(frame, cam.name)] = mask
     print(f"warpfit masks: wrote {written} mask(s) to {out}" + (f", kept {skipped} existing" if skipped else ""),
           file=sys.stderr)
+    for name, share in shares.items():
+        # one person seen from one camera keeps roughly its size: masks that halve or double are suspect
+        lo, hi = min(share), max(share)
+        if len(share) > 1 and (lo == 0.0 or hi / lo > 2.0):
+            hint = (" (a person who stays in place is part of a median plate: try --method segment)"
+                    if method == "median" else "")
+            print(f"warpfit: warning: camera '{name}': masks cover {lo:.1f}% to {hi:.1f}% of the image across the "
+                  f"frames: look at contact_{name}.png{hint}", file=sys.stderr)
     if method == "median":
         for cam in cap.cameras:
             write_png(out / f"plate_{cam.name}.png", cap.median_plate(cam.name)[..., ::-1])

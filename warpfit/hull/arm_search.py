@@ -49,7 +49,7 @@ def _arm_grid(kind: str = "fine"):
     "fine": 640 of them, abduction up to 55 (an arm further out leaves a hand tip), flexion from -45 (swung
     back in a stride) to 60, the elbow up to 130, steps of 5-20 degrees; "coarse": 180, steps of 6-30
     degrees. The coarse grid suits the fat hulls of few cameras: a fine one finds arms that fill their ghost
-    volume (on the 4-camera captures of bench/measure_skeleton.py it put more wrists beyond 15 cm)."""
+    volume (on 4-camera captures it put more wrists beyond 15 cm)."""
     if kind == "coarse":
         return [(a, f, e) for a in (4, 10, 18, 28, 40, 55) for f in (-30, -12, 0, 12, 30, 55)
                 for e in (0, 25, 50, 80, 105)]

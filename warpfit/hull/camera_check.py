@@ -29,14 +29,17 @@ import numpy as np
 from ..capture.masks import clean_masks
 from ..errors import InputError, WarpfitError
 from ..ops.carve import ring_box
+from .camera_diagnosis import describe, register
 from .consistency import PERSON_PX, TOLERANCE_PX, measure_frame
 
 THRESHOLDS = {
     "drop": 0.003,  # the rig's inconsistency a flagged camera must explain (share of all silhouette pixels)
-    "unique": 3.0,  # ... and the next best camera must leave this many times more of it unexplained
-    "suspect": 0.003,  # a flagged camera's figure (max of unexplained, cuts): suspect from here ...
-    "bad": 0.01,  # ... bad from here
-    "signature": 0.25,  # min/max of the two figures above which the error is called extrinsic
+    "unique": 1.5,  # ... and removing any other camera must leave this many times more unexplained
+    "gap": 0.0005,  # ... and at least this much more
+    "suspect": 0.003,  # a flagged camera's figure (the larger of unexplained and cuts): suspect from here ...
+    "bad": 0.02,  # ... bad from here
+    "relative": 3.0,  # ... and at least this many times the rig's noise floor (the others' median figure)
+    "unresolved": 0.01,  # inconsistency no single camera explains: every camera suspect from here
 }
 PRINCIPAL_OUTSIDE = 0.1  # principal point beyond the image border by this fraction of its size: bad
 ASPECT_RANGE = (0.9, 1.1)  # fx / fy outside: suspect
@@ -121,23 +124,9 @@ def culprit(fig, trusted, thresholds=THRESHOLDS):
     best, second = w[order[0]], w[order[1]]
     if fig["inconsistency"] - best < thresholds["drop"]:
         return None
-    if second - best < 0.5 * thresholds["drop"] or second < thresholds["unique"] * best:
+    if second - best < thresholds["gap"] or second < thresholds["unique"] * best:
         return None
     return int(idx[order[0]])
-
-
-def diagnosis(name: str, unexplained: float, cuts: float, thresholds=THRESHOLDS) -> tuple[str, str]:
-    """(problem, fix) of a flagged camera from its two figures."""
-    lo, hi = min(unexplained, cuts), max(unexplained, cuts)
-    figures = f"{100 * unexplained:.1f} % of its silhouette is outside the other cameras' hull; it cuts " \
-              f"{100 * cuts:.1f} % off theirs"
-    if lo >= thresholds["signature"] * hi:
-        return figures, f"rotated or translated: re-run the extrinsic calibration of {name}"
-    if cuts > unexplained:
-        return figures, (f"its view is too narrow (focal length too long, camera nearer than calibrated) or parts "
-                         f"are missing from its masks: check the intrinsic calibration and the masks of {name}")
-    return figures, (f"its view is too wide (focal length too short, camera farther than calibrated) or its masks "
-                     f"hold extra foreground: check the intrinsic calibration and the masks of {name}")
 
 
 # ---------------------------------------------------------------------------------------------- the check
@@ -199,8 +188,7 @@ def check_cameras(cameras, masks=None, *, device=None, clean: bool = True, perso
         if usable.sum() < 3:
             raise InputError(f"check: at least 3 cameras with a non-empty mask are needed but {int(usable.sum())} "
                              "have one")
-        counts = [measure_frame(cameras, v, usable, device=device, person_px=person_px, tolerance_px=tolerance_px,
-                                context=ctx) for v, ctx in zip(views, contexts)]
+        counts = _measure(cameras, views, contexts, usable, device, person_px, tolerance_px)
         boxes = [ctx.get("bounds") for ctx in contexts]
         target = np.mean([b.mean(0) for b in boxes if b is not None], 0) if any(b is not None for b in boxes) \
             else ring_box(cameras).mean(0)
@@ -226,11 +214,23 @@ def check_cameras(cameras, masks=None, *, device=None, clean: bool = True, perso
     return result
 
 
+def _measure(cameras, views, contexts, carving, device, person_px, tolerance_px, keep=()):
+    counts = [measure_frame(cameras, v, carving, device=device, person_px=person_px, tolerance_px=tolerance_px,
+                            context=ctx, keep=keep) for v, ctx in zip(views, contexts)]
+    return None if any(c is None for c in counts) else counts
+
+
+def noise_floor(fig, trusted) -> float:
+    """The rig's own disagreement: the median over the trusted cameras of their larger figure."""
+    idx = np.flatnonzero(trusted)
+    return float(np.median(np.maximum(fig["unexplained"][idx], fig["cuts"][idx]))) if len(idx) else 0.0
+
+
 def _consistency(result, cameras, views, contexts, counts, usable, found, device, person_px, tolerance_px, th):
     """The silhouette part of :func:`check_cameras`: the greedy search for cameras the rest does not agree with."""
     names = [c.name for c in cameras]
     entries = result["cameras"]
-    if any(c is None for c in counts):
+    if counts is None:
         for n in names:
             found[n].append(("suspect", "the silhouettes carve to an empty volume",
                              "the calibration is wrong for several cameras, or the masks are not of one moment"))
@@ -238,52 +238,57 @@ def _consistency(result, cameras, views, contexts, counts, usable, found, device
         return
     factor = counts[0].factor
     trusted = usable.copy()
-    flagged = []  # (camera index, figures when it was flagged)
-    first = None
-    while True:
-        U, N, overlap, union = _pool(counts)
-        fig = rig_figures(U, N, trusted)
-        first = fig if first is None else first
-        b = culprit(fig, trusted, th) if trusted.sum() > 2 else None
+    U, N, overlap, union = _pool(counts)
+    fig = first = rig_figures(U, N, trusted)
+    flagged = []  # (camera index, status, unexplained, cuts)
+    while trusted.sum() >= 3:
+        b = culprit(fig, trusted, th)
         if b is None:
             break
-        flagged.append((b, fig))
-        trusted[b] = False
-        counts = [measure_frame(cameras, v, trusted, device=device, person_px=person_px,
-                                tolerance_px=tolerance_px, context=ctx) for v, ctx in zip(views, contexts)]
-        if any(c is None for c in counts):
-            counts = None
+        rest = trusted.copy()
+        rest[b] = False
+        again = _measure(cameras, views, contexts, rest, device, person_px, tolerance_px, keep=(b,))
+        if again is None:
             break
-    final = fig if counts is None else rig_figures(*_pool(counts)[:2], trusted)
-    if counts is not None:
-        U, N, overlap, union = _pool(counts)
-    unresolved = final["inconsistency"] - np.nanmin(final["without"][trusted]) >= th["drop"] \
-        if trusted.sum() > 2 else False
+        U2, N2, overlap2, union2 = _pool(again)
+        fig2 = rig_figures(U2, N2, rest)
+        unexplained, cuts = float(fig2["unexplained"][b]), float(fig["cuts"][b])
+        figure, floor = max(unexplained, cuts), th["relative"] * noise_floor(fig2, rest)
+        status = ("bad" if figure >= max(th["bad"], floor) else
+                  "suspect" if figure >= max(th["suspect"], floor) else None)
+        if status is None:  # its disagreement is no larger than the rig's own
+            break
+        # the 2D transform that moves its silhouette onto the prediction, in the frame where it has most pixels
+        mask, predicted, centre, focal = max((c.views[b] for c in again), key=lambda v: v[0].sum())
+        described = describe(names[b], register(mask, predicted, centre), mask, centre, focal)
+        flagged.append((b, status, unexplained, cuts, described))
+        trusted, fig, overlap, union = rest, fig2, overlap2, union2
     for k, n in enumerate(names):
-        if not usable[k]:
-            continue
-        e = entries[n]
-        e["unexplained"] = round(float(final["unexplained"][k]), 5)
-        e["cuts"] = round(float(final["cuts"][k]), 5)
-        e["hull_iou"] = round(float(overlap[k] / union[k]), 4) if union[k] > 0 else None
-    for b, fig in flagged:
+        if usable[k]:
+            e = entries[n]
+            e["unexplained"] = round(float(fig["unexplained"][k]), 5)
+            e["cuts"] = round(float(fig["cuts"][k]), 5)
+            e["hull_iou"] = round(float(overlap[k] / union[k]), 4) if union[k] > 0 else None
+    for b, status, unexplained, cuts, (shows, fix) in flagged:
         e = entries[names[b]]
-        unexplained, cuts = float(final["unexplained"][b]), float(fig["cuts"][b])
         e["unexplained"], e["cuts"] = round(unexplained, 5), round(cuts, 5)
-        figure = max(unexplained, cuts)
-        problem, fix = diagnosis(names[b], unexplained, cuts, th)
-        found[names[b]].append(("bad" if figure >= th["bad"] else "suspect", problem, fix))
-    if unresolved:
+        problem = (f"{100 * unexplained:.1f} % of its silhouette is outside the other cameras' hull and it cuts "
+                   f"{100 * cuts:.1f} % off theirs; {shows}")
+        found[names[b]].append((status, problem, fix))
+    left = fig["inconsistency"] - (np.nanmin(fig["without"][trusted]) if trusted.sum() >= 3 else 0.0)
+    if left >= th["unresolved"]:
         for k in np.flatnonzero(trusted):
-            found[names[k]].append(("suspect", "the cameras disagree and no single camera explains it",
+            found[names[k]].append(("suspect", f"the cameras disagree ({100 * fig['inconsistency']:.1f} % of their "
+                                               "silhouette pixels unexplained) and no single camera explains it",
                                     "several cameras are off, or the masks are noisy: check them one by one"))
-    for k, n in enumerate(names):
+    for n in names:
         e = entries[n]
         if e["unexplained"] is not None:
             e["figure"] = round(max(e["unexplained"], e["cuts"]), 5)
     result["rig"] = {"inconsistency": round(first["inconsistency"], 5),
-                     "inconsistency_without_flagged": round(final["inconsistency"], 5),
-                     "flagged": [names[b] for b, _ in flagged], "trusted": [names[k] for k in np.flatnonzero(trusted)]}
+                     "inconsistency_without_flagged": round(fig["inconsistency"], 5),
+                     "noise_floor": round(noise_floor(fig, trusted), 5),
+                     "flagged": [names[b] for b, *_ in flagged], "trusted": [names[k] for k in np.flatnonzero(trusted)]}
     result["downsample"] = factor
 
 

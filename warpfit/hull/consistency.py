@@ -27,7 +27,7 @@ hull's drawn silhouette: mask noise and calibration errors of a pixel or two are
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import ndimage
@@ -39,7 +39,7 @@ from ..ops.carve import COARSE_FACTOR, VoxelGrid, carve_voxels, classify_cells, 
 from ..runtime import resolve_device, warp
 
 PERSON_PX = 240  # working scale: the person's median silhouette height, pixels
-TOLERANCE_PX = 1  # working pixels a silhouette pixel may lie off the hull's silhouette and count as explained
+TOLERANCE_PX = 0  # working pixels a silhouette pixel may lie off the hull's silhouette and count as explained
 BOX_RESOLUTION = 40  # voxels along the longest side of the coarse box carves
 BOX_MARGIN_M = 0.05  # added around the coarse hull's box
 MAX_VOXELS = 24_000_000  # fine grid cap: larger boxes get coarser voxels
@@ -53,7 +53,9 @@ class FrameCounts:
     hull when j does not carve this frame), row K the full hull; column i camera i's silhouette pixels it
     leaves unexplained (working scale). pixels: (K,) silhouette pixels per camera (0: empty or not used);
     overlap, union: (K,) pixels of the leave-one-out prediction's intersection and union with the silhouette
-    (its IoU); factor: the working scale's downsampling; voxel_size: metres; bounds: (2, 3) the box, metres.
+    (its IoU); factor: the working scale's downsampling; voxel_size: metres; bounds: (2, 3) the box, metres;
+    views: {camera index: (silhouette, prediction, principal point (x, y), focal length)} for the cameras asked
+    for (``keep``), in a window around the silhouette at the working scale.
     """
 
     unexplained: np.ndarray
@@ -63,6 +65,7 @@ class FrameCounts:
     factor: int
     voxel_size: float
     bounds: np.ndarray
+    views: dict = field(default_factory=dict)
 
 
 def project_columns(cam, points) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -179,15 +182,16 @@ def _unexplained(mask, drawn, tolerance_px: int) -> int:
 
 def measure_frame(cameras, masks, carving, *, device=None, factor: int | None = None,
                   person_px: int = PERSON_PX, tolerance_px: int = TOLERANCE_PX, voxel_px: float = 1.0,
-                  bounds=None, context=None) -> FrameCounts | None:
+                  bounds=None, context=None, keep=()) -> FrameCounts | None:
     """Measure one frame (module docstring).
 
     cameras: K Camera; masks: (K, H, W) 0/1, each camera using its own top-left width x height; carving: (K,)
     bool, the cameras whose silhouettes build the hulls (the others are only measured); factor: the working
     downsampling (None: :func:`working_factor`); bounds: the person's box (None: :func:`person_box`);
     context: a dict this call fills with the frame's integral images and box, reused when it is passed again
-    (a second measurement of the same frame with fewer carving cameras). Returns None when the silhouettes
-    carve to nothing.
+    (a second measurement of the same frame with fewer carving cameras); keep: cameras whose silhouette and
+    leave-one-out prediction are returned (``FrameCounts.views``). Returns None when the silhouettes carve to
+    nothing.
     """
     wp = warp()
     device = resolve_device(device)
@@ -242,6 +246,7 @@ def measure_frame(cameras, masks, carving, *, device=None, factor: int | None = 
     unexplained = np.zeros((K + 1, K))
     pixels = np.array([float(m.sum()) if present[k] else 0.0 for k, m in enumerate(smalls)])
     overlap, union = np.zeros(K), np.zeros(K)
+    views = {}
     pad = tolerance_px + 1
     for i, cam in enumerate(scams):
         if not pixels[i]:
@@ -275,5 +280,6 @@ def measure_frame(cameras, masks, carving, *, device=None, factor: int | None = 
             if j == i:  # the leave-one-out prediction (the full hull for a camera that does not carve)
                 overlap[i] = np.count_nonzero(mask & drawn)
                 union[i] = np.count_nonzero(mask | drawn)
-    return FrameCounts(unexplained, pixels, overlap, union, factor, float(h),
-                       np.asarray(bounds, float))
+                if i in keep:
+                    views[i] = (mask, drawn, (cam.K[0, 2] - x0, cam.K[1, 2] - y0), float(cam.K[0, 0]))
+    return FrameCounts(unexplained, pixels, overlap, union, factor, float(h), np.asarray(bounds, float), views)

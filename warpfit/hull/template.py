@@ -62,8 +62,7 @@ _DEFAULT = {
 # Mean offset (m) of the embedded joints from the true ones, in the body frame (lateral towards the joint's
 # own side, forward, up), subtracted by warpfit.hull.skeleton: a visual hull's medial axis sits off the joints in
 # consistent ways (the trunk's behind the spine, the wrists towards the hand tips). Measured on synthetic
-# 128^3 hulls of 8 cameras, clean and with realistic noise (seeds 1000-1001 and 3000-3001 of every pose of
-# bench/measure_skeleton.py; its acceptance seeds, 5000+, are others), for the chosen candidates within 8 cm.
+# 128^3 hulls of 8 cameras, clean and with realistic noise (docs/DECISIONS.md, "Skeleton").
 HULL_BIAS = {
     "head": (0.0, 0.013, 0.0), "neck": (0.0, 0.013, -0.006), "thorax": (0.0, -0.015, -0.010),
     "pelvis": (0.0, 0.007, -0.016),

@@ -20,7 +20,6 @@ Every format but qualisys has a writer (:func:`write_calibration`), so ``warpfit
 from __future__ import annotations
 
 import dataclasses
-import json
 import re
 import warnings
 from pathlib import Path
@@ -115,12 +114,7 @@ def format_of(p: Path):
     if name.endswith(".json"):
         if name == "cameras.json":
             return "json", None
-        try:
-            doc = json.loads(p.read_text())
-        except json.JSONDecodeError as exc:
-            raise CalibrationError(f"{p}: invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise CalibrationError(f"{p}: cannot read calibration: {exc}") from None
+        doc = common.read_json(p)
         if isinstance(doc, dict) and isinstance(doc.get("cameras"), dict):
             return "json", None
         if isinstance(doc, dict) and isinstance(doc.get("cameras"), list):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import cv2
@@ -171,3 +172,14 @@ def size_from_capture(folder):
         return None
 
     return size
+
+
+def read_json(p: Path):
+    """A calibration file's JSON document, or a one-line CalibrationError naming the file and where it breaks."""
+    try:
+        doc = json.loads(p.read_text())
+    except json.JSONDecodeError as exc:
+        raise CalibrationError(f"{p}: invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CalibrationError(f"{p}: cannot read calibration: {exc}") from None
+    return doc

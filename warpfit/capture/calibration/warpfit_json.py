@@ -10,18 +10,13 @@ import numpy as np
 from ...errors import CalibrationError
 from ...fileio import atomic_write
 from ...validate import check_camera_name
-from .common import UNIT_SCALE, make_camera
+from .common import UNIT_SCALE, make_camera, read_json
 
 
 def read_cameras_json(p, image_size, units_option=None):
     """cameras.json -> (cameras in metres, up, units). units_option: the unit when the file has no "units"."""
     fname = p.name
-    try:
-        doc = json.loads(p.read_text())
-    except json.JSONDecodeError as exc:
-        raise CalibrationError(f"{p}: invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise CalibrationError(f"{p}: cannot read calibration: {exc}") from None
+    doc = read_json(p)
     if not isinstance(doc, dict) or not isinstance(doc.get("cameras"), dict):
         raise CalibrationError(f'{fname}: expected an object with "cameras": {{"<name>": {{...}}}} (see FORMATS.md)')
     units = doc.get("units")

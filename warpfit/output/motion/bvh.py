@@ -1,6 +1,6 @@
 """motion.bvh: the skeleton's motion as Biovision hierarchy (docs/FORMATS.md, "motion.bvh").
 
-Centimetres, y up (capture -> BVH by :func:`~warpfit.output.motion.up_rotation`, as in motion.glb). Joint offsets
+Centimetres, y up (capture -> BVH by :func:`~warpfit.output.motion.sequence.up_rotation`, as in motion.glb). Joint offsets
 are the reference shape's rest joints; every joint's rest frame is aligned with the axes, so a channel's Euler
 angles are the joint's local rotation, ``Zrotation Xrotation Yrotation`` (R = Rz Rx Ry, degrees). The root has
 position channels (the pelvis joint's position; its OFFSET is zero). When frames have different shapes every
@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..fileio import atomic_write
-from .motion import Motion, up_rotation
+from ...body.rotations import rodrigues
+from ...fileio import atomic_write
+from .sequence import Motion, up_rotation
 
 CENTIMETRES = 100.0
 ROTATION_CHANNELS = ("Zrotation", "Xrotation", "Yrotation")
@@ -107,8 +108,6 @@ def bvh_text(motion: Motion) -> str:
 
 
 def _matrices(poses) -> np.ndarray:
-    from ..body.rotations import rodrigues
-
     return rodrigues(poses.reshape(-1, 3)).reshape(poses.shape + (3,))
 
 

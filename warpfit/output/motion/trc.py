@@ -2,7 +2,7 @@
 "joints.trc").
 
 Laid out as Pose2Sim writes TRC (five header lines, tab-separated, no blank line), metres, y up by Pose2Sim's own
-z-up -> y-up turn ((x, y, z) -> (y, z, x) for a z-up capture; :data:`~warpfit.output.motion.Z_UP_TO_Y_UP_TRC`), so
+z-up -> y-up turn ((x, y, z) -> (y, z, x) for a z-up capture; :data:`~warpfit.output.motion.sequence.Z_UP_TO_Y_UP_TRC`), so
 warpfit's joints line up with Pose2Sim's markers of the same calibration. Marker names are the canonical joint
 names; ``Frame#`` counts the rows from 1, ``Time`` is frame number / fps.
 """
@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..fileio import atomic_write
-from .motion import Z_UP_TO_Y_UP_TRC, Motion, up_rotation
+from ...fileio import atomic_write
+from .sequence import Z_UP_TO_Y_UP_TRC, Motion, up_rotation
 
 
 def trc_text(motion: Motion, name: str = "joints.trc") -> str:

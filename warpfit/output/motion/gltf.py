@@ -8,7 +8,7 @@ also carries the shape components that vary as morph targets with animated weigh
 per joint placed so that skinning with the reference shape's bind matrices gives each frame's body exactly. A
 single frame is written without an animation: the nodes hold its pose.
 
-Coordinates: metres, y up (glTF's): capture -> glTF by :func:`~warpfit.output.motion.up_rotation`.
+Coordinates: metres, y up (glTF's): capture -> glTF by :func:`~warpfit.output.motion.sequence.up_rotation`.
 """
 
 from __future__ import annotations
@@ -19,9 +19,9 @@ import struct
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .. import __version__
-from ..fileio import atomic_write
-from .motion import Motion, up_rotation
+from ... import __version__
+from ...fileio import atomic_write
+from .sequence import Motion, up_rotation
 
 FLOAT, UNSIGNED_BYTE, UNSIGNED_SHORT, UNSIGNED_INT = 5126, 5121, 5123, 5125
 ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963

@@ -3,25 +3,26 @@
 A :class:`Motion` is read back from the frames' params.json (shape, local axis-angle pose, translation): the
 source of truth, so ``warpfit export`` gives the same files as ``warpfit fit``. It is written as
 
-- ``motion.glb`` (:mod:`.motion_gltf`): the skinned body and its skeleton, one animation; y up;
-- ``motion.bvh`` (:mod:`.motion_bvh`): the skeleton's motion, centimetres, y up, ZXY Euler angles;
-- ``joints.trc`` (:mod:`.motion_trc`): the 16 canonical joints, OpenSim / Pose2Sim TRC, metres, y up;
+- ``motion.glb`` (:mod:`.gltf`): the skinned body and its skeleton, one animation; y up;
+- ``motion.bvh`` (:mod:`.bvh`): the skeleton's motion, centimetres, y up, ZXY Euler angles;
+- ``joints.trc`` (:mod:`.trc`): the 16 canonical joints, OpenSim / Pose2Sim TRC, metres, y up;
 - ``sequence.npz`` + ``sequence.json`` (here): every frame's parameters and joints, the capture's own frame.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import re
-import warnings
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .. import fileio
-from ..errors import InputError
-from ..body.rotations import rodrigues, rotation_between, rotvec_to_matrix
+from ... import fileio
+from ...body.rotations import rodrigues, rotation_between, rotvec_to_matrix
+from ...errors import InputError
 
 FORMATS = ("glb", "bvh", "trc", "npz")
 FILE_NAMES = {"glb": "motion.glb", "bvh": "motion.bvh", "trc": "joints.trc", "npz": "sequence.npz"}
@@ -215,33 +216,6 @@ def stored_settings(out_dir) -> dict:
     return {"fps": doc.get("fps")} if doc.get("fps_known") else {}
 
 
-# --- writing ------------------------------------------------------------------------------------------------
-def write_motion(out_dir, motion: Motion, formats=FORMATS) -> dict:
-    """Write the motion files of ``formats`` into ``out_dir`` (atomically); returns {format: Path}."""
-    from . import motion_bvh, motion_gltf, motion_trc
-
-    out = Path(out_dir)
-    unknown = [f for f in formats if f not in FORMATS]
-    if unknown:
-        raise InputError(f"--format: unknown format {unknown[0]!r} (formats: {', '.join(FORMATS)})")
-    writers = {"glb": motion_gltf.write_glb, "bvh": motion_bvh.write_bvh, "trc": motion_trc.write_trc,
-               "npz": write_sequence}
-    paths = {}
-    for f in dict.fromkeys(formats):
-        paths[f] = out / FILE_NAMES[f]
-        writers[f](paths[f], motion)
-    return paths
-
-
-def write_run_motion(out_dir, capture, model, frames) -> dict:
-    """The motion files of a finished ``warpfit fit`` run (its ``frames``), with the capture's rate and up."""
-    motion = read_motion(out_dir, model, frames, fps=capture_fps(capture), up=getattr(capture, "up", None))
-    if not motion.fps_known and motion.count > 1:
-        warnings.warn(f"{out_dir}: the capture's frame rate is unknown: the motion files are timed at a nominal "
-                      f"{NOMINAL_FPS:g} fps (rewrite them with 'warpfit export {out_dir} --fps RATE')", stacklevel=2)
-    return write_motion(out_dir, motion)
-
-
 def sequence_arrays(motion: Motion) -> dict:
     """sequence.npz's arrays (sequence.json holds the same, as lists)."""
     m = motion.model
@@ -271,9 +245,6 @@ def sequence_arrays(motion: Motion) -> dict:
 def write_sequence(path, motion: Motion) -> None:
     """sequence.npz (as ``np.savez`` lays it out: uncompressed, no pickles; fixed zip timestamps, so the same motion
     gives the same bytes) and its twin sequence.json beside it."""
-    import io
-    import zipfile
-
     arrays = sequence_arrays(motion)
     path = Path(path)
     with fileio.atomic_write(path, "wb") as f, zipfile.ZipFile(f, "w", zipfile.ZIP_STORED) as z:

@@ -1,0 +1,100 @@
+"""What is wrong with a camera the others disagree with: the 2D similarity that best moves its silhouette onto
+the silhouette the other cameras' hull predicts for it.
+
+A small calibration error acts on a camera's image almost as a 2D transform: a turn about an axis across the
+view (pan, tilt) or a sideways move shifts the silhouette, a turn about the viewing axis rotates it about the
+principal point, a focal length error (or a move along the viewing axis) scales it about the principal point.
+:func:`register` searches rotation and scale on a grid and the shift by cross-correlation (FFT) and
+:func:`describe` names the part that moves the silhouette most, in pixels at the silhouette.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+ANGLES_DEG = np.arange(-6.0, 6.01, 1.0)  # the coarse grid; a second pass refines around its best
+SCALES = np.arange(0.94, 1.0601, 0.01)
+MIN_EFFECT_PX = 0.75  # a part moving the silhouette less than this is not named
+
+
+def _warp(mask, angle_deg, scale, centre):
+    """``mask`` (float32) turned by ``angle_deg`` and scaled by ``scale`` about ``centre`` (x, y)."""
+    M = cv2.getRotationMatrix2D((float(centre[0]), float(centre[1])), float(angle_deg), float(scale))
+    return cv2.warpAffine(mask, M, (mask.shape[1], mask.shape[0]), flags=cv2.INTER_LINEAR)
+
+
+def _best_shift(moved, target_fft, shape, max_shift):
+    """(score, dy, dx): the shift of ``moved`` that best matches the target (its FFT given), |shift| <= max_shift."""
+    F = np.fft.rfft2(moved, shape)
+    corr = np.fft.irfft2(np.conj(F) * target_fft, shape)
+    H, W = shape
+    dy = np.r_[0: max_shift + 1, -max_shift: 0]
+    dx = np.r_[0: max_shift + 1, -max_shift: 0]
+    window = corr[np.ix_(dy % H, dx % W)]
+    i, j = np.unravel_index(int(np.argmax(window)), window.shape)
+    return float(window[i, j]), int(dy[i]), int(dx[j])
+
+
+def register(mask, predicted, centre, max_shift: int | None = None) -> dict:
+    """The similarity (rotation about ``centre``, scale about it, then a shift) moving ``mask`` onto
+    ``predicted``: both (H, W) bool of one camera (the same window), centre: (x, y) its principal point in the
+    window. It maximises the pixels of the moved mask inside the prediction minus those outside it.
+
+    Returns {"angle_deg", "scale", "shift_px": (dx, dy), "outside_before", "outside_after"} (the shares of the
+    mask outside the prediction before and after)."""
+    m = np.asarray(mask, np.float32)
+    p = np.asarray(predicted, bool)
+    H, W = m.shape
+    max_shift = int(max_shift if max_shift is not None else max(H, W) // 3)
+    shape = (H + max_shift + 1, W + max_shift + 1)
+    target = np.fft.rfft2(np.where(p, 1.0, -1.0).astype(np.float32), shape)
+    area = max(float(m.sum()), 1.0)
+
+    def search(angles, scales):
+        best = None
+        for a in angles:
+            for s in scales:
+                score, dy, dx = _best_shift(_warp(m, a, s, centre), target, shape, max_shift)
+                if best is None or score > best[0]:
+                    best = (score, float(a), float(s), dx, dy)
+        return best
+
+    best = search(ANGLES_DEG, SCALES)
+    best = search(best[1] + np.arange(-0.75, 0.76, 0.25), best[2] + np.arange(-0.0075, 0.0076, 0.0025))
+    _, angle, scale, dx, dy = best
+    moved = _warp(m, angle, scale, centre)
+    moved = np.roll(np.roll(moved, dy, axis=0), dx, axis=1) > 0.5
+    return {"angle_deg": angle, "scale": scale, "shift_px": (dx, dy),
+            "outside_before": float(np.count_nonzero((m > 0.5) & ~p)) / area,
+            "outside_after": float(np.count_nonzero(moved & ~p)) / max(float(moved.sum()), 1.0)}
+
+
+def describe(name: str, reg: dict, mask, centre, focal_px: float) -> tuple[str, str]:
+    """(what the silhouette shows, what to fix) from a :func:`register` result. mask: the camera's silhouette in
+    the same window; focal_px: its focal length at the window's scale (converts a shift to degrees)."""
+    ys, xs = np.nonzero(mask)
+    radius = float(np.sqrt(np.mean((xs - centre[0]) ** 2 + (ys - centre[1]) ** 2))) if len(xs) else 0.0
+    dx, dy = reg["shift_px"]
+    parts = {"shift": math.hypot(dx, dy), "roll": abs(math.radians(reg["angle_deg"])) * radius,
+             "scale": abs(reg["scale"] - 1.0) * radius}
+    largest = max(parts, key=parts.get)
+    explained = reg["outside_after"] < 0.5 * reg["outside_before"]
+    if not explained or parts[largest] < MIN_EFFECT_PX:
+        return ("its silhouette does not match what the other cameras see, and no small turn, move or zoom makes it",
+                f"check that the masks of {name} are its own (not another camera's or frame's) and re-run its "
+                "calibration")
+    if largest == "scale":
+        pct = 100.0 * (reg["scale"] - 1.0)
+        way = "too long (or the camera nearer than calibrated)" if pct > 0 else \
+            "too short (or the camera farther than calibrated)"
+        return (f"the other cameras predict its silhouette {abs(pct):.1f} % {'larger' if pct > 0 else 'smaller'}",
+                f"focal length about {abs(pct):.0f} % {way}: re-run the intrinsic calibration of {name}")
+    if largest == "roll":
+        return (f"its silhouette is turned by {abs(reg['angle_deg']):.1f} deg about the principal point",
+                f"rotated about its viewing axis: re-run the extrinsic calibration of {name}")
+    deg = math.degrees(math.atan2(math.hypot(dx, dy), focal_px))
+    return (f"its silhouette sits {math.hypot(dx, dy):.0f} px off where the others put it (a turn of about "
+            f"{deg:.1f} deg, or a move)", f"rotated or translated: re-run the extrinsic calibration of {name}")
