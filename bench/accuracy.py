@@ -2,7 +2,8 @@
 
 Seeds 1001-1005 and three conditions by default: 8 cameras clean, 8 cameras with realistic mask noise, 4
 cameras clean (on request also ``walk8`` / ``walk4``: the first frame of a synthetic walk, 8 / 4 cameras clean;
-``noisy4``: 4 cameras with realistic mask noise; ``noisywalk4``: a 4-camera walk with it); one frame each at
+``noisy4``: 4 cameras with realistic mask noise; ``noisywalk4``: a 4-camera walk with it; one condition per harder
+noise preset and camera count: ``shadow8``, ``shadow4``, ``wobble8``, ... ``calib4``); one frame each at
 1004 x 1004. Per seed and condition: symmetric surface distance fitted vs ground truth (mean and 95th
 percentile, exact point-to-triangle over 20000 samples per surface), mean IoU of the fitted silhouettes with the
 *observed* masks, mean canonical joint error, time per frame (the pipeline's stages, without this evaluation),
@@ -11,7 +12,7 @@ and the bare visual hull's surface distance for comparison. Then the mean per co
 option from the same code.
 
 ``python bench/accuracy.py [--device cuda] [--seeds 1001-1005]
-[--conditions clean8,noisy8,clean4,walk8,walk4,noisy4,noisywalk4] [--size 1004] [--frames N] [--fps 25] [--json OUT] [--quick]
+[--conditions clean8,noisy8,clean4,walk8,walk4,noisy4,noisywalk4,shadow8,...] [--size 1004] [--frames N] [--fps 25] [--json OUT] [--quick]
 [--options JSON]`` (quick: 2 seeds, 320 px; ``--frames N``: each seed an N-frame sequence, tracked, its row the
 means over the frames with ``surface_worst_frame_mm`` and ``per_frame``)
 """
@@ -29,6 +30,8 @@ import numpy as np
 if __package__ in (None, ""):
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from warpfit.synth.noise import PRESETS  # noqa: E402  (after the path is set)
+
 CONDITIONS = {  # name: (cameras, noise, motion)
     "clean8": (8, "none", "static"),
     "noisy8": (8, "realistic", "static"),
@@ -39,6 +42,12 @@ CONDITIONS = {  # name: (cameras, noise, motion)
     "noisy4": (4, "realistic", "static"),
     "noisywalk4": (4, "realistic", "walk"),  # a walk through realistic mask noise (with --frames: tracking)
 }
+# one condition per harder noise preset (warpfit.synth.noise.PRESETS) and camera count: shadow8, shadow4, ...
+# (sync: the first frame of a walk, one camera showing a neighbouring frame)
+PRESET_CONDITIONS = {f"{kind}{cams}": (cams, kind, "walk" if kind == "sync" else "static")
+                     for kind in PRESETS
+                     for cams in (8, 4)}
+CONDITIONS.update(PRESET_CONDITIONS)
 DEFAULT_CONDITIONS = ("clean8", "noisy8", "clean4")
 # acceptance targets (mm, IoU, seconds)
 TARGETS = {
@@ -50,6 +59,8 @@ TARGETS = {
     "noisy4": {"surface_mean_mm": 8.0},
     "noisywalk4": {"surface_mean_mm": 8.0},  # as noisy4
 }
+# the presets' goal (issue 31): 8 cameras <= 3 mm on every preset, 4 cameras <= 4 mm
+TARGETS.update({c: {"surface_mean_mm": 3.0 if cams == 8 else 4.0} for c, (cams, _, _) in PRESET_CONDITIONS.items()})
 FRAME_SECONDS_TARGET = 60.0  # one 8 x 1004 frame on the 2-core CPU
 
 

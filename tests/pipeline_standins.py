@@ -58,19 +58,19 @@ def standin(monkeypatch, synth_cap):
                   np.asarray(g["translation"]) + 0.01)
         return params, {"candidate": 0, "candidates": 1, "scores": [0.1], "joints": dict(synth_cap.gt[0].joints)}
 
-    def opt(model, views, init=None, *, stages, device=None, **extra):
+    def opt(model, views, init=None, *, phases, device=None, **extra):
         masks, cameras, params = views.masks, views.cameras, init
         k = frame_of(masks)
         g = gts[k]
-        calls["opt"].append((k, stages, tuple(np.asarray(x).copy() for x in params)))
+        calls["opt"].append((k, phases, tuple(np.asarray(x).copy() for x in params)))
         calls["extra"].append(extra)
         a, p, t = (np.asarray(x, np.float64) for x in params)
-        if "shape" in stages or "pose_shape" in stages:
+        if "shape" in phases or "pose_shape" in phases:
             a = 0.5 * (a + np.asarray(g["shape"]))
         p = 0.5 * (p + np.asarray(g["pose"]))
         t = 0.5 * (t + np.asarray(g["translation"]))
-        rec = [types.SimpleNamespace(stage=s, level=1, smooth_start=2.0, smooth_end=1.0, eq5_start=0.2,
-                                     eq5_end=0.1, seconds=0.01) for s in stages]
+        rec = [types.SimpleNamespace(phase=s, level=1, smooth_start=2.0, smooth_end=1.0, eq5_start=0.2,
+                                     eq5_end=0.1, seconds=0.01) for s in phases]
         return types.SimpleNamespace(shape=a, pose=p, translation=t, eq5=0.1, iou=np.full(len(cameras), 0.99),
                                      history=rec)
 
@@ -147,16 +147,16 @@ def _params_core(path):
 def _optimizer_scoring_the_start(true_pose, starts, coarse_misleads=lambda: False):
     """Stand-in for warpfit.fitting.optimize.fit_frame that leaves the parameters where they are and scores them by their
     distance from ``true_pose`` (closer: lower Eq. 5; inverted at the coarsest level while ``coarse_misleads()``);
-    appends (stages, start pose, pyramid) to ``starts``."""
-    def opt(model, views, init=None, *, stages, device=None, **extra):
+    appends (phases, start pose, pyramid) to ``starts``."""
+    def opt(model, views, init=None, *, phases, device=None, **extra):
         masks, cameras, params = views.masks, views.cameras, init
         pyramid = tuple(extra.get("pyramid", ()))
-        starts.append((stages, np.asarray(params[1]).copy(), pyramid))
+        starts.append((phases, np.asarray(params[1]).copy(), pyramid))
         err = 0.1 + float(np.abs(np.asarray(params[1]) - np.asarray(true_pose)).mean())
         if coarse_misleads() and pyramid == (4,):
             err = 1.0 / err
-        rec = [types.SimpleNamespace(stage=s, level=4, smooth_start=1.0, smooth_end=err, eq5_start=1.0,
-                                     eq5_end=err, seconds=0.0) for s in stages]
+        rec = [types.SimpleNamespace(phase=s, level=4, smooth_start=1.0, smooth_end=err, eq5_start=1.0,
+                                     eq5_end=err, seconds=0.0) for s in phases]
         return types.SimpleNamespace(shape=params[0], pose=params[1], translation=params[2], eq5=err,
                                      iou=np.full(len(cameras), 0.99), history=rec)
 
@@ -166,21 +166,21 @@ def _optimizer_scoring_the_start(true_pose, starts, coarse_misleads=lambda: Fals
 def _optimizer_preferring_rested_arms(fine_eq5, calls):
     """Stand-in for warpfit.fitting.optimize.fit_frame: parameters unchanged; Eq. 5 0.1 (IoU 0.9: a poor fit), except from a
     mean-shape start with both arms at rest, 0.01 at the coarsest level; ``fine_eq5`` at the finer levels for
-    such a start (0.1 for any other). Appends (stages, pyramid, arms at rest) to ``calls``."""
+    such a start (0.1 for any other). Appends (phases, pyramid, arms at rest) to ``calls``."""
     from warpfit.body.model import BodyModel
     from warpfit.fitting.escape import arms_at_rest
 
     model = BodyModel.load()
 
-    def opt(model_, views, init=None, *, stages, device=None, **extra):
+    def opt(model_, views, init=None, *, phases, device=None, **extra):
         masks, cameras, params = views.masks, views.cameras, init
         pyramid = tuple(extra.get("pyramid", ()))
         rested = bool(np.all(np.asarray(params[0]) == 0)
                       and np.array_equal(arms_at_rest(model, params[1]), np.asarray(params[1])))
-        calls.append((stages, pyramid, rested))
+        calls.append((phases, pyramid, rested))
         err = (0.01 if pyramid == (4,) else fine_eq5) if rested else 0.1
-        rec = [types.SimpleNamespace(stage=s, level=pyramid[-1] if pyramid else 1, smooth_start=1.0, smooth_end=err,
-                                     eq5_start=1.0, eq5_end=err, seconds=0.0) for s in stages]
+        rec = [types.SimpleNamespace(phase=s, level=pyramid[-1] if pyramid else 1, smooth_start=1.0, smooth_end=err,
+                                     eq5_start=1.0, eq5_end=err, seconds=0.0) for s in phases]
         return types.SimpleNamespace(shape=np.asarray(params[0]).copy(), pose=np.asarray(params[1]).copy(),
                                      translation=np.asarray(params[2]).copy(), eq5=err,
                                      iou=np.full(len(cameras), 0.9), history=rec)

@@ -56,7 +56,7 @@ def _background(mask, p):
 
 
 def outline(edges, edge_faces, face_sign, uv, model_mask, offset=1.5, return_side=False):
-    """Sorted edge ids on the outer outline of one camera (see kernels/silhouette.py) [and their outward
+    """Sorted edge ids on the outer outline of one camera (see kernels/contour.py) [and their outward
     side: +1 when the background is along perp(b - a) = (-dy, dx)]."""
     out = []
     sides = []

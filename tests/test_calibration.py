@@ -391,7 +391,8 @@ def test_calibration_option_of_a_capture(tmp_path, rng):
     with pytest.warns(UserWarning, match=r"int_cam01_img -> cam01, int_cam02_img -> cam02"):
         cap = Capture.open(root, calibration="calibration/Calib_scene.toml")
     assert [c.name for c in cap.cameras] == ["cam01", "cam02"] and cap.calibration.name == "Calib_scene.toml"
-    assert cap.open_options == {"calibration": "calibration/Calib_scene.toml", "units": None, "resized": None}
+    assert cap.open_options == {"calibration": "calibration/Calib_scene.toml", "units": None, "resized": None,
+                                "up": None, "masks": None}
     np.testing.assert_allclose(cap.cameras[0].K, cams[0].K)
     cap2 = Capture.open(root, calibration=root / "calibration" / "Calib.qca.txt")
     assert cap2.calibration.name == "Calib.qca.txt" and [c.name for c in cap2.cameras] == ["cam01", "cam02"]

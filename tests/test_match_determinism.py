@@ -8,7 +8,7 @@ smaller edge id now. On the CPU the order is fixed, so these tests permute it by
 
 import numpy as np
 
-from warpfit.ops import silhouette as ops
+from warpfit.ops import contour as ops
 
 
 def _wp():

@@ -150,7 +150,7 @@ def test_projection_adjoint_matches_float64_central_differences(device, rng, cus
     behind one camera; with ``with_depth`` the camera depths carry a gradient too."""
     import dataclasses
 
-    import warpfit.ops.silhouette as osil
+    import warpfit.ops.contour as osil
     from warpfit.capture.cameras import camera_args
 
     wp = _wp()
@@ -307,7 +307,7 @@ def test_outline_capacity_grows(device):
 def test_camera_sums_kernel_against_numpy(device, rng):
     """Per-camera sums of the first counts[k] values (none, one, all, more than the row holds), accumulated."""
     wp = _wp()
-    from warpfit.kernels import silhouette as ks
+    from warpfit.kernels import contour as ks
 
     vals = rng.normal(size=(4, 37)) * 10.0 ** rng.integers(-8, 3, size=(4, 37))
     counts = np.array([0, 1, 37, 50], np.int32)
@@ -328,7 +328,7 @@ def test_fixed_point_scatter_gather_against_float64(device, rng):
     into (K * V,) vertex gradients, against float64 sums: magnitudes over 9 decades, entries without an edge,
     a camera with no entry, a camera whose adjoint is zero; the sums are cleared for the next backward."""
     wp = _wp()
-    from warpfit.kernels import silhouette as ks
+    from warpfit.kernels import contour as ks
 
     K, V, n = 4, 11, 29
     edges = np.array([(a, b) for a in range(V) for b in range(a + 1, V)], np.int32)[rng.permutation(55)[:15]]
@@ -398,7 +398,7 @@ def test_largest_component_flags_non_finite(device):
     """The term kernels' per-camera maximum: max |component|, +inf for a NaN or inf component (np.maximum would
     drop a NaN the way fmax does, and the fixed-point scatter could not carry it)."""
     wp = _wp()
-    from warpfit.kernels import silhouette as ks
+    from warpfit.kernels import contour as ks
 
     @wp.kernel
     def largest(a: wp.array(dtype=wp.vec2), b: wp.array(dtype=wp.vec2), out: wp.array(dtype=float)):
@@ -545,7 +545,7 @@ def test_fit_path_kernels_add_no_floats_atomically():
     import importlib
 
     wp = _wp()
-    from warpfit.kernels import silhouette as ks
+    from warpfit.kernels import contour as ks
     from warpfit.kernels import skin as kk
 
     osk = importlib.import_module("warpfit.ops.skin")  # (warpfit.ops.skin, the attribute, is the launcher)

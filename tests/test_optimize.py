@@ -87,7 +87,7 @@ def test_fit_recovers_shape_and_pose(model):
     records = []
     res = fit_frame(model, Views(cams, masks), (np.zeros(model.num_shape), p0, t0), pyramid=(2, 1),
                     max_iter={2: 30, 1: 40}, device="cpu", callback=records.append)
-    assert [(r.stage, r.level) for r in records] == [("shape", 2), ("pose_shape", 2), ("pose_shape", 1)]
+    assert [(r.phase, r.level) for r in records] == [("shape", 2), ("pose_shape", 2), ("pose_shape", 1)]
     assert len(res.history) == 3
     err0, err1 = _err_mm(start, truth), _err_mm(res.vertices, truth)
     assert err1 < 0.1 * err0, (err0, err1)
@@ -96,7 +96,7 @@ def test_fit_recovers_shape_and_pose(model):
     s0, s1 = _err_mm(model.rest_vertices(None), rest), _err_mm(model.rest_vertices(res.shape), rest)
     assert s1 < 0.4 * s0, (s0, s1)
     assert res.iou.mean() >= 0.97 and res.iou.min() >= 0.95, res.iou
-    # the exact Eq. 5 falls along with the smooth objective at every stage
+    # the exact Eq. 5 falls along with the smooth objective at every phase
     for r in records:
         assert r.smooth_end < r.smooth_start and r.eq5_end < r.eq5_start
     np.testing.assert_allclose(res.vertices, model.forward(res.shape, res.pose, res.translation).vertices, atol=1e-4)
@@ -119,7 +119,7 @@ def test_pose_only_tracking_keeps_shape(model, reselect_every):
     res = fit_frame(model, Views(cams, masks), shape=shape, pose=p0, translation=t0, optimize="pose", pyramid=(1,),
                     max_iter=30, device="cpu", reselect_every=reselect_every)
     np.testing.assert_array_equal(res.shape, shape)
-    assert [r.stage for r in res.history] == ["pose"]
+    assert [r.phase for r in res.history] == ["pose"]
     assert _err_mm(res.vertices, truth) < 0.25 * _err_mm(start, truth)
     assert res.iou.mean() > 0.95
 
@@ -150,7 +150,7 @@ def test_fit_frame_rejects_bad_arguments(model):
     with pytest.raises(InputError, match="expects a Views"):
         fit_frame(model, masks, device="cpu")
     with pytest.raises(InputError):
-        fit_frame(model, Views(cams, masks), stages=("wiggle",), device="cpu")
+        fit_frame(model, Views(cams, masks), phases=("wiggle",), device="cpu")
     with pytest.raises(InputError):
         fit_frame(model, Views(cams, masks), optimize="everything", device="cpu")
     with pytest.raises(ShapeError):
@@ -159,7 +159,7 @@ def test_fit_frame_rejects_bad_arguments(model):
         with pytest.raises(InputError, match="rest_prior"):
             fit_frame(model, Views(cams, masks), rest_prior=bad, device="cpu")
     # iteration budgets: a key that names no pyramid level (a JSON string "1") or a bad count is refused
-    for bad, word in (({"1": 60}, "pyramid factors"), ({0: 5}, "pyramid factors"), ({("wiggle", 1): 5}, "(stage"),
+    for bad, word in (({"1": 60}, "pyramid factors"), ({0: 5}, "pyramid factors"), ({("wiggle", 1): 5}, "(phase"),
                       ({1: 0}, "whole number"), ({1: 2.5}, "whole number"), ({("pose", 1): True}, "whole number")):
         with pytest.raises(InputError, match=rf"max_iter.*{re.escape(word)}"):
             fit_frame(model, Views(cams, masks), max_iter=bad, device="cpu")
@@ -307,7 +307,7 @@ def test_fit_sequence_recovers_the_shared_shape(model):
         starts.append((Views(cams, m), (np.zeros(model.num_shape), p0, t0)))
     records = []
     res = fit_sequence(model, starts, pyramid=(2, 1), max_iter=30, device="cpu", callback=records.append)
-    assert [(r.stage, r.level) for r in records] == [("sequence", 2), ("sequence", 1)]
+    assert [(r.phase, r.level) for r in records] == [("sequence", 2), ("sequence", 1)]
     assert res.poses.shape == (2, model.num_joints, 3) and res.translations.shape == (2, 3)
     assert np.all(res.eq5 < 0.5 * res.eq5_start), (res.eq5, res.eq5_start)
     rest = model.rest_vertices(shape)

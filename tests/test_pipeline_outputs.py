@@ -232,10 +232,10 @@ def test_fit_drops_a_blob_the_hull_does_not_explain(standin, synth_cap, monkeypa
     seen = []
     stand_in = OPT.fit_frame
 
-    def opt(model, views, init=None, *, stages, device=None, **extra):
+    def opt(model, views, init=None, *, phases, device=None, **extra):
         masks, cameras, params = views.masks, views.cameras, init
         seen.append(np.asarray(masks).copy())
-        return stand_in(model, views, params, stages=stages, device=device, **extra)
+        return stand_in(model, views, params, phases=phases, device=device, **extra)
 
     monkeypatch.setattr(OPT, "fit_frame", opt)
     frames = [np.asarray(m).copy() for m in synth_cap.masks]

@@ -87,7 +87,7 @@ def test_a_known_shape_reaches_the_ik_unfitted(monkeypatch, synth_cap):
         return real(model, skel, views, shape=shape, fit_shape=fit_shape, device=device)
 
     monkeypatch.setattr(IK, "skeleton_ik", spy)
-    monkeypatch.setattr(OPT, "fit_frame", lambda model, views, init=None, *, stages, device=None, **extra:
+    monkeypatch.setattr(OPT, "fit_frame", lambda model, views, init=None, *, phases, device=None, **extra:
                         types.SimpleNamespace(shape=np.asarray(init[0]), pose=np.asarray(init[1]),
                                               translation=np.asarray(init[2]), eq5=0.1, iou=np.full(4, 0.5),
                                               history=[]))
@@ -443,3 +443,22 @@ def test_close_ik_candidates_are_both_aligned_and_the_better_kept(standin, synth
                     **{**FAST, "skeleton_recarve": "both", "hypothesis_prune": prune})
         assert [st for st, _, _ in starts] == ([("pose",)] * 4 + [("shape", "pose_shape")] * shape_fits
                                                + [("pose_shape",)] * 2)
+
+
+def test_a_run_started_warm_tracks_its_first_frame_as_the_whole_run_does(standin, cap_dir, tmp_path):
+    """start= (a chunk of a long sequence): frame 1 fitted from frame 0's params.json gives what the run over both
+    frames gave it, with no first-frame pipeline (no IK); a bad start file is refused naming it."""
+    whole = warpfit.fit(cap_dir, "0:2", device="cpu", out=tmp_path / "whole", progress=False, **FAST)
+    standin["ik"].clear()
+    warm = warpfit.fit(cap_dir, "1", device="cpu", out=tmp_path / "warm", progress=False,
+                       start=tmp_path / "whole" / "000000" / "params.json", **FAST)
+    assert standin["ik"] == [] and warm[0].metrics["tracking"] is True
+    for a, b in zip((whole[1].shape, whole[1].pose, whole[1].translation), (warm[0].shape, warm[0].pose,
+                                                                            warm[0].translation)):
+        np.testing.assert_array_equal(a, b)
+    cold = warpfit.fit(cap_dir, "1", device="cpu", progress=False, **FAST)  # negative control: from scratch
+    assert standin["ik"] != [] and not np.array_equal(cold[0].pose, warm[0].pose)
+    with pytest.raises(InputError, match="cannot start from this file"):
+        warpfit.fit(cap_dir, "1", device="cpu", progress=False, start=tmp_path / "nothing.json", **FAST)
+    with pytest.raises(InputError, match="give one of them"):
+        warpfit.fit(cap_dir, "1", device="cpu", progress=False, start=whole[0], independent=True, **FAST)

@@ -17,12 +17,12 @@ def test_lost_tracking_is_reinitialised_and_the_lowest_eq5_kept(standin, synth_c
     stand_in = OPT.fit_frame
     tracked = []  # frame 1's tracking calls: the tracking itself, then the re-initialisation from its skeleton
 
-    def opt(model, views, init=None, *, stages, device=None, **extra):
+    def opt(model, views, init=None, *, phases, device=None, **extra):
         masks, cameras, params = views.masks, views.cameras, init
-        r = stand_in(model, views, params, stages=stages, device=device, **extra)
+        r = stand_in(model, views, params, phases=phases, device=device, **extra)
         k = standin["opt"][-1][0]
         if k == 1 and extra.get("normalize") is False:  # frame 1 tracked: lost (IoU 0.5), then a better re-init
-            tracked.append(stages)
+            tracked.append(phases)
             r.iou, r.eq5 = np.full(len(cameras), 0.5), 0.5 if len(tracked) == 1 else 0.4
         elif k == 1:  # frame 1 by the whole first-frame pipeline: Eq. 5 0.05 at the end, a shape of its own
             r.shape = np.asarray(r.shape) + 0.01
@@ -58,9 +58,9 @@ def test_with_a_known_shape_a_lost_frame_skips_the_whole_pipeline_unless_asked(s
                                                                                 full, runs):
     stand_in = OPT.fit_frame
 
-    def opt(model, views, init=None, *, stages, device=None, **extra):
+    def opt(model, views, init=None, *, phases, device=None, **extra):
         masks, cameras, params = views.masks, views.cameras, init
-        r = stand_in(model, views, params, stages=stages, device=device, **extra)
+        r = stand_in(model, views, params, phases=phases, device=device, **extra)
         if standin["opt"][-1][0] == 1 and extra.get("normalize") is False:  # frame 1 tracked: lost
             r.iou = np.full(len(cameras), 0.5)
         return r
@@ -77,9 +77,9 @@ def test_with_a_known_shape_a_lost_frame_skips_the_whole_pipeline_unless_asked(s
 def test_reinit_full_auto_still_runs_the_whole_pipeline_when_the_shape_is_fitted(standin, synth_cap, monkeypatch):
     stand_in = OPT.fit_frame
 
-    def opt(model, views, init=None, *, stages, device=None, **extra):
+    def opt(model, views, init=None, *, phases, device=None, **extra):
         masks, cameras, params = views.masks, views.cameras, init
-        r = stand_in(model, views, params, stages=stages, device=device, **extra)
+        r = stand_in(model, views, params, phases=phases, device=device, **extra)
         if standin["opt"][-1][0] == 1 and extra.get("normalize") is False:
             r.iou = np.full(len(cameras), 0.5)
         return r
@@ -99,12 +99,12 @@ def test_a_reinitialisation_must_beat_the_tracked_fit_by_the_gain(standin, synth
     stand_in = OPT.fit_frame
     tracked = []
 
-    def opt(model, views, init=None, *, stages, device=None, **extra):
+    def opt(model, views, init=None, *, phases, device=None, **extra):
         masks, cameras, params = views.masks, views.cameras, init
-        r = stand_in(model, views, params, stages=stages, device=device, **extra)
+        r = stand_in(model, views, params, phases=phases, device=device, **extra)
         k = standin["opt"][-1][0]
         if k == 1 and extra.get("normalize") is False:  # tracked 0.5 (lost), from the skeleton just above 0.9 x
-            tracked.append(stages)
+            tracked.append(phases)
             r.iou, r.eq5 = np.full(len(cameras), 0.5), 0.5 if len(tracked) == 1 else 0.5 * REINIT_GAIN + 0.01
         elif k == 1:  # the whole first-frame pipeline: lower, but not by the gain
             r.shape = np.asarray(r.shape) + 0.01

@@ -204,3 +204,28 @@ def test_render_html_escapes_names():
                       options={})
     text = render_html(s, {"000000": [("<cam>", "000000/overlay/x.png")]})
     assert "<script>" not in text and "&lt;script&gt;" in text
+
+
+def test_summary_and_report_list_the_doubtful_fits(tmp_path):
+    res = [_R(0, {"cam00": 0.99}), _R(1, {"cam00": 0.60}), _R(2, {"cam00": 0.98})]
+    res[0].metrics["hull_iou"] = res[2].metrics["hull_iou"] = {"cam00": 0.99}
+    res[1].metrics["hull_iou"] = {"cam00": 0.97}
+    res[1].metrics["quality_flags"] = [{"flag": "iou_below_hull", "reason": "fitted IoU far below <cam00>'s"},
+                                       {"flag": "shape_at_bound", "reason": "shape #0 at +3"}]
+    s = build_summary(res, capture="cap", out=str(tmp_path), device="cpu", cameras=["cam00"], mode="tracking",
+                      options={})
+    assert s["flagged_frames"] == [{"frame": 1, "flags": ["iou_below_hull", "shape_at_bound"],
+                                    "reasons": ["fitted IoU far below <cam00>'s", "shape #0 at +3"]}]
+    assert s["frames"][1]["hull_iou"] == {"cam00": 0.97} and s["frames"][0]["quality_flags"] == []
+    html = write_report(tmp_path, s).read_text()
+    assert "<td>doubtful fits at frames</td><td>1</td>" in html
+    assert "<h2>Doubtful fits</h2>" in html and "frame 000001: fitted IoU far below &lt;cam00&gt;" in html
+    assert json.loads((tmp_path / "summary.json").read_text())["flagged_frames"][0]["frame"] == 1
+    # negative control: no flag, no list, no section (frames written before the key have none either)
+    for r in res:
+        r.metrics.pop("quality_flags", None)
+    s = build_summary(res, capture="cap", out=str(tmp_path), device="cpu", cameras=["cam00"], mode="tracking",
+                      options={})
+    assert s["flagged_frames"] == []
+    html = render_html(s, {})
+    assert "<td>doubtful fits at frames</td><td>none</td>" in html and "Doubtful fits" not in html

@@ -186,15 +186,15 @@ def check_usable_masks(masks, names, where: str = "") -> tuple[list[int], list[s
     return keep, warnings
 
 
-def check_max_iter(name: str, value: dict, stages) -> dict:
-    """An iteration budget {factor: n, (stage, factor): n} checked: factors whole numbers >= 1, stages from
-    ``stages``, n whole numbers >= 1 -> a copy with int values (a key "1" read from JSON would match no
+def check_max_iter(name: str, value: dict, phases) -> dict:
+    """An iteration budget {factor: n, (phase, factor): n} checked: factors whole numbers >= 1, phases from
+    ``phases``, n whole numbers >= 1 -> a copy with int values (a key "1" read from JSON would match no
     pyramid level and silently change nothing)."""
     out = {}
     for k, v in value.items():
-        if not (is_whole(k) or (isinstance(k, tuple) and len(k) == 2 and k[0] in stages and is_whole(k[1]))):
+        if not (is_whole(k) or (isinstance(k, tuple) and len(k) == 2 and k[0] in phases and is_whole(k[1]))):
             raise InputError(f"argument '{name}' expects keys that are pyramid factors (whole numbers >= 1) or "
-                             f"(stage, factor) but got {k!r}")
+                             f"(phase, factor) but got {k!r}")
         if not is_whole(v):
             raise InputError(f"argument '{name}'[{k!r}] expects a whole number of iterations >= 1 but got {v!r}")
         out[k] = int(v)

@@ -22,9 +22,14 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, default=None, metavar="N",
                    help="number of frames (default 1; 25 with --motion walk)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--noise", default="none", metavar="none|realistic",
-                   help="'realistic' imitates background subtraction: 1-2 px erosion/dilation, ragged "
-                        "outlines, holes, a floor shadow, a false-positive blob in one camera (default none)")
+    p.add_argument("--noise", default="none", metavar="KIND",
+                   help="none (default); 'realistic' imitates background subtraction: 1-2 px erosion/dilation, "
+                        "ragged outlines, holes, a floor shadow, a false-positive blob in one camera; or one harder "
+                        "error on clean masks: 'shadow' (a floor shadow of drawn size and darkness, the same floor "
+                        "region in every view), 'wobble' (outlines moved in and out by 2-4 px), 'holes' (6-14 holes "
+                        "of 2.5-8 px), 'blobs' (1-3 false blobs in one view), 'missing' (a limb or the torso gone in "
+                        "one or two views), 'hands' (hands and feet under-segmented), 'sync' (one camera 1-2 frames "
+                        "off; needs --motion walk), 'calib' (one camera's written calibration turned by 0.4-0.6 deg)")
     p.add_argument("--motion", default="static", metavar="static|walk",
                    help="'walk': a walking sequence at 1.2 m/s (default static: one pose)")
     p.add_argument("--fps", type=float, default=25.0, metavar="HZ",

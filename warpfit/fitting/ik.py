@@ -307,7 +307,7 @@ class SilhouetteScorer:
 
 
 def silhouette_score(model, result: IKResult, cameras, masks, *, scale: int | None = None, device=None) -> float:
-    """Exact Eq. 5 (``warpfit.ops.silhouette_cost``) of the IK result's mesh rasterized into ``cameras``
+    """Exact Eq. 5 (``warpfit.ops.contour_cost``) of the IK result's mesh rasterized into ``cameras``
     against the observed ``masks`` (K, H, W), both at 1/``scale`` resolution (see :class:`SilhouetteScorer`,
     which keeps the observed side for many results)."""
     return SilhouetteScorer(model, cameras, masks, scale=scale, device=device)(result)

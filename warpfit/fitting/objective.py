@@ -45,7 +45,7 @@ import numpy as np
 from ..capture.cameras import camera_args
 from ..errors import ShapeError
 from ..ops import distance_transform, silhouette_cost
-from ..ops import silhouette as ops
+from ..ops import contour as ops
 from ..ops.raster import RasterPlan
 from ..runtime import resolve_device, warp
 from ..validate import check_mask_batch

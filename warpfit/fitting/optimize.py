@@ -1,23 +1,23 @@
 """Fitting the body model to silhouettes: L-BFGS-B (SciPy) on the smooth objective, coarse to fine.
 
-:func:`fit_frame` runs stages over an image pyramid. A stage frees some parameter blocks:
+:func:`fit_frame` runs phases over an image pyramid. A phase frees some parameter blocks:
 
 * ``"shape"``       the 20 shape coefficients (sigma units, bounded to +-``shape_bound``), pose held (paper, Sec. 5)
 * ``"pose"``        joint rotations, root rotation and translation, shape held (sequence tracking)
 * ``"pose_shape"``  everything together (refinement)
 
-Default schedule: every stage at the coarsest level, then only the last stage at each finer level (most
+Default schedule: every phase at the coarsest level, then only the last phase at each finer level (most
 iterations run at the cheapest level). The cost minimised is
 
     f = E_smooth (warpfit.fitting.objective) + shape_prior * |shape|^2 + pose_prior * |pose - pose_init|^2
         + rest_prior * sum_{j in REST_PRIOR_JOINTS} |pose_j|^2        (at the coarsest level only)
 
-(divided by its value at the stage's start when ``normalize``: L-BFGS-B's ftol test is then relative)
+(divided by its value at the phase's start when ``normalize``: L-BFGS-B's ftol test is then relative)
 
 with box bounds: shape within +-shape_bound sigma; each joint's axis-angle within +-pose_bound radians of its
 initial value (a simple stand-in for joint limits; the root rotation gets +-root_bound); translation within
 +-translation_bound metres. Gradients come from Warp adjoints through the body model (``wp.Tape``); SciPy
-only does the quasi-Newton step. After each stage the exact Eq. 5 on rasterized masks and per-camera IoU are
+only does the quasi-Newton step. After each phase the exact Eq. 5 on rasterized masks and per-camera IoU are
 recorded next to the smooth value.
 """
 
@@ -35,13 +35,13 @@ from ..errors import InputError
 from ..validate import check_max_iter, check_weight
 from .model_objective import ModelObjective
 
-__all__ = ["fit_frame", "FitResult", "StageRecord", "ModelObjective", "STAGES", "REST_PRIOR_JOINTS", "pose_priors",
+__all__ = ["fit_frame", "FitResult", "PhaseRecord", "ModelObjective", "PHASES", "REST_PRIOR_JOINTS", "pose_priors",
            "rest_weights"]
 
-STAGES = {"shape": ("shape",), "pose": ("pose", "translation"), "pose_shape": ("shape", "pose", "translation")}
+PHASES = {"shape": ("shape",), "pose": ("pose", "translation"), "pose_shape": ("shape", "pose", "translation")}
 _OPTIMIZE_ALIASES = {"shape": ("shape",), "pose": ("pose",), "both": ("pose_shape",), "pose_shape": ("pose_shape",)}
 DEFAULT_MAX_ITER = {4: 150, 2: 60, 1: 30}
-SHAPE_STAGE_MAX_ITER = 50  # the shape-only stage (pose held, often still wrong) gains little beyond this
+SHAPE_PHASE_MAX_ITER = 50  # the shape-only phase (pose held, often still wrong) gains little beyond this
 # variable scaling for L-BFGS-B: one unit of x is about this much of each block
 _SCALE = {"shape": 1.0, "pose": 0.1, "translation": 0.05}
 # joints pulled towards their rest rotation by ``rest_prior`` at the coarsest pyramid level, those the silhouettes
@@ -52,10 +52,10 @@ REST_PRIOR_JOINTS = ("spine1", "spine2", "spine3", "neck", "head", "left_collar"
 
 
 @dataclass
-class StageRecord:
-    """One stage at one pyramid level. smooth_*: E_smooth (no priors) at start/end; eq5_*: exact Eq. 5 on
+class PhaseRecord:
+    """One phase at one pyramid level. smooth_*: E_smooth (no priors) at start/end; eq5_*: exact Eq. 5 on
     rasterized masks at that level; iou: (K,) at the end; seconds: wall time including the reports."""
-    stage: str
+    phase: str
     level: int
     iterations: int
     evaluations: int
@@ -77,7 +77,7 @@ class StageRecord:
 class FitResult:
     """shape (S,) sigma, pose (J, 3) axis-angle radians, translation (3,) metres; vertices (V, 3) of the fit;
     objective: E_smooth at the last level; eq5 / iou: exact Eq. 5 and per-camera IoU at the last level;
-    history: one :class:`StageRecord` per stage and level; objectives: {factor: ModelObjective} (reusable for
+    history: one :class:`PhaseRecord` per phase and level; objectives: {factor: ModelObjective} (reusable for
     the same cameras and masks)."""
     shape: np.ndarray
     pose: np.ndarray
@@ -92,24 +92,24 @@ class FitResult:
     start: int = 0  # which start was fitted: 0 = init, i = alternatives[i - 1] (see fit_frame)
 
 
-def stage_objectives(history, names: dict) -> dict:
-    """{name: {"smooth", "eq5", "level"}} at each optimiser stage's last level from a fit's ``history``
-    (:class:`StageRecord` s), renamed by ``names`` (optimiser stage -> the caller's name; others keep theirs)."""
+def phase_objectives(history, names: dict) -> dict:
+    """{name: {"smooth", "eq5", "level"}} at each optimiser phase's last level from a fit's ``history``
+    (:class:`PhaseRecord` s), renamed by ``names`` (optimiser phase -> the caller's name; others keep theirs)."""
     out = {}
     for rec in history:
-        out[names.get(rec.stage, rec.stage)] = {"smooth": float(rec.smooth_end), "eq5": float(rec.eq5_end),
+        out[names.get(rec.phase, rec.phase)] = {"smooth": float(rec.smooth_end), "eq5": float(rec.eq5_end),
                                                 "level": int(rec.level)}
     return out
 
 
-def _schedule(stages, pyramid):
+def _schedule(phases, pyramid):
     levels = list(pyramid)
-    out = [(s, levels[0]) for s in stages]
-    out += [(stages[-1], lv) for lv in levels[1:]]
+    out = [(s, levels[0]) for s in phases]
+    out += [(phases[-1], lv) for lv in levels[1:]]
     return out
 
 
-def fit_frame(model, views, init=None, *, shape=None, pose=None, translation=None, stages=None,
+def fit_frame(model, views, init=None, *, shape=None, pose=None, translation=None, phases=None,
               optimize=None, pyramid=(4, 2, 1), schedule=None, device=None, max_iter=None,
               shape_prior: float = 1e-5, pose_prior: float = 1e-4, rest_prior: float | dict = 1e-2,
               shape_bound: float = 3.0, pose_bound: float = 0.8, root_bound: float = np.pi,
@@ -124,30 +124,30 @@ def fit_frame(model, views, init=None, *, shape=None, pose=None, translation=Non
     silhouettes (K, H, W) 0/1; init: :class:`~warpfit.body.params.BodyParams` (shape (S,), pose (J, 3),
     translation (3,)), or give ``shape=``, ``pose=``, ``translation=``
     (missing ones: mean shape, rest pose, zero translation).
-    stages: sequence of ``"shape" | "pose" | "pose_shape"`` (default ``("shape", "pose_shape")``);
-    optimize: alias for stages: ``"shape" | "pose" | "both"``. pyramid: downsampling factors, coarse to fine.
-    schedule: explicit [(stage, factor), ...] overriding stages x pyramid. max_iter: L-BFGS-B iterations per
-    stage, an int or {factor: n} (default {4: 150, 2: 60, 1: 30}; a shape-only stage gets at most 50 unless
+    phases: sequence of ``"shape" | "pose" | "pose_shape"`` (default ``("shape", "pose_shape")``);
+    optimize: alias for phases: ``"shape" | "pose" | "both"``. pyramid: downsampling factors, coarse to fine.
+    schedule: explicit [(phase, factor), ...] overriding phases x pyramid. max_iter: L-BFGS-B iterations per
+    phase, an int or {factor: n} (default {4: 150, 2: 60, 1: 30}; a shape-only phase gets at most 50 unless
     max_iter is an int). robust/robust_scale (pixels of the full-size
     image; divided by the factor at each level): see :class:`~warpfit.fitting.objective.Objective`.
     reselect_every: L-BFGS-B iterations between re-selections of the outline and correspondences (ICP-style;
-    0 = reselect at every evaluation, with ``restarts``). callback(record: StageRecord) after every stage.
+    0 = reselect at every evaluation, with ``restarts``). callback(record: PhaseRecord) after every phase.
     objectives: a dict to reuse per-level :class:`ModelObjective` s between calls on the SAME cameras and
-    masks (e.g. a shape stage then a pose stage of one frame; pass ``res.objectives``); filled in place.
-    max_iter as a dict may also hold ``(stage, factor)`` keys (they win over the factor's entry).
-    eval_factor: a stage stops after ``eval_factor * iterations`` objective evaluations (line searches that
+    masks (e.g. a shape phase then a pose phase of one frame; pass ``res.objectives``); filled in place.
+    max_iter as a dict may also hold ``(phase, factor)`` keys (they win over the factor's entry).
+    eval_factor: a phase stops after ``eval_factor * iterations`` objective evaluations (line searches that
     keep failing on the discontinuous selection would otherwise burn the time; None: no such limit).
-    normalize: divide the cost by its value at each stage's start, so L-BFGS-B's ftol test is relative.
+    normalize: divide the cost by its value at each phase's start, so L-BFGS-B's ftol test is relative.
     rest_prior: weight of the squared rotation (radians) of each joint in :data:`REST_PRIOR_JOINTS` (spine, neck,
     head, collars, wrists, feet) at the pyramid's coarsest level (``step_reference`` when given), 0 at the finer
-    ones: the coarse stages find the basin with a stiff trunk, the fine ones let a bent spine bend; or
+    ones: the coarse phases find the basin with a stiff trunk, the fine ones let a bent spine bend; or
     ``{factor: weight}`` (factors not named get 0); 0 turns it off.
     step_reference: the factor whose variable unit is ``_SCALE`` (default: the coarsest factor of this call;
     give the pyramid's coarsest when a fit is split over several calls, to keep the same step sizes).
-    report_start: also compute the exact Eq. 5 at each stage's start (free when the previous stage ran at
+    report_start: also compute the exact Eq. 5 at each phase's start (free when the previous phase ran at
     the same factor: its end is reused).
     alternatives: further starts (shape, pose, translation), e.g. a tracked pose extrapolated from the last two
-    frames: the exact Eq. 5 of every start is taken at the first stage's factor and the lowest one is fitted
+    frames: the exact Eq. 5 of every start is taken at the first phase's factor and the lowest one is fitted
     (``FitResult.start``: 0 = init, i = alternatives[i - 1]; ties keep init).
     Returns :class:`FitResult`.
     """
@@ -182,21 +182,21 @@ def fit_frame(model, views, init=None, *, shape=None, pose=None, translation=Non
         starts.append((model._check_shape(sa).copy(), model._check_pose(sp).copy(),
                        model._check_translation(st).copy()))
     chosen = 0
-    if stages is None:
-        stages = _OPTIMIZE_ALIASES.get(optimize) if optimize is not None else ("shape", "pose_shape")
-        if stages is None:
+    if phases is None:
+        phases = _OPTIMIZE_ALIASES.get(optimize) if optimize is not None else ("shape", "pose_shape")
+        if phases is None:
             raise InputError(f"argument 'optimize' expects 'shape', 'pose' or 'both' but got {optimize!r}")
-    stages = tuple(stages)
-    for s in stages:
-        if s not in STAGES:
-            raise InputError(f"argument 'stages' expects names from {sorted(STAGES)} but got {s!r}")
-    plan = list(schedule) if schedule is not None else _schedule(stages, pyramid)
+    phases = tuple(phases)
+    for s in phases:
+        if s not in PHASES:
+            raise InputError(f"argument 'phases' expects names from {sorted(PHASES)} but got {s!r}")
+    plan = list(schedule) if schedule is not None else _schedule(phases, pyramid)
     for s, lv in plan:
-        if s not in STAGES or int(lv) < 1:
+        if s not in PHASES or int(lv) < 1:
             raise InputError(f"argument 'schedule' holds an invalid entry ({s!r}, {lv!r})")
     if isinstance(max_iter, dict) or max_iter is None:
         iters = dict(DEFAULT_MAX_ITER)
-        iters.update(check_max_iter("max_iter", max_iter or {}, STAGES))
+        iters.update(check_max_iter("max_iter", max_iter or {}, PHASES))
     else:
         iters = None
     pose0 = p.copy()
@@ -206,7 +206,7 @@ def fit_frame(model, views, init=None, *, shape=None, pose=None, translation=Non
     objectives = {} if objectives is None else objectives
     history = []
     result_obj = None
-    for stage, level in plan:
+    for phase, level in plan:
         level = int(level)
         if level not in objectives:
             cams_l = [c.scaled(level) for c in cameras]
@@ -216,15 +216,15 @@ def fit_frame(model, views, init=None, *, shape=None, pose=None, translation=Non
         if iters is None:
             n_iter = int(max_iter)
         else:
-            if (stage, level) in iters:
-                n_iter = int(iters[(stage, level)])
+            if (phase, level) in iters:
+                n_iter = int(iters[(phase, level)])
             else:
                 n_iter = iters.get(level, max(v for k, v in iters.items() if not isinstance(k, tuple)))
-                if stage == "shape" and len(plan) > 1:
-                    n_iter = min(n_iter, SHAPE_STAGE_MAX_ITER)
+                if phase == "shape" and len(plan) > 1:
+                    n_iter = min(n_iter, SHAPE_PHASE_MAX_ITER)
         t0 = time.perf_counter()
         if history and history[-1].level == level and result_obj is not None:
-            start = result_obj[1]  # the previous stage ended here, at this factor
+            start = result_obj[1]  # the previous phase ended here, at this factor
         elif not history and len(starts) > 1:
             scored = [mo.exact(*x) for x in starts]
             chosen = int(np.argmin([float(x["eq5"]) for x in scored]))  # first of equals: init
@@ -234,14 +234,14 @@ def fit_frame(model, views, init=None, *, shape=None, pose=None, translation=Non
         else:
             start = mo.exact(a, p, t) if report_start else None
         rest_w = rest_weights(names, rest_prior, level, coarsest)
-        a, p, t, info = _run_stage(mo, stage, a, p, t, pose0, n_iter, shape_prior=shape_prior,
+        a, p, t, info = _run_phase(mo, phase, a, p, t, pose0, n_iter, shape_prior=shape_prior,
                                    pose_prior=pose_prior, rest_w=rest_w, shape_bound=shape_bound,
                                    pose_bound=pose_bound, root_bound=root_bound,
                                    translation_bound=translation_bound, restarts=restarts,
                                    step=level / coarsest, reselect_every=reselect_every, normalize=normalize,
                                    max_evals=None if eval_factor is None else max(4, int(eval_factor * n_iter)))
         end = mo.exact(a, p, t)
-        rec = StageRecord(stage=stage, level=level, iterations=info["nit"], evaluations=info["nfev"],
+        rec = PhaseRecord(phase=phase, level=level, iterations=info["nit"], evaluations=info["nfev"],
                           smooth_start=info["f0"], smooth_end=info["f"],
                           eq5_start=float(start["eq5"]) if start else float("nan"), eq5_end=float(end["eq5"]),
                           iou=np.asarray(end["iou"]), seconds=time.perf_counter() - t0, message=info["message"])
@@ -289,19 +289,19 @@ def pose_priors(pose, pose0, pose_prior: float, rest_w=None):
     return f, g
 
 
-def _run_stage(mo: ModelObjective, stage, a, p, t, pose0, max_iter, *, shape_prior, pose_prior, shape_bound,
+def _run_phase(mo: ModelObjective, phase, a, p, t, pose0, max_iter, *, shape_prior, pose_prior, shape_bound,
                pose_bound, rest_w=None, root_bound, translation_bound, restarts=3, step=1.0, reselect_every=10,
                normalize=True, max_evals=None, patience=2):
-    """One L-BFGS-B run over the blocks of ``stage``; returns the new (shape, pose, translation, info).
+    """One L-BFGS-B run over the blocks of ``phase``; returns the new (shape, pose, translation, info).
 
     reselect_every: L-BFGS-B iterations per selection (ICP-style alternation); 0: reselect at every
     evaluation (with ``restarts`` restarts); the rounds stop after ``patience`` rounds in a row that did not
-    lower the freshly selected objective. max_evals: stop the stage after about this many evaluations.
+    lower the freshly selected objective. max_evals: stop the phase after about this many evaluations.
     step: size of one unit of the optimiser's variables relative to ``_SCALE`` (L-BFGS-B's first step after
     each (re)start has unit length, so finer levels use smaller units and waste fewer line-search evaluations).
     """
     scale = {b: v * float(step) for b, v in _SCALE.items()}
-    blocks = STAGES[stage]
+    blocks = PHASES[phase]
     S, J = a.size, p.shape[0]
     sizes = {"shape": S, "pose": 3 * J, "translation": t.size}  # (3 N,) for a SequenceObjective
     x0, bounds = [], []
@@ -322,7 +322,7 @@ def _run_stage(mo: ModelObjective, stage, a, p, t, pose0, max_iter, *, shape_pri
     x0 = np.concatenate(x0)
     # fscale: L-BFGS-B's ftol test is absolute for |f| < 1 ((f_k - f_k+1) / max(|f_k|, |f_k+1|, 1)), and E_smooth
     # is O(1e-3..1e-2): a single noisy line search (the selection changes between evaluations) then reads as
-    # convergence and stalls a stage after a few iterations. Dividing by the stage's starting value makes the
+    # convergence and stalls a phase after a few iterations. Dividing by the phase's starting value makes the
     # test relative to the objective (set at the first evaluation, which is at x0).
     state = {"f0": None, "last": None, "frozen": False, "fscale": None if normalize else 1.0}
 
@@ -381,7 +381,7 @@ def _run_stage(mo: ModelObjective, stage, a, p, t, pose0, max_iter, *, shape_pri
                 break
             x = x_best
             state["frozen"] = True
-            # a stage has at least 3 rounds (a single long round on a stale selection drifts)
+            # a phase has at least 3 rounds (a single long round on a stale selection drifts)
             n_round = min(int(reselect_every), max(5, int(max_iter) // 3))
             rounds += 1
             res = minimize(fun, x, jac=True, method="L-BFGS-B", bounds=bounds,

@@ -1,5 +1,5 @@
 """One shape fitted to several frames of a sequence together, each frame with its own pose (pose + shape over
-all of them, coarse to fine, with :func:`warpfit.fitting.optimize.fit_frame`'s stage runner)."""
+all of them, coarse to fine, with :func:`warpfit.fitting.optimize.fit_frame`'s phase runner)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from ..capture.masks import downsample_masks
 from ..capture.views import Views
 from ..errors import InputError
 from ..validate import check_weight
-from .optimize import ModelObjective, StageRecord, _run_stage
+from .optimize import ModelObjective, PhaseRecord, _run_phase
 
 __all__ = ["fit_sequence", "SequenceFit", "SequenceObjective"]
 
@@ -20,7 +20,7 @@ __all__ = ["fit_sequence", "SequenceFit", "SequenceObjective"]
 class SequenceObjective:
     """E_smooth summed over N frames that share one shape, each with its own pose and translation: the
     parameters of :meth:`value_and_grad` are the shape (S,), the N poses stacked (N * J, 3) and the N
-    translations stacked (3 N,), so :func:`_run_stage` optimises them as one body's (frame f's pose rows are
+    translations stacked (3 N,), so :func:`_run_phase` optimises them as one body's (frame f's pose rows are
     f * J .. f * J + J - 1). objectives: N :class:`ModelObjective` of one pyramid level (each frame's own
     cameras and masks)."""
 
@@ -51,7 +51,7 @@ class SequenceObjective:
 class SequenceFit:
     """The result of :func:`fit_sequence`: shape (S,) shared; poses (N, J, 3), translations (N, 3); eq5 (N,)
     exact Eq. 5 of each frame at the last level (eq5_start: at the start, same level); iou: N arrays (K_f,);
-    history: one :class:`StageRecord` per level (Eq. 5 and IoU summed / pooled over the frames)."""
+    history: one :class:`PhaseRecord` per level (Eq. 5 and IoU summed / pooled over the frames)."""
 
     shape: np.ndarray
     poses: np.ndarray
@@ -79,7 +79,7 @@ def fit_sequence(model, frames, *, pyramid=(4, 2, 1), max_iter=60, device=None, 
     selection (ICP-style rounds, as in :func:`fit_frame`, but a level ends at the first round that a fresh
     selection does not improve: the second such round never helped, walk 1001, 8 x 1004, 6 frames: 36 -> 30 s on
     the CPU, the same result); priors and bounds as in :func:`fit_frame` (bounds around each frame's start, the
-    root's too; no rest prior: the frames are fitted already). callback(StageRecord) per level.
+    root's too; no rest prior: the frames are fitted already). callback(PhaseRecord) per level.
     Returns :class:`SequenceFit`.
     """
     t_all = time.perf_counter()
@@ -127,14 +127,14 @@ def fit_sequence(model, frames, *, pyramid=(4, 2, 1), max_iter=60, device=None, 
         t0 = time.perf_counter()
         seq = at(level)
         n_iter = int(max_iter.get(level, 60) if isinstance(max_iter, dict) else max_iter)
-        a, p, t, info = _run_stage(seq, "pose_shape", a, p, t, pose0, n_iter, shape_prior=shape_prior,
+        a, p, t, info = _run_phase(seq, "pose_shape", a, p, t, pose0, n_iter, shape_prior=shape_prior,
                                    pose_prior=pose_prior, rest_w=None, shape_bound=shape_bound,
                                    pose_bound=pose_bound, root_bound=pose_bound,
                                    translation_bound=translation_bound, step=level / coarsest,
                                    reselect_every=reselect_every, normalize=True, patience=1,
                                    max_evals=None if eval_factor is None else max(4, int(eval_factor * n_iter)))
         ends = exact(seq, a, p, t)
-        rec = StageRecord(stage="sequence", level=level, iterations=info["nit"], evaluations=info["nfev"],
+        rec = PhaseRecord(phase="sequence", level=level, iterations=info["nit"], evaluations=info["nfev"],
                           smooth_start=info["f0"], smooth_end=info["f"], eq5_start=float("nan"),
                           eq5_end=float(sum(e["eq5"] for e in ends)),
                           iou=np.concatenate([np.asarray(e["iou"]) for e in ends]),

@@ -39,7 +39,8 @@ THRESHOLDS = {
     "suspect": 0.003,  # a flagged camera's figure (the larger of unexplained and cuts): suspect from here ...
     "bad": 0.02,  # ... bad from here
     "relative": 3.0,  # ... and at least this many times the rig's noise floor (the others' median figure)
-    "unresolved": 0.01,  # inconsistency no single camera explains: every camera suspect from here
+    "unresolved": 0.01,  # inconsistency no single camera explains (most of it left whichever is removed): every
+    # camera suspect from here
 }
 PRINCIPAL_OUTSIDE = 0.1  # principal point beyond the image border by this fraction of its size: bad
 ASPECT_RANGE = (0.9, 1.1)  # fx / fy outside: suspect
@@ -276,7 +277,7 @@ def _consistency(result, cameras, views, contexts, counts, usable, found, device
                    f"{100 * cuts:.1f} % off theirs; {shows}")
         found[names[b]].append((status, problem, fix))
     left = fig["inconsistency"] - (np.nanmin(fig["without"][trusted]) if trusted.sum() >= 3 else 0.0)
-    if left >= th["unresolved"]:
+    if left >= max(th["unresolved"], 0.5 * fig["inconsistency"]):  # removing any one camera leaves most of it
         for k in np.flatnonzero(trusted):
             found[names[k]].append(("suspect", f"the cameras disagree ({100 * fig['inconsistency']:.1f} % of their "
                                                "silhouette pixels unexplained) and no single camera explains it",

@@ -15,9 +15,11 @@ import math
 import cv2
 import numpy as np
 
-ANGLES_DEG = np.arange(-6.0, 6.01, 1.0)  # the coarse grid; a second pass refines around its best
-SCALES = np.arange(0.94, 1.0601, 0.01)
+ANGLES_DEG = np.arange(-6.0, 6.01, 2.0)  # the coarse grid; two finer passes refine around its best
+SCALES = np.arange(0.94, 1.0601, 0.02)
 MIN_EFFECT_PX = 0.75  # a part moving the silhouette less than this is not named
+EXPLAINED = 0.7  # the move must leave at most this share of the disagreement
+FOREIGN = 0.3  # share of the silhouette outside the prediction that no move explains: masks of another view?
 
 
 def _warp(mask, angle_deg, scale, centre):
@@ -41,35 +43,48 @@ def _best_shift(moved, target_fft, shape, max_shift):
 def register(mask, predicted, centre, max_shift: int | None = None) -> dict:
     """The similarity (rotation about ``centre``, scale about it, then a shift) moving ``mask`` onto
     ``predicted``: both (H, W) bool of one camera (the same window), centre: (x, y) its principal point in the
-    window. It maximises the pixels of the moved mask inside the prediction minus those outside it.
+    window. It maximises the pixels of the moved mask inside the prediction minus those outside it: first on
+    a grid at half the resolution, then on finer grids around the best.
 
-    Returns {"angle_deg", "scale", "shift_px": (dx, dy), "outside_before", "outside_after"} (the shares of the
-    mask outside the prediction before and after)."""
+    Returns {"angle_deg", "scale", "shift_px": (dx, dy), "iou_before", "iou_after" (of the mask and the
+    prediction before and after the move), "outside_before", "outside_after" (the share of the mask outside
+    the prediction)}."""
     m = np.asarray(mask, np.float32)
     p = np.asarray(predicted, bool)
     H, W = m.shape
     max_shift = int(max_shift if max_shift is not None else max(H, W) // 3)
-    shape = (H + max_shift + 1, W + max_shift + 1)
-    target = np.fft.rfft2(np.where(p, 1.0, -1.0).astype(np.float32), shape)
-    area = max(float(m.sum()), 1.0)
 
-    def search(angles, scales):
+    def search(img, target, c, limit, angles, scales):
+        shape = (img.shape[0] + limit + 1, img.shape[1] + limit + 1)
+        spectrum = np.fft.rfft2(np.where(target, 1.0, -1.0).astype(np.float32), shape)
         best = None
         for a in angles:
             for s in scales:
-                score, dy, dx = _best_shift(_warp(m, a, s, centre), target, shape, max_shift)
+                score, dy, dx = _best_shift(_warp(img, a, s, c), spectrum, shape, limit)
                 if best is None or score > best[0]:
                     best = (score, float(a), float(s), dx, dy)
         return best
 
-    best = search(ANGLES_DEG, SCALES)
-    best = search(best[1] + np.arange(-0.75, 0.76, 0.25), best[2] + np.arange(-0.0075, 0.0076, 0.0025))
-    _, angle, scale, dx, dy = best
+    half = cv2.resize(m, (max(W // 2, 1), max(H // 2, 1)), interpolation=cv2.INTER_AREA)
+    half_p = cv2.resize(p.astype(np.float32), (half.shape[1], half.shape[0]), interpolation=cv2.INTER_AREA) > 0.5
+    _, angle, scale, _, _ = search(half, half_p, (centre[0] / 2, centre[1] / 2), max_shift // 2 + 1, ANGLES_DEG,
+                                   SCALES)
+    for da, ds in ((1.0, 0.01), (0.25, 0.0025)):
+        _, angle, scale, dx, dy = search(m, p, centre, max_shift, angle + da * np.arange(-2, 3),
+                                         scale + ds * np.arange(-2, 3))
     moved = _warp(m, angle, scale, centre)
     moved = np.roll(np.roll(moved, dy, axis=0), dx, axis=1) > 0.5
-    return {"angle_deg": angle, "scale": scale, "shift_px": (dx, dy),
-            "outside_before": float(np.count_nonzero((m > 0.5) & ~p)) / area,
-            "outside_after": float(np.count_nonzero(moved & ~p)) / max(float(moved.sum()), 1.0)}
+    return {"angle_deg": angle, "scale": scale, "shift_px": (dx, dy), "iou_before": _iou(m > 0.5, p),
+            "iou_after": _iou(moved, p), "outside_before": _outside(m > 0.5, p), "outside_after": _outside(moved, p)}
+
+
+def _outside(a, b) -> float:
+    return float(np.count_nonzero(a & ~b)) / max(float(np.count_nonzero(a)), 1.0)
+
+
+def _iou(a, b) -> float:
+    union = np.count_nonzero(a | b)
+    return float(np.count_nonzero(a & b)) / union if union else 1.0
 
 
 def describe(name: str, reg: dict, mask, centre, focal_px: float) -> tuple[str, str]:
@@ -81,17 +96,24 @@ def describe(name: str, reg: dict, mask, centre, focal_px: float) -> tuple[str, 
     parts = {"shift": math.hypot(dx, dy), "roll": abs(math.radians(reg["angle_deg"])) * radius,
              "scale": abs(reg["scale"] - 1.0) * radius}
     largest = max(parts, key=parts.get)
-    explained = reg["outside_after"] < 0.5 * reg["outside_before"]
+    # the move must take away a good part of the disagreement: of the silhouette outside the prediction, or of
+    # 1 - IoU (the prediction stays a little larger than the person whatever the move: the hull of the others
+    # holds some space the person does not fill)
+    explained = (reg["outside_after"] <= EXPLAINED * reg["outside_before"]
+                 or 1.0 - reg["iou_after"] <= EXPLAINED * (1.0 - reg["iou_before"]))
     if not explained or parts[largest] < MIN_EFFECT_PX:
-        return ("its silhouette does not match what the other cameras see, and no small turn, move or zoom makes it",
-                f"check that the masks of {name} are its own (not another camera's or frame's) and re-run its "
-                "calibration")
+        if reg["outside_before"] >= FOREIGN:
+            return ("its silhouette does not match what the other cameras see, and no small turn, move or zoom "
+                    "makes it", f"check that the masks of {name} are its own (not another camera's or frame's), "
+                                "then re-run its calibration")
+        return ("no small turn, move or zoom of its image accounts for it (the others' hull is loose)",
+                f"re-run the extrinsic calibration of {name}, then its intrinsic one if it stays")
     if largest == "scale":
         pct = 100.0 * (reg["scale"] - 1.0)
-        way = "too long (or the camera nearer than calibrated)" if pct > 0 else \
-            "too short (or the camera farther than calibrated)"
+        way = "too long (or the calibration puts the camera too near)" if pct > 0 else \
+            "too short (or the calibration puts the camera too far)"
         return (f"the other cameras predict its silhouette {abs(pct):.1f} % {'larger' if pct > 0 else 'smaller'}",
-                f"focal length about {abs(pct):.0f} % {way}: re-run the intrinsic calibration of {name}")
+                f"focal length about {abs(pct):.1f} % {way}: re-run the intrinsic calibration of {name}")
     if largest == "roll":
         return (f"its silhouette is turned by {abs(reg['angle_deg']):.1f} deg about the principal point",
                 f"rotated about its viewing axis: re-run the extrinsic calibration of {name}")

@@ -18,7 +18,7 @@ carve:
   full-resolution masks): H_all holds the voxels nobody rejects, H_-j those only camera j rejects;
 - each kept voxel is drawn into every camera at the working scale (masks block-downsampled so the person is
   about ``person_px`` pixels tall; voxels one working pixel wide) as its footprint, the pixels whose centres
-  lie within half the voxel's projected size of its projected centre.
+  lie within (a little more than) half the voxel's projected size of its projected centre.
 
 A silhouette pixel counts as unexplained only when it lies more than ``tolerance_px`` working pixels from the
 hull's drawn silhouette: mask noise and calibration errors of a pixel or two are not what this check is for.
@@ -45,6 +45,9 @@ BOX_MARGIN_M = 0.05  # added around the coarse hull's box
 MAX_VOXELS = 24_000_000  # fine grid cap: larger boxes get coarser voxels
 MIN_VIEWS = 2  # a hull voxel is seen by at least this many of the cameras that carve
 MAX_CAMERAS = 64  # one bit per camera in a uint64
+SHELL = 3  # voxels of a hull's surface layer that are drawn (the silhouette of a solid is its surface's)
+FOOTPRINT = 0.55  # a voxel's footprint reaches this many projected voxel sizes from its centre: half, and a
+# little more, so that the footprints of a row of voxels seen face on leave no gap between them
 
 
 @dataclass
@@ -108,17 +111,16 @@ def working_factor(masks, cameras, person_px: int = PERSON_PX) -> int:
 def person_box(cams_arg, sat, cameras, flags, device, resolution: int = BOX_RESOLUTION,
                margin: float = BOX_MARGIN_M) -> np.ndarray | None:
     """(2, 3) box (metres) around the person: two coarse carves (the camera ring's box, then the box of what
-    survived), each voxel missed by at most one camera (none with 3) and seen by all but one of the cameras
-    with a silhouette, their largest connected piece, plus one coarse voxel and ``margin``. None when nothing
-    survives."""
+    survived), each voxel missed by at most one camera (so that a bad camera does not cut the box) and seen by
+    all but one of the cameras with a silhouette, their largest connected piece, plus one coarse voxel and
+    ``margin``. None when nothing survives."""
     wp = warp()
     n = int(flags.sum())
-    tol = 1 if n >= 4 else 0
     active = wp.array(flags.astype(np.int32), dtype=wp.int32, device=device)
     box = ring_box([c for c, f in zip(cameras, flags) if f])
     for _ in range(2):
         g = VoxelGrid.from_bounds(box[0], box[1], resolution)
-        occ = carve_voxels(cams_arg, active, sat, g, tolerance=tol, min_views=max(1, n - 1)).numpy()
+        occ = carve_voxels(cams_arg, active, sat, g, tolerance=1, min_views=max(1, n - 1)).numpy()
         labels, count = ndimage.label(occ)
         if count == 0:
             return None
@@ -151,12 +153,12 @@ def reject_bits(centres, cameras, masks, flags) -> tuple[np.ndarray, np.ndarray]
 
 
 def footprints(cam, centres, voxel_size: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The pixels whose centres lie within half a voxel's projected size of a voxel's projected centre (in
+    """The pixels whose centres lie within ``FOOTPRINT`` of a voxel's projected size of its projected centre (in
     both image axes), and the voxel of each: (rows (M,), columns (M,), voxels (M,)), inside ``cam``'s image."""
     u, v, z = project_columns(cam, centres)
     ok = np.isfinite(u) & np.isfinite(v)
     u, v, z, index = u[ok], v[ok], z[ok], np.flatnonzero(ok)
-    r = 0.5 * voxel_size * max(cam.K[0, 0], cam.K[1, 1]) / z
+    r = FOOTPRINT * voxel_size * max(cam.K[0, 0], cam.K[1, 1]) / z
     u0, u1 = np.ceil(u - r), np.floor(u + r)  # the covered pixel columns u0..u1 (and rows v0..v1)
     v0, v1 = np.ceil(v - r), np.floor(v + r)
     span = int(max(np.max(u1 - u0), np.max(v1 - v0), 0)) + 1 if len(u) else 0
@@ -171,6 +173,32 @@ def footprints(cam, centres, voxel_size: float) -> tuple[np.ndarray, np.ndarray,
     if not rows:
         return np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros(0, np.intp)
     return np.concatenate(rows), np.concatenate(cols), np.concatenate(voxels)
+
+
+def _on_surface(index, owner, shape, depth: int = SHELL) -> np.ndarray:
+    """(N,) bool: the voxels (``index`` (N, 3) [z, y, x] into a grid of ``shape``) within ``depth`` 6-steps of
+    the outside of a hull that holds them (every hull for ``owner`` -1, the hull without camera j for owner
+    j). A shell one voxel thick leaves gaps between the footprints where a ray grazes a voxel's corner."""
+    pad = depth + 1
+    grid = np.zeros(tuple(int(n) + 2 * pad for n in shape), np.int16)  # 0: none, 1: every hull, j + 2: owner j
+    at = index + pad
+    grid[tuple(at.T)] = owner + 2
+    mine = owner + 2
+    steps = [(axis, step) for axis in range(3) for step in (-1, 1)]
+    inside = np.ones(len(index), bool)
+    for axis, step in steps:
+        nb = at.copy()
+        nb[:, axis] += step
+        other = grid[tuple(nb.T)]
+        inside &= (other == 1) | ((other == mine) & (mine > 1))
+    for _ in range(depth - 1):
+        deep = np.zeros(grid.shape, bool)
+        deep[tuple(at.T)] = inside
+        for axis, step in steps:
+            nb = at.copy()
+            nb[:, axis] += step
+            inside = inside & deep[tuple(nb.T)]
+    return ~inside
 
 
 def _unexplained(mask, drawn, tolerance_px: int) -> int:
@@ -234,14 +262,19 @@ def measure_frame(cameras, masks, carving, *, device=None, factor: int | None = 
     occ = carve_voxels(cams_arg, active, sat, coarse, cells, COARSE_FACTOR, 1, 1).numpy()
     h = 0.5 * coarse.voxel_size
     idx = np.argwhere(occ)
-    sub = 0.5 * h * np.array([[dx, dy, dz] for dx in (-1, 1) for dy in (-1, 1) for dz in (-1, 1)], float)
-    centres = ((coarse.origin + idx[:, ::-1] * coarse.voxel_size)[:, None, :] + sub[None]).reshape(-1, 3)
+    corner = np.array([[dz, dy, dx] for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)])  # [z, y, x] order
+    fine = (2 * idx[:, None, :] + corner[None]).reshape(-1, 3)
+    centres = coarse.origin - 0.5 * h + fine[:, ::-1] * h
     bits, seen_by = reject_bits(centres, cameras, full, carving)
-    keep = ((bits & (bits - np.uint64(1))) == 0) & (seen_by >= MIN_VIEWS)  # no bit or one bit set
-    centres, bits = centres[keep], bits[keep]
+    held = ((bits & (bits - np.uint64(1))) == 0) & (seen_by >= MIN_VIEWS)  # no bit or one bit set
+    fine, centres, bits = fine[held], centres[held], bits[held]
     owner = np.full(len(bits), -1, np.int64)  # -1: in every hull; j: only in the hull without camera j
     one = bits != 0
     owner[one] = np.round(np.log2(bits[one].astype(np.float64))).astype(np.int64)
+    # the silhouette of a solid is the projection of its surface: only the voxels on the surface of a hull
+    # that holds them are drawn
+    surface = _on_surface(fine, owner, 2 * np.array(occ.shape))
+    centres, owner = centres[surface], owner[surface]
 
     unexplained = np.zeros((K + 1, K))
     pixels = np.array([float(m.sum()) if present[k] else 0.0 for k, m in enumerate(smalls)])

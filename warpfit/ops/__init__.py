@@ -16,7 +16,7 @@ from .distance import (
     silhouette_cost,
 )
 from .raster import project_points, rasterize_masks
-from .silhouette import (
+from .contour import (
     accumulate_image_to_model,
     accumulate_model_to_image,
     bin_outline_edges,

@@ -74,6 +74,8 @@ def params_record(result, meta: dict) -> dict:
         "tracking": result.metrics["tracking"],
         "ground_truth": result.metrics["ground_truth"],
         "warnings": result.metrics.get("warnings", []),
+        "hull_iou": result.metrics.get("hull_iou"),
+        "quality_flags": result.metrics.get("quality_flags", []),
         **meta,
     }
 

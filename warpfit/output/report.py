@@ -124,6 +124,8 @@ def frame_entry(result) -> dict:
         "fitted_by": fitted_by(m.get("objective"), m.get("tracking")),
         "ground_truth": m.get("ground_truth"),
         "warnings": list(m.get("warnings") or []),
+        "hull_iou": m.get("hull_iou"),  # the visual hull's IoU with each observed mask: what the masks allow
+        "quality_flags": list(m.get("quality_flags") or []),  # warpfit.pipeline.quality: why the fit is doubtful
         "shape": np.asarray(result.shape).tolist(),
         "translation": np.asarray(result.translation).tolist(),
     }
@@ -167,6 +169,10 @@ def build_summary(results, *, capture: str, out: str, device: str, cameras: list
         "model": model,  # the body model's fingerprint (BodyModel.fingerprint)
         "shape": None if sequence_shape is None else np.asarray(sequence_shape).tolist(),
         "warnings": [w for f in frames for w in f["warnings"]],
+        # the frames whose fit is doubtful, with the reasons (warpfit.pipeline.quality)
+        "flagged_frames": [{"frame": f["frame"], "flags": [q["flag"] for q in f["quality_flags"]],
+                            "reasons": [q["reason"] for q in f["quality_flags"]]}
+                           for f in frames if f["quality_flags"]],
         "frames": frames,
         "totals": {
             "frames": len(frames),
@@ -238,10 +244,16 @@ def render_html(summary: dict, overlay_files: dict, body_files: dict | None = No
                  ["mean IoU", _fmt(summary["totals"]["mean_iou"])],
                  ["tracking lost at frames", e(", ".join(str(f) for f in summary["totals"].get("lost_frames") or [])
                                                or "none")],
+                 ["doubtful fits at frames", e(", ".join(str(f["frame"]) for f in summary.get("flagged_frames") or [])
+                                               or "none")],
                  ["seconds per frame (fitted in this run)", _fmt(summary["totals"]["seconds_per_frame"], 3)],
                  ["created (UTC)", e(summary["created_utc"])], ["commit", e(str(summary.get("commit")))],
                  ["versions", e(", ".join(f"{k} {v}" for k, v in summary["versions"].items()))],
              ])]
+    if summary.get("flagged_frames"):
+        parts.append("<h2>Doubtful fits</h2><ul>" + "".join(
+            f"<li class='bad'>frame {int(f['frame']):06d}: {e('; '.join(f['reasons']))}</li>"
+            for f in summary["flagged_frames"]) + "</ul>")
     if summary.get("warnings"):
         parts.append("<h2>Warnings</h2><ul>" + "".join(f"<li>{e(w)}</li>" for w in summary["warnings"]) + "</ul>")
     # metrics per frame
@@ -254,14 +266,19 @@ def render_html(summary: dict, overlay_files: dict, body_files: dict | None = No
     for f in frames:
         ious = list((f["iou"] or {}).values())
         cls = " class='bad'" if ious and min(ious) < 0.95 else ""
+        hull = list((f.get("hull_iou") or {}).values())
+        flags = ", ".join(q["flag"] for q in f.get("quality_flags") or [])
         row = [f["folder"] + (" (resumed)" if f["resumed"] else ""), _fmt(f.get("fitted_by")), _fmt(f["mean_iou"]),
-               f"<span{cls}>{_fmt(min(ious) if ious else None)}</span>"]
+               f"<span{cls}>{_fmt(min(ious) if ious else None)}</span>",
+               _fmt(float(np.mean(hull)) if hull else None),
+               f"<span class='bad'>{e(flags)}</span>" if flags else "–"]
         for s in obj_stages:
             o = (f["objective"] or {}).get(s) or {}
             row.append(_fmt(o.get("eq5")))
         rows.append(row)
     parts.append("<h2>Metrics per frame</h2>")
-    parts.append(_table(["frame", "fitted by", "mean IoU", "min IoU"] + [f"Eq. 5 after {s}" for s in obj_stages],
+    parts.append(_table(["frame", "fitted by", "mean IoU", "min IoU", "hull mean IoU", "quality flags"]
+                        + [f"Eq. 5 after {s}" for s in obj_stages],
                         rows))
     # ground truth
     if any(f["ground_truth"] for f in frames):

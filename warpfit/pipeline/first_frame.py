@@ -1,7 +1,7 @@
 """The whole first-frame fit: IK from each skeleton, the pose alone, shape, pose + shape, coarse to fine, then
 restarts out of a wrong basin (option ``escape``).
 
-Every optimiser stage runs in ICP-style rounds (outline and correspondences frozen for up to ``RESELECT``
+Every optimiser phase runs in ICP-style rounds (outline and correspondences frozen for up to ``RESELECT``
 iterations, then reselected): a selection that changes at every evaluation makes most line searches fail.
 """
 
@@ -18,7 +18,7 @@ from ..fitting import optimize, skeleton_ik
 from .options import FitOptions
 
 DEFAULT_PYRAMID = (4, 2, 1)  # image downsampling factors, coarse to fine (option fit_options["pyramid"])
-# optimiser stages after the pose alone -> the pipeline's stage names: the shape first with the pose held (the
+# optimiser phases after the pose alone -> the pipeline's stage names: the shape first with the pose held (the
 # paper's Sec. 5), then both
 FIRST_FRAME_FIT = {"shape": "shape", "pose_shape": "refine"}
 FIRST_FRAME_ITERS = {"pose": 40, "shape": 20, "pose_shape": 70}  # L-BFGS-B iterations at the coarsest level
@@ -48,16 +48,16 @@ class FirstFrameFit:
         self.levels = tuple(solver.pop("pyramid", DEFAULT_PYRAMID))
         self.solver = solver
         self.coarsest = int(self.levels[0])
-        self.refine_stage = "pose_shape" if self.known is None else "pose"
+        self.refine_phase = "pose_shape" if self.known is None else "pose"
         self.shared = {}  # per-level objectives (distance fields, buffers) shared by every fit of this frame
 
     # --- the optimiser calls ---
 
-    def _fit(self, params, stages, stage_iters, **kw):
+    def _fit(self, params, phases, phase_iters, **kw):
         kwargs = {"reselect_every": RESELECT, **self.solver, "objectives": self.shared, **kw}
         if "max_iter" not in self.solver:
-            kwargs["max_iter"] = stage_iters
-        return optimize.fit_frame(self.model, self.views, init=tuple(params), stages=stages, device=self.device,
+            kwargs["max_iter"] = phase_iters
+        return optimize.fit_frame(self.model, self.views, init=tuple(params), phases=phases, device=self.device,
                                   **kwargs)
 
     def pose_fit(self, params, reselect=None):
@@ -68,7 +68,7 @@ class FirstFrameFit:
 
     def shape_fit(self, params):
         """Shape, then pose + shape, at the coarsest level."""
-        iters = {(stage, self.coarsest): FIRST_FRAME_ITERS[stage] for stage in FIRST_FRAME_FIT}
+        iters = {(phase, self.coarsest): FIRST_FRAME_ITERS[phase] for phase in FIRST_FRAME_FIT}
         return self._fit(params, tuple(FIRST_FRAME_FIT), iters, pyramid=self.levels[:1])
 
     def finish(self, coarse):
@@ -76,7 +76,7 @@ class FirstFrameFit:
         if len(self.levels) < 2:
             return coarse
         iters = {int(lv): FINE_ITERS.get(int(lv), 80) for lv in self.levels[1:]}
-        return self._fit(BodyParams.of(coarse), (self.refine_stage,), iters, pyramid=self.levels[1:],
+        return self._fit(BodyParams.of(coarse), (self.refine_phase,), iters, pyramid=self.levels[1:],
                          step_reference=self.coarsest, report_start=False)
 
     def ik(self, skel):
@@ -186,16 +186,16 @@ class FirstFrameFit:
         if hist:
             objective["ik"] = {"smooth": float(hist[0].smooth_start), "eq5": float(hist[0].eq5_start),
                                "level": int(hist[0].level)}
-        objective["pose"] = {**optimize.stage_objectives(getattr(res_pose, "history", []), {"pose": "pose"}).get("pose", {}),
+        objective["pose"] = {**optimize.phase_objectives(getattr(res_pose, "history", []), {"pose": "pose"}).get("pose", {}),
                              "hypotheses": [{"candidate": c, "eq5": e} for e, c, _ in tried],
                              "refined": [{"candidate": c, "eq5": e} for e, c, _, _ in refined]}
         if cand != ik_info.get("candidate"):
             ik_info = {**ik_info, "candidate": cand, "joints": None}
         if known is None:
-            objective.update(optimize.stage_objectives(getattr(res_coarse, "history", []), FIRST_FRAME_FIT))
+            objective.update(optimize.phase_objectives(getattr(res_coarse, "history", []), FIRST_FRAME_FIT))
         objective["ik"]["assignment"] = {k: v for k, v in ik_info.items() if k not in ("joints", "ranked")}
         if res is not res_coarse:
-            objective.update(optimize.stage_objectives(getattr(res, "history", []), {self.refine_stage: "refine"}))
+            objective.update(optimize.phase_objectives(getattr(res, "history", []), {self.refine_phase: "refine"}))
         if escape_info is not None:  # after the stages it follows (the report's columns keep the stage order)
             objective["escape"] = escape_info
         return FirstFrame(skel, ik_info, objective, BodyParams.of(res))

@@ -17,6 +17,7 @@ Stages (timed one by one, names as in ``metrics["timings_s"]``):
 from __future__ import annotations
 
 import dataclasses
+import time
 import warnings
 
 import numpy as np
@@ -29,6 +30,7 @@ from ..hull.frame_skeletons import skeleton_joints, skeletons_for_frame
 from ..hull.visual_hull import carve_hull, drop_unsupported_pieces
 from ..output.files import skeleton_doc
 from ..validate import check_usable_masks
+from . import quality
 from .first_frame import FirstFrameFit
 from .fitted import fitted_masks
 from .options import FitOptions
@@ -96,6 +98,10 @@ def fit_frame(capture, frame: int, model, cameras, opts: FitOptions, device=None
 
     body = model.forward(shape=params.shape, pose=params.pose, translation=params.translation)
     fitted, ious = fitted_masks(body, model, views, device)
+    iou_of = {name: float(v) for name, v in zip(views.names, ious)}
+    t0 = time.perf_counter()  # what the masks allow: the hull's own IoU per view (counted with the hull)
+    hull_iou = quality.hull_ious(hull_v, hull_f, views, device)
+    timer.times["hull"] = timer.times.get("hull", 0.0) + time.perf_counter() - t0
     hull_joints, doc = {}, {"error": "no skeleton (extraction failed on this frame)"}
     if skel is not None:
         skel = _labelled_like_the_fit(skel, body, ik_info)
@@ -104,9 +110,12 @@ def fit_frame(capture, frame: int, model, cameras, opts: FitOptions, device=None
         frame=int(frame), vertices=np.asarray(body.vertices, np.float64), faces=np.asarray(model.faces),
         joints={k: np.asarray(v, np.float64) for k, v in body.canonical_joints.items()},
         shape=params.shape, pose=params.pose, translation=params.translation,
-        metrics={"objective": objective, "iou": {name: float(v) for name, v in zip(views.names, ious)},
+        metrics={"objective": objective, "iou": iou_of,
                  "mean_iou": float(np.mean(ious)), "timings_s": timer.times, "total_s": None,
-                 "tracking": state is not None, "ground_truth": None, "resumed": False, "warnings": frame_warnings},
+                 "tracking": state is not None, "ground_truth": None, "resumed": False, "warnings": frame_warnings,
+                 "hull_iou": hull_iou,
+                 "quality_flags": quality.frame_flags(iou_of, hull_iou, params.shape,
+                                                      shape_fixed=opts.shape is not None)},
         hull_vertices=hull_v, hull_faces=hull_f, hull_skeleton=hull_joints,
     )
     return FrameRecord(result, views, fitted, doc, timer)

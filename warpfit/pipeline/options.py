@@ -17,7 +17,7 @@ from ..validate import check_factor, check_fraction, check_shape_coefficients, i
 _CHOICES = {"skeleton_recarve": (False, True, "both"), "escape": (False, True, "auto"),
             "reinit_full": (False, True, "auto")}
 # fit_frame's keyword arguments the pipeline sets itself (what to fit, from where, on which device)
-_SET_BY_THE_PIPELINE = ("shape", "pose", "translation", "stages", "optimize", "schedule", "device", "objectives",
+_SET_BY_THE_PIPELINE = ("shape", "pose", "translation", "phases", "optimize", "schedule", "device", "objectives",
                         "callback", "alternatives")
 _SOLVER_KEYWORDS = tuple(k for k, p in inspect.signature(fit_frame).parameters.items()
                          if p.kind == p.KEYWORD_ONLY and k not in _SET_BY_THE_PIPELINE)

@@ -9,6 +9,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..fileio import read_ply
+from ..body.params import BodyParams
 from .records import FrameResult
 
 # the run's settings a frame folder must match to be taken over (defaults for files written before the key)
@@ -34,7 +35,8 @@ def load_frame(out: Path, frame: int, model, meta: dict) -> FrameResult:
         raise InputError(f"{d}: cannot resume from this frame folder ({exc}); delete it or rerun without --resume") from None
     body = model.forward(shape=shape, pose=pose, translation=trans)
     metrics = {k: p.get(k) for k in ("objective", "iou", "mean_iou", "timings_s", "total_s", "tracking", "ground_truth",
-                                     "warnings")}
+                                     "warnings", "hull_iou")}
+    metrics["quality_flags"] = p.get("quality_flags") or []
     metrics["resumed"] = True
     return FrameResult(
         frame=frame, vertices=np.asarray(body.vertices, np.float64), faces=np.asarray(model.faces),
@@ -42,3 +44,16 @@ def load_frame(out: Path, frame: int, model, meta: dict) -> FrameResult:
         shape=shape, pose=pose, translation=trans, metrics=metrics,
         hull_vertices=hv, hull_faces=hf, hull_skeleton={k: np.asarray(v, np.float64) for k, v in skel.items()},
     )
+
+
+def read_start(start):
+    """(frame, BodyParams, mean IoU) of a neighbouring frame's fit: a :class:`FrameResult` or its params.json."""
+    if isinstance(start, FrameResult):
+        return int(start.frame), BodyParams.of(start), float(start.metrics["mean_iou"])
+    path = Path(start)
+    try:
+        p = json.loads(path.read_text())
+        params = BodyParams(*(np.asarray(p[k], np.float64) for k in ("shape", "pose", "translation")))
+        return int(p["frame"]), params, float(p["mean_iou"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise InputError(f"{path}: cannot start from this file ({exc}); give a frame's params.json of warpfit fit") from None

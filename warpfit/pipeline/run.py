@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import os
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -34,9 +35,10 @@ from ..output.report import build_summary, write_report
 from ..output.motion import write_run_motion
 from ..runtime import device_name, resolve_device
 from . import frame as frame_stages
+from . import quality
 from .options import FitOptions
 from .records import FrameRecord, FrameResult, FrameSummary
-from .resume import load_frame
+from .resume import load_frame, read_start
 from .shape_window import refit_shape
 from .timer import FIRST_FRAME_STAGES, TRACKED_FRAME_STAGES, progress_bar
 from .tracking import predict_state
@@ -44,7 +46,7 @@ from .tracking import predict_state
 
 def fit(capture_or_path, frames=None, *, cameras=None, device=None, out=None, resume: bool = False,
         independent: bool = False, progress: bool = True, model=None, calibration=None, units=None, resized=None,
-        up=None, masks=None, **options) -> list[FrameResult]:
+        up=None, masks=None, start=None, **options) -> list[FrameResult]:
     """Fit the body model to the silhouettes of ``frames`` of a capture.
 
     capture_or_path: a capture folder (FORMATS.md), an opened :class:`~warpfit.capture.folder.Capture`, or an
@@ -55,26 +57,35 @@ def fit(capture_or_path, frames=None, *, cameras=None, device=None, out=None, re
     frame's params.json); independent: fit each frame on its own (the paper) instead of tracking one shape
     through the sequence; progress: a tqdm bar on stderr; model: a loaded :class:`~warpfit.body.model.BodyModel`
     (default: the bundled one); calibration / units / resized / up / masks: how a capture folder's calibration,
-    up axis and masks are read (:meth:`warpfit.capture.folder.Capture.open`); options: the fields of :class:`~warpfit.pipeline.options.FitOptions`.
+    up axis and masks are read (:meth:`warpfit.capture.folder.Capture.open`); start: a neighbouring frame's fit to
+    track from (:func:`fit_iter`); options: the fields of :class:`~warpfit.pipeline.options.FitOptions`.
 
     Returns one :class:`FrameResult` per frame, in frame order. :func:`fit_iter` yields them one by one.
     """
     return list(fit_iter(capture_or_path, frames, cameras=cameras, device=device, out=out, resume=resume,
                          independent=independent, progress=progress, model=model, calibration=calibration,
-                         units=units, resized=resized, up=up, masks=masks, **options))
+                         units=units, resized=resized, up=up, masks=masks, start=start, **options))
 
 
 def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=None, resume: bool = False,
              independent: bool = False, progress: bool = True, model=None, calibration=None, units=None,
-             resized=None, up=None, masks=None, **options):
+             resized=None, up=None, masks=None, start=None, **options):
     """Like :func:`fit`, but a generator: yields each frame's :class:`FrameResult` as soon as it is done, so a
     long sequence never holds every frame's meshes. Only the per-frame metrics are kept for summary.json and
     report.html, written (with ``out``) when the iteration ends, or stops early (``break``/``close()``: the
     report then covers the frames done). An exception leaves no summary (rerun with ``resume=True``).
 
+    start: a neighbouring frame's fit to track the first frame from instead of the first-frame pipeline (a chunk
+    of a long sequence started warm): a :class:`FrameResult` or its ``params.json``; its shape is the sequence's
+    and its mean IoU the lost test's reference, and no shape window is fitted.
+
     Arguments are checked (and the capture opened) at the first ``next()``.
     """
     opts = FitOptions.from_kwargs(options)
+    if start is not None and independent:
+        raise InputError("fit: 'start' tracks from a neighbouring frame, 'independent' fits every frame on its own: "
+                         "give one of them")
+    start = None if start is None else read_start(start)
     capture = open_capture(capture_or_path, cameras, calibration=calibration, units=units, resized=resized, up=up,
                            masks=masks)
     frame_list = frames_of(capture, frames)
@@ -91,6 +102,8 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
     if out_dir is not None:
         files.sweep_temp_files(out_dir)  # a killed run's half-written files (never under a final name)
     run = _Run(capture, model, list(capture.cameras), opts, dev, out_dir, independent)
+    if start is not None:
+        run.start_from(*start)
     yield from run.frames(frame_list, resume, progress)
 
 
@@ -109,13 +122,19 @@ class _Run:
             self.meta["up_source"] = getattr(capture, "up_source", "") or "from the capture"
         self.bar = None
         # tracking state: the last frame's parameters, the last two (frame, params) for the motion prediction,
-        # the sequence's first mean IoU (the lost test's reference)
-        self.state, self.recent, self.ref_iou = None, [], None
+        # the sequence's first mean IoU (the lost test's reference), the sequence's shape
+        self.state, self.recent, self.ref_iou, self.first_shape = None, [], None, None
+        self.warm = False
+
+    def start_from(self, frame: int, params: BodyParams, mean_iou: float) -> None:
+        """Track the first frame from a neighbouring frame's fit (option ``start`` of :func:`fit_iter`)."""
+        self.state, self.recent, self.ref_iou = params, [(frame, params)], mean_iou
+        self.first_shape, self.warm = params.shape, True
 
     def window(self, frame_list) -> list:
         """The shape window's frames: every shape_stride-th frame from the first, shape_frames of them (none
         for independent fits or a known shape)."""
-        if self.independent or self.opts.shape is not None:
+        if self.independent or self.opts.shape is not None or self.warm:
             return []
         return frame_list[::self.opts.shape_stride][:self.opts.shape_frames]
 
@@ -136,6 +155,16 @@ class _Run:
         """Ground truth, then the frame's files (params.json last)."""
         r, timer = record.result, record.timer
         r.metrics["total_s"] = float(sum(timer.times.values()))
+        # the flags of the final fit (the shape window may have refitted it since), and a pose jump since the frame
+        # tracked before this one
+        flags = quality.frame_flags(r.metrics["iou"], r.metrics["hull_iou"], r.shape,
+                                    shape_fixed=self.opts.shape is not None)
+        r.metrics["quality_flags"] = flags
+        if r.metrics.get("tracking") and self.recent:
+            jump = quality.pose_jump_flag(r.pose, self.recent[-1][1].pose, self.recent[-1][0], self.model.joint_names)
+            flags += [jump] if jump else []
+        if flags:
+            warnings.warn(quality.warning_line(r.frame, flags), stacklevel=2)
         if self.opts.evaluate:
             gt = ground_truth(self.capture, r.frame)
             if gt is not None:
@@ -177,7 +206,6 @@ class _Run:
                        for i, _ in enumerate(todo))
         self.bar = progress_bar(n_stages + int(hold), progress and bool(todo))
         summaries: list = []
-        first_shape = None
         finished = False
         try:
             refitted = self.fit_window(window) if hold else {}
@@ -193,8 +221,8 @@ class _Run:
                     release_host_memory()
                 if not self.independent:
                     self.follow(r)
-                if first_shape is None:
-                    first_shape, self.ref_iou = r.shape, r.metrics["mean_iou"]
+                if self.first_shape is None:
+                    self.first_shape, self.ref_iou = r.shape, r.metrics["mean_iou"]
                 summaries.append(FrameSummary(r.frame, r.shape, r.translation, r.metrics))
                 try:
                     yield r
@@ -211,7 +239,7 @@ class _Run:
                 summary = build_summary(summaries, capture=str(Path(root).resolve()) if root is not None else "<memory>",
                                         out=str(out_dir), device=self.meta["device"], cameras=self.meta["cameras"],
                                         mode=self.mode, options=self.opts.as_dict(),
-                                        sequence_shape=None if self.independent else first_shape,
+                                        sequence_shape=None if self.independent else self.first_shape,
                                         model=self.meta["model"])
                 write_report(out_dir, summary)
                 write_run_motion(out_dir, self.capture, self.model, [s.frame for s in summaries])

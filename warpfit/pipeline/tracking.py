@@ -18,7 +18,7 @@ from .records import final_eq5
 from .timer import StageTimer
 
 # a tracked frame's pose fit: outline and correspondences frozen for rounds of up to TRACK_RESELECT iterations
-# (as a first frame's stages), up to TRACK_ITERS at full size: reselected at every evaluation, it stopped early
+# (as a first frame's optimiser phases), up to TRACK_ITERS at full size: reselected at every evaluation, it stopped early
 TRACK_RESELECT, TRACK_ITERS = 25, {1: 60}
 # a re-initialisation replaces the tracked fit only below this x its Eq. 5: on noisy masks a few per cent of
 # Eq. 5 is noise, and a free shape explains noise better than the right body does
@@ -36,7 +36,7 @@ def track_options(opts: FitOptions) -> dict:
 
 
 def _pose_fit(model, views, start, kwargs, device):
-    return optimize.fit_frame(model, views, init=tuple(start), stages=("pose",), device=device, **kwargs)
+    return optimize.fit_frame(model, views, init=tuple(start), phases=("pose",), device=device, **kwargs)
 
 
 def track_frame(model, views: Views, state: BodyParams, opts: FitOptions, device=None, *, frame: int,
@@ -55,7 +55,7 @@ def track_frame(model, views: Views, state: BodyParams, opts: FitOptions, device
     if predicted is not None:
         first_kwargs["alternatives"] = [predicted]
     res = _pose_fit(model, views, state, first_kwargs, device)
-    obj = optimize.stage_objectives(getattr(res, "history", []), {"pose": "track"})
+    obj = optimize.phase_objectives(getattr(res, "history", []), {"pose": "track"})
     if predicted is not None:
         obj["track"]["start"] = "predicted" if getattr(res, "start", 0) == 1 else "previous"
     best, best_obj = res, obj
@@ -70,7 +70,7 @@ def track_frame(model, views: Views, state: BodyParams, opts: FitOptions, device
     e_tracked = float(res.eq5)
     tried = {"eq5_tracked": e_tracked, "eq5_skeleton": float(res2.eq5), "eq5_full": None}
     if res2.eq5 < REINIT_GAIN * e_tracked:
-        track2 = optimize.stage_objectives(getattr(res2, "history", []), {"pose": "track"})["track"]
+        track2 = optimize.phase_objectives(getattr(res2, "history", []), {"pose": "track"})["track"]
         best, best_obj = res2, {"track": {**track2, "reinitialised": True}}
     if opts.reinit_full is True or (opts.reinit_full == "auto" and opts.shape is None):
         # the whole first-frame pipeline, shape included: after a poor first frame the sequence's shape is part

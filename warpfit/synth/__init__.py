@@ -6,7 +6,9 @@ A random body of the model (shape ~ N(0, 1) per component, clipped to +-2.5 sigm
 within +-0.3 m of the origin with its lowest vertex on the floor (z = 0); N cameras on a ring (radius
 3.5-4.5 m, height 1.0-2.5 m, evenly spread azimuths with jitter) look at it, each with a focal length that
 makes the person fill 60-80 % of the image height (the MPI08 rig: square images). Masks come from
-:func:`warpfit.ops.rasterize_masks`; ``noise="realistic"`` imitates background subtraction.
+:func:`warpfit.ops.rasterize_masks`; ``noise="realistic"`` imitates background subtraction, and each preset of
+:data:`.noise.PRESETS` adds one harder kind of real mask error (floor shadow, wobble, holes, one-view blobs,
+a missing part, under-segmented hands and feet, a camera out of sync, a camera miscalibrated).
 
 In memory: :func:`make_capture` -> :class:`SynthCapture`. On disk: :func:`synthesize` writes the capture
 folder of FORMATS.md (``cameras.json``, ``intri.yml`` + ``extri.yml``, ``masks/<cam>/<frame>.png``,

@@ -188,7 +188,7 @@ def perturbed_camera(cam, draw: dict):
     rvec = np.asarray(draw["axis"], float) * np.deg2rad(draw["angle_deg"])
     dR, _ = cv2.Rodrigues(rvec)
     R = dR @ cam.R
-    t = -R @ cam.center()
+    t = -R @ cam.center
     return Camera(cam.name, cam.width, cam.height, cam.K, R, t, cam.dist)
 
 
@@ -211,7 +211,7 @@ def add_preset_noise(kind: str, masks, cameras, rng: np.random.Generator, draw: 
     """
     masks = np.asarray(masks, dtype=np.uint8)
     out = masks.copy()
-    record = {"cameras": {}, **_jsonable_draw(draw)}
+    record = {"views": {}, **_jsonable_draw(draw)}  # views: per camera name, what was done there
     names = [c.name for c in cameras]
     if kind == "shadow":
         poly = shadow_polygon(np.asarray(feet_xy, float), draw)
@@ -232,7 +232,7 @@ def add_preset_noise(kind: str, masks, cameras, rng: np.random.Generator, draw: 
                 out[i, :cam.height, :cam.width] = _wobble(m, s * draw["amplitude_px"],
                                                           max(s * draw["sigma_px"], 1.0), rng, device)
             else:
-                record["cameras"][cam.name] = {"holes": _holes(m, s, rng, device)}
+                record["views"][cam.name] = {"holes": _holes(m, s, rng, device)}
     elif kind == "blobs":
         i = draw["camera"]
         cam = cameras[i]
@@ -255,9 +255,7 @@ def add_preset_noise(kind: str, masks, cameras, rng: np.random.Generator, draw: 
                 if part.any():
                     part &= field > np.quantile(field[part], EXTREMITY_KEEP)
             out[i][part] = 0
-            record["cameras"][names[i]] = {"removed_px": int(part.sum())}
-        if kind == "missing":
-            record["cameras_named"] = [names[i] for i in draw["cameras"]]
+            record["views"][names[i]] = {"removed_px": int(part.sum())}
     elif kind == "sync":
         i = draw["camera"]
         out[i] = sync_mask

@@ -30,11 +30,11 @@ from ..errors import InputError
 from ..fileio import atomic_write, write_json, write_ply
 from ..ops import rasterize_masks
 from ..validate import check_positive_int
-from .noise import add_realistic_noise
+from .noise import PRESETS, add_preset_noise, add_realistic_noise, draw_preset, face_parts, perturbed_camera
 
 SYNTH_VERSION = 1  # bump when the same seed would give a different capture
 
-NOISE_KINDS = ("none", "realistic")
+NOISE_KINDS = ("none", "realistic") + PRESETS  # the presets: one kind of real mask error each (noise.py)
 MOTIONS = ("static", "walk")
 MIN_SIZE, MAX_SIZE = 32, 4096  # pixels (the rasterizer's limit)
 MAX_CAMERAS = 64
@@ -73,10 +73,11 @@ class GroundTruth:
 class SynthCapture:
     """A synthetic capture in memory.
 
-    cameras: K :class:`~warpfit.capture.cameras.Camera` sorted by name; frames: [0, ..., N-1]; masks[frame]: (K, H, W)
-    uint8 0/1 as written to disk (noisy when ``noise="realistic"``); clean_masks[frame]: the exact
-    rasterization; gt[frame]: :class:`GroundTruth`; up: (3,) world up; info: the noise draws
-    (``false_positive_camera`` etc.) and the generator settings.
+    cameras: K :class:`~warpfit.capture.cameras.Camera` sorted by name, as calibrated (noise ``calib``: one of
+    them off); frames: [0, ..., N-1]; masks[frame]: (K, H, W) uint8 0/1 as written to disk (noisy unless
+    ``noise="none"``); clean_masks[frame]: the exact rasterization; gt[frame]: :class:`GroundTruth`; up: (3,)
+    world up; info: the noise draws (``false_positive_camera``, ``preset`` etc.) and the generator settings;
+    true_cameras: the cameras the masks were rendered with (None: ``cameras``).
     """
     cameras: list
     frames: list
@@ -88,6 +89,7 @@ class SynthCapture:
     noise: str = "none"
     motion: str = "static"
     info: dict = field(default_factory=dict)
+    true_cameras: list | None = None
 
     def write(self, out, *, overwrite: bool = False, progress: bool = False) -> Path:
         """Write this capture as a capture folder (FORMATS.md) under ``out``; returns its Path."""
@@ -113,6 +115,10 @@ class _Plan:
     noise_rng: np.random.Generator
     fp_camera: int | None
     info: dict
+    preset: dict | None = None  # a preset's capture-wide draws (noise.draw_preset)
+    calibration: list | None = None  # the cameras as written (noise "calib"), else None: the true ones
+    extra_frames: dict = field(default_factory=dict)  # frame number -> plan of a frame outside 0..N-1 (sync)
+    face_joint: np.ndarray | None = None  # the joint dominating each face (presets missing, hands)
 
 
 def _check_args(cameras, size, frames, noise, motion, pose, fps=FPS):
@@ -133,6 +139,9 @@ def _check_args(cameras, size, frames, noise, motion, pose, fps=FPS):
         raise InputError(f"argument 'pose' expects one of {', '.join(POSE_KINDS)} (or None: random) but got {pose!r}")
     if pose is not None and motion == "walk":
         raise InputError("argument 'pose' cannot be combined with motion='walk' (the gait sets the pose)")
+    if noise == "sync" and motion != "walk":
+        raise InputError("argument 'noise' = 'sync' needs motion='walk' (a static pose looks the same in every "
+                         "frame, so a camera out of sync shows nothing)")
     return cameras, int(size), frames
 
 
@@ -165,9 +174,10 @@ def _outline(vertices) -> np.ndarray:
     return np.asarray(vertices)[ConvexHull(vertices).vertices]
 
 
-def _plan_frames(model, shape, motion, pose_kind, frames, rng, fps=FPS):
-    """Per-frame poses and placements (see :func:`make_capture`), and the outline (n, 3) of all frames' bodies
-    together (the vertices of the convex hull of their union), which the cameras frame."""
+def _plan_frames(model, shape, motion, pose_kind, frames, rng, fps=FPS, extra=()):
+    """Per-frame poses and placements (see :func:`make_capture`), the outline (n, 3) of all frames' bodies
+    together (the vertices of the convex hull of their union), which the cameras frame, and {k: plan} of the
+    walk's frame numbers ``extra`` outside 0..frames-1 (the same motion continued; not in the outline)."""
     yaw = float(rng.uniform(-np.pi, np.pi))
     offset = rng.uniform(-OFFSET_M, OFFSET_M, 2)
     out = []
@@ -179,7 +189,7 @@ def _plan_frames(model, shape, motion, pose_kind, frames, rng, fps=FPS):
         for k in range(frames):
             out.append({"pose": pose, "translation": translation, "pose_name": kind,
                         "extra": {"yaw_rad": yaw, "angles_deg": angles}})
-        return out, _outline(verts)
+        return out, _outline(verts), {}
     # walk: a gait cycle along the facing direction. A short walk (<= 2 m) is a straight line centred on the
     # drawn offset; a longer one goes round a 1 m circle about it, so the person never leaves the ring.
     rest = rest_joints_of(model, shape)
@@ -189,7 +199,8 @@ def _plan_frames(model, shape, motion, pose_kind, frames, rng, fps=FPS):
     phase0 = float(rng.uniform(0.0, 1.0))
     amplitude = float(rng.uniform(0.85, 1.1))
     outline = None
-    for k in range(frames):
+    beyond = {}
+    for k in [*range(frames), *extra]:
         phase = (phase0 + k / (fps * GAIT_CYCLE_S)) % 1.0
         angles = gait_angles(phase, amplitude=amplitude)
         if circle:
@@ -202,12 +213,15 @@ def _plan_frames(model, shape, motion, pose_kind, frames, rng, fps=FPS):
             where = offset + (k - (frames - 1) / 2.0) * step * facing[:2]
         pose = with_yaw(build_pose(model, rest, angles), heading)
         translation, verts = _posed(model, shape, pose, where)
+        if not 0 <= k < frames:
+            beyond[k] = {"pose": pose, "translation": translation}
+            continue
         outline = _outline(verts if outline is None else np.concatenate([outline, _outline(verts)]))
         out.append({"pose": pose, "translation": translation, "pose_name": "walk",
                     "extra": {"yaw_rad": float(heading), "gait_phase": phase, "gait_amplitude": amplitude,
                               "speed_m_s": WALK_SPEED_M_S, "fps": fps, "path": "circle" if circle else "straight",
                               "path_centre_xy": offset.tolist()}})
-    return out, outline
+    return out, outline, beyond
 
 
 def place_cameras(points, count: int, size: int, rng: np.random.Generator, *, distortion: bool = False):
@@ -259,14 +273,31 @@ def _plan(seed, cameras, size, frames, noise, motion, pose, distortion, model, f
     body_rng, pose_rng, cam_rng, noise_rng = (np.random.default_rng(s)
                                               for s in np.random.SeedSequence(int(seed)).spawn(4))
     shape = np.clip(body_rng.standard_normal(model.num_shape), -SHAPE_CLIP, SHAPE_CLIP)
-    plan_frames, outline = _plan_frames(model, shape, motion, pose, frames, pose_rng, float(fps))
+    # a sync camera may show a frame before the first or after the last: the walk continued there
+    extra = (-2, -1, frames, frames + 1) if noise == "sync" else ()
+    plan_frames, outline, beyond = _plan_frames(model, shape, motion, pose, frames, pose_rng, float(fps), extra)
     cams = place_cameras(outline, cameras, size, cam_rng, distortion=distortion)  # every frame fits every camera
     fp_camera = int(noise_rng.integers(cameras)) if noise == "realistic" else None
     info = {"synth_version": SYNTH_VERSION, "seed": int(seed), "cameras": cameras, "size": size, "frames": frames,
             "noise": noise, "motion": motion, "fps": float(fps), "distortion": bool(distortion),
             "false_positive_camera": None if fp_camera is None else cams[fp_camera].name,
             "model": _model_record(model)}
-    return _Plan(model, int(seed), shape, cams, plan_frames, noise, motion, noise_rng, fp_camera, info)
+    plan = _Plan(model, int(seed), shape, cams, plan_frames, noise, motion, noise_rng, fp_camera, info)
+    if noise in PRESETS:
+        plan.preset = draw_preset(noise, cameras, noise_rng)
+        plan.extra_frames = beyond
+        rec = {k: v for k, v in plan.preset.items() if k not in ("camera", "cameras")}
+        if "camera" in plan.preset:
+            rec["camera"] = cams[plan.preset["camera"]].name
+        if "cameras" in plan.preset:
+            rec["cameras"] = [cams[i].name for i in plan.preset["cameras"]]
+        info["preset"] = rec
+        if noise == "calib":
+            i = plan.preset["camera"]
+            plan.calibration = [perturbed_camera(c, plan.preset) if j == i else c for j, c in enumerate(cams)]
+        if noise in ("missing", "hands"):
+            plan.face_joint = face_parts(model, model.faces)
+    return plan
 
 
 def _render(plan: _Plan, k: int, device=None):
@@ -281,6 +312,8 @@ def _render(plan: _Plan, k: int, device=None):
         feet = 0.5 * (body.canonical_joints["left_ankle"] + body.canonical_joints["right_ankle"])
         masks, noise_rec = add_realistic_noise(clean, plan.cameras, plan.noise_rng, feet_xy=feet[:2],
                                                fp_camera=plan.fp_camera, device=device)
+    elif plan.noise in PRESETS:
+        masks, noise_rec = _preset_noise(plan, k, body, faces, clean, device)
     joints = {n: np.asarray(p, dtype=np.float64) for n, p in body.canonical_joints.items()}
     params = {
         "frame": k,
@@ -297,6 +330,27 @@ def _render(plan: _Plan, k: int, device=None):
     }
     gt = GroundTruth(np.asarray(body.vertices, dtype=np.float64), faces, joints, params)
     return clean, masks, gt
+
+
+def _preset_noise(plan: _Plan, k: int, body, faces, clean, device=None):
+    """A preset's noisy masks of frame ``k`` and their record (what each preset needs rendered, rendered)."""
+    kw = {}
+    if plan.noise == "shadow":
+        kw["feet_xy"] = (0.5 * (body.canonical_joints["left_ankle"] + body.canonical_joints["right_ankle"]))[:2]
+    elif plan.noise in ("missing", "hands"):
+        _, ids = rasterize_masks(body.vertices, faces, plan.cameras, return_triangle_ids=True, device=device)
+        kw.update(triangle_ids=np.asarray(ids), face_joint=plan.face_joint, joint_names=list(plan.model.joint_names))
+    elif plan.noise == "sync":
+        i, j = plan.preset["camera"], k + plan.preset["offset"]
+        f = plan.frames[j] if 0 <= j < len(plan.frames) else plan.extra_frames[j]
+        other = plan.model.forward(shape=plan.shape, pose=f["pose"], translation=f["translation"])
+        kw["sync_mask"] = np.zeros_like(clean[i])
+        m = np.asarray(rasterize_masks(other.vertices, faces, [plan.cameras[i]], device=device), dtype=np.uint8)[0]
+        kw["sync_mask"][:m.shape[0], :m.shape[1]] = m
+    masks, rec = add_preset_noise(plan.noise, clean, plan.cameras, plan.noise_rng, plan.preset, device=device, **kw)
+    if plan.noise == "sync":
+        rec["shown_frame"] = k + plan.preset["offset"]
+    return masks, {**rec, **plan.info["preset"]}
 
 
 def _jsonable(obj):
@@ -319,7 +373,13 @@ def make_capture(seed: int = 0, cameras: int = 8, size: int = 1004, frames: int 
     (``static`` repeats one pose; ``walk`` advances a gait cycle (1.1 s) at 1.2 m/s along the facing direction,
     ``fps`` frames a second (default 25: 4.8 cm a frame): a straight line up to 2 m, round a 1 m circle beyond,
     so the person stays inside the ring);
-    noise: ``none`` | ``realistic``; pose: one of :data:`~warpfit.body.poses.POSE_KINDS` or None (random); distortion: k1 = +-0.02 on some cameras; model: a loaded BodyModel (default: the packaged one);
+    noise: ``none`` | ``realistic`` | a preset of :data:`~warpfit.synth.noise.PRESETS` (``shadow``: a floor
+    shadow of drawn size and darkness, one 3D floor region seen by every camera; ``wobble``: the outlines moved
+    in and out by 2-4 px; ``holes``: 6-14 holes of 2.5-8 px; ``blobs``: 1-3 false blobs in one view;
+    ``missing``: a limb or the torso gone in one or two views; ``hands``: hands and feet under-segmented in
+    every view; ``sync``: one camera shows the frame 1-2 before or after (needs ``walk``); ``calib``: one
+    camera's calibration off by 0.4-0.6 deg, its masks from the true camera), each on otherwise clean masks,
+    pixel amounts at 1004 px scaled with ``size``; pose: one of :data:`~warpfit.body.poses.POSE_KINDS` or None (random); distortion: k1 = +-0.02 on some cameras; model: a loaded BodyModel (default: the packaged one);
     device: where the masks are rasterized (None = Warp's default).
     """
     plan = _plan(seed, cameras, size, frames, noise, motion, pose, distortion, model, fps)
@@ -332,8 +392,9 @@ def make_capture(seed: int = 0, cameras: int = 8, size: int = 1004, frames: int 
         gts.append(g)
         bar.update(1)
     bar.close()
-    return SynthCapture(plan.cameras, list(range(len(plan.frames))), masks, clean, gts,
-                        seed=plan.seed, noise=noise, motion=motion, info=plan.info)
+    return SynthCapture(plan.calibration or plan.cameras, list(range(len(plan.frames))), masks, clean, gts,
+                        seed=plan.seed, noise=noise, motion=motion, info=plan.info,
+                        true_cameras=plan.cameras if plan.calibration else None)
 
 
 # keep the name COMMON.md announced
@@ -357,7 +418,7 @@ def synthesize(out, cameras: int = 8, size: int = 1004, frames: int = 1, seed: i
         _, masks, gt = _render(plan, k, device)
         _write_frame(root, plan.cameras, k, masks, gt, bar)
     bar.close()
-    _write_calibration(root, plan.cameras, np.array([0.0, 0.0, 1.0]))
+    _write_calibration(root, plan.calibration or plan.cameras, np.array([0.0, 0.0, 1.0]))
     return root
 
 

@@ -1,4 +1,4 @@
-"""Launchers of the smooth silhouette objective's kernels (``warpfit.kernels.silhouette``).
+"""Launchers of the contour objective's kernels (``warpfit.kernels.contour``): the smooth form of the silhouette cost.
 
 Each launcher validates, allocates what was not given (``out=``-style arguments let
 :class:`warpfit.fitting.objective.Objective` preallocate everything once and replay without allocations, e.g. under a
@@ -11,7 +11,7 @@ from __future__ import annotations
 from ..errors import ShapeError
 from ..runtime import active_tape, kernels, warp
 
-ks = kernels("silhouette")
+ks = kernels("contour")
 geometry = kernels("geometry")
 
 

@@ -1,4 +1,5 @@
-"""Smooth silhouette objective: projection, outline selection, contour correspondences and the two terms.
+"""The smooth contour form of the silhouette objective: projection, outline selection, contour correspondences and the
+two terms (the exact Eq. 5 on masks is :class:`warpfit.ops.distance.SilhouetteCost`).
 
 The exact Eq. 5 cost of the paper is piecewise constant in the model parameters (binary rasterization), so the
 fit minimises a smooth contour form of it (``warpfit.fitting.objective`` has the definition). Per camera ``k``:

@@ -1,0 +1,94 @@
+"""Quality flags: when a frame's fit is doubtful, and why.
+
+Pure functions of a frame's result, its views and fitted masks, and the previous frame's result. A flag is
+``{"flag": name, "reason": one line}``; a flagged frame is still written and the exit status stays 0:
+
+``iou_below_hull``   a camera's fitted IoU far below the IoU the visual hull itself reaches there
+``shape_at_bound``   a shape coefficient at the optimiser's box bound (the shape is pinned, not fitted)
+``camera_unexplained`` a camera whose fitted IoU is near 0 (the body explains nothing of that view)
+``pose_jump``        a joint rotating more than a threshold between consecutive tracked frames
+"""
+
+from __future__ import annotations
+
+import inspect
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ..fitting import optimize
+from ..metrics import iou
+from ..ops import rasterize_masks
+
+# a good fit is within a few hundredths of the hull's IoU in every view; a tenth below it misses a body part
+IOU_BELOW_HULL = 0.10
+# the optimiser's shape box (optimize.fit_frame's shape_bound, 3 sigma): a coefficient there is pinned
+SHAPE_BOUND_SIGMA = float(inspect.signature(optimize.fit_frame).parameters["shape_bound"].default)
+# L-BFGS-B stops exactly on a bound; this much inside it still counts as at the bound (sigma)
+SHAPE_BOUND_TOLERANCE = 0.01
+# a view where the body covers under a tenth of the union with the mask is not explained by it at all
+CAMERA_IOU_NEAR_ZERO = 0.10
+# walking at 0.25 s between frames turns a knee by up to ~50 deg; more than 60 deg is a flip, not motion
+POSE_JUMP_DEG = 60.0
+
+
+def hull_ious(hull_vertices, hull_faces, views, device=None) -> dict:
+    """The visual hull mesh's IoU with each view's observed mask: {camera: IoU} (0 for an empty hull)."""
+    cams = list(views.cameras)
+    if hull_faces is None or len(hull_faces) == 0:
+        return {c.name: 0.0 for c in cams}
+    hull = np.asarray(rasterize_masks(np.asarray(hull_vertices, np.float64), np.asarray(hull_faces, np.int32),
+                                      cams, device=device), np.uint8)
+    masks = views.masks
+    if hull.shape != masks.shape:  # cameras of different sizes: compare on the padded frame
+        pad = np.zeros(masks.shape, np.uint8)
+        pad[:, :hull.shape[1], :hull.shape[2]] = hull[:, :masks.shape[1], :masks.shape[2]]
+        hull = pad
+    return {c.name: float(v) for c, v in zip(cams, iou(hull, masks))}
+
+
+def frame_flags(ious: dict, hull_iou: dict, shape, *, shape_fixed: bool = False) -> list:
+    """The flags of one frame's fit: ious / hull_iou {camera: IoU} of the fitted body and of the hull with the
+    observed masks; shape: its coefficients (sigma); shape_fixed: the shape was given (not fitted)."""
+    flags = []
+    below = [(c, v, hull_iou[c]) for c, v in ious.items() if c in hull_iou and v < hull_iou[c] - IOU_BELOW_HULL]
+    if below:
+        flags.append({"flag": "iou_below_hull", "cameras": [c for c, _, _ in below],
+                      "reason": "fitted IoU far below the visual hull's in " + ", ".join(
+                          f"{c} ({v:.3f} vs {h:.3f})" for c, v, h in below)})
+    a = np.asarray(shape, np.float64).ravel()
+    pinned = np.flatnonzero(np.abs(a) >= SHAPE_BOUND_SIGMA - SHAPE_BOUND_TOLERANCE)
+    if len(pinned) and not shape_fixed:
+        flags.append({"flag": "shape_at_bound", "coefficients": [int(i) for i in pinned],
+                      "reason": f"shape coefficient(s) at the +-{SHAPE_BOUND_SIGMA:g} sigma bound: " + ", ".join(
+                          f"#{i} = {a[i]:+.2f}" for i in pinned)})
+    dead = [(c, v) for c, v in ious.items() if v < CAMERA_IOU_NEAR_ZERO]
+    if dead:
+        flags.append({"flag": "camera_unexplained", "cameras": [c for c, _ in dead],
+                      "reason": "the body explains nothing of " + ", ".join(f"{c} (IoU {v:.3f})" for c, v in dead)})
+    return flags
+
+
+def joint_rotation_deg(pose_a, pose_b) -> np.ndarray:
+    """The angle (J,) degrees each joint's local rotation turns from pose_a to pose_b ((J, 3) axis-angle)."""
+    ra = Rotation.from_rotvec(np.asarray(pose_a, np.float64).reshape(-1, 3))
+    rb = Rotation.from_rotvec(np.asarray(pose_b, np.float64).reshape(-1, 3))
+    return np.degrees((rb * ra.inv()).magnitude())
+
+
+def pose_jump_flag(pose, previous_pose, previous_frame: int, joint_names=None) -> dict | None:
+    """The pose-jump flag of a tracked frame against the frame before it, or None: a joint turning more than
+    POSE_JUMP_DEG between them."""
+    turn = joint_rotation_deg(previous_pose, pose)
+    j = int(np.argmax(turn))
+    if turn[j] <= POSE_JUMP_DEG:
+        return None
+    name = joint_names[j] if joint_names is not None and j < len(joint_names) else f"joint {j}"
+    return {"flag": "pose_jump", "joint": name, "degrees": float(turn[j]),
+            "reason": f"{name} turned {turn[j]:.0f} deg since frame {int(previous_frame):06d} "
+                      f"(more than {POSE_JUMP_DEG:g})"}
+
+
+def warning_line(frame: int, flags: list) -> str:
+    """The one stderr line of a flagged frame."""
+    return f"frame {int(frame):06d}: doubtful fit: " + "; ".join(f["reason"] for f in flags)
