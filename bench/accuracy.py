@@ -12,7 +12,8 @@ and the bare visual hull's surface distance for comparison. Then the mean per co
 option from the same code.
 
 ``python bench/accuracy.py [--device cuda] [--seeds 1001-1005]
-[--conditions clean8,noisy8,clean4,walk8,walk4,noisy4,noisywalk4,shadow8,...] [--size 1004] [--frames N] [--fps 25] [--json OUT] [--quick]
+[--conditions clean8,noisy8,clean4,walk8,walk4,noisy4,noisywalk4,shadow8,...] [--size 1004] [--frames N] [--fps 25]
+[--json OUT] [--quick]
 [--options JSON]`` (quick: 2 seeds, 320 px; ``--frames N``: each seed an N-frame sequence, tracked, its row the
 means over the frames with ``surface_worst_frame_mm`` and ``per_frame``)
 """
@@ -30,7 +31,7 @@ import numpy as np
 if __package__ in (None, ""):
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from warpfit.synth.noise import PRESETS  # noqa: E402  (after the path is set)
+from warpfit.synth.noise import PRESETS  # after the path is set
 
 CONDITIONS = {  # name: (cameras, noise, motion)
     "clean8": (8, "none", "static"),

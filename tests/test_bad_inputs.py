@@ -17,7 +17,7 @@ TEMP_MARKERS = (".tmp", ".part", "~")
 
 
 def _no_half_written(out: Path) -> None:
-    if not out.exists():
+    if not out.is_dir():  # refused before anything was written (or --out named a file)
         return
     for p in out.rglob("*"):
         assert not any(m in p.name for m in TEMP_MARKERS), f"left behind: {p}"
@@ -36,7 +36,8 @@ def test_bad_input_case(name, tmp_path, capsys):
     case = tmp_path / name
     shutil.copytree(HERE / "cases" / name, case)  # never write into the committed corpus
     out = case / spec["out"] if "out" in spec else tmp_path / "out"
-    argv = [spec["command"], str(case), "--out", str(out), "--device", "cpu"]
+    argv = [spec["command"], str(case), "--out", "" if spec.get("out") == "" else str(out), "--device", "cpu"]
+    argv += spec.get("args", [])
     argv += ["--resolution", "24"] if spec["command"] == "hull" else ["--no-progress"]
     status = main(argv)
     err = capsys.readouterr().err

@@ -173,11 +173,13 @@ def test_camera_without_mask_folder_and_folder_without_camera(tmp_path):
 
 def test_mis_sized_mask(tmp_path):
     make_capture(tmp_path / "cap")
-    write_png(tmp_path / "cap/masks/cam2/000001.png", np.zeros((H, W + 1), np.uint8))
     cap = Capture.open(tmp_path / "cap")
+    write_png(tmp_path / "cap/masks/cam2/000001.png", np.zeros((H, W + 1), np.uint8))
     cap.masks(0)
     with pytest.raises(InputError, match=r"cam2/000001.png: camera 'cam2' expects 40x30 but the mask is 41x30"):
-        cap.masks(1)
+        cap.masks(1)  # a file changed after the capture was opened: found when it is read
+    with pytest.raises(InputError, match=r"cam2/000001.png: camera 'cam2' expects 40x30 but the mask is 41x30"):
+        Capture.open(tmp_path / "cap")  # found at open, from the header, before frame 0 is read
 
 
 def test_broken_png_files(tmp_path):
@@ -186,10 +188,12 @@ def test_broken_png_files(tmp_path):
     make_capture(tmp_path / "cap")
     p = tmp_path / "cap/masks/cam0/000001.png"
     data = p.read_bytes()
-    p.write_bytes(data[: len(data) // 2])
     cap = Capture.open(tmp_path / "cap")
+    p.write_bytes(data[: len(data) // 2])
     with pytest.raises(InputError, match=r"cam0/000001.png: truncated PNG"):
         cap.masks(1)
+    with pytest.raises(InputError, match=r"cam0/000001.png: truncated PNG"):
+        Capture.open(tmp_path / "cap")
     ok, jpg = cv2.imencode(".jpg", np.zeros((H, W), np.uint8))
     p.write_bytes(jpg.tobytes())
     with pytest.raises(InputError, match=r"cam0/000001.png: not a PNG file"):

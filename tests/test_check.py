@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation
 from warpfit.capture.cameras import Camera
 from warpfit.capture.views import Views
 from warpfit.errors import InputError
-from warpfit.hull.camera_check import check_cameras, culprit, format_table, precheck, rig_figures
+from warpfit.hull.camera_check import check_cameras, culprit, format_table, precheck, rig_figures, tied_cameras
 from warpfit.hull.camera_diagnosis import describe, register
 from warpfit.hull.consistency import FOOTPRINT, footprints, measure_frame, project_columns, working_factor
 from warpfit.ops.carve import COARSE_FACTOR, VoxelGrid
@@ -178,6 +178,15 @@ def test_culprit_rules():
     assert culprit(fig, np.array([False, True, True, False])) is None  # fewer than 3 trusted
 
 
+def test_tied_cameras():
+    trusted = np.ones(3, bool)
+    # removing cam00 or cam02 leaves the rest consistent, removing cam01 does not: one of cam00, cam02 is off
+    assert tied_cameras({"inconsistency": 0.05, "without": np.array([0.0, 0.04, 0.001])}, trusted) == [0, 2]
+    # negative controls: one camera explains it (a culprit, not a tie); too small to matter
+    assert tied_cameras({"inconsistency": 0.05, "without": np.array([0.0, 0.04, 0.045])}, trusted) == []
+    assert tied_cameras({"inconsistency": 0.005, "without": np.array([0.0, 0.004, 0.0])}, trusted) == []
+
+
 def test_rig_figures():
     # 3 cameras of 100 pixels; the full hull leaves 30 of camera 1's and 20 of camera 2's unexplained, the
     # hull without camera 1 leaves nothing of camera 2 and 40 of camera 1 itself
@@ -230,23 +239,26 @@ def test_one_perturbed_camera_is_named(device, k, case):
     assert r["rig"]["inconsistency_without_flagged"] < r["rig"]["inconsistency"]
 
 
-def test_three_cameras_name_a_tilted_one(device):
-    """With 3 cameras, removing one leaves a pair: a pair checks only the silhouettes' extent across its
-    epipolar lines, so a camera is named when the pair without it agrees and the two pairs with it do not
-    (a tilt does that on a ring; a pan may not)."""
+@pytest.mark.parametrize("bad, axis", [(0, "x"), (1, "y"), (2, "z")])
+def test_three_cameras(device, bad, axis):
+    """With 3 cameras, removing one leaves a pair, which checks the silhouettes' extent across its epipolar
+    lines: the camera is named when only the pair without it agrees (here for a tilt, a pan and a roll of 3
+    degrees)."""
     cap = capture(3, seed=3)
     cams = list(cap.cameras)
-    cams[0] = rotated(cams[0], 5, "x")
+    cams[bad] = rotated(cams[bad], 3, axis)
     r = check_cameras(cams, cap.masks[0], device=device)
-    assert flagged(r) == ["cam00"], format_table(r)
+    assert flagged(r) == [cams[bad].name], format_table(r)
 
 
 def test_swapped_masks_are_flagged(device):
+    """Two neighbouring cameras' masks swapped. (Opposite cameras of a ring see near-mirror silhouettes: their
+    swap is not what silhouettes can tell.)"""
     cap = capture(6, seed=6)
     m = cap.masks[0].copy()
-    m[[0, 3]] = m[[3, 0]]
+    m[[0, 1]] = m[[1, 0]]
     r = check_cameras(cap.cameras, m, device=device)
-    assert not r["ok"] and set(flagged(r)) & {"cam00", "cam03"}
+    assert not r["ok"] and set(flagged(r)) & {"cam00", "cam01"}, format_table(r)
 
 
 def test_several_frames_are_pooled(device):
@@ -396,8 +408,8 @@ def test_cli_json_into_a_closed_pipe(folders):
     nothing) gets no BrokenPipe traceback, and the exit status is the check's."""
     good, _ = folders
     for reader, out in (("head -1", "{"), ("true", "")):
-        proc = subprocess.run(["bash", "-c", f"{sys.executable} -m warpfit check {good} --device cpu --json | {reader}; "
-                               "exit ${PIPESTATUS[0]}"], capture_output=True, text=True, timeout=300)
+        line = f"{sys.executable} -m warpfit check {good} --device cpu --json | {reader}; exit ${{PIPESTATUS[0]}}"
+        proc = subprocess.run(["bash", "-c", line], capture_output=True, text=True, timeout=300)
         assert proc.stdout.strip() == out
         assert "Traceback" not in proc.stderr and "BrokenPipe" not in proc.stderr, proc.stderr
         assert proc.returncode == 0

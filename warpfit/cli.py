@@ -18,10 +18,10 @@ import sys
 import warnings
 
 from . import __version__
-from .errors import WarpfitError
+from .errors import as_warpfit_error
 
 # order shown in --help: the pipeline's order
-COMMANDS = ["demo", "model", "synth", "cameras", "masks", "check", "hull", "fit", "export"]
+COMMANDS = ["demo", "model", "synth", "cameras", "masks", "check", "hull", "fit", "merge", "export"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -54,13 +54,32 @@ def main(argv=None) -> int:
             _show_warning.default = warnings.showwarning
             warnings.showwarning = _show_warning
             return int(args._run(args) or 0)
-    except WarpfitError as exc:
-        msg = " ".join(str(exc).split())  # one line, always
-        print(f"warpfit: error: {msg}", file=sys.stderr)
-        return 2
+    except BrokenPipeError:
+        # the reader of stdout went away (``| head``): stop quietly, and point stdout at /dev/null so the
+        # interpreter's flush at exit cannot fail again
+        _silence_stdout()
+        return 141  # what a shell reports for a process ended by SIGPIPE
     except KeyboardInterrupt:
         print("warpfit: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:
+        err = as_warpfit_error(exc)  # OS, decode, memory and parse failures: one line too; others are bugs
+        if err is None:
+            raise
+        msg = " ".join(str(err).split())  # one line, always
+        print(f"warpfit: error: {msg}", file=sys.stderr)
+        return 2
+
+
+def _silence_stdout() -> None:
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):  # stdout without a file descriptor (captured by a test)
+        pass
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:

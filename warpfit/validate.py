@@ -58,7 +58,7 @@ def as_float_array(name: str, value, shape: Sequence[int | None] | None = None, 
 
 def check_camera_name(name, where: str = "cameras") -> str:
     """Camera names become folder names: only ``[A-Za-z0-9_-]{1,64}`` is accepted."""
-    if not isinstance(name, str) or not CAMERA_NAME_RE.match(name):
+    if not isinstance(name, str) or not CAMERA_NAME_RE.fullmatch(name):  # fullmatch: "$" matches before a final "\n"
         raise CalibrationError(
             f"{where}: camera name {name!r} is not allowed (use 1-64 of A-Z a-z 0-9 _ -; names become folder names)"
         )

@@ -87,14 +87,15 @@ def build(tmp: Path) -> dict:
     gt = make_capture(seed=7, cameras=NCAM, size=SIZE, frames=1).gt[0]
     cases: dict[str, dict] = {}
 
-    def case(name, expect, *, exit=2, command="fit", mutate=None, out=None):
+    def case(name, expect, *, exit=2, command="fit", mutate=None, out=None, args=None):
         d = CASES / name
         if d.exists():
             shutil.rmtree(d)
         shutil.copytree(base, d)
         if mutate:
             mutate(d)
-        cases[name] = {"command": command, "exit": exit, "expect": expect, **({"out": out} if out else {})}
+        cases[name] = {"command": command, "exit": exit, "expect": expect, **({"out": out} if out is not None else {}),
+                       **({"args": args} if args else {})}
 
     def rm(rel):
         return lambda d: (shutil.rmtree(d / rel) if (d / rel).is_dir() else (d / rel).unlink())
@@ -156,7 +157,34 @@ def build(tmp: Path) -> dict:
     case("camera_name_space", r"not allowed", mutate=lambda d: _rename_camera(d, "cam00", "cam 00"))
     case("camera_name_unicode", r"not allowed", mutate=lambda d: _rename_camera(d, "cam00", "kamera\u00e9"))
     case("out_inside_masks", r"inside.*masks", out="masks/out")
+    # --- parse failures, decode bombs, files checked before reading ------------------------------------------
+    case("deep_json", r"cameras\.json.*nested too deeply", mutate=write("cameras.json", b"[" * 100000 + b"]" * 100000))
+    case("camera_key_twice", r"cameras\.json.*'cam01' appears twice", mutate=_camera_twice)
+    case("K_as_strings", r"cameras\.json.*cam02.*K must be numbers.*'\d",
+         mutate=_edit("cam02")(lambda c: c.__setitem__("K", [[str(x) for x in row] for row in c["K"]])))
+    case("camera_name_newline", r"'cam00\\n'.*not allowed", mutate=lambda d: _rename_camera(d, "cam00", "cam00\n", folder=False))
+    case("png_header_60000", r"000000\.png.*header says 60000x60000", mutate=lambda d: _png_size(_mask(d), 60000, 60000))
+    case("png_header_larger_than_calibration", r"cam01.*000000\.png.*expects 64x64.*9000x9000",
+         mutate=lambda d: _png_size(_mask(d), 9000, 9000))
+    case("mask_size_change_frame1", r"cam02.*000001\.png.*expects 64x64.*64x48", mutate=_size_change_at_frame1)
+    case("jpeg_header_huge", r"cam01.*000000\.jpg.*header says 40000x40000", mutate=_huge_jpeg)
+    case("empty_png", r"000000\.png.*not a PNG.*empty", mutate=lambda d: _mask(d).write_bytes(b""))
+    # --- arguments ------------------------------------------------------------------------------------------
+    case("frames_absent", r"frame 7 is not in this capture", args=["--frames", "7"])
+    case("frames_huge_range_empty", r"--frames.*selects no frame", args=["--frames", "1:1000000000000"])
+    case("frames_huge_range", "", exit=0, command="hull", args=["--frames", "0:1000000000000"])
+    case("cameras_comma", r"--cameras.*comma-separated camera names", args=["--cameras", ","])
+    case("cameras_unknown", r"no camera named 'cam9'", args=["--cameras", "cam00,cam9"])
+    # --- the output folder, before any work -----------------------------------------------------------------
+    case("out_empty", r"--out is an empty path", out="")
+    case("out_is_file", r"--out .*cameras\.json is a file", out="cameras.json")
+    case("out_under_file", r"--out .*lies under the file .*cameras\.json", out="cameras.json/out")
+    case("out_in_proc", r"--out /proc/.* system folder /proc", out="/proc/warpfit-out")
     # --- accepted inputs (exit 0): the loaders must take these ------------------------------------------------
+    case("png_bytes_after_iend", "", exit=0, command="hull", mutate=lambda d: _mask(d).write_bytes(
+        _mask(d).read_bytes() + bytes(range(100))))
+    case("mask_zero_one", "", exit=0, command="hull", mutate=lambda d: [
+        cv2.imwrite(str(_mask(d, c)), (cv2.imread(str(_mask(d, c)), 0) > 127).astype(np.uint8)) for c in ("cam00", "cam01")])
     case("mask_16bit", "", exit=0, command="hull",
          mutate=lambda d: cv2.imwrite(str(_mask(d)), cv2.imread(str(_mask(d)), 0).astype(np.uint16) * 257))
     case("mask_rgba", "", exit=0, command="hull", mutate=lambda d: cv2.imwrite(
@@ -167,6 +195,47 @@ def build(tmp: Path) -> dict:
          mutate=lambda d: cv2.imwrite(str(_mask(d, "cam03")), np.zeros((SIZE, SIZE), np.uint8)))
     case("person_cut_by_border", "", exit=0, command="hull", mutate=lambda d: _rerender_shifted(d, (gt.vertices, gt.faces)))
     return cases
+
+
+def _camera_twice(d: Path) -> None:
+    """cameras.json with camera cam01 written twice (JSON keeps the last one silently)."""
+    doc = _cams(d)
+    text = json.dumps(doc, indent=1)
+    again = json.dumps({"cam01": doc["cameras"]["cam00"]})[1:-1]
+    (d / "cameras.json").write_text(text.replace('"cameras": {', '"cameras": {' + again + ",", 1))
+
+
+def _png_size(p: Path, w: int, h: int) -> None:
+    """Rewrite a PNG's IHDR to say w x h (its CRC fixed): a small file whose header promises a huge image."""
+    import struct
+    import zlib
+
+    data = bytearray(p.read_bytes())
+    ihdr = bytes(data[12:16]) + struct.pack(">II", w, h) + bytes(data[24:29])
+    data[12:29] = ihdr
+    data[29:33] = struct.pack(">I", zlib.crc32(ihdr) & 0xFFFFFFFF)
+    p.write_bytes(bytes(data))
+
+
+def _size_change_at_frame1(d: Path) -> None:
+    """A second frame for every camera; cam02's is 64 x 48 (found at open, before frame 0 is fitted)."""
+    for c in (f"cam{i:02d}" for i in range(NCAM)):
+        shutil.copy(_mask(d, c), d / "masks" / c / "000001.png")
+    cv2.imwrite(str(d / "masks" / "cam02" / "000001.png"), np.zeros((48, SIZE), np.uint8))
+
+
+def _huge_jpeg(d: Path) -> None:
+    """cam01's mask as a JPEG whose frame header says 40000 x 40000."""
+    import struct
+
+    img = cv2.imread(str(_mask(d)), 0)
+    data = bytearray(cv2.imencode(".jpg", img)[1].tobytes())
+    i = 2
+    while data[i + 1] not in (0xC0, 0xC1, 0xC2):
+        i += 2 + struct.unpack(">H", data[i + 2:i + 4])[0]
+    data[i + 5:i + 9] = struct.pack(">HH", 40000, 40000)
+    _mask(d).unlink()
+    (d / "masks" / "cam01" / "000000.jpg").write_bytes(bytes(data))
 
 
 def write_nonfinite(cam, key, token):

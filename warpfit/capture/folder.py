@@ -19,13 +19,14 @@ Decisions taken here (documented because a user meets them):
 - Frame files are ``NNNNNN.png`` (six digits; ``.jpg`` too). A ``.png`` with another name in a mask folder is
   an error (a different naming scheme would otherwise silently give "no frames"); other files (``.txt``,
   ``.DS_Store``) are ignored.
-- Mask pixels: 8-bit > 127, 16-bit > 32767 (half range). Colour masks: a pixel is person when its brightest
-  colour channel is above half range. RGBA: the colour channels decide; only when they carry no contrast
-  (all equal) is the alpha channel used instead.
-- Masks (or images, or videos) must be exactly the size in the calibration, unless the user says how they
-  were resized (``resized="letterbox"`` or ``"scale"``): then K is adapted to their size. When cameras differ
-  in size, :meth:`Capture.masks` pads each to the largest width and height with 0 at the right/bottom (pixel
-  (0, 0) stays pixel (0, 0), so the calibration stays valid); ``Capture.sizes`` tells each camera's own size.
+- Mask pixels: 8-bit > 127, 16-bit > 32767 (half range); a mask whose largest value is 1 is a 0/1 mask (1 =
+  person). Colour masks: a pixel is person when its brightest colour channel is above half range. RGBA: the colour
+  channels decide; only when they carry no contrast (all equal) is the alpha channel used instead.
+- Masks (or images, or videos) must be exactly the size in the calibration, unless the user says how they were
+  resized (``resized="letterbox"`` or ``"scale"``): then K is adapted to their size. When cameras differ in size,
+  :meth:`Capture.masks` pads each to the largest width and height with 0 at the right/bottom (pixel (0, 0) stays
+  pixel (0, 0), so the calibration stays valid); ``Capture.sizes`` tells each camera's own size. Every frame file's
+  header is checked at open (:func:`~warpfit.capture.media.prescan_frames`).
 - Calibration names and folder/video names are paired by
   :func:`~warpfit.capture.calibration.match_names` (``int_cam01_img`` -> ``cam01``); cameras take the
   folder name.
@@ -41,7 +42,15 @@ import numpy as np
 
 from ..errors import CalibrationError, InputError
 from .frames import VideoReader
-from .media import IMAGE_EXTS, Media, frame_files, mask_to_binary, read_image_file
+from .media import (
+    IMAGE_EXTS,
+    Media,
+    frame_files,
+    image_size,
+    mask_to_binary,
+    prescan_frames,
+    read_image_file,
+)
 from .plates import background_subtract
 from .up import find_up
 
@@ -236,7 +245,11 @@ class Capture:
             raise InputError(f"{where}: {what} of a camera that is not in the calibration "
                              f"(calibrated: {', '.join(calibrated)})")
         if cameras is not None:
-            wanted = [cameras] if isinstance(cameras, str) else list(cameras)
+            wanted = [cameras] if isinstance(cameras, str) else cameras
+            if not (isinstance(wanted, list | tuple) and wanted and all(isinstance(w, str) for w in wanted)):
+                got, eg = (repr(cameras) if cameras else "none"), ",".join(calibrated[:2])
+                raise InputError(f"argument '--cameras' expects comma-separated camera names, e.g. {eg}, but got "
+                                 f"{got} (calibrated: {', '.join(calibrated)})")
             unknown = sorted(set(wanted) - set(calibrated))
             if unknown:
                 raise InputError(f"{meta['source']}: no camera named {', '.join(map(repr, unknown))} "
@@ -283,10 +296,9 @@ class Capture:
                 if images.get(c.name):
                     first = images[c.name][min(images[c.name])]
                     try:
-                        img = read_image_file(first)
+                        size = image_size(first)
                     except InputError:
-                        img = None
-                    size = None if img is None else (img.shape[1], img.shape[0])
+                        size = None
                 elif c.name in videos:
                     first, size = videos[c.name].path, videos[c.name].size
                 else:
@@ -318,6 +330,7 @@ class Capture:
                     raise InputError(f"{base / f'{fr:06d}.png'}: missing {kind} of camera '{n}' for frame {fr:06d}")
         if not all_frames:
             raise InputError(f"{masks_dir if source == 'masks' else images_dir}: no frames (files like 000000.png)")
+        prescan_frames(cams, files, all_frames, kind)
         rates = sorted({round(v.fps, 3) for v in videos.values() if v.fps})
         if len(rates) > 1:
             _warn(f"{root}: the videos have different frame rates ({', '.join(f'{r:g}' for r in rates)} fps)")

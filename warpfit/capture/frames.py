@@ -21,9 +21,9 @@ def parse_frames(spec, available) -> list[int]:
     Raises InputError on a malformed spec or when a named single frame does not exist or nothing is selected.
     """
     available = sorted(int(f) for f in available)
+    have = set(available)
     if spec is None or str(spec).strip() in ("", "all", ":"):
         return available
-    have = set(available)
     chosen = set()
     for part in str(spec).split(","):
         part = part.strip()
@@ -37,14 +37,18 @@ def parse_frames(spec, available) -> list[int]:
                 step = int(bits[2]) if len(bits) == 3 and bits[2] else 1
                 if step <= 0:
                     raise ValueError
-                chosen.update(f for f in range(start, stop, step) if f in have)
+                single = None
             else:
-                f = int(part)
-                if f not in have:
-                    raise InputError(f"argument '--frames': frame {f} is not in the capture (it has {_span(available)})")
-                chosen.add(f)
+                single = int(part)
         except ValueError:
             raise InputError(f"argument '--frames' expects e.g. '3', '0:10', '0,2,5' but got {spec!r}") from None
+        if single is not None:
+            if single not in have:
+                raise InputError(f"argument '--frames': frame {single} is not in this capture (it has "
+                                 f"{_span(available)})")
+            chosen.add(single)
+        else:  # the capture's frames in the range, never the range walked: '0:1000000000000' is as fast as '0:10'
+            chosen.update(f for f in available if start <= f < stop and (f - start) % step == 0)
     if not chosen:
         raise InputError(f"argument '--frames' {spec!r} selects no frame of the capture ({_span(available)})")
     return sorted(chosen)
@@ -53,7 +57,7 @@ def parse_frames(spec, available) -> list[int]:
 def _span(frames) -> str:
     if not frames:
         return "no frames"
-    return f"{len(frames)} frames, {frames[0]}..{frames[-1]}"
+    return f"{len(frames)} frame{'s' if len(frames) != 1 else ''}, {frames[0]}..{frames[-1]}"
 
 
 class VideoReader:

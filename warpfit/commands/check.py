@@ -90,6 +90,25 @@ def _write(path, data) -> None:
         raise InputError(f"argument '--json': cannot write {path}: {exc.strerror or exc}") from None
 
 
+def _check_destination(path) -> None:
+    """``--json PATH`` checked before the check runs: its folder (made if missing) must take a file."""
+    import os
+    from pathlib import Path
+
+    from ..errors import InputError
+
+    p = Path(path).expanduser().resolve()
+    if str(path).strip() == "" or p.is_dir():
+        raise InputError(f"argument '--json': {path!r} is not a file name: give e.g. --json report.json")
+    base = p.parent
+    while not base.exists() and base != base.parent:
+        base = base.parent
+    if any(base == Path(s) or Path(s) in base.parents for s in ("/proc", "/sys", "/dev")) or not base.is_dir() \
+            or not os.access(base, os.W_OK | os.X_OK):
+        raise InputError(f"argument '--json': cannot write {p} ({base} is not a writable folder): choose another "
+                         f"path")
+
+
 def run(args) -> int:
     import json
     import sys
@@ -97,6 +116,8 @@ def run(args) -> int:
     from ..errors import WarpfitError
     from ..hull.camera_check import format_table
 
+    if args.json not in (None, "-"):
+        _check_destination(args.json)  # before the check runs: one line, exit 2 (warpfit.cli)
     if args.json is None:
         result = _report(args)  # errors: one line on stderr, exit 2 (warpfit.cli)
         _emit(format_table(result))

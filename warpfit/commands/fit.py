@@ -15,7 +15,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
                                    "refinement. Later frames track from the previous one with one shape for the "
                                    "sequence; a frame where tracking is lost is fitted again from scratch "
                                    "(--independent fits each frame on its own).")
-    p.add_argument("capture", help="capture folder (a calibration, masks/ or videos/ + background/; FORMATS.md)")
+    p.add_argument("capture", nargs="+", help="capture folder (a calibration, masks/ or videos/ + background/; "
+                                              "FORMATS.md); several: one subject's captures, fitted on Dask with "
+                                              "one shape, into OUT/<capture folder name>/ each")
     p.add_argument("--out", required=True, help="output folder (must not lie inside the capture's masks/)")
     p.add_argument("--frames", default=None,
                    help="frames: '3', '0:10', '0:100:10', '0,2,5' (default: all; video frame numbers for videos)")
@@ -40,6 +42,14 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="the subject's shape from an earlier fit (its output folder or summary.json, or a frame's "
                         "params.json), held fixed: only the pose is fitted, no shape window")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="fit on N local Dask worker processes (pip install 'warpfit[dask]'; with --device cuda the "
+                        "default is one per visible GPU)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="fit on an existing Dask cluster, e.g. tcp://host:8786 (README: Slurm with dask-jobqueue)")
+    p.add_argument("--chunk", type=int, default=None, metavar="N",
+                   help="split each sequence into chunks of N frames fitted in parallel on Dask, after the shape "
+                        "window (chunk frames track from a frame fitted on its own: warpfit.pipeline.distributed)")
     add_capture_options(p)
     return p
 
@@ -88,9 +98,26 @@ def run(args) -> int:
         options["shape_stride"] = args.shape_stride
     if args.shape_from is not None:  # read by fit() once the body model is loaded
         options["shape"] = args.shape_from
-    results = fit(args.capture, args.frames, cameras=args.cameras, device=args.device, out=args.out,
+    if args.workers is not None or args.scheduler is not None or args.chunk is not None or len(args.capture) > 1:
+        return run_distributed(args, options)
+    results = fit(args.capture[0], args.frames, cameras=args.cameras, device=args.device, out=args.out,
                   resume=args.resume, independent=args.independent, progress=not args.no_progress,
                   **capture_options(args), **options)
     print_table(results)
     print(f"report: {os.path.join(os.path.abspath(args.out), 'report.html')}")
+    return 0
+
+
+def run_distributed(args, options) -> int:
+    """``warpfit fit`` on Dask (warpfit.pipeline.distributed): one line per finished piece on stderr."""
+    import os
+
+    from ..pipeline.distributed import fit_distributed
+
+    outs = fit_distributed(args.capture, args.frames, out=args.out, workers=args.workers, scheduler=args.scheduler,
+                           chunk=args.chunk, cameras=args.cameras, device=args.device, resume=args.resume,
+                           independent=args.independent, progress=not args.no_progress,
+                           capture_options=capture_options(args), **options)
+    for out in outs:
+        print(f"report: {os.path.join(os.path.abspath(out), 'report.html')}")
     return 0

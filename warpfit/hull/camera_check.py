@@ -9,17 +9,19 @@ silhouette consistency of :mod:`warpfit.hull.consistency`, pooled over the frame
 - ``cuts``: the share of the other cameras' silhouettes that the camera's cone cuts away (how much less of
   them the full hull explains than the hull without this camera).
 
-Decisions are relative to the rig. The rig's inconsistency is the share of all silhouette pixels the full
-hull leaves unexplained; the camera whose removal leaves the rest consistent (and no other does) is flagged,
-left out, and the rest is measured again, so that a second bad camera is found too (greedy, while at least 2
-cameras stay trusted). A rig whose inconsistency no single camera explains has every camera marked suspect.
-Figures are fractions of working-scale silhouette pixels; thresholds (``THRESHOLDS``) were set on synthetic
+Decisions are relative to the rig. Its inconsistency is the share of all silhouette pixels the full hull
+leaves unexplained. The camera whose removal leaves the rest consistent, and no other removal does nearly as
+well, is the candidate (when none is, and the rig has 5 cameras or more, the two best together); the rest is
+measured again without it, and it is flagged when its figure (the larger of the two) passes the thresholds
+and ``relative`` times the rest's own median figure (their noise floor: noisy masks raise everyone's); then
+the next one is sought among the rest (greedy, while 3 cameras stay trusted). Cameras that each alone explain
+the rig's inconsistency are all suspect (which one is off cannot be told); a rig inconsistent beyond
+``gross`` with nobody to blame has every camera suspect. Thresholds (``THRESHOLDS``) were set on synthetic
 rigs of 3-10 cameras (docs/DECISIONS.md).
 
-What to fix follows from the two figures: a displaced camera (rotation, translation) shows both; a camera
-whose cone is too narrow (focal length too long, nearer than calibrated, parts missing from its masks) only
-cuts; one whose cone is too wide (focal length too short, farther than calibrated, extra foreground) only
-has unexplained pixels.
+What to fix comes from :mod:`warpfit.hull.camera_diagnosis`: the 2D turn, zoom and shift that best move the
+flagged camera's silhouette onto what the trusted cameras' hull predicts for it (a shift: rotated or
+translated; a turn about the principal point: rotated about the viewing axis; a zoom: focal length).
 """
 
 from __future__ import annotations
@@ -39,8 +41,8 @@ THRESHOLDS = {
     "suspect": 0.003,  # a flagged camera's figure (the larger of unexplained and cuts): suspect from here ...
     "bad": 0.02,  # ... bad from here
     "relative": 3.0,  # ... and at least this many times the rig's noise floor (the others' median figure)
-    "unresolved": 0.01,  # inconsistency no single camera explains (most of it left whichever is removed): every
-    # camera suspect from here
+    "unresolved": 0.01,  # inconsistency no single camera explains: cameras tied for it suspect from here
+    "gross": 0.1,  # inconsistency no camera explains at all: every camera suspect from here
 }
 PRINCIPAL_OUTSIDE = 0.1  # principal point beyond the image border by this fraction of its size: bad
 ASPECT_RANGE = (0.9, 1.1)  # fx / fy outside: suspect
@@ -128,6 +130,15 @@ def culprit(fig, trusted, thresholds=THRESHOLDS):
     if second - best < thresholds["gap"] or second < thresholds["unique"] * best:
         return None
     return int(idx[order[0]])
+
+
+def tied_cameras(fig, trusted, thresholds=THRESHOLDS) -> list:
+    """The trusted cameras whose removal each explains most of the rig's inconsistency, when it is at least
+    ``unresolved`` and there are several of them (one of them is off, which cannot be told), else []."""
+    idx = np.flatnonzero(trusted)
+    drop = fig["inconsistency"] - fig["without"][idx]
+    tied = [int(i) for i in idx[drop >= max(thresholds["drop"], 0.5 * fig["inconsistency"])]]
+    return tied if len(tied) >= 2 and fig["inconsistency"] >= thresholds["unresolved"] else []
 
 
 # ---------------------------------------------------------------------------------------------- the check
@@ -241,29 +252,52 @@ def _consistency(result, cameras, views, contexts, counts, usable, found, device
     trusted = usable.copy()
     U, N, overlap, union = _pool(counts)
     fig = first = rig_figures(U, N, trusted)
-    flagged = []  # (camera index, status, unexplained, cuts)
-    while trusted.sum() >= 3:
-        b = culprit(fig, trusted, th)
-        if b is None:
-            break
+    flagged = []  # (camera index, status, unexplained, cuts, (what it shows, fix))
+
+    def leave_out(group):
+        """Measure the rig without the cameras ``group``; their entries when each disagrees beyond the rest's
+        noise, else None."""
         rest = trusted.copy()
-        rest[b] = False
-        again = _measure(cameras, views, contexts, rest, device, person_px, tolerance_px, keep=(b,))
+        rest[list(group)] = False
+        again = _measure(cameras, views, contexts, rest, device, person_px, tolerance_px, keep=tuple(group))
         if again is None:
-            break
+            return None
         U2, N2, overlap2, union2 = _pool(again)
         fig2 = rig_figures(U2, N2, rest)
-        unexplained, cuts = float(fig2["unexplained"][b]), float(fig["cuts"][b])
-        figure, floor = max(unexplained, cuts), th["relative"] * noise_floor(fig2, rest)
-        status = ("bad" if figure >= max(th["bad"], floor) else
-                  "suspect" if figure >= max(th["suspect"], floor) else None)
-        if status is None:  # its disagreement is no larger than the rig's own
+        floor = th["relative"] * noise_floor(fig2, rest)
+        found_now = []
+        for b in group:
+            unexplained, cuts = float(fig2["unexplained"][b]), float(fig["cuts"][b])
+            figure = max(unexplained, cuts)
+            status = ("bad" if figure >= max(th["bad"], floor) else
+                      "suspect" if figure >= max(th["suspect"], floor) else None)
+            if status is None:  # its disagreement is no larger than the rig's own
+                return None
+            # the 2D transform moving its silhouette onto the prediction, in the frame where it has most pixels
+            shown = [c.views[b] for c in again if b in c.views]
+            mask, predicted, centre, focal = max(shown, key=lambda v: v[0].sum())
+            found_now.append((b, status, unexplained, cuts, describe(names[b], register(mask, predicted, centre),
+                                                                      mask, centre, focal, again[0].factor)))
+        return found_now, rest, fig2, overlap2, union2
+
+    tied = []
+    while trusted.sum() >= 3:
+        b = culprit(fig, trusted, th)
+        group = [b] if b is not None else []
+        if b is None and trusted.sum() >= 5 and fig["inconsistency"] >= th["unresolved"]:
+            # two cameras off: removing either leaves the other; try the two best together
+            idx = np.flatnonzero(trusted)
+            best2 = [int(i) for i in idx[np.argsort(fig["without"][idx])[:2]]]
+            if fig["inconsistency"] - fig["without"][best2[0]] >= th["drop"]:
+                group = best2
+        if not group:
+            tied = tied_cameras(fig, trusted, th)
             break
-        # the 2D transform that moves its silhouette onto the prediction, in the frame where it has most pixels
-        mask, predicted, centre, focal = max((c.views[b] for c in again), key=lambda v: v[0].sum())
-        described = describe(names[b], register(mask, predicted, centre), mask, centre, focal)
-        flagged.append((b, status, unexplained, cuts, described))
-        trusted, fig, overlap, union = rest, fig2, overlap2, union2
+        outcome = leave_out(group)
+        if outcome is None:
+            break
+        found_now, trusted, fig, overlap, union = outcome
+        flagged.extend(found_now)
     for k, n in enumerate(names):
         if usable[k]:
             e = entries[n]
@@ -276,12 +310,17 @@ def _consistency(result, cameras, views, contexts, counts, usable, found, device
         problem = (f"{100 * unexplained:.1f} % of its silhouette is outside the other cameras' hull and it cuts "
                    f"{100 * cuts:.1f} % off theirs; {shows}")
         found[names[b]].append((status, problem, fix))
-    left = fig["inconsistency"] - (np.nanmin(fig["without"][trusted]) if trusted.sum() >= 3 else 0.0)
-    if left >= max(th["unresolved"], 0.5 * fig["inconsistency"]):  # removing any one camera leaves most of it
+    if tied:
+        which = ", ".join(names[k] for k in tied)
+        for k in tied:
+            found[names[k]].append(("suspect", f"one of {which} disagrees with the others: the rig without any one "
+                                               "of them agrees, so which cannot be told",
+                                    f"add a camera, or re-run the calibration of {which} one by one"))
+    elif not flagged and fig["inconsistency"] >= th["gross"]:
         for k in np.flatnonzero(trusted):
             found[names[k]].append(("suspect", f"the cameras disagree ({100 * fig['inconsistency']:.1f} % of their "
-                                               "silhouette pixels unexplained) and no single camera explains it",
-                                    "several cameras are off, or the masks are noisy: check them one by one"))
+                                               "silhouette pixels unexplained) and no camera explains it",
+                                    "several cameras are off, or the masks are poor: check them one by one"))
     for n in names:
         e = entries[n]
         if e["unexplained"] is not None:
@@ -319,11 +358,13 @@ def format_table(result) -> str:
 
 def precheck(capture_or_views, frame=None, *, device=None, person_px: int = PERSON_PX) -> list[str]:
     """The check's cheap part, for the fit to warn before it starts: the calibration figures of every camera and
-    the silhouette consistency of one frame. Returns one warning string per camera that is not ok (none: [])).
+    the silhouette consistency of one frame. Returns one warning string per camera that is not ok ([] when all
+    are).
 
     capture_or_views: a :class:`~warpfit.capture.views.Views` (one frame's cameras and masks, used as they are)
     or a capture (an opened folder, or an in-memory synthetic capture: its masks are cleaned as the fit cleans
-    them); frame: the frame of a capture (default: its first). About 1 s for 8 views of 1004 x 1004 on a CPU.
+    them); frame: the frame of a capture (default: its first). On a CPU, 8 views of 1004 x 1004 take about
+    1 s, 2 s with a camera flagged (its second measurement and diagnosis).
     """
     if hasattr(capture_or_views, "masks") and not hasattr(capture_or_views, "frames"):  # Views
         cameras, masks, clean, label = list(capture_or_views.cameras), capture_or_views.masks, False, None

@@ -19,6 +19,7 @@ ANGLES_DEG = np.arange(-6.0, 6.01, 2.0)  # the coarse grid; two finer passes ref
 SCALES = np.arange(0.94, 1.0601, 0.02)
 MIN_EFFECT_PX = 0.75  # a part moving the silhouette less than this is not named
 EXPLAINED = 0.7  # the move must leave at most this share of the disagreement
+OUTSIDE_WEIGHT = 3.0  # a moved silhouette pixel outside the prediction costs this many inside it
 FOREIGN = 0.3  # share of the silhouette outside the prediction that no move explains: masks of another view?
 
 
@@ -43,8 +44,10 @@ def _best_shift(moved, target_fft, shape, max_shift):
 def register(mask, predicted, centre, max_shift: int | None = None) -> dict:
     """The similarity (rotation about ``centre``, scale about it, then a shift) moving ``mask`` onto
     ``predicted``: both (H, W) bool of one camera (the same window), centre: (x, y) its principal point in the
-    window. It maximises the pixels of the moved mask inside the prediction minus those outside it: first on
-    a grid at half the resolution, then on finer grids around the best.
+    window. It maximises the pixels of the moved mask inside the prediction minus ``OUTSIDE_WEIGHT`` times
+    those outside it (the prediction is larger than the person where the other cameras' hull is loose: what
+    sticks out of it weighs more than what fills it), first on a grid at half the resolution, then on finer
+    grids around the best.
 
     Returns {"angle_deg", "scale", "shift_px": (dx, dy), "iou_before", "iou_after" (of the mask and the
     prediction before and after the move), "outside_before", "outside_after" (the share of the mask outside
@@ -56,7 +59,7 @@ def register(mask, predicted, centre, max_shift: int | None = None) -> dict:
 
     def search(img, target, c, limit, angles, scales):
         shape = (img.shape[0] + limit + 1, img.shape[1] + limit + 1)
-        spectrum = np.fft.rfft2(np.where(target, 1.0, -1.0).astype(np.float32), shape)
+        spectrum = np.fft.rfft2(np.where(target, 1.0, -OUTSIDE_WEIGHT).astype(np.float32), shape)
         best = None
         for a in angles:
             for s in scales:
@@ -70,8 +73,13 @@ def register(mask, predicted, centre, max_shift: int | None = None) -> dict:
     _, angle, scale, _, _ = search(half, half_p, (centre[0] / 2, centre[1] / 2), max_shift // 2 + 1, ANGLES_DEG,
                                    SCALES)
     for da, ds in ((1.0, 0.01), (0.25, 0.0025)):
-        _, angle, scale, dx, dy = search(m, p, centre, max_shift, angle + da * np.arange(-2, 3),
-                                         scale + ds * np.arange(-2, 3))
+        for _ in range(4):  # re-centred while the best lies on the grid's edge
+            _, a, s, dx, dy = search(m, p, centre, max_shift, angle + da * np.arange(-2, 3),
+                                     scale + ds * np.arange(-2, 3))
+            edge = abs(a - angle) > 1.5 * da or abs(s - scale) > 1.5 * ds
+            angle, scale = a, s
+            if not edge:
+                break
     moved = _warp(m, angle, scale, centre)
     moved = np.roll(np.roll(moved, dy, axis=0), dx, axis=1) > 0.5
     return {"angle_deg": angle, "scale": scale, "shift_px": (dx, dy), "iou_before": _iou(m > 0.5, p),
@@ -87,9 +95,10 @@ def _iou(a, b) -> float:
     return float(np.count_nonzero(a & b)) / union if union else 1.0
 
 
-def describe(name: str, reg: dict, mask, centre, focal_px: float) -> tuple[str, str]:
+def describe(name: str, reg: dict, mask, centre, focal_px: float, factor: int = 1) -> tuple[str, str]:
     """(what the silhouette shows, what to fix) from a :func:`register` result. mask: the camera's silhouette in
-    the same window; focal_px: its focal length at the window's scale (converts a shift to degrees)."""
+    the same window; focal_px: its focal length at the window's scale (converts a shift to degrees); factor:
+    the window's downsampling (shifts are reported in the image's own pixels)."""
     ys, xs = np.nonzero(mask)
     radius = float(np.sqrt(np.mean((xs - centre[0]) ** 2 + (ys - centre[1]) ** 2))) if len(xs) else 0.0
     dx, dy = reg["shift_px"]
@@ -118,5 +127,5 @@ def describe(name: str, reg: dict, mask, centre, focal_px: float) -> tuple[str, 
         return (f"its silhouette is turned by {abs(reg['angle_deg']):.1f} deg about the principal point",
                 f"rotated about its viewing axis: re-run the extrinsic calibration of {name}")
     deg = math.degrees(math.atan2(math.hypot(dx, dy), focal_px))
-    return (f"its silhouette sits {math.hypot(dx, dy):.0f} px off where the others put it (a turn of about "
+    return (f"its silhouette sits {factor * math.hypot(dx, dy):.0f} px off where the others put it (a turn of about "
             f"{deg:.1f} deg, or a move)", f"rotated or translated: re-run the extrinsic calibration of {name}")

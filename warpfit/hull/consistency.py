@@ -8,20 +8,22 @@ prediction is displaced), and b's displaced cone cuts away part of the person, w
 other cameras unexplained; without b the rest is consistent again.
 
 One measurement (:func:`measure_frame`) gives, for one frame, the unexplained pixel count of every camera's
-silhouette against the full hull and against every leave-one-out hull (K + 1 hulls), at the price of one
-carve:
+silhouette against the full hull and against every leave-one-out hull (K + 1 hulls), at the price of about
+one carve:
 
 - a box around the person: a coarse carve of the camera ring's box that tolerates one camera missing a voxel
   (a bad camera does not shrink it), its largest connected piece, plus a margin;
-- in that box, one fine carve with the same tolerance (kernel ``carve_voxels``) gives every voxel that some
-  leave-one-out hull may hold; per voxel, the set of cameras that reject its centre (a bit mask, NumPy on the
-  full-resolution masks): H_all holds the voxels nobody rejects, H_-j those only camera j rejects;
-- each kept voxel is drawn into every camera at the working scale (masks block-downsampled so the person is
-  about ``person_px`` pixels tall; voxels one working pixel wide) as its footprint, the pixels whose centres
-  lie within (a little more than) half the voxel's projected size of its projected centre.
+- in that box, a carve at twice the voxel size (kernel ``carve_voxels``, the conservative footprint test,
+  one miss tolerated) holds every voxel some leave-one-out hull may hold; per sub-voxel, the set of cameras
+  that reject its centre (a bit mask, NumPy on the full-resolution masks): H_all holds the voxels nobody
+  rejects, H_-j also those only camera j rejects (each seen by at least ``MIN_VIEWS`` of its cameras);
+- each hull's surface layer (``SHELL`` voxels deep: the silhouette of a solid is its surface's) is drawn
+  into every camera at the working scale (masks block-downsampled so the person is about ``person_px``
+  pixels tall; voxels one working pixel wide) as footprints, the pixels whose centres lie within (a little
+  more than) half a voxel's projected size of its projected centre.
 
-A silhouette pixel counts as unexplained only when it lies more than ``tolerance_px`` working pixels from the
-hull's drawn silhouette: mask noise and calibration errors of a pixel or two are not what this check is for.
+A silhouette pixel counts as unexplained when no footprint of the hull covers it (with ``tolerance_px`` > 0:
+when it lies farther than that from the drawing). The default, 0, resolves about half a working pixel.
 """
 
 from __future__ import annotations
@@ -72,24 +74,24 @@ class FrameCounts:
 
 
 def project_columns(cam, points) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``Camera.project`` as three float64 columns (u, v, z), computed column by column: an (N, 3) @ (3, 3)
-    product goes through BLAS, which on a busy CPU costs several times the whole arithmetic here."""
-    R, t = cam.R, cam.t
+    """``Camera.project`` as three columns (u, v, z) in the points' precision (float32 points: float32
+    pixels), computed column by column: an (N, 3) @ (3, 3) product goes through BLAS, which on a busy CPU
+    costs several times the whole arithmetic here."""
+    R, t, K = cam.R.tolist(), cam.t.tolist(), cam.K.tolist()  # Python floats keep the points' precision
     X, Y, Z = points[:, 0], points[:, 1], points[:, 2]
-    xc = R[0, 0] * X + R[0, 1] * Y + R[0, 2] * Z + t[0]
-    yc = R[1, 0] * X + R[1, 1] * Y + R[1, 2] * Z + t[1]
-    z = R[2, 0] * X + R[2, 1] * Y + R[2, 2] * Z + t[2]
+    xc = R[0][0] * X + R[0][1] * Y + R[0][2] * Z + t[0]
+    yc = R[1][0] * X + R[1][1] * Y + R[1][2] * Z + t[1]
+    z = R[2][0] * X + R[2][1] * Y + R[2][2] * Z + t[2]
     with np.errstate(divide="ignore", invalid="ignore"):
         x, y = xc / z, yc / z
-    k1, k2, p1, p2, k3 = cam.dist
+    k1, k2, p1, p2, k3 = cam.dist.tolist()
     if k1 or k2 or p1 or p2 or k3:
         r2 = x * x + y * y
         radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
         x, y = (x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
                 y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y)
-    K = cam.K
-    u = K[0, 0] * x + K[0, 1] * y + K[0, 2]
-    v = K[1, 1] * y + K[1, 2]
+    u = K[0][0] * x + K[0][1] * y + K[0][2]
+    v = K[1][1] * y + K[1][2]
     behind = z <= cam.near
     u[behind] = np.nan
     v[behind] = np.nan
@@ -112,15 +114,15 @@ def person_box(cams_arg, sat, cameras, flags, device, resolution: int = BOX_RESO
                margin: float = BOX_MARGIN_M) -> np.ndarray | None:
     """(2, 3) box (metres) around the person: two coarse carves (the camera ring's box, then the box of what
     survived), each voxel missed by at most one camera (so that a bad camera does not cut the box) and seen by
-    all but one of the cameras with a silhouette, their largest connected piece, plus one coarse voxel and
-    ``margin``. None when nothing survives."""
+    all but one of the cameras with a silhouette (every one of 3), their largest connected piece, plus one
+    coarse voxel and ``margin``. None when nothing survives."""
     wp = warp()
     n = int(flags.sum())
     active = wp.array(flags.astype(np.int32), dtype=wp.int32, device=device)
     box = ring_box([c for c, f in zip(cameras, flags) if f])
     for _ in range(2):
         g = VoxelGrid.from_bounds(box[0], box[1], resolution)
-        occ = carve_voxels(cams_arg, active, sat, g, tolerance=1, min_views=max(1, n - 1)).numpy()
+        occ = carve_voxels(cams_arg, active, sat, g, tolerance=1, min_views=max(min(n, 3), n - 1)).numpy()
         labels, count = ndimage.label(occ)
         if count == 0:
             return None
@@ -253,20 +255,23 @@ def measure_frame(cameras, masks, carving, *, device=None, factor: int | None = 
     extent = np.asarray(bounds[1], float) - np.asarray(bounds[0], float)
     h = max(h, float((np.prod(extent) / MAX_VOXELS) ** (1 / 3)))
     # the voxels some leave-one-out hull may hold: a carve at twice the voxel size with the conservative
-    # footprint test, missed by at most one camera (it holds every finer voxel the centre test keeps), then
-    # the centre test of its 8 sub-voxels per camera
+    # footprint test, missed by at most one camera (it holds every finer voxel the centre test keeps, but for
+    # a sliver along an image border), then the centre test of its 8 sub-voxels per camera
     coarse = VoxelGrid.from_bounds(bounds[0], bounds[1], int(math.ceil(extent.max() / (2 * h))),
                                    multiple=COARSE_FACTOR)
     active = wp.array(carving.astype(np.int32), dtype=wp.int32, device=device)
-    cells = classify_cells(cams_arg, active, sat, coarse, COARSE_FACTOR, 1, 1)
-    occ = carve_voxels(cams_arg, active, sat, coarse, cells, COARSE_FACTOR, 1, 1).numpy()
+    cells = classify_cells(cams_arg, active, sat, coarse, COARSE_FACTOR, 1, MIN_VIEWS)
+    occ = carve_voxels(cams_arg, active, sat, coarse, cells, COARSE_FACTOR, 1, MIN_VIEWS).numpy()
     h = 0.5 * coarse.voxel_size
     idx = np.argwhere(occ)
     corner = np.array([[dz, dy, dx] for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)])  # [z, y, x] order
     fine = (2 * idx[:, None, :] + corner[None]).reshape(-1, 3)
-    centres = coarse.origin - 0.5 * h + fine[:, ::-1] * h
+    centres = (coarse.origin - 0.5 * h + fine[:, ::-1] * h).astype(np.float32)
     bits, seen_by = reject_bits(centres, cameras, full, carving)
-    held = ((bits & (bits - np.uint64(1))) == 0) & (seen_by >= MIN_VIEWS)  # no bit or one bit set
+    # in every hull: rejected by none, seen by MIN_VIEWS; in the hull without j only: rejected by j alone and
+    # seen by MIN_VIEWS others
+    single = (bits != 0) & ((bits & (bits - np.uint64(1))) == 0)
+    held = ((bits == 0) & (seen_by >= MIN_VIEWS)) | (single & (seen_by >= MIN_VIEWS + 1))
     fine, centres, bits = fine[held], centres[held], bits[held]
     owner = np.full(len(bits), -1, np.int64)  # -1: in every hull; j: only in the hull without camera j
     one = bits != 0

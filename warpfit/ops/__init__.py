@@ -1,9 +1,9 @@
 """Host launchers, one per kernel: each validates its arguments (``warpfit.validate``), allocates, launches
 and returns. Pipeline code calls these and never ``wp.launch`` directly.
 
-Modules by kernel family: ``skin``, ``raster``, ``distance``, ``carve``, ``silhouette`` (objective terms).
-None of them imports Warp at import time (``warpfit.runtime.warp()`` does, on the first launch), so importing
-``warpfit.ops`` stays cheap. The functions are imported eagerly on purpose: ``warpfit.ops.carve`` and
+Modules by kernel family: ``skin``, ``raster``, ``distance``, ``carve``, ``contour`` (the objective's terms).
+None of them imports Warp at import time (``warpfit.runtime.warp()`` and ``warpfit.runtime.kernels`` do, on the
+first launch), so importing ``warpfit.ops`` stays cheap. The functions are imported eagerly on purpose: ``warpfit.ops.carve`` and
 ``warpfit.ops.skin`` name both a submodule and its launcher, and binding the launcher here, once, is what makes
 ``warpfit.ops.carve(...)`` the function however the submodule was imported.
 """

@@ -84,9 +84,47 @@ def frame_complete(d: Path) -> bool:
     return all((Path(d) / name).is_file() for name in FRAME_FILES)
 
 
-def check_out_folder(out, capture) -> Path:
-    """Refuse an output folder inside the capture's inputs (it would mix results into them) or that is a file."""
-    out = Path(out).resolve()
+RUN_RECORD = "warpfit-run.json"  # OUT/'s provenance: the capture its frames come from (no dot: dot files are leftovers)
+SYSTEM_FOLDERS = ("/proc", "/sys", "/dev")
+FRAME_BYTES = 1_000_000  # a frame's meshes, joints, params and body.png (a 128-voxel hull), at least
+OVERLAY_BYTES = 300_000  # one camera's overlay PNG at the default 1004 px, at least
+
+
+def capture_fingerprint(capture) -> str:
+    """A hash of a capture's calibration (names, sizes, K, R, t, distortion) and frame list."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for c in sorted(capture.cameras, key=lambda c: c.name):
+        h.update(c.name.encode())
+        h.update(np.asarray([c.width, c.height], np.int64).tobytes())
+        for a in (c.K, c.R, c.t, getattr(c, "dist", np.zeros(5))):
+            h.update(np.round(np.asarray(a, np.float64), 9).tobytes())
+    h.update(np.asarray(list(capture.frames), np.int64).tobytes())
+    return h.hexdigest()[:32]
+
+
+def _first_existing(p: Path) -> Path:
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def check_out_folder(out, capture, *, frames=None, resume: bool = False, overlays: bool = True) -> Path:
+    """The output folder, checked before any work and made: a non-empty path, not inside the capture's inputs,
+    not a file nor under one, not a system folder, writable, with room for the run's files (an estimate from
+    ``frames`` and the cameras), and not holding another capture's results when ``resume`` (OUT/warpfit-run.json
+    records the capture; written here). Raises OutputError / InputError naming --out and the fix."""
+    import errno
+    import os
+    import shutil
+    import tempfile
+
+    from ..errors import OutputError
+
+    if str(out).strip() == "":
+        raise OutputError("--out is an empty path: give the output folder (e.g. --out results)")
+    out = Path(out).expanduser().resolve()
     root = getattr(capture, "root", None)
     if root is not None:
         for sub in ("masks", "images", "background", "gt"):
@@ -94,9 +132,58 @@ def check_out_folder(out, capture) -> Path:
             if out == protected or protected in out.parents:
                 raise InputError(f"--out {out} lies inside the capture's {sub}/ folder ({protected}): "
                                  "choose an output folder outside the capture's inputs")
+    for system in SYSTEM_FOLDERS:
+        if out == Path(system) or Path(system) in out.parents:
+            raise OutputError(f"--out {out} lies in the system folder {system}: choose an ordinary folder")
     if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out} is a file, expected a folder")
+        raise OutputError(f"--out {out} is a file, expected a folder")
+    base = _first_existing(out)
+    if not base.is_dir():
+        raise OutputError(f"--out {out} lies under the file {base}: choose a folder that is not under a file")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=out, prefix=".warpfit-probe.", suffix=".tmp") as probe:
+            probe.write(b"warpfit")
+            probe.flush()
+            os.fsync(probe.fileno())
+    except OSError as exc:
+        name = errno.errorcode.get(exc.errno or 0, "")
+        why = {"EROFS": "is on a read-only file system", "EACCES": "is not writable (permission denied)",
+               "EPERM": "is not writable (operation not permitted)", "ENOSPC": "is on a full disk",
+               "EDQUOT": "is over its disk quota"}.get(name, f"cannot be written ({exc.strerror or exc})")
+        raise OutputError(f"--out {out} {why}: choose another output folder") from None
+    n_frames = len(frames) if frames is not None else len(getattr(capture, "frames", []) or [])
+    n_cams = len(getattr(capture, "cameras", []) or [])
+    need = n_frames * (FRAME_BYTES + (OVERLAY_BYTES * n_cams if overlays else 0))
+    free = shutil.disk_usage(out).free
+    if need > free:
+        raise OutputError(f"--out {out}: {free / 1e6:.0f} MB free but {n_frames} frame(s) need about "
+                          f"{need / 1e6:.0f} MB: free some space, choose another folder or fewer --frames")
+    _check_run_record(out, capture, resume)
     return out
+
+
+def _check_run_record(out: Path, capture, resume: bool) -> None:
+    """Refuse to resume from another capture's results; record this capture in OUT/warpfit-run.json."""
+    import json
+
+    from .. import fileio
+
+    root = getattr(capture, "root", None)
+    record = {"capture": str(Path(root).resolve()) if root is not None else "<memory>",
+              "fingerprint": capture_fingerprint(capture), "cameras": [c.name for c in capture.cameras]}
+    path = out / RUN_RECORD
+    if resume and path.is_file():
+        try:
+            old = json.loads(path.read_text())
+            old_print = old["fingerprint"]
+        except (OSError, ValueError, KeyError, TypeError, RecursionError):
+            raise InputError(f"{path}: unreadable run record: delete it (and the results it describes) or use "
+                             f"another --out") from None
+        if old_print != record["fingerprint"] and set(old.get("cameras", [])) == set(record["cameras"]):
+            raise InputError(f"--out {out}: holds the results of another capture ({old.get('capture')!r}, its "
+                             f"calibration or frames differ): rerun without --resume or use another --out")
+    fileio.write_json(path, record)
 
 
 def sweep_temp_files(out: Path) -> int:

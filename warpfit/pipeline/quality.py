@@ -20,7 +20,8 @@ from ..fitting import optimize
 from ..metrics import iou
 from ..ops import rasterize_masks
 
-# a good fit is within a few hundredths of the hull's IoU in every view; a tenth below it misses a body part
+# a good fit reaches about the hull's IoU or more in every view (the hull is carved smaller than each mask); a
+# tenth below it leaves a body part or a whole region of the masks unexplained
 IOU_BELOW_HULL = 0.10
 # the optimiser's shape box (optimize.fit_frame's shape_bound, 3 sigma): a coefficient there is pinned
 SHAPE_BOUND_SIGMA = float(inspect.signature(optimize.fit_frame).parameters["shape_bound"].default)

@@ -27,7 +27,7 @@ from ..capture.folder import Capture
 from ..capture.frames import parse_frames
 from ..capture.ground_truth import errors_against, read_ground_truth
 from ..capture.memory import MemoryCapture
-from ..errors import InputError
+from ..errors import InputError, boundary
 from ..fileio import read_shape, write_json
 from ..memory import release_host_memory
 from ..output import files
@@ -67,6 +67,7 @@ def fit(capture_or_path, frames=None, *, cameras=None, device=None, out=None, re
                          units=units, resized=resized, up=up, masks=masks, start=start, **options))
 
 
+@boundary
 def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=None, resume: bool = False,
              independent: bool = False, progress: bool = True, model=None, calibration=None, units=None,
              resized=None, up=None, masks=None, start=None, **options):
@@ -81,6 +82,8 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
 
     Arguments are checked (and the capture opened) at the first ``next()``.
     """
+    check_arguments(capture_or_path, frames, cameras=cameras, device=device, out=out, resume=resume,
+                    independent=independent, progress=progress, model=model)
     opts = FitOptions.from_kwargs(options)
     if start is not None and independent:
         raise InputError("fit: 'start' tracks from a neighbouring frame, 'independent' fits every frame on its own: "
@@ -91,7 +94,8 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
     frame_list = frames_of(capture, frames)
     if resume and out is None:
         raise InputError("fit: resume=True needs an output folder (out=...)")
-    out_dir = None if out is None else files.check_out_folder(out, capture)
+    out_dir = None if out is None else files.check_out_folder(out, capture, frames=frame_list, resume=resume,
+                                                              overlays=opts.overlays)
     dev = resolve_device(device)
     model = BodyModel.load() if model is None else model
     if isinstance(opts.shape, Path):
@@ -105,6 +109,36 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
     if start is not None:
         run.start_from(*start)
     yield from run.frames(frame_list, resume, progress)
+
+
+def check_arguments(capture_or_path, frames, *, cameras, device, out, resume, independent, progress, model) -> None:
+    """The types of :func:`fit_iter`'s arguments, before any work: an InputError naming the argument."""
+    def bad(name, expected, value):
+        return InputError(f"fit: argument '{name}' expects {expected} but got {type(value).__name__} {value!r}"[:300])
+
+    if not isinstance(capture_or_path, (str, os.PathLike)) and not hasattr(capture_or_path, "cameras"):
+        raise bad("capture_or_path", "a capture folder's path or an opened capture", capture_or_path)
+    if isinstance(capture_or_path, str) and not capture_or_path.strip():
+        raise InputError("fit: argument 'capture_or_path' is an empty path: give the capture folder")
+    if isinstance(frames, (bool, float, dict, bytes)) or (
+            frames is not None and not isinstance(frames, (str, int, np.integer)) and not hasattr(frames, "__iter__")):
+        raise bad("frames", "None, a spec like '0:10', an int or a list of ints", frames)
+    if isinstance(frames, (list, tuple, np.ndarray)) and not all(
+            isinstance(f, (int, np.integer)) and not isinstance(f, bool) for f in frames):
+        raise bad("frames", "a list of ints", frames)
+    if cameras is not None and (not isinstance(cameras, (str, list, tuple)) or (
+            not isinstance(cameras, str) and not all(isinstance(c, str) for c in cameras))):
+        raise bad("cameras", "None, 'cam00,cam01' or a list of camera names", cameras)
+    if device is not None and not isinstance(device, str) and type(device).__name__ != "Device":
+        raise bad("device", "None, 'cpu', 'cuda' or 'cuda:N'", device)
+    if out is not None and not isinstance(out, (str, os.PathLike)):
+        raise bad("out", "None or an output folder's path", out)
+    for name, value in (("resume", resume), ("independent", independent), ("progress", progress)):
+        if not isinstance(value, (bool, np.bool_)):
+            raise bad(name, "True or False", value)
+    if model is not None and not (isinstance(model, BodyModel) or all(
+            hasattr(model, a) for a in ("forward", "faces", "num_shape"))):
+        raise bad("model", "None or a loaded BodyModel", model)
 
 
 class _Run:
@@ -157,7 +191,7 @@ class _Run:
         r.metrics["total_s"] = float(sum(timer.times.values()))
         # the flags of the final fit (the shape window may have refitted it since), and a pose jump since the frame
         # tracked before this one
-        flags = quality.frame_flags(r.metrics["iou"], r.metrics["hull_iou"], r.shape,
+        flags = quality.frame_flags(r.metrics["iou"], r.metrics.get("hull_iou") or {}, r.shape,
                                     shape_fixed=self.opts.shape is not None)
         r.metrics["quality_flags"] = flags
         if r.metrics.get("tracking") and self.recent:

@@ -249,7 +249,7 @@ def add_preset_noise(kind: str, masks, cameras, rng: np.random.Generator, draw: 
         for i in views:
             ids = triangle_ids[i]
             part = (ids >= 0) & wanted[np.maximum(ids, 0)]
-            if kind == "hands":  # under-segmented: the hand or foot keeps a ragged core near the limb
+            if kind == "hands":  # under-segmented: a hand or foot keeps about EXTREMITY_KEEP of it, in smooth patches
                 s = cameras[i].width / REFERENCE_SIZE
                 field = cv2.GaussianBlur(rng.standard_normal(part.shape).astype(np.float32), (0, 0), max(2.0 * s, 1.0))
                 if part.any():

@@ -379,7 +379,8 @@ def make_capture(seed: int = 0, cameras: int = 8, size: int = 1004, frames: int 
     ``missing``: a limb or the torso gone in one or two views; ``hands``: hands and feet under-segmented in
     every view; ``sync``: one camera shows the frame 1-2 before or after (needs ``walk``); ``calib``: one
     camera's calibration off by 0.4-0.6 deg, its masks from the true camera), each on otherwise clean masks,
-    pixel amounts at 1004 px scaled with ``size``; pose: one of :data:`~warpfit.body.poses.POSE_KINDS` or None (random); distortion: k1 = +-0.02 on some cameras; model: a loaded BodyModel (default: the packaged one);
+    pixel amounts at 1004 px scaled with ``size``; pose: one of :data:`~warpfit.body.poses.POSE_KINDS` or None
+    (random); distortion: k1 = +-0.02 on some cameras; model: a loaded BodyModel (default: the packaged one);
     device: where the masks are rasterized (None = Warp's default).
     """
     plan = _plan(seed, cameras, size, frames, noise, motion, pose, distortion, model, fps)

@@ -21,6 +21,7 @@ def array(where: str, key: str, value, shape) -> np.ndarray:
     """``value`` as a finite float array of ``shape`` ((3,) also takes a 3x1 column), else CalibrationError."""
     if value is None:
         raise CalibrationError(f"{where}: {key} is missing")
+    check_numbers(where, key, value)
     try:
         a = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
@@ -39,6 +40,7 @@ def distortion(where: str, key: str, value) -> np.ndarray:
     """OpenCV distortion (k1 k2 p1 p2 [k3 ...]) -> (5,); None -> zeros; terms past k3 must be zero."""
     if value is None:
         return np.zeros(5)
+    check_numbers(where, key, value)
     try:
         a = np.asarray(value, dtype=np.float64).ravel()
     except (TypeError, ValueError):
@@ -67,6 +69,7 @@ def size(where: str, key: str, value) -> tuple[int, int]:
 
 def rotation(where: str, key: str, value) -> np.ndarray:
     """A Rodrigues vector (3 values) or a 3x3 matrix -> (3, 3)."""
+    check_numbers(where, key, value)
     try:
         a = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
@@ -157,9 +160,12 @@ def size_from_capture(folder):
             if d.is_dir():
                 files = sorted(f for f in d.iterdir() if f.suffix.lower() in (".png", ".jpg", ".jpeg"))
                 if files:
-                    img = cv2.imread(str(files[0]), cv2.IMREAD_UNCHANGED)
-                    if img is not None:
-                        return int(img.shape[1]), int(img.shape[0])
+                    from ..media import image_size
+
+                    try:  # from the header: a huge or special file is refused before it is decoded
+                        return image_size(files[0])
+                    except InputError:
+                        return None
         for ext in (".mp4", ".avi", ".mov"):
             video = Path(folder) / "videos" / f"{name}{ext}"
             if video.is_file():
@@ -174,12 +180,61 @@ def size_from_capture(folder):
     return size
 
 
+MAX_CALIBRATION_BYTES = 64 * 2**20  # a calibration file larger than this is refused before it is read
+
+
+def _unique_keys(pairs):
+    """json's object_pairs_hook: a key given twice is an error (json keeps the last silently)."""
+    doc = {}
+    for k, v in pairs:
+        if k in doc:
+            raise _DuplicateKey(k)
+        doc[k] = v
+    return doc
+
+
+class _DuplicateKey(ValueError):
+    pass
+
+
 def read_json(p: Path):
-    """A calibration file's JSON document, or a one-line CalibrationError naming the file and where it breaks."""
+    """A calibration file's JSON document, or a one-line CalibrationError naming the file and where it breaks
+    (a regular file within MAX_CALIBRATION_BYTES, UTF-8, not nested past Python's recursion limit, no key twice)."""
+    from ..media import check_regular_file
+
     try:
-        doc = json.loads(p.read_text())
+        check_regular_file(p, "calibration", MAX_CALIBRATION_BYTES)
+    except InputError as exc:
+        raise CalibrationError(str(exc)) from None
+    try:
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise CalibrationError(f"{p}: not UTF-8 text (byte {exc.start}): save the calibration as UTF-8") from None
+    except OSError as exc:
+        raise CalibrationError(f"{p}: cannot read calibration: {exc.strerror or exc}") from None
+    try:
+        doc = json.loads(text, object_pairs_hook=_unique_keys)
+    except _DuplicateKey as exc:
+        raise CalibrationError(f"{p}: key {exc.args[0]!r} appears twice in one object (JSON keeps only the "
+                               f"last): remove one") from None
     except json.JSONDecodeError as exc:
         raise CalibrationError(f"{p}: invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise CalibrationError(f"{p}: cannot read calibration: {exc}") from None
+    except RecursionError:
+        raise CalibrationError(f"{p}: JSON nested too deeply: not a calibration, check the file") from None
     return doc
+
+
+def check_numbers(where: str, key: str, value) -> None:
+    """Calibration numbers must be numbers: strings (``"1000"``), booleans and nulls inside an array are refused
+    (NumPy would convert ``"1000"`` silently)."""
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind in "fiu":
+            return
+        value = value.tolist()
+    stack = [value]
+    while stack:
+        v = stack.pop()
+        if isinstance(v, (list, tuple)):
+            stack.extend(v)
+        elif isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+            raise CalibrationError(f"{where}: {key} must be numbers but has {v!r} ({type(v).__name__})"[:300])

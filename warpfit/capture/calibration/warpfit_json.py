@@ -10,7 +10,7 @@ import numpy as np
 from ...errors import CalibrationError
 from ...fileio import atomic_write
 from ...validate import check_camera_name
-from .common import UNIT_SCALE, make_camera, read_json
+from .common import UNIT_SCALE, check_numbers, make_camera, read_json
 
 
 def read_cameras_json(p, image_size, units_option=None):
@@ -49,6 +49,7 @@ def read_cameras_json(p, image_size, units_option=None):
         for key, shape in (("K", (3, 3)), ("R", (3, 3)), ("t", (3,)), ("dist", None)):
             if key not in c or c[key] is None:
                 continue
+            check_numbers(where, key, c[key])
             try:
                 a = np.asarray(c[key], dtype=np.float64)
             except (TypeError, ValueError):

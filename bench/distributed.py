@@ -1,0 +1,112 @@
+"""Throughput of ``warpfit fit --workers N --chunk C`` (frames per minute, 1 vs 2 worker processes) and how far the
+chunked frames lie from a serial run's.
+
+Method: a synthetic ``walk`` capture (4 cameras, 96 px, seed 11), the real pipeline (no stand-ins) with the CPU
+test settings (hull 48, no escape, 2 shape-window frames, no ground truth, overlays or body picture; a lost frame
+is not re-fitted by the whole pipeline, which bounds the run time); a serial ``warpfit.fit`` of the same frames,
+then ``fit_distributed`` on an embedded LocalCluster of 1 and of 2 processes (one thread each). Wall time from the
+call to the merged outputs, cluster start included. Per frame the chunked fit is compared with the serial one:
+largest joint-rotation change (rad), translation and mean vertex distance (mm), mean-IoU change.
+
+``python bench/distributed.py [--device cpu] [--frames 8] [--chunk 3] [--json bench/results/distributed_cpu.json]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+if __package__ in (None, ""):  # run as a script: make ``bench`` importable, and not this file as ``distributed``
+    here = os.path.dirname(os.path.abspath(__file__))
+    sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != here]
+    sys.path.insert(0, os.path.dirname(here))
+
+from bench import _common  # noqa: E402
+
+OPTS = {"hull_resolution": 48, "escape": False, "shape_frames": 2, "evaluate": False, "overlays": False,
+        "body_image": False, "reinit_full": False}
+
+
+def _params(out: Path, f: int):
+    p = json.loads((out / f"{f:06d}" / "params.json").read_text())
+    return [np.asarray(p[k], np.float64) for k in ("shape", "pose", "translation")] + [p["mean_iou"]]
+
+
+def compare(serial: Path, chunked: Path, frames, model) -> list[dict]:
+    """Per frame: how far the chunked fit lies from the serial one."""
+    rows = []
+    for f in frames:
+        a, b = _params(serial, f), _params(chunked, f)
+        va = model.forward(shape=a[0], pose=a[1], translation=a[2]).vertices
+        vb = model.forward(shape=b[0], pose=b[1], translation=b[2]).vertices
+        rows.append({"frame": f, "identical": bool(all(np.array_equal(x, y) for x, y in zip(a[:3], b[:3]))),
+                     "max_joint_rad": float(np.max(np.linalg.norm(a[1] - b[1], axis=1))),
+                     "translation_mm": float(np.linalg.norm(a[2] - b[2]) * 1e3),
+                     "vertex_mean_mm": float(np.mean(np.linalg.norm(np.asarray(va) - np.asarray(vb), axis=1)) * 1e3),
+                     "mean_iou_serial": a[3], "mean_iou_chunked": b[3]})
+    return rows
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser()
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--frames", type=int, default=8)
+    p.add_argument("--chunk", type=int, default=3)
+    p.add_argument("--workers", default="1,2")
+    p.add_argument("--json", default=None)
+    p.add_argument("--reuse", default=None, metavar="DIR",
+                   help="a folder of an earlier run of this script: its capture and serial fit (the serial time is "
+                        "then the sum of its frames' times, no start-up)")
+    a = p.parse_args(argv)
+    import warpfit
+    from warpfit.body.model import BodyModel
+    from warpfit.pipeline.distributed import fit_distributed
+    from warpfit.synth import synthesize
+
+    frames = list(range(a.frames))
+    if a.reuse and (Path(a.reuse) / "serial" / "summary.json").is_file():
+        tmp = Path(a.reuse)
+        cap = tmp / "cap"
+        serial_s = json.loads((tmp / "serial" / "summary.json").read_text())["totals"]["seconds"]
+        how = "sum of frame times (reused)"
+    else:
+        tmp = Path(tempfile.mkdtemp(prefix="warpfit-bench-dist-"))
+        cap = synthesize(tmp / "cap", cameras=4, size=96, frames=a.frames, seed=11, motion="walk")
+        t0 = time.perf_counter()
+        warpfit.fit(cap, device=a.device, out=tmp / "serial", progress=False, **OPTS)
+        serial_s = time.perf_counter() - t0
+        how = "wall"
+    rows = [_common.row("distributed/serial", "warpfit.fit", serial_s * 1e3, 0.0, 1,
+                        notes=f"{a.frames / serial_s * 60:.2f} frames/min ({how})",
+                        frames_per_min=a.frames / serial_s * 60, frames=a.frames, options=OPTS)]
+    model = BodyModel.load()
+    for n in [int(x) for x in a.workers.split(",")]:
+        out = tmp / f"w{n}"
+        t0 = time.perf_counter()
+        fit_distributed([cap], out=out, workers=n, chunk=a.chunk, device=a.device, progress=True, **OPTS)
+        s = time.perf_counter() - t0
+        rows.append(_common.row(f"distributed/{n} workers", f"fit_distributed chunk {a.chunk}", s * 1e3, 0.0, 1,
+                                notes=f"{a.frames / s * 60:.2f} frames/min", frames_per_min=a.frames / s * 60,
+                                workers=n, chunk=a.chunk, frames=a.frames, options=OPTS,
+                                versus_serial=compare(tmp / "serial", out, frames, model)))
+        print(f"{n} worker(s): {s:.0f} s, {a.frames / s * 60:.2f} frames/min", file=sys.stderr, flush=True)
+    _common.print_table(rows)
+    for r in rows[1:]:
+        for c in r["versus_serial"]:
+            print(f"{r['workers']}w frame {c['frame']}: identical={c['identical']} joint {c['max_joint_rad']:.4f} rad "
+                  f"t {c['translation_mm']:.2f} mm vertices {c['vertex_mean_mm']:.2f} mm IoU "
+                  f"{c['mean_iou_serial']:.4f} -> {c['mean_iou_chunked']:.4f}")
+    if a.json:
+        _common.write_json(a.json, rows, a.device)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
