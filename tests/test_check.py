@@ -16,7 +16,7 @@ from warpfit.capture.cameras import Camera
 from warpfit.capture.views import Views
 from warpfit.errors import InputError
 from warpfit.hull.camera_check import check_cameras, culprit, format_table, precheck, rig_figures, tied_cameras
-from warpfit.hull.camera_diagnosis import describe, register
+from warpfit.hull.camera_diagnosis import describe, out_of_step, register
 from warpfit.hull.consistency import FOOTPRINT, footprints, measure_frame, project_columns, working_factor
 from warpfit.ops.carve import COARSE_FACTOR, VoxelGrid
 
@@ -340,6 +340,35 @@ def test_register_recovers_a_similarity():
     lying[60:90, 0:120] = True  # negative control: no small turn, move or zoom makes the person lie down
     shows, fix = describe("cam07", register(person, lying, centre), person, centre, 200.0)
     assert "masks of cam07" in fix, shows
+
+
+def test_describe_masks_and_sync():
+    person = np.zeros((100, 60), bool)
+    person[10:95, 20:40] = True
+    centre = (30.0, 50.0)
+    lost = {"angle_deg": 0.0, "scale": 1.0, "shift_px": (0, 0), "iou_before": 0.8, "iou_after": 0.8,
+            "outside_before": 0.05, "outside_after": 0.05}  # nothing moves it closer
+    assert "shadow, a blob" in describe("cam02", lost, person, centre, 100.0, 1, unexplained=0.05, cuts=0.0)[1]
+    assert "part the segmentation lost" in describe("cam02", lost, person, centre, 100.0, 1, 0.0, 0.05)[1]
+    assert "then re-run its calibration" in describe("cam02", lost, person, centre, 100.0, 1, 0.04, 0.03)[1]
+    shows, fix = out_of_step("cam02", [(0, 0), (6, 0), (1, 9)], factor=2)
+    assert "(12, 0)" in shows and "synchronisation of cam02" in fix
+    assert out_of_step("cam02", [(8, 1), (8, 0), (9, 1)], factor=2) is None  # negative control: steady
+    assert out_of_step("cam02", [(8, 1)]) is None
+
+
+def test_foreground_only_one_camera_sees(device):
+    """A bag-sized block stuck to the person in one camera's masks (kept by the clean-up: it touches the
+    person): that camera is flagged, and the fix is its masks'."""
+    cap = capture(6, seed=6)
+    m = cap.masks[0].copy()
+    rows = np.flatnonzero(m[2].any(1))
+    cols = np.flatnonzero(m[2][rows[len(rows) // 2]])
+    mid = rows[len(rows) // 2]
+    m[2, mid - 12: mid + 12, cols[-1]: cols[-1] + 14] = 1
+    r = check_cameras(cap.cameras, m, device=device)
+    assert flagged(r) == ["cam02"], format_table(r)
+    assert "masks of cam02" in r["cameras"]["cam02"]["fix"], r["cameras"]["cam02"]["fix"]
 
 
 # ---------------------------------------------------------------------------------------------- precheck

@@ -125,9 +125,9 @@ def test_no_import_cycle(graph):
 
 def test_modules_stay_small():
     big = []
-    for name, path in _modules().items():
-        if name.startswith("warpfit.kernels"):
-            continue
+    paths = [p for n, p in _modules().items() if not n.startswith("warpfit.kernels")]
+    paths += sorted((ROOT / "tests").glob("*.py")) + sorted((ROOT / "bench").rglob("*.py"))
+    for path in paths:
         n = len(path.read_text().splitlines())
         if n > MAX_LINES:
             big.append(f"{path.relative_to(ROOT)}: {n} lines")

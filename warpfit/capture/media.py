@@ -34,7 +34,7 @@ def check_regular_file(path, what: str = "image", limit: int = MAX_IMAGE_BYTES) 
     reading them) of at most ``limit`` bytes. Returns its size."""
     import stat
 
-    path = Path(path)
+    path = path if isinstance(path, Path) else Path(path)
     try:
         st = path.stat()
     except OSError as exc:
@@ -86,7 +86,7 @@ def check_image_header(path, *, png_only: bool = False, data: bytes | None = Non
     """The header of an image file before it is decoded: a ``.png`` must be a PNG, the size at most
     MAX_IMAGE_PIXELS, and ``expect`` = ``(width, height, message)``: the size it must have (else InputError with
     the message). Returns ``(width, height)`` or None where the header does not say."""
-    path = Path(path)
+    path = path if isinstance(path, Path) else Path(path)
     try:
         fmt, w, h = image_header(path, data)
     except OSError as exc:
@@ -115,7 +115,7 @@ def read_image_file(path, *, png_only: bool = False, expect=None) -> np.ndarray:
     """
     import cv2
 
-    path = Path(path)
+    path = path if isinstance(path, Path) else Path(path)
     check_regular_file(path)
     try:
         data = path.read_bytes()
@@ -140,7 +140,7 @@ def prescan_image(path, *, png_only: bool = False, expect=None, what: str = "ima
     """Everything about an image file that can be known without decoding it, in well under a millisecond: a
     regular file within MAX_IMAGE_BYTES, a PNG when named so (and complete: an IEND chunk), its header's size
     within MAX_IMAGE_PIXELS and equal to ``expect`` (see :func:`check_image_header`). Returns ``(w, h)`` or None."""
-    path = Path(path)
+    path = path if isinstance(path, Path) else Path(path)
     n = check_regular_file(path, what)
     if n == 0:
         raise InputError(_empty(path, png_only, what))

@@ -44,13 +44,14 @@ import numpy as np
 
 from ..capture.cameras import camera_args
 from ..errors import ShapeError
+from ..metrics import iou
 from ..ops import distance_transform, silhouette_cost
 from ..ops import contour as ops
 from ..ops.raster import RasterPlan
 from ..runtime import resolve_device, warp
 from ..validate import check_mask_batch
 
-__all__ = ["Objective", "mesh_edges", "signed_distance", "contour_points", "mask_iou"]
+__all__ = ["Objective", "mesh_edges", "signed_distance", "contour_points"]
 
 
 def mesh_edges(faces) -> tuple[np.ndarray, np.ndarray]:
@@ -123,15 +124,6 @@ def contour_points(mask) -> np.ndarray:
     y, x = np.nonzero(dy)
     pts.append(np.stack([x.astype(np.float64), y + 0.5], axis=1))
     return np.concatenate(pts, axis=0).astype(np.float32)
-
-
-def mask_iou(a, b) -> np.ndarray:
-    """Per-camera IoU of two (K, H, W) mask batches (1.0 where both are empty)."""
-    a = np.asarray(a) != 0
-    b = np.asarray(b) != 0
-    inter = (a & b).reshape(len(a), -1).sum(1)
-    union = (a | b).reshape(len(a), -1).sum(1)
-    return np.where(union > 0, inter / np.maximum(union, 1), 1.0)
 
 
 class Objective:
@@ -373,5 +365,5 @@ class Objective:
         mm = self.raster.run(v)
         total, per = silhouette_cost(mm, self.observed_wp)
         masks = mm.numpy().copy()
-        return {"eq5": float(total), "eq5_per_camera": np.asarray(per), "iou": mask_iou(masks, self.observed),
+        return {"eq5": float(total), "eq5_per_camera": np.asarray(per), "iou": iou(masks, self.observed),
                 "model_masks": masks}

@@ -31,7 +31,7 @@ import numpy as np
 from ..capture.masks import clean_masks
 from ..errors import InputError, WarpfitError
 from ..ops.carve import ring_box
-from .camera_diagnosis import describe, register
+from .camera_diagnosis import describe, out_of_step, register
 from .consistency import PERSON_PX, TOLERANCE_PX, measure_frame
 
 THRESHOLDS = {
@@ -72,13 +72,13 @@ def camera_geometry(cam, target) -> tuple[dict, list]:
     problems = []
     mx, my = PRINCIPAL_OUTSIDE * cam.width, PRINCIPAL_OUTSIDE * cam.height
     if not (-mx <= cx <= cam.width - 1 + mx and -my <= cy <= cam.height - 1 + my):
-        problems.append(("bad", f"principal point ({cx:.0f}, {cy:.0f}) lies outside its {cam.width} x {cam.height} "
-                                "image", f"intrinsics for another image size (pass --resized) or wrong: re-run the "
-                                         f"intrinsic calibration of {cam.name}"))
+        problem = f"principal point ({cx:.0f}, {cy:.0f}) lies outside its {cam.width} x {cam.height} image"
+        fix = (f"intrinsics for another image size (pass --resized) or wrong: re-run the intrinsic calibration of "
+               f"{cam.name}")
+        problems.append(("bad", problem, fix))
     if not in_view:
-        problems.append(("bad", "the person (the capture volume) is not in its view",
-                         f"its rotation is wrong (transposed or inverted?): re-run the extrinsic calibration of "
-                         f"{cam.name}"))
+        fix = f"its rotation is wrong (transposed or inverted?): re-run the extrinsic calibration of {cam.name}"
+        problems.append(("bad", "the person (the capture volume) is not in its view", fix))
     aspect = float(cam.K[0, 0] / cam.K[1, 1])
     if not ASPECT_RANGE[0] <= aspect <= ASPECT_RANGE[1]:
         problems.append(("suspect", f"fx / fy = {aspect:.3f}: pixels are rarely that far from square",
@@ -232,6 +232,18 @@ def _measure(cameras, views, contexts, carving, device, person_px, tolerance_px,
     return None if any(c is None for c in counts) else counts
 
 
+def _moving(views, cameras, iou: float = 0.9) -> bool:
+    """Whether the person moves between the frames checked (some camera's masks of two frames overlap less
+    than ``iou``)."""
+    for k, c in enumerate(cameras):
+        ms = [v[k, : c.height, : c.width] != 0 for v in views]
+        for a in ms[1:]:
+            union = np.count_nonzero(a | ms[0])
+            if union and np.count_nonzero(a & ms[0]) < iou * union:
+                return True
+    return False
+
+
 def noise_floor(fig, trusted) -> float:
     """The rig's own disagreement: the median over the trusted cameras of their larger figure."""
     idx = np.flatnonzero(trusted)
@@ -249,6 +261,7 @@ def _consistency(result, cameras, views, contexts, counts, usable, found, device
         result["rig"] = {"inconsistency": None}
         return
     factor = counts[0].factor
+    moving = _moving(views, cameras)
     trusted = usable.copy()
     U, N, overlap, union = _pool(counts)
     fig = first = rig_figures(U, N, trusted)
@@ -273,11 +286,20 @@ def _consistency(result, cameras, views, contexts, counts, usable, found, device
                       "suspect" if figure >= max(th["suspect"], floor) else None)
             if status is None:  # its disagreement is no larger than the rig's own
                 return None
-            # the 2D transform moving its silhouette onto the prediction, in the frame where it has most pixels
+            # the 2D transform moving its silhouette onto the prediction in each frame (at most MAX_FRAMES): the
+            # frame where it has most pixels names it; shifts that differ from frame to frame, a sync error
             shown = [c.views[b] for c in again if b in c.views]
-            mask, predicted, centre, focal = max(shown, key=lambda v: v[0].sum())
-            found_now.append((b, status, unexplained, cuts, describe(names[b], register(mask, predicted, centre),
-                                                                      mask, centre, focal, again[0].factor)))
+            shown = sorted(shown, key=lambda v: -v[0].sum())[:MAX_FRAMES]
+            regs = [register(*shown[0][:3])]
+            regs += [register(mask, predicted, centre, fixed=(regs[0]["angle_deg"], regs[0]["scale"]))
+                     for mask, predicted, centre, _ in shown[1:]]
+            mask, _, centre, focal = shown[0]
+            factor = again[0].factor
+            said = out_of_step(names[b], [r["shift_px"] for r in regs], factor) or \
+                describe(names[b], regs[0], mask, centre, focal, factor, unexplained, cuts)
+            if moving and said[1].startswith("rotated or translated"):  # a steady walk shifts a lagging view alike
+                said = (said[0], said[1] + " (or, as the person moves, its frames are out of step with the others')")
+            found_now.append((b, status, unexplained, cuts, said))
         return found_now, rest, fig2, overlap2, union2
 
     tied = []
@@ -313,13 +335,15 @@ def _consistency(result, cameras, views, contexts, counts, usable, found, device
     if tied:
         which = ", ".join(names[k] for k in tied)
         for k in tied:
-            found[names[k]].append(("suspect", f"one of {which} disagrees with the others: the rig without any one "
-                                               "of them agrees, so which cannot be told",
-                                    f"add a camera, or re-run the calibration of {which} one by one"))
+            problem = (f"one of {which} disagrees with the others: the rig without any one of them agrees, so "
+                       "which cannot be told")
+            fix = f"add a camera, or re-run the calibration of {which} one by one"
+            found[names[k]].append(("suspect", problem, fix))
     elif not flagged and fig["inconsistency"] >= th["gross"]:
         for k in np.flatnonzero(trusted):
-            found[names[k]].append(("suspect", f"the cameras disagree ({100 * fig['inconsistency']:.1f} % of their "
-                                               "silhouette pixels unexplained) and no camera explains it",
+            problem = (f"the cameras disagree ({100 * fig['inconsistency']:.1f} % of their silhouette pixels "
+                       "unexplained) and no camera explains it")
+            found[names[k]].append(("suspect", problem,
                                     "several cameras are off, or the masks are poor: check them one by one"))
     for n in names:
         e = entries[n]

@@ -107,7 +107,7 @@ def working_factor(masks, cameras, person_px: int = PERSON_PX) -> int:
             heights.append(box[0].stop - box[0].start)
     if not heights:
         return 1
-    return max(1, int(math.ceil(float(np.median(heights)) / person_px)))
+    return max(1, math.ceil(float(np.median(heights)) / person_px))
 
 
 def person_box(cams_arg, sat, cameras, flags, device, resolution: int = BOX_RESOLUTION,
@@ -257,7 +257,7 @@ def measure_frame(cameras, masks, carving, *, device=None, factor: int | None = 
     # the voxels some leave-one-out hull may hold: a carve at twice the voxel size with the conservative
     # footprint test, missed by at most one camera (it holds every finer voxel the centre test keeps, but for
     # a sliver along an image border), then the centre test of its 8 sub-voxels per camera
-    coarse = VoxelGrid.from_bounds(bounds[0], bounds[1], int(math.ceil(extent.max() / (2 * h))),
+    coarse = VoxelGrid.from_bounds(bounds[0], bounds[1], math.ceil(extent.max() / (2 * h)),
                                    multiple=COARSE_FACTOR)
     active = wp.array(carving.astype(np.int32), dtype=wp.int32, device=device)
     cells = classify_cells(cams_arg, active, sat, coarse, COARSE_FACTOR, 1, MIN_VIEWS)
