@@ -249,3 +249,25 @@ def test_fit_drops_a_blob_the_hull_does_not_explain(standin, synth_cap, monkeypa
     seen.clear()
     warpfit.fit(cap, frames=[0], device="cpu", progress=False, **{**FAST, "clean_masks": False})
     assert seen[0][1, 1:1 + side, 1:1 + side].all()
+
+
+def test_fit_names_a_camera_the_others_do_not_explain_before_fitting(standin, synth_cap):
+    """The camera check's cheap part runs first (option camera_check): one camera turned by 10 degrees is named in a
+    warning; with the true calibration, or camera_check=False, nothing is said."""
+    import dataclasses
+
+    from warpfit.body.rotations import rotvec_to_matrix
+
+    cams = list(synth_cap.cameras)
+    cams[2] = dataclasses.replace(cams[2], R=rotvec_to_matrix([0.0, np.deg2rad(10.0), 0.0]) @ cams[2].R)
+    turned = types.SimpleNamespace(cameras=cams, frames=synth_cap.frames, masks=synth_cap.masks, gt=synth_cap.gt)
+    opts = {**FAST, "camera_check": True}
+    with pytest.warns(UserWarning, match=cams[2].name):
+        warpfit.fit(turned, "0", device="cpu", progress=False, **opts)
+    import warnings
+
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        warpfit.fit(synth_cap, "0", device="cpu", progress=False, **opts)
+        warpfit.fit(turned, "0", device="cpu", progress=False, **FAST)
+    assert not [w for w in seen if "cam0" in str(w.message)], [str(w.message) for w in seen]

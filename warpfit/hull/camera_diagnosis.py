@@ -128,8 +128,8 @@ def describe(name: str, reg: dict, mask, centre, focal_px: float, factor: int = 
                   "calibration"
             return shows, fix
         if cuts <= ONE_WAY * unexplained:
-            return ("its silhouette holds foreground the other cameras do not see (no turn, move or zoom explains "
-                    "it)", f"check the masks of {name} for a shadow, a blob or a second person")
+            shows = "its silhouette holds foreground the other cameras do not see (no turn, move or zoom explains it)"
+            return shows, f"check the masks of {name} for a shadow, a blob or a second person"
         if unexplained <= ONE_WAY * cuts:
             return ("its silhouette lacks parts the other cameras see (no turn, move or zoom explains it)",
                     f"check the masks of {name} for a limb or a part the segmentation lost")
@@ -161,6 +161,8 @@ def out_of_step(name: str, shifts, factor: int = 1):
     if spread < max(SYNC_PX, 0.5 * float(np.linalg.norm(d, axis=1).max())):
         return None
     listed = ", ".join(f"({x:.0f}, {y:.0f})" for x, y in d)
-    return (f"the shift that best moves its silhouette onto the others' prediction changes from frame to frame "
-            f"({listed} px)", f"its frames are out of step with the others' (or its masks lag): check the "
-                              f"synchronisation of {name}; if it is in step, re-run its extrinsic calibration")
+    shows = (f"the shift that best moves its silhouette onto the others' prediction changes from frame to frame "
+             f"({listed} px)")
+    fix = (f"its frames are out of step with the others' (or its masks lag): check the synchronisation of {name}; "
+           "if it is in step, re-run its extrinsic calibration")
+    return shows, fix

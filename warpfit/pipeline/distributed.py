@@ -19,8 +19,8 @@ Which frames equal a serial ``warpfit fit`` run's, and which differ by design: t
 chunk after it are fitted from the same state as the serial run (the window's last frame, read back from its
 params.json at full precision) and equal it to the bit (tests/test_distributed.py) while no frame is lost (a lost
 frame is re-initialised with the shape held, where the serial run refits it) and the arithmetic is the same: Dask
-workers run with one BLAS thread (OMP_NUM_THREADS=1), and a serial run with several ends a few mm away on real
-fits. Every later chunk starts from its seed, a frame fitted from scratch instead of tracked from the frame before
+workers run with one BLAS thread (OMP_NUM_THREADS=1): a serial run with one too gives the window's real fits to
+the bit, one with several ends a few mm away. Every later chunk starts from its seed, a frame fitted from scratch instead of tracked from the frame before
 it, so its frames differ from the serial run's. Measured (bench/distributed.py: 8 frames of a 96 px, 4-camera walk,
 chunks of 3): the window 2 mm mean vertex distance (threads), the first chunk 19-46 mm (lost frames, shape held),
 the seeded chunk 240-350 mm, its seed in another arm basin (mean IoU 0.79-0.81 against 0.83-0.87). Each frame's

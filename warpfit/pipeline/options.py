@@ -21,7 +21,7 @@ _SET_BY_THE_PIPELINE = ("shape", "pose", "translation", "phases", "optimize", "s
                         "callback", "alternatives")
 _SOLVER_KEYWORDS = tuple(k for k, p in inspect.signature(fit_frame).parameters.items()
                          if p.kind == p.KEYWORD_ONLY and k not in _SET_BY_THE_PIPELINE)
-_FLAGS = ("clean_masks", "track_predict", "overlays", "body_image", "evaluate")
+_FLAGS = ("clean_masks", "camera_check", "track_predict", "overlays", "body_image", "evaluate")
 
 
 @dataclass(frozen=True)
@@ -34,6 +34,7 @@ class FitOptions:
     hull_tolerance: int = 0  # cameras allowed to miss a hull voxel (noisy masks: 1)
     hull_min_views: int | None = None  # cameras that must see a voxel; None: K - 1 (K for K < 3), drops ghosts
     clean_masks: bool = True  # fill small holes and drop specks, then the pieces the hull does not explain
+    camera_check: bool = True  # warn before fitting about a camera the others' hull does not explain (~1 s)
     # --- skeleton and IK ---
     skeleton_recarve: bool | str = "both"  # a coarse 4-camera hull is carved again around the body: both fitted
     hypotheses: int = 3  # IK candidates aligned to the silhouettes: the IK score misranks close starts ...

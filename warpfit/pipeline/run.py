@@ -29,6 +29,7 @@ from ..capture.ground_truth import errors_against, read_ground_truth
 from ..capture.memory import MemoryCapture
 from ..errors import InputError, boundary
 from ..fileio import read_shape, write_json
+from ..hull.camera_check import precheck
 from ..memory import release_host_memory
 from ..output import files
 from ..output.report import build_summary, write_report
@@ -94,8 +95,6 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
     frame_list = frames_of(capture, frames)
     if resume and out is None:
         raise InputError("fit: resume=True needs an output folder (out=...)")
-    out_dir = None if out is None else files.check_out_folder(out, capture, frames=frame_list, resume=resume,
-                                                              overlays=opts.overlays)
     dev = resolve_device(device)
     model = BodyModel.load() if model is None else model
     if isinstance(opts.shape, Path):
@@ -103,6 +102,12 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
     if opts.shape is not None and len(opts.shape) != int(model.num_shape):
         raise InputError(f"fit: option 'shape' has {len(opts.shape)} coefficients but the body model has "
                          f"{int(model.num_shape)}")
+    # the output folder last: it is made (and probed) only once every input has been accepted
+    out_dir = None if out is None else files.check_out_folder(out, capture, frames=frame_list, resume=resume,
+                                                              overlays=opts.overlays)
+    if opts.camera_check:  # the check's cheap part, so a bad camera is named before minutes of fitting
+        for line in precheck(capture, frame_list[0], device=dev):
+            warnings.warn(line, stacklevel=2)
     if out_dir is not None:
         files.sweep_temp_files(out_dir)  # a killed run's half-written files (never under a final name)
     run = _Run(capture, model, list(capture.cameras), opts, dev, out_dir, independent)
