@@ -40,7 +40,10 @@ CHILD = textwrap.dedent("""
         t = time.perf_counter()
         status = main(argv)
         dt = time.perf_counter() - t
-        rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        try:  # this process's own peak (getrusage keeps a forking parent's peak across exec)
+            rss = next(int(ln.split()[1]) for ln in open("/proc/self/status") if ln.startswith("VmHWM")) / 1024
+        except (OSError, StopIteration):
+            rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         print(json.dumps({"status": status, "s": dt, "rss_mb": rss}), file=sys.__stdout__, flush=True)
         print("---", file=sys.stderr, flush=True)
 """)
