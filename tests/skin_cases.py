@@ -75,3 +75,18 @@ def _real_model_directional(device, model, fused):
             an = float((g * d).sum())
             assert abs(an - fd) <= 2e-3 * abs(fd) + 1e-3, f"input {k}: tape {an} vs fd {fd}"
             assert abs(1.1 * an - fd) > 2e-3 * abs(fd) + 1e-3  # negative control: 10% off must fail
+
+
+def central_differences(L, betas, pose, trans, eps=1e-6):
+    """float64 central differences of the scalar L(betas, pose, trans) w.r.t. each of its three arguments."""
+    out = []
+    for k, x in enumerate((betas, pose, trans)):
+        g = np.zeros_like(x)
+        for idx in np.ndindex(x.shape):
+            args = [betas.copy(), pose.copy(), trans.copy()]
+            args[k][idx] += eps
+            lp = L(*args)
+            args[k][idx] -= 2 * eps
+            g[idx] = (lp - L(*args)) / (2 * eps)
+        out.append(g)
+    return out

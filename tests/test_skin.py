@@ -7,7 +7,7 @@ import pytest
 import ref_skin as ref
 from warpfit.errors import ShapeError
 from warpfit.runtime import warp
-from skin_cases import _grad_ok, _real_model_directional, _pipeline, _ref, _rel_err, ops  # noqa: F401
+from skin_cases import central_differences, _grad_ok, _real_model_directional, _pipeline, _ref, _rel_err, ops  # noqa: F401
 
 
 @pytest.mark.parametrize("batch", [1, 3])
@@ -81,17 +81,7 @@ def _fd(m, betas, pose, trans, cv, cj, eps=1e-6):
         v, j = _ref(m, b, p, t)
         return float((cv * v).sum() + (cj * j).sum())
 
-    out = []
-    for k, x in enumerate((betas, pose, trans)):
-        g = np.zeros_like(x)
-        for idx in np.ndindex(x.shape):
-            args = [betas.copy(), pose.copy(), trans.copy()]
-            args[k][idx] += eps
-            lp = L(*args)
-            args[k][idx] -= 2 * eps
-            g[idx] = (lp - L(*args)) / (2 * eps)
-        out.append(g)
-    return out
+    return central_differences(L, betas, pose, trans, eps)
 
 
 @pytest.mark.parametrize("batch", [1, 2])

@@ -113,9 +113,7 @@ def fit_frame(capture, frame: int, model, cameras, opts: FitOptions, device=None
         metrics={"objective": objective, "iou": iou_of,
                  "mean_iou": float(np.mean(ious)), "timings_s": timer.times, "total_s": None,
                  "tracking": state is not None, "ground_truth": None, "resumed": False, "warnings": frame_warnings,
-                 "hull_iou": hull_iou,
-                 "quality_flags": quality.frame_flags(iou_of, hull_iou, params.shape,
-                                                      shape_fixed=opts.shape is not None)},
+                 "hull_iou": hull_iou},  # the quality flags are taken on the final fit (pipeline.run _Run.complete)
         hull_vertices=hull_v, hull_faces=hull_f, hull_skeleton=hull_joints,
     )
     return FrameRecord(result, views, fitted, doc, timer)
