@@ -3,7 +3,9 @@
 Seeds 1001-1005 and three conditions by default: 8 cameras clean, 8 cameras with realistic mask noise, 4
 cameras clean (on request also ``walk8`` / ``walk4``: the first frame of a synthetic walk, 8 / 4 cameras clean;
 ``noisy4``: 4 cameras with realistic mask noise; ``noisywalk4``: a 4-camera walk with it; one condition per harder
-noise preset and camera count: ``shadow8``, ``shadow4``, ``wobble8``, ... ``calib4``); one frame each at
+noise preset and camera count: ``shadow8``, ``shadow4``, ``wobble8``, ... ``calib4``; out-of-family bodies
+(``body="offfamily"`` of warpfit.synth: the seed's body with smooth patches, bulges, hair the PCA cannot express):
+``offfamily8`` / ``offfamily4`` clean, ``offfamilynoisy8`` with realistic mask noise); one frame each at
 1004 x 1004. Per seed and condition: symmetric surface distance fitted vs ground truth (mean and 95th
 percentile, exact point-to-triangle over 20000 samples per surface), mean IoU of the fitted silhouettes with the
 *observed* masks, mean canonical joint error, time per frame (the pipeline's stages, without this evaluation),
@@ -13,9 +15,9 @@ option from the same code.
 
 ``python bench/accuracy.py [--device cuda] [--seeds 1001-1005]
 [--conditions clean8,noisy8,clean4,walk8,walk4,noisy4,noisywalk4,shadow8,...] [--size 1004] [--frames N] [--fps 25]
-[--json OUT] [--quick]
-[--options JSON]`` (quick: 2 seeds, 320 px; ``--frames N``: each seed an N-frame sequence, tracked, its row the
-means over the frames with ``surface_worst_frame_mm`` and ``per_frame``)
+[--json OUT] [--quick] [--options JSON] [--model NPZ]`` (quick: 2 seeds, 320 px; ``--frames N``: each seed an
+N-frame sequence, tracked, its row the means over the frames with ``surface_worst_frame_mm`` and ``per_frame``;
+``--model``: another body model file for the captures and the fits, an A/B run of two builds)
 """
 
 from __future__ import annotations
@@ -49,6 +51,10 @@ PRESET_CONDITIONS = {f"{kind}{cams}": (cams, kind, "walk" if kind == "sync" else
                      for kind in PRESETS
                      for cams in (8, 4)}
 CONDITIONS.update(PRESET_CONDITIONS)
+# out-of-family bodies (warpfit.synth.bodies): the seed's in-family body deformed beyond the PCA, as real people are
+OFFFAMILY_CONDITIONS = {"offfamily8": (8, "none", "static"), "offfamily4": (4, "none", "static"),
+                        "offfamilynoisy8": (8, "realistic", "static")}
+CONDITIONS.update(OFFFAMILY_CONDITIONS)
 DEFAULT_CONDITIONS = ("clean8", "noisy8", "clean4")
 # acceptance targets (mm, IoU, seconds)
 TARGETS = {
@@ -62,22 +68,31 @@ TARGETS = {
 }
 # the presets' goal (issue 31): 8 cameras <= 3 mm on every preset, 4 cameras <= 4 mm
 TARGETS.update({c: {"surface_mean_mm": 3.0 if cams == 8 else 4.0} for c, (cams, _, _) in PRESET_CONDITIONS.items()})
+TARGETS["offfamily8"] = {"surface_mean_mm": 3.0, "mean_iou": 0.98}  # issue 37's acceptance
 FRAME_SECONDS_TARGET = 60.0  # one 8 x 1004 frame on the 2-core CPU
 
 
 def evaluate(seed: int, condition: str, size: int, device=None, frames: int = 1, fps: float = 25.0,
-             shape_from: str | None = None, **options) -> dict:
+             shape_from: str | None = None, model_path: str | None = None, **options) -> dict:
     """Fit one fresh synthetic capture of ``frames`` frames (a tracked sequence when > 1) and compare with its
     ground truth; returns one table row (means over the frames; ``per_frame`` holds each frame's figures).
     shape_from: None, "truth" (the subject's true shape held fixed: the best a known shape can do) or a
-    summary.json / params.json whose shape is held fixed (``{seed}`` in the path is replaced by the seed)."""
+    summary.json / params.json whose shape is held fixed (``{seed}`` in the path is replaced by the seed).
+    model_path: a body model file for the capture and the fit (None: the packaged one)."""
     import warpfit
     from warpfit.pipeline import final_eq5
     from warpfit.synth import make_capture
 
     cams, noise, motion = CONDITIONS[condition]
+    body = "offfamily" if condition in OFFFAMILY_CONDITIONS else "family"
+    synth_model = fit_model = None
+    if model_path is not None:  # the synthetic body from its first 20 components, as with the packaged model
+        from warpfit.body.model import BodyModel
+
+        synth_model = BodyModel.load(model_path)
+        fit_model = BodyModel.load(model_path, None) if options.get("shape_components") else synth_model
     cap = make_capture(seed=seed, cameras=cams, size=size, frames=frames, noise=noise, motion=motion,
-                       fps=fps, device=device)
+                       fps=fps, device=device, body=body, model=synth_model)
     t0 = time.perf_counter()
     try:
         if shape_from == "truth":
@@ -86,7 +101,7 @@ def evaluate(seed: int, condition: str, size: int, device=None, frames: int = 1,
             from warpfit.fileio import read_shape
 
             options["shape"] = read_shape(shape_from.format(seed=seed))
-        res = warpfit.fit(cap, device=device, progress=False, **options)
+        res = warpfit.fit(cap, device=device, progress=False, model=fit_model, **options)
     except warpfit.WarpfitError as exc:
         return {"seed": seed, "condition": condition, "error": " ".join(str(exc).split())}
     wall = time.perf_counter() - t0
@@ -117,7 +132,7 @@ def evaluate(seed: int, condition: str, size: int, device=None, frames: int = 1,
         vals = [f[k] for f in per_frame if f.get(k) is not None]
         return float(np.mean(vals)) if vals else None
 
-    row = {"seed": seed, "condition": condition, "cameras": cams, "noise": noise, "size": size,
+    row = {"seed": seed, "condition": condition, "cameras": cams, "noise": noise, "body": body, "size": size,
            "pose": cap.gt[0].params.get("pose_name"), "frames": len(per_frame),
            **{k: mean(k) for k in ("surface_mean_mm", "surface_p95_mm", "mean_iou", "clean_iou", "joint_mean_mm",
                                    "vertex_mean_mm", "hull_surface_mean_mm", "hull_surface_p95_mm", "eq5",
@@ -214,6 +229,9 @@ def main(argv=None) -> int:
     p.add_argument("--shape-from", default=None, metavar="FILE",
                    help="hold the subject's shape fixed (warpfit fit --shape-from): a summary.json / params.json "
                         "('{seed}' in the path is replaced by each seed), or 'truth' for the true shape")
+    p.add_argument("--model", default=None, metavar="NPZ",
+                   help="body model file for the captures and the fits (default: the packaged one), e.g. an "
+                        "older build for an A/B run")
     a = p.parse_args(argv)
     try:
         options = json.loads(a.options) if a.options else {}
@@ -237,7 +255,7 @@ def main(argv=None) -> int:
     for cond in conds:
         for seed in seeds:
             r = evaluate(seed, cond, size, a.device, frames=a.frames, fps=a.fps, shape_from=a.shape_from,
-                         **options)
+                         model_path=a.model, **options)
             rows.append(r)
             print_rows([r] if len(rows) > 1 else [r], file=sys.stderr)
             sys.stderr.flush()
@@ -248,7 +266,7 @@ def main(argv=None) -> int:
         from bench import _common
 
         doc = {"metadata": {**_common.metadata(a.device or "cpu"), "options": options, "fps": a.fps,
-                            "shape_from": a.shape_from}, "rows": rows,
+                            "shape_from": a.shape_from, "model": a.model}, "rows": rows,
                "summary": summary}
         with open(a.json + ".tmp", "w") as f:
             json.dump(doc, f, indent=1, default=float)

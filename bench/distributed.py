@@ -1,14 +1,16 @@
-"""Throughput of ``warpfit fit --workers N --chunk C`` (frames per minute, 1 vs 2 worker processes) and how far the
-chunked frames lie from a serial run's.
+"""Throughput of ``warpfit fit --workers N --chunk C --spine-stride K`` (frames per minute; chunks started from the
+chunk before (K 1) or from the spine) and how far the chunked frames lie from a serial run's.
 
-Method: a synthetic ``walk`` capture (4 cameras, 96 px, seed 11), the real pipeline (no stand-ins) with the CPU
-test settings (hull 48, no escape, 2 shape-window frames, no ground truth, overlays or body picture; a lost frame
-is not re-fitted by the whole pipeline, which bounds the run time); a serial ``warpfit.fit`` of the same frames,
-then ``fit_distributed`` on an embedded LocalCluster of 1 and of 2 processes (one thread each). Wall time from the
-call to the merged outputs, cluster start included. Per frame the chunked fit is compared with the serial one:
-largest joint-rotation change (rad), translation and mean vertex distance (mm), mean-IoU change.
+Method: a synthetic ``walk`` capture (4 cameras, 96 px, seed 11, ``--fps`` frames a second), the real pipeline (no
+stand-ins) with the CPU test settings (hull 48, no escape, 2 shape-window frames, no ground truth, overlays or body
+picture; a lost frame is not re-fitted by the whole pipeline, which bounds the run time); a serial ``warpfit.fit``
+of the same frames, then ``fit_distributed`` on an embedded LocalCluster of N processes (one thread each) at spine
+stride K, for each ``--runs N:K``. Wall time from the call to the merged outputs, cluster start included. Per frame
+the chunked fit is compared with the serial one: largest joint-rotation change (rad), translation and mean vertex
+distance (mm), mean-IoU change. One BLAS thread (OMP_NUM_THREADS=1), as the workers have, for identical arithmetic.
 
-``python bench/distributed.py [--device cpu] [--frames 8] [--chunk 3] [--json bench/results/distributed_cpu.json]``
+``OMP_NUM_THREADS=1 python bench/distributed.py [--device cpu] [--frames 8] [--fps 100] [--chunk 3] [--runs 2:1,2:4]
+[--json bench/results/distributed_cpu.json]``
 """
 
 from __future__ import annotations
@@ -59,7 +61,8 @@ def main(argv=None) -> int:
     p.add_argument("--device", default="cpu")
     p.add_argument("--frames", type=int, default=8)
     p.add_argument("--chunk", type=int, default=3)
-    p.add_argument("--workers", default="1,2")
+    p.add_argument("--fps", type=float, default=100.0)
+    p.add_argument("--runs", default="2:1,2:4", help="WORKERS:SPINE_STRIDE, comma-separated")
     p.add_argument("--json", default=None)
     p.add_argument("--reuse", default=None, metavar="DIR",
                    help="a folder of an earlier run of this script: its capture and serial fit (the serial time is "
@@ -78,30 +81,32 @@ def main(argv=None) -> int:
         how = "sum of frame times (reused)"
     else:
         tmp = Path(tempfile.mkdtemp(prefix="warpfit-bench-dist-"))
-        cap = synthesize(tmp / "cap", cameras=4, size=96, frames=a.frames, seed=11, motion="walk")
+        cap = synthesize(tmp / "cap", cameras=4, size=96, frames=a.frames, seed=11, motion="walk", fps=a.fps)
         t0 = time.perf_counter()
         warpfit.fit(cap, device=a.device, out=tmp / "serial", progress=False, **OPTS)
         serial_s = time.perf_counter() - t0
         how = "wall"
     rows = [_common.row("distributed/serial", "warpfit.fit", serial_s * 1e3, 0.0, 1,
                         notes=f"{a.frames / serial_s * 60:.2f} frames/min ({how})",
-                        frames_per_min=a.frames / serial_s * 60, frames=a.frames, options=OPTS)]
+                        frames_per_min=a.frames / serial_s * 60, frames=a.frames, fps=a.fps, options=OPTS)]
     model = BodyModel.load()
-    for n in [int(x) for x in a.workers.split(",")]:
-        out = tmp / f"w{n}"
+    for n, k in ([int(x) for x in r.split(":")] for r in a.runs.split(",")):
+        out = tmp / f"w{n}k{k}"
         t0 = time.perf_counter()
-        fit_distributed([cap], out=out, workers=n, chunk=a.chunk, device=a.device, progress=True, **OPTS)
+        fit_distributed([cap], out=out, workers=n, chunk=a.chunk, spine_stride=k, device=a.device, progress=True,
+                        **OPTS)
         s = time.perf_counter() - t0
-        rows.append(_common.row(f"distributed/{n} workers", f"fit_distributed chunk {a.chunk}", s * 1e3, 0.0, 1,
-                                notes=f"{a.frames / s * 60:.2f} frames/min", frames_per_min=a.frames / s * 60,
-                                workers=n, chunk=a.chunk, frames=a.frames, options=OPTS,
+        rows.append(_common.row(f"distributed/{n} workers, spine stride {k}", f"fit_distributed chunk {a.chunk}",
+                                s * 1e3, 0.0, 1, notes=f"{a.frames / s * 60:.2f} frames/min",
+                                frames_per_min=a.frames / s * 60, workers=n, spine_stride=k, chunk=a.chunk,
+                                frames=a.frames, fps=a.fps, options=OPTS,
                                 versus_serial=compare(tmp / "serial", out, frames, model)))
-        print(f"{n} worker(s): {s:.0f} s, {a.frames / s * 60:.2f} frames/min", file=sys.stderr, flush=True)
+        print(f"{n} worker(s), stride {k}: {s:.0f} s, {a.frames / s * 60:.2f} frames/min", file=sys.stderr, flush=True)
     _common.print_table(rows)
     for r in rows[1:]:
         for c in r["versus_serial"]:
-            print(f"{r['workers']}w frame {c['frame']}: identical={c['identical']} joint {c['max_joint_rad']:.4f} rad "
-                  f"t {c['translation_mm']:.2f} mm vertices {c['vertex_mean_mm']:.2f} mm IoU "
+            print(f"{r['workers']}w k{r['spine_stride']} frame {c['frame']}: identical={c['identical']} joint "
+                  f"{c['max_joint_rad']:.4f} rad t {c['translation_mm']:.2f} mm vertices {c['vertex_mean_mm']:.2f} mm IoU "
                   f"{c['mean_iou_serial']:.4f} -> {c['mean_iou_chunked']:.4f}")
     if a.json:
         _common.write_json(a.json, rows, a.device)

@@ -7,8 +7,10 @@ is synchronised inside every timed region); median and IQR per stage; ``frame/to
 ``warpfit.fit``. Nothing is written (``out=None``). The sequence part fits a 10-frame
 ``walk`` capture in tracking mode: the first frame runs the whole pipeline, the others track (pose only).
 
-``python bench/frame.py [--device cuda] [--quick] [--json OUT]``; ``run(device, quick) -> rows`` for
-``python -m bench`` (its ``frame`` entry).
+``python bench/frame.py [--device cuda] [--quick] [--json OUT] [--profile OUT]``; ``run(device, quick) -> rows``
+for ``python -m bench`` (its ``frame`` entry). ``--profile OUT``: after the bench, cProfile of one fit of the
+frame and of the walk (``OUT.first.prof``, ``OUT.walk.prof``) and their top functions by cumulative and own time
+in ``OUT`` (text).
 """
 
 from __future__ import annotations
@@ -94,8 +96,46 @@ def run(device: str, quick: bool) -> list[dict]:
     return frame_rows(device, quick) + sequence_rows(device, quick)
 
 
+def profile(device: str, quick: bool, out: str) -> None:
+    """cProfile of one fit of the bench's frame and one of its walk (after the bench: kernels compiled)."""
+    import cProfile
+    import io
+    import pstats
+
+    from warpfit.synth import make_capture
+
+    cams, size, n = (4, 256, 4) if quick else (8, 1004, 10)
+    caps = {"first": make_capture(seed=SEED, cameras=cams, size=size, frames=1, device=device),
+            "walk": make_capture(seed=SEED, cameras=cams, size=size, frames=n, motion="walk", device=device)}
+    text = io.StringIO()
+    for name, cap in caps.items():
+        prof = cProfile.Profile()
+        prof.runcall(_fit, cap, device, evaluate=False)
+        prof.dump_stats(f"{out}.{name}.prof")
+        st = pstats.Stats(prof, stream=text)
+        text.write(f"=== {name}: {cams} cams x {size} px on {device}\n")
+        st.sort_stats("cumulative").print_stats(45)
+        st.sort_stats("tottime").print_stats(25)
+    with open(out, "w") as f:
+        f.write(text.getvalue())
+
+
 def main(argv=None) -> int:
-    return _common.standalone(run, argv)
+    import argparse
+
+    p = argparse.ArgumentParser(description="A whole frame of warpfit.fit, stage by stage, and a tracked walk.")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--json", default=None)
+    p.add_argument("--profile", default=None, metavar="OUT", help="also write cProfile statistics (text) to OUT")
+    a = p.parse_args(argv)
+    rows = run(a.device, a.quick)
+    _common.print_table(rows)
+    if a.json:
+        _common.write_json(a.json, rows, a.device)
+    if a.profile:
+        profile(a.device, a.quick, a.profile)
+    return 0
 
 
 if __name__ == "__main__":

@@ -506,3 +506,34 @@ def shape_adjoint_sums_kernel(
         acc += shape_part[b * nj + j, s]
         j += 1
     adj_shape[b, s] = adj_shape[b, s] + acc
+
+
+@wp.kernel(enable_backward=False)
+def add_rest_offsets_kernel(
+    rest: wp.array2d(dtype=wp.vec3),  # (B, N) blended rest vertices
+    offsets: wp.array(dtype=wp.vec3),  # (V <= N,) one body's rest offsets, metres (the hidden tail gets none)
+    out: wp.array2d(dtype=wp.vec3),  # (B, N)
+):
+    b, i = wp.tid()
+    v = rest[b, i]
+    if i < offsets.shape[0]:
+        v = v + offsets[i]
+    out[b, i] = v
+
+
+@wp.kernel(enable_backward=False)
+def add_rest_offsets_adjoint_kernel(
+    adj_out: wp.array2d(dtype=wp.vec3),  # (B, N)
+    has_rest: int,
+    adj_rest: wp.array2d(dtype=wp.vec3),  # (B, N) accumulated into when has_rest
+    adj_offsets: wp.array(dtype=wp.vec3),  # (V,) accumulated into: the sum over the batch, in batch order
+):
+    i = wp.tid()
+    acc = wp.vec3(0.0, 0.0, 0.0)
+    for b in range(adj_out.shape[0]):
+        g = adj_out[b, i]
+        if has_rest != 0:
+            adj_rest[b, i] = adj_rest[b, i] + g
+        acc = acc + g
+    if i < adj_offsets.shape[0]:
+        adj_offsets[i] = adj_offsets[i] + acc

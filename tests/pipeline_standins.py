@@ -46,6 +46,10 @@ def standin(monkeypatch, synth_cap):
 
     def frame_of(masks):  # which synthetic frame these observed masks are (cleaned, maybe a camera subset)
         def score(m):
+            if m.shape[-1] != masks.shape[-1]:  # the fit's masks were downsampled (option work_size)
+                from warpfit.capture.masks import downsample_masks
+
+                m = downsample_masks(m, m.shape[-1] // masks.shape[-1])
             return sum(max(int(np.count_nonzero((o != 0) == (v != 0))) for v in m) for o in masks)
 
         return int(np.argmax([score(m) for m in synth_cap.masks]))

@@ -1,5 +1,6 @@
-"""Fits on a Dask cluster (warpfit.pipeline.distributed): a 2-process LocalCluster against the serial run, a worker
-killed mid-chunk, a 2-capture batch from the CLI, warpfit merge. The expensive stages are deterministic stand-ins
+"""Fits on a Dask cluster (warpfit.pipeline.distributed): a 2-process LocalCluster against the serial run (chunks
+started from the previous chunk, or from the spine), a worker killed mid-chunk, a 4-capture batch from the CLI on
+--workers 2, warpfit merge. The expensive stages are deterministic stand-ins
 (installed in every worker by a plugin), so the tests check the scheduling, the state handed between pieces and
 the files in seconds."""
 
@@ -137,7 +138,7 @@ def capture(tmp_path_factory):
 @pytest.fixture(scope="module")
 def chunked(cluster, capture, tmp_path_factory):
     """The capture fitted in chunks of 2 on the 2 workers: window 0-1, chunk 2-3 (from frame 1), chunk 4-5 (from
-    frame 3 fitted on its own)."""
+    frame 3 of chunk 2-3: the frame rate is unknown, so no spine)."""
     out = tmp_path_factory.mktemp("dist") / "out"
     fit_distributed([capture], out=out, client=cluster[1], chunk=2, device="cpu", progress=False, **OPTS)
     return out
@@ -161,29 +162,60 @@ def _leftovers(out):
 
 # --- tests -------------------------------------------------------------------------------------------------
 
-def test_chunks_equal_the_serial_run_where_fitted_from_the_same_state(standins, chunked, capture, tmp_path):
-    serial = tmp_path / "serial"
-    warpfit.fit(capture, device="cpu", out=serial, progress=False, **OPTS)
+@pytest.fixture(scope="module")
+def serial(capture, tmp_path_factory):
+    out = tmp_path_factory.mktemp("serial") / "serial"
+    with pytest.MonkeyPatch.context() as mp:  # the stand-ins in this process too, as in the workers
+        install_standins(lambda obj, name, value: mp.setattr(obj, name, value, raising=False))
+        warpfit.fit(capture, device="cpu", out=out, progress=False, **OPTS)
+    return out
+
+
+def _same_files(a, b, frames):
+    for f in frames:
+        for name in FRAME_FILES:
+            assert (a / f / name).read_bytes() == (b / f / name).read_bytes(), (f, name)
+        for x, y in zip(_numbers(a / f / "params.json"), _numbers(b / f / "params.json")):
+            np.testing.assert_array_equal(x, y)
+
+
+def test_chunks_started_from_the_chunk_before_equal_the_serial_run(chunked, serial):
     assert _frames(chunked) == _frames(serial) == [f"{f:06d}" for f in range(6)]
     assert _leftovers(chunked) == []
-    same = [f"{f:06d}" for f in range(4)]  # the window and the chunk that starts from its last frame
-    for f in same:
-        for name in FRAME_FILES:
-            assert (chunked / f / name).read_bytes() == (serial / f / name).read_bytes(), (f, name)
-        for a, b in zip(_numbers(chunked / f / "params.json"), _numbers(serial / f / "params.json")):
-            np.testing.assert_array_equal(a, b)
-    # by design: frames 4-5 track from frame 3 fitted on its own, not from the serial run's tracked frame 3
-    for f in ("000004", "000005"):
-        a, b = _numbers(chunked / f / "params.json"), _numbers(serial / f / "params.json")
-        np.testing.assert_array_equal(a[0], b[0])  # one shape held throughout
-        assert not np.array_equal(a[1], b[1])
+    _same_files(chunked, serial, _frames(serial))  # every frame fitted from the serial run's state
     s, t = (json.loads((d / "summary.json").read_text()) for d in (chunked, serial))
     assert [f["frame"] for f in s["frames"]] == list(range(6)) and s["shape"] == t["shape"]
     assert [f["fitted_by"] for f in s["frames"]] == [f["fitted_by"] for f in t["frames"]]
     assert (chunked / "report.html").is_file()
     seq, ref = np.load(chunked / "sequence.npz"), np.load(serial / "sequence.npz")
     np.testing.assert_array_equal(seq["frames"], ref["frames"])
-    np.testing.assert_array_equal(seq["poses"][:4], ref["poses"][:4])
+    np.testing.assert_array_equal(seq["poses"], ref["poses"])
+
+
+def test_a_chunk_started_from_the_spine_differs_from_the_serial_run_by_design(cluster, capture, serial, tmp_path,
+                                                                            capsys):
+    out = tmp_path / "spine"
+    fit_distributed([capture], out=out, client=cluster[1], chunk=2, spine_stride=2, device="cpu", **OPTS)
+    err = capsys.readouterr().err
+    assert "spine 000003 done" in err and "4/4 overall" in err
+    assert _frames(out) == _frames(serial) and _leftovers(out) == []
+    _same_files(out, serial, [f"{f:06d}" for f in range(4)])  # the window, and the chunk from its last frame
+    # frames 4-5 track from frame 3 tracked from frame 1 (the spine at stride 2), not from the tracked frame 3
+    for f in ("000004", "000005"):
+        a, b = _numbers(out / f / "params.json"), _numbers(serial / f / "params.json")
+        np.testing.assert_array_equal(a[0], b[0])  # one shape held throughout
+        assert not np.array_equal(a[1], b[1])
+
+
+def test_the_spine_steps_at_most_the_stride_and_ends_before_each_chunk():
+    from warpfit.pipeline.distributed import plan_chunks, plan_spine, spine_stride_of
+
+    frames = list(range(0, 40, 2))
+    chunks = plan_chunks(frames, 1, 5)
+    assert [c[0] for c in chunks] == [4, 14, 24, 34]
+    assert plan_spine(frames, 1, chunks, 3) == [[6, 12], [16, 22], [26, 32]]
+    assert plan_spine(frames, 1, chunks, 9) == [[12], [22], [32]]
+    assert [spine_stride_of(types.SimpleNamespace(fps=r)) for r in (None, 24.0, 30.0, 50.0, 100.0)] == [1, 1, 1, 2, 4]
 
 
 def test_a_worker_killed_mid_chunk_still_gives_complete_outputs(cluster, capture, chunked, tmp_path):
@@ -240,29 +272,50 @@ def test_resume_refits_only_what_is_missing_and_ends_as_the_run_never_stopped(cl
     assert len(json.loads((out / "summary.json").read_text())["frames"]) == 6 and _leftovers(out) == []
 
 
-def test_cli_batch_of_two_captures_one_shape_and_merge(cluster, capture, tmp_path, capsys):
-    from warpfit.cli import main
+def test_cli_batch_of_four_captures_on_two_workers_one_shape_and_merge(capture, tmp_path, capsys, monkeypatch):
+    import cloudpickle
 
-    second = _capture(tmp_path / "cap2", 12)
+    import warpfit.pipeline.distributed as D
+    from warpfit.cli import main
+    from warpfit.synth import synthesize
+
+    start = D.start_client
+
+    def with_standins(*args, **kw):  # the embedded LocalCluster of --workers 2, its workers given the stand-ins
+        client = start(*args, **kw)
+        client.register_plugin(StandIns(), name="standins")
+        return client
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    monkeypatch.setattr(D, "start_client", with_standins)
+    # the shape capture: the most cameras (5), though given third
+    caps = [capture] + [synthesize(tmp_path / n, cameras=c, size=64, frames=3, seed=s, motion="walk")
+                        for n, c, s in (("cap2", 3, 12), ("cap3", 5, 13), ("cap4", 3, 14))]
     out = tmp_path / "batch"
-    rc = main(["fit", str(capture), str(second), "--out", str(out), "--scheduler", cluster[0].scheduler_address,
-               "--chunk", "3", "--device", "cpu", "--hull-resolution", "48", "--escape", "never",
-               "--shape-frames", "2"])
+    rc = main(["fit", *map(str, caps), "--out", str(out), "--frames", "0,1,2", "--workers", "2", "--chunk", "1",
+               "--device", "cpu", "--hull-resolution", "48", "--escape", "never", "--shape-frames", "2"])
     assert rc == 0
     err = capsys.readouterr().err
-    assert "cap: shape window 000000-000001 done" in err and "cap2: chunk 000003-000005 done" in err
-    assert "overall" in err
-    one, two = (json.loads((out / n / "summary.json").read_text()) for n in ("cap", "cap2"))
-    assert one["shape"] == two["shape"] and len(one["frames"]) == len(two["frames"]) == 6
-    shapes = {tuple(json.loads((out / "cap2" / f"{f:06d}" / "params.json").read_text())["shape"]) for f in range(6)}
-    assert shapes == {tuple(one["shape"])}  # the first capture's window shape, held for the second capture
+    # pieces: cap3 window 0-1 + chunk 2; cap, cap2, cap4 first frame + chunk 1 + chunk 2 (from chunk 1's frame)
+    for line in ("cap3: shape window 000000-000001 done", "cap3: chunk 000002-000002 done (2/2 of this capture",
+                 "cap: first frame 000000 done", "cap: chunk 000002-000002 done (3/3 of this capture",
+                 "cap2: chunk 000001-000001 done", "cap4: first frame 000000 done", "/11 overall"):
+        assert line in err, line
+    assert "11/11 overall" in err
+    summaries = {n: json.loads((out / n / "summary.json").read_text()) for n in ("cap", "cap2", "cap3", "cap4")}
+    assert [len(s["frames"]) for s in summaries.values()] == [3, 3, 3, 3]
+    shape = summaries["cap3"]["shape"]
+    for n, s in summaries.items():  # cap3's window shape, held in every frame of every capture
+        assert s["shape"] == shape and (out / n / "report.html").is_file() and _leftovers(out / n) == []
+        assert {tuple(json.loads((out / n / f"{f['frame']:06d}" / "params.json").read_text())["shape"])
+                for f in s["frames"]} == {tuple(shape)}
     # warpfit merge rebuilds the same summary from the frame folders
-    (out / "cap2" / "summary.json").unlink()
-    (out / "cap2" / "sequence.npz").unlink()
-    assert main(["merge", str(out / "cap2")]) == 0
-    again = json.loads((out / "cap2" / "summary.json").read_text())
-    assert [f["mean_iou"] for f in again["frames"]] == [f["mean_iou"] for f in two["frames"]]
-    assert (out / "cap2" / "sequence.npz").is_file()
+    (out / "cap" / "summary.json").unlink()
+    (out / "cap" / "sequence.npz").unlink()
+    assert main(["merge", str(out / "cap")]) == 0
+    again = json.loads((out / "cap" / "summary.json").read_text())
+    assert [f["mean_iou"] for f in again["frames"]] == [f["mean_iou"] for f in summaries["cap"]["frames"]]
+    assert (out / "cap" / "sequence.npz").is_file()
 
 
 def test_a_given_shape_runs_no_window_and_is_held_in_every_chunk(cluster, chunked, capture, tmp_path):
@@ -278,6 +331,15 @@ def test_a_given_shape_runs_no_window_and_is_held_in_every_chunk(cluster, chunke
         assert p["shape"] == given and p["shape_source"] == "given"
 
 
+def test_a_piece_writes_its_frame_folders_and_no_summary(standins, capture, tmp_path):
+    from warpfit.pipeline.run import fit_iter
+
+    for write, out in ((False, tmp_path / "piece"), (True, tmp_path / "run")):  # the run: the negative control
+        list(fit_iter(capture, "0", device="cpu", out=out, progress=False, write_summary=write, **OPTS))
+        assert (out / "000000" / "params.json").is_file()
+        assert [(out / n).exists() for n in ("summary.json", "report.html", "sequence.npz")] == [write] * 3
+
+
 def test_merge_refuses_a_folder_without_frames(tmp_path):
     from warpfit.errors import InputError
 
@@ -286,6 +348,8 @@ def test_merge_refuses_a_folder_without_frames(tmp_path):
 
 
 @pytest.mark.parametrize("flags, message", [(["--chunk", "0"], "--chunk expects"),
+                                            (["--chunk", "2", "--spine-stride", "0"], "--spine-stride expects"),
+                                            (["--spine-stride", "x"], "--spine-stride expects"),
                                             (["--workers", "0"], "--workers expects")])
 def test_cli_bad_flags_exit_2_with_one_line(capture, tmp_path, capsys, flags, message):
     from warpfit.cli import main

@@ -208,3 +208,42 @@ def test_clean_masks_equals_the_whole_image_reference(seed):
     for hole, blob in ((0.005, 0.05), (0.05, 0.3), (0.2, 0.01)):
         np.testing.assert_array_equal(clean_masks(m, max_hole=hole, min_blob=blob),
                                       _clean_masks_reference(m, hole, blob))
+
+
+def test_restore_missing_parts_puts_back_what_one_view_lost(device):
+    """An 'arm' one camera's segmentation lost: carved away without tolerance, put back from the other seven;
+    clean masks and a piece too small to be a part are left as they are; fewer than 6 cameras restore nothing;
+    carve_hull restores only when asked (option hull_restore)."""
+    from ref_carve import box_mask
+
+    from warpfit.capture.views import Views
+    from warpfit.hull.visual_hull import carve_hull, restore_missing_parts
+
+    cams = ring_cameras(8, size=96, focal=150.0)
+    torso, arm = ((-0.15, -0.1, -0.5), (0.15, 0.1, 0.5)), ((0.15, -0.05, 0.2), (0.55, 0.05, 0.3))
+    clean = masks_of(cams, lambda c: box_mask(c, *torso) | box_mask(c, *arm)).astype(np.uint8)
+    lost = clean.copy()
+    lost[2] = box_mask(cams[2], *torso)  # camera 2 looks along the arm's side: it lost the whole arm
+
+    def arm_voxels(g):
+        c = g.centers()
+        return int(np.all((c > np.add(arm[0], [0.05, 0, 0])) & (c < arm[1]), axis=1).sum())
+
+    kw = dict(resolution=48, min_views=7, device=device)
+    g_clean = carve(clean, cams, resolution=48, min_views=7, device=device)
+    assert restore_missing_parts(g_clean, Views(cams, clean), **kw) is g_clean
+    g_lost = carve(lost, cams, resolution=48, min_views=7, device=device)
+    assert arm_voxels(g_lost) < 0.2 * arm_voxels(g_clean)
+    g_back = restore_missing_parts(g_lost, Views(cams, lost), **kw)
+    assert arm_voxels(g_back) >= 0.8 * arm_voxels(g_clean), (arm_voxels(g_back), arm_voxels(g_clean))
+    assert g_back.volume < 1.1 * g_clean.volume  # the arm, not the tolerant carve's whole shell
+    # the same loss judged too small to be a part: nothing restored
+    assert restore_missing_parts(g_lost, Views(cams, lost), min_share=0.5, **kw) is g_lost
+    # carve_hull restores when asked, on 6+ cameras only
+    hull = dict(resolution=48, tolerance=0, device=device)
+    assert carve_hull(Views(cams, lost), min_views=7, restore_missing=True, **hull)[0].volume \
+        == pytest.approx(g_back.volume)
+    assert carve_hull(Views(cams, lost), min_views=7, **hull)[0].volume == pytest.approx(g_lost.volume)
+    five = Views(cams[:5], lost[:5])
+    assert carve_hull(five, min_views=4, restore_missing=True, **hull)[0].volume == pytest.approx(
+        carve(lost[:5], cams[:5], resolution=48, min_views=4, device=device).volume)

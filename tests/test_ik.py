@@ -256,3 +256,67 @@ def test_rodrigues_and_fk_match_references(model):
     Rbad = R.copy()
     Rbad[:, 0, 1] *= -1.0
     assert not np.allclose(Rbad[:50], Rotation.from_rotvec(r[:50]).as_matrix(), atol=1e-6)
+
+
+def _central_differences(f, v, h=1e-6):
+    """d f / d v (R, P) of f: (P,) -> (R,) by float64 central differences."""
+    cols = []
+    for p in range(len(v)):
+        e = np.zeros_like(v)
+        e[p] = h
+        cols.append((f(v + e) - f(v - e)) / (2 * h))
+    return np.stack(cols, axis=-1)
+
+
+@pytest.mark.parametrize("fit_shape", [True, False])
+def test_fk_jacobian_matches_central_differences(model, fit_shape):
+    """_Skeleton.fk_jacobian (world axes of the left Jacobian crossed with the lever arms) against central
+    differences of fk, at general poses and at one below the series threshold; negative control: the axes
+    without the parents' rotations fail."""
+    from warpfit.fitting.ik import SERIES_BELOW
+
+    sk = _Skeleton(model, None, fit_shape)
+    rng = np.random.default_rng(3)
+    V = rng.normal(0.0, 0.6, (3, sk.n_params))
+    V[2] *= 0.3 * SERIES_BELOW  # every rotation below the series threshold
+    can, dcan = sk.fk_jacobian(V)
+    for b in range(len(V)):
+        num = _central_differences(lambda v: sk.fk(*sk.unpack(v)[:3])[1].ravel(), V[b])
+        np.testing.assert_allclose(can[b], sk.fk(*sk.unpack(V[b])[:3])[1], atol=1e-12)
+        assert np.abs(dcan[b].reshape(num.shape) - num).max() < 1e-7
+    # negative control: the axes left in the joint's rest frame (the parent's global rotation dropped)
+    parents = sk._jac_parent
+    try:
+        sk._jac_parent = np.full_like(parents, -1)
+        _, bad = sk.fk_jacobian(V[:1])
+    finally:
+        sk._jac_parent = parents
+    num = _central_differences(lambda v: sk.fk(*sk.unpack(v)[:3])[1].ravel(), V[0])
+    assert np.abs(bad[0].reshape(num.shape) - num).max() > 1e-2
+
+
+def test_ik_residual_jacobian_matches_central_differences(model):
+    """The IK's residual Jacobian (joints, priors, twist and hinge limits, shape prior) against central
+    differences away from the limits' kinks, with limits active; negative control: a sign flipped on the
+    hinge limit's derivative fails."""
+    from warpfit.fitting import ik
+
+    sk = _Skeleton(model, None, True)
+    rng = np.random.default_rng(4)
+    rows = np.arange(16)
+    target = rng.normal(0.0, 0.5, (16, 3))
+    w = rng.uniform(0.5, 1.5, 16)
+    fun = ik._residual_function(sk, rows, target, w)
+    v = rng.normal(0.0, 0.4, sk.n_params)
+    n3 = 3 * len(_SOLVED_3DOF)
+    v[n3:n3 + 2] = (-0.3, 2.9)  # one hinge past straight, one past full flexion
+    k = 3 * _SOLVED_3DOF.index("left_shoulder")
+    v[k:k + 3] = 1.5 * sk.limb_axis["left_shoulder"]  # a twist past its limit
+    r, J = fun(v)
+    num = _central_differences(lambda x: fun(x)[0], v)
+    assert J.shape == num.shape == (len(r), sk.n_params)
+    assert np.abs(J - num).max() < 1e-7
+    bad = J.copy()
+    hinge_row = 3 * 16 + n3 + 8  # joint rows, rotation priors, 4 twist priors, 4 twist limits: the first hinge
+    bad[hinge_row] *= -1.0
+    assert np.abs(bad - num).max() > 0.1

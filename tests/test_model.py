@@ -91,7 +91,48 @@ def test_provenance(model):
     prov = model.provenance
     for key in ("wheel_sha256", "seed", "count", "recipe_version", "date", "num_components"):
         assert key in prov
-    assert prov["count"] >= 1000 and prov["num_components"] == 20 and len(prov["wheel_sha256"]) == 64
+    assert prov["count"] >= 1000 and len(prov["wheel_sha256"]) == 64
+    # recipe 2: 60 components stored (fits use the first 20), the local targets of the neck, head and hands too
+    assert prov["recipe_version"] == "2" and prov["num_components"] == 60 == BodyModel.load(None, None).num_shape
+    assert {"stomach", "breast", "buttocks", "neck", "head", "hands"} <= set(prov["local_groups"])
+    assert prov["num_local_pairs"] > 56 and prov["components_dtype"] == "float16"
+
+
+def test_load_keeps_the_first_components_and_truncated(model):
+    """load() keeps the first 20 of the stored components (what fits use); truncated(n) the first n; both share
+    the other arrays and evaluate the same body for the same leading coefficients."""
+    full = BodyModel.load(shape_components=None)
+    assert model.num_shape == 20 < full.num_shape == full.stored_shape == model.stored_shape
+    np.testing.assert_array_equal(full.components[:20], model.components)
+    np.testing.assert_array_equal(full.shape_std[:20], model.shape_std)
+    assert full.truncated(20).fingerprint == model.fingerprint != full.fingerprint
+    a = np.random.default_rng(3).normal(size=20)
+    pose = model.pose_preset("apose")
+    np.testing.assert_allclose(full.forward(np.r_[a, np.zeros(full.num_shape - 20)], pose).vertices,
+                               model.forward(a, pose).vertices, atol=1e-12)
+    forty = full.truncated(40)
+    assert forty.num_shape == 40 and forty.explained_variance_ratio.shape == (40,)
+    assert BodyModel.load(shape_components=40).fingerprint == forty.fingerprint
+    assert full.num_shape == full.stored_shape  # the source is untouched
+    b = np.r_[a, np.random.default_rng(4).normal(size=20)]
+    assert np.abs(forty.forward(b, pose).vertices - model.forward(a, pose).vertices).max() > 1e-3
+    for bad in (0, full.num_shape + 1):
+        with pytest.raises(ModelError, match="shape components"):
+            full.truncated(bad)
+
+
+def test_shape_components_option_is_checked_before_any_work():
+    import warpfit
+    from warpfit.errors import InputError
+    from warpfit.pipeline import FitOptions
+    from warpfit.synth import make_capture
+
+    assert FitOptions().shape_components is None and FitOptions(shape_components=40).shape_components == 40
+    with pytest.raises(InputError, match="shape_components"):
+        FitOptions(shape_components=0)
+    cap = make_capture(seed=1, cameras=2, size=64, device="cpu")
+    with pytest.raises(InputError, match="'shape_components' is 61 .* holds 60"):
+        warpfit.fit(cap, device="cpu", progress=False, shape_components=61, camera_check=False)
 
 
 # --- the mean body and its variations -----------------------------------------------------------------------
@@ -265,15 +306,16 @@ def test_fingerprint_names_what_shape_coefficients_mean(model, tmp_path):
     std that scales it, gives another; the skinning weights (not part of a shape's meaning) do not count."""
     with np.load(DEFAULT_PATH) as z:
         arrays = {k: z[k] for k in z.files}
-    assert BodyModel(arrays, "copy").fingerprint == model.fingerprint
+    n = model.num_shape  # load() keeps the first 20 of the file's components
+    assert BodyModel(arrays, "copy").truncated(n).fingerprint == model.fingerprint
     for key, change in (("components", lambda a: a.__setitem__((3, 10, 0), a[3, 10, 0] + 1e-3)),
                         ("std", lambda a: a.__setitem__(0, a[0] * 1.01))):
         changed = {k: v.copy() for k, v in arrays.items()}
         change(changed[key])
-        assert BodyModel(changed).fingerprint != model.fingerprint, key
+        assert BodyModel(changed).truncated(n).fingerprint != model.fingerprint, key
     reweighted = {k: v.copy() for k, v in arrays.items()}
     reweighted["skin_weights"] = reweighted["skin_weights"] * 2.0
-    assert BodyModel(reweighted).fingerprint == model.fingerprint
+    assert BodyModel(reweighted).truncated(n).fingerprint == model.fingerprint
 
 
 # --- the Warp path -----------------------------------------------------------------------------------
@@ -327,7 +369,12 @@ def test_cli_info_export(tmp_path, capsys):
     for key in ("num_shape", "num_vertices", "num_faces", "num_joints", "canonical_joints", "explained_variance",
                 "provenance"):
         assert key in info
-    assert info["canonical_joints"] == CANONICAL and len(info["explained_variance"]) == 20
+    assert info["canonical_joints"] == CANONICAL and len(info["explained_variance"]) == info["num_shape"] == 60
+    assert info["fit_shape_components"] == 20 and info["file_bytes"] == os.path.getsize(DEFAULT_PATH)
+    assert main(["model", "info"]) == 0
+    text = capsys.readouterr().out
+    assert "60 shape components stored as float16" in text and "fits use the first 20" in text
+    assert "local decr|incr pairs" in text and "neck" in text and "MB" in text
     assert info["fingerprint"] == BodyModel.load().fingerprint  # what params.json / summary.json record
     out = tmp_path / "body.ply"
     assert main(["model", "export", str(out), "--shape", "1.5,-1", "--pose", "tpose"]) == 0

@@ -265,6 +265,44 @@ def test_value_is_small_at_the_truth_and_grows_with_misfit(device):
     assert obj.exact(V)["iou"].min() == 1.0 and obj.exact(V)["eq5"] == 0.0
 
 
+def test_gate_points_drops_what_no_body_explains(device):
+    """A 'floor shadow' block attached to the silhouette: gate_points keeps exactly the contour points within
+    fraction x the model's size of the model mask (NumPy EDT reference), lowers the image-to-model term at the
+    truth, and gate_points(None) restores every point and the value to the bit."""
+    from scipy import ndimage
+    from warpfit.ops import rasterize_masks
+
+    V, F = ref.ellipsoid_mesh(n_lat=9, n_lon=14)
+    cams = _ring(2)
+    model = rasterize_masks(V, F, cams)
+    obs = model.copy()
+    for k in range(2):
+        ys, xs = np.nonzero(model[k])
+        obs[k, ys.max() - 2: ys.max() + 12, xs.min() - 14: xs.min() + 6] = 1  # touches the person, reaches out
+    obj = Objective(cams, obs, F, len(V), device=device)
+    e_all = obj.value(V)
+    i2m_all = obj.terms()["image_to_model"].copy()
+    all_pts = [p.copy() for p in obj.selection()["points"]]
+    kept = obj.gate_points(V, 0.1)
+    assert obj.gated and np.all((kept > 0.3) & (kept < 1.0)), kept
+    sel = obj.selection()["points"]
+    for k in range(2):
+        ys, xs = np.nonzero(model[k])
+        limit = 0.1 * max(ys.max() - ys.min(), xs.max() - xs.min()) + 1.0
+        d = ndimage.distance_transform_edt(model[k] == 0)
+        p = all_pts[k]
+        near = np.minimum(d[np.floor(p[:, 1]).astype(int), np.floor(p[:, 0]).astype(int)],
+                          d[np.ceil(p[:, 1]).astype(int), np.ceil(p[:, 0]).astype(int)]) <= limit
+        np.testing.assert_array_equal(sel[k], p[near])
+        assert near.sum() < len(p)
+    obj.value(V)
+    assert np.all(obj.terms()["image_to_model"] < 0.2 * i2m_all), (obj.terms(), i2m_all)
+    np.testing.assert_array_equal(obj.gate_points(None), [1.0, 1.0])
+    assert not obj.gated and obj.value(V) == e_all
+    for k in range(2):
+        np.testing.assert_array_equal(obj.selection()["points"][k], all_pts[k])
+
+
 def test_objective_rejects_bad_input(device):
     V, F = ref.ellipsoid_mesh(n_lat=4, n_lon=6)
     cams = _ring(2)

@@ -10,7 +10,7 @@ from warpfit.capture.cameras import look_at
 from warpfit.errors import InputError, ShapeError
 from warpfit.capture.masks import downsample_masks
 from warpfit.capture.views import Views
-from warpfit.fitting.optimize import REST_PRIOR_JOINTS, fit_frame, pose_priors, rest_weights
+from warpfit.fitting.optimize import REST_PRIOR_JOINTS, fit_frame, pose_priors, rest_weights, shape_excess
 from warpfit.fitting.sequence import fit_sequence
 
 
@@ -182,6 +182,42 @@ def test_pose_priors_gradient_matches_central_differences(rng):
     f1, g1 = pose_priors(pose, pose0, 1e-4, None)
     assert f1 == pytest.approx(np.sum(1e-4 * (pose - pose0) ** 2))
     np.testing.assert_allclose(g1, 2e-4 * (pose - pose0))
+
+
+def test_shape_excess_gradient_matches_central_differences(rng):
+    """The soft shape bound: 0 within the bound, quadratic beyond; gradient against float64 central differences
+    (points away from the kinks), and a gradient missing its factor 2 fails the same check."""
+    a = np.concatenate([rng.uniform(-1.9, 1.9, 10), rng.uniform(2.1, 3.0, 5), -rng.uniform(2.1, 3.0, 5)])
+    f, g = shape_excess(a, 0.3, 2.0)
+    assert f == pytest.approx(0.3 * np.sum((np.abs(a) - 2.0).clip(0) ** 2), rel=1e-12)
+    assert np.all(g[:10] == 0) and np.all(g[10:15] > 0) and np.all(g[15:] < 0)
+    fd = central_difference(lambda x: shape_excess(x, 0.3, 2.0)[0], a, h=1e-6)
+    np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-10)
+    assert not np.allclose(0.5 * g, fd, rtol=1e-6, atol=1e-10)
+    assert shape_excess(np.full(4, 1.99), 1.0, 2.0) == (0.0, pytest.approx(np.zeros(4)))
+
+
+def test_robust_options_act_where_documented(model):
+    """robust by level, the contour gate only below the coarsest level, the soft shape bound pulling a shape
+    started beyond it back; bad values refused naming the argument."""
+    from warpfit.ops import rasterize_masks
+
+    cams = _cameras(3, 64)
+    shape, pose, trans = _truth(model)
+    masks = rasterize_masks(model.forward(shape, pose, trans).vertices, model.faces, cams)
+    start = np.zeros(model.num_shape)
+    start[2] = 2.9
+    kw = dict(optimize="shape", pyramid=(2, 1), max_iter=6, device="cpu")
+    res = fit_frame(model, Views(cams, masks), (start, pose, trans), robust={1: "gm"}, outlier_distance=0.05,
+                    shape_excess_prior=1.0, **kw)
+    assert res.objectives[2].objective.robust == "huber" and res.objectives[1].objective.robust == "gm"
+    assert not res.objectives[2].objective.gated and res.objectives[1].objective.gated
+    free = fit_frame(model, Views(cams, masks), (start, pose, trans), **kw)
+    assert abs(res.shape[2]) < abs(free.shape[2]) - 0.3, (res.shape[2], free.shape[2])
+    for name, bad in (("outlier_distance", 0.0), ("outlier_distance", "far"), ("shape_excess_prior", -1.0),
+                      ("shape_soft_bound", float("nan")), ("robust", {"fine": "gm"})):
+        with pytest.raises(InputError, match=name):
+            fit_frame(model, Views(cams, masks), **{name: bad}, **kw)
 
 
 def test_rest_weights_by_level(model):

@@ -264,7 +264,9 @@ def test_escape_restarts_a_poor_first_frame_and_keeps_a_lower_eq5(standin, synth
 
     calls.clear()
     r = warpfit.fit(synth_cap, "0", device="cpu", progress=False, **FAST)[0]
-    q = E.quantisation_iou(synth_cap.masks[0])
+    from warpfit.capture.masks import clean_masks
+
+    q = E.quantisation_iou(clean_masks(synth_cap.masks[0]))  # the gate sees the cleaned masks (clean_masks=True)
     assert 0.9 < q < 0.98 and r.metrics["objective"]["escape"]["gate_iou"] == pytest.approx(q)
     monkeypatch.setattr(E, "quantisation_iou", lambda masks: 0.85)  # a fit at IoU 0.9 is then as good as it gets
     calls.clear()

@@ -84,6 +84,32 @@ def test_overlays_lie_over_the_colour_images(standin, synth_cap, tmp_path):
     assert np.median(bg[:, 1]) == pytest.approx(200 * 0.55, abs=2) and np.median(bg[:, 0]) < 5
 
 
+@pytest.mark.parametrize("work_size, side", [(80, 80), (None, 160), (160, 160)])
+def test_work_size_fits_downsampled_masks_and_the_overlay_keeps_the_image(standin, synth_cap, tmp_path, work_size,
+                                                                          side):
+    cap = tmp_path / "cap"
+    synth_cap.write(cap)
+    for k in range(4):
+        img = np.zeros((160, 160, 3), np.uint8)
+        img[:, :, 1] = 200
+        outputs.write_png(cap / "images" / f"cam{k:02d}" / "000000.png", img)
+    out = tmp_path / "out"
+    (r,) = warpfit.fit(cap, "0", device="cpu", out=out, progress=False, **{**FAST, "work_size": work_size})
+    over = _read_png_size(out / "000000" / "overlay" / "cam00.png")[..., ::-1]
+    assert over.shape == (side, side, 3)
+    assert np.median(over[..., 1]) == pytest.approx(200 * 0.55, abs=2)  # the scene, resized with the masks
+    assert 0.5 < r.metrics["mean_iou"] <= 1.0
+
+
+def test_work_size_is_checked():
+    from warpfit.pipeline.frame import work_factor
+
+    cams = [types.SimpleNamespace(width=1080, height=1920), types.SimpleNamespace(width=1004, height=1004)]
+    assert [work_factor(cams, s) for s in (None, 1920, 1400, 960, 959, 640)] == [1, 1, 2, 2, 3, 3]
+    with pytest.raises(warpfit.WarpfitError, match="work_size"):
+        warpfit.fit("unused", work_size=10)
+
+
 @pytest.mark.parametrize("on", [True, False])
 def test_body_picture_is_written_and_shown_in_the_report(standin, cap_dir, tmp_path, on):
     out = tmp_path / "o"
@@ -269,5 +295,10 @@ def test_fit_names_a_camera_the_others_do_not_explain_before_fitting(standin, sy
     with warnings.catch_warnings(record=True) as seen:
         warnings.simplefilter("always")
         warpfit.fit(synth_cap, "0", device="cpu", progress=False, **opts)
-        warpfit.fit(turned, "0", device="cpu", progress=False, **FAST)
     assert not [w for w in seen if "cam0" in str(w.message)], [str(w.message) for w in seen]
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        warpfit.fit(turned, "0", device="cpu", progress=False, **FAST)
+    said = [str(w.message) for w in seen if "cam0" in str(w.message)]
+    # no check before fitting; the fitted frame's quality flag still names the camera the hull disagrees with
+    assert all(s.startswith("frame 000000: doubtful fit:") and "cam02" in s for s in said), said

@@ -170,3 +170,49 @@ def test_predict_state_extrapolates_evenly_spaced_frames():
     assert predict_state(hist, 7) is None  # not the same step
     assert predict_state(hist[1:], 8) is None  # one frame only
     assert predict_state([(6, hist[0][1]), (4, hist[1][1])], 2) is None  # not increasing
+
+
+def test_a_skeleton_start_that_recovers_skips_the_whole_pipeline(standin, synth_cap, monkeypatch):
+    stand_in = OPT.fit_frame
+    tracked = []
+
+    def opt(model, views, init=None, *, phases, device=None, **extra):
+        r = stand_in(model, views, init, phases=phases, device=device, **extra)
+        if standin["opt"][-1][0] == 1 and extra.get("normalize") is False:  # lost, then recovered from the skeleton
+            tracked.append(phases)
+            r.iou, r.eq5 = (np.full(len(views.cameras), 0.5), 0.5) if len(tracked) == 1 else (r.iou, 0.1)
+        return r
+
+    monkeypatch.setattr(OPT, "fit_frame", opt)
+    res = warpfit.fit(synth_cap, "0:2", device="cpu", progress=False, **{**FAST, "reinit_full": True})
+    t = res[1].metrics["objective"]["track"]
+    assert t["reinitialised"] is True and t["lost"]["eq5_full"] is None
+    assert standin["ik"] == [0, 1]  # the skeleton re-init's IK only: no whole pipeline
+
+
+@pytest.mark.parametrize("hull_fall, lost", [(0.0, True), (0.2, False)])
+def test_masks_that_got_worse_are_not_a_lost_track(standin, synth_cap, monkeypatch, hull_fall, lost):
+    # the tracked fit's IoU falls by 0.15; the hull's own IoU falls by hull_fall in the same frame
+    import warpfit.pipeline.quality as Q
+
+    stand_in, real_hull_ious = OPT.fit_frame, Q.hull_ious
+    calls = []
+
+    def hull_ious(views, device=None):
+        calls.append(1)
+        out = real_hull_ious(views, device)
+        return {c: x - (hull_fall if len(calls) == 2 else 0.0) for c, x in out.items()}
+
+    def opt(model, views, init=None, *, phases, device=None, **extra):
+        r = stand_in(model, views, init, phases=phases, device=device, **extra)
+        if standin["opt"][-1][0] == 1 and extra.get("normalize") is False:
+            r.iou = np.asarray(r.iou) - 0.15
+        return r
+
+    monkeypatch.setattr(Q, "hull_ious", hull_ious)
+    monkeypatch.setattr(OPT, "fit_frame", opt)
+    res = warpfit.fit(synth_cap, "0:2", device="cpu", progress=False, **{**FAST, "reinit_full": False})
+    assert ("lost" in res[1].metrics["objective"]["track"]) == lost
+    assert T.lost_threshold(0.9, 0.03, 0.7, 0.8) == pytest.approx(0.77)
+    assert T.lost_threshold(0.9, 0.03, 0.9, 0.8) == pytest.approx(0.87)  # better masks do not raise the bar
+    assert T.lost_threshold(0.9, 0.03) == pytest.approx(0.87)

@@ -68,16 +68,19 @@ def test_pose_jump_is_flagged_by_the_joint_that_turned():
     assert quality.joint_rotation_deg(a, b)[2] == pytest.approx(20.0)
 
 
-def test_hull_iou_is_one_for_the_body_itself_and_lower_for_a_shifted_one(synth_cap):
+def test_hull_iou_is_one_on_consistent_masks_and_lower_where_a_camera_disagrees(synth_cap):
     from warpfit.capture.views import Views
 
-    g = synth_cap.gt[0]
-    views = Views(tuple(synth_cap.cameras), synth_cap.clean_masks[0])
-    own = quality.hull_ious(g.vertices, g.faces, views, device="cpu")
-    assert set(own) == {c.name for c in synth_cap.cameras} and min(own.values()) == 1.0
-    shifted = quality.hull_ious(g.vertices + [0.15, 0.0, 0.0], g.faces, views, device="cpu")
-    assert max(shifted.values()) < 0.9
-    assert quality.hull_ious(g.vertices, np.zeros((0, 3), np.int32), views) == {c.name: 0.0 for c in views.cameras}
+    masks = np.asarray(synth_cap.clean_masks[0])
+    own = quality.hull_ious(Views(tuple(synth_cap.cameras), masks), device="cpu")
+    assert set(own) == {c.name for c in synth_cap.cameras} and min(own.values()) > 0.98
+    moved = masks.copy()
+    moved[1] = np.roll(masks[1], 8, axis=1)  # cam01 as if turned by a few degrees
+    off = quality.hull_ious(Views(tuple(synth_cap.cameras), moved), device="cpu")
+    assert off["cam01"] < 0.9 and max(off.values()) < 0.97  # its cone also cuts the others' silhouettes
+    empty = np.zeros_like(masks)
+    assert quality.hull_ious(Views(tuple(synth_cap.cameras), empty), device="cpu") == {
+        c.name: 0.0 for c in synth_cap.cameras}
 
 
 # --- through the pipeline ---------------------------------------------------------------------------------------
@@ -123,8 +126,9 @@ def test_a_fit_far_from_the_truth_is_flagged_everywhere(far_fit, cap_dir, tmp_pa
 
 
 def test_a_good_fit_is_not_flagged(standin, cap_dir, tmp_path):
+    # the stand-in's first frame (IoU ~0.95 at 160 px; its tracked frames are only halfway to the truth)
     out = tmp_path / "out"
-    res, warned = _fit(cap_dir, out, "0:2")
+    res, warned = _fit(cap_dir, out, "0")
     for r in res:
         assert r.metrics["quality_flags"] == [], r.metrics["quality_flags"]
         assert all(r.metrics["iou"][c] > r.metrics["hull_iou"][c] - quality.IOU_BELOW_HULL for c in r.metrics["iou"])
@@ -164,6 +168,16 @@ def test_a_pose_jump_between_tracked_frames_is_flagged(standin, cap_dir, tmp_pat
     assert flag and flag[0]["joint"] == "left_elbow" and "since frame 000000" in flag[0]["reason"]
     assert any(w.startswith("frame 000001: doubtful fit:") for w in warned)
     assert "pose_jump" not in _names(res[0].metrics["quality_flags"])  # the first frame has no frame before it
+
+
+def test_a_camera_that_drops_alone_is_flagged():
+    ref = {"cam00": 0.95, "cam01": 0.94, "cam02": 0.93, "cam03": 0.95}
+    moved = {c: v - 0.04 for c, v in ref.items()}  # tracking errors move every view: no flag
+    assert quality.camera_drop_flag(moved, ref, 0) is None
+    one = {**moved, "cam02": 0.70}
+    flag = quality.camera_drop_flag(one, ref, 3)
+    assert flag["cameras"] == ["cam02"] and "frame 000003" in flag["reason"] and "0.700 vs 0.930" in flag["reason"]
+    assert quality.camera_drop_flag({"cam00": 0.2, "cam01": 0.9}, {"cam00": 0.9, "cam01": 0.9}, 0) is None
 
 
 def test_the_cli_exits_0_on_a_flagged_fit(far_fit, cap_dir, tmp_path, monkeypatch, capsys):

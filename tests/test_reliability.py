@@ -35,6 +35,8 @@ LIMIT_S, LIMIT_RSS_MB = 1.0, 500
 CHILD = textwrap.dedent("""
     import json, resource, sys, time
     import warpfit.capture.folder, warpfit.commands.fit, warpfit.pipeline.run  # imports are not the inputs' cost
+    import warpfit.runtime
+    warpfit.runtime.warp()  # nor Warp's (imported where the device is resolved, before the output folder's checks)
     from warpfit.cli import main
     for argv in json.loads(sys.argv[1]):
         t = time.perf_counter()

@@ -427,3 +427,74 @@ def test_label_costs_ranks_every_labelling_and_reads_like_a_list():
     with pytest.raises(IndexError):
         r[len(r)]
     assert not _labellings(E).flags.writeable  # the cached table cannot be changed by a caller
+
+
+def test_deferred_extraction_matches_and_runs_in_the_worker(figures):
+    """extract_skeleton(defer=True) computes the inside distance at once and returns the rest as a function
+    (run in another thread it gives the same candidates); a tracked frame's skeletons_for_frame hands it to the
+    worker (PendingSkeleton) and resolve_skeleton returns the same result; a failing host part gives None with
+    one warning; an empty hull still fails at once."""
+    import os
+    import types
+    import warnings
+    from concurrent.futures import ThreadPoolExecutor
+
+    from warpfit.hull import frame_skeletons as FS
+
+    grid, _gt, ref = figures["arms_down"]
+    job = extract_skeleton(grid, template=TPL, defer=True)
+    assert callable(job)
+    with ThreadPoolExecutor(1) as pool:
+        got = pool.submit(job).result()
+    assert len(got.candidates) == len(ref.candidates)
+    for a, b in zip(got.candidates, ref.candidates):
+        for n in NAMES:
+            np.testing.assert_array_equal(a[n], b[n])
+    sks = FS.skeletons_for_frame(grid, None, recarve="both", first=False)
+    assert len(sks) == 1 and isinstance(sks[0], FS.PendingSkeleton)
+    res = FS.resolve_skeleton(sks[0], 3)
+    assert res.joints.keys() == set(CANONICAL)
+    assert FS.resolve_skeleton(res, 3) is res
+    # a host part that fails (too few extremities): None, warned once however often it is resolved
+    pending = FS.PendingSkeleton(lambda: (_ for _ in ()).throw(InputError("visual hull: found 3 extremities")))
+    with pytest.warns(UserWarning, match="frame 000007: hull skeleton failed"):
+        assert FS.resolve_skeleton(pending, 7) is None
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert FS.resolve_skeleton(pending, 7) is None
+    empty = Grid(np.zeros_like(grid.occupancy), grid.origin, grid.voxel_size)
+    with pytest.raises(InputError, match="empty occupancy"):
+        extract_skeleton(empty, template=TPL, defer=True)
+    # a forked child (another process id) gets its own worker: the parent's thread does not exist there
+    parent = FS._WORKER[os.getpid()]
+    FS.os = types.SimpleNamespace(getpid=lambda: -1)
+    try:
+        assert FS.resolve_skeleton(FS.PendingSkeleton(lambda: 42), 0) == 42
+        assert FS._WORKER[-1] is not parent
+    finally:
+        FS.os = os
+        FS._WORKER.pop(-1).shutdown()
+
+
+def test_arm_coverage_of_a_straight_forearm_is_its_one_segment(rng):
+    """The arm search scores (shoulder, elbow, hand): with the wrist on the elbow -> hand line (forearm and hand
+    share a direction) the coverage is that of the four points; negative control: a bent wrist differs."""
+    from warpfit.hull.arm_search import _arm_coverage
+
+    centres = rng.uniform(0.0, 60.0, (300, 3))
+    radii = rng.uniform(0.5, 4.0, 300)
+    d_rest = rng.uniform(0.0, 30.0, 300)
+    C = 40
+    pts = np.empty((C, 4, 3))
+    pts[:, 0] = (30.0, 30.0, 40.0)
+    d1 = rng.normal(size=(C // 4, 3))
+    pts[:, 1] = pts[:, 0] + 9.0 * np.repeat(d1 / np.linalg.norm(d1, axis=1, keepdims=True), 4, axis=0)  # shared
+    d2 = rng.normal(size=(C, 3))
+    d2 /= np.linalg.norm(d2, axis=1, keepdims=True)
+    pts[:, 2] = pts[:, 1] + 8.0 * d2
+    pts[:, 3] = pts[:, 2] + 3.0 * d2
+    full = _arm_coverage(pts, centres, radii, d_rest, 1.0)
+    np.testing.assert_allclose(_arm_coverage(pts[:, [0, 1, 3]], centres, radii, d_rest, 1.0), full, rtol=1e-9)
+    bent = pts.copy()
+    bent[:, 3] = bent[:, 2] + 3.0 * np.roll(d2, 1, axis=0)
+    assert np.abs(_arm_coverage(bent, centres, radii, d_rest, 1.0) - full).max() > 1e-3

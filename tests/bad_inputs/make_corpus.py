@@ -80,6 +80,16 @@ def _rerender_shifted(case: Path, base_gt_body) -> None:
     cv2.imwrite(str(_mask(case, c.name)), (m * 255).astype(np.uint8))
 
 
+def _turned_at_centre(cam: dict) -> dict:
+    """R and t of a camera at ``cam``'s centre, turned 10 degrees about its optical axis."""
+    R = np.asarray(cam["R"], np.float64)
+    R = R.reshape(3, 3) if R.size == 9 else cv2.Rodrigues(R.reshape(3, 1))[0]
+    centre = -R.T @ np.ravel(cam["t"])
+    turn = cv2.Rodrigues(np.array([[0.0], [0.0], [np.radians(10.0)]]))[0]
+    R2 = turn @ R
+    return {"R": R2.tolist(), "t": (-R2 @ centre).tolist()}
+
+
 def build(tmp: Path) -> dict:
     from warpfit.synth import make_capture
 
@@ -131,6 +141,11 @@ def build(tmp: Path) -> dict:
         c.__setitem__("t", (1000 * np.asarray(c["t"])).tolist()) for c in doc["cameras"].values()]))
     case("bad_units", r"cameras\.json.*units", mutate=_edit(None)(lambda doc: doc.__setitem__("units", "cm")))
     case("dist_wrong_length", r"cameras\.json.*cam00.*dist", mutate=_edit("cam00")(lambda c: c.__setitem__("dist", [0.1, 0.2])))
+    case("identical_extrinsics", r"cameras\.json.*'cam01' and 'cam02' have identical extrinsics",
+         mutate=_edit(None)(lambda doc: doc["cameras"]["cam02"].update(R=doc["cameras"]["cam01"]["R"],
+                                                                       t=doc["cameras"]["cam01"]["t"])))
+    case("same_camera_centre", r"cameras\.json.*'cam00' and 'cam03' have the same centre",
+         mutate=_edit(None)(lambda doc: doc["cameras"]["cam03"].update(_turned_at_centre(doc["cameras"]["cam00"]))))
     # --- EasyMocap yml --------------------------------------------------------------------------------------
     case("intri_without_extri", r"extri\.yml", mutate=both(rm("cameras.json"), rm("extri.yml")))
     case("yml_names_not_matching_masks", r"(cam9|masks)", mutate=both(swap_to_yml, lambda d: _sub_yml(d, "cam03", "cam9x")))

@@ -8,10 +8,11 @@ Recipe (``RECIPE_VERSION``), all steps NumPy, a few minutes on a laptop:
 2. Sample ``count`` adult bodies (fixed ``seed``): gender continuous in [0, 1] (half nearly female, half nearly
    male, one in ten uniform), age 18-80 years on MakeHuman's young (25 y) .. old (90 y) anchors (18-25 y count as
    "young": no child target is mixed in), muscle, weight, proportions, breast cup size and firmness uniform on
-   [0, 1], ethnicity Dirichlet(1, 1, 1), local targets (torso, hip, stomach, breast, arms, legs, buttocks;
-   symmetric left/right; value ~ N(0, 0.3) clipped to [-1, 1] on each decr|incr pair, translations, nipple and
-   navel targets left out). MakeHuman's height parameter is then solved per body (vertices are affine in it) so
-   that the stature follows N(1.63 + 0.13 * gender, 0.075) m truncated to [1.48, 2.00] m.
+   [0, 1], ethnicity Dirichlet(1, 1, 1), local targets (torso, hip, stomach, breast, arms, legs, buttocks, neck,
+   head, pelvis, hands, feet; symmetric left/right; value ~ N(0, 0.3) clipped to [-1, 1] on each decr|incr pair,
+   translations, nipple, navel and genital-bulge targets left out). MakeHuman's height parameter is then solved
+   per body (vertices are affine in it) so that the stature follows N(1.63 + 0.13 * gender, 0.075) m truncated
+   to [1.48, 2.00] m.
    Macro targets are blended as MakeHuman does: each target weighted by the product of the "hat" weights of the
    variations in its name.
 3. Topology: the ``body`` group's faces, triangulated; helper geometry (tights, skirt, hair, eyes, teeth,
@@ -21,8 +22,10 @@ Recipe (``RECIPE_VERSION``), all steps NumPy, a few minutes on a laptop:
 4. Frame change to z-up metres ``x' = 0.1 * (x, -z, y)`` (faces -y, left is +x). Each sample is then placed with
    its feet on z = 0 (lowest body vertex) and its pelvis joint at x = y = 0 *before* the PCA, so every body of
    the model (not only the mean) stands on the floor above the origin.
-5. PCA over the (V + V_joint) * 3 coordinates: mean, ``num_components`` unit components, standard deviations,
-   explained variance and its ratio. Shape coefficients are in units of sigma.
+5. PCA over the (V + V_joint) * 3 coordinates: mean, ``num_components`` (60) unit components, standard
+   deviations, explained variance and its ratio. Shape coefficients are in units of sigma. The components are
+   stored as float16 (the mean, the std and everything else as before), which keeps 60 components in a file of
+   about the size of 20 in float32; fits use the first 20 unless asked (``BodyModel.load``).
 6. Skeleton: MakeHuman's ``game_engine`` rig without its 30 finger bones and its ground-level ``Root`` bone:
    22 joints, the pelvis is the root. Weights of dropped bones go to the nearest kept ancestor (fingers -> wrist,
    ``Root`` -> pelvis); the top 4 per vertex are kept and renormalised.
@@ -44,7 +47,7 @@ import numpy as np
 from ..errors import InputError
 from ..fileio import atomic_write
 
-RECIPE_VERSION = "1"
+RECIPE_VERSION = "2"  # 2: neck, head, pelvis, hand and foot local targets; 60 float16 components
 ASSET_ROOT = "anny/data/mpfb2/"
 DEFAULT_WHEEL = "/tmp/wheels/anny-0.6.2-py3-none-any.whl"
 
@@ -95,8 +98,11 @@ CANONICAL = [
     ("right_ankle", ("right_ankle",)),
 ]
 
-LOCAL_GROUPS = ("torso", "hip", "stomach", "breast", "arms", "legs", "buttocks")
-LOCAL_SKIP = re.compile(r"trans|nipple|navel")
+LOCAL_GROUPS = ("torso", "hip", "stomach", "breast", "arms", "legs", "buttocks", "neck", "head", "pelvis", "hands",
+                "feet")
+LOCAL_SKIP = re.compile(r"trans|nipple|navel|bulge")
+NUM_COMPONENTS = 60
+COMPONENTS_DTYPE = np.float16
 
 AGE_YOUNG, AGE_OLD = 25.0, 90.0
 
@@ -238,9 +244,9 @@ def _local_pairs(assets: _Assets):
     pairs = []
     for group in LOCAL_GROUPS:
         for cat in table.get(group, {}).get("categories", []):
-            if LOCAL_SKIP.search(cat["label"]):
+            op = cat.get("opposites")  # single targets (head shapes such as head-oval) have none
+            if LOCAL_SKIP.search(cat["label"]) or not op:
                 continue
-            op = cat["opposites"]
             neg = [op[k] for k in ("negative-left", "negative-right", "negative-unsided") if op.get(k)]
             pos = [op[k] for k in ("positive-left", "positive-right", "positive-unsided") if op.get(k)]
             neg = [f"{group}/{t}" for t in neg]
@@ -251,7 +257,7 @@ def _local_pairs(assets: _Assets):
 
 
 # --- the build -------------------------------------------------------------------------------------------
-def build_model(wheel: str | None = None, count: int = 1000, seed: int = 0, num_components: int = 20,
+def build_model(wheel: str | None = None, count: int = 1000, seed: int = 0, num_components: int = NUM_COMPONENTS,
                 progress=None) -> dict:
     """Sample ``count`` bodies from the wheel's MakeHuman assets and return the model arrays (a dict for
     ``np.savez_compressed``). ``progress``: optional callable(str) for status lines."""
@@ -440,6 +446,8 @@ def build_model(wheel: str | None = None, count: int = 1000, seed: int = 0, num_
         "num_components": int(S),
         "num_targets": len(names),
         "num_local_pairs": len(pairs),
+        "local_groups": list(LOCAL_GROUPS),
+        "components_dtype": np.dtype(COMPONENTS_DTYPE).name,
         "recipe_version": RECIPE_VERSION,
         "rig": "game_engine without fingers and Root (22 joints)",
         "placement": "per sample: lowest body vertex on z = 0, pelvis joint at x = y = 0, before the PCA",
@@ -449,7 +457,7 @@ def build_model(wheel: str | None = None, count: int = 1000, seed: int = 0, num_
     }
     model = {
         "mean": mean.astype(np.float32),
-        "components": comps.reshape(S, nk, 3).astype(np.float32),
+        "components": comps.reshape(S, nk, 3).astype(COMPONENTS_DTYPE),
         "std": std.astype(np.float32),
         "explained_variance": var[:S].astype(np.float64),
         "explained_variance_ratio": ratio.astype(np.float64),

@@ -1,11 +1,11 @@
-"""The open PCA body model: MakeHuman/MPFB2 bodies (CC0) reduced to 20 shape components, with a 22-joint skeleton.
+"""The open PCA body model: MakeHuman/MPFB2 bodies (CC0) reduced to 60 shape components, with a 22-joint skeleton.
 
 Built by :mod:`warpfit.body.build` (``warpfit model build``); the committed ``warpfit/body/data/body_model.npz``
 holds it. World frame: metres, z up, the body faces -y, its left is +x. The rest mean body stands with its feet
 on z = 0 and its pelvis joint above x = y = 0 (every PCA sample was placed that way before the PCA, so bodies
 of any shape stand on the floor too, up to the PCA's linearity).
 
-Shape: ``num_shape`` (20) coefficients in units of sigma (0 = mean body, +-2 = plausible extremes).
+Shape: ``num_shape`` coefficients in units of sigma (0 = mean body, +-2 = plausible extremes); 20 of 60 by default.
 
 Skeleton: MakeHuman's ``game_engine`` rig (53 bones, Unreal-like naming) without its 30 finger bones and its
 ``Root`` bone (a ground-level bone between the feet). Chosen because it is MakeHuman's own standard rig with
@@ -63,6 +63,7 @@ step order: blend shapes, joints from vertices, rigid transforms, skinning).
 
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import threading
@@ -71,10 +72,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ModelError, ShapeError
+from ..ops.rest_offsets import check_rest_offsets, staged_body_with_offsets
 from ..runtime import resolve_device, warp
 from .rotations import rodrigues, rotation_between
 
+# the family module itself (``warpfit.ops.skin`` may be bound to the launcher function)
+_SKIN_OPS = importlib.import_module("warpfit.ops.skin")
 DEFAULT_PATH = os.path.join(os.path.dirname(__file__), "data", "body_model.npz")
+DEFAULT_SHAPE_COMPONENTS = 20  # what load() keeps of the file's components (fits use 20 unless asked)
 
 POSES = {
     "rest": "MakeHuman rest pose (all zeros): arms about 42 deg from vertical, elbows bent about 40 deg",
@@ -108,14 +113,14 @@ class BodyModel:
     explained_variance (S,), explained_variance_ratio (S,), provenance (dict), mean_vertices (V, 3) rest mean,
     skin_indices (V, 4), skin_weights (V, 4).
     """
-    def __init__(self, arrays: dict, path: str = "<memory>"):
+    def __init__(self, arrays: dict, path: str = "<memory>", num_shape: int | None = None):
         self.path = path
         try:
             self._mean = np.asarray(arrays["mean"], np.float64)  # (N, 3): V body + hidden joint-cube vertices
-            comps = np.asarray(arrays["components"], np.float64)  # (S, N, 3) unit norm
-            self.shape_std = np.asarray(arrays["std"], np.float64)
-            self.explained_variance = np.asarray(arrays["explained_variance"], np.float64)
-            self.explained_variance_ratio = np.asarray(arrays["explained_variance_ratio"], np.float64)
+            comps = np.asarray(arrays["components"][:num_shape], np.float64)  # (S, N, 3) unit norm
+            self.shape_std = np.asarray(arrays["std"][:num_shape], np.float64)
+            self.explained_variance = np.asarray(arrays["explained_variance"][:num_shape], np.float64)
+            self.explained_variance_ratio = np.asarray(arrays["explained_variance_ratio"][:num_shape], np.float64)
             self.faces = np.ascontiguousarray(arrays["faces"], np.int32)
             self.num_vertices = int(arrays["num_body_vertices"])
             self.skin_indices = np.asarray(arrays["skin_indices"], np.int32)
@@ -152,11 +157,12 @@ class BodyModel:
         self._lock = threading.Lock()
         self._presets = None
         self._fingerprint = None
+        self._arrays, self.stored_shape = arrays, len(arrays["components"])  # (the file's, for truncated())
 
     # --- loading -----------------------------------------------------------------------------------------
     @classmethod
-    def load(cls, path=None) -> "BodyModel":
-        """Load the model file (default: the packaged ``warpfit/body/data/body_model.npz``)."""
+    def load(cls, path=None, shape_components: int | None = DEFAULT_SHAPE_COMPONENTS) -> "BodyModel":
+        """Load the model file (default: the packaged one) with its first ``shape_components`` (None: all)."""
         path = os.fspath(path) if path is not None else DEFAULT_PATH
         if not os.path.isfile(path):
             raise ModelError(f"body model file '{path}' not found (build it with 'warpfit model build')")
@@ -170,7 +176,13 @@ class BodyModel:
             raise
         except Exception as exc:  # zipfile.BadZipFile, OSError, ValueError, EOFError ...
             raise ModelError(f"body model file '{path}' is unreadable or corrupt: {exc}") from None
-        return cls(arrays, path)
+        return cls(arrays, path, shape_components)
+
+    def truncated(self, num_shape: int) -> "BodyModel":
+        """This model with only its first ``num_shape`` (1..num_shape) shape components."""
+        if not 1 <= num_shape <= self.num_shape:
+            raise ModelError(f"body model '{self.path}' has {self.num_shape} shape components, not {num_shape}")
+        return BodyModel(self._arrays, self.path, int(num_shape))
 
     # --- small helpers ----------------------------------------------------------------------------------
     @property
@@ -294,10 +306,12 @@ class BodyModel:
         return a
 
     # --- NumPy evaluation ----------------------------------------------------------------------------------
-    def rest_vertices(self, shape=None, hidden: bool = False) -> np.ndarray:
-        """(V, 3) rest (unposed) vertices of ``shape`` (S,) sigma; ``hidden`` also returns the joint-cube tail."""
+    def rest_vertices(self, shape=None, hidden: bool = False, rest_offsets=None) -> np.ndarray:
+        """(V, 3) rest vertices of ``shape`` (S,) sigma (+ ``rest_offsets``); ``hidden``: with the joint cubes."""
         a = self._check_shape(shape)
         v = self._mean + np.tensordot(a, self._comps_scaled, axes=1)
+        if rest_offsets is not None:
+            v[: self.num_vertices] += check_rest_offsets(rest_offsets, self.num_vertices)
         return v if hidden else v[: self.num_vertices]
 
     def _joint_basis(self):
@@ -315,18 +329,20 @@ class BodyModel:
         jm, jc = self._joint_basis()
         return jm + np.tensordot(a, jc, axes=1)
 
-    def forward(self, shape=None, pose=None, translation=None, device=None, as_warp: bool = False) -> BodyOutput:
+    def forward(self, shape=None, pose=None, translation=None, device=None, as_warp: bool = False,
+                rest_offsets=None) -> BodyOutput:
         """Posed body. shape: (S,) sigma; pose: (J, 3) axis-angle radians (or flat (3J,)); translation: (3,)
-        metres. ``device=None``: NumPy float64 (exact, no Warp); a device ('cpu', 'cuda'): the Warp kernels
-        (float32), results copied back as float64 NumPy unless ``as_warp`` (then the fields are Warp arrays).
-        """
+        metres; rest_offsets: None or (V, 3) metres added to the rest body vertices (the detail layer; joints come
+        from the hidden cubes: unmoved). ``device=None``: NumPy float64 (exact, no Warp); a device ('cpu',
+        'cuda'): the Warp kernels (float32), copied back as float64 NumPy unless ``as_warp`` (Warp arrays)."""
         a = self._check_shape(shape)
         p = self._check_pose(pose)
         t = self._check_translation(translation)
+        d = None if rest_offsets is None else check_rest_offsets(rest_offsets, self.num_vertices)
         if device is not None or as_warp:
-            return self._forward_warp_numpy(a, p, t, device, as_warp)
+            return self._forward_warp_numpy(a, p, t, device, as_warp, d)
         V = self.num_vertices
-        v = self._mean + np.tensordot(a, self._comps_scaled, axes=1)  # 1. blend shapes
+        v = self.rest_vertices(a, hidden=True, rest_offsets=d)  # 1. blend shapes (+ the detail layer)
         J0 = np.einsum("jk,jkc->jc", self._reg_w, v[self._reg_idx])  # 2. joints from vertices
         R = rodrigues(p)  # 3. rigid transforms
         Rg = np.empty_like(R)
@@ -379,19 +395,16 @@ class BodyModel:
                 self._device_cache[key]["joint_components"] = wp.array(jc.astype(f32), dtype=wp.vec3, device=dev)
             return self._device_cache[key]
 
-    def forward_warp(self, shape, pose, translation, device=None):
+    def forward_warp(self, shape, pose, translation, device=None, rest_offsets=None):
         """Differentiable Warp forward (records on an active ``wp.Tape``).
 
         shape: wp.array float32 (S,) or (B, S); pose: wp.array vec3 (J,) / (B, J) or float32 (J, 3) / (B, J, 3);
-        translation: wp.array vec3 (1,) / (B,) or float32 (3,) / (B, 3). Give them ``requires_grad=True`` and
-        ``tape.backward(...)`` fills their ``.grad``. Returns ``(vertices, joints, canonical)`` as Warp vec3
-        arrays of shape (V,), (J,), (16,) for unbatched input, (B, V), (B, J), (B, 16) for batched input.
+        translation: wp.array vec3 (1,) / (B,) or float32 (3,) / (B, 3); rest_offsets: None or wp.array vec3 (V,),
+        metres, one body for the batch. Give them ``requires_grad=True`` and ``tape.backward(...)`` fills their
+        ``.grad``. Returns ``(vertices, joints, canonical)`` as Warp vec3 arrays of shape (V,), (J,), (16,) for
+        unbatched input, (B, V), (B, J), (B, 16) for batched input.
         """
-        import importlib
-
-        # the family module itself (``warpfit.ops.skin`` may be bound to the launcher function)
-        ops = importlib.import_module("warpfit.ops.skin")
-
+        ops = _SKIN_OPS
         wp = warp()
         dev = resolve_device(device) if device is not None else getattr(shape, "device", None)
         dev = resolve_device(dev)
@@ -403,8 +416,10 @@ class BodyModel:
             raise ShapeError(f"forward_warp: batch sizes differ: shape {B}, pose {pose2.shape[0]}, "
                              f"translation {trans2.shape[0]}")
         d = self.device_arrays(dev)
+        if rest_offsets is not None:  # the detail layer: staged launches with the offsets added after the blend
+            verts, pos, can = staged_body_with_offsets(shape2, pose2, trans2, rest_offsets, d, device=dev)
         # the fused kernels (2 + 4 launches) when the model's shape count fits them, else the 5 staged launches
-        if shape2.shape[1] <= ops.FUSED_MAX_SHAPE:
+        elif shape2.shape[1] <= ops.FUSED_MAX_SHAPE:
             verts, pos, can = ops.posed_body(shape2, pose2, trans2, d["mean"], d["components"], d["joint_mean"],
                                              d["joint_components"], d["parents"], d["skin_indices"],
                                              d["skin_weights"], d["canonical_indices"], d["canonical_weights"],
@@ -444,14 +459,14 @@ class BodyModel:
             return arr, True
         raise ShapeError(f"forward_warp: argument '{name}' expects shape ({n},) or (B, {n}) but got {arr.shape}")
 
-    def _forward_warp_numpy(self, a, p, t, device, as_warp) -> BodyOutput:
-
+    def _forward_warp_numpy(self, a, p, t, device, as_warp, rest_offsets=None) -> BodyOutput:
         wp = warp()
         dev = resolve_device(device)
         shape = wp.array(a.astype(np.float32), dtype=wp.float32, device=dev)
         pose = wp.array(p.astype(np.float32), dtype=wp.vec3, device=dev)
         trans = wp.array(t.astype(np.float32)[None], dtype=wp.vec3, device=dev)
-        verts, pos, can = self.forward_warp(shape, pose, trans, dev)
+        offs = None if rest_offsets is None else wp.array(rest_offsets.astype(np.float32), dtype=wp.vec3, device=dev)
+        verts, pos, can = self.forward_warp(shape, pose, trans, dev, rest_offsets=offs)
         if as_warp:
             names = self.canonical_names
             return BodyOutput(vertices=verts, joints=pos, canonical=can,

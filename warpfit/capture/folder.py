@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import CalibrationError, InputError
+from .calibration.common import check_distinct_centres
 from .frames import VideoReader
 from .media import (
     IMAGE_EXTS,
@@ -228,8 +229,7 @@ class Capture:
         def has(n):
             return n in media.masks if source == "masks" else (n in media.images or n in media.videos)
 
-        calibrated = [c.name for c in cams]
-        calibrated_all = list(cams)
+        calibrated, calibrated_all = [c.name for c in cams], list(cams)
         if meta.get("partial"):  # a calibration of a whole studio: the cameras with media
             used = [c for c in cams if has(c.name)]
             if len(used) < len(cams):
@@ -256,12 +256,12 @@ class Capture:
                                  f"(calibrated: {', '.join(calibrated)})")
             cams = [c for c in cams if c.name in set(wanted)]
         names = [c.name for c in cams]
+        check_distinct_centres(meta["source"], cams)
         for n in names:
             if not has(n):
                 d = masks_dir / n if source == "masks" else images_dir / n
                 raise InputError(f"{d}: camera '{n}' has no {kind} folder" + ("" if source == "masks" else
                                                                                f" (nor videos/{n}.mp4)"))
-
         backgrounds, videos, images, files, frame_sets = {}, {}, {}, {}, {}
         for n in names:
             if source == "masks":

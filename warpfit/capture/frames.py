@@ -3,6 +3,7 @@ files decoded one frame at a time (:class:`VideoReader`)."""
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import cv2
@@ -12,6 +13,8 @@ from ..errors import InputError
 
 VIDEO_EXTS = (".mp4", ".avi", ".mov")
 SKIP_MAX = 48  # a forward jump of up to this many frames decodes through them; further ones seek
+MAX_VIDEO_PIXELS = 100_000_000  # a video whose header says larger frames is refused before one is decoded
+MAX_VIDEO_FRAMES = 2_000_000  # ... or more frames (18 h at 30 fps): a corrupt header, or a video to split
 
 
 def parse_frames(spec, available) -> list[int]:
@@ -24,7 +27,7 @@ def parse_frames(spec, available) -> list[int]:
     have = set(available)
     if spec is None or str(spec).strip() in ("", "all", ":"):
         return available
-    chosen = set()
+    chosen, beyond = set(), False
     for part in str(spec).split(","):
         part = part.strip()
         try:
@@ -49,8 +52,12 @@ def parse_frames(spec, available) -> list[int]:
             chosen.add(single)
         else:  # the capture's frames in the range, never the range walked: '0:1000000000000' is as fast as '0:10'
             chosen.update(f for f in available if start <= f < stop and (f - start) % step == 0)
+            beyond = beyond or bool(available and bits[1] and stop > available[-1] + 1)
     if not chosen:
         raise InputError(f"argument '--frames' {spec!r} selects no frame of the capture ({_span(available)})")
+    if beyond:  # a capture (a video) shorter than the range asked for
+        warnings.warn(f"argument '--frames' {spec!r} reaches past the last frame ({available[-1]}): using the "
+                      f"{len(chosen)} frame(s) it selects of {_span(available)}", stacklevel=2)
     return sorted(chosen)
 
 
@@ -58,6 +65,24 @@ def _span(frames) -> str:
     if not frames:
         return "no frames"
     return f"{len(frames)} frame{'s' if len(frames) != 1 else ''}, {frames[0]}..{frames[-1]}"
+
+
+def _video_file_size(path: Path) -> int:
+    """A video must be a regular, non-empty file (a FIFO or a device is refused unread). Returns its size."""
+    import stat
+
+    try:
+        st = path.stat()
+    except OSError as exc:
+        what = "does not exist" if isinstance(exc, FileNotFoundError) else f"cannot be read ({exc.strerror or exc})"
+        raise InputError(f"{path}: video file {what}") from None
+    if not stat.S_ISREG(st.st_mode):
+        kind = "a FIFO (named pipe)" if stat.S_ISFIFO(st.st_mode) else "a folder" if stat.S_ISDIR(st.st_mode) else (
+            "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode) else "not a regular file")
+        raise InputError(f"{path}: the video is {kind}, not a regular file: replace it with the file")
+    if st.st_size == 0:
+        raise InputError(f"{path}: empty video file (0 bytes): rewrite it")
+    return int(st.st_size)
 
 
 class VideoReader:
@@ -70,13 +95,24 @@ class VideoReader:
     def __init__(self, path):
 
         self.path = Path(path)
-        if not self.path.is_file():
-            raise InputError(f"{self.path}: video file does not exist")
+        nbytes = _video_file_size(self.path)
         self._cap = cv2.VideoCapture(str(self.path))
         if not self._cap.isOpened():
             raise InputError(f"{self.path}: cannot open the video (unsupported or corrupt; OpenCV reads mp4, avi, "
                              f"mov with FFmpeg)")
+        # the container's header, checked before the first frame is decoded
+        w, h = (int(self._cap.get(p)) for p in (cv2.CAP_PROP_FRAME_WIDTH, cv2.CAP_PROP_FRAME_HEIGHT))
+        if w * h > MAX_VIDEO_PIXELS:
+            self._cap.release()
+            raise InputError(f"{self.path}: the video's header says {w}x{h} pixels a frame, more than the "
+                             f"{MAX_VIDEO_PIXELS // 10**6} megapixels warpfit decodes: check the file (corrupt, or "
+                             f"resize it)")
         self.count = int(self._cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        if self.count > MAX_VIDEO_FRAMES or self.count > nbytes:
+            self._cap.release()
+            raise InputError(f"{self.path}: the video's header says {self.count} frames in a {nbytes}-byte file "
+                             f"(at most {MAX_VIDEO_FRAMES} and one byte a frame): the file is corrupt, re-encode it "
+                             f"(e.g. ffmpeg -i IN OUT.mp4)")
         fps = float(self._cap.get(cv2.CAP_PROP_FPS))
         self.fps = fps if np.isfinite(fps) and fps > 0 else None
         self._next = 0  # the frame the next read() returns

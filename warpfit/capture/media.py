@@ -250,7 +250,8 @@ class Media:
         vdir = root / "videos"
         if vdir.is_dir():
             for f in sorted(vdir.iterdir()):
-                if f.is_file() and f.suffix.lower() in VIDEO_EXTS and not f.name.startswith("."):
+                # not only regular files: a FIFO or a device named like a video is refused by VideoReader, unread
+                if not f.is_dir() and f.suffix.lower() in VIDEO_EXTS and not f.name.startswith("."):
                     if f.stem in videos:
                         raise InputError(f"{vdir}: camera '{f.stem}' has two videos ({videos[f.stem].name}, {f.name})")
                     videos[f.stem] = f

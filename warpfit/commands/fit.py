@@ -27,6 +27,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--independent", action="store_true",
                    help="fit every frame on its own (shape and pose), as the paper does, instead of tracking")
     p.add_argument("--hull-resolution", type=int, default=None, help="voxels along the hull box's longest side")
+    p.add_argument("--work-size", type=int, default=None, metavar="PX",
+                   help="fit on masks downsampled until every image's longest side is at most PX pixels "
+                        "(default 1400: full HD is fitted at half size; 0: full size)")
     p.add_argument("--escape", choices=("auto", "always", "never"), default=None,
                    help="restart a first frame out of a wrong basin (arms at rest, trunk turned, legs relabelled): "
                         "auto (default) when its mean IoU is below --escape-iou; never saves the time on noisy "
@@ -41,6 +44,17 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--shape-from", default=None, metavar="FILE",
                    help="the subject's shape from an earlier fit (its output folder or summary.json, or a frame's "
                         "params.json), held fixed: only the pose is fitted, no shape window")
+    p.add_argument("--shape-components", type=int, default=None, metavar="N",
+                   help="fit the body model's first N shape components (default 20; 'warpfit model info' shows how "
+                        "many the model holds)")
+    p.add_argument("--refine-cameras", nargs="?", const="auto", default=None, metavar="auto|all|CAMS",
+                   help="fit small extrinsic corrections (<= 3 deg, <= 10 cm) of cameras with the first frame's body "
+                        "and hold them for the later frames; writes OUT/cameras_refined.json: auto (no value) the "
+                        "cameras the camera check flags, every camera when it flags none; all; or 'cam01,cam03'")
+    p.add_argument("--detail", nargs="?", type=float, const=True, default=None, metavar="WEIGHT",
+                   help="fit the detail layer after the first frame: smooth offsets (<= 3 cm) along the body's "
+                        "normals for what the shape space cannot explain, kept for the whole sequence; WEIGHT: its "
+                        "prior (default 1e-3; larger is stiffer); OUT/<frame>/rest_offsets.npy")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--workers", type=int, default=None, metavar="N",
                    help="fit on N local Dask worker processes (pip install 'warpfit[dask]'; with --device cuda the "
@@ -48,8 +62,12 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="fit on an existing Dask cluster, e.g. tcp://host:8786 (README: Slurm with dask-jobqueue)")
     p.add_argument("--chunk", type=int, default=None, metavar="N",
-                   help="split each sequence into chunks of N frames fitted in parallel on Dask, after the shape "
-                        "window (chunk frames track from a frame fitted on its own: warpfit.pipeline.distributed)")
+                   help="split each sequence into chunks of N frames fitted on Dask after the shape window, each "
+                        "started from a tracked fit of the frame before it (warpfit.pipeline.distributed)")
+    p.add_argument("--spine-stride", default=None, metavar="K|auto",
+                   help="with --chunk: start the chunks of a capture in parallel from a serial spine of tracked fits "
+                        "of every K-th frame (auto: the frame rate / 25) instead of each from the last frame of the "
+                        "one before (the default: every frame as one run fits it; captures in parallel)")
     add_capture_options(p)
     return p
 
@@ -88,6 +106,8 @@ def run(args) -> int:
     options = {}
     if args.hull_resolution is not None:
         options["hull_resolution"] = args.hull_resolution
+    if args.work_size is not None:
+        options["work_size"] = None if args.work_size == 0 else args.work_size
     if args.escape is not None:
         options["escape"] = {"auto": "auto", "always": True, "never": False}[args.escape]
     if args.escape_iou is not None:
@@ -96,9 +116,16 @@ def run(args) -> int:
         options["shape_frames"] = args.shape_frames
     if args.shape_stride is not None:
         options["shape_stride"] = args.shape_stride
+    if args.shape_components is not None:
+        options["shape_components"] = args.shape_components
+    if args.refine_cameras is not None:
+        options["refine_cameras"] = args.refine_cameras
+    if args.detail is not None:
+        options["detail"] = args.detail
     if args.shape_from is not None:  # read by fit() once the body model is loaded
         options["shape"] = args.shape_from
-    if args.workers is not None or args.scheduler is not None or args.chunk is not None or len(args.capture) > 1:
+    if (args.workers is not None or args.scheduler is not None or args.chunk is not None
+            or args.spine_stride is not None or len(args.capture) > 1):
         return run_distributed(args, options)
     results = fit(args.capture[0], args.frames, cameras=args.cameras, device=args.device, out=args.out,
                   resume=args.resume, independent=args.independent, progress=not args.no_progress,
@@ -108,6 +135,11 @@ def run(args) -> int:
     return 0
 
 
+def _stride(value):
+    """--spine-stride as fit_distributed takes it: a whole number, "auto", or the text (refused there)."""
+    return int(value) if value is not None and value.strip().isdigit() else value
+
+
 def run_distributed(args, options) -> int:
     """``warpfit fit`` on Dask (warpfit.pipeline.distributed): one line per finished piece on stderr."""
     import os
@@ -115,8 +147,9 @@ def run_distributed(args, options) -> int:
     from ..pipeline.distributed import fit_distributed
 
     outs = fit_distributed(args.capture, args.frames, out=args.out, workers=args.workers, scheduler=args.scheduler,
-                           chunk=args.chunk, cameras=args.cameras, device=args.device, resume=args.resume,
-                           independent=args.independent, progress=not args.no_progress,
+                           chunk=args.chunk, spine_stride=_stride(args.spine_stride), cameras=args.cameras,
+                           device=args.device, resume=args.resume, independent=args.independent,
+                           progress=not args.no_progress,
                            capture_options=capture_options(args), **options)
     for out in outs:
         print(f"report: {os.path.join(os.path.abspath(out), 'report.html')}")

@@ -17,8 +17,17 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
+    from pathlib import Path
+
+    from ..output.lock import RunLock
     from ..pipeline.distributed import merge_outputs
 
     for out in args.out:
-        print(f"report: {merge_outputs(out)}")
+        lock = RunLock()  # not while a run writes into the folder
+        if Path(out).is_dir():
+            lock.acquire(Path(out).resolve())
+        try:
+            print(f"report: {merge_outputs(out)}")
+        finally:
+            lock.release()
     return 0

@@ -36,6 +36,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="frames per second of a walk, 1-1000 (default 25; 100 gives a quarter of the motion "
                         "between frames)")
     p.add_argument("--pose", default=None, metavar="KIND", help=f"pose kind ({POSE_KINDS}; default random)")
+    p.add_argument("--body", default="family", metavar="family|offfamily",
+                   help="'offfamily': the drawn body deformed beyond the model's shape space (smooth 1-2.5 cm "
+                        "patches, belly/breast/upper-back bulges, a bun or ponytail, fingers drawn together); "
+                        "the ground truth is the deformed body (default family: the model's own body)")
     p.add_argument("--distortion", action="store_true", help="small lens distortion (k1 +-0.02) on some cameras")
     p.add_argument("--device", default=None, help="where masks are rasterized: cpu, cuda (default: CUDA when present)")
     p.add_argument("--overwrite", action="store_true",
@@ -52,8 +56,9 @@ def run(args) -> int:
     t0 = time.perf_counter()
     root = synthesize(args.out, cameras=args.cameras, size=args.size, frames=frames, seed=args.seed,
                       noise=args.noise, motion=args.motion, pose=args.pose, distortion=args.distortion,
-                      fps=args.fps, device=args.device, overwrite=args.overwrite, progress=True)
+                      fps=args.fps, body=args.body, device=args.device, overwrite=args.overwrite, progress=True)
     print(f"synth: wrote {root} ({args.cameras} cameras, {args.size}x{args.size}, {frames} frame(s), "
           f"noise {args.noise}, motion {args.motion}{f' at {args.fps:g} fps' if args.motion == 'walk' else ''}, "
-          f"seed {args.seed}) in {time.perf_counter() - t0:.1f} s")
+          f"{'off-family body, ' if args.body == 'offfamily' else ''}seed {args.seed}) in "
+          f"{time.perf_counter() - t0:.1f} s")
     return 0

@@ -2,8 +2,8 @@
 
 :func:`init_pose` solves root rotation, translation, the local rotations of the joints that move canonical
 joints and the shape component that best explains stature, minimising the Euclidean distance of the 16
-canonical joints (``scipy.optimize.least_squares``), as Pishchulin et al. retarget their model (the paper's
-section 4). Priors keep the solution anatomical:
+canonical joints (``scipy.optimize.least_squares``, analytic Jacobians), as Pishchulin et al. retarget their
+model (the paper's section 4). Priors keep the solution anatomical:
 
 - elbows and knees are hinges: one flexion angle about an axis fixed in the rest frame (elbow: the forearm
   folds forward, knee: the shin folds backward), penalised past straight (the wrong way) and past 150 deg;
@@ -108,10 +108,6 @@ class _Skeleton:
         e = np.zeros(S)
         e[self.height_component] = 1.0
         self.dJ = np.asarray(model.rest_joints(self.base_shape + e), dtype=np.float64) - self.J0_base
-        # per tree level below the roots: the bones' rest offsets from their parents and the offsets' change per
-        # unit of the stature component (fk: offset = off0 + a * doff, no per-call J0 difference)
-        self.level_offsets = [(self.J0_base[js] - self.J0_base[ps], self.dJ[js] - self.dJ[ps])
-                              for js, ps in self.levels[1:]]
         self.fit_shape = fit_shape
         self.can_idx, self.can_w = (np.asarray(a) for a in model.canonical_regressor)
         self.canonical_names = list(model.canonical_names)
@@ -129,6 +125,33 @@ class _Skeleton:
             b = self.J0_base[self.idx[child]] - self.J0_base[self.idx[n]]
             self.limb_axis[n] = b / np.linalg.norm(b)
         self.order = list(_SOLVED_3DOF) + list(_HINGES)
+        self._idx3 = np.array([self.idx[n] for n in _SOLVED_3DOF])
+        self._idx_hinge = np.array([self.idx[n] for n in _HINGES])
+        self._hinge_axes = np.array([self.hinge_axis[n] for n in _HINGES])
+        # every joint's rest offset from its parent (a root's: its rest position) and that offset's change per
+        # unit of the stature component
+        roots = self.parents < 0
+        par = np.maximum(self.parents, 0)
+        self._offsets = np.where(roots[:, None], self.J0_base, self.J0_base - self.J0_base[par])
+        self._doffsets = np.where(roots[:, None], self.dJ, self.dJ - self.dJ[par])
+        # the analytic Jacobian's columns: joint turned, and the rest-frame axis (unit vectors for 3-DOF joints)
+        cols = [(self.idx[n], np.eye(3)[i]) for n in _SOLVED_3DOF for i in range(3)]
+        cols += [(self.idx[n], self.hinge_axis[n]) for n in _HINGES]
+        self._jac_joint = np.array([c[0] for c in cols])
+        self._jac_axis = np.array([c[1] for c in cols])
+        self._jac_parent = self.parents[self._jac_joint]
+        # the joints the canonical ones are made of, and where each canonical term finds its joint among them
+        self._can_joints, self._can_pos = np.unique(self.can_idx, return_inverse=True)
+        self._can_pos = self._can_pos.reshape(self.can_idx.shape)
+        # jac_mask[c, m]: canonical-source joint m lies strictly below the joint column c turns
+        J = len(self.parents)
+        below = np.zeros((J, J))
+        for m in range(J):
+            p = self.parents[m]
+            while p >= 0:
+                below[p, m] = 1.0
+                p = self.parents[p]
+        self._jac_mask = below[self._jac_joint][:, self._can_joints]
         self.n_params = 3 * len(_SOLVED_3DOF) + len(_HINGES) + 3 + (1 if fit_shape else 0)
 
     def unpack(self, v):
@@ -137,47 +160,94 @@ class _Skeleton:
         batch = v.ndim == 2
         V = v if batch else v[None]
         B, J = len(V), len(self.names)
+        n3, nh = 3 * len(_SOLVED_3DOF), len(_HINGES)
         pose = np.zeros((B, J, 3))
-        k = 0
-        for n in _SOLVED_3DOF:
-            pose[:, self.idx[n]] = V[:, k:k + 3]
-            k += 3
-        hinge = {}
-        for n in _HINGES:
-            hinge[n] = V[:, k]
-            pose[:, self.idx[n]] = V[:, k, None] * self.hinge_axis[n]
-            k += 1
-        trans = V[:, k:k + 3]
-        k += 3
-        a = V[:, k] if self.fit_shape else np.zeros(B)
+        pose[:, self._idx3] = V[:, :n3].reshape(B, -1, 3)
+        h = V[:, n3:n3 + nh]
+        pose[:, self._idx_hinge] = h[..., None] * self._hinge_axes
+        trans = V[:, n3 + nh:n3 + nh + 3]
+        a = V[:, n3 + nh + 3] if self.fit_shape else np.zeros(B)
+        hinge = {n: h[:, i] for i, n in enumerate(_HINGES)}
         if batch:
             return pose, trans, a, hinge
-        return pose[0], trans[0], float(a[0]), {n: float(h[0]) for n, h in hinge.items()}
+        return pose[0], trans[0], float(a[0]), {n: float(x[0]) for n, x in hinge.items()}
 
     def shape_of(self, a: float) -> np.ndarray:
         s = self.base_shape.copy()
         s[self.height_component] += a
         return s
 
+    def _posed(self, pose, trans, a):
+        """Batched forward kinematics: pose (B, J, 3), trans (B, 3), a (B,) -> (B, J, 3, 5): per joint its global
+        rotation (:3), position (3) and the position's derivative by the stature component (4).
+
+        Each tree level is one product: [Rg_j | P_j - P_p | dP_j - dP_p] = Rg_p [R_j | off_j | doff_j]."""
+        B, J = pose.shape[:2]
+        R = rodrigues(pose.reshape(-1, 3), series_below=SERIES_BELOW).reshape(B, J, 3, 3)
+        off = self._offsets[None] + a[:, None, None] * self._doffsets[None]  # (B, J, 3): bones' offsets
+        K = np.concatenate([R, off[..., None], np.broadcast_to(self._doffsets[None, ..., None], (B, J, 3, 1))],
+                           axis=3)
+        M = np.empty((B, J, 3, 5))
+        roots = self.levels[0][0]
+        M[:, roots] = K[:, roots]
+        M[:, roots, :, 3:4] += trans[:, None, :, None]
+        for js, ps in self.levels[1:]:
+            M[:, js] = M[:, ps, :, :3] @ K[:, js]
+            M[:, js, :, 3:] += M[:, ps, :, 3:]
+        return M
+
     def fk(self, pose, trans, a):
         """Posed joints (J, 3) and canonical joints (16, 3); batched: (B, J, 3), (B, 3), (B,) in."""
         batch = np.ndim(pose) == 3
         pose = np.asarray(pose).reshape(-1, len(self.names), 3)
-        B, J = pose.shape[:2]
-        trans = np.asarray(trans).reshape(B, 3)
-        a = np.asarray(a, dtype=np.float64).reshape(B)
-        R = rodrigues(pose.reshape(-1, 3), series_below=SERIES_BELOW).reshape(B, J, 3, 3)
-        Rg = np.empty_like(R)
-        P = np.empty((B, J, 3))
-        roots = self.levels[0][0]
-        Rg[:, roots] = R[:, roots]
-        P[:, roots] = self.J0_base[roots] + a[:, None, None] * self.dJ[roots] + trans[:, None]
-        for (js, ps), (off0, doff) in zip(self.levels[1:], self.level_offsets):
-            G = Rg[:, ps]
-            Rg[:, js] = G @ R[:, js]
-            P[:, js] = P[:, ps] + (G @ (off0 + a[:, None, None] * doff)[..., None])[..., 0]
+        B = len(pose)
+        P = self._posed(pose, np.asarray(trans).reshape(B, 3), np.asarray(a, dtype=np.float64).reshape(B))[..., 3]
         can = np.einsum("ck,bcka->bca", self.can_w, P[:, self.can_idx])
         return (P, can) if batch else (P[0], can[0])
+
+    def fk_jacobian(self, V):
+        """Canonical joints (B, 16, 3) and their analytic Jacobian (B, 16, 3, P) w.r.t. the parameters V (B, P).
+
+        A joint k's axis-angle v_k turns every descendant m about the world axis w = Rg_parent(k) J_l(v_k) e_i
+        (J_l the left Jacobian of SO(3)): dP_m / dv_ki = w x (P_m - P_k); a hinge's angle about its rest axis u
+        gives w = Rg_parent(k) u (J_l(h u) u = u); translation moves every joint by the identity, the stature
+        component by the offsets' derivative carried down the tree."""
+        pose, trans, a, _ = self.unpack(V)
+        B = len(pose)
+        M = self._posed(pose, trans, a)
+        P = M[..., 3]
+        joint, e = self._jac_joint, self._jac_axis
+        n_rot = len(joint)
+        G = M[:, :, :, :3][:, self._jac_parent]  # (B, n_rot, 3, 3); the root's parent row is the identity below
+        G[:, self._jac_parent < 0] = np.eye(3)
+        v = pose[:, joint]  # (B, n_rot, 3)
+        t2 = np.einsum("bci,bci->bc", v, v)
+        small = t2 < SERIES_BELOW ** 2
+        t2s = np.where(small, 1.0, t2)
+        ts = np.sqrt(t2s)
+        A = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(ts)) / t2s)
+        C = np.where(small, 1.0 / 6.0 - t2 / 120.0, (ts - np.sin(ts)) / (t2s * ts))
+        # J_l(v) e = e + A v x e + C v x (v x e), e the unit component (3-DOF) or the hinge axis
+        vxe = _cross(v, e[None])
+        jl = e[None] + A[..., None] * vxe + C[..., None] * _cross(v, vxe)
+        w = np.einsum("bcij,bcj->bci", G, jl)  # (B, n_rot, 3)
+        Pc = P[:, self._can_joints]  # the joints the canonical ones are made of
+        P_rel = (Pc[:, None] - P[:, joint][:, :, None]) * self._jac_mask[None, ..., None]  # (B, n_rot, Jc, 3)
+        dP = np.zeros((B, len(self._can_joints), 3, V.shape[1]))
+        dP[..., :n_rot] = _cross(w[:, :, None, :], P_rel).transpose(0, 2, 3, 1)
+        dP[..., n_rot:n_rot + 3] = np.eye(3)
+        if self.fit_shape:
+            dP[..., n_rot + 3] = M[:, self._can_joints][..., 4]
+        can = np.einsum("ck,bcka->bca", self.can_w, P[:, self.can_idx])
+        dcan = np.einsum("ck,bckap->bcap", self.can_w, dP[:, self._can_pos])
+        return can, dcan
+
+
+def _cross(a, b):
+    """a x b over the last axis (broadcast), without np.cross's axis handling."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 def init_pose(model, hull_joints: dict, shape=None, *, fit_shape: bool = True, weights: dict | None = None,
@@ -220,35 +290,17 @@ def init_pose(model, hull_joints: dict, shape=None, *, fit_shape: bool = True, w
     for i, n in enumerate(_HINGES):
         v0[3 * len(_SOLVED_3DOF) + i] = 0.2
 
-    prior_w = np.concatenate([[_PRIOR[n]] * 3 for n in _SOLVED_3DOF])
-    twist_slices = [(3 * _SOLVED_3DOF.index(n), sk.limb_axis[n]) for n in sk.limb_axis]
-
-    n3 = 3 * len(_SOLVED_3DOF)
-
-    def residuals_batch(V):
-        """(B, P) parameters -> (B, R) residuals (metres)."""
-        pose, trans, a, hinge = sk.unpack(V)
-        _, can = sk.fk(pose, trans, a)
-        r = [((can[:, rows] - target[None]) * w[None, :, None]).reshape(len(V), -1)]
-        r.append(prior_w[None] * V[:, :n3])
-        tw = np.stack([V[:, k:k + 3] @ ax for k, ax in twist_slices], axis=1)
-        r.append(_TWIST_PRIOR * tw)
-        r.append(_TWIST_LIMIT[1] * np.maximum(0.0, np.abs(tw) - _TWIST_LIMIT[0]))
-        r.append(np.stack([_HINGE_LIMIT * (np.minimum(0.0, hinge[n]) + np.maximum(0.0, hinge[n] - _HINGE_MAX))
-                           for n in _HINGES], axis=1))
-        if sk.fit_shape:
-            r.append(_SHAPE_PRIOR * a[:, None])
-        return np.concatenate(r, axis=1)
+    fun = _residual_function(sk, rows, target, w)
+    cache = {}
 
     def residuals(v):
-        return residuals_batch(v[None])[0]
+        # MINPACK asks for the Jacobian at the last point it evaluated: both come from one forward pass
+        r, J = fun(v)
+        cache.update(v=v.copy(), J=J)
+        return r
 
     def jacobian(v):
-        # forward differences, all parameters in one batched evaluation
-        h = 1e-6
-        V = np.vstack([v[None], v[None] + h * np.eye(len(v))])
-        r = residuals_batch(V)
-        return ((r[1:] - r[0]) / h).T
+        return cache["J"] if "v" in cache and np.array_equal(cache["v"], v) else fun(v)[1]
 
     res = least_squares(residuals, v0, jac=jacobian, method="lm", max_nfev=max_nfev, xtol=1e-10, ftol=1e-10)
     pose, trans, a, hinge = sk.unpack(res.x)
@@ -268,6 +320,42 @@ def init_pose(model, hull_joints: dict, shape=None, *, fit_shape: bool = True, w
         seconds=time.perf_counter() - t0,
         extra={"height_component": sk.height_component, "shape_delta_sigma": float(a)},
     )
+
+
+def _residual_function(sk: _Skeleton, rows, target, w):
+    """fun(v (P,)) -> (residuals (R,) metres, analytic Jacobian (R, P)) of the IK: the weighted joint
+    distances to ``target`` (rows of the canonical joints), the rotation and twist priors, the twist and hinge
+    limits and the shape prior (the limits' kinks: the derivative of the side v is on)."""
+    n3 = 3 * len(_SOLVED_3DOF)
+    n_p = sk.n_params
+    prior_w = np.concatenate([[_PRIOR[n]] * 3 for n in _SOLVED_3DOF])
+    twist_dirs = np.zeros((len(sk.limb_axis), n_p))  # each limb's twist about its own axis, a linear form of v
+    for i, n in enumerate(sk.limb_axis):
+        k = 3 * _SOLVED_3DOF.index(n)
+        twist_dirs[i, k:k + 3] = sk.limb_axis[n]
+    hinge_cols = n3 + np.arange(len(_HINGES))
+    fixed = np.vstack([np.hstack([np.diag(prior_w), np.zeros((n3, n_p - n3))]), _TWIST_PRIOR * twist_dirs])
+    n_hinge = len(_HINGES)
+
+    def fun(v):
+        can, dcan = sk.fk_jacobian(v[None])
+        tw = twist_dirs @ v
+        h = v[hinge_cols]
+        r = [((can[0, rows] - target) * w[:, None]).ravel(), prior_w * v[:n3], _TWIST_PRIOR * tw,
+             _TWIST_LIMIT[1] * np.maximum(0.0, np.abs(tw) - _TWIST_LIMIT[0]),
+             _HINGE_LIMIT * (np.minimum(0.0, h) + np.maximum(0.0, h - _HINGE_MAX))]
+        hj = np.zeros((n_hinge, n_p))
+        hj[np.arange(n_hinge), hinge_cols] = ((h < 0.0) | (h > _HINGE_MAX)) * _HINGE_LIMIT
+        jac = [(dcan[0, rows] * w[:, None, None]).reshape(-1, n_p), fixed,
+               ((np.abs(tw) > _TWIST_LIMIT[0]) * np.sign(tw) * _TWIST_LIMIT[1])[:, None] * twist_dirs, hj]
+        if sk.fit_shape:
+            r.append(_SHAPE_PRIOR * v[-1:])
+            sj = np.zeros((1, n_p))
+            sj[0, -1] = _SHAPE_PRIOR
+            jac.append(sj)
+        return np.concatenate(r), np.concatenate(jac)
+
+    return fun
 
 
 def _auto_scale(masks, scale):

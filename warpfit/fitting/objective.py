@@ -187,6 +187,7 @@ class Objective:
         for k, p in enumerate(pts):
             pts_pad[k, : len(p)] = p
         self.point_counts_np = np.array([len(p) for p in pts], np.int32)
+        self._all_points, self.gated = pts, False  # every contour point, for gate_points(None)
 
         self.cams = camera_args(self.cameras, dev)
         self.faces = wp.array(f, dtype=wp.int32, device=dev)
@@ -273,6 +274,48 @@ class Objective:
                                       self.uv, self.weights, robust=self.robust, robust_scale=self.robust_scale,
                                       one_sided=self.one_sided, per_camera=self.per_camera_i2m, total=self.total,
                                       buffers=self.buffers)
+
+    def gate_points(self, vertices=None, fraction: float | None = None) -> np.ndarray:
+        """Leave out of the image-to-model term the observed contour points that no body near ``vertices``
+        explains (a floor shadow, a blob touching the person): per camera, those more than ``fraction`` x the
+        model silhouette's longer bounding-box side (+ 1 px) outside the model mask. (A model part outside the
+        observed mask, a part this view lost, is left to a saturating ``robust``.)
+
+        vertices: (V,) wp.array vec3 or (V, 3) NumPy; None (or fraction None): every point again. Rewrites the
+        point arrays in place (a captured graph reads them); the selection is redone at the next evaluation.
+        Returns (K,) the kept fraction of each camera's points."""
+        pts = self._all_points
+        if vertices is None or fraction is None:
+            kept = pts
+        else:
+            wp = warp()
+            v = vertices
+            if not isinstance(v, wp.array):
+                v = wp.array(np.asarray(v, np.float32).reshape(-1, 3), dtype=wp.vec3, device=self.device)
+            mm = self.raster.run(v).numpy()
+            out = np.asarray(distance_transform(mm, device=self.device))  # pixels to the model mask, 0 on it
+            kept = []
+            for k, p in enumerate(pts):
+                ys, xs = np.nonzero(mm[k])
+                if not len(p) or not len(ys):
+                    kept.append(p)
+                    continue
+                limit = float(fraction) * max(ys.max() - ys.min(), xs.max() - xs.min()) + 1.0
+                # a contour point lies between two pixels: the nearer one's distance (both rounding ways)
+                lo = np.floor(p).astype(np.int64)
+                hi = np.ceil(p).astype(np.int64)
+                d = np.minimum(out[k, lo[:, 1], lo[:, 0]], out[k, hi[:, 1], hi[:, 0]])
+                kept.append(p[d <= limit])
+        counts = np.array([len(p) for p in kept], np.int32)
+        pad = np.zeros(self.points.shape + (2,), np.float32)
+        for k, p in enumerate(kept):
+            pad[k, : len(p)] = p
+        self.points.assign(pad)
+        self.point_counts.assign(counts)
+        self.point_counts_np = counts
+        self.gated = vertices is not None and fraction is not None
+        total = np.array([max(len(p), 1) for p in pts], np.float64)
+        return counts / total
 
     def grow_if_needed(self) -> bool:
         """After an evaluation: when a camera had more outline edges than the capacity (some were dropped),

@@ -11,6 +11,7 @@ iterations run at the cheapest level). The cost minimised is
 
     f = E_smooth (warpfit.fitting.objective) + shape_prior * |shape|^2 + pose_prior * |pose - pose_init|^2
         + rest_prior * sum_{j in REST_PRIOR_JOINTS} |pose_j|^2        (at the coarsest level only)
+        + shape_excess_prior * sum_i max(|shape_i| - shape_soft_bound, 0)^2
 
 (divided by its value at the phase's start when ``normalize``: L-BFGS-B's ftol test is then relative)
 
@@ -19,6 +20,9 @@ initial value (a simple stand-in for joint limits; the root rotation gets +-root
 +-translation_bound metres. Gradients come from Warp adjoints through the body model (``wp.Tape``); SciPy
 only does the quasi-Newton step. After each phase the exact Eq. 5 on rasterized masks and per-camera IoU are
 recorded next to the smooth value.
+
+Mask errors no body explains (a floor shadow, a part one view lost): ``robust`` per level, ``outlier_distance``
+(:meth:`~warpfit.fitting.objective.Objective.gate_points` below the coarsest level), ``shape_excess_prior``.
 """
 
 from __future__ import annotations
@@ -36,7 +40,7 @@ from ..validate import check_max_iter, check_weight
 from .model_objective import ModelObjective
 
 __all__ = ["fit_frame", "FitResult", "PhaseRecord", "ModelObjective", "PHASES", "REST_PRIOR_JOINTS", "pose_priors",
-           "rest_weights"]
+           "rest_weights", "shape_excess"]
 
 PHASES = {"shape": ("shape",), "pose": ("pose", "translation"), "pose_shape": ("shape", "pose", "translation")}
 _OPTIMIZE_ALIASES = {"shape": ("shape",), "pose": ("pose",), "both": ("pose_shape",), "pose_shape": ("pose_shape",)}
@@ -90,6 +94,7 @@ class FitResult:
     seconds: float = 0.0
     objectives: dict = field(default_factory=dict, repr=False)
     start: int = 0  # which start was fitted: 0 = init, i = alternatives[i - 1] (see fit_frame)
+    rest_offsets: np.ndarray | None = None  # (V, 3) metres: the detail layer (fit_frame's ``detail``), in vertices
 
 
 def phase_objectives(history, names: dict) -> dict:
@@ -114,10 +119,13 @@ def fit_frame(model, views, init=None, *, shape=None, pose=None, translation=Non
               shape_prior: float = 1e-5, pose_prior: float = 1e-4, rest_prior: float | dict = 1e-2,
               shape_bound: float = 3.0, pose_bound: float = 0.8, root_bound: float = np.pi,
               translation_bound: float = 0.5,
-              robust: str = "huber", robust_scale: float = 4.0, samples: int = 2, restarts: int = 3,
+              robust: str | dict = "huber", robust_scale: float = 4.0, samples: int = 2, restarts: int = 3,
+              outlier_distance: float | None = None, shape_soft_bound: float = 2.0,
+              shape_excess_prior: float = 0.0,
               reselect_every: int = 0, normalize: bool = True, eval_factor: float | None = 3.0,
               step_reference: int | None = None, callback=None,
-              report_start: bool = True, objectives: dict | None = None, alternatives=None) -> FitResult:
+              report_start: bool = True, objectives: dict | None = None, alternatives=None,
+              detail: float | None = None) -> FitResult:
     """Fit shape and/or pose of ``model`` to K observed silhouettes.
 
     model: BodyModel; views: :class:`~warpfit.capture.views.Views`, K cameras (full resolution) with their observed
@@ -129,7 +137,11 @@ def fit_frame(model, views, init=None, *, shape=None, pose=None, translation=Non
     schedule: explicit [(phase, factor), ...] overriding phases x pyramid. max_iter: L-BFGS-B iterations per
     phase, an int or {factor: n} (default {4: 150, 2: 60, 1: 30}; a shape-only phase gets at most 50 unless
     max_iter is an int). robust/robust_scale (pixels of the full-size
-    image; divided by the factor at each level): see :class:`~warpfit.fitting.objective.Objective`.
+    image; divided by the factor at each level): see :class:`~warpfit.fitting.objective.Objective`; robust may
+    be ``{factor: kind}`` (factors not named: "huber").
+    outlier_distance: None, or a fraction of the model silhouette's size per view: at levels finer than the
+    coarsest, observed contour points farther than that outside the model at the phase's start are left out.
+    shape_excess_prior: weight of sum_i max(|shape_i| - shape_soft_bound, 0)^2 (sigma units; 0: off).
     reselect_every: L-BFGS-B iterations between re-selections of the outline and correspondences (ICP-style;
     0 = reselect at every evaluation, with ``restarts``). callback(record: PhaseRecord) after every phase.
     objectives: a dict to reuse per-level :class:`ModelObjective` s between calls on the SAME cameras and
@@ -149,6 +161,8 @@ def fit_frame(model, views, init=None, *, shape=None, pose=None, translation=Non
     alternatives: further starts (shape, pose, translation), e.g. a tracked pose extrapolated from the last two
     frames: the exact Eq. 5 of every start is taken at the first phase's factor and the lowest one is fitted
     (``FitResult.start``: 0 = init, i = alternatives[i - 1]; ties keep init).
+    detail: None / 0 (off) or the weight of the detail layer's prior: after the last phase, pose and shape held,
+    smooth rest offsets are fitted at the last level (:func:`detail_phase`, :mod:`warpfit.fitting.detail`).
     Returns :class:`FitResult`.
     """
     t_all = time.perf_counter()
@@ -163,6 +177,13 @@ def fit_frame(model, views, init=None, *, shape=None, pose=None, translation=Non
                              f"{rest_prior!r}") from None
     check_weight("shape_prior", shape_prior)
     check_weight("pose_prior", pose_prior)
+    if detail is not None:
+        check_weight("detail", detail)
+    check_weight("shape_excess_prior", shape_excess_prior)
+    shape_soft_bound = check_weight("shape_soft_bound", shape_soft_bound)
+    if outlier_distance is not None and not check_weight("outlier_distance", outlier_distance) > 0:
+        raise InputError(f"argument 'outlier_distance' expects None or a fraction > 0 but got {outlier_distance!r}")
+    robust_of = _robust_by_level(robust)
     for w in rest_prior.values() if isinstance(rest_prior, dict) else [rest_prior]:
         check_weight("rest_prior", w)
     if init is not None:
@@ -211,8 +232,13 @@ def fit_frame(model, views, init=None, *, shape=None, pose=None, translation=Non
         if level not in objectives:
             cams_l = [c.scaled(level) for c in cameras]
             objectives[level] = ModelObjective(model, cams_l, downsample_masks(m, level), device=device,
-                                               robust=robust, robust_scale=robust_scale / level, samples=samples)
+                                               robust=robust_of(level), robust_scale=robust_scale / level,
+                                               samples=samples)
         mo = objectives[level]
+        if outlier_distance is not None and level < coarsest:
+            mo.objective.gate_points(mo.vertices(a, p, t), outlier_distance)
+        elif mo.objective.gated:
+            mo.objective.gate_points(None)
         if iters is None:
             n_iter = int(max_iter)
         else:
@@ -236,6 +262,7 @@ def fit_frame(model, views, init=None, *, shape=None, pose=None, translation=Non
         rest_w = rest_weights(names, rest_prior, level, coarsest)
         a, p, t, info = _run_phase(mo, phase, a, p, t, pose0, n_iter, shape_prior=shape_prior,
                                    pose_prior=pose_prior, rest_w=rest_w, shape_bound=shape_bound,
+                                   excess=(shape_excess_prior, shape_soft_bound),
                                    pose_bound=pose_bound, root_bound=root_bound,
                                    translation_bound=translation_bound, restarts=restarts,
                                    step=level / coarsest, reselect_every=reselect_every, normalize=normalize,
@@ -250,11 +277,51 @@ def fit_frame(model, views, init=None, *, shape=None, pose=None, translation=Non
         if callback is not None:
             callback(rec)
     mo, end = result_obj
+    if detail:
+        return detail_phase(mo, a, p, t, end, history, float(detail), callback, t_all, objectives, chosen)
     verts = mo.vertices(a, p, t).numpy().astype(np.float64)
     smooth = float(mo.value_and_grad(a, p, t)[0])
     return FitResult(shape=a, pose=p, translation=t, vertices=verts, objective=smooth, eq5=float(end["eq5"]),
                      iou=np.asarray(end["iou"]), history=history, seconds=time.perf_counter() - t_all,
                      objectives=objectives, start=chosen)
+
+
+def detail_phase(mo, a, p, t, end, history, weight, callback, t_all, objectives, chosen) -> FitResult:
+    """fit_frame's last phase: the detail layer at ``mo``'s level with the pose and shape held (``end``: the exact
+    Eq. 5 there before it). Appends a ``"detail"`` :class:`PhaseRecord` and returns the :class:`FitResult`."""
+    from .detail import fit_detail
+
+    fit, do = fit_detail(mo, a, p, t, weight=weight)
+    ex = do.exact(fit.coeffs)
+    level = history[-1].level if history else 1
+    rec = PhaseRecord(phase="detail", level=level, iterations=fit.iterations, evaluations=fit.evaluations,
+                      smooth_start=fit.smooth_start, smooth_end=fit.smooth_end, eq5_start=float(end["eq5"]),
+                      eq5_end=float(ex["eq5"]), iou=np.asarray(ex["iou"]), seconds=fit.seconds)
+    history.append(rec)
+    if callback is not None:
+        callback(rec)
+    verts = do.vertices(fit.coeffs).numpy().astype(np.float64)
+    return FitResult(shape=a, pose=p, translation=t, vertices=verts, objective=fit.smooth_end, eq5=float(ex["eq5"]),
+                     iou=np.asarray(ex["iou"]), history=history, seconds=time.perf_counter() - t_all,
+                     objectives=objectives, start=chosen, rest_offsets=fit.offsets)
+
+
+def _robust_by_level(robust):
+    """robust: a kind for every level or {factor: kind} (others "huber") -> a function factor -> kind."""
+    if isinstance(robust, dict):
+        try:
+            by = {int(k): v for k, v in robust.items()}
+        except (TypeError, ValueError):
+            raise InputError(f"argument 'robust' expects a kind or {{factor: kind}} but got {robust!r}") from None
+        return lambda level: by.get(int(level), "huber")
+    return lambda level: robust
+
+
+def shape_excess(shape, weight: float, bound: float):
+    """The soft shape bound and its gradient: weight * sum_i max(|shape_i| - bound, 0)^2 (sigma units)."""
+    a = np.asarray(shape, np.float64)
+    over = np.maximum(np.abs(a) - bound, 0.0)
+    return weight * float(over @ over), 2.0 * weight * over * np.sign(a)
 
 
 def rest_weights(joint_names, rest_prior, level: int, coarsest: int):
@@ -291,7 +358,7 @@ def pose_priors(pose, pose0, pose_prior: float, rest_w=None):
 
 def _run_phase(mo: ModelObjective, phase, a, p, t, pose0, max_iter, *, shape_prior, pose_prior, shape_bound,
                pose_bound, rest_w=None, root_bound, translation_bound, restarts=3, step=1.0, reselect_every=10,
-               normalize=True, max_evals=None, patience=2):
+               normalize=True, max_evals=None, patience=2, excess=(0.0, 2.0)):
     """One L-BFGS-B run over the blocks of ``phase``; returns the new (shape, pose, translation, info).
 
     reselect_every: L-BFGS-B iterations per selection (ICP-style alternation); 0: reselect at every
@@ -299,6 +366,7 @@ def _run_phase(mo: ModelObjective, phase, a, p, t, pose0, max_iter, *, shape_pri
     lower the freshly selected objective. max_evals: stop the phase after about this many evaluations.
     step: size of one unit of the optimiser's variables relative to ``_SCALE`` (L-BFGS-B's first step after
     each (re)start has unit length, so finer levels use smaller units and waste fewer line-search evaluations).
+    excess: (weight, bound) of :func:`shape_excess`.
     """
     scale = {b: v * float(step) for b, v in _SCALE.items()}
     blocks = PHASES[phase]
@@ -348,6 +416,10 @@ def _run_phase(mo: ModelObjective, phase, a, p, t, pose0, max_iter, *, shape_pri
         state["last"] = e
         f = e + shape_prior * float(aa @ aa)
         ga = ga + 2.0 * shape_prior * aa
+        if excess[0] > 0.0:
+            fe, ge = shape_excess(aa, *excess)
+            f += fe
+            ga = ga + ge
         fp, gpp = pose_priors(pp, pose0, pose_prior, rest_w)
         f += fp
         gp = gp + gpp

@@ -33,12 +33,15 @@ def _arm_coverage(pts: np.ndarray, centres: np.ndarray, radii: np.ndarray, d_res
 
     Only spheres the rest leaves unexplained and some arm can reach tell configurations apart: the others
     contribute the same to every one (0, or their distance to the rest, as no point of an arm lies further from
-    the shoulder than the arm is long), so they are left out."""
+    the shoulder than the arm is long), so they are left out. pts may be (C, K, 3) for any K >= 2; a bone shared
+    by several configurations (the upper arm of every elbow angle) is measured once."""
     reach = float(np.linalg.norm(pts[0, 1:] - pts[0, :-1], axis=1).sum())
     open_ = (d_rest - radii - margin > 0) & (np.linalg.norm(centres - pts[0, 0], axis=1) - reach < d_rest)
     c_open, r_open = centres[open_], radii[open_, None]
-    C = len(pts)
-    seg = _seg_dist(c_open, pts[:, :-1].reshape(-1, 3), pts[:, 1:].reshape(-1, 3)).reshape(len(c_open), C, 3)
+    C, K = pts.shape[:2]
+    ends = np.concatenate([pts[:, :-1], pts[:, 1:]], axis=2).reshape(-1, 6)  # every bone's two ends
+    unique, inverse = np.unique(ends, axis=0, return_inverse=True)
+    seg = _seg_dist(c_open, unique[:, :3], unique[:, 3:])[:, inverse.ravel()].reshape(len(c_open), C, K - 1)
     d = np.minimum(d_rest[open_, None], seg.min(2))  # (M', C)
     return (r_open * np.maximum(0.0, d - r_open - margin) ** 2).sum(0)
 
@@ -95,7 +98,8 @@ def search_arms(x, template: Template, scale: float, dist, centres, radii, vs, s
         C = len(pts)
         samples = (pts[:, :-1, None, :] + ts[None, None, :, None] * (pts[:, 1:, None, :] - pts[:, :-1, None, :]))
         out = np.maximum(0.0, 1.0 - sample_field(dist, samples.reshape(-1, 3))).reshape(C, -1)
-        cov = _arm_coverage(pts, centres, radii, d_rest, margin) / norm * 10.0
+        # forearm and hand share the direction d2, so the wrist lies on the elbow -> hand segment: one bone
+        cov = _arm_coverage(pts[:, [0, 1, 3]], centres, radii, d_rest, margin) / norm * 10.0
         best = int(np.argmin(cov + 0.5 * (out ** 2).sum(1)))
         x[_ARM[side]] = pts[best]
         d_arm[side] = _seg_dist(centres, pts[best, :-1], pts[best, 1:]).min(1)

@@ -406,6 +406,9 @@ def precheck(capture_or_views, frame=None, *, device=None, person_px: int = PERS
     out = []
     for name, e in result["cameras"].items():
         if not e["ok"]:
-            out.append(f"camera '{name}' looks {e['status']}: {'; '.join(e['problems'])}: {e['fix']} "
+            fix = e["fix"] or ""
+            if "extrinsic" in fix:  # a small turn or move: the fit can correct it from the silhouettes
+                fix += ", or fit with --refine-cameras"
+            out.append(f"camera '{name}' looks {e['status']}: {'; '.join(e['problems'])}: {fix} "
                        "(warpfit check CAPTURE for the full report)")
     return out

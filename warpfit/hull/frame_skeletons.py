@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import contextvars
+import os
+import warnings
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 from ..capture.views import Views
@@ -12,6 +17,38 @@ from . import (
 from .visual_hull import default_min_views
 
 RECARVE_CHOICES = (False, True, "both")
+# set while a tracked frame's skeleton is requested: frame_skeleton then does the device part (the hull's inside
+# distance) and hands back the rest as a function, run in the worker thread
+_DEFER = contextvars.ContextVar("warpfit_defer_skeleton", default=False)
+_WORKER: dict = {}  # process id -> the one worker thread's executor, made on first use (a forked child makes its own)
+
+
+class PendingSkeleton:
+    """A tracked frame's hull skeleton whose host part (medial graph, labellings, embedding, arm search: NumPy
+    and SciPy, no device work) runs in a worker thread while the frame is tracked. :meth:`get` waits for it."""
+
+    def __init__(self, job):
+        pid = os.getpid()
+        if pid not in _WORKER:
+            _WORKER[pid] = ThreadPoolExecutor(max_workers=1, thread_name_prefix="warpfit-skeleton")
+        self._future = _WORKER[pid].submit(job)
+        self._done = None
+
+    def get(self, frame: int):
+        """The skeleton, or None (with a warning, once) when its extraction failed: tracking goes on without."""
+        if self._done is None:
+            try:
+                self._done = (self._future.result(),)
+            except WarpfitError as exc:
+                warnings.warn(f"frame {frame:06d}: hull skeleton failed ({exc}); tracking goes on without it",
+                              stacklevel=3)
+                self._done = (None,)
+        return self._done[0]
+
+
+def resolve_skeleton(skel, frame: int):
+    """``skel`` itself, or a :class:`PendingSkeleton`'s result (None when it failed)."""
+    return skel.get(frame) if isinstance(skel, PendingSkeleton) else skel
 
 
 def frame_skeleton(grid, *, up=None, device=None, views: Views | None = None, min_views: int | None = None,
@@ -23,6 +60,8 @@ def frame_skeleton(grid, *, up=None, device=None, views: Views | None = None, mi
     up = (0.0, 0.0, 1.0) if up is None else up
     if views is None:
         kw = {} if arm_grid is None else {"arm_grid": arm_grid}
+        if _DEFER.get():
+            kw["defer"] = True
         return skeleton_module.extract_skeleton(grid, up=up, device=device, **kw)
     min_views = default_min_views(len(views)) if min_views is None else int(min_views)
     return skeleton_module.extract_skeleton(grid, up=up, device=device, masks=views.masks,
@@ -37,12 +76,22 @@ def skeletons_for_frame(grid, views: Views, *, recarve, up=None, device=None, mi
     tight_hull`), [the hull's, the tight hull's], else [the hull's]. A tracked frame (``first=False``) uses the
     hull's only. A skeleton that fails is left out when another is found; when every one fails, the hull's error
     is raised. tracked_skeleton: what ``first=False`` gave on the same frame (a tracked frame fitted again from
-    scratch), not extracted again."""
+    scratch), not extracted again. A tracked frame's skeleton may come back as a :class:`PendingSkeleton`
+    (:func:`resolve_skeleton`)."""
     if tracked_skeleton is not None and (recarve != "both" or not first):
         return [tracked_skeleton]
     if recarve is True:
         return [frame_skeleton(grid, up=up, device=device, views=views, min_views=min_views, tolerance=tolerance)]
-    if recarve != "both" or not first:
+    if not first:
+        # tracking needs the skeleton only when it is lost, the outputs at the frame's end: the host part runs
+        # in the worker meanwhile (resolve_skeleton waits for it)
+        token = _DEFER.set(True)
+        try:
+            sk = frame_skeleton(grid, up=up, device=device)
+        finally:
+            _DEFER.reset(token)
+        return [PendingSkeleton(sk) if callable(sk) else sk]
+    if recarve != "both":
         return [frame_skeleton(grid, up=up, device=device)]
     min_views = default_min_views(len(views)) if min_views is None else int(min_views)
     tight = skeleton_module.tight_hull(grid, views.masks, list(views.cameras), min_views=min_views,

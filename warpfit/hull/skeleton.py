@@ -43,6 +43,7 @@ Coordinates inside are voxel units in (x, y, z) order; results are world metres.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -197,7 +198,7 @@ def extract_skeleton(grid, up=(0.0, 0.0, 1.0), template: Template | None = None,
                      max_candidates: int = 3, max_extremities: int = 9, n_embed: int = 6, floor: float | None = 0.0,
                      virtual_arms: bool = True, floor_clearance: float = 0.02,
                      masks=None, cameras=None, min_views: int | None = None, tolerance: int = 0,
-                     dedupe_m: float = 0.02, arm_grid: str | None = None, device=None) -> SkeletonResult:
+                     dedupe_m: float = 0.02, arm_grid: str | None = None, device=None, defer: bool = False):
     """Embed the template skeleton into a voxel visual hull.
 
     grid: VoxelGrid with ``occupancy`` (nz, ny, nx) (nonzero = inside, indexed [z, y, x]), ``origin`` (3,)
@@ -222,7 +223,10 @@ def extract_skeleton(grid, up=(0.0, 0.0, 1.0), template: Template | None = None,
     dedupe_m: a candidate whose canonical joints lie within this mean distance (m) of an earlier one's is
     dropped (with its mirror). arm_grid: "fine" | "coarse" grid of the arm search (``warpfit.hull.embedding``);
     None: "coarse" when ``cameras`` are given and fewer than 6 (a fat hull), else "fine".
-    Raises InputError when the hull is empty or has fewer than five extremities.
+    defer: the hull's inside distance (the only device work) is computed now and a function of no arguments is
+    returned that does the rest (NumPy/SciPy only: it may run in a worker thread) and returns the result.
+    Returns a :class:`SkeletonResult`. Raises InputError when the hull is empty or has fewer than five
+    extremities (with ``defer``, those found after the distance transform when the function runs).
     """
     t0 = time.perf_counter()
     template = template or model_template()
@@ -259,6 +263,19 @@ def extract_skeleton(grid, up=(0.0, 0.0, 1.0), template: Template | None = None,
     origin = origin - vs  # voxel [0, 0, 0] of the padded grid
     dist = inside_distance(occ, device=device)
     t_dist = time.perf_counter()
+    rest = functools.partial(_embed_in_hull, dist, origin, vs, up, template, score_fn=score_fn,
+                             max_candidates=max_candidates, max_extremities=max_extremities, n_embed=n_embed,
+                             virtual_arms=virtual_arms, dedupe_m=dedupe_m, arm_grid=arm_grid, recarved=recarved,
+                             time_distance_s=t_dist - t0)
+    return rest if defer else rest()
+
+
+def _embed_in_hull(dist, origin, vs, up, template: Template, *, score_fn, max_candidates, max_extremities, n_embed,
+                   virtual_arms, dedupe_m, arm_grid, recarved, time_distance_s) -> SkeletonResult:
+    """The host part of :func:`extract_skeleton` from the padded hull's inside distance ``dist`` on: medial
+    spheres and their graph, labellings, embedding, refinement, arm search, candidates."""
+    t_dist = time.perf_counter()
+    t0 = t_dist - time_distance_s
     centres, radii = medial_spheres(dist)
     graph = sphere_graph(centres, radii, dist)
     graph, ncomp = connect_components(graph, centres)

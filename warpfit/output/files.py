@@ -11,8 +11,15 @@ from .. import fileio
 from ..errors import InputError
 from ..hull.frame_skeletons import skeleton_joints
 from ..hull.skeleton import skeleton_to_json
+from .detail_file import REST_OFFSETS, read_rest_offsets, write_rest_offsets
+from .lock import RunLock
 from .render import body_picture
 from .report import overlay
+from .run_record import RUN_RECORD, capture_fingerprint, check_run_record, clear_unwritten
+
+__all__ = ["CALIBRATION_REFINED", "CAMERAS_REFINED", "FRAME_FILES", "REST_OFFSETS", "RUN_RECORD", "capture_fingerprint",
+           "check_out_folder", "frame_complete", "jsonable_joints", "params_record", "skeleton_doc", "sweep_temp_files",
+           "read_rest_offsets", "write_frame", "write_refined_cameras", "write_rest_offsets"]
 
 FRAME_FILES = ("visual_hull.ply", "hull_skeleton.json", "body.ply", "joints.json", "params.json")
 _TEMP_FILE = re.compile(r"^\..+\.tmp$")  # fileio.atomic_write's temporary names
@@ -44,6 +51,7 @@ def write_frame(out: Path, record, capture, opts, device=None) -> None:
     fileio.write_json(d / "hull_skeleton.json", record.skeleton_doc)
     fileio.write_ply(d / "body.ply", result.vertices, result.faces)
     fileio.write_json(d / "joints.json", jsonable_joints(result.joints))
+    write_rest_offsets(d, getattr(result, "rest_offsets", None))
     if opts.body_image:
         up = getattr(capture, "up", None)
         fileio.write_png(d / "body.png", body_picture(result.vertices, result.faces, result.joints,
@@ -51,12 +59,17 @@ def write_frame(out: Path, record, capture, opts, device=None) -> None:
     if opts.overlays:
         for k, cam in enumerate(views.cameras):
             img = capture.image(result.frame, cam.name) if getattr(capture, "has_images", False) else None
+            h, w = cam.height, cam.width
             if img is not None:
                 img = img[..., ::-1]  # BGR (OpenCV) -> RGB
-            h, w = cam.height, cam.width
+                if img.shape[:2] != (h, w):  # the fit ran on downsampled masks (option work_size)
+                    import cv2
+
+                    img = cv2.resize(np.ascontiguousarray(img), (w, h), interpolation=cv2.INTER_AREA)
             fileio.write_png(d / "overlay" / f"{cam.name}.png",
                              overlay(views.masks[k, :h, :w], record.fitted[k, :h, :w], img,
                                      max_size=int(opts.overlay_size)))
+    clear_unwritten(d, [c.name for c in views.cameras], bool(opts.overlays), bool(opts.body_image))
 
 
 def params_record(result, meta: dict) -> dict:
@@ -76,6 +89,7 @@ def params_record(result, meta: dict) -> dict:
         "warnings": result.metrics.get("warnings", []),
         "hull_iou": result.metrics.get("hull_iou"),
         "quality_flags": result.metrics.get("quality_flags", []),
+        **({"rest_offsets": REST_OFFSETS} if getattr(result, "rest_offsets", None) is not None else {}),
         **meta,
     }
 
@@ -84,24 +98,9 @@ def frame_complete(d: Path) -> bool:
     return all((Path(d) / name).is_file() for name in FRAME_FILES)
 
 
-RUN_RECORD = "warpfit-run.json"  # OUT/'s provenance: the capture its frames come from (no dot: dot files are leftovers)
 SYSTEM_FOLDERS = ("/proc", "/sys", "/dev")
 FRAME_BYTES = 1_000_000  # a frame's meshes, joints, params and body.png (a 128-voxel hull), at least
 OVERLAY_BYTES = 300_000  # one camera's overlay PNG at the default 1004 px, at least
-
-
-def capture_fingerprint(capture) -> str:
-    """A hash of a capture's calibration (names, sizes, K, R, t, distortion) and frame list."""
-    import hashlib
-
-    h = hashlib.sha256()
-    for c in sorted(capture.cameras, key=lambda c: c.name):
-        h.update(c.name.encode())
-        h.update(np.asarray([c.width, c.height], np.int64).tobytes())
-        for a in (c.K, c.R, c.t, getattr(c, "dist", np.zeros(5))):
-            h.update(np.round(np.asarray(a, np.float64), 9).tobytes())
-    h.update(np.asarray(list(capture.frames), np.int64).tobytes())
-    return h.hexdigest()[:32]
 
 
 def _first_existing(p: Path) -> Path:
@@ -110,11 +109,14 @@ def _first_existing(p: Path) -> Path:
     return p
 
 
-def check_out_folder(out, capture, *, frames=None, resume: bool = False, overlays: bool = True) -> Path:
+def check_out_folder(out, capture, *, frames=None, resume: bool = False, overlays: bool = True,
+                     lock: RunLock | None = None) -> Path:
     """The output folder, checked before any work and made: a non-empty path, not inside the capture's inputs,
     not a file nor under one, not a system folder, writable, with room for the run's files (an estimate from
-    ``frames`` and the cameras), and not holding another capture's results when ``resume`` (OUT/warpfit-run.json
-    records the capture; written here). Raises OutputError / InputError naming --out and the fix."""
+    ``frames`` and the cameras); then locked for the run with ``lock`` (:mod:`warpfit.output.lock`; the caller
+    releases it); then its run record checked and written (:func:`~warpfit.output.run_record.check_run_record`:
+    resume refuses another capture's results, a rerun clears them). Raises OutputError / InputError naming
+    --out and the fix."""
     import errno
     import os
     import shutil
@@ -159,31 +161,15 @@ def check_out_folder(out, capture, *, frames=None, resume: bool = False, overlay
     if need > free:
         raise OutputError(f"--out {out}: {free / 1e6:.0f} MB free but {n_frames} frame(s) need about "
                           f"{need / 1e6:.0f} MB: free some space, choose another folder or fewer --frames")
-    _check_run_record(out, capture, resume)
+    if lock is not None:
+        lock.acquire(out)
+    try:
+        check_run_record(out, capture, resume)
+    except BaseException:
+        if lock is not None:
+            lock.release()
+        raise
     return out
-
-
-def _check_run_record(out: Path, capture, resume: bool) -> None:
-    """Refuse to resume from another capture's results; record this capture in OUT/warpfit-run.json."""
-    import json
-
-    from .. import fileio
-
-    root = getattr(capture, "root", None)
-    record = {"capture": str(Path(root).resolve()) if root is not None else "<memory>",
-              "fingerprint": capture_fingerprint(capture), "cameras": [c.name for c in capture.cameras]}
-    path = out / RUN_RECORD
-    if resume and path.is_file():
-        try:
-            old = json.loads(path.read_text())
-            old_print = old["fingerprint"]
-        except (OSError, ValueError, KeyError, TypeError, RecursionError):
-            raise InputError(f"{path}: unreadable run record: delete it (and the results it describes) or use "
-                             f"another --out") from None
-        if old_print != record["fingerprint"] and set(old.get("cameras", [])) == set(record["cameras"]):
-            raise InputError(f"--out {out}: holds the results of another capture ({old.get('capture')!r}, its "
-                             f"calibration or frames differ): rerun without --resume or use another --out")
-    fileio.write_json(path, record)
 
 
 def sweep_temp_files(out: Path) -> int:
@@ -204,3 +190,30 @@ def sweep_temp_files(out: Path) -> int:
                 except OSError:
                     pass
     return removed
+
+
+CAMERAS_REFINED = "cameras_refined.json"  # the refined calibration in warpfit's format (option refine_cameras)
+CALIBRATION_REFINED = "calibration_refined"  # ... and in the capture's own format, in this folder
+
+
+def write_refined_cameras(out: Path, cameras, capture) -> list:
+    """The refined calibration beside the results: OUT/cameras_refined.json (cameras.json's format, the capture's
+    up kept) and, when the capture's calibration file is of another format with a writer, the same file name in
+    OUT/calibration_refined/ (FORMATS.md). cameras: the run's cameras (full size, corrected). Returns the paths
+    written; a format without a writer (Qualisys) gets cameras_refined.json alone."""
+    from ..capture.calibration import FORMAT_NAMES, format_of, write_calibration
+    from ..capture.calibration.warpfit_json import save_cameras_json
+
+    out = Path(out)
+    up = getattr(capture, "up", None)
+    save_cameras_json(out / CAMERAS_REFINED, cameras, up=up)
+    written = [out / CAMERAS_REFINED]
+    source = getattr(capture, "calibration", None)
+    if source is None:
+        return written
+    fmt, _ = format_of(Path(source))
+    if fmt == "json" or fmt not in FORMAT_NAMES:
+        return written
+    folder = out / CALIBRATION_REFINED
+    folder.mkdir(exist_ok=True)
+    return written + [Path(p) for p in write_calibration(folder / Path(source).name, cameras, fmt, up=up)]

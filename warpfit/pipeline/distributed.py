@@ -1,30 +1,35 @@
 """Many captures and long sequences on a Dask cluster (``pip install 'warpfit[dask]'``): ``warpfit fit CAPTURE...
 --workers N`` (an embedded ``LocalCluster``), ``--scheduler tcp://host:8786`` (an existing cluster), ``--chunk N``.
 
-How the work is cut (every piece is one :func:`warpfit.fit` call on a worker, a Dask future; retried elsewhere
-when its worker dies):
+How the work is cut (every piece is one :func:`warpfit.fit_iter` call on a worker, a Dask future; retried elsewhere
+when its worker dies; no piece writes a summary):
 
-1. the shape window: the first capture's frames up to its last shape-window frame, run serially as
-   ``warpfit fit`` runs them (skipped when the shape is given: ``shape=`` / ``--shape-from``); its shape is held
-   fixed (``shape=``) for every other frame of every capture (many captures of one subject);
-2. seeds: the frame just before each chunk that has no fitted neighbour yet, fitted on its own with that shape
-   (the first-frame pipeline, pose only) into OUT/.seeds/;
-3. chunks of ``chunk`` frames, in parallel, each started warm (``start=``) from the frame before it: the last
-   window frame, else its seed. A chunk is written into OUT/.chunks/<a>-<b>/ and its frame folders moved into OUT
-   when it ends (each frame written once); a chunk run again (its worker died, or ``resume``) keeps its leading
-   frames already complete and tracks on from the last of them, so it ends as a run never stopped;
+1. the head of each capture, fitted first as ``warpfit fit`` fits it: the shape capture's shape window (the one
+   with the most cameras, the first given on ties; none when the shape is given: ``shape=`` / ``--shape-from``),
+   whose shape is then held fixed (``shape=``) for every other frame of every capture (one subject), or, for
+   the other captures, their first frame (the first-frame pipeline, shape held);
+2. chunks of ``chunk`` frames after the head, each started warm (``start=``) from a tracked fit of the frame
+   before it: the first from the head's last frame, each later one from the previous chunk's last frame (by
+   default: chunks of one capture run one after another, captures in parallel) or, with ``spine_stride`` K
+   (``--spine-stride``), from the spine, so that the chunks of one capture run in parallel. The spine tracks
+   serially from the head's last frame to the frame before each chunk, fitting every K-th frame (tracked fits,
+   into OUT/.seeds/; "auto": K from the frame rate, so that the motion between spine frames is the size
+   tracking takes, :func:`spine_stride_of`); spine pieces run before chunks. On the 2-core CPU machine the
+   chained chunks were both faster and exact (docs/DECISIONS.md "Scale-out on Dask");
+3. a chunk is written into OUT/.chunks/<a>-<b>/ and its frame folders moved into OUT when it ends (each frame
+   written once); a chunk run again (its worker died, or ``resume``) keeps its leading frames already complete
+   and tracks on from the last of them, so it ends as a run never stopped;
 4. :func:`merge_outputs`: summary.json, report.html and the motion files rebuilt from OUT's complete frames.
 
-Which frames equal a serial ``warpfit fit`` run's, and which differ by design: the window's frames and the first
-chunk after it are fitted from the same state as the serial run (the window's last frame, read back from its
-params.json at full precision) and equal it to the bit (tests/test_distributed.py) while no frame is lost (a lost
-frame is re-initialised with the shape held, where the serial run refits it) and the arithmetic is the same: Dask
-workers run with one BLAS thread (OMP_NUM_THREADS=1): a serial run with one too gives the window's real fits to
-the bit, one with several ends a few mm away. Every later chunk starts from its seed, a frame fitted from scratch instead of tracked from the frame before
-it, so its frames differ from the serial run's. Measured (bench/distributed.py: 8 frames of a 96 px, 4-camera walk,
-chunks of 3): the window 2 mm mean vertex distance (threads), the first chunk 19-46 mm (lost frames, shape held),
-the seeded chunk 240-350 mm, its seed in another arm basin (mean IoU 0.79-0.81 against 0.83-0.87). Each frame's
-params.json says ``shape_source`` "given" for chunk frames and "fitted" for the window's.
+Which frames equal a serial ``warpfit fit`` run's (tests/test_distributed.py), and which differ by design: every
+piece starts from the state the serial run has there (the neighbouring frame's params.json, read back at full
+precision, and the sequence's first frame's as the lost test's references), so chained chunks equal the serial run
+to the bit, every frame (measured with lost frames too, bench/distributed.py), while the arithmetic is the same:
+Dask workers run with one BLAS thread (OMP_NUM_THREADS=1), as a serial run must to match (one with several threads
+ends a few mm away); a lost frame is re-initialised with the shape held (``shape_source`` "given"), where the
+serial run may refit its shape (option reinit_full), and a chunk frame's shape is never flagged at its bound. A
+chunk seeded from the spine starts from a frame tracked from K frames back, not 1, and differs by that: 18-22 mm
+mean vertex distance on an 8-frame 100 fps test walk at K = 4 (docs/DECISIONS.md "Scale-out on Dask").
 """
 
 from __future__ import annotations
@@ -39,10 +44,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, OutputError
 from ..fileio import read_shape
 from ..output import files
-from ..output.motion import read_motion, stored_settings, write_motion
+from ..output.lock import RunLock, inherited
+from ..output.motion import capture_fps, read_motion, stored_settings, write_motion
 from ..output.report import build_summary, write_report
 from .options import FitOptions
 from .records import FrameSummary
@@ -50,6 +56,8 @@ from .run import fit_iter, frames_of, open_capture
 
 CHUNKS, SEEDS = ".chunks", ".seeds"  # OUT's work folders (hidden: not frame folders)
 RETRIES = 2  # a piece whose worker raised (or died, Dask's allowed-failures) is run again elsewhere this often
+SPINE_FPS = 25.0  # the frame rate whose steps tracking is made and tested for (a walk: 4.8 cm a frame)
+SPINE_PRIORITY = 10  # Dask priority of spine pieces over chunks: every chunk waits for its spine frame
 
 
 def _client_module():
@@ -81,30 +89,61 @@ def start_client(workers=None, scheduler=None, device=None):
     return distributed.Client(cluster)  # closed with its cluster by fit_distributed
 
 
-def plan_chunks(frame_list, window_end: int | None, chunk: int | None) -> list[list[int]]:
-    """The frames after the window (index ``window_end``, None: no window) cut into runs of ``chunk`` frames
-    (None: one run)."""
-    rest = frame_list if window_end is None else frame_list[window_end + 1:]
+def spine_stride_of(capture) -> int:
+    """Frames between spine fits: the capture's frame rate over SPINE_FPS (1 when the rate is unknown)."""
+    fps = capture_fps(capture)
+    return max(1, int(fps // SPINE_FPS)) if fps else 1
+
+
+def plan_chunks(frame_list, head_end: int | None, chunk: int | None) -> list[list[int]]:
+    """The frames after the head (index ``head_end``, None: no head) cut into runs of ``chunk`` frames (None: one
+    run)."""
+    rest = frame_list if head_end is None else frame_list[head_end + 1:]
     size = len(rest) if chunk is None else int(chunk)
     return [rest[i:i + size] for i in range(0, len(rest), max(1, size))]
 
 
+def _positions(frames_apart: int, frame_list) -> int:
+    """A stride in frame numbers as one in the selected frames (``--frames 0:1000:2`` takes every other)."""
+    gap = int(np.median(np.diff(frame_list))) if len(frame_list) > 1 else 1
+    return max(1, frames_apart // max(1, gap))
+
+
+def plan_spine(frame_list, head_end: int, chunks, stride: int) -> list[list[int]]:
+    """Per chunk after the first: the spine frames tracked from the previous one's last spine frame (the head's
+    last frame for the second chunk) to the frame before it, at most ``stride`` frames apart."""
+    ends = [head_end] + [frame_list.index(c[0]) - 1 for c in chunks[1:]]
+    return [[frame_list[p] for p in range(b, a, -stride)][::-1] for a, b in zip(ends, ends[1:])]
+
+
+def shape_capture(captures) -> int:
+    """The index of the capture whose shape window gives every capture's shape: the most cameras, then the most
+    frames, the first given on ties."""
+    return max(range(len(captures)), key=lambda i: (len(captures[i].cameras), len(captures[i].frames), -i))
+
+
 def fit_distributed(captures, frames=None, *, out, client=None, workers=None, scheduler=None, chunk=None,
                     device=None, resume: bool = False, independent: bool = False, cameras=None, retries=RETRIES,
-                    progress=True, capture_options=None, **options) -> list[Path]:
+                    progress=True, capture_options=None, spine_stride=None, **options) -> list[Path]:
     """Fit several captures (of one subject) and/or a long sequence in chunks on Dask; returns the output folders.
 
     captures: capture folders; out: the output folder (several captures: OUT/<capture folder name>/ each);
     client: a ``distributed.Client`` (else one from ``workers`` / ``scheduler``, :func:`start_client`);
     chunk: frames per chunk (None: one chunk per capture); retries: runs of a failed piece elsewhere;
-    progress: one line on stderr per finished piece; other arguments as :func:`warpfit.fit`.
+    progress: one line on stderr per finished piece; spine_stride: frames between spine fits ("auto": from the
+    frame rate, :func:`spine_stride_of`; None or 1: each chunk from the previous one's last frame); other
+    arguments as :func:`warpfit.fit`.
     """
     opts = FitOptions.from_kwargs(options)
-    if chunk is not None and (not isinstance(chunk, (int, np.integer)) or int(chunk) < 1):
-        raise InputError(f"--chunk expects a whole number >= 1 but got {chunk!r}")
+    for name, value in (("--chunk", chunk), ("--spine-stride", None if spine_stride == "auto" else spine_stride)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1):
+            raise InputError(f"{name} expects a whole number >= 1{' or auto' if 'spine' in name else ''} but got "
+                             f"{value!r}")
     captures = [Path(c) for c in captures]
     if not captures:
         raise InputError("fit: no capture given")
+    if str(out).strip() == "":
+        raise OutputError("--out is an empty path: give the output folder (e.g. --out results)")
     outs = _out_folders(captures, Path(out))
     capture_options = dict(capture_options or {})
     if isinstance(opts.shape, Path):  # a --shape-from file: read once here, the coefficients go to the workers
@@ -115,9 +154,10 @@ def fit_distributed(captures, frames=None, *, out, client=None, workers=None, sc
     own = client is None
     client = start_client(workers, scheduler, device) if own else client
     distributed = _client_module()
+    jobs = []
     try:
-        jobs = _submit(client, captures, outs, frames, chunk, device, resume, independent, cameras, retries,
-                       capture_options, options)
+        jobs = _submit(client, captures, outs, frames, chunk, spine_stride, device, resume, independent, cameras,
+                       retries, capture_options, options)
         total = sum(len(j["pieces"]) for j in jobs)
         pieces = distributed.as_completed([p for j in jobs for p in j["pieces"]])
         for done, fut in enumerate(pieces, 1):
@@ -133,6 +173,8 @@ def fit_distributed(captures, frames=None, *, out, client=None, workers=None, sc
             shutil.rmtree(j["out"] / SEEDS, ignore_errors=True)
             shutil.rmtree(j["out"] / CHUNKS, ignore_errors=True)
     finally:
+        for j in jobs:  # each capture's OUT, locked by _submit for the whole run
+            j["lock"].release()
         if own:
             cluster = getattr(client, "cluster", None)
             client.close()
@@ -153,45 +195,67 @@ def _out_folders(captures, out: Path) -> list[Path]:
     return result
 
 
-def _submit(client, captures, outs, frames, chunk, device, resume, independent, cameras, retries, copts, options):
-    """The Dask futures of every piece, per capture."""
+def _submit(client, captures, outs, frames, chunk, stride, device, resume, independent, cameras, retries, copts,
+            options):
+    """The Dask futures of every piece, per capture (the shape capture's first)."""
     opts = FitOptions.from_kwargs(options)
     common = {"cameras": cameras, "device": device, "capture_options": copts}
-    shape_fut = None if opts.shape is not None or independent else "window"
+    opened = [open_capture(cap, cameras, **copts) for cap in captures]
+    first = shape_capture(opened) if opts.shape is None and not independent else 0
+    shape = opts.shape
     jobs = []
-    for i, (cap, out) in enumerate(zip(captures, outs)):
-        capture = open_capture(cap, cameras, **copts)
+    for i in [first] + [i for i in range(len(captures)) if i != first]:
+        cap, out, capture = captures[i], outs[i], opened[i]
         frame_list = frames_of(capture, frames)
-        out = files.check_out_folder(out, capture, frames=frame_list, resume=resume, overlays=opts.overlays)
+        lock = RunLock()  # the top-level run's: its pieces work under it (lock.inherited in _run)
+        out = files.check_out_folder(out, capture, frames=frame_list, resume=resume, overlays=opts.overlays, lock=lock)
+        common = {**common, "lock": lock.spec()}
         if not resume:
             shutil.rmtree(out / CHUNKS, ignore_errors=True)
             shutil.rmtree(out / SEEDS, ignore_errors=True)
-        pieces, window_end, window = [], None, None
-        if shape_fut == "window" and i == 0:
-            probe = frame_list[::opts.shape_stride][:max(1, opts.shape_frames)]
-            window_end = frame_list.index(probe[-1])
-            window = client.submit(_fit_window, str(cap), frame_list[:window_end + 1], str(out), resume, options,
-                                   common, key=f"window-{out.name}-{time.time_ns()}", retries=retries)
-            pieces.append(window)
-            shape_fut = window
-        shape = opts.shape if shape_fut is None else shape_fut
-        for k, part in enumerate(plan_chunks(frame_list, window_end, chunk)):
-            prev = frame_list.index(part[0]) - 1
+        stamp = time.time_ns()
+
+        def submit(fn, *args, name, **kw):
+            return client.submit(fn, *args, key=f"{name}-{stamp}", retries=retries, **kw)
+
+        pieces, head, head_end = [], None, None
+        if not independent:  # the shape window, else the first frame
+            if shape is None:
+                probe = frame_list[::opts.shape_stride][:max(1, opts.shape_frames)]
+                head_end = frame_list.index(probe[-1])
+            else:
+                head_end = 0
+            head = submit(_fit_head, str(cap), frame_list[:head_end + 1], str(out), shape, resume, options, common,
+                          name=f"head-{out.name}")
+            pieces.append(head)
+            shape = head if shape is None else shape
+        chunks = plan_chunks(frame_list, head_end, chunk)
+        step = 1 if len(chunks) < 2 or independent or stride is None else int(
+            _positions(spine_stride_of(capture), frame_list) if stride == "auto" else stride)
+        spine = plan_spine(frame_list, head_end, chunks, step) if step > 1 else []
+        todo = [k for k, part in enumerate(chunks)
+                if not (resume and all(files.frame_complete(out / f"{f:06d}") for f in part))]
+        seed = head
+        for k, part in enumerate(chunks):
             start = None
-            complete = resume and all(files.frame_complete(out / f"{f:06d}") for f in part)
-            if not independent and prev >= 0 and not complete:
-                if window is not None and prev == window_end:
-                    start = window
-                else:
-                    start = client.submit(_fit_seed, str(cap), frame_list[prev], str(out), shape, options, common,
-                                          key=f"seed-{out.name}-{frame_list[prev]}-{time.time_ns()}",
-                                          retries=retries)
-            pieces.append(client.submit(_fit_chunk, str(cap), part, str(out), start, shape, resume, independent,
-                                        options, common, key=f"chunk-{out.name}-{part[0]}-{time.time_ns()}",
-                                        retries=retries))
+            if independent:
+                pass
+            elif k == 0 or step == 1:  # the head's last frame, or the previous chunk's
+                start = seed
+            elif todo and k <= todo[-1]:  # the spine to this chunk, after the spine to the one before
+                seed = submit(_fit_spine, str(cap), spine[k - 1], str(out), seed, shape, options, common,
+                              name=f"spine-{out.name}-{spine[k - 1][0]}", priority=SPINE_PRIORITY)
+                pieces.append(seed)
+                start = seed
+            if k not in todo and (step > 1 or independent):
+                continue
+            pieces.append(submit(_fit_chunk, str(cap), part, str(out), start, shape, resume, independent, options,
+                                 common, name=f"chunk-{out.name}-{part[0]}"))
+            if step == 1:
+                seed = pieces[-1]
         jobs.append({"name": cap.name, "capture": str(cap.resolve()), "out": out, "pieces": pieces, "done": 0,
-                     "shape": shape})
-    return jobs
+                     "shape": shape, "order": i, "lock": lock})
+    return sorted(jobs, key=lambda j: j["order"])
 
 
 # --- the pieces (run on the workers) -----------------------------------------------------------------------
@@ -213,22 +277,14 @@ def _worker_device(device):
 
 
 def _run(cap, frame_list, out, common, **kw) -> int:
-    """One fit over ``frame_list`` into ``out``, its results dropped as they come (one chunk in memory)."""
+    """One fit over ``frame_list`` into ``out`` (no summary), its results dropped as they come (one chunk in
+    memory)."""
     n = 0
-    for _ in fit_iter(cap, frame_list, cameras=common["cameras"], device=_worker_device(common["device"]),
-                      out=out, progress=False, **common["capture_options"], **kw):
-        n += 1
+    with inherited(common.get("lock")):
+        for _ in fit_iter(cap, frame_list, cameras=common["cameras"], device=_worker_device(common["device"]),
+                          out=out, progress=False, write_summary=False, **common["capture_options"], **kw):
+            n += 1
     return n
-
-
-def _fit_window(cap, frame_list, out, resume, options, common) -> dict:
-    """The shape window (the capture's first frames, as warpfit fit runs them); returns its shape and the state
-    its last frame hands on."""
-    t0 = time.perf_counter()
-    _run(cap, frame_list, out, common, resume=resume, **options)
-    shape = read_shape(Path(out) / "summary.json")
-    return {"what": f"shape window {frame_list[0]:06d}-{frame_list[-1]:06d}", "seconds": time.perf_counter() - t0,
-            "shape": shape, "start": str(Path(out) / f"{frame_list[-1]:06d}" / "params.json")}
 
 
 def _shape_of(shape):
@@ -236,16 +292,37 @@ def _shape_of(shape):
 
 
 def _start_of(start):
-    return start["start"] if isinstance(start, dict) else start
+    """A piece's result -> fit_iter's ``start``: (the frame's params.json, the sequence's first frame's)."""
+    return None if start is None else (start["start"], start["reference"])
 
 
-def _fit_seed(cap, frame, out, shape, options, common) -> dict:
-    """A chunk's seed: the frame before it, fitted on its own with the sequence's shape, into OUT/.seeds/."""
+def _handed_on(out, frame_list, reference) -> dict:
+    return {"start": str(Path(out) / f"{frame_list[-1]:06d}" / "params.json"), "reference": reference}
+
+
+def _fit_head(cap, frame_list, out, shape, resume, options, common) -> dict:
+    """A capture's first frames, as warpfit fit runs them: the shape window (``shape`` None) or the first frame
+    with ``shape`` held; returns the sequence's shape and the state its last frame hands on."""
     t0 = time.perf_counter()
-    seed_dir = Path(out) / SEEDS / f"{frame:06d}"
-    _run(cap, [frame], seed_dir, common, resume=True, **{**options, "shape": _shape_of(shape)})
-    return {"what": f"seed {frame:06d}", "seconds": time.perf_counter() - t0,
-            "start": str(seed_dir / f"{frame:06d}" / "params.json")}
+    kw = {} if shape is None else {"shape": _shape_of(shape)}
+    _run(cap, frame_list, out, common, resume=resume, **{**options, **kw})
+    first = Path(out) / f"{frame_list[0]:06d}" / "params.json"  # the sequence's shape and lost-test references
+    what = f"shape window {frame_list[0]:06d}-{frame_list[-1]:06d}" if shape is None else \
+        f"first frame {frame_list[0]:06d}"
+    return {"what": what, "seconds": time.perf_counter() - t0, "shape": read_shape(first),
+            **_handed_on(out, frame_list, str(first))}
+
+
+def _fit_spine(cap, frame_list, out, start, shape, options, common) -> dict:
+    """Spine frames: tracked one from the other from ``start`` with the sequence's shape, into OUT/.seeds/; the
+    last starts the next chunk."""
+    t0 = time.perf_counter()
+    work = Path(out) / SEEDS / f"{frame_list[0]:06d}-{frame_list[-1]:06d}"
+    _run(cap, frame_list, work, common, resume=True, start=_start_of(start), **{**options, "shape": _shape_of(shape)})
+    what = f"spine {frame_list[0]:06d}"
+    what += f"-{frame_list[-1]:06d} ({len(frame_list)} frames)" if len(frame_list) > 1 else ""
+    return {"what": what, "seconds": time.perf_counter() - t0,
+            **_handed_on(work, frame_list, start["reference"])}
 
 
 def _fit_chunk(cap, frame_list, out, start, shape, resume, independent, options, common) -> dict:
@@ -255,11 +332,12 @@ def _fit_chunk(cap, frame_list, out, start, shape, resume, independent, options,
     t0 = time.perf_counter()
     out = Path(out)
     what = f"chunk {frame_list[0]:06d}-{frame_list[-1]:06d}"
+    done = {} if start is None else _handed_on(out, frame_list, start["reference"])
     work = out / CHUNKS / f"{frame_list[0]:06d}-{frame_list[-1]:06d}"
     if resume or work.exists():
         if all(files.frame_complete(out / f"{f:06d}") for f in frame_list):
             shutil.rmtree(work, ignore_errors=True)
-            return {"what": what + " (complete)", "seconds": 0.0}
+            return {"what": what + " (complete)", "seconds": 0.0, **done}
         work.mkdir(parents=True, exist_ok=True)
         for f in frame_list:
             if files.frame_complete(out / f"{f:06d}") and not (work / f"{f:06d}").exists():
@@ -273,7 +351,7 @@ def _fit_chunk(cap, frame_list, out, start, shape, resume, independent, options,
             shutil.rmtree(dest)
         os.replace(work / f"{f:06d}", dest)
     shutil.rmtree(work, ignore_errors=True)
-    return {"what": what, "seconds": time.perf_counter() - t0}
+    return {"what": what, "seconds": time.perf_counter() - t0, **done}
 
 
 # --- merging -----------------------------------------------------------------------------------------------

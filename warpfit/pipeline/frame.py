@@ -23,10 +23,15 @@ import warnings
 import numpy as np
 
 from ..body.params import BodyParams
-from ..capture.masks import clean_masks
+from ..capture.masks import clean_masks, downsample_masks
 from ..capture.views import Views
 from ..errors import WarpfitError
-from ..hull.frame_skeletons import skeleton_joints, skeletons_for_frame
+from ..fitting import camera_refine, detail
+from ..hull.frame_skeletons import (
+    resolve_skeleton,
+    skeleton_joints,
+    skeletons_for_frame,
+)
 from ..hull.visual_hull import carve_hull, drop_unsupported_pieces
 from ..output.files import skeleton_doc
 from ..validate import check_usable_masks
@@ -39,10 +44,22 @@ from .timer import StageTimer
 from .tracking import track_frame
 
 
+def work_factor(cameras, work_size: int | None) -> int:
+    """The whole factor the fit's masks are downsampled by: the smallest that brings the longest image side of
+    ``cameras`` to at most ``work_size`` pixels (1 for None)."""
+    longest = max(max(c.width, c.height) for c in cameras)
+    return 1 if work_size is None else max(1, -(-longest // int(work_size)))
+
+
 def load_views(capture, frame: int, cameras, opts: FitOptions):
-    """The frame's views: masks read (and cleaned with option clean_masks), cameras whose mask is unusable left
-    out with a warning. Returns (Views, warnings)."""
+    """The frame's views: masks read, downsampled to option work_size (:func:`work_factor`; the cameras scaled
+    with them) and cleaned (option clean_masks), cameras whose mask is unusable left out with a warning.
+    Returns (Views, warnings)."""
     m = capture.masks(frame)
+    factor = work_factor(cameras, opts.work_size)
+    if factor > 1:
+        m = downsample_masks(m, factor)
+        cameras = [c.scaled(factor) for c in cameras]
     if opts.clean_masks:
         m = clean_masks(m)
     keep, warns = check_usable_masks(m, [c.name for c in cameras], where=f"frame {frame:06d}")
@@ -57,21 +74,28 @@ def hull_of(views: Views, opts: FitOptions, device=None):
     """The frame's visual hull (VoxelGrid, vertices, faces) and its views with the pieces it does not explain
     dropped (option clean_masks)."""
     grid, v, f = carve_hull(views, resolution=opts.hull_resolution, tolerance=opts.hull_tolerance,
-                            min_views=opts.hull_min_views, device=device)
+                            min_views=opts.hull_min_views, device=device, restore_missing=opts.hull_restore)
     if opts.clean_masks:
         views = views.with_masks(drop_unsupported_pieces(views, v, f, device))
     return grid, v, f, views
 
 
 def fit_frame(capture, frame: int, model, cameras, opts: FitOptions, device=None, *, state: BodyParams | None = None,
-              bar=None, ref_iou=None, predicted=None) -> FrameRecord:
+              bar=None, ref_iou=None, ref_hull_iou=None, predicted=None, refine=None, rest_offsets=None) -> FrameRecord:
     """Run the stages of one frame. state: None (the whole first-frame pipeline) or the previous frame's
-    parameters to track from; ref_iou: the sequence's first mean IoU (a tracked frame far below it is
-    re-initialised); predicted: None or a second tracking start. Cameras with an unusable mask this frame are
-    left out of the record's views."""
+    parameters to track from; ref_iou / ref_hull_iou: the sequence's first mean IoU of the fit and of the hull
+    (a tracked frame far below what its masks allow is re-initialised: :func:`~warpfit.pipeline.tracking.
+    lost_threshold`); predicted: None or a second tracking start; refine: camera names whose extrinsics a
+    first frame refines (:func:`warpfit.fitting.camera_refine.refine_frame`; metrics["objective"]["cameras"]).
+    rest_offsets: a tracked frame's detail layer (V, 3), the sequence's (a first frame fits its own with option
+    detail). Cameras with an unusable mask this frame are left out of the record's views."""
     timer = StageTimer(bar, frame)
     views, frame_warnings = timer.run("masks", load_views, capture, frame, cameras, opts)
     grid, hull_v, hull_f, views = timer.run("hull", hull_of, views, opts, device)
+    # what the masks allow: the hull's own IoU per view (the lost test's and the quality flags' reference)
+    t0 = time.perf_counter()
+    hull_iou = quality.hull_ious(views, device)
+    timer.times["hull"] = timer.times.get("hull", 0.0) + time.perf_counter() - t0  # counted with the hull
     up = getattr(capture, "up", None)
 
     def skeletons():
@@ -91,17 +115,29 @@ def fit_frame(capture, frame: int, model, cameras, opts: FitOptions, device=None
     if state is None:
         first = FirstFrameFit(model, views, opts, device, up).run(skels, timer)
         skel, ik_info, objective, params = first.skeleton, first.ik_info, first.objective, first.params
+        if refine:  # option refine_cameras: corrections fitted with this body, held for the frames after it
+            params, views, objective["cameras"] = timer.run_extra("cameras", camera_refine.refine_frame, model,
+                                                                  views, params, refine, device,
+                                                                  fit_shape=opts.shape is None)
     else:
         res, objective = timer.run("track", track_frame, model, views, state, opts, device, frame=frame,
-                                   ref_iou=ref_iou, predicted=predicted, skeleton=skel, grid=grid, up=up)
+                                   ref_iou=ref_iou, predicted=predicted, skeleton=skel, grid=grid, up=up,
+                                   hull_iou=float(np.mean(list(hull_iou.values()))) if hull_iou else None,
+                                   ref_hull_iou=ref_hull_iou)
         params, ik_info = BodyParams.of(res), None
+        t0 = time.perf_counter()  # the skeleton's host part ran in a worker meanwhile: the wait counts with it
+        skel = resolve_skeleton(skel, frame)
+        timer.times["skeleton"] = timer.times.get("skeleton", 0.0) + time.perf_counter() - t0
 
-    body = model.forward(shape=params.shape, pose=params.pose, translation=params.translation)
+    if state is None:  # option detail: a first frame's detail layer, the pose and shape held
+        rest_offsets = None
+        if opts.detail:
+            rest_offsets, objective["detail"] = timer.run_extra("detail", detail.fit_views, model, views, params,
+                                                                weight=opts.detail, device=device)
+    body = model.forward(shape=params.shape, pose=params.pose, translation=params.translation,
+                         rest_offsets=rest_offsets)
     fitted, ious = fitted_masks(body, model, views, device)
     iou_of = {name: float(v) for name, v in zip(views.names, ious)}
-    t0 = time.perf_counter()  # what the masks allow: the hull's own IoU per view (counted with the hull)
-    hull_iou = quality.hull_ious(hull_v, hull_f, views, device)
-    timer.times["hull"] = timer.times.get("hull", 0.0) + time.perf_counter() - t0
     hull_joints, doc = {}, {"error": "no skeleton (extraction failed on this frame)"}
     if skel is not None:
         skel = _labelled_like_the_fit(skel, body, ik_info)
@@ -114,7 +150,7 @@ def fit_frame(capture, frame: int, model, cameras, opts: FitOptions, device=None
                  "mean_iou": float(np.mean(ious)), "timings_s": timer.times, "total_s": None,
                  "tracking": state is not None, "ground_truth": None, "resumed": False, "warnings": frame_warnings,
                  "hull_iou": hull_iou},  # the quality flags are taken on the final fit (pipeline.run _Run.complete)
-        hull_vertices=hull_v, hull_faces=hull_f, hull_skeleton=hull_joints,
+        hull_vertices=hull_v, hull_faces=hull_f, hull_skeleton=hull_joints, rest_offsets=rest_offsets,
     )
     return FrameRecord(result, views, fitted, doc, timer)
 

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..fitting.detail import DEFAULT_WEIGHT
 from ..fitting.optimize import fit_frame
 from ..validate import check_factor, check_fraction, check_shape_coefficients, is_whole
 
@@ -18,10 +19,15 @@ _CHOICES = {"skeleton_recarve": (False, True, "both"), "escape": (False, True, "
             "reinit_full": (False, True, "auto")}
 # fit_frame's keyword arguments the pipeline sets itself (what to fit, from where, on which device)
 _SET_BY_THE_PIPELINE = ("shape", "pose", "translation", "phases", "optimize", "schedule", "device", "objectives",
-                        "callback", "alternatives")
+                        "callback", "alternatives", "detail")
 _SOLVER_KEYWORDS = tuple(k for k, p in inspect.signature(fit_frame).parameters.items()
                          if p.kind == p.KEYWORD_ONLY and k not in _SET_BY_THE_PIPELINE)
-_FLAGS = ("clean_masks", "camera_check", "track_predict", "overlays", "body_image", "evaluate")
+# a first frame's robust fit (docs/DECISIONS.md "A fit robust to mask errors"): at the levels finer than the
+# coarsest, observed contour points farther outside the model than 5 % of its size are left out and the residuals
+# go through Geman-McClure; shape coefficients beyond 2 sigma are penalised. 1004 px, seeds 4001-4003, with
+# hull_restore: shadow8 2.23 -> 1.17 mm, sync8 3.08 -> 1.28, missing8 14.53 -> 2.77, clean8 0.84 -> 1.00
+FIRST_FRAME_SOLVER = {"outlier_distance": 0.05, "robust": {2: "gm", 1: "gm"}, "shape_excess_prior": 1e-3}
+_FLAGS = ("hull_restore", "clean_masks", "camera_check", "track_predict", "overlays", "body_image", "evaluate")
 
 
 @dataclass(frozen=True)
@@ -33,8 +39,17 @@ class FitOptions:
     hull_resolution: int = 128  # voxels along the longest side of the hull's box: limbs several voxels thick
     hull_tolerance: int = 0  # cameras allowed to miss a hull voxel (noisy masks: 1)
     hull_min_views: int | None = None  # cameras that must see a voxel; None: K - 1 (K for K < 3), drops ghosts
+    hull_restore: bool = True  # 6+ cameras: carve back a part one view lost (missing8 14.5 -> 2.8 mm with the
+    # robust first-frame fit)
     clean_masks: bool = True  # fill small holes and drop specks, then the pieces the hull does not explain
+    # the fit's masks are downsampled by the smallest whole factor that brings every image's longest side to at
+    # most this many pixels (None: full size): real masks are several pixels off at full HD, and a fit's time
+    # grows with the pixels (the 8 x 1004 reference rig is fitted at full size)
+    work_size: int | None = 1400
     camera_check: bool = True  # warn before fitting about a camera the others' hull does not explain (~1 s)
+    # small extrinsic corrections fitted with the first frame's body, then held: False (off), "auto" (the cameras
+    # the camera check flags; every one when none is), "all", or camera names ("cam01,cam03" or a list)
+    refine_cameras: object = False
     # --- skeleton and IK ---
     skeleton_recarve: bool | str = "both"  # a coarse 4-camera hull is carved again around the body: both fitted
     hypotheses: int = 3  # IK candidates aligned to the silhouettes: the IK score misranks close starts ...
@@ -42,14 +57,17 @@ class FitOptions:
     hypothesis_prune: float | None = None  # shape-fitted: within this factor of the best posed Eq. 5 (None: 1.1,
     # every one with two skeletons, whose mean-shape Eq. 5 misranks starts)
     # --- optimiser ---
-    fit_options: dict = field(default_factory=dict)  # keyword arguments of fitting.optimize.fit_frame (first frame)
+    # keyword arguments of fitting.optimize.fit_frame for a first frame, on top of FIRST_FRAME_SOLVER
+    fit_options: dict = field(default_factory=dict)
     track_options: dict = field(default_factory=dict)  # ... for the pose-only tracking stage
     escape: bool | str = "auto"  # restarts out of a wrong basin on a first frame: "auto" below escape_iou
     escape_iou: float = 0.98  # good clean fits reach 0.982-0.992; wrong arm basins 0.968-0.979
+    detail: bool | float = False  # the detail layer (fitting.detail) after a first frame: True, or its prior weight
     # --- sequences ---
     shape_frames: int = 6  # one shape fitted to the first frames together: one frame determines it loosely
     shape_stride: int = 1  # ... taken every this many frames (captures whose frames barely differ)
     shape: object = None  # a subject's known shape ((S,) or an earlier fit's folder / summary / params): held
+    shape_components: int | None = None  # fit the model's first N shape components (None: BodyModel.load's 20)
     reinit_drop: float = 0.03  # a tracked frame whose mean IoU falls this far below the first's is lost
     reinit_full: bool | str = "auto"  # a lost frame is also fitted by the whole pipeline ("auto": shape fitted)
     track_predict: bool = False  # a constant-velocity start too: chosen every time, yet ended a little worse
@@ -77,6 +95,16 @@ class FitOptions:
                 raise InputError(f"fit: option '{name}' expects a whole number >= {low} but got "
                                  f"{getattr(self, name)!r}")
             set_(self, name, int(getattr(self, name)))
+        if self.work_size is not None:
+            if not is_whole(self.work_size, 64):
+                raise InputError(f"fit: option 'work_size' expects None or a whole number of pixels >= 64 but got "
+                                 f"{self.work_size!r}")
+            set_(self, "work_size", int(self.work_size))
+        if self.shape_components is not None:
+            if not is_whole(self.shape_components, 1):
+                raise InputError(f"fit: option 'shape_components' expects None or a whole number >= 1 but got "
+                                 f"{self.shape_components!r}")
+            set_(self, "shape_components", int(self.shape_components))
         if self.hull_min_views is not None:
             if not is_whole(self.hull_min_views, 1):
                 raise InputError(f"fit: option 'hull_min_views' expects None or a whole number >= 1 but got "
@@ -86,9 +114,13 @@ class FitOptions:
         if self.hypothesis_prune is not None:
             set_(self, "hypothesis_prune", check_factor("fit: option 'hypothesis_prune'", self.hypothesis_prune))
         set_(self, "escape_iou", check_fraction("fit: option 'escape_iou'", self.escape_iou))
+        set_(self, "detail", _check_detail(self.detail))
         set_(self, "reinit_drop", check_fraction("fit: option 'reinit_drop'", self.reinit_drop))
         for name in ("fit_options", "track_options"):
             set_(self, name, _check_solver_keywords(name, getattr(self, name)))
+        set_(self, "fit_options", {**FIRST_FRAME_SOLVER, "robust": dict(FIRST_FRAME_SOLVER["robust"]),
+                                   **self.fit_options})
+        set_(self, "refine_cameras", _check_refine_cameras(self.refine_cameras))
         if isinstance(self.shape, (str, os.PathLike)):  # read once the model is loaded (read_shape checks it)
             set_(self, "shape", Path(self.shape))
         elif self.shape is not None:
@@ -109,6 +141,32 @@ class FitOptions:
     def as_dict(self) -> dict:
         """The options by name (summary.json's "options")."""
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+
+def _check_refine_cameras(value):
+    """refine_cameras: False / None (off), "auto", "all", or camera names -> False, "auto", "all" or a tuple of
+    names (checked against the capture's cameras when it is open)."""
+    if value is None or value is False or (isinstance(value, str) and value.strip().lower() in ("", "off", "none")):
+        return False
+    if value is True:
+        return "auto"
+    if isinstance(value, str) and value.strip().lower() in ("auto", "all"):
+        return value.strip().lower()
+    names = [n.strip() for n in value.split(",")] if isinstance(value, str) else value
+    if (isinstance(names, (list, tuple)) and names and all(isinstance(n, str) and n for n in names)):
+        return tuple(dict.fromkeys(names))
+    raise InputError(f"fit: option 'refine_cameras' expects False, 'auto', 'all' or camera names ('cam01,cam03') "
+                     f"but got {value!r}")
+
+
+def _check_detail(value) -> float:
+    """option detail: False / 0 (off), True (the default weight) or a prior weight > 0; returns the weight."""
+    if value is True or value is False or isinstance(value, np.bool_):
+        return DEFAULT_WEIGHT if value else 0.0
+    if isinstance(value, (int, float, np.number)) and np.isfinite(value) and value >= 0:
+        return float(value)
+    raise InputError(f"fit: option 'detail' expects True, False or a prior weight >= 0 (default "
+                     f"{DEFAULT_WEIGHT:g}) but got {value!r}")
 
 
 def _check_solver_keywords(name: str, value) -> dict:

@@ -7,6 +7,8 @@ Pure functions of a frame's result, its views and fitted masks, and the previous
 ``shape_at_bound``   a shape coefficient at the optimiser's box bound (the shape is pinned, not fitted)
 ``camera_unexplained`` a camera whose fitted IoU is near 0 (the body explains nothing of that view)
 ``pose_jump``        a joint rotating more than a threshold between consecutive tracked frames
+``camera_drop``      a camera whose fitted IoU fell far more since the sequence's first frame than the other
+                     cameras' did (its masks from another frame, out of sync, or wrong)
 """
 
 from __future__ import annotations
@@ -17,11 +19,10 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..fitting import optimize
-from ..metrics import iou
-from ..ops import rasterize_masks
+from ..hull.consistency import measure_frame
 
-# a good fit reaches about the hull's IoU or more in every view (the hull is carved smaller than each mask); a
-# tenth below it leaves a body part or a whole region of the masks unexplained
+# a good fit reaches about the hull's IoU in every view (the share of the mask every camera agrees on); a tenth
+# below it leaves a body part or a whole region of the masks unexplained
 IOU_BELOW_HULL = 0.10
 # the optimiser's shape box (optimize.fit_frame's shape_bound, 3 sigma): a coefficient there is pinned
 SHAPE_BOUND_SIGMA = float(inspect.signature(optimize.fit_frame).parameters["shape_bound"].default)
@@ -29,23 +30,30 @@ SHAPE_BOUND_SIGMA = float(inspect.signature(optimize.fit_frame).parameters["shap
 SHAPE_BOUND_TOLERANCE = 0.01
 # a view where the body covers under a tenth of the union with the mask is not explained by it at all
 CAMERA_IOU_NEAR_ZERO = 0.10
+# one camera's IoU falling this much more than the median camera's since the first frame: the body cannot
+# explain that view any more while it still explains the others (tracking errors move every view)
+CAMERA_DROP = 0.10
 # walking at 0.25 s between frames turns a knee by up to ~50 deg; more than 60 deg is a flip, not motion
 POSE_JUMP_DEG = 60.0
 
 
-def hull_ious(hull_vertices, hull_faces, views, device=None) -> dict:
-    """The visual hull mesh's IoU with each view's observed mask: {camera: IoU} (0 for an empty hull)."""
+def hull_ious(views, device=None) -> dict:
+    """The visual hull's own IoU with each view's observed mask: {camera: IoU}.
+
+    The exact hull of all the views lies inside every camera's cone, so its silhouette in a view lies inside
+    that view's mask and its IoU there is the share of the mask it covers
+    (:func:`warpfit.hull.consistency.measure_frame`, the calibration check's measurement: the classic voxel
+    -centre hull at about 240 px of person height). 1 where every camera agrees (clean synthetic rigs:
+    0.996-1.0); lower where the others' cones cut the view's silhouette (a camera off, out of sync, a missing
+    part in another view). 0 for every camera when the views carve to nothing."""
     cams = list(views.cameras)
-    if hull_faces is None or len(hull_faces) == 0:
+    if not np.any(views.masks):
         return {c.name: 0.0 for c in cams}
-    hull = np.asarray(rasterize_masks(np.asarray(hull_vertices, np.float64), np.asarray(hull_faces, np.int32),
-                                      cams, device=device), np.uint8)
-    masks = views.masks
-    if hull.shape != masks.shape:  # cameras of different sizes: compare on the padded frame
-        pad = np.zeros(masks.shape, np.uint8)
-        pad[:, :hull.shape[1], :hull.shape[2]] = hull[:, :masks.shape[1], :masks.shape[2]]
-        hull = pad
-    return {c.name: float(v) for c, v in zip(cams, iou(hull, masks))}
+    counts = measure_frame(cams, views.masks, np.ones(len(cams), bool), device=device)
+    if counts is None:
+        return {c.name: 0.0 for c in cams}
+    covered = 1.0 - counts.unexplained[-1] / np.maximum(counts.pixels, 1)
+    return {c.name: float(v) if n > 0 else 0.0 for c, v, n in zip(cams, covered, counts.pixels)}
 
 
 def frame_flags(ious: dict, hull_iou: dict, shape, *, shape_fixed: bool = False) -> list:
@@ -88,6 +96,23 @@ def pose_jump_flag(pose, previous_pose, previous_frame: int, joint_names=None) -
     return {"flag": "pose_jump", "joint": name, "degrees": float(turn[j]),
             "reason": f"{name} turned {turn[j]:.0f} deg since frame {int(previous_frame):06d} "
                       f"(more than {POSE_JUMP_DEG:g})"}
+
+
+def camera_drop_flag(ious: dict, reference: dict, reference_frame: int) -> dict | None:
+    """The camera-drop flag of a tracked frame, or None: ious / reference {camera: fitted IoU} this frame and at
+    the sequence's first frame; a camera whose IoU fell by more than CAMERA_DROP beyond the median fall."""
+    common = [c for c in ious if c in reference]
+    if len(common) < 3:  # with two cameras the median fall is one of them
+        return None
+    fall = {c: float(reference[c]) - float(ious[c]) for c in common}
+    median = float(np.median(list(fall.values())))
+    bad = sorted((c for c in common if fall[c] > median + CAMERA_DROP), key=lambda c: -fall[c])
+    if not bad:
+        return None
+    return {"flag": "camera_drop", "cameras": bad,
+            "reason": "the body explains " + ", ".join(f"{c} far worse than in frame {int(reference_frame):06d} "
+                                                       f"({ious[c]:.3f} vs {reference[c]:.3f})" for c in bad)
+                      + " while the other cameras hold: its masks may be from another frame, out of sync or wrong"}
 
 
 def warning_line(frame: int, flags: list) -> str:

@@ -20,7 +20,8 @@ class FrameResult:
     pyramid factor both were taken at}}, stages ik, pose, shape, refine or track), ``iou`` ({camera: float}),
     ``mean_iou``, ``timings_s`` ({stage: seconds}), ``total_s``, ``tracking`` (bool), ``ground_truth``
     (dict or None), ``resumed`` (bool); hull_vertices (N, 3) / hull_faces (M, 3): the visual hull mesh;
-    hull_skeleton: name -> (3,) joints extracted from the hull.
+    hull_skeleton: name -> (3,) joints extracted from the hull; rest_offsets: None or (V, 3) metres, the detail
+    layer (option detail) added to the rest body before the skinning, the sequence's one body.
     """
 
     frame: int
@@ -34,6 +35,7 @@ class FrameResult:
     hull_vertices: np.ndarray
     hull_faces: np.ndarray
     hull_skeleton: dict = field(default_factory=dict)
+    rest_offsets: np.ndarray | None = None
 
     @property
     def folder(self) -> str:
@@ -64,7 +66,7 @@ class FrameSummary:
 
 
 # the optimiser stages a frame may end with, last first
-_LAST_STAGES = ("sequence", "refine", "shape", "pose", "track")
+_LAST_STAGES = ("sequence", "detail", "cameras", "refine", "shape", "pose", "track")
 
 
 def final_eq5(objective: dict):

@@ -13,6 +13,7 @@ frame folder with a ``params.json`` is complete and ``resume=True`` skips it.
 
 from __future__ import annotations
 
+import json
 import os
 import time
 import warnings
@@ -21,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..body.model import BodyModel
+from ..body.model import DEFAULT_SHAPE_COMPONENTS, BodyModel
 from ..body.params import BodyParams
 from ..capture.folder import Capture
 from ..capture.frames import parse_frames
@@ -33,10 +34,11 @@ from ..hull.camera_check import precheck
 from ..memory import release_host_memory
 from ..output import files
 from ..output.report import build_summary, write_report
+from ..output.lock import RunLock
 from ..output.motion import write_run_motion
 from ..runtime import device_name, resolve_device
 from . import frame as frame_stages
-from . import quality
+from . import quality, refine
 from .options import FitOptions
 from .records import FrameRecord, FrameResult, FrameSummary
 from .resume import load_frame, read_start
@@ -71,7 +73,7 @@ def fit(capture_or_path, frames=None, *, cameras=None, device=None, out=None, re
 @boundary
 def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=None, resume: bool = False,
              independent: bool = False, progress: bool = True, model=None, calibration=None, units=None,
-             resized=None, up=None, masks=None, start=None, **options):
+             resized=None, up=None, masks=None, start=None, write_summary: bool = True, **options):
     """Like :func:`fit`, but a generator: yields each frame's :class:`FrameResult` as soon as it is done, so a
     long sequence never holds every frame's meshes. Only the per-frame metrics are kept for summary.json and
     report.html, written (with ``out``) when the iteration ends, or stops early (``break``/``close()``: the
@@ -79,7 +81,9 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
 
     start: a neighbouring frame's fit to track the first frame from instead of the first-frame pipeline (a chunk
     of a long sequence started warm): a :class:`FrameResult` or its ``params.json``; its shape is the sequence's
-    and its mean IoU the lost test's reference, and no shape window is fitted.
+    and its mean IoU the lost test's reference (a ``(start, reference)`` pair: the references of the run it
+    continues, from the params.json of that run's first frame), and no shape window is fitted. write_summary: False writes the frame folders only (a piece of a
+    run whose summary is merged later, :mod:`warpfit.pipeline.distributed`).
 
     Arguments are checked (and the capture opened) at the first ``next()``.
     """
@@ -89,6 +93,9 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
     if start is not None and independent:
         raise InputError("fit: 'start' tracks from a neighbouring frame, 'independent' fits every frame on its own: "
                          "give one of them")
+    start_ref = None
+    if isinstance(start, tuple):
+        start, start_ref = start
     start = None if start is None else read_start(start)
     capture = open_capture(capture_or_path, cameras, calibration=calibration, units=units, resized=resized, up=up,
                            masks=masks)
@@ -96,24 +103,39 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
     if resume and out is None:
         raise InputError("fit: resume=True needs an output folder (out=...)")
     dev = resolve_device(device)
-    model = BodyModel.load() if model is None else model
+    if model is None:
+        model = BodyModel.load(shape_components=opts.shape_components or DEFAULT_SHAPE_COMPONENTS)
+    if opts.shape_components is not None:  # the model's first N components
+        if opts.shape_components > model.num_shape:
+            raise InputError(f"fit: option 'shape_components' is {opts.shape_components} but the body model "
+                             f"'{model.path}' holds {model.num_shape} (see 'warpfit model info')")
+        model = model.truncated(opts.shape_components)
     if isinstance(opts.shape, Path):
         opts = opts.replace(shape=read_shape(opts.shape, model))
     if opts.shape is not None and len(opts.shape) != int(model.num_shape):
         raise InputError(f"fit: option 'shape' has {len(opts.shape)} coefficients but the body model has "
                          f"{int(model.num_shape)}")
-    # the output folder last: it is made (and probed) only once every input has been accepted
+    # the output folder last: it is made (and probed) only once every input has been accepted, and locked for the run
+    refine.check_names(opts, capture, start)
+    lock = RunLock()
     out_dir = None if out is None else files.check_out_folder(out, capture, frames=frame_list, resume=resume,
-                                                              overlays=opts.overlays)
-    if opts.camera_check:  # the check's cheap part, so a bad camera is named before minutes of fitting
-        for line in precheck(capture, frame_list[0], device=dev):
-            warnings.warn(line, stacklevel=2)
-    if out_dir is not None:
-        files.sweep_temp_files(out_dir)  # a killed run's half-written files (never under a final name)
-    run = _Run(capture, model, list(capture.cameras), opts, dev, out_dir, independent)
-    if start is not None:
-        run.start_from(*start)
-    yield from run.frames(frame_list, resume, progress)
+                                                              overlays=opts.overlays, lock=lock)
+    try:
+        if opts.camera_check:  # the check's cheap part, so a bad camera is named before minutes of fitting
+            for line in precheck(capture, frame_list[0], device=dev):
+                warnings.warn(line, stacklevel=2)
+        if out_dir is not None:
+            files.sweep_temp_files(out_dir)  # a killed run's half-written files (never under a final name)
+        run = _Run(capture, model, list(capture.cameras), opts, dev, out_dir, independent)
+        run.cameras, run.refine = refine.start_cameras(out_dir, resume, run.cameras,
+                                                       refine.refine_names(opts, capture, frame_list[0], dev))
+        if start is not None:
+            run.start_from(*start)
+            if start_ref is not None:
+                run.ref_iou, run.ref_hull_iou = reference_ious(start_ref)
+        yield from run.frames(frame_list, resume, progress, write_summary)
+    finally:
+        lock.release()
 
 
 def check_arguments(capture_or_path, frames, *, cameras, device, out, resume, independent, progress, model) -> None:
@@ -146,6 +168,22 @@ def check_arguments(capture_or_path, frames, *, cameras, device, out, resume, in
         raise bad("model", "None or a loaded BodyModel", model)
 
 
+def reference_ious(path) -> tuple:
+    """(mean IoU, mean hull IoU or None) of a frame's params.json: the lost test's references it sets."""
+    try:
+        p = json.loads(Path(path).read_text())
+        return float(p["mean_iou"]), mean_hull_iou(p)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise InputError(f"{path}: cannot take the lost test's references from it ({exc}); give a frame's "
+                         "params.json of warpfit fit") from None
+
+
+def mean_hull_iou(metrics: dict) -> float | None:
+    """The mean over cameras of a frame's hull IoU (metrics["hull_iou"]), or None when it was not taken."""
+    hull = metrics.get("hull_iou") or {}
+    return float(np.mean(list(hull.values()))) if hull else None
+
+
 class _Run:
     """One call of :func:`fit_iter`: the frames in order, the state carried between them, the files."""
 
@@ -163,7 +201,11 @@ class _Run:
         # tracking state: the last frame's parameters, the last two (frame, params) for the motion prediction,
         # the sequence's first mean IoU (the lost test's reference), the sequence's shape
         self.state, self.recent, self.ref_iou, self.first_shape = None, [], None, None
+        self.rest_offsets = None  # the first frame's detail layer, carried with the state
+        self.ref_hull_iou = None  # the hull's mean IoU at the reference frame (None: the lost test without it)
+        self.ref_camera_iou = None  # ({camera: fitted IoU}, frame) of the sequence's first frame (camera_drop flag)
         self.warm = False
+        self.refine, self.corrections = None, {}  # cameras a first frame refines (option refine_cameras), the result
 
     def start_from(self, frame: int, params: BodyParams, mean_iou: float) -> None:
         """Track the first frame from a neighbouring frame's fit (option ``start`` of :func:`fit_iter`)."""
@@ -181,13 +223,22 @@ class _Run:
         predicted = None
         if not self.independent and self.opts.track_predict:
             predicted = predict_state(self.recent, frame)
-        return frame_stages.fit_frame(self.capture, frame, self.model, self.cameras, self.opts, self.device,
-                                      state=None if self.independent else self.state, bar=self.bar,
-                                      ref_iou=self.ref_iou, predicted=predicted)
+        state = None if self.independent else self.state
+        record = frame_stages.fit_frame(self.capture, frame, self.model, self.cameras, self.opts, self.device,
+                                        state=state, bar=self.bar, ref_iou=self.ref_iou,
+                                        ref_hull_iou=self.ref_hull_iou, predicted=predicted,
+                                        refine=self.refine if state is None else None,
+                                        rest_offsets=self.rest_offsets)
+        corrected = refine.adopt(self.cameras, record, self.out_dir, self.capture)
+        if corrected is not None:  # held for every later frame
+            self.cameras, self.refine = corrected, None
+            self.corrections = record.result.metrics["objective"]["cameras"]["corrections"]
+        return record
 
     def follow(self, result: FrameResult) -> None:
         """The tracking state after ``result``."""
         self.state = BodyParams(result.shape, result.pose, result.translation)
+        self.rest_offsets = result.rest_offsets  # the detail layer (option detail) goes on with the sequence
         self.recent = (self.recent + [(result.frame, self.state)])[-2:]
 
     def complete(self, record: FrameRecord) -> None:
@@ -202,6 +253,9 @@ class _Run:
         if r.metrics.get("tracking") and self.recent:
             jump = quality.pose_jump_flag(r.pose, self.recent[-1][1].pose, self.recent[-1][0], self.model.joint_names)
             flags += [jump] if jump else []
+        if r.metrics.get("tracking") and self.ref_camera_iou is not None:
+            drop = quality.camera_drop_flag(r.metrics["iou"], *self.ref_camera_iou)
+            flags += [drop] if drop else []
         if flags:
             warnings.warn(quality.warning_line(r.frame, flags), stacklevel=2)
         if self.opts.evaluate:
@@ -227,11 +281,13 @@ class _Run:
             self.follow(held[-1].result)
             if self.ref_iou is None:
                 self.ref_iou = held[-1].result.metrics["mean_iou"]
+                self.ref_hull_iou = mean_hull_iou(held[-1].result.metrics)
         held[-1].timer.run("sequence", refit_shape, held, self.model, self.device)
         self.state, self.recent, self.ref_iou = None, [], None  # the pass that follows starts from the first frame
+        self.ref_hull_iou = None
         return {rec.result.frame: rec for rec in held}
 
-    def frames(self, frame_list, resume: bool, progress: bool):
+    def frames(self, frame_list, resume: bool, progress: bool, write_summary: bool = True):
         out_dir = self.out_dir
         done = {f for f in frame_list if resume and files.frame_complete(out_dir / f"{f:06d}")}
         # a run stopped before every window frame was written fits the window again on resume (the same
@@ -262,6 +318,8 @@ class _Run:
                     self.follow(r)
                 if self.first_shape is None:
                     self.first_shape, self.ref_iou = r.shape, r.metrics["mean_iou"]
+                    self.ref_hull_iou = mean_hull_iou(r.metrics)
+                    self.ref_camera_iou = (dict(r.metrics["iou"]), r.frame)
                 summaries.append(FrameSummary(r.frame, r.shape, r.translation, r.metrics))
                 try:
                     yield r
@@ -273,13 +331,16 @@ class _Run:
         finally:
             if self.bar is not None:
                 self.bar.close()
-            if finished and out_dir is not None and summaries:
+            if finished and out_dir is not None and summaries and write_summary:
                 root = getattr(self.capture, "root", None)
                 summary = build_summary(summaries, capture=str(Path(root).resolve()) if root is not None else "<memory>",
                                         out=str(out_dir), device=self.meta["device"], cameras=self.meta["cameras"],
                                         mode=self.mode, options=self.opts.as_dict(),
                                         sequence_shape=None if self.independent else self.first_shape,
                                         model=self.meta["model"])
+                if self.corrections:
+                    summary["camera_refinement"] = self.corrections
+                    summary["warnings"] = list(summary.get("warnings") or []) + refine.summary_lines(self.corrections)
                 write_report(out_dir, summary)
                 write_run_motion(out_dir, self.capture, self.model, [s.frame for s in summaries])
 

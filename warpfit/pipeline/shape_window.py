@@ -43,7 +43,7 @@ def refit_shape(held: list, model, device=None) -> None:
         if not kept:
             continue
         r.shape, r.pose, r.translation = fit.shape.copy(), fit.poses[i].copy(), fit.translations[i].copy()
-        body = model.forward(shape=r.shape, pose=r.pose, translation=r.translation)
+        body = model.forward(shape=r.shape, pose=r.pose, translation=r.translation, rest_offsets=r.rest_offsets)
         r.vertices = np.asarray(body.vertices, np.float64)
         r.joints = {k: np.asarray(v, np.float64) for k, v in body.canonical_joints.items()}
         rec.fitted, ious = fitted_masks(body, model, rec.views, device)

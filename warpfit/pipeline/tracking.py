@@ -11,7 +11,7 @@ from ..body.params import BodyParams
 from ..capture.views import Views
 from ..errors import WarpfitError
 from ..fitting import optimize, skeleton_ik
-from ..hull.frame_skeletons import skeletons_for_frame
+from ..hull.frame_skeletons import resolve_skeleton, skeletons_for_frame
 from .first_frame import FirstFrameFit
 from .options import FitOptions
 from .records import final_eq5
@@ -39,12 +39,24 @@ def _pose_fit(model, views, start, kwargs, device):
     return optimize.fit_frame(model, views, init=tuple(start), phases=("pose",), device=device, **kwargs)
 
 
+def lost_threshold(ref_iou: float, drop: float, hull_iou=None, ref_hull_iou=None) -> float:
+    """The mean IoU below which a tracked fit is lost: the sequence's first mean IoU ``ref_iou`` less ``drop``,
+    and less what the masks lost since: the fall of the visual hull's own mean IoU (``hull_iou`` this frame,
+    ``ref_hull_iou`` at the reference frame; None: not known). Masks that got worse (a shadow, a missing part,
+    a camera out of sync) lower the hull's IoU as much as a right fit's, so they do not count as a loss."""
+    allowance = 0.0
+    if hull_iou is not None and ref_hull_iou is not None:
+        allowance = max(0.0, float(ref_hull_iou) - float(hull_iou))
+    return float(ref_iou) - float(drop) - allowance
+
+
 def track_frame(model, views: Views, state: BodyParams, opts: FitOptions, device=None, *, frame: int,
-                ref_iou=None, predicted=None, skeleton=None, grid=None, up=None):
+                ref_iou=None, predicted=None, skeleton=None, grid=None, up=None, hull_iou=None, ref_hull_iou=None):
     """Fit the pose of one tracked frame from ``state`` (the previous frame's parameters).
 
-    ref_iou: the sequence's first mean IoU; a fit more than ``opts.reinit_drop`` below it is lost, and is fitted
-    again from ``skeleton`` (this frame's hull skeleton, or None) with the sequence's shape and (option
+    ref_iou: the sequence's first mean IoU; a fit below :func:`lost_threshold` (``opts.reinit_drop`` below it,
+    less the fall of the hull's mean IoU from ``ref_hull_iou`` to this frame's ``hull_iou``) is lost, and is
+    fitted again from ``skeleton`` (this frame's hull skeleton, or None) with the sequence's shape and (option
     reinit_full) by the whole first-frame pipeline; the lowest Eq. 5 is kept, a re-initialisation only below
     REINIT_GAIN x the tracked one's. predicted: None or a second start (:func:`predict_state`), fitted instead
     when it explains the silhouettes better at the coarsest level. grid: the frame's VoxelGrid (the whole
@@ -59,7 +71,10 @@ def track_frame(model, views: Views, state: BodyParams, opts: FitOptions, device
     if predicted is not None:
         obj["track"]["start"] = "predicted" if getattr(res, "start", 0) == 1 else "previous"
     best, best_obj = res, obj
-    lost = ref_iou is not None and float(np.mean(res.iou)) < ref_iou - opts.reinit_drop
+    threshold = None if ref_iou is None else lost_threshold(ref_iou, opts.reinit_drop, hull_iou, ref_hull_iou)
+    lost = threshold is not None and float(np.mean(res.iou)) < threshold
+    if lost:  # a tracked frame's skeleton may still be extracted in the worker
+        skeleton = resolve_skeleton(skeleton, frame)
     if skeleton is None or not lost:
         return best, best_obj
     # tracking lost (fast motion, a bad frame): start again from this frame's own skeleton with the sequence's
@@ -72,14 +87,18 @@ def track_frame(model, views: Views, state: BodyParams, opts: FitOptions, device
     if res2.eq5 < REINIT_GAIN * e_tracked:
         track2 = optimize.phase_objectives(getattr(res2, "history", []), {"pose": "track"})["track"]
         best, best_obj = res2, {"track": {**track2, "reinitialised": True}}
-    if opts.reinit_full is True or (opts.reinit_full == "auto" and opts.shape is None):
+    recovered = best is res2 and float(np.mean(res2.iou)) >= threshold
+    if not recovered and (opts.reinit_full is True or (opts.reinit_full == "auto" and opts.shape is None)):
         # the whole first-frame pipeline, shape included: after a poor first frame the sequence's shape is part
-        # of what went wrong; this frame's masks, hull and skeleton as they are (the re-carved one too)
+        # of what went wrong; this frame's masks, hull and skeleton as they are (the re-carved one too). Bounded:
+        # only when the skeleton's start did not recover, and without the restart search (escape), which alone
+        # can cost more than the rest of the pipeline
         try:
             skels = skeletons_for_frame(grid, views, recarve=opts.skeleton_recarve, up=up, device=device,
                                         min_views=opts.hull_min_views, tolerance=opts.hull_tolerance, first=True,
                                         tracked_skeleton=skeleton)
-            full = FirstFrameFit(model, views, opts, device, up).run(skels, StageTimer(None, frame))
+            full = FirstFrameFit(model, views, opts.replace(escape=False), device, up).run(skels,
+                                                                                           StageTimer(None, frame))
             e = final_eq5(full.objective)
         except WarpfitError as exc:  # e.g. an optimiser failure: keep the tracked fit
             warnings.warn(f"frame {frame:06d}: full re-initialisation failed ({exc})", stacklevel=3)

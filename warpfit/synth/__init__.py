@@ -9,6 +9,9 @@ makes the person fill 60-80 % of the image height (the MPI08 rig: square images)
 :func:`warpfit.ops.rasterize_masks`; ``noise="realistic"`` imitates background subtraction, and each preset of
 :data:`.noise.PRESETS` adds one harder kind of real mask error (floor shadow, wobble, holes, one-view blobs,
 a missing part, under-segmented hands and feet, a camera out of sync, a camera miscalibrated).
+``body="offfamily"`` deforms the drawn body beyond what the model's PCA can express (:mod:`.bodies`: smooth
+random patches, belly/breast/upper-back bulges, a bun or ponytail, fingers drawn together); the ground truth is
+the deformed body.
 
 In memory: :func:`make_capture` -> :class:`SynthCapture`. On disk: :func:`synthesize` writes the capture
 folder of FORMATS.md (``cameras.json``, ``intri.yml`` + ``extri.yml``, ``masks/<cam>/<frame>.png``,
@@ -19,6 +22,7 @@ cameras and the noise, so ``noise="realistic"`` sees exactly the body and camera
 No global random state is used.
 """
 
+from .bodies import BODY_KINDS, SynthBody, make_body
 from .noise import add_realistic_noise
 from .scene import (
                     FPS,
@@ -33,5 +37,6 @@ from .scene import (
                     synthesize,
 )
 
-__all__ = ["FPS", "MOTIONS", "NOISE_KINDS", "WALK_CIRCLE_RADIUS_M", "WALK_SPEED_M_S", "GroundTruth", "SynthCapture",
-           "add_realistic_noise", "make_capture", "place_cameras", "synthesize"]
+__all__ = ["BODY_KINDS", "FPS", "MOTIONS", "NOISE_KINDS", "WALK_CIRCLE_RADIUS_M", "WALK_SPEED_M_S", "GroundTruth",
+           "SynthBody", "SynthCapture", "add_realistic_noise", "make_body", "make_capture", "place_cameras",
+           "synthesize"]

@@ -30,6 +30,7 @@ from ..errors import InputError
 from ..fileio import atomic_write, write_json, write_ply
 from ..ops import rasterize_masks
 from ..validate import check_positive_int
+from .bodies import make_body
 from .noise import PRESETS, add_preset_noise, add_realistic_noise, draw_preset, face_parts, perturbed_camera
 
 SYNTH_VERSION = 1  # bump when the same seed would give a different capture
@@ -108,6 +109,7 @@ class _Plan:
     model: object
     seed: int
     shape: np.ndarray
+    body: object  # bodies.SynthBody: the model's body of ``shape``, or an off-family one
     cameras: list
     frames: list  # per frame: dict(pose, translation, pose_name, extra)
     noise: str
@@ -160,10 +162,10 @@ def _model_record(model) -> dict:
     return rec
 
 
-def _posed(model, shape, pose, offset_xy):
+def _posed(body, pose, offset_xy):
     """The translation putting the posed body's pelvis above ``offset_xy`` and its lowest vertex on z = 0,
-    and the translated vertices (V, 3) (the ground truth itself is ``model.forward`` of the stored params)."""
-    out = model.forward(shape=shape, pose=pose)
+    and the translated vertices (V, 3) (the ground truth itself is ``body.forward`` of the stored params)."""
+    out = body.forward(pose)
     pelvis = out.canonical_joints["pelvis"]
     translation = np.array([offset_xy[0] - pelvis[0], offset_xy[1] - pelvis[1], -out.vertices[:, 2].min()])
     return translation, out.vertices + translation
@@ -174,10 +176,11 @@ def _outline(vertices) -> np.ndarray:
     return np.asarray(vertices)[ConvexHull(vertices).vertices]
 
 
-def _plan_frames(model, shape, motion, pose_kind, frames, rng, fps=FPS, extra=()):
+def _plan_frames(body, motion, pose_kind, frames, rng, fps=FPS, extra=()):
     """Per-frame poses and placements (see :func:`make_capture`), the outline (n, 3) of all frames' bodies
     together (the vertices of the convex hull of their union), which the cameras frame, and {k: plan} of the
     walk's frame numbers ``extra`` outside 0..frames-1 (the same motion continued; not in the outline)."""
+    model, shape = body.model, body.shape
     yaw = float(rng.uniform(-np.pi, np.pi))
     offset = rng.uniform(-OFFSET_M, OFFSET_M, 2)
     out = []
@@ -185,7 +188,7 @@ def _plan_frames(model, shape, motion, pose_kind, frames, rng, fps=FPS, extra=()
         kind = pose_kind if pose_kind is not None else POSE_KINDS[int(rng.integers(len(POSE_KINDS)))]
         pose, angles = make_pose(model, kind, rng, shape)
         pose = with_yaw(pose, yaw)
-        translation, verts = _posed(model, shape, pose, offset)
+        translation, verts = _posed(body, pose, offset)
         for k in range(frames):
             out.append({"pose": pose, "translation": translation, "pose_name": kind,
                         "extra": {"yaw_rad": yaw, "angles_deg": angles}})
@@ -212,7 +215,7 @@ def _plan_frames(model, shape, motion, pose_kind, frames, rng, fps=FPS, extra=()
             facing = rot_z(yaw) @ np.array([0.0, -1.0, 0.0])
             where = offset + (k - (frames - 1) / 2.0) * step * facing[:2]
         pose = with_yaw(build_pose(model, rest, angles), heading)
-        translation, verts = _posed(model, shape, pose, where)
+        translation, verts = _posed(body, pose, where)
         if not 0 <= k < frames:
             beyond[k] = {"pose": pose, "translation": translation}
             continue
@@ -262,7 +265,7 @@ def place_cameras(points, count: int, size: int, rng: np.random.Generator, *, di
     return cams
 
 
-def _plan(seed, cameras, size, frames, noise, motion, pose, distortion, model, fps=FPS) -> _Plan:
+def _plan(seed, cameras, size, frames, noise, motion, pose, distortion, model, fps=FPS, body="family") -> _Plan:
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise InputError(f"argument 'seed' expects a non-negative integer but got {seed!r}")
     cameras, size, frames = _check_args(cameras, size, frames, noise, motion, pose, fps)
@@ -270,19 +273,20 @@ def _plan(seed, cameras, size, frames, noise, motion, pose, distortion, model, f
         from ..body.model import BodyModel
 
         model = BodyModel.load()
-    body_rng, pose_rng, cam_rng, noise_rng = (np.random.default_rng(s)
-                                              for s in np.random.SeedSequence(int(seed)).spawn(4))
+    body_rng, pose_rng, cam_rng, noise_rng, off_rng = (np.random.default_rng(s)
+                                                       for s in np.random.SeedSequence(int(seed)).spawn(5))
     shape = np.clip(body_rng.standard_normal(model.num_shape), -SHAPE_CLIP, SHAPE_CLIP)
+    synth_body = make_body(model, shape, body, off_rng)  # the same shape, pose and noise streams as "family"
     # a sync camera may show a frame before the first or after the last: the walk continued there
     extra = (-2, -1, frames, frames + 1) if noise == "sync" else ()
-    plan_frames, outline, beyond = _plan_frames(model, shape, motion, pose, frames, pose_rng, float(fps), extra)
+    plan_frames, outline, beyond = _plan_frames(synth_body, motion, pose, frames, pose_rng, float(fps), extra)
     cams = place_cameras(outline, cameras, size, cam_rng, distortion=distortion)  # every frame fits every camera
     fp_camera = int(noise_rng.integers(cameras)) if noise == "realistic" else None
     info = {"synth_version": SYNTH_VERSION, "seed": int(seed), "cameras": cameras, "size": size, "frames": frames,
             "noise": noise, "motion": motion, "fps": float(fps), "distortion": bool(distortion),
             "false_positive_camera": None if fp_camera is None else cams[fp_camera].name,
-            "model": _model_record(model)}
-    plan = _Plan(model, int(seed), shape, cams, plan_frames, noise, motion, noise_rng, fp_camera, info)
+            "model": _model_record(model), **({"body": synth_body.info} if synth_body.info else {})}
+    plan = _Plan(model, int(seed), shape, synth_body, cams, plan_frames, noise, motion, noise_rng, fp_camera, info)
     if noise in PRESETS:
         plan.preset = draw_preset(noise, cameras, noise_rng)
         plan.extra_frames = beyond
@@ -303,7 +307,7 @@ def _plan(seed, cameras, size, frames, noise, motion, pose, distortion, model, f
 def _render(plan: _Plan, k: int, device=None):
     """(clean masks, observed masks, GroundTruth) of frame ``k``."""
     f = plan.frames[k]
-    body = plan.model.forward(shape=plan.shape, pose=f["pose"], translation=f["translation"])
+    body = plan.body.forward(f["pose"], f["translation"])
     faces = np.asarray(plan.model.faces, dtype=np.int32)
     clean = np.asarray(rasterize_masks(body.vertices, faces, plan.cameras, device=device), dtype=np.uint8)
     noise_rec = None
@@ -327,6 +331,7 @@ def _render(plan: _Plan, k: int, device=None):
         **_jsonable(f["extra"]),
         "noise": {"kind": plan.noise, **(noise_rec or {})},
         "model": plan.info["model"],
+        **({"body": plan.info["body"]} if "body" in plan.info else {}),
     }
     gt = GroundTruth(np.asarray(body.vertices, dtype=np.float64), faces, joints, params)
     return clean, masks, gt
@@ -343,7 +348,7 @@ def _preset_noise(plan: _Plan, k: int, body, faces, clean, device=None):
     elif plan.noise == "sync":
         i, j = plan.preset["camera"], k + plan.preset["offset"]
         f = plan.frames[j] if 0 <= j < len(plan.frames) else plan.extra_frames[j]
-        other = plan.model.forward(shape=plan.shape, pose=f["pose"], translation=f["translation"])
+        other = plan.body.forward(f["pose"], f["translation"])
         kw["sync_mask"] = np.zeros_like(clean[i])
         m = np.asarray(rasterize_masks(other.vertices, faces, [plan.cameras[i]], device=device), dtype=np.uint8)[0]
         kw["sync_mask"][:m.shape[0], :m.shape[1]] = m
@@ -366,7 +371,7 @@ def _jsonable(obj):
 # --- noise: what background subtraction does to a silhouette ----------------------------------------------
 def make_capture(seed: int = 0, cameras: int = 8, size: int = 1004, frames: int = 1, noise: str = "none",
                  motion: str = "static", device=None, *, pose: str | None = None, distortion: bool = False,
-                 fps: float = FPS, model=None, progress: bool = False) -> SynthCapture:
+                 fps: float = FPS, model=None, body: str = "family", progress: bool = False) -> SynthCapture:
     """A synthetic capture in memory (see the module docstring).
 
     seed: non-negative int; cameras: 1-64; size: image width = height, 32-4096 pixels; frames: >= 1
@@ -381,9 +386,10 @@ def make_capture(seed: int = 0, cameras: int = 8, size: int = 1004, frames: int 
     camera's calibration off by 0.4-0.6 deg, its masks from the true camera), each on otherwise clean masks,
     pixel amounts at 1004 px scaled with ``size``; pose: one of :data:`~warpfit.body.poses.POSE_KINDS` or None
     (random); distortion: k1 = +-0.02 on some cameras; model: a loaded BodyModel (default: the packaged one);
-    device: where the masks are rasterized (None = Warp's default).
+    body: ``family`` (the model's body) or ``offfamily`` (the same body deformed beyond the PCA:
+    :mod:`.bodies`); device: where the masks are rasterized (None = Warp's default).
     """
-    plan = _plan(seed, cameras, size, frames, noise, motion, pose, distortion, model, fps)
+    plan = _plan(seed, cameras, size, frames, noise, motion, pose, distortion, model, fps, body)
     bar = _bar(len(plan.frames), progress)
     clean, masks, gts = [], [], []
     for k in range(len(plan.frames)):
@@ -404,7 +410,8 @@ make_synthetic_capture = make_capture
 
 def synthesize(out, cameras: int = 8, size: int = 1004, frames: int = 1, seed: int = 0, noise: str = "none",
                motion: str = "static", *, pose: str | None = None, distortion: bool = False, fps: float = FPS,
-               device=None, model=None, overwrite: bool = False, progress: bool = False) -> Path:
+               device=None, model=None, body: str = "family", overwrite: bool = False,
+               progress: bool = False) -> Path:
     """Write a synthetic capture folder (FORMATS.md, with ``gt/``) to ``out``; returns its Path.
 
     Arguments as :func:`make_capture`. Frames are rendered and written one at a time (memory stays at one
@@ -412,7 +419,7 @@ def synthesize(out, cameras: int = 8, size: int = 1004, frames: int = 1, seed: i
     ``out`` must be absent or empty unless ``overwrite`` (then its masks/, gt/ and calibration files are
     replaced; nothing else there is touched).
     """
-    plan = _plan(seed, cameras, size, frames, noise, motion, pose, distortion, model, fps)
+    plan = _plan(seed, cameras, size, frames, noise, motion, pose, distortion, model, fps, body)
     root = _prepare_folder(out, overwrite)
     bar = _bar(len(plan.frames) * len(plan.cameras), progress)
     for k in range(len(plan.frames)):

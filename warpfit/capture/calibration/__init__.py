@@ -182,6 +182,8 @@ def read_calibration(path, *, image_size=None, units=None):
         cams, option = common.in_metres(raw, used), True
     common.check_units(p, cams, used, option=option)
     cams = sorted(cams, key=lambda c: c.name)
+    if fmt != "panoptic":  # a studio's file: only the cameras a capture uses are checked (Capture.open)
+        common.check_distinct_centres(p, cams)
     return cams, {"up": up, "source": p, "units": used, "format": fmt, "partial": fmt == "panoptic"}
 
 

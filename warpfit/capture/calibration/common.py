@@ -119,6 +119,28 @@ def unique_names(where: str, names) -> None:
         seen.add(n)
 
 
+SAME_CENTRE_M = 1e-3  # two cameras whose centres are closer than this are one extrinsic given twice
+
+
+def check_distinct_centres(where, cameras) -> None:
+    """Two cameras at one centre (identical extrinsics, a copied R and t) see no depth between them: a
+    CalibrationError naming both."""
+    cams = list(cameras)
+    if len(cams) < 2:
+        return
+    centres = np.stack([np.asarray(c.center, np.float64) for c in cams])
+    dist = np.linalg.norm(centres[:, None] - centres[None], axis=2)
+    dist[np.tril_indices(len(cams))] = np.inf
+    i, j = np.unravel_index(int(np.argmin(dist)), dist.shape)
+    if dist[i, j] >= SAME_CENTRE_M:
+        return
+    a, b = cams[i], cams[j]
+    same = np.allclose(a.R, b.R, atol=1e-9) and np.allclose(np.ravel(a.t), np.ravel(b.t), atol=1e-9)
+    what = "identical extrinsics (R and t)" if same else f"the same centre ({dist[i, j] * 1000:.2g} mm apart)"
+    raise CalibrationError(f"{where}: cameras '{a.name}' and '{b.name}' have {what}: a copied extrinsic? Each "
+                           f"camera needs its own R and t: fix the calibration (or leave one out with --cameras)")
+
+
 def make_camera(where: str, name, width, height, K, R, t, dist) -> Camera:
     """Build a Camera, prefixing its validation messages with the file."""
     try:

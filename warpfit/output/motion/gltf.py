@@ -121,7 +121,7 @@ def build_glb(motion: Motion) -> bytes:
     parents = [int(p) for p in m.parents]
     ref = motion.shape
     ref_joints = m.rest_joints(ref)
-    rest = m.rest_vertices(ref) @ Q.T
+    rest = m.rest_vertices(ref, rest_offsets=motion.rest_offsets) @ Q.T  # with the detail layer, if fitted
     joints_y = ref_joints @ Q.T
     varying = motion.varying_shape and N > 1
     b = _Binary()

@@ -23,6 +23,7 @@ import numpy as np
 from ... import fileio
 from ...body.rotations import rodrigues, rotation_between, rotvec_to_matrix
 from ...errors import InputError
+from ..detail_file import read_rest_offsets
 
 FORMATS = ("glb", "bvh", "trc", "npz")
 FILE_NAMES = {"glb": "motion.glb", "bvh": "motion.bvh", "trc": "joints.trc", "npz": "sequence.npz"}
@@ -40,7 +41,8 @@ _FRAME_DIR = re.compile(r"^\d{6}$")
 class Motion:
     """A fitted sequence. frames (N,) int, increasing; shapes (N, S) sigma; poses (N, J, 3) local axis-angle,
     radians; translations (N, 3) metres; fps: the rate of the frame numbers (NOMINAL_FPS when not
-    ``fps_known``); up (3,) unit: the capture's up; model: the :class:`~warpfit.body.model.BodyModel`."""
+    ``fps_known``); up (3,) unit: the capture's up; model: the :class:`~warpfit.body.model.BodyModel`;
+    rest_offsets: None or (V, 3) metres, the detail layer the skinned mesh (glTF) carries."""
 
     frames: np.ndarray
     shapes: np.ndarray
@@ -50,6 +52,7 @@ class Motion:
     fps: float = NOMINAL_FPS
     fps_known: bool = False
     up: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
+    rest_offsets: np.ndarray | None = None  # (V, 3) metres: the first frame's detail layer (fit option detail)
     _kin: tuple | None = field(default=None, repr=False)
 
     @property
@@ -159,10 +162,11 @@ def read_motion(out_dir, model, frames=None, *, fps=None, up=None) -> Motion:
         if not (np.all(np.isfinite(a)) and np.all(np.isfinite(r)) and np.all(np.isfinite(t))):
             raise InputError(f"{path}: shape, pose or translation has NaN/inf values")
         shapes[i], poses[i], trans[i] = a, r, t
-        if up is None and i == 0:
-            up = p.get("up")
+        if i == 0:
+            up = p.get("up") if up is None else up
+            offsets = read_rest_offsets(path.parent, p, model)  # the sequence's one detailed body
     return Motion(np.asarray(frames, np.int64), shapes, poses, trans, model,
-                  **frame_rate(fps), up=check_up(up))
+                  **frame_rate(fps), up=check_up(up), rest_offsets=offsets)
 
 
 def frame_rate(fps) -> dict:
