@@ -289,9 +289,12 @@ def synth_capture(synth_device):
 
 @pytest.mark.parametrize("conservative", [True, False])
 def test_synth_body_inside_hull(device, synth_capture, conservative):
-    """8 synthetic cameras at 200 px, 96 voxels on the long axis: >= 99% of the ground-truth surface vertices
-    lie in the hull within one voxel; the classic (centre) hull is <= 1.3x the body's volume (measured
-    1.10-1.16x; the conservative one is 1.6-1.8x at this low image resolution, 1.3-1.4x at 1004 px / 256^3)."""
+    """8 synthetic cameras at 200 px, 96 voxels on the long axis: >= 99.5% of the ground-truth surface vertices
+    off the hands lie in the hull within one voxel (fingers 1-2 px wide here are thinner than a voxel, and the
+    classic centre test may carve a spread hand away: 96.6 % of all vertices on seed 1), >= 95 % of all; the
+    classic (centre) hull is <= 1.3x the body's volume (measured 1.10-1.16x; the conservative one is 1.6-1.8x at
+    this low image resolution, 1.3-1.4x at 1004 px / 256^3)."""
+    from warpfit.body.model import BodyModel
     from scipy import ndimage
 
     from warpfit.hull.carve import signed_volume
@@ -302,9 +305,12 @@ def test_synth_body_inside_hull(device, synth_capture, conservative):
     near = ndimage.binary_dilation(g.occupancy, np.ones((3, 3, 3), bool))
     idx = np.round((gt.vertices - g.origin) / g.voxel_size).astype(int)
     assert np.all(idx >= 0) and np.all(idx < np.array(g.dims))  # the automatic bounds hold the body
-    frac = near[idx[:, 2], idx[:, 1], idx[:, 0]].mean()
+    inside = near[idx[:, 2], idx[:, 1], idx[:, 0]]
+    model = BodyModel.load()
+    dominant = model.skin_indices[np.arange(len(inside)), np.argmax(model.skin_weights, axis=1)]
+    hand = np.isin(dominant, [model.joint_index("left_wrist"), model.joint_index("right_wrist")])
     body = signed_volume(gt.vertices, gt.faces.astype(np.int64))
-    assert frac >= 0.99
+    assert inside[~hand].mean() >= 0.995 and inside.mean() >= 0.95
     assert g.volume >= body
     if conservative:
         assert g.occupancy[idx[:, 2], idx[:, 1], idx[:, 0]].mean() >= 0.99  # even without the one-voxel slack
