@@ -119,6 +119,9 @@ def fit_frame(capture, frame: int, model, cameras, opts: FitOptions, device=None
             params, views, objective["cameras"] = timer.run_extra("cameras", camera_refine.refine_frame, model,
                                                                   views, params, refine, device,
                                                                   fit_shape=opts.shape is None)
+            t0 = time.perf_counter()  # what the masks allow in the corrected rig (the later frames' reference)
+            hull_iou = quality.hull_ious(views, device)
+            timer.times["hull"] = timer.times.get("hull", 0.0) + time.perf_counter() - t0
     else:
         res, objective = timer.run("track", track_frame, model, views, state, opts, device, frame=frame,
                                    ref_iou=ref_iou, predicted=predicted, skeleton=skel, grid=grid, up=up,
