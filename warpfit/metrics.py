@@ -28,6 +28,17 @@ def _mesh(name: str, vertices, faces) -> tuple[np.ndarray, np.ndarray]:
     return v, f.astype(np.int64)
 
 
+def vertex_normals(vertices, faces) -> np.ndarray:
+    """(V, 3) unit area-weighted vertex normals (outward for counter-clockwise faces; zero where a vertex has
+    no area)."""
+    v, f = np.asarray(vertices, np.float64), np.asarray(faces, np.int64)
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    n = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(n, f[:, k], fn)
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+
+
 def sample_surface(vertices, faces, count: int, seed: int = 0) -> np.ndarray:
     """Area-uniform random points on a triangle mesh.
 

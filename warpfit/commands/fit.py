@@ -110,18 +110,9 @@ def run(args) -> int:
         options["work_size"] = None if args.work_size == 0 else args.work_size
     if args.escape is not None:
         options["escape"] = {"auto": "auto", "always": True, "never": False}[args.escape]
-    if args.escape_iou is not None:
-        options["escape_iou"] = args.escape_iou
-    if args.shape_frames is not None:
-        options["shape_frames"] = args.shape_frames
-    if args.shape_stride is not None:
-        options["shape_stride"] = args.shape_stride
-    if args.shape_components is not None:
-        options["shape_components"] = args.shape_components
-    if args.refine_cameras is not None:
-        options["refine_cameras"] = args.refine_cameras
-    if args.detail is not None:
-        options["detail"] = args.detail
+    for name in ("escape_iou", "shape_frames", "shape_stride", "shape_components", "refine_cameras", "detail"):
+        if getattr(args, name) is not None:  # flags named as their options: given ones only
+            options[name] = getattr(args, name)
     if args.shape_from is not None:  # read by fit() once the body model is loaded
         options["shape"] = args.shape_from
     if (args.workers is not None or args.scheduler is not None or args.chunk is not None

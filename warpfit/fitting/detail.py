@@ -34,6 +34,7 @@ from scipy.optimize import minimize
 from scipy.sparse.csgraph import dijkstra
 
 from ..errors import InputError
+from ..metrics import vertex_normals
 from ..runtime import warp
 from ..validate import check_weight
 
@@ -72,16 +73,6 @@ class DetailFit:
     iterations: int
     evaluations: int
     seconds: float
-
-
-def vertex_normals(vertices, faces) -> np.ndarray:
-    """(V, 3) unit area-weighted vertex normals (outward for the model's counter-clockwise faces)."""
-    v, f = np.asarray(vertices, np.float64), np.asarray(faces, np.int64)
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    n = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(n, f[:, k], fn)
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
 
 def _laplacian(v, f):

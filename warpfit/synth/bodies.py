@@ -20,6 +20,7 @@ from scipy.sparse.csgraph import dijkstra
 
 from ..body.rotations import rodrigues
 from ..errors import InputError
+from ..metrics import vertex_normals
 
 BODY_KINDS = ("family", "offfamily")
 
@@ -95,16 +96,6 @@ def make_body(model, shape, kind: str = "family", rng: np.random.Generator | Non
 
 
 # --- the deformation --------------------------------------------------------------------------------------
-def vertex_normals(vertices, faces) -> np.ndarray:
-    """(V, 3) unit area-weighted vertex normals."""
-    v, f = np.asarray(vertices, np.float64), np.asarray(faces)
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    n = np.zeros_like(v)
-    for c in range(3):
-        np.add.at(n, f[:, c], fn)
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-
-
 def _edge_graph(vertices, faces):
     """The mesh's edges as a symmetric sparse matrix of edge lengths (V, V) and the unique edges (E, 2)."""
     f = np.asarray(faces)
