@@ -120,6 +120,8 @@ def evaluate(seed: int, condition: str, size: int, device=None, frames: int = 1,
         per_frame.append({
             "frame": r.frame, "surface_mean_mm": g.get("surface_mean_mm"), "surface_p95_mm": g.get("surface_p95_mm"),
             "mean_iou": r.metrics["mean_iou"], "min_iou": min(r.metrics["iou"].values()), "clean_iou": clean_iou,
+            # what the masks allow: the visual hull's own IoU (the quality flags' reference), mean over cameras
+            "hull_iou": float(np.mean(list(r.metrics["hull_iou"].values()))) if r.metrics.get("hull_iou") else None,
             "joint_mean_mm": g.get("joint_mean_mm"), "vertex_mean_mm": g.get("vertex_mean_mm"),
             "hull_surface_mean_mm": g.get("hull_surface_mean_mm"), "hull_surface_p95_mm": g.get("hull_surface_p95_mm"),
             "eq5": final_eq5(o), "frame_s": r.metrics["total_s"], "timings_s": r.metrics["timings_s"],
@@ -134,7 +136,8 @@ def evaluate(seed: int, condition: str, size: int, device=None, frames: int = 1,
 
     row = {"seed": seed, "condition": condition, "cameras": cams, "noise": noise, "body": body, "size": size,
            "pose": cap.gt[0].params.get("pose_name"), "frames": len(per_frame),
-           **{k: mean(k) for k in ("surface_mean_mm", "surface_p95_mm", "mean_iou", "clean_iou", "joint_mean_mm",
+           **{k: mean(k) for k in ("surface_mean_mm", "surface_p95_mm", "mean_iou", "clean_iou", "hull_iou",
+                                   "joint_mean_mm",
                                    "vertex_mean_mm", "hull_surface_mean_mm", "hull_surface_p95_mm", "eq5",
                                    "frame_s")},
            "min_iou": min(f["min_iou"] for f in per_frame), "wall_s": wall}

@@ -10,7 +10,12 @@ the chunked fit is compared with the serial one: largest joint-rotation change (
 distance (mm), mean-IoU change. One BLAS thread (OMP_NUM_THREADS=1), as the workers have, for identical arithmetic.
 
 ``OMP_NUM_THREADS=1 python bench/distributed.py [--device cpu] [--frames 8] [--fps 100] [--chunk 3] [--runs 2:1,2:4]
-[--json bench/results/distributed_cpu.json]``
+[--captures N] [--json bench/results/distributed_cpu.json]``
+
+``--captures N`` (N > 1): a batch instead, the throughput of several captures in flight (what the workers of one
+GPU share): N walks of the seed's subject at frame rates fps, fps - 10, ... (different frames of one person, so
+the shape fitted once suits all), each run ``fit_distributed`` of the whole batch with the runs' worker counts;
+no serial peer and no per-frame comparison (the batch's shape comes from its best capture, not capture 0's own).
 """
 
 from __future__ import annotations
@@ -67,7 +72,10 @@ def main(argv=None) -> int:
     p.add_argument("--reuse", default=None, metavar="DIR",
                    help="a folder of an earlier run of this script: its capture and serial fit (the serial time is "
                         "then the sum of its frames' times, no start-up)")
+    p.add_argument("--captures", type=int, default=1, help="N > 1: a batch of N captures (see the module doc)")
     a = p.parse_args(argv)
+    if a.captures > 1:
+        return batch(a)
     import warpfit
     from warpfit.body.model import BodyModel
     from warpfit.pipeline.distributed import fit_distributed
@@ -108,6 +116,34 @@ def main(argv=None) -> int:
             print(f"{r['workers']}w k{r['spine_stride']} frame {c['frame']}: identical={c['identical']} joint "
                   f"{c['max_joint_rad']:.4f} rad t {c['translation_mm']:.2f} mm vertices {c['vertex_mean_mm']:.2f} mm IoU "
                   f"{c['mean_iou_serial']:.4f} -> {c['mean_iou_chunked']:.4f}")
+    if a.json:
+        _common.write_json(a.json, rows, a.device)
+    return 0
+
+
+def batch(a) -> int:
+    """--captures N: the batch's throughput at each run's worker count (frames of all captures per minute)."""
+    from warpfit.pipeline.distributed import fit_distributed
+    from warpfit.synth import synthesize
+
+    tmp = Path(tempfile.mkdtemp(prefix="warpfit-bench-batch-"))
+    caps = [synthesize(tmp / f"cap{i}", cameras=4, size=96, frames=a.frames, seed=11, motion="walk",
+                       fps=a.fps - 10 * i) for i in range(a.captures)]
+    total = a.frames * a.captures
+    rows = []
+    for n, k in ([int(x) for x in r.split(":")] for r in a.runs.split(",")):
+        out = tmp / f"w{n}k{k}"
+        t0 = time.perf_counter()
+        fit_distributed(caps, out=out, workers=n, chunk=a.chunk, spine_stride=k, device=a.device, progress=True,
+                        **OPTS)
+        s = time.perf_counter() - t0
+        rows.append(_common.row(f"batch/{a.captures} captures, {n} workers", f"fit_distributed chunk {a.chunk}",
+                                s * 1e3, 0.0, 1, notes=f"{total / s * 60:.2f} frames/min",
+                                frames_per_min=total / s * 60, workers=n, spine_stride=k, chunk=a.chunk,
+                                captures=a.captures, frames=a.frames, fps=a.fps, options=OPTS))
+        print(f"{a.captures} captures, {n} worker(s): {s:.0f} s, {total / s * 60:.2f} frames/min", file=sys.stderr,
+              flush=True)
+    _common.print_table(rows)
     if a.json:
         _common.write_json(a.json, rows, a.device)
     return 0

@@ -13,7 +13,7 @@ fit minimises a smooth contour form of it (``warpfit.fitting.objective`` has the
 * ``count_outline_cells``, ``fill_outline_cells`` (forward only) bin outline edges into a grid (counting sort)
 * ``match_contour_points``                (forward only)    observed contour point -> nearest outline edge
                                                             (exact ring search over the grid)
-* ``model_to_image_terms``               (value and gradient) sum over outline samples of len * rho(D_obs(m)^2)
+* ``model_to_image_terms``               (value and gradient) sum over outline samples of len * rho_e(D_obs(m)^2)
 * ``image_to_model_terms``               (value and gradient) sum over contour points of rho(dist(p, segment)^2)
 
 Repeatable to the bit on a GPU: no floating-point atomics. Each outline edge and contour point writes its own
@@ -478,6 +478,7 @@ def model_to_image_terms(
     uv: wp.array(dtype=wp.vec2),
     dist: wp.array3d(dtype=float),
     weights: wp.array(dtype=float),
+    edge_scales: wp.array(dtype=float),
     num_vertices: int,
     samples: int,
     robust: int,
@@ -491,9 +492,10 @@ def model_to_image_terms(
     """Model outline -> observed signed distance map (``one_sided``: only outline outside the observed
     silhouette costs, as in Eq. 4, d(S_m, S) = sum over S_m of D(S)), per outline slot j of camera k: the edge
     integrated with the midpoint rule over ``samples`` points, ``value[k, j] = sum_s weights[k] * len / samples
-    * rho(dist[k](m_s)^2)`` (samples off the image skipped), and its gradient ``grad[k * cap + j]`` =
-    (d/d a, d/d b), a and b the uv of ``edges[e, 0]`` and ``edges[e, 1]``, ``grad_edge`` = e (-1: no entry),
-    the camera's largest |component| into ``grad_max[k]`` (atomic max: exact). dim = K * cap."""
+    * rho(dist[k](m_s)^2)`` (samples off the image skipped; rho: ``robust`` with ``robust_scale``, or
+    Geman-McClure with ``edge_scales[e]`` pixels where that is > 0, a saturating cost), and its gradient
+    ``grad[k * cap + j]`` = (d/d a, d/d b), a and b the uv of ``edges[e, 0]`` and ``edges[e, 1]``, ``grad_edge`` =
+    e (-1: no entry), the camera's largest |component| into ``grad_max[k]`` (atomic max: exact). dim = K * cap."""
     tid = wp.tid()
     cap = outline.shape[1]
     k = tid // cap
@@ -509,6 +511,11 @@ def model_to_image_terms(
     if ln > 0.0:
         dln = ab / ln
     c = weights[k] / float(samples)
+    kind = robust
+    scale = robust_scale
+    if edge_scales[e] > 0.0:
+        kind = ROBUST_GEMAN_MCCLURE
+        scale = edge_scales[e]
     acc = wp.float64(0.0)
     ga = wp.vec2(0.0, 0.0)
     gb = wp.vec2(0.0, 0.0)
@@ -517,10 +524,10 @@ def model_to_image_terms(
         if in_image(dist, m):  # Eq. 5 only counts pixels on the image
             d = sample_bilinear(dist, k, m)
             if one_sided == 0 or d > 0.0:
-                rho = robust_rho(d * d, robust, robust_scale)
+                rho = robust_rho(d * d, kind, scale)
                 acc += wp.float64(weights[k] * ln / float(samples) * rho)
                 # d (c len rho(d^2)) = c (rho d len + len rho' 2 d grad D . d m), m = a + t (b - a)
-                gm = (ln * robust_rho_grad(d * d, robust, robust_scale) * 2.0 * d) * sample_bilinear_grad(dist, k, m)
+                gm = (ln * robust_rho_grad(d * d, kind, scale) * 2.0 * d) * sample_bilinear_grad(dist, k, m)
                 ga = ga + c * (-rho * dln + (1.0 - t) * gm)
                 gb = gb + c * (rho * dln + t * gm)
     value[k, j] = acc

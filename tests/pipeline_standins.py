@@ -20,7 +20,7 @@ REAL_FIT_SEQUENCE = SEQ.fit_sequence  # before any stand-in replaces it
 # the stand-in tests need neither gt errors nor a fine hull, and one skeleton per frame (the 4-camera capture's
 # hull would be carved again for a second one: test_skeleton_recarve_both_...)
 FAST = {"evaluate": False, "hull_resolution": 64, "skeleton_recarve": False, "shape_frames": 0, "camera_check": False,  # window: own tests
-        "body_image": False}  # own test
+        "body_image": False, "detail": False}  # own tests (body.png, test_detail)
 CANONICAL = {"head", "neck", "thorax", "pelvis", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow",
              "left_wrist", "right_wrist", "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle",
              "right_ankle"}

@@ -1,6 +1,7 @@
 """Calibration files: cameras.json and EasyMocap yml round trips, OpenCV read-back, every validation error."""
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -244,6 +245,16 @@ def test_yaml_intri_without_extri(tmp_path, rng):
     save_easymocap(tmp_path, make_cameras(rng, 2))
     (tmp_path / "intri.yml").unlink()
     with pytest.raises(CalibrationError, match="intri.yml is missing"):
+        load_cameras(tmp_path)
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no FIFOs on this platform")
+def test_yaml_extri_not_a_regular_file(tmp_path, rng):
+    """An extri.yml that is a FIFO is refused unread, and named as what it is (not as missing)."""
+    save_easymocap(tmp_path, make_cameras(rng, 2))
+    (tmp_path / "extri.yml").unlink()
+    os.mkfifo(tmp_path / "extri.yml")
+    with pytest.raises(CalibrationError, match="extri.yml is not a regular file"):
         load_cameras(tmp_path)
 
 

@@ -230,6 +230,111 @@ def test_fit_detail_explains_an_offfamily_body(model, offfamily_fit):
         D.fit_detail(mo, *params, weight=-1.0)
 
 
+def test_view_agreement_counts_the_views_that_pull_alike():
+    """One view alone or two pulling against each other: 0; two alike: 1/2; four alike: 3/4 (identity basis)."""
+    import scipy.sparse as sp
+
+    b = D.DetailBasis(basis=sp.identity(4, format="csr"), gram=sp.identity(4, format="csr"),
+                      rough=sp.identity(4, format="csr"), area=1.0, controls=np.arange(4))
+    g = np.array([[2.0, 1.0, 1.0, -1.0],
+                  [0.0, 1.0, -1.0, -1.0],
+                  [0.0, 0.0, 0.0, -1.0],
+                  [0.0, 0.0, 0.0, -1.0]])  # (K, V)
+    np.testing.assert_allclose(D.view_agreement(b, g), [0.0, 0.5, 0.0, 0.75], atol=1e-12)
+
+
+def test_view_gradients_sum_to_the_fit_gradient(model, offfamily_fit):
+    """Each view's share of dE/du (the projections' adjoint times the image motion per unit u): their sum is the
+    tape's gradient; leaving one view out (negative control) is not."""
+    mo, params, _, _ = offfamily_fit
+    b = D.detail_basis(model.mean_vertices, model.faces, key=model.fingerprint)
+    do = D.DetailObjective(mo, b, *params)
+    c = np.random.default_rng(2).normal(scale=0.003, size=b.basis.shape[1])
+    G = do.view_gradients(c)
+    _, grad = do.value_and_grad(c)
+    assert G.shape == (len(mo.objective.cameras), model.num_vertices)
+    err = np.linalg.norm(b.basis.T @ G.sum(0) - grad) / np.linalg.norm(grad)
+    assert err < 2e-3
+    assert np.linalg.norm(b.basis.T @ G[1:].sum(0) - grad) / np.linalg.norm(grad) > 0.05
+
+
+@pytest.fixture(scope="module")
+def wobble_fit(model, synth_device):
+    """An in-family body seen through the wobble preset (outlines moved in and out per view), the true pose."""
+    from warpfit.fitting.model_objective import ModelObjective
+    from warpfit.synth import make_capture
+
+    cap = make_capture(seed=1001, cameras=6, size=160, noise="wobble", device=synth_device)
+    g = cap.gt[0]
+    mo = ModelObjective(model, list(cap.cameras), cap.masks[0], device=synth_device, robust="huber",
+                        robust_scale=4.0)
+    params = (np.asarray(g.params["shape"]), np.asarray(g.params["pose"]), np.asarray(g.params["translation"]))
+    return mo, params, g
+
+
+def _pull_weighted_agreement(model, mo, params):
+    b = D.detail_basis(model.mean_vertices, model.faces, key=model.fingerprint)
+    G = D.DetailObjective(mo, b, *params).view_gradients(np.zeros(b.basis.shape[1]))
+    pull = np.abs(b.basis.T @ G.sum(0))
+    return float((D.view_agreement(b, G) * pull).sum() / pull.sum())
+
+
+def test_the_views_agree_on_a_body_not_on_mask_noise(model, offfamily_fit, wobble_fit):
+    """Off-family detail is pulled alike by the views that see it, wobble is not (0.38-0.39 against 0.19-0.21
+    at 160 px); the agreement prior keeps the layer off the wobble: the true in-family body stays within a
+    fraction of what the plain layer makes of it."""
+    mo, params, g = wobble_fit
+    assert _pull_weighted_agreement(model, offfamily_fit[0], offfamily_fit[1]) > 1.5 * _pull_weighted_agreement(
+        model, mo, params)
+    errs = []
+    for agree in (0.0, 100.0):
+        fit, do = D.fit_detail(mo, *params, max_iter=10, rounds=1, agree=agree)
+        errs.append(_surface(model, do.vertices(fit.coeffs).numpy().astype(np.float64), g))
+    assert errs[0] > 5e-4  # the plain layer follows the wobble (the negative control)
+    assert errs[1] < 0.5 * errs[0]
+
+
+def test_fit_views_skips_inconsistent_masks_and_scales_agreement(model, offfamily_fit, monkeypatch):
+    """A view whose hull IoU is below the gate: no layer, the reason named; above it the noise level sets the
+    agreement prior (exact masks: none)."""
+    _, params, _, views = offfamily_fit
+    names = list(views.names)
+    ious = {n: 0.999 for n in names}
+    offs, info = D.fit_views(model, views, params, hull_iou={**ious, names[2]: 0.95})
+    assert offs is None and not info["kept"] and names[2] in info["skipped"]
+    assert f"below {D.GATE_HULL_IOU:g}" in info["skipped"]
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def spy(mo, *a, agree, **k):
+        seen.append(agree)
+        raise Stop
+
+    monkeypatch.setattr(D, "fit_detail", spy)
+    for hull in (ious, {**ious, names[0]: 0.983}, None):
+        with pytest.raises(Stop):
+            D.fit_views(model, views, params, hull_iou=hull)
+    assert seen[0] == 0.0 and seen[2] == 0.0
+    assert seen[1] == pytest.approx(D.AGREE * (0.017 - D.NOISE_FLOOR) / 0.01)
+
+
+def test_a_model_objective_with_a_detail_layer(model, offfamily_fit):
+    """ModelObjective(rest_offsets=...): the tracked frames' objective poses the sequence's detailed body."""
+    from warpfit.fitting.model_objective import ModelObjective
+
+    mo, params, _, views = offfamily_fit
+    offs = np.random.default_rng(4).normal(scale=0.005, size=(model.num_vertices, 3))
+    with_layer = ModelObjective(model, list(views.cameras), views.masks, robust="huber", robust_scale=4.0,
+                                rest_offsets=offs, device=mo.device)
+    body = model.forward(*params, rest_offsets=offs)
+    np.testing.assert_allclose(with_layer.vertices(*params).numpy(), body.vertices, atol=2e-5)
+    assert np.abs(mo.vertices(*params).numpy() - body.vertices).max() > 1e-3  # without it: the plain body
+    with pytest.raises(ShapeError, match="rest_offsets"):
+        ModelObjective(model, list(views.cameras), views.masks, rest_offsets=offs[:10], device=mo.device)
+
+
 def test_fit_frame_ends_with_the_detail_phase(model, offfamily_fit, synth_device, monkeypatch):
     from warpfit.fitting.optimize import fit_frame
 
@@ -261,14 +366,18 @@ def test_the_pipeline_carries_one_detailed_body(standin, cap_dir, tmp_path, monk
     offs = np.tile([0.0, 0.0, 0.01], (model.num_vertices, 1))
     calls = []
 
-    def fake(model_, views, params, *, weight, device=None):
-        calls.append(weight)
+    def fake(model_, views, params, *, weight, device=None, hull_iou=None):
+        calls.append((weight, sorted(hull_iou)))
         return offs.copy(), {"smooth": 1.0, "eq5": 0.05, "level": 1, "eq5_before": 0.1, "kept": True}
 
     monkeypatch.setattr(D, "fit_views", fake)
     out = tmp_path / "out"
-    res = warpfit.fit(cap_dir, "0:2", device="cpu", out=out, progress=False, detail=True, **FAST)
-    assert calls == [D.DEFAULT_WEIGHT]  # the first frame only
+    res = warpfit.fit(cap_dir, "0:2", device="cpu", out=out, progress=False, **{**FAST, "detail": True})
+    assert [w for w, _ in calls] == [D.DEFAULT_WEIGHT]  # the first frame only, with the hull's IoU per view
+    assert calls[0][1] == sorted(res[0].metrics["hull_iou"])
+    # the tracked frame's pose fit runs with the sequence's layer, the first frame's without one
+    layers = {k: e.get("rest_offsets") for (k, _, _), e in zip(standin["opt"], standin["extra"])}
+    assert layers[0] is None and np.array_equal(layers[1], offs)
     for r in res:
         np.testing.assert_array_equal(r.rest_offsets, offs)
         body = model.forward(r.shape, r.pose, r.translation, rest_offsets=offs)
@@ -278,7 +387,7 @@ def test_the_pipeline_carries_one_detailed_body(standin, cap_dir, tmp_path, monk
         np.testing.assert_allclose(np.load(d / "rest_offsets.npy"), offs, atol=1e-7)
         np.testing.assert_allclose(fileio.read_ply(d / "body.ply")[0], body.vertices, atol=1e-5)
     assert "detail" in res[0].metrics["objective"] and "detail" in res[0].metrics["timings_s"]
-    again = warpfit.fit(cap_dir, "0:2", device="cpu", out=out, progress=False, detail=True, resume=True, **FAST)
+    again = warpfit.fit(cap_dir, "0:2", device="cpu", out=out, progress=False, resume=True, **{**FAST, "detail": True})
     np.testing.assert_allclose(again[1].rest_offsets, offs, atol=1e-7)
     np.testing.assert_allclose(again[1].vertices, res[1].vertices, atol=1e-6)
     motion = read_motion(out, model)
@@ -288,4 +397,4 @@ def test_the_pipeline_carries_one_detailed_body(standin, cap_dir, tmp_path, monk
     assert plain[0].rest_offsets is None and not (tmp_path / "plain" / "000000" / "rest_offsets.npy").exists()
     assert "rest_offsets" not in json.loads((tmp_path / "plain" / "000000" / "params.json").read_text())
     with pytest.raises(InputError, match="detail"):
-        warpfit.fit(cap_dir, "0:1", device="cpu", progress=False, detail="yes", **FAST)
+        warpfit.fit(cap_dir, "0:1", device="cpu", progress=False, **{**FAST, "detail": "yes"})

@@ -90,7 +90,7 @@ def test_escape_starts_go_back_to_the_mean_shape(model, fitted):
         return np.ones(20), pose * 0.5, trans + 1.0
 
     starts = dict(E.escape_starts(model, fitted, ik=ik))
-    assert list(starts) == ["arms", "left-arm", "right-arm", "yaw-", "yaw+", "legs"]
+    assert list(starts) == ["arms", "left-arm", "right-arm", "yaw-", "yaw+", "left-swing-", "left-swing+", "right-swing-", "right-swing+", "legs"]
     for a, p, t in starts.values():
         assert np.all(a == 0.0) and p.shape == pose.shape and t.shape == (3,)
     body = model.forward(shape=shape, pose=pose, translation=trans).canonical_joints
@@ -102,8 +102,35 @@ def test_escape_starts_go_back_to_the_mean_shape(model, fitted):
     np.testing.assert_allclose(starts["yaw+"][1], E.turned_trunk(model, pose, 0.4))
     np.testing.assert_array_equal(starts["left-arm"][1], E.arms_at_rest(model, pose, ("left",)))
     np.testing.assert_array_equal(starts["right-arm"][1], E.arms_at_rest(model, pose, ("right",)))
-    # no IK: no legs start
-    assert list(dict(E.escape_starts(model, fitted))) == ["arms", "left-arm", "right-arm", "yaw-", "yaw+"]
+    np.testing.assert_allclose(starts["right-swing+"][1], E.swung_arm(model, fitted, "right", np.pi / 2))
+    # no IK: no legs start; swing 0: no arm swings
+    assert list(dict(E.escape_starts(model, fitted))) == ["arms", "left-arm", "right-arm", "yaw-", "yaw+", "left-swing-", "left-swing+", "right-swing-", "right-swing+"]
+    assert list(dict(E.escape_starts(model, fitted, swing=0))) == ["arms", "left-arm", "right-arm", "yaw-", "yaw+"]
+
+
+@pytest.mark.parametrize("side, angle", [("left", np.pi / 2), ("right", -np.pi / 2), ("left", 0.9)])
+def test_swung_arm_keeps_the_wrist_and_moves_the_elbow_round(model, fitted, side, angle):
+    """The shoulder turned about the shoulder-wrist line: the wrist (and the rest of the body) stays, the elbow keeps
+    its distances to both and turns by the angle about that line."""
+    shape, pose, trans = fitted
+    out = E.swung_arm(model, fitted, side, angle)
+    a = model.forward(shape=shape, pose=pose, translation=trans).joints
+    b = model.forward(shape=shape, pose=out, translation=trans).joints
+    s, e, w = (model.joint_index(f"{side}_{j}") for j in ("shoulder", "elbow", "wrist"))
+    np.testing.assert_allclose(b[w], a[w], atol=1e-9)
+    np.testing.assert_allclose(b[s], a[s], atol=1e-12)
+    for j in (s, w):
+        assert np.linalg.norm(b[e] - b[j]) == pytest.approx(np.linalg.norm(a[e] - a[j]), abs=1e-9)
+    u = (a[w] - a[s]) / np.linalg.norm(a[w] - a[s])
+    pa, pb = a[e] - a[s], b[e] - b[s]
+    pa, pb = pa - u * (pa @ u), pb - u * (pb @ u)
+    assert np.arctan2(np.cross(pa, pb) @ u, pa @ pb) == pytest.approx(angle, abs=1e-7)
+    changed = np.flatnonzero(np.any(out != pose, axis=1))
+    assert list(changed) == [s]  # only that shoulder's local rotation
+    other = [j for j in range(model.num_joints) if j not in
+             [model.joint_index(f"{side}_{n}") for n in ("shoulder", "elbow", "wrist")] and model.parents[j] != w]
+    np.testing.assert_allclose(b[other], a[other], atol=1e-12)
+    np.testing.assert_allclose(E.swung_arm(model, fitted, side, 0.0), pose, atol=1e-12)  # control: no turn
 
 
 def test_quantisation_iou_of_squares():

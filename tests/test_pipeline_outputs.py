@@ -49,7 +49,10 @@ def test_outputs_exist_and_follow_formats(standin, cap_dir, tmp_path):
         hv, hf = outputs.read_ply(d / "visual_hull.ply")
         assert len(hv) > 100 and len(hf) > 100
         skel = json.loads((d / "hull_skeleton.json").read_text())
-        assert CANONICAL <= set(skel)
+        if r.frame == 0:
+            assert CANONICAL <= set(skel)
+        else:  # a tracked frame that was not lost: its hull skeleton not extracted (option hull_skeleton)
+            assert skel["_meta"]["extracted"] is False and not CANONICAL & set(skel)
         for n in names:
             img = _read_png_size(d / "overlay" / f"{n}.png")
             assert img.shape == (160, 160, 3)
@@ -57,6 +60,7 @@ def test_outputs_exist_and_follow_formats(standin, cap_dir, tmp_path):
         assert r.metrics["mean_iou"] > 0.7
     summary = json.loads((out / "summary.json").read_text())
     assert [f["frame"] for f in summary["frames"]] == [0, 1]
+    assert "lost" not in res[1].metrics["objective"]["track"]
     assert summary["device"] == "cpu" and len(summary["shape"]) == 20
     assert {"warpfit", "warp", "numpy", "scipy", "opencv", "trimesh"} <= set(summary["versions"])
     for f in summary["frames"]:
@@ -302,3 +306,14 @@ def test_fit_names_a_camera_the_others_do_not_explain_before_fitting(standin, sy
     said = [str(w.message) for w in seen if "cam0" in str(w.message)]
     # no check before fitting; the fitted frame's quality flag still names the camera the hull disagrees with
     assert all(s.startswith("frame 000000: doubtful fit:") and "cam02" in s for s in said), said
+
+
+def test_tracked_hull_skeleton_on_request(standin, cap_dir, tmp_path):
+    """hull_skeleton="all": a tracked frame's hull skeleton is extracted and written as a first frame's."""
+    out = tmp_path / "out"
+    warpfit.fit(cap_dir, "0:2", device="cpu", out=out, progress=False, hull_resolution=64, evaluate=False,
+                overlays=False, body_image=False, hull_skeleton="all")
+    skel = json.loads((out / "000001" / "hull_skeleton.json").read_text())
+    assert CANONICAL <= set(skel)
+    with pytest.raises(warpfit.WarpfitError, match="hull_skeleton"):
+        warpfit.fit(cap_dir, "0", device="cpu", progress=False, hull_skeleton="some")

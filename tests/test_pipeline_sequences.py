@@ -325,9 +325,10 @@ def test_skeleton_recarve_both_fits_each_skeleton_and_keeps_the_better(standin, 
                         _optimizer_scoring_the_start(g["pose"], starts, lambda: winner.get("coarse_misleads")))
     # 4 cameras, a 64-voxel hull: coarse enough to be carved again, so two skeletons, each fitted through every
     # level; the re-carved one's fits better and is kept
-    r = warpfit.fit(synth_cap, "0:2", device="cpu", progress=False, **{**FAST, "skeleton_recarve": "both"})
-    # the tight hull extracted as it is (arm_grid given, tight_hull not run on it again); the tracked frame: the
-    # hull's only
+    r = warpfit.fit(synth_cap, "0:2", device="cpu", progress=False,
+                    **{**FAST, "skeleton_recarve": "both", "hull_skeleton": "all"})
+    # the tight hull extracted as it is (arm_grid given, tight_hull not run on it again); the tracked frame (its
+    # skeleton asked for: hull_skeleton "all"): the hull's only
     assert standin["skeleton"] == [[], ["arm_grid"], []]
     assert [st for st, _, _ in starts[:6]] == [("pose",), ("pose",), ("shape", "pose_shape"), ("shape", "pose_shape"),
                                             ("pose_shape",), ("pose_shape",)]

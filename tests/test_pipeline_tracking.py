@@ -34,12 +34,13 @@ def test_lost_tracking_is_reinitialised_and_the_lowest_eq5_kept(standin, synth_c
     res = warpfit.fit(synth_cap, device="cpu", progress=False,
                       **{**FAST, "reinit_full": full, "skeleton_recarve": recarve})
     assert tracked == [("pose",), ("pose",)]
+    # frame 2, tracked and not lost, extracts no hull skeleton (option hull_skeleton "first")
     if recarve:  # 4 cameras, a 64-voxel hull: a first frame has two skeletons, and so has the full re-init, which
         # extracts only the re-carved one again (the hull's is the tracked frame's)
-        assert standin["skeleton"] == [[], ["arm_grid"], [], ["arm_grid"], []]
+        assert standin["skeleton"] == [[], ["arm_grid"], [], ["arm_grid"]]
         assert standin["ik"] == [0, 0, 1, 1, 1]
-    else:  # one skeleton a frame, extracted once; the re-init's IK, then the full pipeline's
-        assert standin["skeleton"] == [[], [], []]
+    else:  # one skeleton for frames 0 and 1 (lost), extracted once; the re-init's IK, then the full pipeline's
+        assert standin["skeleton"] == [[], []]
         assert standin["ik"] == ([0, 1, 1] if full else [0, 1])
     t = res[1].metrics["objective"]["track"]
     assert t["reinitialised"] == ("full" if full else True)
@@ -88,7 +89,7 @@ def test_reinit_full_auto_still_runs_the_whole_pipeline_when_the_shape_is_fitted
     assert FitOptions().reinit_full == "auto"
     res = warpfit.fit(synth_cap, "0:2", device="cpu", progress=False, **FAST)
     assert res[1].metrics["objective"]["track"]["lost"]["eq5_full"] is not None
-    with pytest.raises(InputError, match="option 'reinit_full' expects False, True or 'auto'"):
+    with pytest.raises(InputError, match="option 'reinit_full' expects one of False, True, 'auto'"):
         warpfit.fit(synth_cap, "0", device="cpu", progress=False, reinit_full="yes")
 
 
@@ -216,3 +217,50 @@ def test_masks_that_got_worse_are_not_a_lost_track(standin, synth_cap, monkeypat
     assert T.lost_threshold(0.9, 0.03, 0.7, 0.8) == pytest.approx(0.77)
     assert T.lost_threshold(0.9, 0.03, 0.9, 0.8) == pytest.approx(0.87)  # better masks do not raise the bar
     assert T.lost_threshold(0.9, 0.03) == pytest.approx(0.87)
+
+
+def test_lost_threshold_sudden_fall_only():
+    """With the recent frames' IoUs, a slow drift below the first frame's reference is not a loss; a sudden fall
+    below both references is; the hull's fall is allowed against each."""
+    drift = [(0.895, 0.986)] * 5  # the sequence drifted 0.925 -> 0.895 while the hull stayed
+    t = T.lost_threshold(0.925, 0.03, 0.986, 0.986, drift)
+    assert t == pytest.approx(0.895 - 0.015)
+    assert 0.89 >= t  # the drifted fit is not lost (the first-frame test alone would call it lost)
+    assert 0.89 < T.lost_threshold(0.925, 0.03, 0.986, 0.986)
+    fell = T.lost_threshold(0.925, 0.03, 0.986, 0.986, [(0.925, 0.986)] * 5)  # no drift: the first-frame test
+    assert fell == pytest.approx(0.895)
+    # the hull fell 0.02 this frame: both references allow it
+    assert T.lost_threshold(0.925, 0.03, 0.966, 0.986, drift) == pytest.approx(0.895 - 0.015 - 0.02)
+    # hull IoUs unknown for some recent frame: the recent test without the allowance
+    assert T.lost_threshold(0.925, 0.03, 0.976, 0.986, [(0.895, None)] + drift[1:]) == pytest.approx(0.88)
+    assert T.lost_threshold(0.925, 0.03, None, None, []) == pytest.approx(0.895)
+
+
+def test_recent_window_checked():
+    """fit_iter's start[2], the recent window: numbers kept as floats, the last RECENT_FRAMES only; a malformed
+    window is one clear error."""
+    from warpfit.pipeline.run import check_recent
+
+    window = [[0.9 + 0.01 * i, None if i % 2 else 0.98] for i in range(T.RECENT_FRAMES + 3)]
+    got = check_recent(window)
+    assert len(got) == T.RECENT_FRAMES
+    assert got[-1] == (pytest.approx(0.9 + 0.01 * (T.RECENT_FRAMES + 2)), None if (T.RECENT_FRAMES + 2) % 2 else 0.98)
+    assert got[0][0] == pytest.approx(0.93)
+    with pytest.raises(InputError, match="start's third item"):
+        check_recent([0.9])
+
+
+def test_lazy_skeleton_extracted_once_and_only_when_asked():
+    """A tracked frame's LazySkeleton runs its job only at the first get (tracking lost), once; extract=False
+    leaves an unasked one unextracted; a failing job gives None with one warning."""
+    from warpfit.hull import frame_skeletons as FS
+
+    calls = []
+    lazy = FS.LazySkeleton(lambda: calls.append(1) or "skeleton")
+    assert FS.resolve_skeleton(lazy, 4, extract=False) is None and calls == [] and not lazy.started
+    assert FS.resolve_skeleton(lazy, 4) == "skeleton" and lazy.started
+    assert FS.resolve_skeleton(lazy, 4, extract=False) == "skeleton" and calls == [1]  # asked once: kept
+    failing = FS.LazySkeleton(lambda: (_ for _ in ()).throw(InputError("visual hull: found 3 extremities")))
+    with pytest.warns(UserWarning, match="frame 000005: hull skeleton failed"):
+        assert FS.resolve_skeleton(failing, 5) is None
+    assert FS.resolve_skeleton(failing, 5) is None

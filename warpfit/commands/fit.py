@@ -31,9 +31,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="fit on masks downsampled until every image's longest side is at most PX pixels "
                         "(default 1400: full HD is fitted at half size; 0: full size)")
     p.add_argument("--escape", choices=("auto", "always", "never"), default=None,
-                   help="restart a first frame out of a wrong basin (arms at rest, trunk turned, legs relabelled): "
-                        "auto (default) when its mean IoU is below --escape-iou; never saves the time on noisy "
-                        "masks (20-40 s a first frame on a CPU)")
+                   help="restart a first frame out of a wrong basin (arms at rest or swung, trunk turned, legs "
+                        "relabelled): auto (default) when its mean IoU is below --escape-iou; never saves the time "
+                        "on noisy masks (20-40 s a first frame on a CPU)")
     p.add_argument("--escape-iou", type=float, default=None, help="the auto restart threshold (default 0.98)")
     p.add_argument("--shape-frames", type=int, default=None, metavar="N",
                    help="fit the sequence's shape to its first N frames together before tracking the rest "
@@ -52,9 +52,14 @@ def add_parser(sub) -> argparse.ArgumentParser:
                         "and hold them for the later frames; writes OUT/cameras_refined.json: auto (no value) the "
                         "cameras the camera check flags, every camera when it flags none; all; or 'cam01,cam03'")
     p.add_argument("--detail", nargs="?", type=float, const=True, default=None, metavar="WEIGHT",
-                   help="fit the detail layer after the first frame: smooth offsets (<= 3 cm) along the body's "
-                        "normals for what the shape space cannot explain, kept for the whole sequence; WEIGHT: its "
-                        "prior (default 1e-3; larger is stiffer); OUT/<frame>/rest_offsets.npy")
+                   help="the detail layer after the first frame (on by default): smooth offsets (<= 3 cm) along the "
+                        "body's normals for what the shape space cannot explain, kept for the whole sequence; "
+                        "WEIGHT: its prior (default 3e-4; larger is stiffer; 0 turns the layer off); skipped where "
+                        "the masks disagree with each other (the visual hull's IoU < 0.98 in a view); "
+                        "OUT/<frame>/rest_offsets.npy")
+    p.add_argument("--hull-skeleton", choices=("first", "all"), default=None,
+                   help="first (default): a tracked frame's hull skeleton is extracted only when tracking is lost; "
+                        "all: on every frame, for OUT/<frame>/hull_skeleton.json (about 1 s a frame)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--workers", type=int, default=None, metavar="N",
                    help="fit on N local Dask worker processes (pip install 'warpfit[dask]'; with --device cuda the "
@@ -110,7 +115,8 @@ def run(args) -> int:
         options["work_size"] = None if args.work_size == 0 else args.work_size
     if args.escape is not None:
         options["escape"] = {"auto": "auto", "always": True, "never": False}[args.escape]
-    for name in ("escape_iou", "shape_frames", "shape_stride", "shape_components", "refine_cameras", "detail"):
+    for name in ("escape_iou", "shape_frames", "shape_stride", "shape_components", "refine_cameras", "detail",
+                 "hull_skeleton"):
         if getattr(args, name) is not None:  # flags named as their options: given ones only
             options[name] = getattr(args, name)
     if args.shape_from is not None:  # read by fit() once the body model is loaded

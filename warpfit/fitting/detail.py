@@ -16,8 +16,14 @@ smooth by construction and has only C unknowns; c (C,): metres, one per control 
 
 (E_smooth of :mod:`warpfit.fitting.objective`, the same Eq. 5 form as the pose and shape phases; A the rest
 area, sigma = 1 cm, length = ``LENGTH``): ``weight`` is the cost of a 1 cm RMS layer; a larger weight follows
-mask noise less and explains less of a body (the pipeline's option ``detail`` is off by default: on noisy masks
-the layer takes up some of the noise, docs/DECISIONS.md). Why a control-vertex basis and not the mesh Laplacian's
+mask noise less and explains less of a body.
+
+Mask noise (a wobbling outline, a blob, a dilated view) is independent per view; a body's shape is seen alike by
+every view of its outline. So, per frame (:func:`fit_views`), from the visual hull's per-view IoU (the masks'
+consistency): below ``GATE_HULL_IOU`` in some view the layer is skipped (the reason in its record); above it,
+the further the masks are from exact, the stiffer the prior of the controls that no two views pull alike
+(:func:`view_agreement` of each view's gradient at the start, :meth:`DetailObjective.view_gradients`); on exact
+masks the whole layer is fitted (docs/DECISIONS.md). Why a control-vertex basis and not the mesh Laplacian's
 eigenvectors: 100-300 eigenvectors of the 13k-vertex mesh take 0.5-3 minutes on a CPU; the control basis takes
 2-3 s, once per model and process. Gradients: Warp adjoints of E_smooth and of the skinned offsets (``wp.Tape``),
 chained to c on the host (sparse B^T). L-BFGS-B with ICP-style rounds (select the outline, minimise on that selection).
@@ -38,7 +44,7 @@ from ..metrics import vertex_normals
 from ..runtime import warp
 from ..validate import check_weight
 
-DEFAULT_WEIGHT = 1e-3  # see docs/DECISIONS.md (the detail layer)
+DEFAULT_WEIGHT = 3e-4  # see docs/DECISIONS.md (the detail layer)
 SPACING = 0.05  # metres between control vertices: 1-2 cm patches a few cm across, about 800 unknowns
 RADIUS = 2.0  # support radius of a control vertex's weight, in spacings (neighbours overlap smoothly)
 LENGTH = 0.05  # metres: the gradient term's length (a 5 cm wiggle costs as much as its amplitude)
@@ -47,6 +53,11 @@ BOUND = 0.03  # metres: |offset| <= BOUND along the normal
 MAX_ITER, ROUNDS = 25, 2  # L-BFGS-B iterations per selection round, rounds (docs/DECISIONS.md)
 COVER = 1e-3  # a vertex is covered by a control whose weight there exceeds this
 HELD_JOINTS = ("left_ankle", "right_ankle", "left_foot", "right_foot")  # no detail there (s = 0)
+# the masks' noise level: 1 - the visual hull's lowest per-view IoU (quality.hull_ious). Exact masks give
+# 0.001-0.003 (the voxel hull's own discretisation); below NOISE_FLOOR they count as exact
+NOISE_FLOOR = 0.005
+AGREE = 100.0  # fit_views: prior multiplier on a control no two views agree on, per 0.01 of noise above the floor
+GATE_HULL_IOU = 0.98  # the layer is skipped when the hull's IoU in some view is below this (inconsistent masks)
 
 _CACHE: dict = {}
 
@@ -174,6 +185,7 @@ class DetailObjective:
         self.normals = vertex_normals(self.model.rest_vertices(shape), self.model.faces)
         self.scale = free_scale(self.model)
         self.evaluations = 0
+        self.uv_grad = self.agreement = None  # view_gradients' adjoint; fit_detail's view agreement (C,)
 
     def vertices(self, coeffs):
         """(V,) wp.array vec3 of the posed detailed body (not recorded)."""
@@ -181,8 +193,9 @@ class DetailObjective:
         return self.model.forward_warp(self.shape, self.pose, self.translation, device=self.mo.device,
                                        rest_offsets=self.offsets)[0]
 
-    def value_and_grad(self, coeffs, *, frozen: bool = False):
-        """(E_smooth, dE/dcoeffs (C,)); ``frozen`` keeps the previous evaluation's outline selection."""
+    def value_and_grad(self, coeffs, *, frozen: bool = False, views: bool = False):
+        """(E_smooth, dE/dcoeffs (C,)); ``frozen`` keeps the previous evaluation's outline selection; ``views``
+        keeps each view's gradient with respect to the projected vertices in ``self.uv_grad`` (K * V, 2)."""
         wp = warp()
         obj = self.mo.objective
         offs, dt = offsets_of(self.basis, self.normals, coeffs, self.bound, self.scale)
@@ -202,6 +215,8 @@ class DetailObjective:
         tape.backward(obj.total)
         e = float(obj.total.numpy()[0])
         g = self.offsets.grad.numpy().astype(np.float64)
+        if views:
+            self.uv_grad = obj.uv.grad.numpy().astype(np.float64)
         tape.reset()
         gu = (g * self.normals).sum(1) * dt
         return e, self.basis.basis.T @ gu
@@ -209,11 +224,45 @@ class DetailObjective:
     def exact(self, coeffs) -> dict:
         return self.mo.objective.exact(self.vertices(coeffs))
 
+    def view_gradients(self, coeffs) -> np.ndarray:
+        """(K, V) dE_k/du_v of each view k at ``coeffs`` (the outline selected there): the adjoint of the
+        projections times each vertex's image motion per unit of u (central differences of the host projection);
+        their sum over the views is the gradient the fit follows."""
+        self.value_and_grad(coeffs, views=True)
+        offs, dt = offsets_of(self.basis, self.normals, coeffs, self.bound, self.scale)
+        eps = 1e-4  # metres along the rest normals
+        moved = []
+        for sign in (1.0, -1.0):
+            self.offsets.assign((offs + sign * eps * self.normals).astype(np.float32))
+            moved.append(self.model.forward_warp(self.shape, self.pose, self.translation, device=self.mo.device,
+                                                 rest_offsets=self.offsets)[0].numpy().astype(np.float64))
+        centre, step = 0.5 * (moved[0] + moved[1]), 0.5 * (moved[0] - moved[1])
+        V = self.model.num_vertices
+        out = np.zeros((len(self.mo.objective.cameras), V))
+        for k, cam in enumerate(self.mo.objective.cameras):
+            duv = (cam.project(centre + step)[0] - cam.project(centre - step)[0]) / (2.0 * eps)
+            out[k] = np.nan_to_num((self.uv_grad[k * V:(k + 1) * V] * duv).sum(1)) * dt
+        return out
+
+
+def view_agreement(basis: DetailBasis, view_grads) -> np.ndarray:
+    """(C,) in [0, 1]: how far each control's pull is shared by several views. view_grads (K, V) per-view
+    gradients; per control P_k = (B^T g_k); agreement = (|sum_k P_k| - max_k |P_k|) / |sum_k P_k|: 0 where one
+    view alone pulls or the views pull against each other (mask noise is independent per view), towards 1 where
+    many views pull the same way (a body's shape is seen alike by every view of its outline)."""
+    P = np.asarray(basis.basis.T @ np.asarray(view_grads, np.float64).T)  # (C, K)
+    total = np.abs(P.sum(1))
+    lone = np.abs(P).max(1)
+    return np.clip((total - lone) / np.maximum(total, 1e-30), 0.0, 1.0)
+
 
 def fit_detail(mo, shape, pose, translation, *, weight: float = DEFAULT_WEIGHT, spacing: float = SPACING,
-               bound: float = BOUND, max_iter: int = MAX_ITER, rounds: int = ROUNDS, init=None) -> tuple:
+               bound: float = BOUND, max_iter: int = MAX_ITER, rounds: int = ROUNDS, init=None,
+               agree: float = 0.0) -> tuple:
     """Fit the detail layer with pose and shape held. mo: the ModelObjective of the level to fit at; init: None
-    or (C,) coefficients to start from. Returns (:class:`DetailFit`, :class:`DetailObjective`)."""
+    or (C,) coefficients to start from; agree: the prior of a control is (1 + agree (1 - a_c)) times stiffer
+    where a_c (:func:`view_agreement` at the start) says its views do not agree (0: off).
+    Returns (:class:`DetailFit`, :class:`DetailObjective`)."""
     t0 = time.perf_counter()
     check_weight("detail weight", weight)
     if not (np.isfinite(bound) and bound > 0):
@@ -227,11 +276,19 @@ def fit_detail(mo, shape, pose, translation, *, weight: float = DEFAULT_WEIGHT, 
         raise InputError(f"fit_detail: argument 'init' expects {C} coefficients but got shape {x.shape}")
     unit = SIGMA  # one optimiser unit = 1 cm
     state = {"frozen": False, "scale": None, "e": None}
+    stiff = None
+    if agree:
+        a = view_agreement(basis, do.view_gradients(x))
+        # the extra prior on disagreeing controls: diagonal, each control's own area (gram's diagonal)
+        stiff = float(agree) * (1.0 - a) * basis.gram.diagonal() * weight / (basis.area * SIGMA ** 2)
+        do.agreement = a
 
     def fun(z):
         c = z * unit
         e, g = do.value_and_grad(c, frozen=state["frozen"])
         p, gp = prior(basis, c, weight)
+        if stiff is not None:
+            p, gp = p + float(stiff @ (c * c)), gp + 2.0 * stiff * c
         f = e + p
         if state["scale"] is None:
             state["scale"] = 1.0 / f if f > 1e-12 else 1.0  # relative ftol (as the pose and shape phases)
@@ -265,24 +322,38 @@ def fit_detail(mo, shape, pose, translation, *, weight: float = DEFAULT_WEIGHT, 
 
 
 def fit_views(model, views, params, *, weight: float = DEFAULT_WEIGHT, device=None, robust: str = "huber",
-              robust_scale: float = 4.0, samples: int = 2) -> tuple:
+              robust_scale: float = 4.0, samples: int = 2, hull_iou: dict | None = None,
+              gate: float = GATE_HULL_IOU, agree: float = AGREE) -> tuple:
     """The detail layer of one frame at full size (the pipeline's ``detail`` stage after a first frame).
 
     views: :class:`~warpfit.capture.views.Views`; params: (shape, pose, translation) held; robust, robust_scale,
-    samples: the objective's (fit_frame's defaults). Returns (offsets (V, 3) metres, the stage's record for
-    ``metrics["objective"]["detail"]``: smooth, eq5 and level as the other stages, eq5_before, weight,
-    iterations, max_offset_m)."""
+    samples: the objective's (fit_frame's defaults); hull_iou: None or {camera: the visual hull's IoU}
+    (:func:`warpfit.pipeline.quality.hull_ious`): below ``gate`` in some view the masks disagree with each
+    other by more than a body explains and the layer is skipped; above it, the noise level n = 1 - the lowest
+    of them sets :func:`fit_detail`'s ``agree`` to agree * max(n - NOISE_FLOOR, 0) / 0.01 (exact masks: 0, the
+    whole layer; noisier ones: only what several views agree on). Returns (offsets
+    (V, 3) metres, or None when skipped; the stage's record for ``metrics["objective"]["detail"]``: smooth, eq5
+    and level as the other stages, eq5_before, kept, weight, iterations, max_offset_m; skipped: the reason)."""
     from .model_objective import ModelObjective
 
+    low = {c: float(v) for c, v in (hull_iou or {}).items() if float(v) < gate}
+    if low:
+        worst = min(low, key=low.get)
+        return None, {"kept": False, "weight": float(weight),
+                      "skipped": f"inconsistent masks: the visual hull's IoU {low[worst]:.3f} in {worst} is "
+                                 f"below {gate:g}"}
+    noise = 1.0 - min(float(v) for v in hull_iou.values()) if hull_iou else 0.0
+    agree_now = float(agree) * max(noise - NOISE_FLOOR, 0.0) / 0.01
     mo = ModelObjective(model, list(views.cameras), views.masks, device=device, robust=robust,
                         robust_scale=robust_scale, samples=samples)
     before = mo.exact(*params)
-    fit, do = fit_detail(mo, *params, weight=weight)
+    fit, do = fit_detail(mo, *params, weight=weight, agree=agree_now)
     end, smooth = do.exact(fit.coeffs), fit.smooth_end
     kept = bool(float(end["eq5"]) < float(before["eq5"]))  # kept only when the exact Eq. 5 agrees
     if not kept:
         fit.offsets, end, smooth = np.zeros_like(fit.offsets), before, fit.smooth_start
     info = {"smooth": float(smooth), "eq5": float(end["eq5"]), "level": 1, "eq5_before": float(before["eq5"]),
-            "kept": kept, "weight": float(weight), "iterations": int(fit.iterations),
+            "kept": kept, "weight": float(weight), "noise": float(noise), "agree": agree_now,
+            "iterations": int(fit.iterations),
             "max_offset_m": float(np.linalg.norm(fit.offsets, axis=1).max())}
     return fit.offsets, info

@@ -12,7 +12,11 @@ Each start here therefore goes back to the **mean shape** and changes one group 
 ``yaw-`` / ``yaw+``   the trunk turned by -/+ ``yaw`` radians about the world up axis through the pelvis, the hips
            counter-rotated so the legs keep their world orientation, the spine straight and the arms at rest;
 ``legs``   the fitted body's knees and ankles relabelled left <-> right and solved again by IK (the caller's
-           ``ik``), for legs that crossed into each other's places.
+           ``ik``), for legs that crossed into each other's places;
+``left-swing-`` / ``left-swing+`` (and ``right-``)   that arm turned by -/+ ``swing`` about the line from its
+           shoulder to its wrist: the wrist stays, the elbow goes round its circle (an upper arm that hangs beside
+           the trunk with the forearm forward merges with the trunk in the hull, and the skeleton's elbow lands in
+           front of the chest: the fit then bends the arm through the trunk with the hand in the right place).
 
 The pipeline fits each start at the coarsest pyramid level (pose alone, reselecting the correspondences at every
 evaluation, then shape and pose + shape), takes the lowest Eq. 5 when it is clearly lower than the fit's, and
@@ -60,6 +64,30 @@ def turned_trunk(model, pose, angle: float, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     return arms_at_rest(model, p)
 
 
+def swung_arm(model, params, side: str, angle: float) -> np.ndarray:
+    """pose (J, 3) of ``params`` = (shape, pose, translation) with the ``side`` arm's shoulder turned by ``angle``
+    radians about the world line from that shoulder to its wrist (a copy): the wrist keeps its place, the elbow
+    moves round the circle it can take for it (the forearm's own bend unchanged)."""
+    shape, pose, trans = (np.asarray(x, np.float64) for x in params)
+    out = np.array(pose, dtype=np.float64, copy=True)
+    s_i, w_i = model.joint_index(f"{side}_shoulder"), model.joint_index(f"{side}_wrist")
+    body = model.forward(shape=shape, pose=pose, translation=trans)
+    axis = np.asarray(body.joints[w_i] - body.joints[s_i], np.float64)
+    if not np.linalg.norm(axis) > 1e-9:
+        return out
+    turn = rotvec_to_matrix(axis / np.linalg.norm(axis) * float(angle))
+    parent = np.eye(3)  # the shoulder's parent's world rotation: the local rotations from the root down
+    chain, j = [], int(model.parents[s_i])
+    while j >= 0:
+        chain.append(j)
+        j = int(model.parents[j])
+    for j in reversed(chain):
+        parent = parent @ rotvec_to_matrix(out[j])
+    # world G' = turn G: local L' = P^T turn P L
+    out[s_i] = matrix_to_rotvec(parent.T @ turn @ parent @ rotvec_to_matrix(out[s_i]))
+    return out
+
+
 def relabelled_legs(joints: dict) -> dict:
     """Canonical joints (name -> (3,)) with the knees and ankles exchanged between left and right."""
     out = dict(joints)
@@ -84,10 +112,12 @@ def quantisation_iou(masks) -> float:
     return float(1.0 - np.mean(edge[seen] / (4.0 * area[seen]))) if seen.any() else 1.0
 
 
-def escape_starts(model, params, *, ik=None, up=None, yaw: float = 0.4) -> list[tuple[str, tuple]]:
+def escape_starts(model, params, *, ik=None, up=None, yaw: float = 0.4,
+                  swing: float = np.pi / 2) -> list[tuple[str, tuple]]:
     """The restarts of a fit ``params`` = (shape (S,), pose (J, 3), translation (3,)): [(name, (shape, pose,
     translation))], every shape the mean (zeros). ik: None or ``ik(joints: dict) -> (shape, pose, translation)``
-    for the ``legs`` start (left out without it); up: (3,) world up (default z)."""
+    for the ``legs`` start (left out without it); up: (3,) world up (default z); swing: the arm swings' angle,
+    radians (0: none)."""
     shape, pose, trans = (np.asarray(x, np.float64) for x in params)
     mean = np.zeros_like(shape)
     up = (0.0, 0.0, 1.0) if up is None else up
@@ -95,6 +125,10 @@ def escape_starts(model, params, *, ik=None, up=None, yaw: float = 0.4) -> list[
               *[(f"{side}-arm", (mean, arms_at_rest(model, pose, (side,)), trans.copy())) for side in ("left", "right")],
               ("yaw-", (mean, turned_trunk(model, pose, -yaw, up), trans.copy())),
               ("yaw+", (mean, turned_trunk(model, pose, yaw, up), trans.copy()))]
+    if swing:
+        starts += [(f"{side}-swing{sign}", (mean, swung_arm(model, params, side, float(f"{sign}1") * swing),
+                                            trans.copy()))
+                   for side in ("left", "right") for sign in ("-", "+")]
     if ik is not None:
         body = model.forward(shape=shape, pose=pose, translation=trans)
         _, p2, t2 = ik(relabelled_legs(body.canonical_joints))

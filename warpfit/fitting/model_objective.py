@@ -6,8 +6,33 @@ import warnings
 
 import numpy as np
 
+from ..errors import InputError
+from ..ops.rest_offsets import check_rest_offsets
 from ..runtime import resolve_device, warp
 from .objective import Objective
+
+# the joints whose skin the masks lose most often (hands, feet): fit_frame's ``extremity_scale`` applies to it
+EXTREMITY_JOINTS = ("left_wrist", "right_wrist", "left_ankle", "left_foot", "right_ankle", "right_foot")
+
+
+def extremity_skin(model) -> np.ndarray | None:
+    """(V,) each vertex's skin weight on :data:`EXTREMITY_JOINTS` (None: the model has none of them)."""
+    names = list(getattr(model, "joint_names", ()))
+    ids = [names.index(j) for j in EXTREMITY_JOINTS if j in names]
+    if not ids:
+        return None
+    return np.clip((np.isin(model.skin_indices, ids) * model.skin_weights).sum(axis=1), 0.0, 1.0)
+
+
+def extremity_scales(model, scale):
+    """Per-vertex saturation scales (V,) pixels of the model-to-image term: ``scale`` on the vertices mostly
+    skinned to :data:`EXTREMITY_JOINTS`, 0 (the objective's ``robust``) elsewhere; None when scale is None."""
+    if scale is None:
+        return None
+    if not float(scale) > 0.0:
+        raise InputError(f"argument 'extremity_scale' expects None or pixels > 0 but got {scale!r}")
+    s = extremity_skin(model)
+    return None if s is None else np.where(s >= 0.5, float(scale), 0.0)
 
 
 class ModelObjective:
@@ -19,9 +44,12 @@ class ModelObjective:
     use_graph: replay one evaluation (model + selection + terms + adjoints) as a captured graph (CUDA graph;
     Warp >= 1.19 also captures on CPU, where it saves little); None = on CUDA devices only. The graph is checked
     against a plain evaluation once and dropped (with a warning) if capture fails or the values differ.
+    rest_offsets: None or (V, 3) metres, a fixed detail layer added to the rest body (a tracked frame of a
+    sequence with one: :mod:`warpfit.fitting.detail`).
     """
 
-    def __init__(self, model, cameras, masks, *, device=None, use_graph=None, **objective_options):
+    def __init__(self, model, cameras, masks, *, device=None, use_graph=None, rest_offsets=None,
+                 **objective_options):
         wp = warp()
         self.model = model
         self.device = resolve_device(device)
@@ -32,6 +60,8 @@ class ModelObjective:
         self.pose = wp.zeros(model.num_joints, dtype=wp.vec3, device=dev, requires_grad=True)
         self.translation = wp.zeros(1, dtype=wp.vec3, device=dev, requires_grad=True)
         self.evaluations = 0
+        self.rest_offsets = None if rest_offsets is None else wp.array(
+            check_rest_offsets(rest_offsets, model.num_vertices).astype(np.float32), dtype=wp.vec3, device=dev)
         self.use_graph = bool(self.device.is_cuda if use_graph is None else use_graph)
         self._graph = self._graph_keep = None  # selecting evaluation
         self._graph_frozen = self._graph_frozen_keep = None  # evaluation on the frozen selection
@@ -44,7 +74,8 @@ class ModelObjective:
     def vertices(self, shape, pose, translation):
         """(V,) wp.array vec3 of the posed model (not recorded)."""
         self._set(shape, pose, translation)
-        verts, _, _ = self.model.forward_warp(self.shape, self.pose, self.translation, device=self.device)
+        verts, _, _ = self.model.forward_warp(self.shape, self.pose, self.translation, device=self.device,
+                                              rest_offsets=self.rest_offsets)
         return verts
 
     def _step(self, frozen: bool):
@@ -55,7 +86,8 @@ class ModelObjective:
         self.objective.zero_grad()
         tape = wp.Tape()
         with tape:
-            verts, _, _ = self.model.forward_warp(self.shape, self.pose, self.translation, device=self.device)
+            verts, _, _ = self.model.forward_warp(self.shape, self.pose, self.translation, device=self.device,
+                                                  rest_offsets=self.rest_offsets)
         # one projection for the selection (not recorded) and the terms (recorded)
         self.objective.record_selecting(verts, tape, select=not frozen)
         tape.backward(self.objective.total)

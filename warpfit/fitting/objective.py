@@ -24,7 +24,12 @@ minimises that smooth form (``E_smooth``):
 * contour_k: points on the observed boundary (midpoints between 4-neighbour inside/outside pixel pairs,
   1 px of contour each); c(p): the nearest projected outline edge (exact, grid-accelerated search), found
   each evaluation (forward only); with ``one_sided`` only points on the outer side of their edge count;
-* rho: ``"l2"`` (d^2), ``"huber"`` or ``"gm"`` (Geman-McClure) with ``robust_scale`` pixels.
+* rho: ``"l2"`` (d^2), ``"huber"`` or ``"gm"`` (Geman-McClure) with ``robust_scale`` pixels;
+* per vertex (:meth:`Objective.set_vertex_scales`), for a body part the masks often lose (hands, feet): the
+  model-to-image samples of an outline edge whose two vertices have a saturation scale go through Geman-McClure
+  of their mean scale instead of ``robust``: a part the masks lost costs about a constant (it is not pulled in),
+  one near the observed outline is fitted as any other, and the image-to-model term still pulls it onto the
+  outline it has.
 
 Why one-sided by default: a mesh's contour generator zig-zags, so part of its edges lie up to a fraction of an
 edge inside the true outline; the signed form pulls those outwards and the whole model swells by a fraction of
@@ -135,7 +140,8 @@ class Objective:
     resolution; samples: midpoint-rule points per outline edge; outline_offset: pixels (outline test);
     one_sided: the Eq. 4 form (see the module docstring); outline_capacity: initial outline edges per camera
     (grown when exceeded);
-    grid_cell: pixels per bin of the outline grid used by the nearest-edge search (speed only).
+    grid_cell: pixels per bin of the outline grid used by the nearest-edge search (speed only);
+    vertex_scales: None or (V,) pixels, see :meth:`set_vertex_scales`.
 
     Everything is allocated here once; an evaluation only launches (graph-capturable on CUDA):
 
@@ -151,7 +157,8 @@ class Objective:
     """
     def __init__(self, cameras, masks, faces, num_vertices: int, *, device=None, robust: str = "l2",
                  robust_scale: float = 3.0, samples: int = 2, outline_offset: float = 1.5,
-                 outline_capacity: int | None = None, grid_cell: float = 4.0, one_sided: bool = True):
+                 outline_capacity: int | None = None, grid_cell: float = 4.0, one_sided: bool = True,
+                 vertex_scales=None):
         wp = warp()
 
         if robust not in ops.ROBUST:
@@ -198,6 +205,9 @@ class Objective:
         self.points = wp.array(pts_pad, dtype=wp.vec2, device=dev)
         self.point_counts = wp.array(self.point_counts_np, dtype=wp.int32, device=dev)
         self.weights = wp.array(self.weights_np, dtype=wp.float32, device=dev)
+        self.edge_scales = wp.zeros(len(self.edges_np), dtype=wp.float32, device=dev)
+        if vertex_scales is not None:
+            self.set_vertex_scales(vertex_scales)
         # outline edges per camera are a few thousand; kernels run over the capacity, so keep it tight and
         # grow it when an evaluation overflows (grow_if_needed)
         cap = int(outline_capacity or min(len(self.edges_np), 4096))
@@ -269,11 +279,25 @@ class Objective:
         ops.accumulate_model_to_image(self.edges, self.outline, self.counts, self.uv, self.dist, self.weights,
                                       samples=self.samples, robust=self.robust, robust_scale=self.robust_scale,
                                       one_sided=self.one_sided, per_camera=self.per_camera_m2i, total=self.total,
-                                      buffers=self.buffers)
+                                      buffers=self.buffers, edge_scales=self.edge_scales)
         ops.accumulate_image_to_model(self.points, self.point_counts, self.match, self.edges, self.edge_side,
                                       self.uv, self.weights, robust=self.robust, robust_scale=self.robust_scale,
                                       one_sided=self.one_sided, per_camera=self.per_camera_i2m, total=self.total,
                                       buffers=self.buffers)
+
+    def set_vertex_scales(self, vertex_scales=None) -> None:
+        """Saturation scales (V,) pixels >= 0 of the model-to-image term per vertex (None: 0 everywhere): an
+        outline edge whose two vertices both have one > 0 costs Geman-McClure of their mean instead of ``robust``.
+        Rewritten in place (a captured graph reads them)."""
+        sc = np.zeros(self.num_vertices)
+        if vertex_scales is not None:
+            sc = np.asarray(vertex_scales, np.float64)
+            if sc.shape != (self.num_vertices,) or not np.all(sc >= 0.0):
+                raise ShapeError(f"argument 'vertex_scales' expects ({self.num_vertices},) pixels >= 0 but got "
+                                 f"shape {sc.shape}")
+        e0, e1 = self.edges_np[:, 0], self.edges_np[:, 1]
+        both = (sc[e0] > 0.0) & (sc[e1] > 0.0)
+        self.edge_scales.assign(np.where(both, 0.5 * (sc[e0] + sc[e1]), 0.0).astype(np.float32))
 
     def gate_points(self, vertices=None, fraction: float | None = None) -> np.ndarray:
         """Leave out of the image-to-model term the observed contour points that no body near ``vertices``

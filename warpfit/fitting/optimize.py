@@ -22,7 +22,8 @@ only does the quasi-Newton step. After each phase the exact Eq. 5 on rasterized 
 recorded next to the smooth value.
 
 Mask errors no body explains (a floor shadow, a part one view lost): ``robust`` per level, ``outlier_distance``
-(:meth:`~warpfit.fitting.objective.Objective.gate_points` below the coarsest level), ``shape_excess_prior``.
+(:meth:`~warpfit.fitting.objective.Objective.gate_points` below the coarsest level), ``shape_excess_prior``;
+hands and feet the segmentation loses (shadowed, dark shoes): ``extremity_scale``.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ from ..capture.masks import downsample_masks
 from ..capture.views import Views
 from ..errors import InputError
 from ..validate import check_max_iter, check_weight
-from .model_objective import ModelObjective
+from .model_objective import ModelObjective, extremity_scales
 
 __all__ = ["fit_frame", "FitResult", "PhaseRecord", "ModelObjective", "PHASES", "REST_PRIOR_JOINTS", "pose_priors",
            "rest_weights", "shape_excess"]
@@ -125,7 +126,8 @@ def fit_frame(model, views, init=None, *, shape=None, pose=None, translation=Non
               reselect_every: int = 0, normalize: bool = True, eval_factor: float | None = 3.0,
               step_reference: int | None = None, callback=None,
               report_start: bool = True, objectives: dict | None = None, alternatives=None,
-              detail: float | None = None) -> FitResult:
+              detail: float | None = None, rest_offsets=None,
+              extremity_scale: float | None = None) -> FitResult:
     """Fit shape and/or pose of ``model`` to K observed silhouettes.
 
     model: BodyModel; views: :class:`~warpfit.capture.views.Views`, K cameras (full resolution) with their observed
@@ -163,6 +165,9 @@ def fit_frame(model, views, init=None, *, shape=None, pose=None, translation=Non
     (``FitResult.start``: 0 = init, i = alternatives[i - 1]; ties keep init).
     detail: None / 0 (off) or the weight of the detail layer's prior: after the last phase, pose and shape held,
     smooth rest offsets are fitted at the last level (:func:`detail_phase`, :mod:`warpfit.fitting.detail`).
+    rest_offsets: None or a fixed detail layer (V, 3) metres the pose and shape are fitted with (a tracked frame).
+    extremity_scale: None (off) or pixels of the full-size image (/ factor per level): the hands' and feet's
+    model-to-image term saturates (Geman-McClure of it, :func:`extremity_scales`): a lost hand does not pull.
     Returns :class:`FitResult`.
     """
     t_all = time.perf_counter()
@@ -180,6 +185,7 @@ def fit_frame(model, views, init=None, *, shape=None, pose=None, translation=Non
     if detail is not None:
         check_weight("detail", detail)
     check_weight("shape_excess_prior", shape_excess_prior)
+    vertex_s = extremity_scales(model, extremity_scale)
     shape_soft_bound = check_weight("shape_soft_bound", shape_soft_bound)
     if outlier_distance is not None and not check_weight("outlier_distance", outlier_distance) > 0:
         raise InputError(f"argument 'outlier_distance' expects None or a fraction > 0 but got {outlier_distance!r}")
@@ -233,8 +239,9 @@ def fit_frame(model, views, init=None, *, shape=None, pose=None, translation=Non
             cams_l = [c.scaled(level) for c in cameras]
             objectives[level] = ModelObjective(model, cams_l, downsample_masks(m, level), device=device,
                                                robust=robust_of(level), robust_scale=robust_scale / level,
-                                               samples=samples)
+                                               samples=samples, rest_offsets=rest_offsets)
         mo = objectives[level]
+        mo.objective.set_vertex_scales(None if vertex_s is None else vertex_s / level)
         if outlier_distance is not None and level < coarsest:
             mo.objective.gate_points(mo.vertices(a, p, t), outlier_distance)
         elif mo.objective.gated:
@@ -283,7 +290,7 @@ def fit_frame(model, views, init=None, *, shape=None, pose=None, translation=Non
     smooth = float(mo.value_and_grad(a, p, t)[0])
     return FitResult(shape=a, pose=p, translation=t, vertices=verts, objective=smooth, eq5=float(end["eq5"]),
                      iou=np.asarray(end["iou"]), history=history, seconds=time.perf_counter() - t_all,
-                     objectives=objectives, start=chosen)
+                     objectives=objectives, start=chosen, rest_offsets=rest_offsets)
 
 
 def detail_phase(mo, a, p, t, end, history, weight, callback, t_all, objectives, chosen) -> FitResult:

@@ -46,8 +46,33 @@ class PendingSkeleton:
         return self._done[0]
 
 
-def resolve_skeleton(skel, frame: int):
-    """``skel`` itself, or a :class:`PendingSkeleton`'s result (None when it failed)."""
+class LazySkeleton(PendingSkeleton):
+    """A tracked frame's hull skeleton extracted only when it is asked for (tracking lost): ``job()`` runs at the
+    first :meth:`get`, on the caller's thread; :attr:`started` says whether anyone asked."""
+
+    def __init__(self, job):
+        self._job, self._done = job, None
+
+    @property
+    def started(self) -> bool:
+        return self._done is not None
+
+    def get(self, frame: int):
+        if self._done is None:
+            try:
+                self._done = (resolve_skeleton(self._job(), frame),)
+            except WarpfitError as exc:
+                warnings.warn(f"frame {frame:06d}: hull skeleton failed ({exc}); tracking goes on without it",
+                              stacklevel=3)
+                self._done = (None,)
+        return self._done[0]
+
+
+def resolve_skeleton(skel, frame: int, *, extract: bool = True):
+    """``skel`` itself, or a :class:`PendingSkeleton`'s result (None when it failed). extract=False: a
+    :class:`LazySkeleton` nobody asked for stays unextracted (returns None)."""
+    if isinstance(skel, LazySkeleton) and not extract and not skel.started:
+        return None
     return skel.get(frame) if isinstance(skel, PendingSkeleton) else skel
 
 

@@ -296,15 +296,18 @@ def _term(kernel, args, counts, work, acc, uv, edges, per_camera, total):
 
 
 def accumulate_model_to_image(edges, outline, counts, uv, dist, weights, *, samples=2, robust="l2",
-                              robust_scale=1.0, one_sided=True, per_camera=None, total=None, buffers=None):
-    """Add the model-to-image term: sum over outline samples m of ``weights[k] * len/samples * rho(dist[k](m)^2)``
-    (``one_sided``: only samples outside the observed silhouette, dist > 0).
+                              robust_scale=1.0, one_sided=True, per_camera=None, total=None, buffers=None,
+                              edge_scales=None):
+    """Add the model-to-image term: sum over outline samples m of edge e of
+    ``weights[k] * len/samples * rho_e(dist[k](m)^2)`` (``one_sided``: only samples outside the
+    observed silhouette, dist > 0).
 
     dist: wp.array3d (K, H, W) float, the observed signed distance map (pixels); weights: (K,) float per-camera
-    normalisation; per_camera: (K,) float64, total: (1,) float64 (accumulated into; not zeroed here); buffers:
-    :class:`TermBuffers` (allocated when not given). Differentiable w.r.t. ``uv`` (a hand-written backward on
-    the active ``wp.Tape``). Every sum is in a fixed order: the same value and gradient on every run.
-    Returns (per_camera, total).
+    normalisation; edge_scales: (E,) float pixels per mesh edge: where > 0, that edge's rho_e is Geman-McClure of
+    this scale instead of ``robust`` (None: 0 everywhere); per_camera: (K,) float64, total: (1,) float64
+    (accumulated into; not zeroed here); buffers: :class:`TermBuffers` (allocated when not given).
+    Differentiable w.r.t. ``uv`` (a hand-written backward on the active ``wp.Tape``). Every sum is in a fixed
+    order: the same value and gradient on every run. Returns (per_camera, total).
     """
     wp = warp()
 
@@ -315,6 +318,9 @@ def accumulate_model_to_image(edges, outline, counts, uv, dist, weights, *, samp
     _check("uv", uv, wp.vec2, 1)
     _check("dist", dist, wp.float32, 3, (k, None, None))
     _check("weights", weights, wp.float32, 1, (k,))
+    if edge_scales is None:
+        edge_scales = wp.zeros(edges.shape[0], dtype=wp.float32, device=uv.device)
+    _check("edge_scales", edge_scales, wp.float32, 1, (edges.shape[0],))
     if samples < 1:
         raise ShapeError(f"argument 'samples' expects a positive integer but got {samples}")
     if dist.shape[1] < 2 or dist.shape[2] < 2:
@@ -326,8 +332,8 @@ def accumulate_model_to_image(edges, outline, counts, uv, dist, weights, *, samp
     per_camera = _out("per_camera", per_camera, wp.float64, (k,), dev, requires_grad=True)
     total = _out("total", total, wp.float64, (1,), dev, requires_grad=True)
     b = _term_buffers(buffers, k, nv, cap, None, dev)
-    args = [edges, outline, counts, uv, dist, weights, nv, int(samples), _robust(robust), float(robust_scale),
-            int(bool(one_sided))]
+    args = [edges, outline, counts, uv, dist, weights, edge_scales, nv, int(samples), _robust(robust),
+            float(robust_scale), int(bool(one_sided))]
     _term(ks.model_to_image_terms, args, counts, b.slot, b.acc, uv, edges, per_camera, total)
     return per_camera, total
 

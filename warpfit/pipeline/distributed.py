@@ -52,7 +52,8 @@ from ..output.motion import capture_fps, read_motion, stored_settings, write_mot
 from ..output.report import build_summary, write_report
 from .options import FitOptions
 from .records import FrameSummary
-from .run import fit_iter, frames_of, open_capture
+from .run import fit_iter, frames_of, open_capture, recent_of
+from .tracking import RECENT_FRAMES
 
 CHUNKS, SEEDS = ".chunks", ".seeds"  # OUT's work folders (hidden: not frame folders)
 RETRIES = 2  # a piece whose worker raised (or died, Dask's allowed-failures) is run again elsewhere this often
@@ -292,12 +293,19 @@ def _shape_of(shape):
 
 
 def _start_of(start):
-    """A piece's result -> fit_iter's ``start``: (the frame's params.json, the sequence's first frame's)."""
-    return None if start is None else (start["start"], start["reference"])
+    """A piece's result -> fit_iter's ``start``: (the frame's params.json, the sequence's first frame's, the
+    recent frames' IoUs: the lost test's references as the serial run has them there)."""
+    return None if start is None else (start["start"], start["reference"], start.get("recent") or [])
 
 
-def _handed_on(out, frame_list, reference) -> dict:
-    return {"start": str(Path(out) / f"{frame_list[-1]:06d}" / "params.json"), "reference": reference}
+def _handed_on(out, frame_list, reference, start=None) -> dict:
+    """What a piece hands the next one (call once its frames are in ``out``): its last frame's params.json, the
+    reference, and the recent window (the one it started with, then its own frames)."""
+    recent = list((start or {}).get("recent") or [])
+    for f in frame_list[-RECENT_FRAMES:]:
+        recent.append(recent_of(json.loads((Path(out) / f"{f:06d}" / "params.json").read_text())))
+    return {"start": str(Path(out) / f"{frame_list[-1]:06d}" / "params.json"), "reference": reference,
+            "recent": recent[-RECENT_FRAMES:]}
 
 
 def _fit_head(cap, frame_list, out, shape, resume, options, common) -> dict:
@@ -322,7 +330,7 @@ def _fit_spine(cap, frame_list, out, start, shape, options, common) -> dict:
     what = f"spine {frame_list[0]:06d}"
     what += f"-{frame_list[-1]:06d} ({len(frame_list)} frames)" if len(frame_list) > 1 else ""
     return {"what": what, "seconds": time.perf_counter() - t0,
-            **_handed_on(work, frame_list, start["reference"])}
+            **_handed_on(work, frame_list, start["reference"], start)}
 
 
 def _fit_chunk(cap, frame_list, out, start, shape, resume, independent, options, common) -> dict:
@@ -332,12 +340,13 @@ def _fit_chunk(cap, frame_list, out, start, shape, resume, independent, options,
     t0 = time.perf_counter()
     out = Path(out)
     what = f"chunk {frame_list[0]:06d}-{frame_list[-1]:06d}"
-    done = {} if start is None else _handed_on(out, frame_list, start["reference"])
+    def done():
+        return {} if start is None else _handed_on(out, frame_list, start["reference"], start)
     work = out / CHUNKS / f"{frame_list[0]:06d}-{frame_list[-1]:06d}"
     if resume or work.exists():
         if all(files.frame_complete(out / f"{f:06d}") for f in frame_list):
             shutil.rmtree(work, ignore_errors=True)
-            return {"what": what + " (complete)", "seconds": 0.0, **done}
+            return {"what": what + " (complete)", "seconds": 0.0, **done()}
         work.mkdir(parents=True, exist_ok=True)
         for f in frame_list:
             if files.frame_complete(out / f"{f:06d}") and not (work / f"{f:06d}").exists():
@@ -351,7 +360,7 @@ def _fit_chunk(cap, frame_list, out, start, shape, resume, independent, options,
             shutil.rmtree(dest)
         os.replace(work / f"{f:06d}", dest)
     shutil.rmtree(work, ignore_errors=True)
-    return {"what": what, "seconds": time.perf_counter() - t0, **done}
+    return {"what": what, "seconds": time.perf_counter() - t0, **done()}
 
 
 # --- merging -----------------------------------------------------------------------------------------------

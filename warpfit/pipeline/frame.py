@@ -28,6 +28,7 @@ from ..capture.views import Views
 from ..errors import WarpfitError
 from ..fitting import camera_refine, detail
 from ..hull.frame_skeletons import (
+    LazySkeleton,
     resolve_skeleton,
     skeleton_joints,
     skeletons_for_frame,
@@ -81,12 +82,14 @@ def hull_of(views: Views, opts: FitOptions, device=None):
 
 
 def fit_frame(capture, frame: int, model, cameras, opts: FitOptions, device=None, *, state: BodyParams | None = None,
-              bar=None, ref_iou=None, ref_hull_iou=None, predicted=None, refine=None, rest_offsets=None) -> FrameRecord:
+              bar=None, ref_iou=None, ref_hull_iou=None, predicted=None, refine=None, rest_offsets=None,
+              recent=None) -> FrameRecord:
     """Run the stages of one frame. state: None (the whole first-frame pipeline) or the previous frame's
     parameters to track from; ref_iou / ref_hull_iou: the sequence's first mean IoU of the fit and of the hull
     (a tracked frame far below what its masks allow is re-initialised: :func:`~warpfit.pipeline.tracking.
-    lost_threshold`); predicted: None or a second tracking start; refine: camera names whose extrinsics a
-    first frame refines (:func:`warpfit.fitting.camera_refine.refine_frame`; metrics["objective"]["cameras"]).
+    lost_threshold`); recent: the last frames' (mean IoU, hull mean IoU), the lost test's second reference;
+    predicted: None or a second tracking start; refine: camera names whose extrinsics a first frame refines
+    (:func:`warpfit.fitting.camera_refine.refine_frame`; metrics["objective"]["cameras"]).
     rest_offsets: a tracked frame's detail layer (V, 3), the sequence's (a first frame fits its own with option
     detail). Cameras with an unusable mask this frame are left out of the record's views."""
     timer = StageTimer(bar, frame)
@@ -110,7 +113,10 @@ def fit_frame(capture, frame: int, model, cameras, opts: FitOptions, device=None
                           stacklevel=3)
             return [None]
 
-    skels = timer.run("skeleton", skeletons)
+    if state is not None and opts.hull_skeleton == "first":  # extracted only if tracking is lost
+        skels = timer.run("skeleton", lambda: [LazySkeleton(lambda: skeletons()[0])])
+    else:
+        skels = timer.run("skeleton", skeletons)
     skel = skels[0]
     if state is None:
         first = FirstFrameFit(model, views, opts, device, up).run(skels, timer)
@@ -126,22 +132,26 @@ def fit_frame(capture, frame: int, model, cameras, opts: FitOptions, device=None
         res, objective = timer.run("track", track_frame, model, views, state, opts, device, frame=frame,
                                    ref_iou=ref_iou, predicted=predicted, skeleton=skel, grid=grid, up=up,
                                    hull_iou=float(np.mean(list(hull_iou.values()))) if hull_iou else None,
-                                   ref_hull_iou=ref_hull_iou)
+                                   ref_hull_iou=ref_hull_iou, rest_offsets=rest_offsets, recent=recent)
         params, ik_info = BodyParams.of(res), None
         t0 = time.perf_counter()  # the skeleton's host part ran in a worker meanwhile: the wait counts with it
-        skel = resolve_skeleton(skel, frame)
+        skel = resolve_skeleton(skel, frame, extract=opts.hull_skeleton == "all")
         timer.times["skeleton"] = timer.times.get("skeleton", 0.0) + time.perf_counter() - t0
 
-    if state is None:  # option detail: a first frame's detail layer, the pose and shape held
-        rest_offsets = None
+    if state is None:  # option detail: a first frame's detail layer, the pose and shape held; skipped (the
+        rest_offsets = None  # reason in its record) where the hull says the masks disagree with each other
         if opts.detail:
             rest_offsets, objective["detail"] = timer.run_extra("detail", detail.fit_views, model, views, params,
-                                                                weight=opts.detail, device=device)
+                                                                weight=opts.detail, device=device,
+                                                                hull_iou=hull_iou)
     body = model.forward(shape=params.shape, pose=params.pose, translation=params.translation,
                          rest_offsets=rest_offsets)
     fitted, ious = fitted_masks(body, model, views, device)
     iou_of = {name: float(v) for name, v in zip(views.names, ious)}
     hull_joints, doc = {}, {"error": "no skeleton (extraction failed on this frame)"}
+    if isinstance(skels[0], LazySkeleton) and not skels[0].started:
+        doc = {"_meta": {"extracted": False, "reason": "a tracked frame: its hull skeleton is extracted only when "
+                         "tracking is lost (option hull_skeleton='all' extracts every frame's)"}}
     if skel is not None:
         skel = _labelled_like_the_fit(skel, body, ik_info)
         hull_joints, doc = skeleton_joints(skel), skeleton_doc(skel)

@@ -16,7 +16,7 @@ from ..fitting.optimize import fit_frame
 from ..validate import check_factor, check_fraction, check_shape_coefficients, is_whole
 
 _CHOICES = {"skeleton_recarve": (False, True, "both"), "escape": (False, True, "auto"),
-            "reinit_full": (False, True, "auto")}
+            "reinit_full": (False, True, "auto"), "hull_skeleton": ("first", "all")}
 # fit_frame's keyword arguments the pipeline sets itself (what to fit, from where, on which device)
 _SET_BY_THE_PIPELINE = ("shape", "pose", "translation", "phases", "optimize", "schedule", "device", "objectives",
                         "callback", "alternatives", "detail")
@@ -25,8 +25,11 @@ _SOLVER_KEYWORDS = tuple(k for k, p in inspect.signature(fit_frame).parameters.i
 # a first frame's robust fit (docs/DECISIONS.md "A fit robust to mask errors"): at the levels finer than the
 # coarsest, observed contour points farther outside the model than 5 % of its size are left out and the residuals
 # go through Geman-McClure; shape coefficients beyond 2 sigma are penalised. 1004 px, seeds 4001-4003, with
-# hull_restore: shadow8 2.23 -> 1.17 mm, sync8 3.08 -> 1.28, missing8 14.53 -> 2.77, clean8 0.84 -> 1.00
-FIRST_FRAME_SOLVER = {"outlier_distance": 0.05, "robust": {2: "gm", 1: "gm"}, "shape_excess_prior": 1e-3}
+# hull_restore: shadow8 2.23 -> 1.17 mm, sync8 3.08 -> 1.28, missing8 14.53 -> 2.77, clean8 0.84 -> 1.00; the hands'
+# and feet's model-to-image term saturating at 2 px (extremity_scale: a hand or foot the masks lost costs a
+# constant instead of shrinking the body): hands8 8.40 -> 4.84, missing8 2.87 -> 1.29, shadow8 1.13 -> 1.32
+FIRST_FRAME_SOLVER = {"outlier_distance": 0.05, "robust": {2: "gm", 1: "gm"}, "shape_excess_prior": 1e-3,
+                      "extremity_scale": 2.0}
 _FLAGS = ("hull_restore", "clean_masks", "camera_check", "track_predict", "overlays", "body_image", "evaluate")
 
 
@@ -62,7 +65,9 @@ class FitOptions:
     track_options: dict = field(default_factory=dict)  # ... for the pose-only tracking stage
     escape: bool | str = "auto"  # restarts out of a wrong basin on a first frame: "auto" below escape_iou
     escape_iou: float = 0.98  # good clean fits reach 0.982-0.992; wrong arm basins 0.968-0.979
-    detail: bool | float = False  # the detail layer (fitting.detail) after a first frame: True, or its prior weight
+    # the detail layer (fitting.detail) after a first frame, skipped where the masks disagree: True, False or its
+    # prior weight (off-family bodies 3.86 -> 2.06 mm, IoU 0.955 -> 0.983; clean8 0.99 -> 0.58; noisy masks gated)
+    detail: bool | float = True
     # --- sequences ---
     shape_frames: int = 6  # one shape fitted to the first frames together: one frame determines it loosely
     shape_stride: int = 1  # ... taken every this many frames (captures whose frames barely differ)
@@ -70,6 +75,9 @@ class FitOptions:
     shape_components: int | None = None  # fit the model's first N shape components (None: BodyModel.load's 20)
     reinit_drop: float = 0.03  # a tracked frame whose mean IoU falls this far below the first's is lost
     reinit_full: bool | str = "auto"  # a lost frame is also fitted by the whole pipeline ("auto": shape fitted)
+    # the hull skeleton of a tracked frame is extracted only when tracking is lost (its re-initialisation starts
+    # from it): "first"; "all" extracts it on every frame for hull_skeleton.json (a GPU frame's largest host cost)
+    hull_skeleton: str = "first"
     track_predict: bool = False  # a constant-velocity start too: chosen every time, yet ended a little worse
     # --- outputs ---
     overlays: bool = True  # write overlay/<cam>.png
@@ -88,7 +96,8 @@ class FitOptions:
         for name, choices in _CHOICES.items():
             value = getattr(self, name)
             if not any(value is c or (isinstance(c, str) and value == c) for c in choices):
-                raise InputError(f"fit: option '{name}' expects False, True or {choices[2]!r} but got {value!r}")
+                listed = ", ".join(repr(c) if isinstance(c, str) else str(c) for c in choices)
+                raise InputError(f"fit: option '{name}' expects one of {listed} but got {value!r}")
         for name, low in (("hull_resolution", 1), ("hypotheses", 1), ("overlay_size", 1), ("gt_samples", 1),
                           ("hull_tolerance", 0), ("shape_frames", 0), ("shape_stride", 1)):
             if not is_whole(getattr(self, name), low):

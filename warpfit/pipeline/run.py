@@ -44,7 +44,7 @@ from .records import FrameRecord, FrameResult, FrameSummary
 from .resume import load_frame, read_start
 from .shape_window import refit_shape
 from .timer import FIRST_FRAME_STAGES, TRACKED_FRAME_STAGES, progress_bar
-from .tracking import predict_state
+from .tracking import RECENT_FRAMES, predict_state
 
 
 def fit(capture_or_path, frames=None, *, cameras=None, device=None, out=None, resume: bool = False,
@@ -93,9 +93,10 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
     if start is not None and independent:
         raise InputError("fit: 'start' tracks from a neighbouring frame, 'independent' fits every frame on its own: "
                          "give one of them")
-    start_ref = None
-    if isinstance(start, tuple):
-        start, start_ref = start
+    start_ref = start_recent = None
+    if isinstance(start, tuple):  # (params.json, the reference frame's params.json[, the recent frames' IoUs])
+        start, start_ref, *rest = start
+        start_recent = check_recent(rest[0]) if rest else None
     start = None if start is None else read_start(start)
     capture = open_capture(capture_or_path, cameras, calibration=calibration, units=units, resized=resized, up=up,
                            masks=masks)
@@ -133,6 +134,8 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
             run.start_from(*start)
             if start_ref is not None:
                 run.ref_iou, run.ref_hull_iou = reference_ious(start_ref)
+            if start_recent is not None:
+                run.recent_ious = start_recent
         yield from run.frames(frame_list, resume, progress, write_summary)
     finally:
         lock.release()
@@ -178,6 +181,22 @@ def reference_ious(path) -> tuple:
                          "params.json of warpfit fit") from None
 
 
+def check_recent(recent) -> list:
+    """fit_iter's start[2]: [(mean IoU, hull mean IoU or None), ...] of the frames before (the lost test's second
+    reference, :func:`~warpfit.pipeline.tracking.lost_threshold`), checked."""
+    try:
+        out = [(float(i), None if h is None else float(h)) for i, h in recent]
+    except (TypeError, ValueError):
+        raise InputError(f"fit: start's third item expects [(mean IoU, hull IoU or None), ...] but got "
+                         f"{recent!r}") from None
+    return out[-RECENT_FRAMES:]
+
+
+def recent_of(metrics: dict) -> tuple:
+    """A frame's entry of the recent window: (mean IoU, hull mean IoU or None)."""
+    return float(metrics["mean_iou"]), mean_hull_iou(metrics)
+
+
 def mean_hull_iou(metrics: dict) -> float | None:
     """The mean over cameras of a frame's hull IoU (metrics["hull_iou"]), or None when it was not taken."""
     hull = metrics.get("hull_iou") or {}
@@ -203,6 +222,7 @@ class _Run:
         self.state, self.recent, self.ref_iou, self.first_shape = None, [], None, None
         self.rest_offsets = None  # the first frame's detail layer, carried with the state
         self.ref_hull_iou = None  # the hull's mean IoU at the reference frame (None: the lost test without it)
+        self.recent_ious = []  # recent_of() of the last RECENT_FRAMES frames (the lost test's second reference)
         self.ref_camera_iou = None  # ({camera: fitted IoU}, frame) of the sequence's first frame (camera_drop flag)
         self.warm = False
         self.refine, self.corrections = None, {}  # cameras a first frame refines (option refine_cameras), the result
@@ -226,7 +246,7 @@ class _Run:
         state = None if self.independent else self.state
         record = frame_stages.fit_frame(self.capture, frame, self.model, self.cameras, self.opts, self.device,
                                         state=state, bar=self.bar, ref_iou=self.ref_iou,
-                                        ref_hull_iou=self.ref_hull_iou, predicted=predicted,
+                                        ref_hull_iou=self.ref_hull_iou, recent=self.recent_ious, predicted=predicted,
                                         refine=self.refine if state is None else None,
                                         rest_offsets=self.rest_offsets)
         corrected = refine.adopt(self.cameras, record, self.out_dir, self.capture)
@@ -240,6 +260,10 @@ class _Run:
         self.state = BodyParams(result.shape, result.pose, result.translation)
         self.rest_offsets = result.rest_offsets  # the detail layer (option detail) goes on with the sequence
         self.recent = (self.recent + [(result.frame, self.state)])[-2:]
+
+    def remember(self, metrics: dict) -> None:
+        """The recent window after a frame (the lost test's second reference)."""
+        self.recent_ious = (self.recent_ious + [recent_of(metrics)])[-RECENT_FRAMES:]
 
     def complete(self, record: FrameRecord) -> None:
         """Ground truth, then the frame's files (params.json last)."""
@@ -282,9 +306,10 @@ class _Run:
             if self.ref_iou is None:
                 self.ref_iou = held[-1].result.metrics["mean_iou"]
                 self.ref_hull_iou = mean_hull_iou(held[-1].result.metrics)
+            self.remember(held[-1].result.metrics)
         held[-1].timer.run("sequence", refit_shape, held, self.model, self.device)
         self.state, self.recent, self.ref_iou = None, [], None  # the pass that follows starts from the first frame
-        self.ref_hull_iou = None
+        self.ref_hull_iou, self.recent_ious = None, []
         return {rec.result.frame: rec for rec in held}
 
     def frames(self, frame_list, resume: bool, progress: bool, write_summary: bool = True):
@@ -316,6 +341,7 @@ class _Run:
                     release_host_memory()
                 if not self.independent:
                     self.follow(r)
+                    self.remember(r.metrics)
                 if self.first_shape is None:
                     self.first_shape, self.ref_iou = r.shape, r.metrics["mean_iou"]
                     self.ref_hull_iou = mean_hull_iou(r.metrics)

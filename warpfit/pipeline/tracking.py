@@ -26,6 +26,11 @@ REINIT_GAIN = 0.9
 # per-joint change (radians of axis-angle) between two frames above which that joint is not extrapolated:
 # axis-angle differences stop being rotation rates near the pi wrap and for large motions
 PREDICT_MAX_STEP = 0.5
+# the lost test's second reference: the median over the last RECENT_FRAMES frames; a tracked fit is lost only when
+# it also fell SUDDEN_DROP x reinit_drop below them (a slow drift of the IoU through a sequence is the model's fit
+# of other poses, not a loss: the Pose2Sim demo at 60 fps drifted 0.92 -> 0.89 and tripped the first-frame test
+# three times in 60 frames, each re-initialisation losing to the tracked fit)
+RECENT_FRAMES, SUDDEN_DROP = 5, 0.5
 
 
 def track_options(opts: FitOptions) -> dict:
@@ -39,30 +44,47 @@ def _pose_fit(model, views, start, kwargs, device):
     return optimize.fit_frame(model, views, init=tuple(start), phases=("pose",), device=device, **kwargs)
 
 
-def lost_threshold(ref_iou: float, drop: float, hull_iou=None, ref_hull_iou=None) -> float:
+def lost_threshold(ref_iou: float, drop: float, hull_iou=None, ref_hull_iou=None, recent=None) -> float:
     """The mean IoU below which a tracked fit is lost: the sequence's first mean IoU ``ref_iou`` less ``drop``,
     and less what the masks lost since: the fall of the visual hull's own mean IoU (``hull_iou`` this frame,
     ``ref_hull_iou`` at the reference frame; None: not known). Masks that got worse (a shadow, a missing part,
-    a camera out of sync) lower the hull's IoU as much as a right fit's, so they do not count as a loss."""
-    allowance = 0.0
-    if hull_iou is not None and ref_hull_iou is not None:
-        allowance = max(0.0, float(ref_hull_iou) - float(hull_iou))
-    return float(ref_iou) - float(drop) - allowance
+    a camera out of sync) lower the hull's IoU as much as a right fit's, so they do not count as a loss.
+
+    recent: None or [(mean IoU, hull mean IoU or None), ...] of the frames just before (the last RECENT_FRAMES):
+    then the fit must also lie SUDDEN_DROP x ``drop`` below their medians (the same hull allowance), so only a
+    sudden fall counts; the lower of the two thresholds is returned."""
+    first = float(ref_iou) - float(drop) - _hull_fall(ref_hull_iou, hull_iou)
+    if not recent:
+        return first
+    ious = [float(i) for i, _ in recent]
+    hulls = [float(h) for _, h in recent if h is not None]
+    ref_hull = float(np.median(hulls)) if len(hulls) == len(ious) else None
+    sudden = float(np.median(ious)) - SUDDEN_DROP * float(drop) - _hull_fall(ref_hull, hull_iou)
+    return min(first, sudden)
+
+
+def _hull_fall(ref_hull_iou, hull_iou) -> float:
+    if hull_iou is None or ref_hull_iou is None:
+        return 0.0
+    return max(0.0, float(ref_hull_iou) - float(hull_iou))
 
 
 def track_frame(model, views: Views, state: BodyParams, opts: FitOptions, device=None, *, frame: int,
-                ref_iou=None, predicted=None, skeleton=None, grid=None, up=None, hull_iou=None, ref_hull_iou=None):
+                ref_iou=None, predicted=None, skeleton=None, grid=None, up=None, hull_iou=None, ref_hull_iou=None,
+                rest_offsets=None, recent=None):
     """Fit the pose of one tracked frame from ``state`` (the previous frame's parameters).
 
     ref_iou: the sequence's first mean IoU; a fit below :func:`lost_threshold` (``opts.reinit_drop`` below it,
-    less the fall of the hull's mean IoU from ``ref_hull_iou`` to this frame's ``hull_iou``) is lost, and is
+    less the fall of the hull's mean IoU from ``ref_hull_iou`` to this frame's ``hull_iou``, and suddenly below the
+    ``recent`` frames' IoUs) is lost, and is
     fitted again from ``skeleton`` (this frame's hull skeleton, or None) with the sequence's shape and (option
     reinit_full) by the whole first-frame pipeline; the lowest Eq. 5 is kept, a re-initialisation only below
     REINIT_GAIN x the tracked one's. predicted: None or a second start (:func:`predict_state`), fitted instead
     when it explains the silhouettes better at the coarsest level. grid: the frame's VoxelGrid (the whole
-    pipeline's skeletons). Returns (fit with .shape/.pose/.translation/.eq5, metrics["objective"] entries).
+    pipeline's skeletons). rest_offsets: None or the sequence's detail layer (V, 3), the pose fitted with it.
+    Returns (fit with .shape/.pose/.translation/.eq5, metrics["objective"] entries).
     """
-    kwargs = track_options(opts)
+    kwargs = {**track_options(opts), "rest_offsets": rest_offsets}
     first_kwargs = dict(kwargs)
     if predicted is not None:
         first_kwargs["alternatives"] = [predicted]
@@ -71,7 +93,7 @@ def track_frame(model, views: Views, state: BodyParams, opts: FitOptions, device
     if predicted is not None:
         obj["track"]["start"] = "predicted" if getattr(res, "start", 0) == 1 else "previous"
     best, best_obj = res, obj
-    threshold = None if ref_iou is None else lost_threshold(ref_iou, opts.reinit_drop, hull_iou, ref_hull_iou)
+    threshold = None if ref_iou is None else lost_threshold(ref_iou, opts.reinit_drop, hull_iou, ref_hull_iou, recent)
     lost = threshold is not None and float(np.mean(res.iou)) < threshold
     if lost:  # a tracked frame's skeleton may still be extracted in the worker
         skeleton = resolve_skeleton(skeleton, frame)

@@ -68,7 +68,9 @@ def read_easymocap(intri_path, image_size):
 
     extri_path = intri_path.with_name(intri_path.name.replace("intri", "extri", 1))
     if not extri_path.is_file():
-        raise CalibrationError(f"{intri_path}: intrinsics without extrinsics: {extri_path.name} is missing beside it")
+        what = "is missing beside it" if not extri_path.exists() else "is not a regular file (a FIFO, device or folder)"
+        raise CalibrationError(f"{intri_path}: intrinsics without extrinsics: {extri_path.name} {what}; give the "
+                               f"extrinsics as a regular file")
     fi, fe = _open_fs(intri_path), _open_fs(extri_path)
     ni, ne = intri_path.name, extri_path.name
     names = _fs_names(fi, ni)
