@@ -22,6 +22,10 @@ from pipeline_standins import (  # noqa: F401  (fixtures)
     synth_cap,
 )
 
+# the escape step's restarts of a round (warpfit.fitting.escape.escape_starts with an IK)
+RESTARTS = {"arms", "left-arm", "right-arm", "yaw-", "yaw+", "left-swing-", "left-swing+", "right-swing-",
+            "right-swing+", "legs"}
+
 # --- CLI -----------------------------------------------------------------------------------------------------
 
 def test_cli_fit_writes_report(standin, cap_dir, tmp_path, capsys, monkeypatch):
@@ -183,17 +187,19 @@ def test_real_pipeline_with_a_known_shape(tmp_path):
     assert r.metrics["ground_truth"]["surface_mean_mm"] < 30.0 and r.metrics["mean_iou"] > 0.8
 
 
-def test_real_escape_restarts_never_raise_eq5(tmp_path):
+def test_real_escape_restarts_never_raise_eq5(tmp_path, monkeypatch):
     """The escape step with every real stage (the restarts' IK and coarse fits, the refinement): forced on a tiny
-    capture, it records its rounds, and the frame's Eq. 5 is never above the fit it started from."""
+    capture, it records its round, and the frame's Eq. 5 is never above the fit it started from."""
     from warpfit.pipeline import final_eq5
     from warpfit.synth import make_capture
+
+    monkeypatch.setattr(FF, "ESCAPE_ROUNDS", 1)  # one round of the real restarts (ten coarse fits) is the point
 
     cap = make_capture(seed=11, cameras=4, size=160, pose="apose", device="cpu")
     r = warpfit.fit(cap, device="cpu", out=tmp_path / "esc", progress=False, evaluate=False, escape=True,
                     skeleton_recarve=False, hull_resolution=64, hypotheses=1, overlays=False)[0]
     e = r.metrics["objective"]["escape"]
-    assert set(e["rounds"][0]["tried"]) == {"arms", "left-arm", "right-arm", "yaw-", "yaw+", "legs"}
+    assert set(e["rounds"][0]["tried"]) == RESTARTS
     assert all(np.isfinite(v) for rnd in e["rounds"] for v in rnd["tried"].values())
     assert 1 <= len(e["rounds"]) <= FF.ESCAPE_ROUNDS and len(e["taken"]) <= len(e["rounds"])
     assert final_eq5(r.metrics["objective"]) <= e["eq5_before"]
@@ -234,12 +240,11 @@ def test_escape_restarts_a_poor_first_frame_and_keeps_a_lower_eq5(standin, synth
     r = warpfit.fit(synth_cap, "0", device="cpu", progress=True, **FAST)[0]  # escape="auto", IoU 0.9 < 0.98
     assert f"{len(FIRST_FRAME_STAGES) + 1}/{len(FIRST_FRAME_STAGES) + 1}" in capsys.readouterr().err  # the bar counts it
     e = r.metrics["objective"]["escape"]
-    # round 1: six starts (arms, left-arm, right-arm, yaw-, yaw+, legs), each the pose alone then shape + pose +
-    # shape (coarsest); "arms" lowers Eq. 5 from 0.1 to 0.01 and is taken; round 2 finds nothing 10 % lower; then
-    # the finer levels
-    assert [s for s, p, _ in calls[3:]] == [("pose",), ("shape", "pose_shape")] * 12 + [("pose_shape",)]
+    # round 1: ten starts (RESTARTS), each the pose alone then shape + pose + shape (coarsest); "arms" lowers Eq. 5
+    # from 0.1 to 0.01 and is taken; round 2 finds nothing 10 % lower; then the finer levels
+    assert [s for s, p, _ in calls[3:]] == [("pose",), ("shape", "pose_shape")] * 20 + [("pose_shape",)]
     assert e["taken"] == ["arms"] and len(e["rounds"]) == 2 and e["rounds"][0]["tried"]["arms"] == 0.01
-    assert set(e["rounds"][0]["tried"]) == {"arms", "left-arm", "right-arm", "yaw-", "yaw+", "legs"}
+    assert set(e["rounds"][0]["tried"]) == RESTARTS
     assert e["kept"] is kept and e["eq5_before"] == 0.1 and e["eq5_after"] == fine_eq5
     assert e["eq5"] == (fine_eq5 if kept else None)
     assert "escape" in r.metrics["timings_s"]
@@ -253,12 +258,12 @@ def test_escape_restarts_a_poor_first_frame_and_keeps_a_lower_eq5(standin, synth
         np.testing.assert_array_equal(r.pose, pose0)
         np.testing.assert_array_equal(r.shape, np.full(20, 0.5))
     # "auto" stays off above escape_iou, False never runs, True always does (the first frame's 3 calls, then
-    # 2 rounds of 6 starts x 2 fits and the finer levels)
+    # 2 rounds of 10 starts x 2 fits and the finer levels)
     for opt, runs in (({"escape_iou": 0.85}, False), ({"escape": False}, False),
                       ({"escape": True, "escape_iou": 0.5}, True)):
         calls.clear()
         r = warpfit.fit(synth_cap, "0", device="cpu", progress=False, **{**FAST, **opt})[0]
-        assert ("escape" in r.metrics["objective"]) is runs and len(calls) == (3 + 25 if runs else 3)
+        assert ("escape" in r.metrics["objective"]) is runs and len(calls) == (3 + 41 if runs else 3)
     # the gate is the lower of escape_iou and the IoU quantisation leaves a perfect fit (160 px: ~0.95)
     from warpfit.fitting import escape as E
 

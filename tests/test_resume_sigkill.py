@@ -14,7 +14,8 @@ import pytest
 
 pytestmark = pytest.mark.skipif(sys.platform == "win32", reason="SIGKILL is POSIX")
 
-FIT_ARGS = ["--device", "cpu", "--no-progress", "--hull-resolution", "32"]
+# the restarts and the detail layer are other tests' (they triple this test's three CPU fits at 96 px)
+FIT_ARGS = ["--device", "cpu", "--no-progress", "--hull-resolution", "32", "--escape", "never", "--detail", "0"]
 
 
 @pytest.fixture(scope="module")
