@@ -78,7 +78,6 @@ def main(argv=None) -> int:
         return batch(a)
     import warpfit
     from warpfit.body.model import BodyModel
-    from warpfit.pipeline.distributed import fit_distributed
     from warpfit.synth import synthesize
 
     frames = list(range(a.frames))
@@ -98,18 +97,8 @@ def main(argv=None) -> int:
                         notes=f"{a.frames / serial_s * 60:.2f} frames/min ({how})",
                         frames_per_min=a.frames / serial_s * 60, frames=a.frames, fps=a.fps, options=OPTS)]
     model = BodyModel.load()
-    for n, k in ([int(x) for x in r.split(":")] for r in a.runs.split(",")):
-        out = tmp / f"w{n}k{k}"
-        t0 = time.perf_counter()
-        fit_distributed([cap], out=out, workers=n, chunk=a.chunk, spine_stride=k, device=a.device, progress=True,
-                        **OPTS)
-        s = time.perf_counter() - t0
-        rows.append(_common.row(f"distributed/{n} workers, spine stride {k}", f"fit_distributed chunk {a.chunk}",
-                                s * 1e3, 0.0, 1, notes=f"{a.frames / s * 60:.2f} frames/min",
-                                frames_per_min=a.frames / s * 60, workers=n, spine_stride=k, chunk=a.chunk,
-                                frames=a.frames, fps=a.fps, options=OPTS,
-                                versus_serial=compare(tmp / "serial", out, frames, model)))
-        print(f"{n} worker(s), stride {k}: {s:.0f} s, {a.frames / s * 60:.2f} frames/min", file=sys.stderr, flush=True)
+    rows += _timed_runs(a, [cap], tmp, lambda n, k: f"distributed/{n} workers, spine stride {k}",
+                        lambda out: {"versus_serial": compare(tmp / "serial", out, frames, model)})
     _common.print_table(rows)
     for r in rows[1:]:
         for c in r["versus_serial"]:
@@ -123,13 +112,25 @@ def main(argv=None) -> int:
 
 def batch(a) -> int:
     """--captures N: the batch's throughput at each run's worker count (frames of all captures per minute)."""
-    from warpfit.pipeline.distributed import fit_distributed
     from warpfit.synth import synthesize
 
     tmp = Path(tempfile.mkdtemp(prefix="warpfit-bench-batch-"))
     caps = [synthesize(tmp / f"cap{i}", cameras=4, size=96, frames=a.frames, seed=11, motion="walk",
                        fps=a.fps - 10 * i) for i in range(a.captures)]
-    total = a.frames * a.captures
+    rows = _timed_runs(a, caps, tmp, lambda n, k: f"batch/{a.captures} captures, {n} workers",
+                       lambda out: {"captures": a.captures})
+    _common.print_table(rows)
+    if a.json:
+        _common.write_json(a.json, rows, a.device)
+    return 0
+
+
+def _timed_runs(a, caps, tmp, name, extra) -> list:
+    """One row per ``--runs`` entry WORKERS:STRIDE: ``fit_distributed`` of ``caps`` into tmp/w<N>k<K>, timed from
+    the call to the merged outputs; name(n, k): the row's name; extra(out): more fields of the row."""
+    from warpfit.pipeline.distributed import fit_distributed
+
+    total = a.frames * len(caps)
     rows = []
     for n, k in ([int(x) for x in r.split(":")] for r in a.runs.split(",")):
         out = tmp / f"w{n}k{k}"
@@ -137,16 +138,12 @@ def batch(a) -> int:
         fit_distributed(caps, out=out, workers=n, chunk=a.chunk, spine_stride=k, device=a.device, progress=True,
                         **OPTS)
         s = time.perf_counter() - t0
-        rows.append(_common.row(f"batch/{a.captures} captures, {n} workers", f"fit_distributed chunk {a.chunk}",
-                                s * 1e3, 0.0, 1, notes=f"{total / s * 60:.2f} frames/min",
-                                frames_per_min=total / s * 60, workers=n, spine_stride=k, chunk=a.chunk,
-                                captures=a.captures, frames=a.frames, fps=a.fps, options=OPTS))
-        print(f"{a.captures} captures, {n} worker(s): {s:.0f} s, {total / s * 60:.2f} frames/min", file=sys.stderr,
-              flush=True)
-    _common.print_table(rows)
-    if a.json:
-        _common.write_json(a.json, rows, a.device)
-    return 0
+        rows.append(_common.row(name(n, k), f"fit_distributed chunk {a.chunk}", s * 1e3, 0.0, 1,
+                                notes=f"{total / s * 60:.2f} frames/min", frames_per_min=total / s * 60, workers=n,
+                                spine_stride=k, chunk=a.chunk, frames=a.frames, fps=a.fps, options=OPTS,
+                                **extra(out)))
+        print(f"{name(n, k)}: {s:.0f} s, {total / s * 60:.2f} frames/min", file=sys.stderr, flush=True)
+    return rows
 
 
 if __name__ == "__main__":
