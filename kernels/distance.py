@@ -274,6 +274,39 @@ def silhouette_row_sums(
     sums[r, 3] = no
 
 
+@wp.kernel
+def signed_boundary_distance(
+    outside: wp.array(dtype=wp.float32),
+    inside: wp.array(dtype=wp.float32),
+    mask: wp.array(dtype=wp.uint8),
+    kind: wp.array(dtype=wp.int32),
+    height: int,
+    width: int,
+    out: wp.array(dtype=wp.float32),
+):
+    """Signed distance to a silhouette's boundary (+ outside, - inside, the boundary half a pixel from the pixel
+    centres beside it) from the two exact transforms, one thread per pixel of K images: ``outside - 0.5`` off the
+    mask, ``0.5 - inside`` on it; kind[k] 1 (empty image): height + width; 2 (full image): -(distance to the
+    image border + 0.5)."""
+    i = wp.tid()
+    n = height * width
+    k = i / n
+    if kind[k] == 1:
+        out[i] = wp.float32(height + width)
+        return
+    if kind[k] == 2:
+        r = i - k * n
+        y = r / width
+        x = r - y * width
+        border = wp.min(wp.min(y + 1, height - y), wp.min(x + 1, width - x))
+        out[i] = -(wp.float32(border) - 0.5)
+        return
+    if mask[i] != wp.uint8(0):
+        out[i] = 0.5 - inside[i]
+    else:
+        out[i] = outside[i] - 0.5
+
+
 # ---------------------------------------------------------------------------------------------------------
 # Banded kernels (pba's middle pass in 3D and its lines longer than TILE_LINE): one thread per line leaves a GPU
 # nearly idle and latency-bound, so each line is cut into bands of ``band`` elements, one thread per (band, line).

@@ -36,7 +36,7 @@ def test_mesh_edges_closed_and_open():
 
 
 @pytest.mark.parametrize("case", ["random", "one_pixel", "full", "border", "odd"])
-def test_signed_distance_against_brute_force(case, rng):
+def test_signed_distance_against_brute_force(case, rng, device):
     shapes = {"random": (9, 11), "one_pixel": (5, 6), "full": (4, 5), "border": (6, 6), "odd": (7, 3)}
     h, w = shapes[case]
     m = np.zeros((h, w), np.uint8)
@@ -50,7 +50,7 @@ def test_signed_distance_against_brute_force(case, rng):
         m[:, :2] = 1
     else:
         m[2:5, 1] = 1
-    d = signed_distance(m)
+    d = signed_distance(m, device=device)
     yy, xx = np.mgrid[0:h, 0:w]
     pix = np.stack([yy.ravel(), xx.ravel()], 1)
     inside = pix[m.ravel() != 0]
@@ -66,23 +66,41 @@ def test_signed_distance_against_brute_force(case, rng):
         assert v == pytest.approx(want, abs=1e-5)
 
 
+def test_signed_boundary_distance_rejects_bad_input(device):
+    import warp as wp
+    from warpfit.ops.distance import signed_boundary_distance
+
+    with pytest.raises(ShapeError, match="'masks' expects a 3-D warp.array of uint8"):
+        signed_boundary_distance(wp.zeros((2, 4, 4), dtype=wp.float32, device=device), [0, 0])
+    with pytest.raises(ShapeError, match="'set_pixels' expects \\(2,\\)"):
+        signed_boundary_distance(wp.zeros((2, 4, 4), dtype=wp.uint8, device=device), [0])
+
+
 def test_signed_distance_empty_mask_is_large():
     d = signed_distance(np.zeros((4, 5)))
     assert (d >= 9).all()
 
 
-def test_contour_points_against_brute_force(rng):
-    m = (rng.random((7, 9)) < 0.5).astype(np.uint8)
-    pts = {tuple(p) for p in contour_points(m).tolist()}
+@pytest.mark.parametrize("where", ["whole", "blob", "corner"])
+def test_contour_points_against_brute_force(rng, where):
+    H, W = 11, 13
+    m = (rng.random((H, W)) < 0.5).astype(np.uint8)
+    if where == "blob":  # away from the borders (the points are taken in the silhouette's box)
+        m[:3], m[-2:], m[:, :4], m[:, -3:] = 0, 0, 0, 0
+    elif where == "corner":
+        m[3:], m[:, 4:] = 0, 0
+    got = contour_points(m).tolist()
+    pts = {tuple(p) for p in got}
     want = set()
-    for y in range(7):
-        for x in range(9):
-            if x + 1 < 9 and m[y, x] != m[y, x + 1]:
+    for y in range(H):
+        for x in range(W):
+            if x + 1 < W and m[y, x] != m[y, x + 1]:
                 want.add((x + 0.5, float(y)))
-            if y + 1 < 7 and m[y, x] != m[y + 1, x]:
+            if y + 1 < H and m[y, x] != m[y + 1, x]:
                 want.add((float(x), y + 0.5))
-    assert pts == want
+    assert pts == want and len(got) == len(want)
     assert len(contour_points(np.ones((3, 3)))) == 0  # image borders are not contour
+    assert contour_points(np.zeros((3, 3))).shape == (0, 2)
 
 
 def test_mask_iou():

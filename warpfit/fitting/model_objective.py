@@ -8,6 +8,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..ops.rest_offsets import check_rest_offsets
+from ..ops.transfer import pack_body_result, unpack_body_params
 from ..runtime import resolve_device, warp
 from .objective import Objective
 
@@ -64,12 +65,25 @@ class ModelObjective:
             check_rest_offsets(rest_offsets, model.num_vertices).astype(np.float32), dtype=wp.vec3, device=dev)
         self.use_graph = bool(self.device.is_cuda if use_graph is None else use_graph)
         self._graph = self._graph_keep = None  # selecting evaluation
+        # one copy each way per evaluation (warpfit.kernels.transfer): a copy is a host sync on a GPU, and
+        # seven of them cost more than the evaluation's kernels; host buffers pageable, so a copy is complete
+        # (and its buffer free again) when it returns
+        S, J, K = model.num_shape, model.num_joints, self.objective.counts.shape[0]
+        self._params = wp.zeros(S + 3 * J + 3, dtype=wp.float32, device=dev)
+        self._params_host = wp.zeros(S + 3 * J + 3, dtype=wp.float32, device="cpu")
+        self._result = wp.zeros(1 + S + 3 * J + 3 + K, dtype=wp.float64, device=dev)
+        self._result_host = wp.zeros(1 + S + 3 * J + 3 + K, dtype=wp.float64, device="cpu")
         self._graph_frozen = self._graph_frozen_keep = None  # evaluation on the frozen selection
 
     def _set(self, shape, pose, translation):
-        self.shape.assign(np.asarray(shape, np.float32))
-        self.pose.assign(np.asarray(pose, np.float32).reshape(-1, 3))
-        self.translation.assign(np.asarray(translation, np.float32).reshape(1, 3))
+        wp = warp()
+        S, J = self.model.num_shape, self.model.num_joints
+        host = self._params_host.numpy()  # a view of the CPU array
+        host[:S] = np.asarray(shape, np.float32).reshape(S)
+        host[S: S + 3 * J] = np.asarray(pose, np.float32).reshape(3 * J)
+        host[S + 3 * J:] = np.asarray(translation, np.float32).reshape(3)
+        wp.copy(self._params, self._params_host)
+        unpack_body_params(self._params, self.shape, self.pose, self.translation)
 
     def vertices(self, shape, pose, translation):
         """(V,) wp.array vec3 of the posed model (not recorded)."""
@@ -91,13 +105,20 @@ class ModelObjective:
         # one projection for the selection (not recorded) and the terms (recorded)
         self.objective.record_selecting(verts, tape, select=not frozen)
         tape.backward(self.objective.total)
+        pack_body_result(self.objective.total, self.shape.grad, self.pose.grad, self.translation.grad,
+                         self.objective.counts, self._result)
         return tape, verts
 
     def _read(self):
-        e = float(self.objective.total.numpy()[0])
-        g = (self.shape.grad.numpy().astype(np.float64), self.pose.grad.numpy().astype(np.float64),
-             self.translation.grad.numpy().astype(np.float64).reshape(3))
-        return e, g
+        """The packed result of the last evaluation: ((E, (dshape, dpose, dtrans))), the largest outline count)."""
+        wp = warp()
+        wp.copy(self._result_host, self._result)
+        if self.device.is_cuda:
+            wp.synchronize_stream(wp.get_stream(self.device))
+        r = self._result_host.numpy().copy()
+        S, J = self.model.num_shape, self.model.num_joints
+        g = (r[1: 1 + S], r[1 + S: 1 + S + 3 * J].reshape(J, 3), r[1 + S + 3 * J: 4 + S + 3 * J])
+        return (float(r[0]), g), int(r[4 + S + 3 * J:].max(initial=0))
 
     def _capture(self, e_ref, frozen: bool = False):
         """Capture an evaluation (selecting, or on the frozen selection) as a CUDA graph; keep it only if its
@@ -132,15 +153,17 @@ class ModelObjective:
         graph = self._graph_frozen if frozen else self._graph
         if graph is not None:
             wp.capture_launch(graph)
-            if frozen or not self.objective.grow_if_needed():
-                return self._read()
+            out, need = self._read()
+            if frozen or not self.objective.grow_if_needed(need):
+                return out
             self._drop_graphs()  # buffers were reallocated: capture again below
         tape, verts = self._step(frozen=frozen)
-        if not frozen and self.objective.grow_if_needed():  # outline overflowed: redo with larger buffers
+        out, need = self._read()
+        if not frozen and self.objective.grow_if_needed(need):  # outline overflowed: redo with larger buffers
             tape.reset()
             self._drop_graphs()
             tape, verts = self._step(frozen=False)
-        out = self._read()
+            out, _ = self._read()
         tape.reset()
         if self.use_graph and (self._graph_frozen if frozen else self._graph) is None:
             self._capture(out[0], frozen=frozen)

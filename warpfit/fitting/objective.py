@@ -51,6 +51,7 @@ from ..capture.cameras import camera_args
 from ..errors import ShapeError
 from ..metrics import iou
 from ..ops import distance_transform, silhouette_cost
+from ..ops.distance import signed_boundary_distance
 from ..ops import contour as ops
 from ..ops.raster import RasterPlan
 from ..runtime import resolve_device, warp
@@ -91,26 +92,17 @@ def signed_distance(mask, device=None) -> np.ndarray:
     """Signed distance to a mask's boundary: (H, W) or (K, H, W) masks -> float32 pixels, + outside, - inside.
 
     The boundary lies half a pixel from the pixel centres next to it: outside, ``D = edt(outside) - 0.5``;
-    inside, ``D = -(edt(inside) - 0.5)``, both from :func:`warpfit.ops.distance_transform` (exact, on
+    inside, ``D = -(edt(inside) - 0.5)``, both exact (:func:`warpfit.ops.distance.signed_boundary_distance`, on
     ``device``; None: Warp's default). An empty mask gives a large constant (the camera then has weight 0);
     a full one gives -(distance to the image border + 0.5).
     """
+    wp = warp()
     m = np.asarray(mask) != 0
     batch = m[None] if m.ndim == 2 else m
-    K, h, w = batch.shape
-    # in place on the two float32 results (8 x 1004^2: 4 temporaries of 32 MB fewer than np.where + astype)
-    out = np.asarray(distance_transform(batch, device=device), dtype=np.float32)  # +inf in an empty image
-    inside = np.asarray(distance_transform(batch, inside=True, device=device), dtype=np.float32)  # +inf if full
-    out -= 0.5
-    np.subtract(0.5, inside, out=inside)
-    np.copyto(out, inside, where=batch)
-    count = np.count_nonzero(batch.reshape(K, -1), axis=1)
-    for k in range(K):
-        if count[k] == 0:
-            out[k] = float(h + w)
-        elif count[k] == h * w:
-            yy, xx = np.mgrid[0:h, 0:w]
-            out[k] = -(np.minimum(np.minimum(yy + 1, h - yy), np.minimum(xx + 1, w - xx)) - 0.5)
+    K = batch.shape[0]
+    dev = resolve_device(device)
+    masks = wp.array(np.ascontiguousarray(batch).view(np.uint8), dtype=wp.uint8, device=dev)
+    out = signed_boundary_distance(masks, np.count_nonzero(batch.reshape(K, -1), axis=1)).numpy()
     return out[0] if m.ndim == 2 else out
 
 
@@ -121,13 +113,20 @@ def contour_points(mask) -> np.ndarray:
     contour (the person may continue outside the image).
     """
     m = np.asarray(mask) != 0
+    rows, cols = np.flatnonzero(m.any(1)), np.flatnonzero(m.any(0))
+    if not len(rows):
+        return np.zeros((0, 2), np.float32)
+    # within the silhouette's box and one pixel around it (the same points in the same order, a fraction of
+    # the image to scan)
+    y0, x0 = max(rows[0] - 1, 0), max(cols[0] - 1, 0)
+    m = m[y0: rows[-1] + 2, x0: cols[-1] + 2]
     pts = []
     dx = m[:, 1:] != m[:, :-1]
     y, x = np.nonzero(dx)
-    pts.append(np.stack([x + 0.5, y.astype(np.float64)], axis=1))
+    pts.append(np.stack([x + (x0 + 0.5), (y + y0).astype(np.float64)], axis=1))
     dy = m[1:, :] != m[:-1, :]
     y, x = np.nonzero(dy)
-    pts.append(np.stack([x.astype(np.float64), y + 0.5], axis=1))
+    pts.append(np.stack([(x + x0).astype(np.float64), y + (y0 + 0.5)], axis=1))
     return np.concatenate(pts, axis=0).astype(np.float32)
 
 
@@ -186,8 +185,9 @@ class Objective:
         dev = self.device
         self.area = self.observed.reshape(K, -1).sum(1).astype(np.float64)
         self.weights_np = np.where(self.area > 0, 0.5 / np.maximum(self.area, 1.0) ** 1.5, 0.0).astype(np.float32)
-        # the observed distance fields of all cameras in one batch on the objective's device
-        dist = signed_distance(self.observed, device=self.device)
+        self.observed_wp = wp.array(self.observed, dtype=wp.uint8, device=dev)
+        # the observed distance fields of all cameras in one batch, made and kept on the objective's device
+        self.dist = signed_boundary_distance(self.observed_wp, self.area.astype(np.int64))
         pts = [contour_points(mk) for mk in self.observed]
         P = max(1, max(len(p) for p in pts))
         pts_pad = np.zeros((K, P, 2), np.float32)
@@ -200,8 +200,6 @@ class Objective:
         self.faces = wp.array(f, dtype=wp.int32, device=dev)
         self.edges = wp.array(self.edges_np, dtype=wp.int32, device=dev)
         self.edge_faces = wp.array(self.edge_faces_np, dtype=wp.int32, device=dev)
-        self.dist = wp.array(dist, dtype=wp.float32, device=dev)
-        self.observed_wp = wp.array(self.observed, dtype=wp.uint8, device=dev)
         self.points = wp.array(pts_pad, dtype=wp.vec2, device=dev)
         self.point_counts = wp.array(self.point_counts_np, dtype=wp.int32, device=dev)
         self.weights = wp.array(self.weights_np, dtype=wp.float32, device=dev)
@@ -341,11 +339,12 @@ class Objective:
         total = np.array([max(len(p), 1) for p in pts], np.float64)
         return counts / total
 
-    def grow_if_needed(self) -> bool:
+    def grow_if_needed(self, need: int | None = None) -> bool:
         """After an evaluation: when a camera had more outline edges than the capacity (some were dropped),
-        enlarge the buffers and return True (the caller re-evaluates). Reads ``counts`` (a device sync)."""
+        enlarge the buffers and return True (the caller re-evaluates). need: the largest of ``counts`` when the
+        caller has read it already; None reads it (a device sync)."""
         wp = warp()
-        need = int(self.counts.numpy().max(initial=0))
+        need = int(self.counts.numpy().max(initial=0)) if need is None else int(need)
         cap = self.outline.shape[1]
         if need <= cap:
             return False

@@ -293,6 +293,34 @@ def distance_transform(masks, *, ndim: int = 2, inside: bool = False, return_ind
     return out.numpy()
 
 
+def signed_boundary_distance(masks, set_pixels):
+    """Signed distance to each silhouette's boundary on the masks' device, no host copy.
+
+    masks: wp.array (K, H, W) uint8 0/1; set_pixels: (K,) ints, each image's count of set pixels (the caller
+    has them: no device sync here). Returns wp.array (K, H, W) float32 pixels: + outside, - inside, the
+    boundary half a pixel from the pixel centres beside it; an empty image H + W everywhere, a full one
+    -(distance to the image border + 0.5) (``warpfit.kernels.distance.signed_boundary_distance``)."""
+    wp = warp()
+    if not _is_warp_array(masks) or masks.dtype != wp.uint8 or masks.ndim != 3:
+        got = f"a {masks.ndim}-D warp.array of {wp.types.type_repr(masks.dtype)}" if _is_warp_array(masks) \
+            else type(masks).__name__
+        raise ShapeError(f"argument 'masks' expects a 3-D warp.array of uint8 but got {got}")
+    K, H, W = masks.shape
+    n = np.asarray(set_pixels).reshape(-1)
+    if n.shape != (K,):
+        raise ShapeError(f"argument 'set_pixels' expects ({K},) counts (one per image) but got shape {n.shape}")
+    dev = masks.device
+    m = masks if masks.is_contiguous else masks.contiguous()
+    outside = DistanceTransform(m.shape, device=dev).run(m)
+    inside = DistanceTransform(m.shape, inside=True, device=dev).run(m)
+    # per image: 0 both, 1 empty (no boundary), 2 full (the boundary is the image border)
+    kind = wp.array(np.where(n == 0, 1, np.where(n == H * W, 2, 0)).astype(np.int32), dtype=wp.int32, device=dev)
+    out = wp.empty((K, H, W), dtype=wp.float32, device=dev)
+    wp.launch(distance_kernels.signed_boundary_distance, dim=K * H * W, device=dev,
+              inputs=[outside.flatten(), inside.flatten(), m.flatten(), kind, H, W], outputs=[out.flatten()])
+    return out
+
+
 def _cost_terms(sums: np.ndarray, delta: float):
     """sums: (K, 4) float64 [sum S_m D(S), sum S D(S_m), |S_m|, |S|] -> per-camera E_k (K,) float64."""
     per = np.zeros(len(sums), dtype=np.float64)
