@@ -199,10 +199,11 @@ def test_masks_that_got_worse_are_not_a_lost_track(standin, synth_cap, monkeypat
     stand_in, real_hull_ious = OPT.fit_frame, Q.hull_ious
     calls = []
 
-    def hull_ious(views, device=None):
+    def hull_ious(views, device=None, defer=False):
         calls.append(1)
         out = real_hull_ious(views, device)
-        return {c: x - (hull_fall if len(calls) == 2 else 0.0) for c, x in out.items()}
+        out = {c: x - (hull_fall if len(calls) == 2 else 0.0) for c, x in out.items()}
+        return Q.PendingHullIous(lambda: out) if defer else out
 
     def opt(model, views, init=None, *, phases, device=None, **extra):
         r = stand_in(model, views, init, phases=phases, device=device, **extra)

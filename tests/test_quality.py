@@ -81,6 +81,11 @@ def test_hull_iou_is_one_on_consistent_masks_and_lower_where_a_camera_disagrees(
     empty = np.zeros_like(masks)
     assert quality.hull_ious(Views(tuple(synth_cap.cameras), empty), device="cpu") == {
         c.name: 0.0 for c in synth_cap.cameras}
+    # deferred (the host part in a worker thread): the same values, to the bit
+    pending = quality.hull_ious(Views(tuple(synth_cap.cameras), moved), device="cpu", defer=True)
+    assert isinstance(pending, quality.PendingHullIous) and pending.get() == off
+    assert pending.mean() == pytest.approx(np.mean(list(off.values())), abs=0)
+    assert quality.hull_ious(Views(tuple(synth_cap.cameras), empty), device="cpu", defer=True).mean() == 0.0
 
 
 # --- through the pipeline ---------------------------------------------------------------------------------------

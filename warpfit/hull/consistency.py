@@ -212,7 +212,7 @@ def _unexplained(mask, drawn, tolerance_px: int) -> int:
 
 def measure_frame(cameras, masks, carving, *, device=None, factor: int | None = None,
                   person_px: int = PERSON_PX, tolerance_px: int = TOLERANCE_PX, voxel_px: float = 1.0,
-                  bounds=None, context=None, keep=()) -> FrameCounts | None:
+                  bounds=None, context=None, keep=(), defer: bool = False):
     """Measure one frame (module docstring).
 
     cameras: K Camera; masks: (K, H, W) 0/1, each camera using its own top-left width x height; carving: (K,)
@@ -220,8 +220,9 @@ def measure_frame(cameras, masks, carving, *, device=None, factor: int | None = 
     downsampling (None: :func:`working_factor`); bounds: the person's box (None: :func:`person_box`);
     context: a dict this call fills with the frame's integral images and box, reused when it is passed again
     (a second measurement of the same frame with fewer carving cameras); keep: cameras whose silhouette and
-    leave-one-out prediction are returned (``FrameCounts.views``). Returns None when the silhouettes carve to
-    nothing.
+    leave-one-out prediction are returned (``FrameCounts.views``). Returns a :class:`FrameCounts`, or None
+    when the silhouettes carve to nothing; defer=True: the device part (the carves) done, a function of no
+    arguments that does the host part (NumPy only: it may run in another thread) and returns that.
     """
     wp = warp()
     device = resolve_device(device)
@@ -243,11 +244,9 @@ def measure_frame(cameras, masks, carving, *, device=None, factor: int | None = 
             context["bounds"] = person_box(cams_arg, sat, cameras, present, device)
         bounds = context["bounds"]
     if bounds is None:
-        return None
+        return (lambda: None) if defer else None
     factor = working_factor(masks, cameras, person_px) if factor is None else int(factor)
     scams = [c.scaled(factor) for c in cameras]
-    small = downsample_masks(masks, factor)
-    smalls = [small[k, : c.height, : c.width] != 0 for k, c in enumerate(scams)]
 
     # voxels one working pixel wide at the box centre (the median over the cameras)
     centre = np.asarray(bounds, float).mean(0)
@@ -262,6 +261,19 @@ def measure_frame(cameras, masks, carving, *, device=None, factor: int | None = 
     active = wp.array(carving.astype(np.int32), dtype=wp.int32, device=device)
     cells = classify_cells(cams_arg, active, sat, coarse, COARSE_FACTOR, 1, MIN_VIEWS)
     occ = carve_voxels(cams_arg, active, sat, coarse, cells, COARSE_FACTOR, 1, MIN_VIEWS).numpy()
+
+    def host_part():
+        return _count_unexplained(occ, coarse, cameras, scams, masks, full, present, carving, bounds, factor,
+                                  tolerance_px, keep)
+    return host_part if defer else host_part()
+
+
+def _count_unexplained(occ, coarse, cameras, scams, masks, full, present, carving, bounds, factor, tolerance_px,
+                       keep) -> FrameCounts:
+    """:func:`measure_frame`'s host part, from the coarse carve's occupancy ``occ`` (NumPy only)."""
+    K = len(cameras)
+    small = downsample_masks(masks, factor)
+    smalls = [small[k, : c.height, : c.width] != 0 for k, c in enumerate(scams)]
     h = 0.5 * coarse.voxel_size
     idx = np.argwhere(occ)
     corner = np.array([[dz, dy, dx] for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)])  # [z, y, x] order

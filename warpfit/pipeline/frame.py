@@ -95,9 +95,10 @@ def fit_frame(capture, frame: int, model, cameras, opts: FitOptions, device=None
     timer = StageTimer(bar, frame)
     views, frame_warnings = timer.run("masks", load_views, capture, frame, cameras, opts)
     grid, hull_v, hull_f, views = timer.run("hull", hull_of, views, opts, device)
-    # what the masks allow: the hull's own IoU per view (the lost test's and the quality flags' reference)
+    # what the masks allow: the hull's own IoU per view (the lost test's and the quality flags' reference); a
+    # tracked frame's host part runs in a worker while the pose is fitted (the lost test waits for it)
     t0 = time.perf_counter()
-    hull_iou = quality.hull_ious(views, device)
+    hull_iou = quality.hull_ious(views, device, defer=state is not None)
     timer.times["hull"] = timer.times.get("hull", 0.0) + time.perf_counter() - t0  # counted with the hull
     up = getattr(capture, "up", None)
 
@@ -131,9 +132,12 @@ def fit_frame(capture, frame: int, model, cameras, opts: FitOptions, device=None
     else:
         res, objective = timer.run("track", track_frame, model, views, state, opts, device, frame=frame,
                                    ref_iou=ref_iou, predicted=predicted, skeleton=skel, grid=grid, up=up,
-                                   hull_iou=float(np.mean(list(hull_iou.values()))) if hull_iou else None,
+                                   hull_iou=hull_iou.mean,
                                    ref_hull_iou=ref_hull_iou, rest_offsets=rest_offsets, recent=recent)
         params, ik_info = BodyParams.of(res), None
+        t0 = time.perf_counter()  # the hull IoU's host part ran in a worker meanwhile: the wait counts with it
+        hull_iou = hull_iou.get()
+        timer.times["hull"] = timer.times.get("hull", 0.0) + time.perf_counter() - t0
         t0 = time.perf_counter()  # the skeleton's host part ran in a worker meanwhile: the wait counts with it
         skel = resolve_skeleton(skel, frame, extract=opts.hull_skeleton == "all")
         timer.times["skeleton"] = timer.times.get("skeleton", 0.0) + time.perf_counter() - t0

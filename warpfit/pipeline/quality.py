@@ -14,6 +14,8 @@ Pure functions of a frame's result, its views and fitted masks, and the previous
 from __future__ import annotations
 
 import inspect
+import os
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -37,7 +39,28 @@ CAMERA_DROP = 0.10
 POSE_JUMP_DEG = 60.0
 
 
-def hull_ious(views, device=None) -> dict:
+class PendingHullIous:
+    """:func:`hull_ious` whose host part (NumPy) runs in a worker thread while the frame is tracked (the device
+    part, the carves, ran on the caller's thread: Warp is only ever called from there). :meth:`get` waits."""
+
+    _workers: dict = {}  # process id -> the worker's executor, made on first use (a forked child makes its own)
+
+    def __init__(self, job):
+        pid = os.getpid()
+        if pid not in self._workers:
+            self._workers[pid] = ThreadPoolExecutor(max_workers=1, thread_name_prefix="warpfit-hull-iou")
+        self._future = self._workers[pid].submit(job)
+
+    def get(self) -> dict:
+        return self._future.result()
+
+    def mean(self) -> float | None:
+        """The mean over the views (None without any)."""
+        v = self.get()
+        return float(np.mean(list(v.values()))) if v else None
+
+
+def hull_ious(views, device=None, *, defer: bool = False):
     """The visual hull's own IoU with each view's observed mask: {camera: IoU}.
 
     The exact hull of all the views lies inside every camera's cone, so its silhouette in a view lies inside
@@ -45,15 +68,21 @@ def hull_ious(views, device=None) -> dict:
     (:func:`warpfit.hull.consistency.measure_frame`, the calibration check's measurement: the classic voxel
     -centre hull at about 240 px of person height). 1 where every camera agrees (clean synthetic rigs:
     0.996-1.0); lower where the others' cones cut the view's silhouette (a camera off, out of sync, a missing
-    part in another view). 0 for every camera when the views carve to nothing."""
+    part in another view). 0 for every camera when the views carve to nothing. defer=True: a
+    :class:`PendingHullIous` (the same values)."""
     cams = list(views.cameras)
     if not np.any(views.masks):
-        return {c.name: 0.0 for c in cams}
-    counts = measure_frame(cams, views.masks, np.ones(len(cams), bool), device=device)
-    if counts is None:
-        return {c.name: 0.0 for c in cams}
-    covered = 1.0 - counts.unexplained[-1] / np.maximum(counts.pixels, 1)
-    return {c.name: float(v) if n > 0 else 0.0 for c, v, n in zip(cams, covered, counts.pixels)}
+        host_part = (lambda: None)
+    else:
+        host_part = measure_frame(cams, views.masks, np.ones(len(cams), bool), device=device, defer=True)
+
+    def ious():
+        counts = host_part()
+        if counts is None:
+            return {c.name: 0.0 for c in cams}
+        covered = 1.0 - counts.unexplained[-1] / np.maximum(counts.pixels, 1)
+        return {c.name: float(v) if n > 0 else 0.0 for c, v, n in zip(cams, covered, counts.pixels)}
+    return PendingHullIous(ious) if defer else ious()
 
 
 def frame_flags(ious: dict, hull_iou: dict, shape, *, shape_fixed: bool = False) -> list:

@@ -76,7 +76,7 @@ def track_frame(model, views: Views, state: BodyParams, opts: FitOptions, device
 
     ref_iou: the sequence's first mean IoU; a fit below :func:`lost_threshold` (``opts.reinit_drop`` below it,
     less the fall of the hull's mean IoU from ``ref_hull_iou`` to this frame's ``hull_iou``, and suddenly below the
-    ``recent`` frames' IoUs) is lost, and is
+    ``recent`` frames' IoUs; hull_iou may be a function returning it, called only then) is lost, and is
     fitted again from ``skeleton`` (this frame's hull skeleton, or None) with the sequence's shape and (option
     reinit_full) by the whole first-frame pipeline; the lowest Eq. 5 is kept, a re-initialisation only below
     REINIT_GAIN x the tracked one's. predicted: None or a second start (:func:`predict_state`), fitted instead
@@ -93,6 +93,8 @@ def track_frame(model, views: Views, state: BodyParams, opts: FitOptions, device
     if predicted is not None:
         obj["track"]["start"] = "predicted" if getattr(res, "start", 0) == 1 else "previous"
     best, best_obj = res, obj
+    if callable(hull_iou):  # a pending measurement (its host part in a worker): wait for it only now
+        hull_iou = hull_iou()
     threshold = None if ref_iou is None else lost_threshold(ref_iou, opts.reinit_drop, hull_iou, ref_hull_iou, recent)
     lost = threshold is not None and float(np.mean(res.iou)) < threshold
     if lost:  # a tracked frame's skeleton may still be extracted in the worker
