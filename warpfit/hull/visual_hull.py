@@ -84,11 +84,15 @@ def restore_missing_parts(grid, views: Views, *, resolution: int, min_views: int
     least = min_share * grid.volume / loose.voxel_size ** 3
     lost = np.zeros(loose.occupancy.shape, bool)
     cube = np.ones((3, 3, 3), bool)
+    per_camera = np.bincount(owner.ravel(), minlength=len(cams) + 1)
     for k in range(len(cams)):
-        lab, n = ndimage.label(owner == k + 1, structure=cube)
+        if per_camera[k + 1] < least:  # no group of this camera's can reach the least size
+            continue
+        box = ndimage.find_objects((owner == k + 1).astype(np.int8))[0]  # label only the voxels' box
+        lab, n = ndimage.label(owner[box] == k + 1, structure=cube)
         if n:
             big = np.flatnonzero(np.bincount(lab.ravel())[1:] >= least) + 1
-            lost |= np.isin(lab, big)
+            lost[box] |= np.isin(lab, big)
     if not lost.any():
         return grid
     loose_occ = loose.occupancy != 0
