@@ -163,14 +163,15 @@ def test_option_refuses_bad_values(value):
 
 
 def test_fit_command_writes_refined_cameras(standin, cap_dir, tmp_path, monkeypatch, capsys):  # noqa: F811
-    """--refine-cameras cam01 on the stand-ins (the refinement itself stood in by a fixed correction): the
-    corrected calibration written beside the results and in summary.json, the later frames fitted with it."""
+    """--refine-cameras cam01 --refine-frames 1 on the stand-ins (the refinement itself stood in by a fixed
+    correction): the corrected calibration written beside the results and in summary.json, the later frames fitted
+    with it."""
     import warpfit.pipeline.frame as FR
     from warpfit.cli import main
 
     _defaults(monkeypatch, **FAST)
     w, tau = np.radians([0.0, 0.5, 0.0]), np.array([0.0, 0.0, 0.004])
-    seen = []
+    seen, spread = [], []
     real_fit_frame = FR.fit_frame
 
     def refine(model, views, params, names, device=None, **kw):
@@ -179,19 +180,21 @@ def test_fit_command_writes_refined_cameras(standin, cap_dir, tmp_path, monkeypa
 
     def fit_frame(capture, frame, model, cameras, opts, device=None, **kw):
         seen.append((frame, {c.name: c for c in cameras}["cam01"], kw.get("refine")))
+        spread.append(kw.get("refine_frames"))
         return real_fit_frame(capture, frame, model, cameras, opts, device, **kw)
 
     monkeypatch.setattr(CR, "refine_frame", refine)
     monkeypatch.setattr(FR, "fit_frame", fit_frame)
     out = tmp_path / "out"
     rc = main(["fit", str(cap_dir), "--out", str(out), "--frames", "0:2", "--device", "cpu", "--no-progress",
-               "--refine-cameras", "cam01"])
+               "--refine-cameras", "cam01", "--refine-frames", "1"])
     assert rc == 0 and "camera 'cam01' refined: 0.500 deg, 4.0 mm" in capsys.readouterr().err
     doc = json.loads((out / "cameras_refined.json").read_text())
     original = json.loads((cap_dir / "cameras.json").read_text())
     assert set(doc["cameras"]) == set(original["cameras"])
     (_, cam_first, ask0), (_, cam_later, ask1) = seen
     assert ask0 == ("cam01",) and ask1 is None
+    assert spread == [(0,), (0,)]  # --refine-frames 1: the first frame alone
     want = CR.corrected_camera(cam_first, w, tau)
     assert np.allclose(cam_later.R, want.R) and np.allclose(cam_later.t, want.t)
     summary = json.loads((out / "summary.json").read_text())

@@ -51,6 +51,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="fit small extrinsic corrections (<= 3 deg, <= 10 cm) of cameras with the first frame's body "
                         "and hold them for the later frames; writes OUT/cameras_refined.json: auto (no value) the "
                         "cameras the camera check flags, every camera when it flags none; all; or 'cam01,cam03'")
+    p.add_argument("--refine-frames", type=int, default=None, metavar="N",
+                   help="... then refit the corrections over N frames spread over the frames fitted, each with "
+                        "its own pose (default 1: the first frame alone): a moving person tells a camera's rotation "
+                        "from its sideways translation a little better, at many times the refinement's time")
     p.add_argument("--detail", nargs="?", type=float, const=True, default=None, metavar="WEIGHT",
                    help="the detail layer after the first frame (on by default): smooth offsets (<= 3 cm) along the "
                         "body's normals for what the shape space cannot explain, kept for the whole sequence; "
@@ -115,8 +119,8 @@ def run(args) -> int:
         options["work_size"] = None if args.work_size == 0 else args.work_size
     if args.escape is not None:
         options["escape"] = {"auto": "auto", "always": True, "never": False}[args.escape]
-    for name in ("escape_iou", "shape_frames", "shape_stride", "shape_components", "refine_cameras", "detail",
-                 "hull_skeleton"):
+    for name in ("escape_iou", "shape_frames", "shape_stride", "shape_components", "refine_cameras",
+                 "refine_frames", "detail", "hull_skeleton"):
         if getattr(args, name) is not None:  # flags named as their options: given ones only
             options[name] = getattr(args, name)
     if args.shape_from is not None:  # read by fit() once the body model is loaded

@@ -11,6 +11,10 @@ about linear beyond s_w / s_t: it keeps a correction at 0 unless the silhouettes
 cameras move together (``all``) it prefers the fewest moving (a rigid motion of the whole rig and the body leaves
 the silhouettes unchanged). Bounds: ``|w| <= max_deg`` per component, ``|tau| <= max_m``.
 
+From one frame a camera's rotation and its sideways translation move the silhouettes alike; several frames of a
+moving person (:func:`refine_over_frames`: one shape, a pose and translation per frame, the corrections shared)
+tell them apart by the bodies' parallax, weakly (sub-pixel at the frames' depth differences: docs/DECISIONS.md).
+
 dE/d(corrections) comes from the pixels' adjoint of the objective (``Objective.uv.grad``) through
 :func:`warpfit.ops.camera.camera_correction_gradient` (deterministic); :class:`ModelObjective` itself is not
 changed: :class:`CameraObjective` extends it and writes the corrected cameras into its camera arrays.
@@ -43,6 +47,7 @@ __all__ = [
     "correction_figures",
     "left_jacobian",
     "refine_cameras",
+    "refine_over_frames",
     "so3_exp",
 ]
 
@@ -151,9 +156,10 @@ def correction_prior(w, tau, weight=PRIOR, s_deg=PRIOR_DEG, s_t=PRIOR_M):
 
 @dataclass
 class RefineResult:
-    """The body refitted with the corrections: shape, pose, translation; cameras: the K full-size cameras,
-    corrected where refined; corrections: {name: correction_figures(...)} of the refined cameras; eq5 / iou at
-    the finest level; history: per level (level, iterations, evaluations, E start, E end, seconds)."""
+    """The body refitted with the corrections: shape, pose, translation (of the first frame); cameras: the K
+    full-size cameras (of the first frame's views), corrected where refined; corrections: {name:
+    correction_figures(...)} of the refined cameras; eq5 / iou at the finest level (first frame); history: per
+    level (level, iterations, evaluations, E start, E end, seconds); frames: (pose, translation) of every frame."""
     shape: np.ndarray
     pose: np.ndarray
     translation: np.ndarray
@@ -163,97 +169,137 @@ class RefineResult:
     iou: np.ndarray
     history: list = field(default_factory=list)
     seconds: float = 0.0
+    frames: list = field(default_factory=list)
 
 
-def refine_cameras(model, views: Views, params, names, *, levels=LEVELS, iters=None, device=None, prior=PRIOR,
-                   shape_prior=1e-5, pose_prior=1e-4, shape_bound=3.0, fit_shape=True, robust="huber",
-                   robust_scale=4.0, coarsest=4, max_deg=MAX_DEG, max_m=MAX_M) -> RefineResult:
+def refine_cameras(model, views: Views, params, names, **kw) -> RefineResult:
     """Fit corrections of the cameras ``names`` (the others held) jointly with the body, from ``params`` (a
-    roughly fitted body: shape, pose, translation), at pyramid ``levels`` (finest last). fit_shape: also the
-    shape (else the pose alone). Returns :class:`RefineResult`."""
+    roughly fitted body: shape, pose, translation): :func:`refine_over_frames` of one frame."""
+    return refine_over_frames(model, [views], [params], names, **kw)
+
+
+def refine_over_frames(model, views_list, params_list, names, *, levels=LEVELS, iters=None, device=None,
+                       prior=PRIOR, shape_prior=1e-5, pose_prior=1e-4, shape_bound=3.0, fit_shape=True,
+                       robust="huber", robust_scale=4.0, coarsest=4, max_deg=MAX_DEG, max_m=MAX_M,
+                       start=None) -> RefineResult:
+    """Corrections of the cameras ``names`` shared by several frames of one capture: ``views_list`` (each frame's
+    views, uncorrected cameras; a frame may lack cameras of the first one's, not have others),
+    ``params_list`` (each frame's rough body); one shape (the first frame's start), a pose and translation per
+    frame, fitted together at pyramid ``levels`` (finest last). The frames' data terms and pose priors add up
+    (independent observations: the corrections' prior counts less the more frames tell them). start: corrections
+    to start from ({name: record}, as :attr:`RefineResult.corrections`) or None. fit_shape: also the shape."""
     t_all = time.perf_counter()
-    cams = list(views.cameras)
+    cams = list(views_list[0].cameras)
     known = [c.name for c in cams]
     unknown = [n for n in names if n not in known]
     if unknown:
         raise InputError(f"fit: option 'refine_cameras' names {', '.join(unknown)}, not among the cameras "
                          f"{', '.join(known)}: give names from that list, 'auto' or 'all'")
+    sel = []  # per frame: its cameras' indices among the first frame's
+    for v in views_list:
+        extra = [n for n in v.names if n not in known]
+        if extra:
+            raise InputError(f"fit: camera refinement over frames: camera {extra[0]} is not among the first "
+                             f"frame's cameras ({', '.join(known)})")
+        sel.append([known.index(n) for n in v.names])
     idx = [known.index(n) for n in names]
-    a, p, t = (np.asarray(x, np.float64).copy() for x in params)
+    a = np.asarray(params_list[0][0], np.float64).copy()
+    poses = [np.asarray(p[1], np.float64).copy() for p in params_list]
+    trans = [np.asarray(p[2], np.float64).copy() for p in params_list]
     W, T = np.zeros((len(cams), 3)), np.zeros((len(cams), 3))
+    for name, rec in (start or {}).items():
+        if name in known:
+            W[known.index(name)] = rec["rotation_vector"]
+            T[known.index(name)] = rec["translation_m"]
     iters = dict(ITERS) if iters is None else {int(k): int(v) for k, v in dict(iters).items()}
-    history, mo = [], None
-    pose0 = p.copy()
+    history, mos = [], None
+    pose0 = [p.copy() for p in poses]
     for level in levels:
         level = int(level)
-        mo = CameraObjective(model, [c.scaled(level) for c in cams], downsample_masks(views.masks, level),
-                             device=device, robust=robust, robust_scale=robust_scale / level)
+        mos = [CameraObjective(model, [c.scaled(level) for c in v.cameras], downsample_masks(v.masks, level),
+                               device=device, robust=robust, robust_scale=robust_scale / level) for v in views_list]
         t0 = time.perf_counter()
         step = level / float(coarsest)
-        a, p, t, W, T, info = _joint_phase(mo, idx, a, p, t, W, T, pose0, int(iters.get(level, 60)), step=step,
-                                           prior=prior, shape_prior=shape_prior, pose_prior=pose_prior,
-                                           shape_bound=shape_bound, fit_shape=fit_shape, max_deg=max_deg,
-                                           max_m=max_m)
+        a, poses, trans, W, T, info = _joint_phase(mos, sel, idx, a, poses, trans, W, T, pose0,
+                                                   int(iters.get(level, 60)), step=step, prior=prior,
+                                                   shape_prior=shape_prior, pose_prior=pose_prior,
+                                                   shape_bound=shape_bound, fit_shape=fit_shape, max_deg=max_deg,
+                                                   max_m=max_m)
         history.append({"level": level, **info, "seconds": time.perf_counter() - t0})
-    mo.set_corrections(W, T)
-    end = mo.exact(a, p, t)
+    mos[0].set_corrections(W[sel[0]], T[sel[0]])
+    end = mos[0].exact(a, poses[0], trans[0])
     out_cams = [corrected_camera(c, W[k], T[k]) if k in idx else c for k, c in enumerate(cams)]
     corrections = {cams[k].name: correction_figures(W[k], T[k]) for k in idx}
-    return RefineResult(a, p, t, out_cams, corrections, float(end["eq5"]), np.asarray(end["iou"]), history,
-                        time.perf_counter() - t_all)
+    return RefineResult(a, poses[0], trans[0], out_cams, corrections, float(end["eq5"]), np.asarray(end["iou"]),
+                        history, time.perf_counter() - t_all, list(zip(poses, trans)))
 
 
-def _joint_phase(mo: CameraObjective, idx, a, p, t, W, T, pose0, max_iter, *, step, prior, shape_prior, pose_prior,
+def _joint_phase(mos, sel, idx, a, poses, trans, W, T, pose0, max_iter, *, step, prior, shape_prior, pose_prior,
                  shape_bound, fit_shape, max_deg, max_m):
-    """L-BFGS-B on body + corrections in ICP-style rounds (selection frozen for up to RESELECT iterations, then
-    reselected; stop after PATIENCE rounds without gain), as the fit's phases do."""
-    S, J, n = a.size, p.shape[0], len(idx)
+    """L-BFGS-B on body (one shape, each frame's pose and translation) + corrections in ICP-style rounds
+    (selection frozen for up to RESELECT iterations, then reselected; stop after PATIENCE rounds without gain), as
+    the fit's phases do. mos: one CameraObjective per frame; sel: each one's cameras among the first frame's."""
+    S, J, n, F = a.size, poses[0].shape[0], len(idx), len(mos)
     sc = {"shape": _SCALE["shape"], "pose": _SCALE["pose"] * step, "translation": _SCALE["translation"] * step,
           "rotation": _UNIT["rotation"] * step, "translation_c": _UNIT["translation"] * step}
-    blocks = ([("shape", S)] if fit_shape else []) + [("pose", 3 * J), ("translation", 3), ("rotation", 3 * n),
-                                                       ("translation_c", 3 * n)]
-    x0 = np.concatenate(([a / sc["shape"]] if fit_shape else []) + [
-        p.ravel() / sc["pose"], t / sc["translation"], W[idx].ravel() / sc["rotation"],
-        T[idx].ravel() / sc["translation_c"]])
+    blocks = ([("shape", S)] if fit_shape else [])
+    for f in range(F):
+        blocks += [(("pose", f), 3 * J), (("translation", f), 3)]
+    blocks += [("rotation", 3 * n), ("translation_c", 3 * n)]
+    kind = {b: b if isinstance(b, str) else b[0] for b, _ in blocks}
+    start = {"shape": a, "rotation": W[idx], "translation_c": T[idx]}
+    for f in range(F):
+        start[("pose", f)], start[("translation", f)] = poses[f], trans[f]
+    x0 = np.concatenate([np.ravel(start[b]) / sc[kind[b]] for b, _ in blocks])
     lim_w, bounds = np.radians(max_deg), []
-    for name, size in blocks:
-        s = sc[name]
-        if name == "shape":
+    for b, size in blocks:
+        s = sc[kind[b]]
+        if b == "shape":
             bounds += [(-shape_bound / s, shape_bound / s)] * size
-        elif name == "rotation":
+        elif b == "rotation":
             bounds += [(-lim_w / s, lim_w / s)] * size
-        elif name == "translation_c":
+        elif b == "translation_c":
             bounds += [(-max_m / s, max_m / s)] * size
         else:
             bounds += [(None, None)] * size
 
     def unpack(x):
         out, i = {}, 0
-        for name, size in blocks:
-            out[name] = x[i:i + size] * sc[name]
+        for b, size in blocks:
+            out[b] = x[i:i + size] * sc[kind[b]]
             i += size
-        aa = out.get("shape", a)
         WW, TT = W.copy(), T.copy()
         WW[idx] = out["rotation"].reshape(n, 3)
         TT[idx] = out["translation_c"].reshape(n, 3)
-        return aa, out["pose"].reshape(J, 3), out["translation"], WW, TT
+        return (out.get("shape", a), [out[("pose", f)].reshape(J, 3) for f in range(F)],
+                [out[("translation", f)] for f in range(F)], WW, TT)
 
     state = {"frozen": False, "fscale": None, "f0": None}
 
     def fun(x):
         aa, pp, tt, WW, TT = unpack(x)
-        e, (ga, gp, gt), (gw, gtau) = mo.value_and_grad_cameras(aa, pp, tt, WW, TT, frozen=state["frozen"])
+        e, fp, ga, g = 0.0, 0.0, np.zeros(S), {}
+        gw, gtau = np.zeros_like(WW), np.zeros_like(TT)
+        for f, mo in enumerate(mos):
+            s = sel[f]
+            ef, (gaf, gpf, gtf), (gwf, gtf_c) = mo.value_and_grad_cameras(aa, pp[f], tt[f], WW[s], TT[s],
+                                                                          frozen=state["frozen"])
+            fpf, gpp = pose_priors(pp[f], pose0[f], pose_prior)
+            e, fp = e + ef, fp + fpf
+            ga = ga + gaf
+            g[("pose", f)], g[("translation", f)] = (gpf + gpp).ravel(), gtf
+            gw[s] += gwf
+            gtau[s] += gtf_c
         if state["f0"] is None:
             state["f0"] = e
-        fp, gpp = pose_priors(pp, pose0, pose_prior)
         fc, cw, ct = correction_prior(WW[idx], TT[idx], prior)
         f = e + shape_prior * float(aa @ aa) + fp + fc
         if state["fscale"] is None:
             state["fscale"] = 1.0 / f if f > 1e-12 else 1.0
         c = state["fscale"]
-        g = {"shape": ga + 2.0 * shape_prior * aa, "pose": (gp + gpp).ravel(), "translation": gt,
-             "rotation": (gw[idx] + cw).ravel(), "translation_c": (gtau[idx] + ct).ravel()}
-        return f * c, np.concatenate([g[name] * (sc[name] * c) for name, _ in blocks])
+        g.update({"shape": ga + 2.0 * shape_prior * aa, "rotation": (gw[idx] + cw).ravel(),
+                  "translation_c": (gtau[idx] + ct).ravel()})
+        return f * c, np.concatenate([g[b] * (sc[kind[b]] * c) for b, _ in blocks])
 
     opts = {"ftol": 1e-7, "gtol": 1e-12, "maxls": 20, "maxcor": 30}
     x, nit, nfev, f_best, x_best, stale = x0, 0, 0, None, x0, 0

@@ -297,6 +297,14 @@ class Objective:
         both = (sc[e0] > 0.0) & (sc[e1] > 0.0)
         self.edge_scales.assign(np.where(both, 0.5 * (sc[e0] + sc[e1]), 0.0).astype(np.float32))
 
+    def set_camera_weights(self, camera_weights=None) -> None:
+        """Multipliers (K,) > 0 of each camera's two terms on top of w_k (None: 1 each; the exact Eq. 5 report
+        is not weighted). Rewritten in place (a captured graph reads them)."""
+        m = np.ones(self.K) if camera_weights is None else np.asarray(camera_weights, np.float64)
+        if m.shape != (self.K,) or not np.all(np.isfinite(m) & (m > 0.0)):
+            raise ShapeError(f"argument 'camera_weights' expects ({self.K},) finite values > 0 but got {m!r}")
+        self.weights.assign((self.weights_np * m).astype(np.float32))
+
     def gate_points(self, vertices=None, fraction: float | None = None) -> np.ndarray:
         """Leave out of the image-to-model term the observed contour points that no body near ``vertices``
         explains (a floor shadow, a blob touching the person): per camera, those more than ``fraction`` x the

@@ -127,7 +127,7 @@ def fit_frame(model, views, init=None, *, shape=None, pose=None, translation=Non
               step_reference: int | None = None, callback=None,
               report_start: bool = True, objectives: dict | None = None, alternatives=None,
               detail: float | None = None, rest_offsets=None,
-              extremity_scale: float | None = None) -> FitResult:
+              extremity_scale: float | None = None, camera_weights=None) -> FitResult:
     """Fit shape and/or pose of ``model`` to K observed silhouettes.
 
     model: BodyModel; views: :class:`~warpfit.capture.views.Views`, K cameras (full resolution) with their observed
@@ -168,6 +168,7 @@ def fit_frame(model, views, init=None, *, shape=None, pose=None, translation=Non
     rest_offsets: None or a fixed detail layer (V, 3) metres the pose and shape are fitted with (a tracked frame).
     extremity_scale: None (off) or pixels of the full-size image (/ factor per level): the hands' and feet's
     model-to-image term saturates (Geman-McClure of it, :func:`extremity_scales`): a lost hand does not pull.
+    camera_weights: None (1 each) or (K,) multipliers > 0 of each camera's E_smooth terms (not of Eq. 5).
     Returns :class:`FitResult`.
     """
     t_all = time.perf_counter()
@@ -242,6 +243,7 @@ def fit_frame(model, views, init=None, *, shape=None, pose=None, translation=Non
                                                samples=samples, rest_offsets=rest_offsets)
         mo = objectives[level]
         mo.objective.set_vertex_scales(None if vertex_s is None else vertex_s / level)
+        mo.objective.set_camera_weights(camera_weights)  # objectives are shared between calls: set every phase
         if outlier_distance is not None and level < coarsest:
             mo.objective.gate_points(mo.vertices(a, p, t), outlier_distance)
         elif mo.objective.gated:
@@ -488,12 +490,8 @@ def _run_phase(mo: ModelObjective, phase, a, p, t, pose0, max_iter, *, shape_pri
             if nit >= max_iter or not improved or nfev >= budget:
                 break
 
-    class res:  # noqa: N801 - the chosen end point
-        pass
-
-    res.x = x
-    aa, pp, tt = unpack(res.x)
-    # the last evaluation is not always at res.x (line search): report E_smooth at the result
+    aa, pp, tt = unpack(x)  # the chosen end point
+    # the last evaluation is not always at x (line search): report E_smooth at the result
     e_end, _ = mo.value_and_grad(aa, pp, tt)
     info = {"nit": nit, "nfev": nfev, "f0": float(state["f0"]), "f": float(e_end), "message": msg}
     return np.array(aa, np.float64), np.array(pp, np.float64), np.array(tt, np.float64), info

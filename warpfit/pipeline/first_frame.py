@@ -7,14 +7,17 @@ iterations, then reselected): a selection that changes at every evaluation makes
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..body.params import BodyParams
 from ..capture.views import Views
+from ..errors import WarpfitError
 from ..fitting import escape as escape_module
 from ..fitting import optimize, skeleton_ik
+from ..hull.camera_check import check_cameras
 from .options import FitOptions
 
 DEFAULT_PYRAMID = (4, 2, 1)  # image downsampling factors, coarse to fine (option fit_options["pyramid"])
@@ -25,6 +28,15 @@ FIRST_FRAME_ITERS = {"pose": 40, "shape": 20, "pose_shape": 70}  # L-BFGS-B iter
 FINE_ITERS, RESELECT = {2: 80, 1: 100}, 25  # per finer factor (others 80); iterations per frozen selection
 ESCAPE_ROUNDS, ESCAPE_GAIN = 3, 0.9  # restart rounds, each kept when it lowers the coarse Eq. 5 by 10 %
 ESCAPE_RESELECT = 0  # a restart reselects at every evaluation: a limb put back at rest travels far
+# a restart's coarse fits without the hands' and feet's saturating term: a swung arm's hand must pull the arm into
+# the silhouette, or the restart that would take an elbow out of a wrong basin stops short of it
+RESTART_SOLVER = {"extremity_scale": None}
+# a camera the others contradict pulls less: one the camera check (warpfit check) flags whose silhouette both lies
+# outside the others' hull and cuts theirs by CAMERA_DISPLACED or more (a view that does not line up: out of sync,
+# off its calibration) is weighted CAMERA_WEIGHT in every fit of the frame (not 0: the view still holds the body).
+# A flag from one side alone (a blob, a hole, a lost part) is left to the robust terms: weighted, noisy4 seed 1001
+# fell into a wrong basin (3.94 -> 16.30 mm at 500 px)
+CAMERA_WEIGHT, CAMERA_DISPLACED = 0.25, 0.008
 
 
 @dataclass
@@ -50,26 +62,29 @@ class FirstFrameFit:
         self.coarsest = int(self.levels[0])
         self.refine_phase = "pose_shape" if self.known is None else "pose"
         self.shared = {}  # per-level objectives (distance fields, buffers) shared by every fit of this frame
+        self.camera_w = None  # (K,) every fit's camera weights (:meth:`weigh_cameras`), None: 1 each
 
     # --- the optimiser calls ---
 
     def _fit(self, params, phases, phase_iters, **kw):
-        kwargs = {"reselect_every": RESELECT, **self.solver, "objectives": self.shared, **kw}
+        kwargs = {"reselect_every": RESELECT, **self.solver, "objectives": self.shared,
+                  "camera_weights": self.camera_w, **kw}
         if "max_iter" not in self.solver:
             kwargs["max_iter"] = phase_iters
         return optimize.fit_frame(self.model, self.views, init=tuple(params), phases=phases, device=self.device,
                                   **kwargs)
 
-    def pose_fit(self, params, reselect=None):
-        """The pose alone at the coarsest level (reselect: iterations per frozen selection, default RESELECT)."""
+    def pose_fit(self, params, reselect=None, **solver):
+        """The pose alone at the coarsest level (reselect: iterations per frozen selection, default RESELECT;
+        solver: fit_frame keywords over the frame's)."""
         kw = {} if reselect is None or "reselect_every" in self.solver else {"reselect_every": reselect}
         return self._fit(params, ("pose",), {("pose", self.coarsest): FIRST_FRAME_ITERS["pose"]},
-                         pyramid=self.levels[:1], **kw)
+                         pyramid=self.levels[:1], **kw, **solver)
 
-    def shape_fit(self, params):
+    def shape_fit(self, params, **solver):
         """Shape, then pose + shape, at the coarsest level."""
         iters = {(phase, self.coarsest): FIRST_FRAME_ITERS[phase] for phase in FIRST_FRAME_FIT}
-        return self._fit(params, tuple(FIRST_FRAME_FIT), iters, pyramid=self.levels[:1])
+        return self._fit(params, tuple(FIRST_FRAME_FIT), iters, pyramid=self.levels[:1], **solver)
 
     def finish(self, coarse):
         """The refinement (pose + shape, or the pose with a known shape) at the finer levels, from a coarse fit."""
@@ -78,6 +93,25 @@ class FirstFrameFit:
         iters = {int(lv): FINE_ITERS.get(int(lv), 80) for lv in self.levels[1:]}
         return self._fit(BodyParams.of(coarse), (self.refine_phase,), iters, pyramid=self.levels[1:],
                          step_reference=self.coarsest, report_start=False)
+
+    def weigh_cameras(self) -> dict | None:
+        """Weigh down the cameras the camera check flags as displaced (:data:`CAMERA_DISPLACED`) by
+        :data:`CAMERA_WEIGHT`; returns {"weights", "flagged" (the check's flags), "unexplained", "cuts" (the
+        check's shares of pixels, flagged cameras)} by camera name (None: option camera_weights off, or fewer
+        than 3 cameras with a silhouette)."""
+        if not self.opts.camera_weights:
+            return None
+        try:
+            check = check_cameras(self.views.cameras, self.views.masks, device=self.device, clean=False)
+        except WarpfitError:  # fewer than 3 usable views: nothing to compare a camera with
+            return None
+        flagged = list(check["rig"].get("flagged") or [])
+        figures = {k: {n: float(check["cameras"][n].get(k) or 0.0) for n in flagged} for k in ("unexplained", "cuts")}
+        names = self.views.names
+        w = np.array([CAMERA_WEIGHT if n in flagged and min(figures["unexplained"][n], figures["cuts"][n])
+                      >= CAMERA_DISPLACED else 1.0 for n in names])
+        self.camera_w = w if np.any(w < 1.0) else None
+        return {"weights": dict(zip(names, map(float, w))), "flagged": flagged, **figures}
 
     def ik(self, skel):
         return skeleton_ik.skeleton_ik(self.model, skel, self.views, shape=self.known,
@@ -117,10 +151,11 @@ class FirstFrameFit:
     def coarse_restart(self, params):
         """A restart through the coarsest level as a hypothesis goes: (pose fit, shape fit)."""
         if self.known is not None:  # from the known shape, not the mean one
-            r_pose = self.pose_fit((np.asarray(self.known, np.float64).copy(), *params[1:]), ESCAPE_RESELECT)
+            r_pose = self.pose_fit((np.asarray(self.known, np.float64).copy(), *params[1:]), ESCAPE_RESELECT,
+                                   **RESTART_SOLVER)
             return r_pose, r_pose
-        r_pose = self.pose_fit(params, ESCAPE_RESELECT)
-        return r_pose, self.shape_fit(BodyParams.of(r_pose))
+        r_pose = self.pose_fit(params, ESCAPE_RESELECT, **RESTART_SOLVER)
+        return r_pose, self.shape_fit(BodyParams.of(r_pose), **RESTART_SOLVER)
 
     def _restart_ik(self, joints):
         return self.ik(_Joints(joints))[0]
@@ -160,6 +195,9 @@ class FirstFrameFit:
         coarsest level on their own, both best starts are refined, the lower full-size Eq. 5 is kept); timer:
         :class:`~warpfit.pipeline.timer.StageTimer`."""
         opts, known = self.opts, self.known
+        t0 = time.perf_counter()  # the camera check before every fit: timed, not a stage of the progress bar
+        weighed = self.weigh_cameras()
+        timer.times["weights"] = time.perf_counter() - t0
         iks = timer.run("ik", lambda: [self.ik(sk) for sk in skeletons])
         tries = timer.run("pose", lambda: [self.align(self.hypotheses(*ik)) for ik in iks])
         prune = opts.hypothesis_prune
@@ -196,6 +234,8 @@ class FirstFrameFit:
         objective["ik"]["assignment"] = {k: v for k, v in ik_info.items() if k not in ("joints", "ranked")}
         if res is not res_coarse:
             objective.update(optimize.phase_objectives(getattr(res, "history", []), {self.refine_phase: "refine"}))
+        if weighed is not None:
+            objective["ik"]["camera_weights"] = weighed
         if escape_info is not None:  # after the stages it follows (the report's columns keep the stage order)
             objective["escape"] = escape_info
         return FirstFrame(skel, ik_info, objective, BodyParams.of(res))

@@ -26,7 +26,7 @@ from ..body.params import BodyParams
 from ..capture.masks import clean_masks, downsample_masks
 from ..capture.views import Views
 from ..errors import WarpfitError
-from ..fitting import camera_refine, detail
+from ..fitting import detail
 from ..hull.frame_skeletons import (
     LazySkeleton,
     resolve_skeleton,
@@ -37,6 +37,7 @@ from ..hull.visual_hull import carve_hull, drop_unsupported_pieces
 from ..output.files import skeleton_doc
 from ..validate import check_usable_masks
 from . import quality
+from . import refine as camera_stage
 from .first_frame import FirstFrameFit
 from .fitted import fitted_masks
 from .options import FitOptions
@@ -83,13 +84,14 @@ def hull_of(views: Views, opts: FitOptions, device=None):
 
 def fit_frame(capture, frame: int, model, cameras, opts: FitOptions, device=None, *, state: BodyParams | None = None,
               bar=None, ref_iou=None, ref_hull_iou=None, predicted=None, refine=None, rest_offsets=None,
-              recent=None) -> FrameRecord:
+              recent=None, refine_frames=()) -> FrameRecord:
     """Run the stages of one frame. state: None (the whole first-frame pipeline) or the previous frame's
     parameters to track from; ref_iou / ref_hull_iou: the sequence's first mean IoU of the fit and of the hull
     (a tracked frame far below what its masks allow is re-initialised: :func:`~warpfit.pipeline.tracking.
     lost_threshold`); recent: the last frames' (mean IoU, hull mean IoU), the lost test's second reference;
     predicted: None or a second tracking start; refine: camera names whose extrinsics a first frame refines
-    (:func:`warpfit.fitting.camera_refine.refine_frame`; metrics["objective"]["cameras"]).
+    (:func:`warpfit.pipeline.refine.refine_first`; metrics["objective"]["cameras"]) over refine_frames (the
+    run's frames it refits the corrections over; this one alone when empty).
     rest_offsets: a tracked frame's detail layer (V, 3), the sequence's (a first frame fits its own with option
     detail). Cameras with an unusable mask this frame are left out of the record's views."""
     timer = StageTimer(bar, frame)
@@ -123,9 +125,9 @@ def fit_frame(capture, frame: int, model, cameras, opts: FitOptions, device=None
         first = FirstFrameFit(model, views, opts, device, up).run(skels, timer)
         skel, ik_info, objective, params = first.skeleton, first.ik_info, first.objective, first.params
         if refine:  # option refine_cameras: corrections fitted with this body, held for the frames after it
-            params, views, objective["cameras"] = timer.run_extra("cameras", camera_refine.refine_frame, model,
-                                                                  views, params, refine, device,
-                                                                  fit_shape=opts.shape is None)
+            params, views, objective["cameras"] = timer.run_extra("cameras", camera_stage.refine_first, capture,
+                                                                  frame, model, cameras, views, params, refine,
+                                                                  opts, device, fit=fit_frame, frames=refine_frames)
             t0 = time.perf_counter()  # what the masks allow in the corrected rig (the later frames' reference)
             hull_iou = quality.hull_ious(views, device)
             timer.times["hull"] = timer.times.get("hull", 0.0) + time.perf_counter() - t0

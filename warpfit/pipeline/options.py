@@ -19,7 +19,7 @@ _CHOICES = {"skeleton_recarve": (False, True, "both"), "escape": (False, True, "
             "reinit_full": (False, True, "auto"), "hull_skeleton": ("first", "all")}
 # fit_frame's keyword arguments the pipeline sets itself (what to fit, from where, on which device)
 _SET_BY_THE_PIPELINE = ("shape", "pose", "translation", "phases", "optimize", "schedule", "device", "objectives",
-                        "callback", "alternatives", "detail")
+                        "callback", "alternatives", "detail", "camera_weights")
 _SOLVER_KEYWORDS = tuple(k for k, p in inspect.signature(fit_frame).parameters.items()
                          if p.kind == p.KEYWORD_ONLY and k not in _SET_BY_THE_PIPELINE)
 # a first frame's robust fit (docs/DECISIONS.md "A fit robust to mask errors"): at the levels finer than the
@@ -30,7 +30,8 @@ _SOLVER_KEYWORDS = tuple(k for k, p in inspect.signature(fit_frame).parameters.i
 # constant instead of shrinking the body): hands8 8.40 -> 4.84, missing8 2.87 -> 1.29, shadow8 1.13 -> 1.32
 FIRST_FRAME_SOLVER = {"outlier_distance": 0.05, "robust": {2: "gm", 1: "gm"}, "shape_excess_prior": 1e-3,
                       "extremity_scale": 2.0}
-_FLAGS = ("hull_restore", "clean_masks", "camera_check", "track_predict", "overlays", "body_image", "evaluate")
+_FLAGS = ("hull_restore", "clean_masks", "camera_check", "track_predict", "overlays", "body_image", "evaluate",
+          "camera_weights")
 
 
 @dataclass(frozen=True)
@@ -53,6 +54,11 @@ class FitOptions:
     # small extrinsic corrections fitted with the first frame's body, then held: False (off), "auto" (the cameras
     # the camera check flags; every one when none is), "all", or camera names ("cam01,cam03" or a list)
     refine_cameras: object = False
+    # ... refitted over this many frames spread over the run's frames, each with its own pose (a moving person
+    # tells a camera's rotation from its sideways translation a little better: 8 cams, 320 px, 1 deg + 2 cm off,
+    # rotation left 0.23-0.49 -> 0.19-0.36 deg, the centre still ~20 mm off, at 10-70x the stage's time): 1 the
+    # first frame alone
+    refine_frames: int = 1
     # --- skeleton and IK ---
     skeleton_recarve: bool | str = "both"  # a coarse 4-camera hull is carved again around the body: both fitted
     hypotheses: int = 3  # IK candidates aligned to the silhouettes: the IK score misranks close starts ...
@@ -63,6 +69,9 @@ class FitOptions:
     # keyword arguments of fitting.optimize.fit_frame for a first frame, on top of FIRST_FRAME_SOLVER
     fit_options: dict = field(default_factory=dict)
     track_options: dict = field(default_factory=dict)  # ... for the pose-only tracking stage
+    # a first frame's fits weigh a camera the camera check finds displaced at 0.25 (pipeline.first_frame CAMERA_WEIGHT;
+    # 500 px, seeds 1001-1003: sync4 10.25 -> 4.30 mm, calib4 7.13 / 5.31 -> 3.27 / 2.57 on the seeds it weighs)
+    camera_weights: bool = True
     escape: bool | str = "auto"  # restarts out of a wrong basin on a first frame: "auto" below escape_iou
     escape_iou: float = 0.98  # good clean fits reach 0.982-0.992; wrong arm basins 0.968-0.979
     # the detail layer (fitting.detail) after a first frame, skipped where the masks disagree: True, False or its
@@ -99,7 +108,7 @@ class FitOptions:
                 listed = ", ".join(repr(c) if isinstance(c, str) else str(c) for c in choices)
                 raise InputError(f"fit: option '{name}' expects one of {listed} but got {value!r}")
         for name, low in (("hull_resolution", 1), ("hypotheses", 1), ("overlay_size", 1), ("gt_samples", 1),
-                          ("hull_tolerance", 0), ("shape_frames", 0), ("shape_stride", 1)):
+                          ("hull_tolerance", 0), ("shape_frames", 0), ("shape_stride", 1), ("refine_frames", 1)):
             if not is_whole(getattr(self, name), low):
                 raise InputError(f"fit: option '{name}' expects a whole number >= {low} but got "
                                  f"{getattr(self, name)!r}")

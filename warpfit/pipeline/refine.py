@@ -1,18 +1,26 @@
 """Option ``refine_cameras`` in a run: which cameras, the corrected cameras held after the first frame, the files.
 
-The corrections are fitted once, with the run's first fitted frame (:func:`warpfit.fitting.camera_refine.
-refine_frame`, called by :func:`warpfit.pipeline.frame.fit_frame`), and every later frame (the shape window's,
-tracked or independent ones) is fitted with the corrected cameras.
+The corrections are fitted once, with the run's first fitted frame (:func:`refine_first`, called by
+:func:`warpfit.pipeline.frame.fit_frame`): with its body first, then over option refine_frames frames spread over
+the run's frames (each fitted on its own with the corrected cameras, then all refitted together with the
+corrections); every later frame (the shape window's, tracked or independent ones) is fitted with the corrected
+cameras.
 """
 
 from __future__ import annotations
 
 import shutil
+import time
 import warnings
 from pathlib import Path
 
+import numpy as np
+
+from ..body.params import BodyParams
 from ..capture.calibration.warpfit_json import read_cameras_json
+from ..capture.views import Views
 from ..errors import InputError, WarpfitError
+from ..fitting import camera_refine
 from ..fitting.camera_refine import apply_corrections
 from ..hull.camera_check import check_cameras
 from ..output import files
@@ -50,6 +58,51 @@ def refine_names(opts, capture, frame: int, device=None):
         return tuple(flagged) if flagged else tuple(names)
     check_names(opts, capture)
     return tuple(mode)
+
+
+def spread_frames(frame_list, count: int) -> tuple:
+    """``count`` frames spread evenly over the run's frames (the first and the last among them), in order."""
+    n = len(frame_list)
+    picks = np.unique(np.round(np.linspace(0, n - 1, max(1, min(int(count), n)))).astype(int))
+    return tuple(int(frame_list[i]) for i in picks)
+
+
+def refine_first(capture, frame: int, model, cameras, views: Views, params, names, opts, device=None, *, fit,
+                 frames=()):
+    """A first frame's camera refinement: the corrections of ``names`` fitted with its body
+    (:func:`~warpfit.fitting.camera_refine.refine_frame`); then, when ``frames`` holds others, each of them fitted
+    on its own (``fit``: the pipeline's fit_frame) with the corrected cameras and this frame's shape, and the
+    corrections fitted again over all of them together, one shape and a pose per frame
+    (:func:`~warpfit.fitting.camera_refine.refine_over_frames`): a person moving through the rig tells a camera's
+    rotation from its sideways translation, which one frame's silhouettes confuse. cameras: the run's (full size);
+    views: this frame's, uncorrected. Returns as refine_frame."""
+    fit_shape = opts.shape is None
+    params1, views1, record = camera_refine.refine_frame(model, views, params, names, device, fit_shape=fit_shape)
+    others = [f for f in frames if f != frame]
+    if not others or not record["refined"]:
+        return params1, views1, record
+    t0 = time.perf_counter()
+    corrected = apply_corrections(cameras, record["corrections"])
+    quick = opts.replace(shape=np.asarray(params1.shape, np.float64), detail=False, refine_cameras=False)
+    base = {c.name: c for c in views.cameras}  # this frame's cameras at the work size, uncorrected
+    views_list, params_list, used = [views], [params1], [int(frame)]
+    for f in others:
+        try:
+            rec = fit(capture, f, model, corrected, quick, device)
+        except WarpfitError as exc:
+            warnings.warn(f"camera refinement: frame {f:06d} left out ({exc})", stacklevel=3)
+            continue
+        keep = [i for i, n in enumerate(rec.views.names) if n in base]
+        views_list.append(Views(tuple(base[rec.views.names[i]] for i in keep), rec.views.masks[keep]))
+        params_list.append((rec.result.shape, rec.result.pose, rec.result.translation))
+        used.append(int(f))
+    if len(used) < 2:
+        return params1, views1, record
+    r = camera_refine.refine_over_frames(model, views_list, params_list, record["refined"], device=device,
+                                         fit_shape=fit_shape, start=record["corrections"])
+    record = dict(record, corrections=r.corrections, eq5=r.eq5, frames=used, first_frame=record["corrections"],
+                  seconds=record["seconds"] + time.perf_counter() - t0, history=record["history"] + r.history)
+    return BodyParams(r.shape, r.pose, r.translation), Views(tuple(r.cameras), views.masks), record
 
 
 def flagged_cameras(capture, frame: int, device=None) -> list:

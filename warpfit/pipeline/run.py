@@ -130,6 +130,7 @@ def fit_iter(capture_or_path, frames=None, *, cameras=None, device=None, out=Non
         run = _Run(capture, model, list(capture.cameras), opts, dev, out_dir, independent)
         run.cameras, run.refine = refine.start_cameras(out_dir, resume, run.cameras,
                                                        refine.refine_names(opts, capture, frame_list[0], dev))
+        run.refine_frames = refine.spread_frames(frame_list, opts.refine_frames)
         if start is not None:
             run.start_from(*start)
             if start_ref is not None:
@@ -226,6 +227,7 @@ class _Run:
         self.ref_camera_iou = None  # ({camera: fitted IoU}, frame) of the sequence's first frame (camera_drop flag)
         self.warm = False
         self.refine, self.corrections = None, {}  # cameras a first frame refines (option refine_cameras), the result
+        self.refine_frames = ()  # the frames it refines them over (option refine_frames)
 
     def start_from(self, frame: int, params: BodyParams, mean_iou: float) -> None:
         """Track the first frame from a neighbouring frame's fit (option ``start`` of :func:`fit_iter`)."""
@@ -248,6 +250,7 @@ class _Run:
                                         state=state, bar=self.bar, ref_iou=self.ref_iou,
                                         ref_hull_iou=self.ref_hull_iou, recent=self.recent_ious, predicted=predicted,
                                         refine=self.refine if state is None else None,
+                                        refine_frames=self.refine_frames,
                                         rest_offsets=self.rest_offsets)
         corrected = refine.adopt(self.cameras, record, self.out_dir, self.capture)
         if corrected is not None:  # held for every later frame
