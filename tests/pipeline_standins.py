@@ -171,8 +171,7 @@ def _optimizer_scoring_the_start(true_pose, starts, coarse_misleads=lambda: Fals
 def _optimizer_preferring_rested_arms(fine_eq5, calls):
     """Stand-in for warpfit.fitting.optimize.fit_frame: parameters unchanged; Eq. 5 0.1 (IoU 0.9: a poor fit), except from a
     mean-shape start with both arms at rest, 0.01 at the coarsest level; ``fine_eq5`` at the finer levels for
-    such a start (0.1 for any other). Appends (phases, pyramid, arms at rest) to ``calls`` and each call's
-    extremity_scale to ``opt.extremity``."""
+    such a start (0.1 for any other). Appends (phases, pyramid, arms at rest) to ``calls``."""
     from warpfit.body.model import BodyModel
     from warpfit.fitting.escape import arms_at_rest
 
@@ -184,7 +183,6 @@ def _optimizer_preferring_rested_arms(fine_eq5, calls):
         rested = bool(np.all(np.asarray(params[0]) == 0)
                       and np.array_equal(arms_at_rest(model, params[1]), np.asarray(params[1])))
         calls.append((phases, pyramid, rested))
-        opt.extremity.append(extra.get("extremity_scale"))
         err = (0.01 if pyramid == (4,) else fine_eq5) if rested else 0.1
         rec = [types.SimpleNamespace(phase=s, level=pyramid[-1] if pyramid else 1, smooth_start=1.0, smooth_end=err,
                                      eq5_start=1.0, eq5_end=err, seconds=0.0) for s in phases]
@@ -192,5 +190,4 @@ def _optimizer_preferring_rested_arms(fine_eq5, calls):
                                      translation=np.asarray(params[2]).copy(), eq5=err,
                                      iou=np.full(len(cameras), 0.9), history=rec)
 
-    opt.extremity = []
     return opt

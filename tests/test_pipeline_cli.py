@@ -231,8 +231,7 @@ def test_cli_demo_prints_errors_and_report(standin, tmp_path, capsys, monkeypatc
 def test_escape_restarts_a_poor_first_frame_and_keeps_a_lower_eq5(standin, synth_cap, monkeypatch, capsys, fine_eq5,
                                                                   kept):
     calls = []
-    opt = _optimizer_preferring_rested_arms(fine_eq5, calls)
-    monkeypatch.setattr(OPT, "fit_frame", opt)
+    monkeypatch.setattr(OPT, "fit_frame", _optimizer_preferring_rested_arms(fine_eq5, calls))
     rng = np.random.default_rng(3)
     pose0 = rng.normal(0.0, 0.2, (22, 3))
     monkeypatch.setattr(IK, "skeleton_ik", lambda model, skel, views, *, shape=None, fit_shape=True, device=None: (
@@ -244,9 +243,6 @@ def test_escape_restarts_a_poor_first_frame_and_keeps_a_lower_eq5(standin, synth
     # round 1: ten starts (RESTARTS), each the pose alone then shape + pose + shape (coarsest); "arms" lowers Eq. 5
     # from 0.1 to 0.01 and is taken; round 2 finds nothing 10 % lower; then the finer levels
     assert [s for s, p, _ in calls[3:]] == [("pose",), ("shape", "pose_shape")] * 20 + [("pose_shape",)]
-    # the restarts' coarse fits without the hands' and feet's saturating term, the frame's own fits with it
-    ext = opt.extremity
-    assert ext[:3] == [2.0] * 3 and ext[3:-1] == [None] * 40 and ext[-1] == 2.0
     assert e["taken"] == ["arms"] and len(e["rounds"]) == 2 and e["rounds"][0]["tried"]["arms"] == 0.01
     assert set(e["rounds"][0]["tried"]) == RESTARTS
     assert e["kept"] is kept and e["eq5_before"] == 0.1 and e["eq5_after"] == fine_eq5

@@ -28,9 +28,6 @@ FIRST_FRAME_ITERS = {"pose": 40, "shape": 20, "pose_shape": 70}  # L-BFGS-B iter
 FINE_ITERS, RESELECT = {2: 80, 1: 100}, 25  # per finer factor (others 80); iterations per frozen selection
 ESCAPE_ROUNDS, ESCAPE_GAIN = 3, 0.9  # restart rounds, each kept when it lowers the coarse Eq. 5 by 10 %
 ESCAPE_RESELECT = 0  # a restart reselects at every evaluation: a limb put back at rest travels far
-# a restart's coarse fits without the hands' and feet's saturating term: a swung arm's hand must pull the arm into
-# the silhouette, or the restart that would take an elbow out of a wrong basin stops short of it
-RESTART_SOLVER = {"extremity_scale": None}
 # a camera the others contradict pulls less: one the camera check (warpfit check) flags whose silhouette both lies
 # outside the others' hull and cuts theirs by CAMERA_DISPLACED or more (a view that does not line up: out of sync,
 # off its calibration) is weighted CAMERA_WEIGHT in every fit of the frame (not 0: the view still holds the body).
@@ -74,17 +71,16 @@ class FirstFrameFit:
         return optimize.fit_frame(self.model, self.views, init=tuple(params), phases=phases, device=self.device,
                                   **kwargs)
 
-    def pose_fit(self, params, reselect=None, **solver):
-        """The pose alone at the coarsest level (reselect: iterations per frozen selection, default RESELECT;
-        solver: fit_frame keywords over the frame's)."""
+    def pose_fit(self, params, reselect=None):
+        """The pose alone at the coarsest level (reselect: iterations per frozen selection, default RESELECT)."""
         kw = {} if reselect is None or "reselect_every" in self.solver else {"reselect_every": reselect}
         return self._fit(params, ("pose",), {("pose", self.coarsest): FIRST_FRAME_ITERS["pose"]},
-                         pyramid=self.levels[:1], **kw, **solver)
+                         pyramid=self.levels[:1], **kw)
 
-    def shape_fit(self, params, **solver):
+    def shape_fit(self, params):
         """Shape, then pose + shape, at the coarsest level."""
         iters = {(phase, self.coarsest): FIRST_FRAME_ITERS[phase] for phase in FIRST_FRAME_FIT}
-        return self._fit(params, tuple(FIRST_FRAME_FIT), iters, pyramid=self.levels[:1], **solver)
+        return self._fit(params, tuple(FIRST_FRAME_FIT), iters, pyramid=self.levels[:1])
 
     def finish(self, coarse):
         """The refinement (pose + shape, or the pose with a known shape) at the finer levels, from a coarse fit."""
@@ -151,11 +147,10 @@ class FirstFrameFit:
     def coarse_restart(self, params):
         """A restart through the coarsest level as a hypothesis goes: (pose fit, shape fit)."""
         if self.known is not None:  # from the known shape, not the mean one
-            r_pose = self.pose_fit((np.asarray(self.known, np.float64).copy(), *params[1:]), ESCAPE_RESELECT,
-                                   **RESTART_SOLVER)
+            r_pose = self.pose_fit((np.asarray(self.known, np.float64).copy(), *params[1:]), ESCAPE_RESELECT)
             return r_pose, r_pose
-        r_pose = self.pose_fit(params, ESCAPE_RESELECT, **RESTART_SOLVER)
-        return r_pose, self.shape_fit(BodyParams.of(r_pose), **RESTART_SOLVER)
+        r_pose = self.pose_fit(params, ESCAPE_RESELECT)
+        return r_pose, self.shape_fit(BodyParams.of(r_pose))
 
     def _restart_ik(self, joints):
         return self.ik(_Joints(joints))[0]
