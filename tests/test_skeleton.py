@@ -429,7 +429,7 @@ def test_label_costs_ranks_every_labelling_and_reads_like_a_list():
     assert not _labellings(E).flags.writeable  # the cached table cannot be changed by a caller
 
 
-def test_deferred_extraction_matches_and_runs_in_the_worker(figures):
+def test_deferred_extraction_matches_and_runs_in_the_worker(figures, monkeypatch):
     """extract_skeleton(defer=True) computes the inside distance at once and returns the rest as a function
     (run in another thread it gives the same candidates); a tracked frame's skeletons_for_frame hands it to the
     worker (PendingSkeleton) and resolve_skeleton returns the same result; a failing host part gives None with
@@ -439,6 +439,7 @@ def test_deferred_extraction_matches_and_runs_in_the_worker(figures):
     import warnings
     from concurrent.futures import ThreadPoolExecutor
 
+    import warpfit.runtime as RT
     from warpfit.hull import frame_skeletons as FS
 
     grid, _gt, ref = figures["arms_down"]
@@ -466,14 +467,13 @@ def test_deferred_extraction_matches_and_runs_in_the_worker(figures):
     with pytest.raises(InputError, match="empty occupancy"):
         extract_skeleton(empty, template=TPL, defer=True)
     # a forked child (another process id) gets its own worker: the parent's thread does not exist there
-    parent = FS._WORKER[os.getpid()]
-    FS.os = types.SimpleNamespace(getpid=lambda: -1)
+    parent = RT._WORKERS[(os.getpid(), "skeleton")]
+    monkeypatch.setattr(RT, "os", types.SimpleNamespace(getpid=lambda: -1))
     try:
         assert FS.resolve_skeleton(FS.PendingSkeleton(lambda: 42), 0) == 42
-        assert FS._WORKER[-1] is not parent
+        assert RT._WORKERS[(-1, "skeleton")] is not parent
     finally:
-        FS.os = os
-        FS._WORKER.pop(-1).shutdown()
+        RT._WORKERS.pop((-1, "skeleton")).shutdown()
 
 
 def test_arm_coverage_of_a_straight_forearm_is_its_one_segment(rng):

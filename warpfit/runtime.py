@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import os
 import sys
 
 from .errors import DeviceError
@@ -82,6 +83,20 @@ def active_tape():
     """The ``wp.Tape`` recording now, or None: a launcher with a hand-written adjoint records it on this tape
     (``Tape.record_func``) instead of letting Warp record the forward kernel."""
     return warp()._src.context.runtime.tape
+
+
+_WORKERS: dict = {}  # (process id, name) -> a one-thread executor, made on first use (a forked child makes its own)
+
+
+def worker(name: str):
+    """This process's one-thread executor called ``name`` (host work overlapping the main thread's: only NumPy and
+    SciPy there, Warp is called from the main thread alone)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    key = (os.getpid(), name)
+    if key not in _WORKERS:
+        _WORKERS[key] = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"warpfit-{name}")
+    return _WORKERS[key]
 
 
 def resolve_device(device=None):

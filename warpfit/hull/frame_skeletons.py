@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import contextvars
-import os
 import warnings
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 from ..capture.views import Views
 from ..errors import WarpfitError
+from ..runtime import worker
 from . import (
     skeleton as skeleton_module,  # called through the module, so a test can stand in for the search
 )
@@ -20,7 +19,6 @@ RECARVE_CHOICES = (False, True, "both")
 # set while a tracked frame's skeleton is requested: frame_skeleton then does the device part (the hull's inside
 # distance) and hands back the rest as a function, run in the worker thread
 _DEFER = contextvars.ContextVar("warpfit_defer_skeleton", default=False)
-_WORKER: dict = {}  # process id -> the one worker thread's executor, made on first use (a forked child makes its own)
 
 
 class PendingSkeleton:
@@ -28,10 +26,7 @@ class PendingSkeleton:
     and SciPy, no device work) runs in a worker thread while the frame is tracked. :meth:`get` waits for it."""
 
     def __init__(self, job):
-        pid = os.getpid()
-        if pid not in _WORKER:
-            _WORKER[pid] = ThreadPoolExecutor(max_workers=1, thread_name_prefix="warpfit-skeleton")
-        self._future = _WORKER[pid].submit(job)
+        self._future = worker("skeleton").submit(job)
         self._done = None
 
     def get(self, frame: int):

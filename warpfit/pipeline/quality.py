@@ -14,14 +14,13 @@ Pure functions of a frame's result, its views and fitted masks, and the previous
 from __future__ import annotations
 
 import inspect
-import os
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..fitting import optimize
 from ..hull.consistency import measure_frame
+from ..runtime import worker
 
 # a good fit reaches about the hull's IoU in every view (the share of the mask every camera agrees on); a tenth
 # below it leaves a body part or a whole region of the masks unexplained
@@ -43,21 +42,20 @@ class PendingHullIous:
     """:func:`hull_ious` whose host part (NumPy) runs in a worker thread while the frame is tracked (the device
     part, the carves, ran on the caller's thread: Warp is only ever called from there). :meth:`get` waits."""
 
-    _workers: dict = {}  # process id -> the worker's executor, made on first use (a forked child makes its own)
-
     def __init__(self, job):
-        pid = os.getpid()
-        if pid not in self._workers:
-            self._workers[pid] = ThreadPoolExecutor(max_workers=1, thread_name_prefix="warpfit-hull-iou")
-        self._future = self._workers[pid].submit(job)
+        self._future = worker("hull-iou").submit(job)
 
     def get(self) -> dict:
         return self._future.result()
 
     def mean(self) -> float | None:
         """The mean over the views (None without any)."""
-        v = self.get()
-        return float(np.mean(list(v.values()))) if v else None
+        return mean_over_views(self.get())
+
+
+def mean_over_views(ious: dict) -> float | None:
+    """The mean of {camera: IoU} (None when empty)."""
+    return float(np.mean(list(ious.values()))) if ious else None
 
 
 def hull_ious(views, device=None, *, defer: bool = False):

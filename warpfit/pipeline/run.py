@@ -200,8 +200,7 @@ def recent_of(metrics: dict) -> tuple:
 
 def mean_hull_iou(metrics: dict) -> float | None:
     """The mean over cameras of a frame's hull IoU (metrics["hull_iou"]), or None when it was not taken."""
-    hull = metrics.get("hull_iou") or {}
-    return float(np.mean(list(hull.values()))) if hull else None
+    return quality.mean_over_views(metrics.get("hull_iou") or {})
 
 
 class _Run:
